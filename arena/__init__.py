@@ -1,0 +1,31 @@
+"""A pymunk Derk-style 3v3 battle arena (PettingZoo, Gymnasium and batched numpy views) and
+the m-D navigation task of Tanskanen et al.
+
+The batched core :class:`VectorArena` is the engine; ``parallel_env``, ``env`` and
+:class:`SingleAgentArena` are thin adapters over it.
+"""
+
+from arena.actions import ACTION_COMPONENTS, ACTION_NVEC
+from arena.config import ALL_SUBREWARDS, ITEMS, PAPER, PRESETS, ArenaConfig, ItemSpec
+from arena.core import VectorArena
+from arena.observe import OBSERVATION_NAMES
+from arena.pettingzoo_env import AGENT_NAMES, ArenaParallelEnv, env, parallel_env
+from arena.protocol import BatchedEnv, StepBatch
+from arena.single_agent import SingleAgentArena
+
+
+def _register() -> None:
+    import pettingzoo
+
+    pettingzoo.register("parallel", "DerkArena-v0", "arena.pettingzoo_env:parallel_env",
+                        max_cycles=150)
+    pettingzoo.register("aec", "DerkArena-v0", "arena.pettingzoo_env:env", max_cycles=150)
+
+
+_register()
+
+__all__ = [
+    "ACTION_COMPONENTS", "ACTION_NVEC", "AGENT_NAMES", "ALL_SUBREWARDS", "ITEMS", "OBSERVATION_NAMES",
+    "PAPER", "PRESETS", "ArenaConfig", "ArenaParallelEnv", "BatchedEnv", "ItemSpec",
+    "SingleAgentArena", "StepBatch", "VectorArena", "env", "parallel_env",
+]

@@ -1,0 +1,187 @@
+"""Configuration of the battle arena: the numbers of the Derk game as frozen dataclasses.
+
+Every number comes from ``shared/reference/derk-rules.md`` (facts gathered from Derk's
+public package) unless its comment says it is our choice. Times are in *game steps* at
+60 Hz; one environment step is ``game_steps_per_step`` (8) game steps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+# The 15 items Derk knows, in the order of its Has<Item> observation flags (paper B.5.1).
+ITEM_NAMES: tuple[str, ...] = (
+    "Talons", "BloodClaws", "Cleavers", "Crimpers", "HealingGland", "VampireGland", "FrogLegs",
+    "Pistol", "Magnum", "Blaster", "ParalyzingDart", "IronBubblegum", "HeliumBubblegum", "Shell",
+    "Trombone",
+)
+# Slot order follows the paper's casting action (1 melee/arms, 2 misc, 3 heal/tail).
+SLOT_NAMES: tuple[str, ...] = ("arms", "misc", "tail")
+
+
+@dataclass(frozen=True)
+class ItemSpec:
+    """One ability: timings in game steps, range in world units, its effect on the focus."""
+
+    name: str
+    slot: int  # 0 arms, 1 misc, 2 tail (the casting actions 1, 2, 3)
+    cast: int  # game steps from the order to the effect; the unit is busy meanwhile
+    duration: int  # game steps the effect lasts on the target (1 = instant)
+    winddown: int  # game steps the unit stays busy after the effect starts
+    cooldown: int  # game steps from the start of the cast until the slot is ready again
+    min_range: float
+    max_range: float
+    damage: float = 0.0  # HP taken from the target (before armour) when the effect starts
+    heal: float = 0.0  # HP restored to the target over the whole duration
+    lifesteal: float = 0.0  # HP restored to the caster when the damage lands
+    targets: str = "enemy"  # "enemy" or "friend": whom the ability can be cast on
+
+    def __post_init__(self) -> None:
+        if self.name not in ITEM_NAMES:
+            raise ValueError(f"item name: expected one of {ITEM_NAMES}, got {self.name!r}")
+        if self.slot not in (0, 1, 2):
+            raise ValueError(f"item {self.name}: slot must be 0, 1 or 2, got {self.slot}")
+        if self.targets not in ("enemy", "friend"):
+            raise ValueError(f"item {self.name}: targets must be 'enemy' or 'friend'")
+        if min(self.cast, self.duration, self.winddown, self.cooldown) < 0 or self.duration < 1:
+            raise ValueError(f"item {self.name}: timings must be >= 0 and duration >= 1")
+        if not 0 <= self.min_range < self.max_range:
+            raise ValueError(f"item {self.name}: need 0 <= min_range < max_range")
+
+
+# Close range is under 2 units; ranged is 1.5 to 15 units (derk-rules.md).
+ITEMS: dict[str, ItemSpec] = {
+    "Talons": ItemSpec("Talons", 0, 20, 1, 30, 0, 0.0, 2.0, damage=30.0),
+    "Cleavers": ItemSpec("Cleavers", 0, 40, 1, 60, 0, 0.0, 2.0, damage=60.0),
+    "BloodClaws": ItemSpec("BloodClaws", 0, 20, 1, 30, 0, 0.0, 2.0, damage=20.0, lifesteal=20.0),
+    "Pistol": ItemSpec("Pistol", 0, 13, 1, 17, 45, 1.5, 15.0, damage=20.0),
+    # Derk heals 60 HP/s for 120 game steps. Our choice: min_range 0 rather than the 1.5 of
+    # other ranged items, because the paper's r_heal rewards heals at d_f < 0.072 (2.2 units).
+    "HealingGland": ItemSpec(
+        "HealingGland", 2, 5, 120, 30, 240, 0.0, 15.0, heal=120.0, targets="friend"
+    ),
+}
+
+# Loadout: item name per slot (arms, misc, tail); None = empty slot.
+PAPER_LOADOUT: tuple[str | None, str | None, str | None] = ("Talons", None, "HealingGland")
+PISTOL_LOADOUT: tuple[str | None, str | None, str | None] = ("Pistol", None, "HealingGland")
+
+# Every sub-reward the arena computes, in this order. "dmg" and "heal" are the paper's
+# equations 10 and 11; the rest are Derk-style event features of each step.
+ALL_SUBREWARDS: tuple[str, ...] = (
+    "dmg", "heal",
+    "damage_to_units", "damage_to_statue", "hp_healed", "kills", "deaths",
+    "damage_taken", "statue_damage_taken", "time_home_territory", "time_away_territory",
+)
+
+
+@dataclass(frozen=True)
+class ArenaConfig:
+    """All parameters of the battle arena. Defaults are Derk's numbers and the paper's set-up."""
+
+    # Time: 60 game steps/s, 8 game steps per env step, 150 env steps = 20 s (paper, Derk).
+    game_steps_per_step: int = 8
+    max_steps: int = 150
+    game_hz: float = 60.0
+    # Field: 40 x 40, statues at (-13,-13) and (13,13) (Derk).
+    half_size: float = 20.0
+    statue_offset: float = 13.0
+    statue_radius: float = 1.0  # our choice: Derk's statue footprint is not published
+    unit_radius: float = 0.5
+    # Spawns: 7-10 units from the own statue towards the centre, +/- 1 of jitter (Derk).
+    spawn_distance: tuple[float, float, float] = (7.0, 8.5, 10.0)
+    spawn_lateral: tuple[float, float, float] = (-2.5, 0.0, 2.5)  # our choice: side by side
+    spawn_jitter: float = 1.0
+    # Units and statues: 100 HP, armour 1; statues regain 25 HP per episode (Derk).
+    unit_hp: float = 100.0
+    statue_hp: float = 100.0
+    armour: float = 1.0
+    statue_regen_per_episode: float = 25.0
+    # Movement: 12 units/s at full move, 0.15 rad per game step at full rotate (Derk).
+    move_speed: float = 12.0
+    turn_rate: float = 0.15
+    # Focus: only targets alive, within 30 units and in front of the unit (Derk).
+    focus_range: float = 30.0
+    # Casting: an ability needs its target within +/- 45 degrees of facing (Derk).
+    cast_arc: float = 0.7853981633974483
+    loadout: tuple[str | None, str | None, str | None] = PAPER_LOADOUT
+    # Scoring for victory/loss/tie: statue kill 13 points, unit kill 4 (Derk).
+    statue_kill_points: float = 13.0
+    unit_kill_points: float = 4.0
+    # Which sub-rewards make up phi (and so the reward weights w); the paper's two by default.
+    subrewards: tuple[str, ...] = ("dmg", "heal")
+    # Actions: "discrete" = the paper's MultiDiscrete([5,5,5,4,8]); "hybrid" = Derk's own.
+    action_mode: str = "discrete"
+    # Physics: pymunk steps per env step. 2 keeps contacts stable at 12 units/s (our choice).
+    physics_substeps: int = 2
+    # Derk's "stuck" sense: moved less than this fraction of the commanded distance.
+    stuck_fraction: float = 0.25
+
+    def __post_init__(self) -> None:
+        problems = []
+        if self.game_steps_per_step < 1 or self.max_steps < 1 or self.physics_substeps < 1:
+            problems.append("game_steps_per_step, max_steps and physics_substeps must be >= 1")
+        if not self.half_size > self.statue_offset + self.statue_radius:
+            problems.append("half_size must leave room for the statues")
+        if len(self.loadout) != 3:
+            problems.append(f"loadout: expected 3 slots (arms, misc, tail), got {self.loadout}")
+        for slot, name in enumerate(self.loadout):
+            if name is None:
+                continue
+            if name not in ITEMS:
+                problems.append(f"loadout: unknown item {name!r}; available: {sorted(ITEMS)}")
+            elif ITEMS[name].slot != slot:
+                problems.append(f"loadout: {name} belongs in slot {SLOT_NAMES[ITEMS[name].slot]}")
+        unknown = [s for s in self.subrewards if s not in ALL_SUBREWARDS]
+        if unknown or not self.subrewards or len(set(self.subrewards)) != len(self.subrewards):
+            problems.append(
+                f"subrewards: expected distinct names from {ALL_SUBREWARDS}, got {self.subrewards}"
+            )
+        if self.action_mode not in ("discrete", "hybrid"):
+            problems.append(f"action_mode: expected 'discrete' or 'hybrid', got {self.action_mode!r}")
+        if min(self.unit_hp, self.statue_hp, self.armour, self.move_speed) <= 0:
+            problems.append("unit_hp, statue_hp, armour and move_speed must be positive")
+        if problems:
+            raise ValueError("invalid ArenaConfig: " + "; ".join(problems))
+
+    @property
+    def step_seconds(self) -> float:
+        return self.game_steps_per_step / self.game_hz
+
+    @property
+    def items(self) -> tuple[ItemSpec | None, ItemSpec | None, ItemSpec | None]:
+        return tuple(ITEMS[n] if n is not None else None for n in self.loadout)  # type: ignore
+
+    def replace(self, **changes: Any) -> ArenaConfig:
+        """A copy with some fields changed; unknown names raise ValueError."""
+        return ArenaConfig.from_dict({**self.to_dict(), **changes})
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> ArenaConfig:
+        """Build from a plain dict (e.g. JSON); an unknown key raises ValueError naming it."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown ArenaConfig key(s) {unknown}; known keys: {sorted(known)}")
+        tuples = {k: tuple(v) for k, v in values.items() if isinstance(v, list)}
+        return cls(**{**values, **tuples})
+
+
+PAPER = ArenaConfig()
+"""The paper's Derk set-up: Talons + HealingGland for everyone, sub-rewards (dmg, heal)."""
+
+PRESETS: dict[str, ArenaConfig] = {
+    "paper": PAPER,
+    "pistol": ArenaConfig(loadout=PISTOL_LOADOUT),
+    "events": ArenaConfig(subrewards=ALL_SUBREWARDS),
+}
+
+__all__ = [
+    "ALL_SUBREWARDS", "ITEMS", "ITEM_NAMES", "ArenaConfig", "ItemSpec", "PAPER", "PRESETS",
+    "PAPER_LOADOUT", "PISTOL_LOADOUT", "SLOT_NAMES",
+]

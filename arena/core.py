@@ -1,0 +1,216 @@
+"""The batched core: many Derk-style arenas stepped at once, numpy arrays in and out.
+
+This is the engine. The PettingZoo, AEC and Gymnasium views are thin adapters over it, and it
+implements the :class:`arena.protocol.BatchedEnv` interface that trainers and IRL use.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from arena.actions import ACTION_NVEC, action_mask, decode, validate
+from arena.config import ALL_SUBREWARDS, PAPER, ArenaConfig
+from arena.observe import NUM_FEATURES, observe
+from arena.physics import PhysicsWorld
+from arena.protocol import StepBatch, check_simplex
+from arena.rewards import all_subrewards
+from arena.rules import (
+    TEAM_OF_ENTITY, U, ArenaState, StepEvents, geometry, movement, resolve, start_casts,
+    update_focus,
+)
+
+AGENTS_PER_ARENA = U
+
+
+class VectorArena:
+    """``num_arenas`` independent 3v3 arenas; rows are units, ``num_arenas * 6`` of them.
+
+    Row ``6 * i + u`` is unit ``u`` of arena ``i``; units 0-2 play for the home team (statue
+    at (-13, -13)), 3-5 for the away team. Each arena draws its spawns from its own generator,
+    child ``i`` of ``np.random.SeedSequence(seed)``, so arena ``i`` of a batch plays exactly the
+    episode that a batch of one would play with that child seed, and the same seed gives the
+    same episodes bit for bit in a fresh process.
+
+    Args:
+        num_arenas: arenas stepped together.
+        config: an :class:`ArenaConfig` (the paper's set-up by default).
+        seed: seed of the arenas' generators; ``reset(seed)`` replaces it.
+        weights: reward weights, (K,) for every row or (num_arenas * 6, K); uniform if None.
+        autoreset: reset an arena inside ``step`` when its episode ends (the protocol's
+            behaviour). Adapters that must show the last step set it False.
+    """
+
+    def __init__(self, num_arenas: int = 1, config: ArenaConfig | None = None,
+                 seed: int | None = None, weights: np.ndarray | None = None,
+                 autoreset: bool = True) -> None:
+        if int(num_arenas) != num_arenas or num_arenas < 1:
+            raise ValueError(f"num_arenas: expected a positive integer, got {num_arenas!r}")
+        if config is not None and not isinstance(config, ArenaConfig):
+            raise ValueError(f"config: expected an ArenaConfig, got {type(config).__name__}")
+        self.config = config or PAPER
+        self.num_arenas = int(num_arenas)
+        self.num_agents = self.num_arenas * U
+        self.observation_size = NUM_FEATURES
+        self.action_nvec = ACTION_NVEC.copy()
+        self.subreward_names = tuple(self.config.subrewards)
+        self.autoreset = autoreset
+        self._columns = np.array([ALL_SUBREWARDS.index(n) for n in self.subreward_names])
+        k = len(self.subreward_names)
+        self.weights = np.full((self.num_agents, k), 1.0 / k)
+        if weights is not None:
+            self.set_weights(weights)
+        self.physics = PhysicsWorld(self.num_arenas, self.config)
+        self.state = ArenaState.empty(self.num_arenas)
+        self._seed = seed
+        self._rngs: list[np.random.Generator] | None = None
+        self._geo = None
+        self._ended = np.zeros(self.num_arenas, bool)
+        self.last_events: StepEvents | None = None
+        self.final_observations: np.ndarray | None = None
+
+    # ----------------------------------------------------------------- weights and resets
+    def set_weights(self, weights: np.ndarray, rows: np.ndarray | None = None) -> None:
+        k = len(self.subreward_names)
+        w = check_simplex(weights, k)
+        if rows is None:
+            self.weights[:] = np.broadcast_to(w, self.weights.shape)
+            return
+        rows = np.asarray(rows)
+        if rows.dtype == bool:
+            rows = np.flatnonzero(rows)
+        if rows.size and (rows.min() < 0 or rows.max() >= self.num_agents):
+            raise ValueError(f"rows: expected indices in [0, {self.num_agents}), got {rows}")
+        self.weights[rows] = np.broadcast_to(w, (rows.size, k))
+
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        """Reset every arena; with ``seed``, re-seed them first. Returns obs (N, 64)."""
+        if seed is not None:
+            self._seed = seed
+        if seed is not None or self._rngs is None:
+            children = np.random.SeedSequence(self._seed).spawn(self.num_arenas)
+            self._rngs = [np.random.default_rng(c) for c in children]
+        self.reset_arenas(np.arange(self.num_arenas))
+        return self.observe()
+
+    def reset_arenas(self, arenas: np.ndarray) -> None:
+        """Start a new episode in the given arenas (their generators continue)."""
+        if self._rngs is None:
+            raise RuntimeError("call reset() before reset_arenas()")
+        cfg, st = self.config, self.state
+        for i in np.asarray(arenas, dtype=np.int64):
+            units = self._spawn(self._rngs[i])
+            st.pos[i, :U] = units
+            st.pos[i, U:] = [[-cfg.statue_offset] * 2, [cfg.statue_offset] * 2]
+            st.heading[i] = [np.pi / 4] * 3 + [-3 * np.pi / 4] * 3
+            st.hp[i] = [cfg.unit_hp] * U + [cfg.statue_hp] * 2
+            st.alive[i] = True
+            st.focus[i] = st.cast_slot[i] = st.cast_target[i] = st.buff_target[i] = -1
+            st.cast_left[i] = st.winddown_left[i] = st.buff_left[i] = st.buff_rate[i] = 0.0
+            st.cooldown_left[i] = 0.0
+            st.stuck[i] = False
+            st.t[i] = 0
+            st.score[i] = 0.0
+            self.physics.reset_arena(int(i), units)
+            self._ended[i] = False
+        self._geo = geometry(st)
+
+    def _spawn(self, rng: np.random.Generator) -> np.ndarray:
+        """Home units 7-10 units from their statue towards the centre; away team mirrored."""
+        cfg = self.config
+        towards = np.array([1.0, 1.0]) / np.sqrt(2.0)
+        side = np.array([-1.0, 1.0]) / np.sqrt(2.0)
+        statue = np.array([-cfg.statue_offset] * 2)
+        base = np.array([statue + d * towards + s * side
+                         for d, s in zip(cfg.spawn_distance, cfg.spawn_lateral, strict=True)])
+        jitter = rng.uniform(-cfg.spawn_jitter, cfg.spawn_jitter, size=(2, 3, 2))
+        return np.concatenate([base + jitter[0], -base + jitter[1]])
+
+    # ----------------------------------------------------------------- stepping
+    def observe(self) -> np.ndarray:
+        return observe(self.state, self._geo, self.config)
+
+    def action_mask(self) -> np.ndarray:
+        return action_mask(self.state, self._geo, self.config)
+
+    @property
+    def alive(self) -> np.ndarray:
+        """(N,) bool: which rows' units are alive."""
+        return self.state.alive[:, :U].reshape(-1).copy()
+
+    def step(self, actions: np.ndarray, agent_names: list[str] | None = None) -> StepBatch:
+        """Advance every arena by one env step (8 game steps). See ``arena.protocol``."""
+        if self._geo is None:
+            raise RuntimeError("call reset() before step()")
+        if self._ended.any():
+            raise RuntimeError(
+                f"arenas {np.flatnonzero(self._ended).tolist()} have ended; call reset()"
+            )
+        cfg, st = self.config, self.state
+        acts = validate(actions, self.num_agents, cfg.action_mode, agent_names)
+        cmd = decode(acts, cfg.action_mode, self.num_arenas)
+        active = st.alive[:, :U].copy()
+        cmd.cast = np.where(active, cmd.cast, 0)
+        cmd.focus = np.where(active, cmd.focus, 0)
+
+        geo = self._geo
+        update_focus(st, geo, cfg, cmd.focus)
+        start_casts(st, geo, cfg, cmd.cast)
+        velocity = movement(st, geo, cfg, cmd.move, cmd.rotate, cmd.chase)
+        old = st.pos[:, :U].copy()
+        new = self.physics.step(velocity)
+        limit = cfg.half_size - cfg.unit_radius
+        clamped = np.clip(new, -limit, limit)
+        if not np.array_equal(clamped, new):
+            for i in np.flatnonzero(np.any(clamped != new, axis=(1, 2))):
+                self.physics.set_positions(int(i), clamped[i])
+        st.pos[:, :U] = clamped
+        commanded = np.linalg.norm(velocity, axis=-1) * cfg.step_seconds
+        moved = np.linalg.norm(clamped - old, axis=-1)
+        st.stuck = (commanded > 1e-6) & (moved < cfg.stuck_fraction * commanded)
+
+        geo = self._geo = geometry(st)
+        events = resolve(st, geo, cfg)
+        self._apply_deaths(events)
+        st.t += 1
+        update_focus(st, geo, cfg, None)
+
+        phi = all_subrewards(st, geo, cfg, cmd.cast, events)[..., self._columns]
+        phi = np.where(active[..., None], phi, 0.0).reshape(self.num_agents, -1)
+        rewards = np.einsum("nk,nk->n", phi, self.weights)
+        ended = st.t >= cfg.max_steps
+        terminated = (events.died[:, :U] & active).reshape(-1)
+        truncated = (np.repeat(ended, U) & active.reshape(-1)) & ~terminated
+        self.last_events = events
+        obs = self.observe()
+        episode_start = np.zeros(self.num_agents, bool)
+        if ended.any():
+            self.final_observations = obs.copy()
+            if self.autoreset:
+                self.reset_arenas(np.flatnonzero(ended))
+                obs = self.observe()
+                episode_start = np.repeat(ended, U)
+            else:
+                self._ended |= ended
+        return StepBatch(
+            obs=obs, subrewards=phi.astype(np.float32), rewards=rewards.astype(np.float32),
+            terminated=terminated, truncated=truncated, active=active.reshape(-1),
+            episode_start=episode_start, action_mask=self.action_mask(),
+        )
+
+    def _apply_deaths(self, events: StepEvents) -> None:
+        died = events.died
+        if not died.any():
+            return
+        for i, u in np.argwhere(died[:, :U]):
+            self.physics.remove_unit(int(i), int(u))
+        # A death scores for the other team: 4 per unit, 13 per statue (Derk).
+        points = np.where(np.arange(died.shape[1]) < U, self.config.unit_kill_points,
+                          self.config.statue_kill_points)
+        for team in (0, 1):
+            lost = died & (TEAM_OF_ENTITY == team)[None, :]
+            self.state.score[:, 1 - team] += (lost * points).sum(axis=1)
+
+    def outcome(self) -> np.ndarray:
+        """(A,) +1 home win, -1 away win, 0 tie, by the score so far."""
+        s = self.state.score
+        return np.sign(s[:, 0] - s[:, 1]).astype(np.int64)

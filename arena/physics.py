@@ -1,0 +1,104 @@
+"""pymunk bodies and contacts for a batch of arenas; every game rule lives elsewhere.
+
+Each arena has its own ``pymunk.Space``, rebuilt at every reset. That costs a few tens of
+microseconds per episode and buys two properties the toolkit relies on: an arena's episode
+depends only on its own seed (never on its neighbours in the batch or on how many arenas run),
+and a reset carries no contact caches over from the previous episode, so the same seed gives
+the same episode bit for bit. Velocities go in and positions come out through
+``pymunk.batch`` buffers, so no Python loop touches individual bodies in the hot path.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pymunk
+import pymunk.batch as pb
+
+from arena.config import ArenaConfig
+
+UNITS_PER_ARENA = 6
+# Units never collide with anything once dead: they leave the field.
+_GHOST = pymunk.ShapeFilter(categories=0, mask=0)
+
+
+class PhysicsWorld:
+    """Rigid-body physics of ``num_arenas`` independent arenas (units, statues, walls)."""
+
+    def __init__(self, num_arenas: int, config: ArenaConfig) -> None:
+        self.config = config
+        self.num_arenas = num_arenas
+        self.spaces: list[pymunk.Space | None] = [None] * num_arenas
+        self.shapes: list[list[pymunk.Circle]] = [[] for _ in range(num_arenas)]
+        # One row per body that pymunk.batch iterates: the 6 units, then the static body.
+        self._velocity = np.zeros((num_arenas, UNITS_PER_ARENA + 1, 2), dtype=np.float64)
+        self._set_buffers: list[pb.Buffer] = []
+        for a in range(num_arenas):
+            buf = pb.Buffer()
+            buf.set_float_buf(self._velocity[a])
+            self._set_buffers.append(buf)
+        self._get_buffer = pb.Buffer()
+        self._dt = config.step_seconds / config.physics_substeps
+
+    def reset_arena(self, arena: int, unit_positions: np.ndarray) -> None:
+        """Build a fresh space for ``arena`` with units at ``unit_positions`` (6, 2)."""
+        cfg = self.config
+        space = pymunk.Space()
+        space.iterations = 10
+        bodies = []
+        shapes = []
+        for u in range(UNITS_PER_ARENA):
+            body = pymunk.Body(1.0, float("inf"))
+            body.position = (float(unit_positions[u, 0]), float(unit_positions[u, 1]))
+            shape = pymunk.Circle(body, cfg.unit_radius)
+            shape.friction = 0.0
+            shape.elasticity = 0.0
+            space.add(body, shape)
+            bodies.append(body)
+            shapes.append(shape)
+        static = space.static_body
+        for sign in (-1.0, 1.0):
+            centre = (sign * cfg.statue_offset, sign * cfg.statue_offset)
+            statue = pymunk.Circle(static, cfg.statue_radius, centre)
+            statue.friction = 0.0
+            space.add(statue)
+        # Thick walls just outside the field: nothing tunnels through a 2-unit slab.
+        h, r = cfg.half_size + 1.0, 1.0
+        corners = [(-h, -h), (h, -h), (h, h), (-h, h)]
+        for i in range(4):
+            wall = pymunk.Segment(static, corners[i], corners[(i + 1) % 4], r)
+            wall.friction = 0.0
+            space.add(wall)
+        self.spaces[arena] = space
+        self.shapes[arena] = shapes
+        self._check_body_order(space, bodies)
+
+    def _check_body_order(self, space: pymunk.Space, bodies: list[pymunk.Body]) -> None:
+        buf = pb.Buffer()
+        pb.get_space_bodies(space, pb.BodyFields.BODY_ID, buf)
+        ids = list(memoryview(buf.int_buf()).cast("P"))
+        if ids[:UNITS_PER_ARENA] != [b.id for b in bodies]:
+            raise RuntimeError("pymunk.batch body order differs from insertion order")
+
+    def remove_unit(self, arena: int, unit: int) -> None:
+        """A dead unit stops colliding (its body stays, so batch layouts stay fixed)."""
+        self.shapes[arena][unit].filter = _GHOST
+
+    def step(self, velocities: np.ndarray) -> np.ndarray:
+        """Drive units at ``velocities`` (A, 6, 2) for one env step; return positions (A, 6, 2)."""
+        self._velocity[:, :UNITS_PER_ARENA] = velocities
+        out = np.empty((self.num_arenas, UNITS_PER_ARENA, 2), dtype=np.float64)
+        get = self._get_buffer
+        n = UNITS_PER_ARENA * 2
+        for a, space in enumerate(self.spaces):
+            pb.set_space_bodies(space, pb.BodyFields.VELOCITY, self._set_buffers[a])
+            for _ in range(self.config.physics_substeps):
+                space.step(self._dt)
+            get.clear()
+            pb.get_space_bodies(space, pb.BodyFields.POSITION, get)
+            out[a] = np.frombuffer(get.float_buf(), dtype=np.float64, count=n).reshape(-1, 2)
+        return out
+
+    def set_positions(self, arena: int, unit_positions: np.ndarray) -> None:
+        """Move bodies (used only when a clamp had to pull a unit back inside the field)."""
+        for u, shape in enumerate(self.shapes[arena]):
+            shape.body.position = (float(unit_positions[u, 0]), float(unit_positions[u, 1]))

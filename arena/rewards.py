@@ -1,0 +1,94 @@
+"""Sub-rewards phi of every unit: the paper's r_dmg and r_heal, and Derk-style event features.
+
+r_dmg and r_heal are equations 10 and 11 of the paper (Appendix B.5.3). They depend on the
+action taken (the casting component) and on the observation that follows it: ``d_f`` and
+``rho_f`` are the observation-scale distance (distance / 30, clipped to 1) and angle (bearing /
+pi) of the unit's focus after the step, ``min(d)`` the smallest observation-scale distance to
+an enemy unit (1 for a dead one). "Focus enemy" and "focus teammate" mean an enemy unit and a
+teammate unit; statues count for neither.
+
+The event features are raw amounts of the step: HP (after armour, no overkill, no
+over-healing), counts, and seconds spent in a territory (the field split by the anti-diagonal;
+each team's territory is its statue's half).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from arena.config import ALL_SUBREWARDS, ArenaConfig
+from arena.rules import IS_ENEMY_UNIT, IS_FRIEND_UNIT, OBS_ENTITIES, U, ArenaState, Geometry
+from arena.rules import StepEvents, take
+
+CAST_MELEE = 1  # the paper's a4: 1 melee (arms slot)
+CAST_HEAL = 3  # the paper's a4: 3 heal (tail slot)
+_UNIT_IDX = np.arange(U)[None, :]
+
+# Per-step range of every sub-reward, for reward_space (HP amounts are bounded by max HP).
+_BOUNDS = {
+    "dmg": (-1.5, 0.1), "heal": (-5.0, 1.0), "damage_to_units": (0.0, 100.0),
+    "damage_to_statue": (0.0, 100.0), "hp_healed": (0.0, 100.0), "kills": (0.0, 1.0),
+    "deaths": (0.0, 1.0), "damage_taken": (0.0, 100.0), "statue_damage_taken": (0.0, 100.0),
+    "time_home_territory": (0.0, 1.0), "time_away_territory": (0.0, 1.0),
+}
+
+
+def subreward_bounds(config: ArenaConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) float32 arrays of the configured sub-rewards' per-step ranges."""
+    hp = max(config.unit_hp, config.statue_hp) / 100.0
+    scale = {n: hp for n in _BOUNDS if _BOUNDS[n][1] == 100.0}
+    low = np.array([_BOUNDS[n][0] for n in config.subrewards], np.float32)
+    high = np.array([_BOUNDS[n][1] * scale.get(n, 1.0) for n in config.subrewards], np.float32)
+    return low, high
+_AWAY = np.arange(U) >= 3
+
+
+def paper_subrewards(state: ArenaState, geo: Geometry, config: ArenaConfig,
+                     cast_choice: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(r_dmg, r_heal), each (A, U), exactly as equations 10 and 11 define them."""
+    focus = state.focus
+    idx = np.maximum(focus, 0)
+    has = focus >= 0
+    focus_enemy = has & IS_ENEMY_UNIT[_UNIT_IDX, idx]
+    focus_mate = has & IS_FRIEND_UNIT[_UNIT_IDX, idx]
+    d_f = np.minimum(take(geo.dist, focus) / config.focus_range, 1.0)
+    rho_f = np.abs(take(geo.bearing, focus) / np.pi)
+    enemies = OBS_ENTITIES[:, 4:7]  # (U, 3)
+    d_enemy = np.minimum(geo.dist[:, np.arange(U)[:, None], enemies] / config.focus_range, 1.0)
+    d_enemy = np.where(state.alive[:, enemies], d_enemy, 1.0)
+    min_d = d_enemy.min(axis=2)
+    melee = cast_choice == CAST_MELEE
+    heal = cast_choice == CAST_HEAL
+    close = (d_f < 0.072) & (rho_f < 0.24)
+    edge = (d_f > 0.06) & (d_f < 0.072) & (rho_f < 0.2)
+    r_dmg = np.where(focus_enemy & melee & close, 0.1 - min_d,
+                     np.where(focus_enemy & heal & edge, -0.5 - min_d, -min_d))
+    r_heal = np.where(focus_mate & heal & close, 1.0,
+                      np.where(focus_mate & melee & edge, -5.0, 0.0))
+    return r_dmg, r_heal
+
+
+def all_subrewards(state: ArenaState, geo: Geometry, config: ArenaConfig,
+                   cast_choice: np.ndarray, events: StepEvents) -> np.ndarray:
+    """(A, U, len(ALL_SUBREWARDS)) in the order of ``ALL_SUBREWARDS``."""
+    r_dmg, r_heal = paper_subrewards(state, geo, config, cast_choice)
+    own_statue_loss = events.damage_taken[:, U:]  # (A, 2): home, away
+    team = (np.arange(U) >= 3).astype(int)
+    side = state.pos[:, :U, 0] + state.pos[:, :U, 1]
+    home = np.where(_AWAY, side > 0, side < 0)
+    away = np.where(_AWAY, side < 0, side > 0)
+    dt = config.step_seconds
+    columns = {
+        "dmg": r_dmg,
+        "heal": r_heal,
+        "damage_to_units": events.damage_to_units,
+        "damage_to_statue": events.damage_to_statue,
+        "hp_healed": events.hp_healed,
+        "kills": events.kills,
+        "deaths": events.died[:, :U].astype(np.float64),
+        "damage_taken": events.damage_taken[:, :U],
+        "statue_damage_taken": own_statue_loss[:, team],
+        "time_home_territory": home * dt,
+        "time_away_territory": away * dt,
+    }
+    return np.stack([columns[name] for name in ALL_SUBREWARDS], axis=-1)

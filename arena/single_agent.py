@@ -1,0 +1,130 @@
+"""A Gymnasium single-agent view of the arena: one controlled unit, five scripted ones."""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from arena.actions import ACTION_NVEC, split_mask
+from arena.config import ArenaConfig
+from arena.core import VectorArena
+from arena.observe import OBS_HIGH, OBS_LOW
+from arena.pettingzoo_env import AGENT_NAMES, make_config
+from arena.protocol import check_simplex
+from arena.render import render_arena
+
+OtherPolicy = Callable[[np.ndarray], np.ndarray]
+
+
+class SingleAgentArena(gym.Env):
+    """One unit of the battle arena as a Gymnasium env; the other five follow given policies.
+
+    Observation space: ``Box(64 + K)`` float32, the unit's Derk features and its reward
+    weights (as in the PettingZoo env). Action space: ``MultiDiscrete([5, 5, 5, 4, 8])``.
+    Reward: ``w . phi`` of the controlled unit; ``info["subrewards"]`` holds phi and
+    ``info["action_mask"]`` the allowed choices. Terminated when the unit dies; truncated at
+    ``max_steps`` (150).
+
+    Arguments:
+        agent: which unit is controlled (``"home_0"`` by default).
+        others: a policy for the other units: one callable ``obs (n, 64 + K) -> actions (n, 5)``
+            applied to all five at once, or one callable per other unit (in
+            ``AGENT_NAMES`` order, skipping ``agent``) mapping one observation to one action.
+            By default they act uniformly at random, drawn from the env's seeded generator.
+        weights: the controlled unit's reward weights (uniform by default); the others keep
+            uniform weights unless ``other_weights`` (K,) is given.
+        config, render_mode, and keyword overrides of ``ArenaConfig`` fields as for the
+        PettingZoo env. The action format is always the discrete one.
+
+    Version history:
+        v0: first release.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 7.5}
+
+    def __init__(self, agent: str = "home_0",
+                 others: OtherPolicy | Sequence[Callable[[np.ndarray], np.ndarray]] | None = None,
+                 weights: Any = None, other_weights: Any = None,
+                 config: ArenaConfig | None = None, render_mode: str | None = None,
+                 **overrides: Any) -> None:
+        if agent not in AGENT_NAMES:
+            raise ValueError(f"agent: expected one of {AGENT_NAMES}, got {agent!r}")
+        self.config = make_config(config, overrides)
+        if self.config.action_mode != "discrete":
+            raise ValueError("SingleAgentArena supports action_mode='discrete' only")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
+        self.agent = agent
+        self.index = AGENT_NAMES.index(agent)
+        self.other_index = [i for i in range(6) if i != self.index]
+        if others is not None and not callable(others):
+            others = list(others)
+            if len(others) != 5 or not all(callable(f) for f in others):
+                raise ValueError("others: expected one callable, or a list of 5 callables")
+        self.others = others
+        k = len(self.config.subrewards)
+        self.k = k
+        self.core = VectorArena(1, self.config, autoreset=False)
+        w = np.full((6, k), 1.0 / k)
+        if other_weights is not None:
+            w[:] = check_simplex(other_weights, k, "other_weights")
+        if weights is not None:
+            w[self.index] = check_simplex(weights, k, "weights")
+        self.core.set_weights(w)
+        self.observation_space = gym.spaces.Box(
+            np.concatenate([OBS_LOW, np.zeros(k, np.float32)]),
+            np.concatenate([OBS_HIGH, np.ones(k, np.float32)]), dtype=np.float32)
+        self.action_space = gym.spaces.MultiDiscrete(ACTION_NVEC)
+
+    def _full_obs(self, raw: np.ndarray) -> np.ndarray:
+        return np.concatenate([raw, self.core.weights.astype(np.float32)], axis=1)
+
+    def _other_actions(self, obs: np.ndarray) -> np.ndarray:
+        rows = obs[self.other_index]
+        if self.others is None:
+            return self.np_random.integers(0, ACTION_NVEC, size=(5, len(ACTION_NVEC)))
+        if callable(self.others):
+            return np.asarray(self.others(rows), dtype=np.int64).reshape(5, -1)
+        return np.stack([np.asarray(f(r), dtype=np.int64) for f, r in zip(self.others, rows,
+                                                                         strict=True)])
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        unknown = sorted(set(options) - {"weights"})
+        if unknown:  # PettingZoo's own tests pass foreign options: tell, don't fail
+            warnings.warn(f"reset options: ignoring unknown key(s) {unknown}; supported: "
+                          "['weights']", stacklevel=2)
+        if "weights" in options:
+            self.core.set_weights(check_simplex(options["weights"], self.k), rows=[self.index])
+        # Each episode's spawns are seeded from the env's generator, so seed= fixes them all.
+        raw = self.core.reset(int(self.np_random.integers(2**63 - 1)))
+        self._obs = self._full_obs(raw)
+        mask = split_mask(self.core.action_mask()[self.index])
+        return self._obs[self.index].copy(), {"action_mask": mask}
+
+    def step(self, action: Any):
+        act = np.asarray(action)
+        if act.shape != (5,) or act.dtype.kind not in "iu":
+            raise ValueError(f"action: expected 5 integers for MultiDiscrete"
+                             f"{ACTION_NVEC.tolist()}, got {action!r}")
+        rows = np.zeros((6, 5), np.int64)
+        rows[self.other_index] = self._other_actions(self._obs)
+        rows[self.index] = act
+        batch = self.core.step(rows, agent_names=list(AGENT_NAMES))
+        self._obs = self._full_obs(batch.obs)
+        i = self.index
+        info = {"subrewards": batch.subrewards[i].copy(),
+                "action_mask": split_mask(batch.action_mask[i])}
+        return (self._obs[i].copy(), float(batch.rewards[i]), bool(batch.terminated[i]),
+                bool(batch.truncated[i]), info)
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode != "rgb_array":
+            return None
+        return render_arena(self.core.state, 0, self.config)
