@@ -25,7 +25,7 @@ def _register() -> None:
 _register()
 
 __all__ = [
-    "ACTION_COMPONENTS", "ACTION_NVEC", "AGENT_NAMES", "ALL_SUBREWARDS", "ITEMS", "OBSERVATION_NAMES",
-    "PAPER", "PRESETS", "ArenaConfig", "ArenaParallelEnv", "BatchedEnv", "ItemSpec",
-    "SingleAgentArena", "StepBatch", "VectorArena", "env", "parallel_env",
+    "ACTION_COMPONENTS", "ACTION_NVEC", "AGENT_NAMES", "ALL_SUBREWARDS", "ITEMS",
+    "OBSERVATION_NAMES", "PAPER", "PRESETS", "ArenaConfig", "ArenaParallelEnv", "BatchedEnv",
+    "ItemSpec", "SingleAgentArena", "StepBatch", "VectorArena", "env", "parallel_env",
 ]

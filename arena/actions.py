@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from arena.rules import OBS_ENTITIES, U, ArenaState, Geometry, focusable, slot_ready
+from arena.rules import OBS_ENTITIES, ArenaState, E, U, slot_ready
 
 MOVE_CHOICES = np.array([-0.8, -0.4, 0.0, 0.4, 0.8])
 ROTATE_CHOICES = np.array([-0.8, -0.4, 0.0, 0.4, 0.8])
@@ -20,6 +20,8 @@ CHASE_CHOICES = np.array([0.1, 0.3, 0.5, 0.7, 0.9])
 ACTION_NVEC = np.array([5, 5, 5, 4, 8], dtype=np.int64)
 ACTION_COMPONENTS = ("move", "rotate", "chase_focus", "cast", "focus")
 NUM_CAST, NUM_FOCUS = 4, 8
+# Flat (unit, entity) indices of each unit's 7 focus targets, in focus-choice order.
+_FOCUS_FLAT = (np.arange(U)[:, None] * E + OBS_ENTITIES).ravel()
 
 
 @dataclass
@@ -83,23 +85,22 @@ def decode(actions: np.ndarray, mode: str, num_arenas: int) -> Commands:
                     a[..., 4].astype(np.int64))
 
 
-def action_mask(state: ArenaState, geo: Geometry, config) -> np.ndarray:
+def action_mask(state: ArenaState, can_focus: np.ndarray, config) -> np.ndarray:
     """(A * U, 27) bool over the MultiDiscrete choices; the hybrid action uses the last 12.
 
     Movement choices are always allowed. A casting slot is allowed when it holds an item that
     is off cooldown and the unit is not busy; a focus choice when its target can be focused
-    (alive, within range, in front). "None" and "keep" are always allowed. A dead unit may
-    only choose the first option of each component.
+    (``can_focus``, from ``rules.focusable``: alive, within range, in front). "None" and
+    "keep" are always allowed. A dead unit may only choose the first option of each component.
     """
     a = state.pos.shape[0]
-    ready = slot_ready(state, config)  # (A, U, 3)
-    can_focus = focusable(state, geo, config)[:, np.arange(U)[:, None], OBS_ENTITIES]  # (A,U,7)
     alive = state.alive[:, :U, None]
-    ones = np.ones((a, U, 1), bool)
-    move = np.broadcast_to(alive, (a, U, 15)).copy()
-    move[:, :, [0, 5, 10]] = True
-    mask = np.concatenate([move, ones, ready & alive, ones, can_focus & alive], axis=2)
-    return mask.reshape(a * U, int(ACTION_NVEC.sum()))
+    mask = np.empty((a, U, int(ACTION_NVEC.sum())), bool)
+    mask[:, :, :15] = alive
+    mask[:, :, [0, 5, 10, 15, 19]] = True  # the first choice of every component
+    mask[:, :, 16:19] = slot_ready(state, config)  # already False for dead units
+    mask[:, :, 20:] = can_focus.reshape(a, U * E)[:, _FOCUS_FLAT].reshape(a, U, 7) & alive
+    return mask.reshape(a * U, -1)
 
 
 def split_mask(flat: np.ndarray, mode: str = "discrete") -> tuple:

@@ -140,7 +140,9 @@ class ArenaConfig:
                 f"subrewards: expected distinct names from {ALL_SUBREWARDS}, got {self.subrewards}"
             )
         if self.action_mode not in ("discrete", "hybrid"):
-            problems.append(f"action_mode: expected 'discrete' or 'hybrid', got {self.action_mode!r}")
+            problems.append(
+                f"action_mode: expected 'discrete' or 'hybrid', got {self.action_mode!r}"
+            )
         if min(self.unit_hp, self.statue_hp, self.armour, self.move_speed) <= 0:
             problems.append("unit_hp, statue_hp, armour and move_speed must be positive")
         if problems:
@@ -153,6 +155,18 @@ class ArenaConfig:
     @property
     def items(self) -> tuple[ItemSpec | None, ItemSpec | None, ItemSpec | None]:
         return tuple(ITEMS[n] if n is not None else None for n in self.loadout)  # type: ignore
+
+    def derived(self, name: str, build: Any) -> Any:
+        """``build(self)``, computed once per config object and kept beside it.
+
+        The rules look up tables derived from the config every step; hashing a frozen
+        dataclass for an lru_cache costs more than the lookup should, so the value lives in
+        the instance ``__dict__`` (not a field: equality, hashing and ``to_dict`` ignore it).
+        """
+        cache = self.__dict__
+        if name not in cache:
+            cache[name] = build(self)
+        return cache[name]
 
     def replace(self, **changes: Any) -> ArenaConfig:
         """A copy with some fields changed; unknown names raise ValueError."""

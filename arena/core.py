@@ -9,13 +9,21 @@ from __future__ import annotations
 import numpy as np
 
 from arena.actions import ACTION_NVEC, action_mask, decode, validate
-from arena.config import ALL_SUBREWARDS, PAPER, ArenaConfig
+from arena.config import PAPER, ArenaConfig
 from arena.observe import NUM_FEATURES, observe
 from arena.physics import PhysicsWorld
 from arena.protocol import StepBatch, check_simplex
-from arena.rewards import all_subrewards
+from arena.rewards import subrewards
 from arena.rules import (
-    TEAM_OF_ENTITY, U, ArenaState, StepEvents, geometry, movement, resolve, start_casts,
+    TEAM_OF_ENTITY,
+    ArenaState,
+    StepEvents,
+    U,
+    focusable,
+    geometry,
+    movement,
+    resolve,
+    start_casts,
     update_focus,
 )
 
@@ -54,7 +62,6 @@ class VectorArena:
         self.action_nvec = ACTION_NVEC.copy()
         self.subreward_names = tuple(self.config.subrewards)
         self.autoreset = autoreset
-        self._columns = np.array([ALL_SUBREWARDS.index(n) for n in self.subreward_names])
         k = len(self.subreward_names)
         self.weights = np.full((self.num_agents, k), 1.0 / k)
         if weights is not None:
@@ -64,9 +71,12 @@ class VectorArena:
         self._seed = seed
         self._rngs: list[np.random.Generator] | None = None
         self._geo = None
+        self._can_focus = None
         self._ended = np.zeros(self.num_arenas, bool)
         self.last_events: StepEvents | None = None
+        # Set when episodes end: the last observations and team scores before the reset.
         self.final_observations: np.ndarray | None = None
+        self.final_scores: np.ndarray | None = None
 
     # ----------------------------------------------------------------- weights and resets
     def set_weights(self, weights: np.ndarray, rows: np.ndarray | None = None) -> None:
@@ -112,7 +122,31 @@ class VectorArena:
             st.score[i] = 0.0
             self.physics.reset_arena(int(i), units)
             self._ended[i] = False
-        self._geo = geometry(st)
+        self._refresh_geometry()
+
+    def place(self, arena: int, positions: np.ndarray | None = None,
+              headings: np.ndarray | None = None, hp: np.ndarray | None = None) -> None:
+        """Set up a situation by hand: unit positions (6, 2), headings (6,), entity HP (8,).
+
+        For scenarios, tutorials and tests; the physics of the arena is rebuilt so contacts
+        start fresh, and units at 0 HP are dead.
+        """
+        st = self.state
+        if positions is not None:
+            st.pos[arena, :U] = np.asarray(positions, np.float64).reshape(U, 2)
+        if headings is not None:
+            st.heading[arena] = np.asarray(headings, np.float64).reshape(U)
+        if hp is not None:
+            st.hp[arena] = np.asarray(hp, np.float64).reshape(-1)
+            st.alive[arena] = st.hp[arena] > 0
+        self.physics.reset_arena(int(arena), st.pos[arena, :U])
+        for u in np.flatnonzero(~st.alive[arena, :U]):
+            self.physics.remove_unit(int(arena), int(u))
+        self._refresh_geometry()
+
+    def _refresh_geometry(self) -> None:
+        self._geo = geometry(self.state)
+        self._can_focus = focusable(self.state, self._geo, self.config)
 
     def _spawn(self, rng: np.random.Generator) -> np.ndarray:
         """Home units 7-10 units from their statue towards the centre; away team mirrored."""
@@ -130,7 +164,7 @@ class VectorArena:
         return observe(self.state, self._geo, self.config)
 
     def action_mask(self) -> np.ndarray:
-        return action_mask(self.state, self._geo, self.config)
+        return action_mask(self.state, self._can_focus, self.config)
 
     @property
     def alive(self) -> np.ndarray:
@@ -153,28 +187,30 @@ class VectorArena:
         cmd.focus = np.where(active, cmd.focus, 0)
 
         geo = self._geo
-        update_focus(st, geo, cfg, cmd.focus)
+        update_focus(st, self._can_focus, cmd.focus)
         start_casts(st, geo, cfg, cmd.cast)
         velocity = movement(st, geo, cfg, cmd.move, cmd.rotate, cmd.chase)
         old = st.pos[:, :U].copy()
         new = self.physics.step(velocity)
         limit = cfg.half_size - cfg.unit_radius
-        clamped = np.clip(new, -limit, limit)
+        clamped = np.minimum(np.maximum(new, -limit), limit)  # np.clip is slower
         if not np.array_equal(clamped, new):
             for i in np.flatnonzero(np.any(clamped != new, axis=(1, 2))):
                 self.physics.set_positions(int(i), clamped[i])
         st.pos[:, :U] = clamped
-        commanded = np.linalg.norm(velocity, axis=-1) * cfg.step_seconds
-        moved = np.linalg.norm(clamped - old, axis=-1)
+        commanded = np.sqrt(np.einsum("aui,aui->au", velocity, velocity)) * cfg.step_seconds
+        step = clamped - old
+        moved = np.sqrt(np.einsum("aui,aui->au", step, step))
         st.stuck = (commanded > 1e-6) & (moved < cfg.stuck_fraction * commanded)
 
         geo = self._geo = geometry(st)
         events = resolve(st, geo, cfg)
         self._apply_deaths(events)
         st.t += 1
-        update_focus(st, geo, cfg, None)
+        self._can_focus = focusable(st, geo, cfg)
+        update_focus(st, self._can_focus, None)
 
-        phi = all_subrewards(st, geo, cfg, cmd.cast, events)[..., self._columns]
+        phi = subrewards(st, geo, cfg, cmd.cast, events, self.subreward_names)
         phi = np.where(active[..., None], phi, 0.0).reshape(self.num_agents, -1)
         rewards = np.einsum("nk,nk->n", phi, self.weights)
         ended = st.t >= cfg.max_steps
@@ -185,6 +221,7 @@ class VectorArena:
         episode_start = np.zeros(self.num_agents, bool)
         if ended.any():
             self.final_observations = obs.copy()
+            self.final_scores = st.score.copy()
             if self.autoreset:
                 self.reset_arenas(np.flatnonzero(ended))
                 obs = self.observe()
@@ -207,7 +244,7 @@ class VectorArena:
         points = np.where(np.arange(died.shape[1]) < U, self.config.unit_kill_points,
                           self.config.statue_kill_points)
         for team in (0, 1):
-            lost = died & (TEAM_OF_ENTITY == team)[None, :]
+            lost = died & (team == TEAM_OF_ENTITY)[None, :]
             self.state.score[:, 1 - team] += (lost * points).sum(axis=1)
 
     def outcome(self) -> np.ndarray:

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from arena.config import ITEM_NAMES, ArenaConfig
-from arena.rules import NO_TARGET, OBS_ENTITIES, U, ArenaState, Geometry, pick, slot_ready, take
+from arena.rules import NO_TARGET, OBS_ENTITIES, ArenaState, E, Geometry, U, pick, slot_ready, take
 
 OBSERVATION_NAMES: tuple[str, ...] = (
     "Hitpoints", "Ability0Ready",
@@ -43,58 +43,67 @@ _SIGNED = {
 OBS_LOW = np.array([-1.0 if n in _SIGNED else 0.0 for n in OBSERVATION_NAMES], np.float32)
 OBS_HIGH = np.ones(NUM_FEATURES, np.float32)
 _IDX = {name: i for i, name in enumerate(OBSERVATION_NAMES)}
-_UNIT_IDX = np.arange(U)[:, None]
-_AWAY = (np.arange(U) >= 3)[None, :]
+_UNITS = np.arange(U)[None, :]
+_SLOT_ENTITY = OBS_ENTITIES.ravel()  # entity seen in each (unit, slot)
+_SLOT_FLAT = (np.arange(U)[:, None] * E + OBS_ENTITIES).ravel()  # into (unit, entity)
+_SIGN = np.where(np.arange(U) >= 3, -1.0, 1.0)[None, :, None]  # the away team's view
+_READY = [_IDX["Ability0Ready"], _IDX["Ability1Ready"], _IDX["Ability2Ready"]]
+_POSITION = [_IDX["PositionLeftRight"], _IDX["PositionUpDown"]]
+_FOCUS_HAS = slice(_IDX["FocusHasTalons"], _IDX["FocusHasTalons"] + 15)
 
 
 def item_flags(config: ArenaConfig) -> np.ndarray:
     """(15,) float flags of the items every unit carries."""
-    return np.array([name in config.loadout for name in ITEM_NAMES], np.float32)
+    return config.derived("item_flags", lambda c: np.array(
+        [name in c.loadout for name in ITEM_NAMES], np.float32))
+
+
+def _template(config: ArenaConfig) -> np.ndarray:
+    return config.derived("obs_template", _build_template)
+
+
+def _build_template(config: ArenaConfig) -> np.ndarray:
+    row = np.zeros(NUM_FEATURES, np.float32)
+    first = _IDX["HasTalons"]
+    row[first:first + 15] = item_flags(config)
+    return row
 
 
 def observe(state: ArenaState, geo: Geometry, config: ArenaConfig) -> np.ndarray:
     """Observations of every unit, (A * 6, 64) float32, rows ordered arena-major."""
     a = state.pos.shape[0]
-    obs = np.zeros((a, U, NUM_FEATURES), np.float32)
-    seen_alive = state.alive[:, OBS_ENTITIES]  # (A, U, 7)
-    dist = geo.dist[:, _UNIT_IDX, OBS_ENTITIES]
-    bearing = geo.bearing[:, _UNIT_IDX, OBS_ENTITIES]
-    obs[:, :, 2:16:2] = np.where(seen_alive, np.minimum(dist / config.focus_range, 1.0), 1.0)
-    obs[:, :, 3:16:2] = np.where(seen_alive, bearing / np.pi, 0.0)
+    obs = np.empty((a, U, NUM_FEATURES), np.float32)
+    obs[:] = _template(config)  # constants (own items, unused senses) in one copy
+    seen_alive = state.alive[:, _SLOT_ENTITY].reshape(a, U, 7)
+    dist = geo.dist.reshape(a, U * E)[:, _SLOT_FLAT].reshape(a, U, 7)
+    bearing = geo.bearing.reshape(a, U * E)[:, _SLOT_FLAT].reshape(a, U, 7)
+    obs[:, :, 2:16:2] = np.where(seen_alive, np.minimum(dist * (1 / config.focus_range), 1.0), 1.0)
+    obs[:, :, 3:16:2] = bearing * (seen_alive * (1 / np.pi))
 
-    hp_max = np.array([config.unit_hp] * U + [config.statue_hp] * 2)
-    obs[:, :, 0] = state.hp[:, :U] / config.unit_hp
-    ready = slot_ready(state, config)
-    obs[:, :, _IDX["Ability0Ready"]] = ready[:, :, 0]
-    obs[:, :, _IDX["Ability1Ready"]] = ready[:, :, 1]
-    obs[:, :, _IDX["Ability2Ready"]] = ready[:, :, 2]
+    obs[:, :, 0] = state.hp[:, :U] * (1 / config.unit_hp)
+    obs[:, :, _READY] = slot_ready(state, config)
 
     focus = state.focus
     has = focus != NO_TARGET
     focus_is_unit = has & (focus < U)
     obs[:, :, _IDX["HasFocus"]] = has
-    obs[:, :, _IDX["FocusRelativeRotation"]] = np.where(has, take(geo.bearing, focus) / np.pi, 0.0)
-    # How squarely the focused unit faces us: cos of the angle between its facing and us.
+    obs[:, :, _IDX["FocusRelativeRotation"]] = take(geo.bearing, focus) * (has * (1 / np.pi))
+    # How squarely the focused unit faces us: its facing against the direction to us.
     f_unit = np.minimum(np.maximum(focus, 0), U - 1)
     f_heading = pick(state.heading, f_unit)
-    to_us = np.arctan2(-take(geo.direction[..., 1], focus), -take(geo.direction[..., 0], focus))
-    obs[:, :, _IDX["FocusFacingUs"]] = np.where(focus_is_unit, np.cos(to_us - f_heading), 0.0)
+    facing_us = -(np.cos(f_heading) * take(geo.dx, focus) + np.sin(f_heading) * take(geo.dy, focus))
+    obs[:, :, _IDX["FocusFacingUs"]] = facing_us * focus_is_unit
     their_focus = pick(state.focus, f_unit)
-    obs[:, :, _IDX["FocusFocusingBack"]] = focus_is_unit & (their_focus == np.arange(U)[None, :])
-    f_hp = pick(state.hp / hp_max, focus)
-    obs[:, :, _IDX["FocusHitpoints"]] = np.where(has, f_hp, 0.0)
+    obs[:, :, _IDX["FocusFocusingBack"]] = focus_is_unit & (their_focus == _UNITS)
+    hp_max = np.array([config.unit_hp] * U + [config.statue_hp] * 2)
+    obs[:, :, _IDX["FocusHitpoints"]] = pick(state.hp / hp_max, focus) * has
 
-    sign = np.where(_AWAY, -1.0, 1.0)
-    obs[:, :, _IDX["PositionLeftRight"]] = sign * state.pos[:, :U, 0] / config.half_size
-    obs[:, :, _IDX["PositionUpDown"]] = sign * state.pos[:, :U, 1] / config.half_size
+    obs[:, :, _POSITION] = state.pos[:, :U] * _SIGN * (1 / config.half_size)
     obs[:, :, _IDX["Stuck"]] = state.stuck
-    flags = item_flags(config)
-    first = _IDX[f"Has{ITEM_NAMES[0]}"]
-    obs[:, :, first:first + 15] = flags
-    first = _IDX[f"FocusHas{ITEM_NAMES[0]}"]
-    obs[:, :, first:first + 15] = focus_is_unit[..., None] * flags
-    obs[:, :, _IDX["FriendsAlive"]] = seen_alive[:, :, 1:3].sum(axis=2) / 2.0
-    obs[:, :, _IDX["EnemiesAlive"]] = seen_alive[:, :, 4:7].sum(axis=2) / 3.0
+    obs[:, :, _FOCUS_HAS] = focus_is_unit[..., None] * item_flags(config)
+    obs[:, :, _IDX["FriendsAlive"]] = seen_alive[:, :, 1:3].sum(axis=2) * 0.5
+    obs[:, :, _IDX["EnemiesAlive"]] = seen_alive[:, :, 4:7].sum(axis=2) * (1 / 3)
     obs[:, :, _IDX["TimeLeft"]] = (1.0 - state.t / config.max_steps)[:, None]
-    np.clip(obs, OBS_LOW, OBS_HIGH, out=obs)
+    np.maximum(obs, OBS_LOW, out=obs)  # guard rounding at the edges; np.clip is 10x slower
+    np.minimum(obs, OBS_HIGH, out=obs)
     return obs.reshape(a * U, NUM_FEATURES)

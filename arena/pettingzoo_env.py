@@ -111,7 +111,7 @@ class ArenaParallelEnv(ParallelEnv):
         self._push_weights()
 
     # ------------------------------------------------------------------ spaces
-    @functools.lru_cache(maxsize=None)  # noqa: B019 - PettingZoo wants the same object back
+    @functools.cache  # noqa: B019 - PettingZoo wants the same object back
     def observation_space(self, agent: str) -> spaces.Box:
         low, high = OBS_LOW, OBS_HIGH
         if self.include_weights:
@@ -119,14 +119,14 @@ class ArenaParallelEnv(ParallelEnv):
             high = np.concatenate([high, np.ones(self.k, np.float32)])
         return spaces.Box(low, high, dtype=np.float32)
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019
+    @functools.cache  # noqa: B019
     def action_space(self, agent: str) -> spaces.Space:
         if self.config.action_mode == "hybrid":
             return spaces.Tuple((spaces.Box(HYBRID_LOW, HYBRID_HIGH, dtype=np.float32),
                                  spaces.Discrete(4), spaces.Discrete(8)))
         return spaces.MultiDiscrete(ACTION_NVEC)
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019
+    @functools.cache  # noqa: B019
     def reward_space(self, agent: str) -> spaces.Box:
         low, high = subreward_bounds(self.config)
         return spaces.Box(low, high, dtype=np.float32)
@@ -175,7 +175,8 @@ class ArenaParallelEnv(ParallelEnv):
 
     def _action_rows(self, actions: dict[str, Any]) -> np.ndarray:
         if not isinstance(actions, dict):
-            raise ValueError(f"actions: expected a dict keyed by agent, got {type(actions).__name__}")
+            raise ValueError(
+                f"actions: expected a dict keyed by agent, got {type(actions).__name__}")
         unknown = sorted(set(actions) - set(AGENT_NAMES))
         if unknown:
             raise ValueError(f"actions: unknown agent(s) {unknown}; agents are {AGENT_NAMES}")

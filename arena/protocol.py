@@ -89,5 +89,7 @@ def check_simplex(weights: np.ndarray, num_subrewards: int, what: str = "weights
         raise ValueError(f"{what}: expected non-negative values, got {w.tolist()}")
     sums = w.sum(axis=-1)
     if not np.allclose(sums, 1.0, atol=1e-6):
-        raise ValueError(f"{what}: expected values summing to 1, got sums {np.atleast_1d(sums).tolist()}")
+        raise ValueError(
+            f"{what}: expected values summing to 1, got sums {np.atleast_1d(sums).tolist()}"
+        )
     return w

@@ -6,7 +6,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from arena.config import ArenaConfig
-from arena.rules import NO_TARGET, U, ArenaState
+from arena.rules import NO_TARGET, ArenaState, U
 
 TEAM_COLOURS = ((52, 152, 219), (231, 76, 60))  # home blue, away red
 _FIELD = (236, 240, 223)

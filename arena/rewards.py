@@ -17,8 +17,16 @@ from __future__ import annotations
 import numpy as np
 
 from arena.config import ALL_SUBREWARDS, ArenaConfig
-from arena.rules import IS_ENEMY_UNIT, IS_FRIEND_UNIT, OBS_ENTITIES, U, ArenaState, Geometry
-from arena.rules import StepEvents, take
+from arena.rules import (
+    IS_ENEMY_UNIT,
+    IS_FRIEND_UNIT,
+    OBS_ENTITIES,
+    ArenaState,
+    Geometry,
+    StepEvents,
+    U,
+    take,
+)
 
 CAST_MELEE = 1  # the paper's a4: 1 melee (arms slot)
 CAST_HEAL = 3  # the paper's a4: 3 heal (tail slot)
@@ -68,27 +76,31 @@ def paper_subrewards(state: ArenaState, geo: Geometry, config: ArenaConfig,
     return r_dmg, r_heal
 
 
-def all_subrewards(state: ArenaState, geo: Geometry, config: ArenaConfig,
-                   cast_choice: np.ndarray, events: StepEvents) -> np.ndarray:
-    """(A, U, len(ALL_SUBREWARDS)) in the order of ``ALL_SUBREWARDS``."""
-    r_dmg, r_heal = paper_subrewards(state, geo, config, cast_choice)
-    own_statue_loss = events.damage_taken[:, U:]  # (A, 2): home, away
+def subrewards(state: ArenaState, geo: Geometry, config: ArenaConfig, cast_choice: np.ndarray,
+               events: StepEvents, names: tuple[str, ...] = ALL_SUBREWARDS) -> np.ndarray:
+    """(A, U, len(names)): the named sub-rewards (from ``ALL_SUBREWARDS``), in that order.
+
+    Only the requested ones are computed: this runs every step."""
+    out = np.empty(cast_choice.shape + (len(names),))
+    paper = None
     team = (np.arange(U) >= 3).astype(int)
-    side = state.pos[:, :U, 0] + state.pos[:, :U, 1]
-    home = np.where(_AWAY, side > 0, side < 0)
-    away = np.where(_AWAY, side < 0, side > 0)
-    dt = config.step_seconds
-    columns = {
-        "dmg": r_dmg,
-        "heal": r_heal,
-        "damage_to_units": events.damage_to_units,
-        "damage_to_statue": events.damage_to_statue,
-        "hp_healed": events.hp_healed,
-        "kills": events.kills,
-        "deaths": events.died[:, :U].astype(np.float64),
-        "damage_taken": events.damage_taken[:, :U],
-        "statue_damage_taken": own_statue_loss[:, team],
-        "time_home_territory": home * dt,
-        "time_away_territory": away * dt,
-    }
-    return np.stack([columns[name] for name in ALL_SUBREWARDS], axis=-1)
+    for k, name in enumerate(names):
+        if name in ("dmg", "heal"):
+            if paper is None:
+                paper = paper_subrewards(state, geo, config, cast_choice)
+            out[..., k] = paper[0] if name == "dmg" else paper[1]
+        elif name in ("damage_to_units", "damage_to_statue", "hp_healed", "kills"):
+            out[..., k] = getattr(events, name)
+        elif name == "deaths":
+            out[..., k] = events.died[:, :U]
+        elif name == "damage_taken":
+            out[..., k] = events.damage_taken[:, :U]
+        elif name == "statue_damage_taken":
+            out[..., k] = events.damage_taken[:, U:][:, team]
+        else:  # territories: the field split by the anti-diagonal x + y = 0
+            side = state.pos[:, :U, 0] + state.pos[:, :U, 1]
+            home = np.where(_AWAY, side > 0, side < 0)
+            away = np.where(_AWAY, side < 0, side > 0)
+            mine = home if name == "time_home_territory" else away
+            out[..., k] = mine * config.step_seconds
+    return out

@@ -15,6 +15,7 @@ the item's range before it fires is aborted.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,7 +85,8 @@ class Geometry:
 
     dist: np.ndarray  # (A, U, E) centre-to-centre distance
     bearing: np.ndarray  # (A, U, E) angle of the entity relative to the unit's facing, [-pi, pi)
-    direction: np.ndarray  # (A, U, E, 2) unit vectors from unit to entity
+    dx: np.ndarray  # (A, U, E) x of the unit vector from unit to entity
+    dy: np.ndarray  # (A, U, E) its y
 
 
 def wrap_angle(x: np.ndarray) -> np.ndarray:
@@ -92,12 +94,13 @@ def wrap_angle(x: np.ndarray) -> np.ndarray:
 
 
 def geometry(state: ArenaState) -> Geometry:
-    rel = state.pos[:, None, :, :] - state.pos[:, :U, None, :]
-    dist = np.sqrt(rel[..., 0] ** 2 + rel[..., 1] ** 2)
-    angle = np.arctan2(rel[..., 1], rel[..., 0])
-    bearing = wrap_angle(angle - state.heading[:, :, None])
-    direction = rel / np.maximum(dist, 1e-9)[..., None]
-    return Geometry(dist, bearing, direction)
+    x, y = state.pos[..., 0], state.pos[..., 1]
+    rx = x[:, None, :] - x[:, :U, None]
+    ry = y[:, None, :] - y[:, :U, None]
+    dist = np.sqrt(rx * rx + ry * ry)
+    bearing = wrap_angle(np.arctan2(ry, rx) - state.heading[:, :, None])
+    inv = 1.0 / np.maximum(dist, 1e-9)
+    return Geometry(dist, bearing, rx * inv, ry * inv)
 
 
 def take(values: np.ndarray, index: np.ndarray) -> np.ndarray:
@@ -130,13 +133,14 @@ def focusable(state: ArenaState, geo: Geometry, config: ArenaConfig) -> np.ndarr
     return ok
 
 
-def update_focus(state: ArenaState, geo: Geometry, config: ArenaConfig,
-                 choice: np.ndarray | None) -> None:
-    """Take the chosen focus (choice 1..7; 0 keeps), then drop every focus that is invalid."""
+def update_focus(state: ArenaState, can_focus: np.ndarray, choice: np.ndarray | None) -> None:
+    """Take the chosen focus (choice 1..7; 0 keeps), then drop every focus that is invalid.
+
+    ``can_focus`` is ``focusable(...)`` of the current state."""
     if choice is not None:
         wanted = OBS_ENTITIES[np.arange(U)[None, :], np.maximum(choice - 1, 0)]
         state.focus = np.where(choice > 0, wanted, state.focus)
-    valid = take(focusable(state, geo, config), state.focus) & (state.focus != NO_TARGET)
+    valid = take(can_focus, state.focus) & (state.focus != NO_TARGET)
     state.focus = np.where(valid & state.alive[:, :U], state.focus, NO_TARGET)
 
 
@@ -146,32 +150,77 @@ def busy(state: ArenaState) -> np.ndarray:
 
 def slot_ready(state: ArenaState, config: ArenaConfig) -> np.ndarray:
     """(A, U, 3) bool: the slot holds an item, is off cooldown and the unit is free to act."""
-    has_item = np.array([item is not None for item in config.items])
     free = state.alive[:, :U] & ~busy(state)
-    return has_item[None, None, :] & (state.cooldown_left <= 0) & free[:, :, None]
+    return slot_table(config).has_item[1:] & (state.cooldown_left <= 0) & free[:, :, None]
+
+
+@dataclass(frozen=True)
+class SlotTable:
+    """Item parameters as arrays indexed by casting choice (0 none, 1-3 the slots), so the
+    rules gather them for every unit in one indexing operation instead of a loop per item."""
+
+    has_item: np.ndarray
+    cast: np.ndarray
+    winddown: np.ndarray
+    cooldown: np.ndarray
+    min_range: np.ndarray
+    max_range: np.ndarray
+    damage: np.ndarray  # after armour
+    heal_rate: np.ndarray  # HP per game step
+    duration: np.ndarray
+    lifesteal: np.ndarray
+    on_enemy: np.ndarray
+
+
+def slot_table(config: ArenaConfig) -> SlotTable:
+    return config.derived("slot_table", _build_slot_table)
+
+
+def _build_slot_table(config: ArenaConfig) -> SlotTable:
+    cols: dict[str, list] = {f.name: [0] for f in dataclasses.fields(SlotTable)}
+    cols["has_item"] = [False]
+    cols["on_enemy"] = [False]
+    for item in config.items:
+        present = item is not None
+        cols["has_item"].append(present)
+        cols["cast"].append(item.cast if present else 0)
+        cols["winddown"].append(item.winddown if present else 0)
+        cols["cooldown"].append(item.cooldown if present else 0)
+        cols["min_range"].append(item.min_range if present else 0.0)
+        cols["max_range"].append(item.max_range if present else 0.0)
+        cols["damage"].append(item.damage / config.armour if present else 0.0)
+        cols["heal_rate"].append(item.heal / item.duration if present else 0.0)
+        cols["duration"].append(item.duration if present else 0)
+        cols["lifesteal"].append(item.lifesteal if present else 0.0)
+        cols["on_enemy"].append(present and item.targets == "enemy")
+    return SlotTable(**{k: np.array(v, dtype=bool if k in ("has_item", "on_enemy") else float)
+                        for k, v in cols.items()})
 
 
 def start_casts(state: ArenaState, geo: Geometry, config: ArenaConfig, slot_choice: np.ndarray
                 ) -> np.ndarray:
     """Start the ordered casts (slot_choice 1..3, 0 none) that are possible; return (A, U) bool."""
-    started = np.zeros(slot_choice.shape, dtype=bool)
-    ready = slot_ready(state, config)
+    tbl = slot_table(config)
+    a = slot_choice.shape[0]
+    ordered = slot_choice > 0
+    if not ordered.any():
+        return ordered
+    slot = np.maximum(slot_choice - 1, 0)
+    cooldown = state.cooldown_left.reshape(a * U, 3)[_rows(a), slot.ravel()].reshape(a, U)
     d_focus = take(geo.dist, state.focus)
-    b_focus = np.abs(take(geo.bearing, state.focus))
     enemy_focus = IS_ENEMY[np.arange(U)[None, :], np.maximum(state.focus, 0)]
-    for slot, item in enumerate(config.items):
-        if item is None:
-            continue
-        target_ok = enemy_focus if item.targets == "enemy" else ~enemy_focus
-        go = (slot_choice == slot + 1) & ready[:, :, slot] & (state.focus != NO_TARGET)
-        go &= target_ok & (d_focus >= item.min_range) & (d_focus <= item.max_range)
-        go &= b_focus <= config.cast_arc
+    go = ordered & tbl.has_item[slot_choice] & (cooldown <= 0) & state.alive[:, :U] & ~busy(state)
+    go &= (state.focus != NO_TARGET) & (enemy_focus == tbl.on_enemy[slot_choice])
+    go &= (d_focus >= tbl.min_range[slot_choice]) & (d_focus <= tbl.max_range[slot_choice])
+    go &= np.abs(take(geo.bearing, state.focus)) <= config.cast_arc
+    if go.any():
         state.cast_slot = np.where(go, slot, state.cast_slot)
         state.cast_target = np.where(go, state.focus, state.cast_target)
-        state.cast_left = np.where(go, float(item.cast), state.cast_left)
-        state.cooldown_left[:, :, slot] = np.where(go, item.cooldown, state.cooldown_left[:, :, slot])
-        started |= go
-    return started
+        state.cast_left = np.where(go, tbl.cast[slot_choice], state.cast_left)
+        cd = state.cooldown_left.reshape(a * U, 3)
+        hit = go.ravel()
+        cd[_rows(a)[hit], slot.ravel()[hit]] = tbl.cooldown[slot_choice].ravel()[hit]
+    return go
 
 
 def movement(state: ArenaState, geo: Geometry, config: ArenaConfig, move: np.ndarray,
@@ -187,17 +236,19 @@ def movement(state: ArenaState, geo: Geometry, config: ArenaConfig, move: np.nda
     has_focus = state.focus != NO_TARGET
     c = np.where(has_focus, chase, 0.0)
     to_focus = take(geo.bearing, state.focus)
-    turn = (1 - c) * rotate * max_turn + c * np.clip(to_focus, -max_turn, max_turn)
+    turn = (1 - c) * rotate * max_turn + c * np.minimum(np.maximum(to_focus, -max_turn), max_turn)
     turn = np.where(can_act, turn, 0.0)
     state.heading = wrap_angle(state.heading + turn)
-    facing = np.stack([np.cos(state.heading), np.sin(state.heading)], axis=-1)
+    facing = np.empty(state.heading.shape + (2,))
+    facing[..., 0] = np.cos(state.heading)
+    facing[..., 1] = np.sin(state.heading)
     # Chasing stops at contact instead of pushing into the target every step.
     radius = np.where(state.focus >= U, config.statue_radius, config.unit_radius)
     gap = take(geo.dist, state.focus) - config.unit_radius - radius
-    chase_speed = np.clip(gap / config.step_seconds, 0.0, config.move_speed)
-    dir_focus = take(geo.direction, state.focus)
+    chase_speed = np.minimum(np.maximum(gap / config.step_seconds, 0.0), config.move_speed)
     vel = ((1 - c) * move * config.move_speed)[..., None] * facing
-    vel += (c * chase_speed)[..., None] * dir_focus
+    vel[..., 0] += c * chase_speed * take(geo.dx, state.focus)
+    vel[..., 1] += c * chase_speed * take(geo.dy, state.focus)
     return np.where(can_act[..., None], vel, 0.0)
 
 
@@ -222,10 +273,10 @@ def _credit(amount: np.ndarray, target: np.ndarray, capacity: np.ndarray) -> tup
     (A, E). Returns (applied per entity (A, E), credited per unit (A, U)); requests that
     exceed the room are scaled down in proportion so nothing is counted twice."""
     a = amount.shape[0]
-    total = np.zeros((a, E))
-    rows = np.repeat(np.arange(a), U)
-    tgt = np.maximum(target, 0).ravel()
-    np.add.at(total, (rows, tgt), amount.ravel())
+    if not amount.any():
+        return np.zeros((a, E)), np.zeros((a, U))
+    flat = (np.arange(a)[:, None] * E + np.maximum(target, 0)).ravel()
+    total = np.bincount(flat, weights=amount.ravel(), minlength=a * E).reshape(a, E)
     applied = np.minimum(total, capacity)
     scale = np.divide(applied, total, out=np.zeros_like(total), where=total > 0)
     credited = amount * pick(scale, target)
@@ -235,22 +286,16 @@ def _credit(amount: np.ndarray, target: np.ndarray, capacity: np.ndarray) -> tup
 def resolve(state: ArenaState, geo: Geometry, config: ArenaConfig) -> StepEvents:
     """Advance casts, buffs, cooldowns and HP by one env step, after movement."""
     g = float(config.game_steps_per_step)
-    a = state.pos.shape[0]
     alive_u = state.alive[:, :U]
-    items = config.items
     hp_max = np.array([config.unit_hp] * U + [config.statue_hp] * 2)
 
     # Casts in flight: abort when the target died or left range, else count down and fire.
+    tbl = slot_table(config)
+    choice = state.cast_slot + 1  # index into the slot table; 0 where nothing is cast
     casting = state.cast_left > 0
     d_target = take(geo.dist, state.cast_target)
-    max_r = np.zeros_like(d_target)
-    min_r = np.zeros_like(d_target)
-    for slot, item in enumerate(items):
-        if item is not None:
-            max_r = np.where(state.cast_slot == slot, item.max_range, max_r)
-            min_r = np.where(state.cast_slot == slot, item.min_range, min_r)
     target_alive = pick(state.alive, state.cast_target)
-    in_range = (d_target >= min_r) & (d_target <= max_r)
+    in_range = (d_target >= tbl.min_range[choice]) & (d_target <= tbl.max_range[choice])
     aborted = casting & ~(target_alive & in_range & alive_u)
     casting &= ~aborted
     state.winddown_left = np.maximum(state.winddown_left - g, 0.0)
@@ -259,24 +304,16 @@ def resolve(state: ArenaState, geo: Geometry, config: ArenaConfig) -> StepEvents
     overshoot = np.where(fired, -state.cast_left, 0.0)  # game steps of this step after firing
     fired_slot = np.where(fired, state.cast_slot, -1)
     fired_target = np.where(fired, state.cast_target, NO_TARGET)
-
-    damage = np.zeros((a, U))
-    lifesteal = np.zeros((a, U))
-    heal_rate = np.zeros((a, U))
-    heal_duration = np.zeros((a, U))
-    winddown = np.zeros((a, U))
-    for slot, item in enumerate(items):
-        if item is None:
-            continue
-        this = fired & (fired_slot == slot)
-        damage = np.where(this, item.damage / config.armour, damage)
-        lifesteal = np.where(this, item.lifesteal, lifesteal)
-        heal_rate = np.where(this & (item.heal > 0), item.heal / item.duration, heal_rate)
-        heal_duration = np.where(this & (item.heal > 0), item.duration, heal_duration)
-        winddown = np.where(this, item.winddown, winddown)
-    state.winddown_left = np.where(fired, np.maximum(winddown - overshoot, 0.0), state.winddown_left)
-    state.cast_slot = np.where(fired | aborted, -1, state.cast_slot)
-    state.cast_target = np.where(fired | aborted, NO_TARGET, state.cast_target)
+    fired_choice = fired_slot + 1
+    damage = tbl.damage[fired_choice]
+    lifesteal = tbl.lifesteal[fired_choice]
+    heal_rate = tbl.heal_rate[fired_choice]
+    heal_duration = tbl.duration[fired_choice]
+    state.winddown_left = np.where(
+        fired, np.maximum(tbl.winddown[fired_choice] - overshoot, 0.0), state.winddown_left)
+    done = fired | aborted
+    state.cast_slot = np.where(done, -1, state.cast_slot)
+    state.cast_target = np.where(done, NO_TARGET, state.cast_target)
 
     # New heal buffs start running for the rest of this step; running ones tick on.
     new_buff = heal_rate > 0

@@ -1,0 +1,84 @@
+"""Speed of the battle arena on one core, against the bare pymunk loop as the floor.
+
+    python benchmarks/bench_arena.py [--steps 300]
+
+Prints unit-steps per second (one unit advanced by one env step of 8 game steps) of the full
+game with random actions at 1, 32 and 128 arenas, and, measured in the same run, of the bare
+physics with the same bodies (velocities set, space stepped, positions read, nothing else).
+Then the memory per arena: growth of a child process's resident set over a 128-arena run.
+For comparison, Derk does about 41,000 unit-steps/s with 512 arenas on a GTX 1070.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from arena import VectorArena
+from arena.config import PAPER
+from arena.physics import PhysicsWorld
+
+
+def game_speed(num_arenas: int, steps: int, seed: int = 0) -> float:
+    env = VectorArena(num_arenas, seed=seed)
+    env.reset()
+    rng = np.random.default_rng(seed)
+    actions = rng.integers(0, env.action_nvec, size=(steps, env.num_agents, 5))
+    env.step(actions[0])  # warm-up
+    start = time.perf_counter()
+    for a in actions:
+        env.step(a)
+    return steps * env.num_agents / (time.perf_counter() - start)
+
+
+def bare_physics_speed(num_arenas: int, steps: int, seed: int = 0) -> float:
+    world = PhysicsWorld(num_arenas, PAPER)
+    rng = np.random.default_rng(seed)
+    for a in range(num_arenas):
+        world.reset_arena(a, rng.uniform(-15, 15, size=(6, 2)))
+    velocities = rng.uniform(-8, 8, size=(steps, num_arenas, 6, 2))
+    start = time.perf_counter()
+    for v in velocities:
+        world.step(v)
+    return steps * num_arenas * 6 / (time.perf_counter() - start)
+
+
+def peak_memory_per_arena(num_arenas: int = 128, steps: int = 150) -> float:
+    code = (
+        "import numpy as np\n"
+        "from arena import VectorArena\n"
+        "def rss():\n"
+        "    return int(open('/proc/self/statm').read().split()[1]) * 4096\n"
+        "base = rss()\n"
+        f"env = VectorArena({num_arenas}, seed=0); env.reset()\n"
+        "rng = np.random.default_rng(0)\n"
+        f"for _ in range({steps}):\n"
+        "    env.step(rng.integers(0, env.action_nvec, (env.num_agents, 5)))\n"
+        "print(rss() - base)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return int(out.stdout.strip()) / 2**20 / num_arenas
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--steps", type=int, default=300, help="env steps per measurement")
+    args = p.parse_args()
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})  # one core
+    print(f"{'arenas':>6} {'game unit-steps/s':>18} {'bare pymunk':>12} {'game/bare':>9}")
+    for n in (1, 32, 128):
+        game = game_speed(n, args.steps)
+        bare = bare_physics_speed(n, args.steps)
+        print(f"{n:>6} {game:>18,.0f} {bare:>12,.0f} {game / bare:>9.0%}")
+    print(f"memory: {peak_memory_per_arena() * 1024:.0f} KiB per arena (128 arenas, 150 steps)")
+
+
+if __name__ == "__main__":
+    main()
