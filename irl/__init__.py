@@ -1,0 +1,34 @@
+"""Contextual RL and inverse RL for player populations (Tanskanen et al.).
+
+Light imports only: the submodules pull in torch, so ``import irl`` stays cheap and names are
+resolved on first use.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "ContextSampler": "irl.context",
+    "ContextualActorCritic": "irl.policy",
+    "MASKED_LOGIT": "irl.policy",
+    "PPOConfig": "irl.ppo",
+    "PPOTrainer": "irl.ppo",
+    "PRESETS": "irl.ppo",
+    "EpisodeRecord": "irl.context",
+    "archetype_returns": "irl.context",
+    "save_policy": "irl.checkpoint",
+    "load_policy": "irl.checkpoint",
+    "ContextualPolicy": "irl.checkpoint",
+    "save_trainer_state": "irl.checkpoint",
+    "load_trainer_state": "irl.checkpoint",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'irl' has no attribute {name!r}")

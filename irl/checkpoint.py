@@ -1,0 +1,220 @@
+"""Saving and loading contextual policies as safe, self-describing files.
+
+A file holds a dict of tensors (the policy's state dict) and a JSON string of metadata: the
+architecture needed to rebuild the network plus whatever the caller passes (preset name,
+observation names, sub-reward names, training steps, ...). Loading uses
+``torch.load(weights_only=True)`` only, so a checkpoint can never run code; writes go to a
+temporary file in the same directory and are moved into place with ``os.replace`` so a crash
+never leaves a half-written checkpoint under the real name.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from irl.policy import ContextualActorCritic
+
+FORMAT = "crlirl.contextual_policy.v1"
+TRAINER_FORMAT = "crlirl.ppo_trainer.v1"
+_ARCH_KEYS = ("obs_size", "num_subrewards", "action_nvec", "hidden_sizes")
+
+
+def _jsonable(value: Any) -> Any:
+    """Convert numpy scalars/arrays and tuples so metadata survives a JSON round trip."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    return value
+
+
+def _atomic_torch_save(path: Path, payload: Any) -> None:
+    """torch.save to a temp file in the same directory, fsync, then os.replace."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(payload, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _safe_load(path: Path, what: str) -> Any:
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise
+    except Exception as exc:  # truncated zip, random bytes, pickled code: all unreadable
+        raise ValueError(f"{path}: not a readable {what} ({exc})") from exc
+
+
+def save_policy(path: str | os.PathLike, policy: ContextualActorCritic, metadata: dict) -> Path:
+    """Write ``policy`` and ``metadata`` to ``path`` atomically; returns the path.
+
+    ``metadata`` must be JSON-able (numpy values are converted); the policy architecture is
+    added under ``"architecture"``.
+    """
+    path = Path(path)
+    meta = _jsonable(dict(metadata))
+    meta["architecture"] = policy.architecture()
+    try:
+        meta_json = json.dumps(meta, sort_keys=True)
+    except TypeError as exc:
+        raise ValueError(f"{path}: metadata is not JSON-able: {exc}") from exc
+    payload = {
+        "format": FORMAT,
+        "state_dict": {k: v.detach().cpu().clone() for k, v in policy.state_dict().items()},
+        "metadata_json": meta_json,
+    }
+    _atomic_torch_save(path, payload)
+    return path
+
+
+def _check_expect(path: Path, meta: dict, expect: dict | None) -> None:
+    if not expect:
+        return
+    problems = []
+    for key, want in expect.items():
+        if key not in meta:
+            problems.append(f"{key}: missing from the checkpoint (expected {_jsonable(want)!r})")
+        elif meta[key] != _jsonable(want):
+            got, exp = meta[key], _jsonable(want)
+            detail = ""
+            if isinstance(got, list) and isinstance(exp, list):
+                extra = [x for x in got if x not in exp]
+                missing = [x for x in exp if x not in got]
+                detail = f" (extra: {extra}, missing: {missing})" if extra or missing else (
+                    " (same entries, different order)" if len(got) == len(exp) else "")  # fmt: skip
+            problems.append(f"{key}: checkpoint has {got!r}, expected {exp!r}{detail}")
+    if problems:
+        raise ValueError(f"{path}: checkpoint does not match: " + "; ".join(problems))
+
+
+def load_policy(
+    path: str | os.PathLike, expect: dict | None = None
+) -> tuple[ContextualActorCritic, dict]:
+    """Load a policy saved by :func:`save_policy`; returns (policy in eval mode, metadata).
+
+    ``expect`` maps metadata keys (e.g. ``observation_names``, ``subreward_names``) to the
+    values the caller's environment has; any difference raises ValueError saying what differs.
+    """
+    path = Path(path)
+    payload = _safe_load(path, "policy checkpoint")
+    if not isinstance(payload, dict):
+        raise ValueError(f"{path}: expected a dict payload, got {type(payload).__name__}")
+    for key in ("format", "state_dict", "metadata_json"):
+        if key not in payload:
+            raise ValueError(f"{path}: checkpoint is missing the key {key!r}")
+    if payload["format"] != FORMAT:
+        raise ValueError(f"{path}: unknown checkpoint format {payload['format']!r}")
+    try:
+        meta = json.loads(payload["metadata_json"])
+    except (TypeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: metadata is not valid JSON ({exc})") from exc
+    arch = meta.get("architecture")
+    if not isinstance(arch, dict) or any(k not in arch for k in _ARCH_KEYS):
+        raise ValueError(f"{path}: metadata lacks the architecture keys {list(_ARCH_KEYS)}")
+    _check_expect(path, meta, expect)
+    policy = ContextualActorCritic(**{k: arch[k] for k in _ARCH_KEYS})
+    try:
+        policy.load_state_dict(payload["state_dict"], strict=True)
+    except (RuntimeError, TypeError, AttributeError) as exc:
+        raise ValueError(f"{path}: weights do not fit the architecture: {exc}") from exc
+    policy.eval()
+    return policy, meta
+
+
+def save_trainer_state(path: str | os.PathLike, state: dict[str, Any]) -> Path:
+    """Atomically write ``PPOTrainer.state_dict()`` (for checkpoint-and-resume)."""
+    path = Path(path)
+    _atomic_torch_save(path, {"format": TRAINER_FORMAT, "state": state})
+    return path
+
+
+def load_trainer_state(path: str | os.PathLike) -> dict[str, Any]:
+    """Read a file written by :func:`save_trainer_state` (weights_only), for
+    ``PPOTrainer.load_state_dict``."""
+    path = Path(path)
+    payload = _safe_load(path, "trainer checkpoint")
+    if not isinstance(payload, dict) or payload.get("format") != TRAINER_FORMAT:
+        raise ValueError(f"{path}: not a trainer checkpoint (format {TRAINER_FORMAT!r} missing)")
+    if "state" not in payload:
+        raise ValueError(f"{path}: trainer checkpoint is missing the key 'state'")
+    return payload["state"]
+
+
+def to_torch_tree(x: Any) -> Any:
+    """Numpy arrays -> tensors, recursively, so trainer state loads with weights_only=True."""
+    if isinstance(x, np.ndarray):
+        return torch.from_numpy(x.view(np.int64) if x.dtype == np.uint64 else x.copy())
+    if isinstance(x, dict):
+        return {k: to_torch_tree(v) for k, v in x.items()}
+    return x
+
+
+def to_numpy_tree(x: Any, like: Any) -> Any:
+    """Inverse of :func:`to_torch_tree`, using ``like`` (the current state) for dtypes."""
+    if isinstance(like, np.ndarray):
+        arr = np.asarray(x.numpy() if isinstance(x, torch.Tensor) else x)
+        return arr.view(np.uint64) if like.dtype == np.uint64 else arr.astype(like.dtype)
+    if isinstance(like, dict):
+        return {k: to_numpy_tree(x[k], like[k]) for k in like}
+    return x
+
+
+class ContextualPolicy:
+    """pi(a | s, w) from a checkpoint: ``.act(obs, w, mask)`` plus the names it was trained on.
+
+    A thin wrapper so bots and IRL rollouts need not know about torch modules.
+    """
+
+    def __init__(self, module: ContextualActorCritic, metadata: dict | None = None):
+        self.module = module.eval()
+        self.metadata = dict(metadata or {})
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, expect: dict | None = None) -> ContextualPolicy:
+        return cls(*load_policy(path, expect))
+
+    def save(self, path: str | os.PathLike) -> Path:
+        meta = {k: v for k, v in self.metadata.items() if k != "architecture"}
+        return save_policy(path, self.module, meta)
+
+    @property
+    def observation_names(self) -> list[str] | None:
+        return self.metadata.get("observation_names")
+
+    @property
+    def subreward_names(self) -> list[str] | None:
+        return self.metadata.get("subreward_names")
+
+    def act(
+        self,
+        obs: np.ndarray,
+        w: np.ndarray,
+        mask: np.ndarray | None = None,
+        deterministic: bool = False,
+        generator: torch.Generator | None = None,
+    ) -> np.ndarray:
+        """Actions (N, A) int64 for observations (N, D) under weights (N, K) or (K,)."""
+        return self.module.act(obs, w, mask, deterministic=deterministic, generator=generator)
+
+    def __call__(self, obs: np.ndarray, w: np.ndarray, mask: np.ndarray | None = None):
+        """So a loaded policy can be a trainer's ``opponent`` callable directly."""
+        return self.act(obs, w, mask)

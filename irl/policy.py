@@ -1,0 +1,152 @@
+"""The contextual actor-critic pi(a | s, w), V(s, w) (Section 3.2.3).
+
+The reward weights w are concatenated to the observation, as in the paper and in
+morl-baselines' Envelope Q-learning, so one network serves every user preference. Actions are
+MultiDiscrete: the actor's logits are split by ``action_nvec`` into independent categoricals
+whose log-probabilities and entropies add up (CleanRL's MultiDiscrete PPO).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+MASKED_LOGIT = -1e8  # logit given to disallowed choices: probability exactly 0 in float32
+
+
+def _mlp(sizes: Sequence[int], out_gain: float, generator: torch.Generator | None) -> nn.Module:
+    """Tanh MLP with orthogonal init: gain sqrt(2) on hidden layers, ``out_gain`` on the head."""
+    layers: list[nn.Module] = []
+    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        layer = nn.Linear(n_in, n_out)
+        last = i == len(sizes) - 2
+        nn.init.orthogonal_(layer.weight, out_gain if last else math.sqrt(2), generator=generator)
+        nn.init.zeros_(layer.bias)
+        layers.append(layer)
+        if not last:
+            layers.append(nn.Tanh())
+    return nn.Sequential(*layers)
+
+
+class ContextualActorCritic(nn.Module):
+    """Separate actor and critic MLPs over ``concat(obs, w)``.
+
+    Args:
+        obs_size: length D of an observation row (without w).
+        num_subrewards: K, the length of w.
+        action_nvec: sizes of the MultiDiscrete action components.
+        hidden_sizes: widths of the hidden layers (the paper uses two).
+        seed: seeds the orthogonal initialisation (None: torch's global generator).
+    """
+
+    def __init__(
+        self,
+        obs_size: int,
+        num_subrewards: int,
+        action_nvec: Sequence[int],
+        hidden_sizes: Sequence[int] = (64, 64),
+        seed: int | None = None,
+    ) -> None:
+        super().__init__()
+        nvec = [int(n) for n in np.asarray(action_nvec).reshape(-1)]
+        if obs_size < 1 or num_subrewards < 1 or not nvec or min(nvec) < 1:
+            raise ValueError(
+                f"bad policy shape: obs_size={obs_size}, num_subrewards={num_subrewards}, "
+                f"action_nvec={nvec}"
+            )
+        hidden = [int(h) for h in hidden_sizes]
+        if not hidden or min(hidden) < 1:
+            raise ValueError(f"hidden_sizes must be positive widths, got {hidden_sizes!r}")
+        self.obs_size, self.num_subrewards = int(obs_size), int(num_subrewards)
+        self.action_nvec, self.hidden_sizes = tuple(nvec), tuple(hidden)
+        gen = torch.Generator().manual_seed(seed) if seed is not None else None
+        n_in = self.obs_size + self.num_subrewards
+        self.actor = _mlp([n_in, *hidden, sum(nvec)], 0.01, gen)
+        self.critic = _mlp([n_in, *hidden, 1], 1.0, gen)
+
+    def architecture(self) -> dict[str, Any]:
+        """Constructor arguments (JSON-able), used by :mod:`irl.checkpoint`."""
+        return {
+            "obs_size": self.obs_size,
+            "num_subrewards": self.num_subrewards,
+            "action_nvec": list(self.action_nvec),
+            "hidden_sizes": list(self.hidden_sizes),
+        }
+
+    def _inputs(self, obs: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+        if obs.shape[-1] != self.obs_size or w.shape[-1] != self.num_subrewards:
+            raise ValueError(
+                f"expected obs (..., {self.obs_size}) and w (..., {self.num_subrewards}), got "
+                f"{tuple(obs.shape)} and {tuple(w.shape)}"
+            )
+        return torch.cat([obs, w.to(obs.dtype)], dim=-1)
+
+    def get_value(self, obs: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+        """V(s, w), shape (N,)."""
+        return self.critic(self._inputs(obs, w)).squeeze(-1)
+
+    def log_probs(
+        self, obs: torch.Tensor, w: torch.Tensor, mask: torch.Tensor | None = None
+    ) -> list[torch.Tensor]:
+        """Per-component log-probabilities, a list of (N, n_i) tensors (masked choices -> ~-1e8)."""
+        logits = self.actor(self._inputs(obs, w))
+        if mask is not None:
+            logits = logits.masked_fill(~mask.to(torch.bool), MASKED_LOGIT)
+        return [torch.log_softmax(part, dim=-1) for part in logits.split(self.action_nvec, -1)]
+
+    def get_action_and_value(
+        self,
+        obs: torch.Tensor,
+        w: torch.Tensor,
+        action: torch.Tensor | None = None,
+        mask: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Sample (or score a given) action: returns (action (N, A) int64, log-prob (N,),
+        entropy (N,), value (N,)). A fully masked component falls back to uniform."""
+        logps = self.log_probs(obs, w, mask)
+        if action is None:
+            action = torch.cat(
+                [torch.multinomial(lp.exp(), 1, generator=generator) for lp in logps], dim=-1
+            )
+        action = action.long()
+        logprob = torch.zeros(action.shape[0], dtype=logps[0].dtype, device=action.device)
+        entropy = torch.zeros_like(logprob)
+        for i, lp in enumerate(logps):
+            logprob = logprob + lp.gather(-1, action[:, i : i + 1]).squeeze(-1)
+            p = lp.exp()
+            entropy = entropy - torch.where(p > 0, p * lp, torch.zeros_like(p)).sum(-1)
+        return action, logprob, entropy, self.get_value(obs, w)
+
+    @torch.no_grad()
+    def act(
+        self,
+        obs: np.ndarray,
+        w: np.ndarray,
+        mask: np.ndarray | None = None,
+        deterministic: bool = False,
+        generator: torch.Generator | None = None,
+    ) -> np.ndarray:
+        """numpy-facing policy: obs (N, D), w (N, K) or (K,), mask (N, sum nvec) -> (N, A) int64.
+
+        ``deterministic`` takes the most likely choice of every component.
+        """
+        obs_t = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+        if obs_t.ndim == 1:
+            obs_t = obs_t[None]
+        w_t = torch.as_tensor(np.asarray(w, dtype=np.float32))
+        w_t = w_t.expand(obs_t.shape[0], -1) if w_t.ndim == 1 else w_t
+        mask_t = None if mask is None else torch.as_tensor(np.asarray(mask, dtype=bool))
+        logps = self.log_probs(obs_t, w_t, mask_t)
+        if deterministic:
+            out = torch.stack([lp.argmax(-1) for lp in logps], dim=-1)
+        else:
+            out = torch.cat(
+                [torch.multinomial(lp.exp(), 1, generator=generator) for lp in logps], dim=-1
+            )
+        return out.numpy().astype(np.int64)

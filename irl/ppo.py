@@ -1,0 +1,438 @@
+"""Contextual PPO (Appendix B.1, Table 1), written to be read top to bottom like CleanRL's ppo.py.
+
+Every episode of every env row gets fresh reward weights w from a :class:`ContextSampler`;
+the policy sees ``concat(obs, w)`` and is trained with the reward ``w . phi`` computed by the
+environment. The trainer speaks :class:`arena.protocol.BatchedEnv`, so the same code trains on
+the navigation task and, with ``learner_rows`` and an ``opponent``, in arena self-play.
+
+Differences from plain CleanRL, all needed by the protocol or the paper:
+  * separate Adam optimisers for actor and critic with their own learning rates (Table 1);
+  * rows with ``active == False`` (dead units) are dropped from the loss and cut GAE;
+  * a rollout is ``episodes_per_update * episode_length`` steps per row ("N episodes");
+  * truncation is treated as termination (the protocol returns the post-reset observation,
+    so there is nothing to bootstrap from; with gamma = 0.91 this touches only the last steps);
+  * the value loss is ``value_coef * MSE`` as in equation 9 (no extra 1/2).
+
+Reproducibility: all randomness goes through the trainer's ``torch.Generator`` (action
+sampling, minibatch shuffling), the sampler's ``np.random.Generator`` and the env's seed, so the
+same seed gives the same run on CPU for the same ``torch.get_num_threads()``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from arena.protocol import BatchedEnv
+from irl.checkpoint import to_numpy_tree, to_torch_tree
+from irl.context import ContextSampler, EpisodeRecord
+from irl.policy import ContextualActorCritic
+
+Opponent = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyperparameters; defaults are the 5-D navigation column of Table 1."""
+
+    total_steps: int = 2_000_000  # N_total, Table 1: learner transitions to train for
+    num_arenas: int = 1  # N_arenas, Table 1: parallel environments a script should build
+    episodes_per_update: int = 3  # N, Table 1: episodes collected per row before each update
+    episode_length: int = 150  # steps per episode (Section 4.1.2); rollout = N * this per row
+    num_epochs: int = 35  # N_epoch, Table 1: passes over the rollout per update
+    batch_size: int = 2048  # N_batch, Table 1: minibatch size (capped at the rollout size)
+    clip_coef: float = 0.125  # epsilon, Table 1 ("KL clip fraction"): surrogate ratio clip
+    value_coef: float = 0.5  # c_1, Table 1 ("actor loss coefficient"): weight of value MSE
+    entropy_coef: float = 0.031  # c_2, Table 1: weight of the entropy bonus
+    actor_lr: float = 0.005  # alpha_actor, Table 1: Adam learning rate of the actor
+    critic_lr: float = 0.021  # alpha_critic, Table 1: Adam learning rate of the critic
+    gamma: float = 0.91  # gamma, Table 1: discount factor
+    gae_lambda: float = 0.959  # lambda, Table 1: GAE parameter
+    max_grad_norm: float = 0.5  # not in Table 1 (CleanRL): global gradient-norm clip
+    adam_eps: float = 1e-5  # not in Table 1 (CleanRL): Adam epsilon
+    anneal_lr: bool = False  # not in Table 1: linearly anneal both learning rates to 0
+    norm_adv: bool = True  # not in Table 1 (CleanRL): normalise advantages per minibatch
+    clip_value_loss: bool = False  # not in Table 1 (CleanRL option): clip value updates too
+    target_kl: float | None = None  # not in Table 1 (CleanRL option): stop epochs above this KL
+    hidden_sizes: tuple[int, ...] = (64, 64)  # Sec. 3.2.3: two hidden layers (width ours), for
+    # scripts that build the ContextualActorCritic; the trainer itself takes a built policy
+    preset: str = "nav5d"  # name of the preset these values started from (for metadata)
+
+    def __post_init__(self) -> None:
+        for name in ("total_steps", "num_arenas", "episodes_per_update", "episode_length",
+                     "num_epochs", "batch_size"):  # fmt: skip
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"PPOConfig.{name} must be a positive integer, got {v!r}")
+        for name in ("clip_coef", "actor_lr", "critic_lr", "max_grad_norm", "adam_eps"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"PPOConfig.{name} must be a positive number, got {v!r}")
+        for name in ("value_coef", "entropy_coef"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"PPOConfig.{name} must be a number >= 0, got {v!r}")
+        for name in ("gamma", "gae_lambda"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and 0 <= v <= 1):
+                raise ValueError(f"PPOConfig.{name} must lie in [0, 1], got {v!r}")
+        if self.target_kl is not None and not self.target_kl > 0:
+            raise ValueError(f"PPOConfig.target_kl must be > 0 or None, got {self.target_kl!r}")
+        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+
+    @property
+    def rollout_steps(self) -> int:
+        """Time steps per row collected before each update."""
+        return self.episodes_per_update * self.episode_length
+
+    @classmethod
+    def nav5d(cls, **overrides: Any) -> PPOConfig:
+        """Table 1, 5-D navigation column."""
+        return replace(cls(), **overrides)
+
+    @classmethod
+    def derk(cls, **overrides: Any) -> PPOConfig:
+        """Table 1, Derk column."""
+        base = cls(total_steps=500_000, num_arenas=32, episodes_per_update=4, num_epochs=20,
+                   batch_size=4096, clip_coef=0.2, value_coef=0.5, entropy_coef=0.01,
+                   actor_lr=0.003, critic_lr=0.005, gamma=0.99, gae_lambda=0.95,
+                   preset="derk")  # fmt: skip
+        return replace(base, **overrides)
+
+
+PRESETS: dict[str, PPOConfig] = {"nav5d": PPOConfig.nav5d(), "derk": PPOConfig.derk()}
+
+
+@dataclass
+class _Rollout:
+    obs: torch.Tensor  # (T, L, D)
+    w: torch.Tensor  # (T, L, K)
+    mask: torch.Tensor | None  # (T, L, M) or None when every choice was allowed
+    actions: torch.Tensor  # (T, L, A)
+    logprobs: torch.Tensor  # (T, L)
+    values: torch.Tensor  # (T, L)
+    rewards: torch.Tensor  # (T, L)
+    dones: torch.Tensor  # (T, L) bool: episode ended after this step
+    active: torch.Tensor  # (T, L) bool: the transition is real
+    episodes: list[EpisodeRecord] = field(default_factory=list)
+
+
+class PPOTrainer:
+    """Contextual PPO on a batched env. See the module docstring.
+
+    Args:
+        env: any :class:`BatchedEnv`.
+        policy: a :class:`ContextualActorCritic` (needs ``actor`` and ``critic`` modules).
+        config: hyperparameters.
+        context_sampler: draws w at every episode start, for learner and opponent rows.
+        seed: seeds env reset, action sampling and minibatch order.
+        learner_rows: env rows the learner controls (default: all).
+        opponent: ``(obs, w, mask) -> actions`` for the other rows (required if any).
+    """
+
+    def __init__(
+        self,
+        env: BatchedEnv,
+        policy: ContextualActorCritic,
+        config: PPOConfig,
+        context_sampler: ContextSampler,
+        seed: int = 0,
+        learner_rows: np.ndarray | None = None,
+        opponent: Opponent | None = None,
+    ) -> None:
+        self.env, self.policy, self.config, self.sampler = env, policy, config, context_sampler
+        n = env.num_agents
+        rows = np.arange(n) if learner_rows is None else np.asarray(learner_rows)
+        rows = (
+            np.flatnonzero(rows) if rows.dtype == np.bool_ and rows.size == n else np.unique(rows)
+        )
+        if (
+            rows.size == 0
+            or rows.min() < 0
+            or rows.max() >= n
+            or not np.issubdtype(rows.dtype, np.integer)
+        ):
+            raise ValueError(f"learner_rows must be row indices in [0, {n}), got {learner_rows!r}")
+        self.learner_rows = rows.astype(np.int64)
+        self.opponent_rows = np.setdiff1d(np.arange(n), self.learner_rows)
+        if self.opponent_rows.size and opponent is None:
+            raise ValueError(f"{self.opponent_rows.size} rows are not learner rows: give opponent")
+        if context_sampler.num_subrewards != len(env.subreward_names):
+            raise ValueError(
+                f"sampler draws {context_sampler.num_subrewards} weights, env has "
+                f"{len(env.subreward_names)} sub-rewards"
+            )
+        self.opponent = opponent
+        self.generator = torch.Generator().manual_seed(int(seed))
+        c = config
+        self.actor_opt = torch.optim.Adam(policy.actor.parameters(), lr=c.actor_lr, eps=c.adam_eps)
+        self.critic_opt = torch.optim.Adam(
+            policy.critic.parameters(), lr=c.critic_lr, eps=c.adam_eps
+        )
+        self.steps_per_update = c.rollout_steps * self.learner_rows.size
+        self.num_updates = max(1, math.ceil(c.total_steps / self.steps_per_update))
+        self.update, self.global_step = 0, 0
+        k = len(env.subreward_names)
+        self._obs = np.asarray(env.reset(seed=int(seed)), dtype=np.float32)
+        self._mask = np.asarray(env.action_mask(), dtype=bool)
+        self._weights = np.zeros((n, k))
+        self._ep_return, self._ep_sub = np.zeros(n), np.zeros((n, k))
+        self._ep_len = np.zeros(n, dtype=np.int64)
+        self._new_contexts(np.arange(n))
+
+    # ---- rollout -------------------------------------------------------------------------
+    def _new_contexts(self, rows: np.ndarray) -> None:
+        """Sample w for rows starting an episode and tell the env (Alg. 2, line 3)."""
+        if rows.size:
+            self._weights[rows] = self.sampler.sample(rows.size)
+            self.env.set_weights(self._weights[rows], rows)
+
+    def _actions(self, gen: torch.Generator) -> tuple[np.ndarray, torch.Tensor, torch.Tensor]:
+        rows, env = self.learner_rows, self.env
+        obs = torch.as_tensor(self._obs[rows])
+        w = torch.as_tensor(self._weights[rows], dtype=torch.float32)
+        mask = None if self._mask.all() else torch.as_tensor(self._mask[rows])
+        with torch.no_grad():
+            act, logp, _, value = self.policy.get_action_and_value(obs, w, mask=mask, generator=gen)
+        actions = np.zeros((env.num_agents, len(env.action_nvec)), dtype=np.int64)
+        actions[rows] = act.numpy()
+        if self.opponent_rows.size:
+            o = self.opponent_rows
+            assert self.opponent is not None
+            actions[o] = self.opponent(self._obs[o], self._weights[o], self._mask[o])
+        return actions, logp, value
+
+    def collect_rollout(self) -> _Rollout:
+        """Run ``rollout_steps`` steps, recording learner transitions and finished episodes."""
+        t_len, rows = self.config.rollout_steps, self.learner_rows
+        n_l, d = rows.size, self.env.observation_size
+        k, m = self._weights.shape[1], self._mask.shape[1]
+        buf = _Rollout(
+            obs=torch.zeros(t_len, n_l, d), w=torch.zeros(t_len, n_l, k),
+            mask=torch.ones(t_len, n_l, m, dtype=torch.bool),
+            actions=torch.zeros(t_len, n_l, len(self.env.action_nvec), dtype=torch.long),
+            logprobs=torch.zeros(t_len, n_l), values=torch.zeros(t_len, n_l),
+            rewards=torch.zeros(t_len, n_l), dones=torch.zeros(t_len, n_l, dtype=torch.bool),
+            active=torch.zeros(t_len, n_l, dtype=torch.bool),
+        )  # fmt: skip
+        any_masked = False
+        learner = np.zeros(self.env.num_agents, dtype=bool)
+        learner[rows] = True
+        for t in range(t_len):
+            buf.obs[t] = torch.as_tensor(self._obs[rows])
+            buf.w[t] = torch.as_tensor(self._weights[rows], dtype=torch.float32)
+            buf.mask[t] = torch.as_tensor(self._mask[rows])
+            any_masked |= not self._mask[rows].all()
+            actions, logp, value = self._actions(self.generator)
+            buf.actions[t] = torch.as_tensor(actions[rows])
+            buf.logprobs[t], buf.values[t] = logp, value
+            step = self.env.step(actions)
+            active = np.asarray(step.active, dtype=bool)
+            ended = np.asarray(step.episode_start, dtype=bool)
+            buf.rewards[t] = torch.as_tensor(np.asarray(step.rewards, np.float32)[rows])
+            buf.active[t] = torch.as_tensor(active[rows])
+            done = np.asarray(step.terminated) | np.asarray(step.truncated) | ended
+            buf.dones[t] = torch.as_tensor(done[rows])
+            # Episode bookkeeping (inactive rows have zero sub-rewards and add no length).
+            self._ep_sub += step.subrewards
+            self._ep_return += step.rewards
+            self._ep_len += active
+            for r in np.flatnonzero(ended & learner):
+                buf.episodes.append(EpisodeRecord(
+                    float(self._ep_return[r]), self._ep_sub[r].copy(), int(self._ep_len[r]),
+                    self._weights[r].copy(), int(r)))  # fmt: skip
+            self._ep_return[ended], self._ep_sub[ended], self._ep_len[ended] = 0.0, 0.0, 0
+            self._new_contexts(np.flatnonzero(ended))
+            self._obs = np.asarray(step.obs, dtype=np.float32)
+            self._mask = np.asarray(step.action_mask, dtype=bool)
+        if not any_masked:
+            buf.mask = None
+        return buf
+
+    # ---- advantages ----------------------------------------------------------------------
+    def compute_gae(self, buf: _Rollout) -> tuple[torch.Tensor, torch.Tensor]:
+        """GAE(lambda) advantages and returns; inactive steps and episode ends cut the trace."""
+        c, rows = self.config, self.learner_rows
+        with torch.no_grad():
+            next_value = self.policy.get_value(
+                torch.as_tensor(self._obs[rows]),
+                torch.as_tensor(self._weights[rows], dtype=torch.float32),
+            )
+        # A step is a boundary if its episode ended or the row is not acting in the next step.
+        boundary = buf.dones.clone()
+        boundary[:-1] |= ~buf.active[1:]
+        advantages = torch.zeros_like(buf.rewards)
+        last = torch.zeros_like(next_value)
+        for t in reversed(range(buf.rewards.shape[0])):
+            nv = next_value if t == buf.rewards.shape[0] - 1 else buf.values[t + 1]
+            nonterminal = (~boundary[t]).float()
+            delta = buf.rewards[t] + c.gamma * nv * nonterminal - buf.values[t]
+            last = delta + c.gamma * c.gae_lambda * nonterminal * last
+            last = torch.where(buf.active[t], last, torch.zeros_like(last))
+            advantages[t] = last
+        return advantages, advantages + buf.values
+
+    # ---- update --------------------------------------------------------------------------
+    def _set_learning_rates(self) -> tuple[float, float]:
+        c = self.config
+        frac = 1.0 - self.update / self.num_updates if c.anneal_lr else 1.0
+        for opt, lr in ((self.actor_opt, c.actor_lr), (self.critic_opt, c.critic_lr)):
+            for group in opt.param_groups:
+                group["lr"] = frac * lr
+        return frac * c.actor_lr, frac * c.critic_lr
+
+    def optimise(self, buf: _Rollout, advantages: torch.Tensor, returns: torch.Tensor) -> dict:
+        """N_epoch epochs of clipped-surrogate updates over shuffled minibatches."""
+        c, policy = self.config, self.policy
+        keep = buf.active.reshape(-1).nonzero().squeeze(-1)  # only real transitions
+
+        def flat(x: torch.Tensor) -> torch.Tensor:
+            return x.reshape(-1, *x.shape[2:])[keep]
+
+        b_obs, b_w, b_act = flat(buf.obs), flat(buf.w), flat(buf.actions)
+        b_mask = None if buf.mask is None else flat(buf.mask)
+        b_logp, b_val = flat(buf.logprobs), flat(buf.values)
+        b_adv, b_ret = flat(advantages), flat(returns)
+        n = b_obs.shape[0]
+        if n == 0:  # every learner row was inactive for the whole rollout
+            return {"num_samples": 0, "epochs": 0, "explained_variance": float("nan")}
+        num_mb = max(1, n // min(c.batch_size, n))
+        params = [p for g in (self.actor_opt, self.critic_opt) for p in g.param_groups[0]["params"]]
+        names = ("policy_loss", "value_loss", "entropy", "old_approx_kl", "approx_kl", "clipfrac")
+        logs: dict[str, list[float]] = {k: [] for k in names}
+        epochs_run = 0
+        for _ in range(c.num_epochs):
+            epochs_run += 1
+            perm = torch.randperm(n, generator=self.generator)
+            for mb in torch.tensor_split(perm, num_mb):
+                _, logp, entropy, value = policy.get_action_and_value(
+                    b_obs[mb], b_w[mb], b_act[mb], None if b_mask is None else b_mask[mb]
+                )
+                logratio = logp - b_logp[mb]
+                ratio = logratio.exp()
+                with torch.no_grad():
+                    logs["old_approx_kl"].append(float((-logratio).mean()))
+                    logs["approx_kl"].append(float(((ratio - 1) - logratio).mean()))
+                    logs["clipfrac"].append(float(((ratio - 1).abs() > c.clip_coef).float().mean()))
+                adv = b_adv[mb]
+                if c.norm_adv and adv.numel() > 1:
+                    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+                pg_loss = torch.max(
+                    -adv * ratio, -adv * ratio.clamp(1 - c.clip_coef, 1 + c.clip_coef)
+                ).mean()
+                v_err = (value - b_ret[mb]) ** 2
+                if c.clip_value_loss:
+                    v_clip = b_val[mb] + (value - b_val[mb]).clamp(-c.clip_coef, c.clip_coef)
+                    v_err = torch.max(v_err, (v_clip - b_ret[mb]) ** 2)
+                v_loss = v_err.mean()
+                ent = entropy.mean()
+                loss = pg_loss - c.entropy_coef * ent + c.value_coef * v_loss
+                self.actor_opt.zero_grad()
+                self.critic_opt.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(params, c.max_grad_norm)
+                self.actor_opt.step()
+                self.critic_opt.step()
+                logs["policy_loss"].append(pg_loss.item())
+                logs["value_loss"].append(v_loss.item())
+                logs["entropy"].append(ent.item())
+            if c.target_kl is not None and logs["approx_kl"][-1] > c.target_kl:
+                break
+        var_y = float(b_ret.var()) if n > 1 else 0.0
+        explained = float("nan") if var_y == 0 else 1.0 - float((b_ret - b_val).var()) / var_y
+        out = {k: float(np.mean(v)) for k, v in logs.items()}
+        out.update(explained_variance=explained, epochs=epochs_run, num_samples=n,
+                   num_minibatches=num_mb)  # fmt: skip
+        return out
+
+    # ---- public loop ---------------------------------------------------------------------
+    def train_update(self) -> dict[str, Any]:
+        """One rollout and one PPO update; returns the logged statistics."""
+        start = time.perf_counter()
+        lr_actor, lr_critic = self._set_learning_rates()
+        buf = self.collect_rollout()
+        rollout_time = time.perf_counter() - start
+        advantages, returns = self.compute_gae(buf)
+        stats = self.optimise(buf, advantages, returns)
+        self.update += 1
+        self.global_step += self.steps_per_update
+        elapsed = time.perf_counter() - start
+        eps = buf.episodes
+        k = self._weights.shape[1]
+        stats.update(
+            update=self.update, global_step=self.global_step, lr_actor=lr_actor,
+            lr_critic=lr_critic, episodes=eps, num_episodes=len(eps),
+            episode_return_mean=float(np.mean([e.episode_return for e in eps])) if eps else
+            float("nan"),
+            episode_length_mean=float(np.mean([e.length for e in eps])) if eps else float("nan"),
+            subreward_returns_mean=(np.mean([e.subreward_returns for e in eps], axis=0) if eps
+                                    else np.full(k, np.nan)).tolist(),
+            active_fraction=float(buf.active.float().mean()),
+            sps=self.steps_per_update / elapsed,
+            rollout_sps=self.steps_per_update / rollout_time,
+            time=elapsed,
+        )  # fmt: skip
+        return stats
+
+    def train(
+        self,
+        total_steps: int | None = None,
+        callback: Callable[[dict[str, Any]], bool | None] | None = None,
+    ) -> list[dict[str, Any]]:
+        """Update until ``total_steps`` learner transitions (default ``config.total_steps``);
+        ``callback(stats)`` after each update may return False to stop early."""
+        target = self.config.total_steps if total_steps is None else int(total_steps)
+        history = []
+        while self.global_step < target:
+            stats = self.train_update()
+            history.append(stats)
+            if callback is not None and callback(stats) is False:
+                break
+        return history
+
+    # ---- checkpointing -------------------------------------------------------------------
+    def _carry(self) -> dict[str, np.ndarray]:
+        return {
+            "obs": self._obs, "mask": self._mask, "weights": self._weights,
+            "ep_return": self._ep_return, "ep_sub": self._ep_sub, "ep_len": self._ep_len,
+        }  # fmt: skip
+
+    def state_dict(self) -> dict[str, Any]:
+        """Policy, both optimisers, counters, RNG states, the rollout carry-over and the env's
+        own state (if it has ``state_dict``). Loadable with ``torch.load(weights_only=True)``."""
+        env_state = self.env.state_dict() if hasattr(self.env, "state_dict") else None
+        return {
+            "policy": self.policy.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "update": self.update,
+            "global_step": self.global_step,
+            "torch_rng": self.generator.get_state(),
+            "sampler": self.sampler.state_dict(),
+            "carry": to_torch_tree(self._carry()),
+            "env": to_torch_tree(env_state),
+            "config": asdict(self.config),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict`; the env is restored too when it supports it, otherwise
+        the run continues from the env's current state (not bit-identical)."""
+        self.policy.load_state_dict(state["policy"])
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.update, self.global_step = int(state["update"]), int(state["global_step"])
+        self.generator.set_state(state["torch_rng"])
+        self.sampler.load_state_dict(state["sampler"])
+        if state.get("env") is not None and hasattr(self.env, "load_state_dict"):
+            self.env.load_state_dict(to_numpy_tree(state["env"], self.env.state_dict()))
+            carry = to_numpy_tree(state["carry"], self._carry())
+            self._obs, self._mask, self._weights = carry["obs"], carry["mask"], carry["weights"]
+            self._ep_return, self._ep_sub = carry["ep_return"], carry["ep_sub"]
+            self._ep_len = carry["ep_len"]

@@ -1,0 +1,124 @@
+"""Bot policies for the battle arena, vectorised over every unit of a batch.
+
+Every policy here has the toolkit's one policy shape, ``(obs (n, 64), w (n, K), mask (n, 27)
+or None) -> actions (n, 5) int64`` over the paper's MultiDiscrete action, so bots, frozen
+learners and trained policies can be mixed per unit in self-play, IRL rollouts and recordings.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Protocol
+
+import numpy as np
+import torch
+
+from arena import ACTION_NVEC, OBSERVATION_NAMES
+
+_ENEMY_DIST = np.array([OBSERVATION_NAMES.index(f"Enemy{i}Distance") for i in (1, 2, 3)])
+_ENEMY_ANGLE = _ENEMY_DIST + 1
+_HAS_FOCUS = OBSERVATION_NAMES.index("HasFocus")
+_FOCUS_ROT = OBSERVATION_NAMES.index("FocusRelativeRotation")
+# Indices of the paper's action tables (arena.actions): move/rotate 0.8 forward/right etc.
+_MOVE_FORWARD, _NO_TURN, _TURN_LEFT, _TURN_RIGHT = 4, 2, 4, 0
+_CHASE_MOST = 4
+_CAST_NONE, _CAST_MELEE = 0, 1
+_FOCUS_ENEMY1 = 5
+
+
+class Policy(Protocol):
+    """What a policy is to self-play, IRL and recording."""
+
+    def __call__(self, obs: np.ndarray, w: np.ndarray, mask: np.ndarray | None = None
+                 ) -> np.ndarray: ...
+
+
+class HeuristicBot:
+    """The paper's IRL bot: walk towards the nearest enemy and melee it when close (4.2.2).
+
+    Each step it focuses the nearest living enemy unit, turns towards it, chases it with the
+    strongest chase-focus and orders a melee strike while it is nearer than ``threshold``
+    world units. It ignores ``w``.
+
+    Args:
+        threshold: melee distance in world units (2.0 = Talons' range).
+        focus_range: the arena's observation distance scale (30).
+    """
+
+    def __init__(self, threshold: float = 2.0, focus_range: float = 30.0) -> None:
+        if threshold <= 0:
+            raise ValueError(f"threshold: expected a positive distance, got {threshold}")
+        self.threshold = threshold / focus_range
+
+    def __call__(self, obs: np.ndarray, w: np.ndarray | None = None,
+                 mask: np.ndarray | None = None) -> np.ndarray:
+        obs = np.asarray(obs)
+        dist = obs[:, _ENEMY_DIST]
+        nearest = np.argmin(dist, axis=1)
+        rows = np.arange(len(obs))
+        angle = obs[rows, _ENEMY_ANGLE[nearest]]
+        acts = np.empty((len(obs), len(ACTION_NVEC)), np.int64)
+        acts[:, 0] = _MOVE_FORWARD
+        # Turn towards the enemy until the focus (front half-plane only) can take over.
+        acts[:, 1] = np.where(angle > 0.05, _TURN_LEFT, np.where(angle < -0.05, _TURN_RIGHT,
+                                                                   _NO_TURN))
+        acts[:, 2] = _CHASE_MOST
+        acts[:, 3] = np.where(dist[rows, nearest] < self.threshold, _CAST_MELEE, _CAST_NONE)
+        acts[:, 4] = _FOCUS_ENEMY1 + nearest
+        if mask is not None:  # never order a cast the arena would refuse anyway
+            allowed = np.asarray(mask, bool)[rows, 15 + acts[:, 3]]
+            acts[:, 3] = np.where(allowed, acts[:, 3], _CAST_NONE)
+        return acts
+
+
+class RandomBot:
+    """Uniformly random actions (among the allowed ones when a mask is given), seeded."""
+
+    def __init__(self, seed: int | None = 0) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, obs: np.ndarray, w: np.ndarray | None = None,
+                 mask: np.ndarray | None = None) -> np.ndarray:
+        n = len(obs)
+        if mask is None:
+            return self.rng.integers(0, ACTION_NVEC, size=(n, len(ACTION_NVEC)))
+        mask = np.asarray(mask, bool)
+        out = np.empty((n, len(ACTION_NVEC)), np.int64)
+        start = 0
+        for c, size in enumerate(ACTION_NVEC):
+            m = mask[:, start:start + size]
+            # Gumbel trick: argmax of uniform noise over the allowed choices.
+            noise = np.where(m, self.rng.random((n, size)), -1.0)
+            out[:, c] = np.argmax(noise, axis=1)
+            start += size
+        return out
+
+
+class FrozenPolicy:
+    """A frozen copy of a contextual learner, acting on the ``w`` its rows were given.
+
+    Self-play samples a new ``w`` for every bot at every episode start (Section 4.2.2); the
+    trainer hands those weights in with the observations. ``refresh(module)`` copies the
+    learner's current parameters in.
+    """
+
+    def __init__(self, module: torch.nn.Module, seed: int = 0, deterministic: bool = False
+                 ) -> None:
+        self.module = copy.deepcopy(module).eval()
+        for p in self.module.parameters():
+            p.requires_grad_(False)
+        self.generator = torch.Generator().manual_seed(int(seed))
+        self.deterministic = deterministic
+        self.refreshes = 0
+
+    def refresh(self, module: torch.nn.Module) -> None:
+        self.module.load_state_dict(module.state_dict())
+        self.refreshes += 1
+
+    def __call__(self, obs: np.ndarray, w: np.ndarray, mask: np.ndarray | None = None
+                 ) -> np.ndarray:
+        return self.module.act(obs, w, mask, deterministic=self.deterministic,
+                               generator=self.generator)
+
+
+BOTS = {"heuristic": HeuristicBot, "random": RandomBot}
