@@ -6,6 +6,8 @@ implements the :class:`arena.protocol.BatchedEnv` interface that trainers and IR
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 
 from arena.actions import ACTION_NVEC, action_mask, decode, validate
@@ -77,6 +79,9 @@ class VectorArena:
         # Set when episodes end: the last observations and team scores before the reset.
         self.final_observations: np.ndarray | None = None
         self.final_scores: np.ndarray | None = None
+        # A copy of the whole state taken just before that reset, so recorders see the
+        # episode's last positions and HP even under autoreset (only when an episode ends).
+        self.final_state: ArenaState | None = None
 
     # ----------------------------------------------------------------- weights and resets
     def set_weights(self, weights: np.ndarray, rows: np.ndarray | None = None) -> None:
@@ -142,6 +147,45 @@ class VectorArena:
         self.physics.reset_arena(int(arena), st.pos[arena, :U])
         for u in np.flatnonzero(~st.alive[arena, :U]):
             self.physics.remove_unit(int(arena), int(u))
+        self._refresh_geometry()
+
+    def state_dict(self) -> dict:
+        """Everything that determines future episodes, for checkpoint-and-resume.
+
+        Only available at an episode boundary (every arena at step 0), where the physics is
+        a fresh space built from the unit positions, so restoring it is exact. Training
+        scripts checkpoint between rollouts of whole episodes.
+        """
+        if self._rngs is None or np.any(self.state.t != 0):
+            raise ValueError("VectorArena.state_dict: only available right after a reset or an "
+                             "episode end (every arena at step 0)")
+        return {
+            "num_arenas": self.num_arenas,
+            "config": json.dumps(self.config.to_dict()),
+            "rngs": json.dumps([g.bit_generator.state for g in self._rngs]),
+            "weights": self.weights.copy(),
+            "arrays": {k: v.copy() for k, v in self.state.__dict__.items()},
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict`; a state from another batch size or config is refused."""
+        if int(state["num_arenas"]) != self.num_arenas:
+            raise ValueError(f"state is for {state['num_arenas']} arenas, env has "
+                             f"{self.num_arenas}")
+        if json.loads(state["config"]) != json.loads(json.dumps(self.config.to_dict())):
+            raise ValueError("state was saved with a different ArenaConfig")
+        rngs = []
+        for s in json.loads(state["rngs"]):
+            g = np.random.default_rng()
+            g.bit_generator.state = s
+            rngs.append(g)
+        self._rngs = rngs
+        self.weights = np.asarray(state["weights"], np.float64).copy()
+        for k, v in state["arrays"].items():
+            setattr(self.state, k, np.asarray(v, dtype=getattr(self.state, k).dtype).copy())
+        for i in range(self.num_arenas):
+            self.physics.reset_arena(i, self.state.pos[i, :U])
+        self._ended[:] = False
         self._refresh_geometry()
 
     def _refresh_geometry(self) -> None:
@@ -222,6 +266,7 @@ class VectorArena:
         if ended.any():
             self.final_observations = obs.copy()
             self.final_scores = st.score.copy()
+            self.final_state = st.copy()
             if self.autoreset:
                 self.reset_arenas(np.flatnonzero(ended))
                 obs = self.observe()

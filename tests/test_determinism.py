@@ -51,3 +51,28 @@ def test_reset_with_seed_replays_the_episode():
         obs += [env.step(a).obs for a in acts]
         runs.append(np.stack(obs))
     assert np.array_equal(runs[0], runs[1])
+
+
+def test_state_dict_resumes_bit_for_bit():
+    env = VectorArena(3, seed=5)
+    env.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(150):  # play one whole episode: state_dict needs an episode boundary
+        env.step(rng.integers(0, env.action_nvec, size=(18, 5)))
+    saved = env.state_dict()
+    acts = rng.integers(0, env.action_nvec, size=(160, 18, 5))
+    first = [env.step(a).obs for a in acts]
+    other = VectorArena(3, seed=99)
+    other.reset()
+    other.load_state_dict(saved)
+    assert all(np.array_equal(a, other.step(x).obs) for a, x in zip(first, acts, strict=True))
+
+
+def test_state_dict_refused_mid_episode():
+    env = VectorArena(1, seed=0)
+    env.reset()
+    env.step(np.zeros((6, 5), np.int64))
+    import pytest
+
+    with pytest.raises(ValueError, match="step 0"):
+        env.state_dict()

@@ -1,0 +1,106 @@
+"""How a contextual policy plays against the heuristic bots, at chosen reward weights.
+
+The evidence that a policy is contextual (issue: damage dealt rises with w_dmg, healing falls):
+for every w_dmg in a grid, ``episodes`` arenas where unit 0 (home_0) follows the policy with
+w = (w_dmg, 1 - w_dmg) and the other five units are :class:`HeuristicBot`. All grid points run
+in one batch of arenas, so the whole table costs one 150-step pass.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from arena import PAPER, ArenaConfig, VectorArena
+from arena.rules import U
+from selfplay.bots import HeuristicBot, Policy
+
+HEAL_SLOT, MELEE_SLOT = 2, 0
+W_GRID = (0.0, 0.25, 0.5, 0.75, 1.0)
+
+
+def evaluate_contextual(policy: Policy, w_dmg: Sequence[float] = W_GRID, episodes: int = 64,
+                        seed: int = 0, config: ArenaConfig = PAPER) -> list[dict]:
+    """One row per w_dmg: the learner's mean damage dealt, HP healed, casts, returns, wins."""
+    if config.subrewards != ("dmg", "heal"):
+        raise ValueError(f"evaluate_contextual needs sub-rewards ('dmg', 'heal'), got "
+                         f"{config.subrewards}")
+    grid = np.asarray(w_dmg, float)
+    n = len(grid) * episodes
+    env = VectorArena(n, config, seed=seed, autoreset=False)
+    obs = env.reset()
+    learner = np.arange(n) * U
+    weights = np.full((env.num_agents, 2), 0.5)
+    weights[learner, 0] = np.repeat(grid, episodes)
+    weights[learner, 1] = 1 - weights[learner, 0]
+    env.set_weights(weights)
+    bots = np.setdiff1d(np.arange(env.num_agents), learner)
+    bot = HeuristicBot()
+    mask = env.action_mask()
+    totals = {k: np.zeros(n) for k in ("damage", "healed", "heals", "melee", "r_dmg", "r_heal")}
+    for _ in range(config.max_steps):
+        acts = np.zeros((env.num_agents, 5), np.int64)
+        acts[learner] = policy(obs[learner], weights[learner], mask[learner])
+        acts[bots] = bot(obs[bots], weights[bots], mask[bots])
+        batch = env.step(acts)
+        ev = env.last_events
+        totals["damage"] += ev.damage_to_units[:, 0] + ev.damage_to_statue[:, 0]
+        totals["healed"] += ev.hp_healed[:, 0]
+        totals["heals"] += ev.fired[:, 0] & (ev.fired_slot[:, 0] == HEAL_SLOT)
+        totals["melee"] += ev.fired[:, 0] & (ev.fired_slot[:, 0] == MELEE_SLOT)
+        totals["r_dmg"] += batch.subrewards[learner, 0]
+        totals["r_heal"] += batch.subrewards[learner, 1]
+        obs, mask = batch.obs, batch.action_mask
+    score = env.state.score
+    win = score[:, 0] > score[:, 1]
+    rows = []
+    for i, w in enumerate(grid):
+        sl = slice(i * episodes, (i + 1) * episodes)
+        row = {"w_dmg": float(w), "episodes": episodes}
+        row.update({k: float(v[sl].mean()) for k, v in totals.items()})
+        row["win_rate"] = float(win[sl].mean())
+        row["survived"] = float(env.state.alive[sl, 0].mean())
+        rows.append(row)
+    return rows
+
+
+def win_rate(policy: Policy, w: Sequence[float] = (1.0, 0.0), episodes: int = 32,
+             seed: int = 0, config: ArenaConfig = PAPER) -> float:
+    """Share of episodes a team of three policy units (weights ``w``) wins against three
+    heuristic bots, by Derk's score (unit kill 4, statue kill 13)."""
+    env = VectorArena(episodes, config, seed=seed, autoreset=False)
+    obs = env.reset()
+    team = (np.arange(env.num_agents) % U) < 3
+    weights = np.tile(np.asarray(w, float), (env.num_agents, 1))
+    bot = HeuristicBot()
+    mask = env.action_mask()
+    for _ in range(config.max_steps):
+        acts = np.where(team[:, None], policy(obs, weights, mask), bot(obs, weights, mask))
+        batch = env.step(acts)
+        obs, mask = batch.obs, batch.action_mask
+    return float(np.mean(env.state.score[:, 0] > env.state.score[:, 1]))
+
+
+def contextual_checks(rows: list[dict]) -> dict[str, bool | float]:
+    """The issue's criteria: 3x ratios at the ends of the grid and monotone trends."""
+    dmg = np.array([r["damage"] for r in rows])
+    heal = np.array([r["healed"] for r in rows])
+    tiny = 1e-9
+    return {
+        "damage_ratio": float(dmg[-1] / max(dmg[0], tiny)),
+        "heal_ratio": float(heal[0] / max(heal[-1], tiny)),
+        "damage_monotone": bool(np.all(np.diff(dmg) >= 0)),
+        "heal_monotone": bool(np.all(np.diff(heal) <= 0)),
+    }
+
+
+def format_table(rows: list[dict]) -> str:
+    head = (f"{'w_dmg':>5} {'damage dealt':>12} {'HP healed':>9} {'melee hits':>10} "
+            f"{'heals cast':>10} {'win rate':>8} {'survived':>8}")
+    lines = [head]
+    for r in rows:
+        lines.append(f"{r['w_dmg']:>5.2f} {r['damage']:>12.1f} {r['healed']:>9.1f} "
+                     f"{r['melee']:>10.2f} {r['heals']:>10.2f} {r['win_rate']:>8.2f} "
+                     f"{r['survived']:>8.2f}")
+    return "\n".join(lines)
