@@ -1,0 +1,278 @@
+"""Demonstrations on disk: players' episodes in one validated ``.npz`` file.
+
+Format ``crlirl.demos`` version 1
+---------------------------------
+One ``.npz`` archive (``numpy.savez``, no pickled objects: it is loaded with
+``allow_pickle=False``) holding exactly these members. E is the number of episodes over all
+users, T the padded horizon (longest episode), D the observation length, A the number of
+action components, K the number of sub-rewards.
+
+==============  ==============  =========================================================
+member          dtype           meaning
+==============  ==============  =========================================================
+obs             float (E,T,D)   observation each action was chosen on; steps at and past
+                                ``lengths[e]`` are padding (write zeros)
+actions         integer (E,T,A) MultiDiscrete action of each step, ``0 <= a < action_nvec``
+subrewards      float (E,T,K)   sub-reward vector phi of each step (e.g. r_dmg, r_heal)
+lengths         integer (E,)    valid steps of each episode, ``1 <= lengths[e] <= T``
+users           integer (E,)    id of the player of each episode (one of ``user_ids``)
+weights         float (E,K)     true reward weights if known (simulated players: a point on
+                                the simplex), else a row of NaN (real players)
+metadata_json   str (0-d)       a JSON object, below
+==============  ==============  =========================================================
+
+All float members must be finite (except the NaN rows of ``weights``). The JSON object has:
+
+* ``schema``: ``"crlirl.demos"`` and ``schema_version``: ``1``;
+* ``env_config``: the environment the episodes come from, e.g. ``ArenaConfig.to_dict()``
+  plus ``"env": "VectorArena"``; IRL simulates this environment, so it must match the one the
+  contextual policy was trained on;
+* ``observation_names`` (D strings) and ``subreward_names`` (K strings), in array order;
+* ``action_nvec``: A positive integers, the sizes of the action components;
+* ``user_ids``: distinct integers, every id used in ``users``; ``user_names``: as many
+  strings (player handles; use ``str(id)`` if there are none);
+* ``extra`` (optional): any JSON object (policy, seeds, sub-population labels, ...).
+
+A studio exports its logs by building these arrays per episode (pad to the longest one) and
+calling :func:`save_demos` on a :class:`~irl.trajectories.Trajectories`, or by writing the
+archive itself with ``numpy.savez``. :func:`load_demos` checks every rule above and raises a
+ValueError naming the file and the problem.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from irl.trajectories import Trajectories, consistency_problems
+
+SCHEMA = "crlirl.demos"
+SCHEMA_VERSION = 1
+ARRAY_KINDS = {"obs": "f", "actions": "iu", "subrewards": "f", "lengths": "iu", "users": "iu",
+               "weights": "f"}  # fmt: skip
+MEMBERS = (*ARRAY_KINDS, "metadata_json")
+_META_KEYS = ("schema", "schema_version", "env_config", "observation_names", "subreward_names",
+              "action_nvec", "user_ids", "user_names")  # fmt: skip
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
+
+
+def save_demos(path: str | os.PathLike, traj: Trajectories,
+               user_names: dict[int, str] | None = None,
+               action_nvec: np.ndarray | None = None) -> Path:
+    """Write ``traj`` to ``path`` atomically (temp file in the same directory + os.replace).
+
+    ``traj.metadata`` supplies ``env_config`` and ``action_nvec`` (as written by
+    :func:`irl.trajectories.simulate`) unless given here; every other metadata key goes to
+    ``extra``. ``user_names`` maps user id -> name (default: ``metadata["user_names"]`` if it
+    is such a mapping or, for a loaded file, the list aligned with ``metadata["user_ids"]``;
+    else the id as a string). The written file is loaded back and checked before it replaces
+    ``path``.
+    """
+    path = Path(path)
+    meta = dict(traj.metadata)
+    env_config = meta.pop("env_config", None)
+    nvec = meta.pop("action_nvec", None) if action_nvec is None else action_nvec
+    if env_config is None or nvec is None:
+        raise ValueError(f"{path}: need env_config and action_nvec (in traj.metadata or given)")
+    names = user_names if user_names is not None else meta.pop("user_names", None)
+    old_ids = meta.pop("user_ids", None)
+    if isinstance(names, list) and isinstance(old_ids, list) and len(names) == len(old_ids):
+        names = dict(zip(old_ids, names, strict=True))  # metadata of a loaded file
+    ids = [int(u) for u in traj.user_ids()]
+    names = names if isinstance(names, dict) else {}
+    header = {
+        "schema": SCHEMA, "schema_version": SCHEMA_VERSION, "env_config": env_config,
+        "observation_names": list(traj.observation_names),
+        "subreward_names": list(traj.subreward_names), "action_nvec": nvec, "user_ids": ids,
+        "user_names": [str(names.get(u, names.get(str(u), u))) for u in ids],
+        "extra": {**meta.get("extra", {}),
+                  **{k: v for k, v in meta.items() if k not in (*_META_KEYS, "extra")}},
+    }  # fmt: skip
+    try:
+        meta_json = json.dumps(_jsonable(header), sort_keys=True, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: metadata is not JSON-able: {exc}") from exc
+    arrays = {name: getattr(traj, name) for name in ARRAY_KINDS}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, metadata_json=np.array(meta_json), **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        load_demos(tmp)  # never move an unreadable file into place
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _read(path: Path) -> dict[str, np.ndarray]:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            keys = set(z.files)
+            missing = [k for k in MEMBERS if k not in keys]
+            if missing:
+                raise ValueError(f"{path}: missing member(s) {missing} (has {sorted(keys)})")
+            extra = sorted(keys - set(MEMBERS))
+            if extra:
+                raise ValueError(f"{path}: unknown member(s) {extra}; expected {list(MEMBERS)}")
+            return {k: z[k] for k in MEMBERS}
+    except FileNotFoundError:
+        raise
+    except ValueError as exc:
+        if str(exc).startswith(str(path)):
+            raise
+        raise ValueError(f"{path}: not a readable demos archive ({exc})") from exc
+    except (zipfile.BadZipFile, OSError, EOFError, KeyError, RuntimeError) as exc:
+        raise ValueError(f"{path}: not a readable demos archive, truncated or corrupt "
+                         f"({type(exc).__name__}: {exc})") from exc  # fmt: skip
+
+
+def _parse_meta(path: Path, raw: np.ndarray) -> dict[str, Any]:
+    if raw.dtype.kind != "U" or raw.ndim != 0:
+        raise ValueError(f"{path}: metadata_json must be a 0-d string, got {raw.dtype} "
+                         f"{raw.shape}")  # fmt: skip
+    try:
+        meta = json.loads(str(raw))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: metadata_json is not valid JSON ({exc})") from exc
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path}: metadata_json must be a JSON object")
+    if meta.get("schema") != SCHEMA:
+        raise ValueError(f"{path}: schema is {meta.get('schema')!r}, expected {SCHEMA!r}")
+    if meta.get("schema_version") != SCHEMA_VERSION:
+        raise ValueError(f"{path}: schema_version {meta.get('schema_version')!r} is not "
+                         f"supported (this reader knows version {SCHEMA_VERSION})")  # fmt: skip
+    missing = [k for k in _META_KEYS if k not in meta]
+    if missing:
+        raise ValueError(f"{path}: metadata lacks the key(s) {missing}")
+    if not isinstance(meta["env_config"], dict):
+        raise ValueError(f"{path}: env_config must be a JSON object")
+    for key in ("observation_names", "subreward_names", "user_names"):
+        v = meta[key]
+        if not isinstance(v, list) or not all(isinstance(s, str) for s in v):
+            raise ValueError(f"{path}: {key} must be a list of strings")
+    for key in ("action_nvec", "user_ids"):
+        v = meta[key]
+        if not isinstance(v, list) or not all(isinstance(i, int) and not isinstance(i, bool)
+                                              for i in v):  # fmt: skip
+            raise ValueError(f"{path}: {key} must be a list of integers")
+    if len(set(meta["user_ids"])) != len(meta["user_ids"]):
+        raise ValueError(f"{path}: user_ids has duplicates")
+    if len(meta["user_names"]) != len(meta["user_ids"]):
+        raise ValueError(f"{path}: {len(meta['user_names'])} user_names for "
+                         f"{len(meta['user_ids'])} user_ids")  # fmt: skip
+    if not meta["action_nvec"] or min(meta["action_nvec"]) < 1:
+        raise ValueError(f"{path}: action_nvec must be positive sizes")
+    return meta
+
+
+def _check_expect(path: Path, meta: dict, expect: dict | None) -> None:
+    problems = []
+    for key, want in (expect or {}).items():
+        got = meta.get(key, meta.get("extra", {}).get(key))
+        want = _jsonable(want)
+        if got != want:
+            if isinstance(got, dict) and isinstance(want, dict):
+                diff = sorted(k for k in set(got) | set(want) if got.get(k) != want.get(k))
+                problems.append(f"{key} differs in {diff}")
+            else:
+                problems.append(f"{key}: file has {got!r}, expected {want!r}")
+    if problems:
+        raise ValueError(f"{path}: demos do not match: " + "; ".join(problems))
+
+
+def load_demos(path: str | os.PathLike, expect: dict[str, Any] | None = None) -> Trajectories:
+    """Read and validate a demos file; returns Trajectories whose metadata is the JSON object.
+
+    ``expect`` maps metadata keys (``env_config``, ``subreward_names``,
+    ``observation_names``, ...) to what the caller's environment/policy has; any difference
+    raises ValueError. Every other problem (truncated archive, missing member, wrong dtype,
+    inconsistent shapes, out-of-range lengths or actions, NaN, bad JSON, unknown schema
+    version) also raises ValueError naming ``path`` and the problem.
+    """
+    path = Path(path)
+    arrays = _read(path)
+    meta = _parse_meta(path, arrays.pop("metadata_json"))
+    for name, kinds in ARRAY_KINDS.items():
+        if arrays[name].dtype.kind not in kinds:
+            want = "floating" if kinds == "f" else "integer"
+            raise ValueError(f"{path}: {name} has dtype {arrays[name].dtype}, expected {want}")
+    ok = {"obs": 3, "actions": 3, "subrewards": 3, "lengths": 1, "users": 1, "weights": 2}
+    for name, nd in ok.items():
+        if arrays[name].ndim != nd:
+            raise ValueError(f"{path}: {name} has shape {arrays[name].shape}, expected {nd} "
+                             "dimensions")  # fmt: skip
+    e, t, d = arrays["obs"].shape
+    k, a = len(meta["subreward_names"]), len(meta["action_nvec"])
+    shapes = {"actions": (e, t, a), "subrewards": (e, t, k), "lengths": (e,), "users": (e,),
+              "weights": (e, k)}  # fmt: skip
+    for name, shape in shapes.items():
+        if arrays[name].shape != shape:
+            raise ValueError(f"{path}: {name} has shape {arrays[name].shape}, expected {shape} "
+                             f"(E={e}, T={t}, A={a} from action_nvec, K={k} from "
+                             "subreward_names)")  # fmt: skip
+    if len(meta["observation_names"]) != d:
+        raise ValueError(f"{path}: {len(meta['observation_names'])} observation_names for "
+                         f"observations of length {d}")  # fmt: skip
+    if e == 0:
+        raise ValueError(f"{path}: holds no episodes")
+    lengths = arrays["lengths"]
+    if lengths.min() < 1 or lengths.max() > t:
+        raise ValueError(f"{path}: lengths must lie in [1, {t}] (T), got [{lengths.min()}, "
+                         f"{lengths.max()}]")  # fmt: skip
+    for name in ("obs", "subrewards"):
+        if not np.all(np.isfinite(arrays[name])):
+            bad = np.argwhere(~np.isfinite(arrays[name]))[0].tolist()
+            raise ValueError(f"{path}: {name} has a non-finite value at index {bad}")
+    acts = arrays["actions"]
+    if acts.size and (acts.min() < 0 or np.any(acts >= np.asarray(meta["action_nvec"]))):
+        raise ValueError(f"{path}: actions outside [0, action_nvec={meta['action_nvec']})")
+    unknown_users = sorted(set(np.unique(arrays["users"]).tolist()) - set(meta["user_ids"]))
+    if unknown_users:
+        raise ValueError(f"{path}: users {unknown_users} are not in user_ids")
+    w = arrays["weights"]
+    nan_rows = np.isnan(w).all(axis=1)
+    known = w[~nan_rows]
+    if known.size and (not np.all(np.isfinite(known)) or np.any(known < 0)
+                       or not np.allclose(known.sum(1), 1.0, atol=1e-6)):  # fmt: skip
+        raise ValueError(f"{path}: weights rows must be on the simplex or all NaN (unknown)")
+    _check_expect(path, meta, expect)
+    try:
+        traj = Trajectories(**arrays, subreward_names=tuple(meta["subreward_names"]),
+                            observation_names=tuple(meta["observation_names"]),
+                            metadata=meta)  # fmt: skip
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from exc
+    problems = consistency_problems(traj)
+    if problems:
+        raise ValueError(f"{path}: " + "; ".join(problems))
+    return traj
+
+
+def user_names(traj: Trajectories) -> dict[int, str]:
+    """id -> name from a loaded file's metadata (ids as strings when there are none)."""
+    ids, names = traj.metadata.get("user_ids"), traj.metadata.get("user_names")
+    if isinstance(ids, list) and isinstance(names, list) and len(ids) == len(names):
+        return {int(i): str(n) for i, n in zip(ids, names, strict=True)}
+    return {int(u): str(u) for u in traj.user_ids()}

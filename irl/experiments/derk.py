@@ -1,0 +1,159 @@
+"""Section 4.2 end to end: population IRL for the Derk-style arena.
+
+    python -m irl.experiments.derk --out runs/derk --policy derk_policy.pt
+    python -m irl.experiments.derk --out runs/small --policy derk_policy.pt \\
+        --users-scale 0.2 --episodes 32          # a couple of minutes on a laptop
+
+1. load the contextual policy pi(a | s, w) (trained by ``python -m selfplay.train``; see
+   :func:`train_policy`);
+2. simulate the population of Section 4.2.3: 20 users with w_dmg ~ Beta(127.2, 31.8) and 25
+   with w_dmg ~ Beta(9.6, 17.8), 128 episodes each, the learner on unit home_0 and the
+   other five units driven by the bot (the paper's heuristic bot by default);
+3. recover every user's w with the Derk preset of Table 2 (I = 40, lr 0.1, N_sim 32, N_w 32,
+   N_expert 32, U_IRL 1, no clamp);
+4. report Pearson rho and MAE of w_dmg (paper: 0.9 and 0.08), time and env steps per user
+   and peak memory, and write Figure 3's histograms and cross-plot, convergence plots and
+   the recovered weights (CSV/JSON) to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+
+from arena.config import PRESETS as ARENA_PRESETS
+from arena.core import VectorArena
+from irl.checkpoint import ContextualPolicy
+from irl.demos import save_demos
+from irl.gradient import IRLConfig, solve_population
+from irl.infer import check_match
+from irl.metrics import mae, pearson, per_subreward
+from irl.plots import (
+    atomic_write_bytes,
+    plot_convergence,
+    plot_cross,
+    plot_population_histograms,
+    to_json,
+    write_results,
+)
+from irl.population import DERK_POPULATION, simulate_population
+from selfplay.bots import BOTS
+
+
+def train_policy(out_dir: Path, **kwargs: object) -> Path:
+    """Hook for training the Derk contextual policy; returns the checkpoint path.
+
+    Not wired yet: train with ``python -m selfplay.train`` and pass ``--policy CKPT``.
+    """
+    raise NotImplementedError(
+        "training the Derk contextual policy is not wired into this script yet: run "
+        "`python -m selfplay.train` and pass the checkpoint with --policy CKPT"
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m irl.experiments.derk", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", required=True, help="output directory (created)")
+    p.add_argument("--policy", help="contextual policy checkpoint (required for now; see "
+                   "train_policy)")
+    p.add_argument("--arena", choices=sorted(ARENA_PRESETS), default="paper",
+                   help="arena preset the policy was trained on (default: paper)")
+    p.add_argument("--users-scale", type=float, default=1.0, help="multiply both "
+                   "sub-population sizes (20 and 25) by this, e.g. 0.2 -> 4 + 5 users")
+    p.add_argument("--episodes", type=int, default=128, help="expert episodes per user "
+                   "(paper: 128)")
+    p.add_argument("--iterations", type=int, help="IRL iterations (default: Table 2's 40)")
+    p.add_argument("--n-sim", type=int, help="episodes simulated per user per iteration "
+                   "(default: Table 2's 32)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the population and the IRL")
+    p.add_argument("--bot", choices=sorted(BOTS), default="heuristic",
+                   help="policy of the five other units (paper: heuristic)")
+    p.add_argument("--shard-size", type=int, help="users per batched rollout")
+    p.add_argument("--save-demos", action="store_true", help="also write the population's "
+                   "full episodes to OUT/demos.npz (about 6 MB per user at 128 episodes)")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: "
+                   "the policy's batches are small, and more threads mostly wait on each "
+                   "other, many times slower on a busy machine)")
+    p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    torch.set_num_threads(max(1, args.threads))
+    out = Path(args.out)
+    if args.policy is None:
+        train_policy(out)
+    arena_cfg = ARENA_PRESETS[args.arena]
+    try:
+        policy = ContextualPolicy.load(args.policy)
+        check_match(policy, lambda n: VectorArena(n, arena_cfg))
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    names = tuple(arena_cfg.subrewards)
+    if names[:2] != ("dmg", "heal") or len(names) != 2:
+        print(f"error: the Derk population is defined on (dmg, heal), arena has {names}",
+              file=sys.stderr)
+        return 2
+
+    def factory(n: int) -> VectorArena:
+        return VectorArena(n, arena_cfg)
+
+    bot = BOTS[args.bot]()
+    subpops = [sp.scaled(args.users_scale) for sp in DERK_POPULATION]
+    t0 = time.perf_counter()
+    pop = simulate_population(policy, factory, 2, subpops, episodes=args.episodes,
+                              seed=args.seed, bot=bot, lean=not args.save_demos)
+    t_pop = time.perf_counter() - t0
+    if pop.trajectories is not None:
+        save_demos(out / "demos.npz", pop.trajectories)
+    config = IRLConfig.derk()
+    if args.iterations is not None:
+        config = replace(config, iterations=args.iterations)
+    if args.n_sim is not None:
+        config = replace(config, n_sim=args.n_sim, n_w=min(config.n_w, args.n_sim))
+    result = solve_population(pop.expert_returns(), policy, factory, config, seed=args.seed,
+                              bot=bot, shard_size=args.shard_size,
+                              progress=not args.no_progress)  # fmt: skip
+    n_users = len(pop.user_ids)
+    true_d, rec_d = pop.weights[:, 0], result.weights[:, 0]
+    rho = pearson(true_d, rec_d) if n_users > 1 else float("nan")
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    summary = {
+        "users": n_users, "episodes_per_user": args.episodes, "rho_w_dmg": rho,
+        "mae_w_dmg": mae(true_d, rec_d), "per_subreward": per_subreward(
+            pop.weights, result.weights, names),
+        "irl_seconds": result.seconds, "seconds_per_user": result.seconds / n_users,
+        "env_steps_per_user": float(result.env_steps.mean()),
+        "learner_steps_per_user": float(result.learner_steps.mean()),
+        "population_seconds": t_pop, "peak_memory_mb": peak_mb, "config": result.config,
+        "policy": args.policy, "bot": args.bot, "seed": args.seed,
+    }  # fmt: skip
+    write_results(out, result.user_ids, result.weights, names, pop.weights,
+                  extra={"subpopulation": list(pop.labels),
+                         "env_steps": result.env_steps.tolist()}, summary=summary)
+    plot_population_histograms(out / "population_histograms.png", true_d, rec_d, pop.labels)
+    plot_cross(out / "cross_plot.png", true_d, rec_d, pop.labels)
+    for j in range(min(4, n_users)):
+        plot_convergence(out / f"convergence_user_{j}.png", result.w_history[:, j], names,
+                         pop.weights[j], title=f"user {j} ({pop.labels[j]})")
+    atomic_write_bytes(out / "summary.json", to_json(summary).encode())
+    print(f"{'users':>24}: {n_users} ({', '.join(f'{sp.name} {sp.size}' for sp in subpops)})")
+    for key in ("rho_w_dmg", "mae_w_dmg", "seconds_per_user", "env_steps_per_user",
+                "learner_steps_per_user", "population_seconds", "peak_memory_mb"):
+        print(f"{key:>24}: {summary[key]:.4g}")
+    print(f"results in {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,192 @@
+"""Recover every player's reward weights from a studio's own demonstrations.
+
+    python -m irl.infer --policy policy.pt --demos players.npz --out results/
+
+reads a contextual policy checkpoint (:mod:`irl.checkpoint`) and a demonstrations file
+(:mod:`irl.demos`), checks that they describe the same game (observation names, sub-reward
+names, environment config), runs the population IRL of :mod:`irl.gradient` and writes
+``recovered_weights.csv``/``.json`` and one convergence PNG per user (``--plots``) to
+``--out``, printing a table of the recovered weights.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from arena.config import ArenaConfig
+from arena.core import VectorArena
+from arena.navigation import NavConfig, VectorNavigation
+from irl.checkpoint import ContextualPolicy
+from irl.demos import load_demos, user_names
+from irl.gradient import PRESETS, EnvFactory, IRLConfig, IRLResult, solve_population
+from irl.plots import plot_convergence, write_results
+from irl.trajectories import Trajectories, observation_names
+from selfplay.bots import BOTS
+
+
+def env_factory_from_config(env_config: dict[str, Any]) -> EnvFactory:
+    """``n -> env`` for the environment a demos file or checkpoint names."""
+    cfg = dict(env_config)
+    kind = cfg.pop("env", "VectorArena")
+    if kind == "VectorArena":
+        arena_cfg = ArenaConfig.from_dict(cfg)
+        return lambda n: VectorArena(n, arena_cfg)
+    if kind == "VectorNavigation":
+        nav_cfg = NavConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()})
+        return lambda n: VectorNavigation(n, nav_cfg)
+    raise ValueError(f"unknown environment {kind!r} in env_config (VectorArena or "
+                     "VectorNavigation)")  # fmt: skip
+
+
+def check_match(policy: ContextualPolicy, env_factory: EnvFactory) -> None:
+    """Raise ValueError if the policy cannot act in the env (shapes or names differ)."""
+    env = env_factory(1)
+    arch = policy.module.architecture()
+    problems = []
+    if arch["obs_size"] != env.observation_size:
+        problems.append(f"policy takes {arch['obs_size']} observation features, the env "
+                        f"has {env.observation_size}")  # fmt: skip
+    if arch["num_subrewards"] != len(env.subreward_names):
+        problems.append(f"policy takes {arch['num_subrewards']} weights, the env has "
+                        f"{len(env.subreward_names)} sub-rewards")  # fmt: skip
+    if list(arch["action_nvec"]) != np.asarray(env.action_nvec).tolist():
+        problems.append(f"policy actions {arch['action_nvec']} vs env "
+                        f"{np.asarray(env.action_nvec).tolist()}")  # fmt: skip
+    names = policy.observation_names
+    if names is not None and list(names) != list(observation_names(env)):
+        problems.append("policy observation_names differ from the env's")
+    if policy.subreward_names is not None and list(policy.subreward_names) != list(
+            env.subreward_names):  # fmt: skip
+        problems.append(f"policy sub-rewards {policy.subreward_names} vs env "
+                        f"{list(env.subreward_names)}")  # fmt: skip
+    if problems:
+        raise ValueError("policy and demonstrations do not match: " + "; ".join(problems))
+
+
+def load_inputs(policy_path: str, demos_path: str) -> tuple[ContextualPolicy, Trajectories]:
+    """Load both files, validating the demos against what the policy was trained on."""
+    policy = ContextualPolicy.load(policy_path)
+    expect: dict[str, Any] = {}
+    for key in ("observation_names", "subreward_names", "env_config"):
+        if policy.metadata.get(key) is not None:
+            expect[key] = policy.metadata[key]
+    demos = load_demos(demos_path, expect=expect)
+    check_match(policy, env_factory_from_config(demos.metadata["env_config"]))
+    return policy, demos
+
+
+def print_table(result: IRLResult, names: dict[int, str], true_w: dict[int, np.ndarray],
+                file: Any = sys.stdout) -> None:
+    """One line per user: id, name, recovered (and true) weights, env steps."""
+    sub = result.subreward_names
+    head = ["user", "name", *[f"w_{n}" for n in sub]]
+    if true_w:
+        head += [f"true_{n}" for n in sub]
+    head.append("env_steps")
+    print("  ".join(f"{h:>12}" for h in head), file=file)
+    for j, u in enumerate(result.user_ids):
+        cells = [str(int(u)), names.get(int(u), str(u))[:12]]
+        cells += [f"{x:.3f}" for x in result.weights[j]]
+        if true_w:
+            cells += [f"{x:.3f}" for x in true_w.get(int(u), np.full(len(sub), np.nan))]
+        cells.append(str(int(result.env_steps[j])))
+        print("  ".join(f"{c:>12}" for c in cells), file=file)
+
+
+def true_weights(demos: Trajectories) -> dict[int, np.ndarray]:
+    """Known true w per user (first episode's row), skipping users whose w is NaN."""
+    out = {}
+    for u in demos.user_ids():
+        w = demos.weights[demos.users == u][0]
+        if np.all(np.isfinite(w)):
+            out[int(u)] = w
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m irl.infer", description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )  # fmt: skip
+    p.add_argument("--policy", required=True, help="contextual policy checkpoint "
+                   "(irl.checkpoint.save_policy) trained on the same game as the demos")
+    p.add_argument("--demos", required=True, help="demonstrations file (.npz, format in "
+                   "irl/demos.py): the players' episodes")
+    p.add_argument("--out", required=True, help="directory for the results (created)")
+    p.add_argument("--preset", choices=sorted(PRESETS), default="derk",
+                   help="Table 2 hyperparameters to start from (default: derk)")
+    p.add_argument("--iterations", type=int, help="IRL iterations I (overrides the preset)")
+    p.add_argument("--lr", type=float, help="Adam learning rate on nu (overrides the preset)")
+    p.add_argument("--n-sim", type=int, help="episodes simulated per user per iteration")
+    p.add_argument("--init", choices=("random", "uniform"), help="initial weights: random "
+                   "nu (paper) or uniform w")
+    p.add_argument("--seed", type=int, default=0, help="root seed; per-user seeds derive "
+                   "from (seed, user id), so any --users subset gives the same per-user result")
+    p.add_argument("--bot", choices=sorted(BOTS), default="heuristic",
+                   help="policy of the units the player does not control (arena only; the "
+                   "paper's IRL uses the heuristic bot)")
+    p.add_argument("--learner-unit", type=int, default=0, help="arena unit (0-5) the player "
+                   "is simulated on (default 0 = home_0)")
+    p.add_argument("--users", type=int, nargs="*", help="solve only these user ids (a shard)")
+    p.add_argument("--shard-size", type=int, help="users per batched rollout (bounds memory)")
+    p.add_argument("--plots", type=int, default=20, help="convergence PNGs for the first N "
+                   "users (default 20; 0 = none)")
+    p.add_argument("--smooth", type=int, default=1, help="moving-average window of the "
+                   "convergence plots (the paper uses 50 for 1200 iterations)")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: "
+                   "the policy's batches are small, and more threads mostly wait on each "
+                   "other, many times slower on a busy machine)")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> IRLConfig:
+    over = {k: v for k, v in (("iterations", args.iterations), ("lr", args.lr),
+                              ("n_sim", args.n_sim), ("init", args.init)) if v is not None}
+    return replace(PRESETS[args.preset], **over)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    torch.set_num_threads(max(1, args.threads))
+    try:
+        policy, demos = load_inputs(args.policy, args.demos)
+        config = config_from_args(args)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    factory = env_factory_from_config(demos.metadata["env_config"])
+    is_arena = demos.metadata["env_config"].get("env", "VectorArena") == "VectorArena"
+    bot = BOTS[args.bot]() if is_arena else None
+    names, truth = user_names(demos), true_weights(demos)
+    ids = args.users if args.users else [int(u) for u in demos.user_ids()]
+    result = solve_population(demos, policy, factory, config, seed=args.seed, user_ids=ids,
+                              bot=bot, learner_unit=args.learner_unit,
+                              shard_size=args.shard_size, progress=not args.no_progress)
+    out = Path(args.out)
+    sub = result.subreward_names
+    tw = np.stack([truth.get(int(u), np.full(len(sub), np.nan)) for u in result.user_ids])
+    write_results(out, result.user_ids, result.weights, sub, tw if truth else None,
+                  extra={"name": [names.get(int(u), str(u)) for u in result.user_ids],
+                         "env_steps": result.env_steps.tolist()},
+                  summary={"config": result.config, "seconds": result.seconds,
+                           "policy": args.policy, "demos": args.demos})  # fmt: skip
+    for j, u in enumerate(result.user_ids[: max(0, args.plots)]):
+        plot_convergence(out / f"convergence_user_{int(u)}.png", result.w_history[:, j], sub,
+                         truth.get(int(u)), window=args.smooth,
+                         title=f"user {int(u)} ({names.get(int(u), u)})")  # fmt: skip
+    print_table(result, names, truth)
+    print(f"{len(ids)} users in {result.seconds:.1f} s; results in {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

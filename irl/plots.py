@@ -1,0 +1,185 @@
+"""Figures and results files of the IRL experiments, all written atomically.
+
+* :func:`plot_convergence`: Figure 2 (left), w over IRL iterations for one user, recovered
+  lines against the true weights as horizontal lines, optional sliding-window smoothing
+  (the paper smooths over 50 iterations);
+* :func:`plot_population_histograms`: Figure 3 (middle), true and recovered w_dmg per
+  sub-population;
+* :func:`plot_cross`: Figure 3 (right), true vs recovered with rho and MAE in the title;
+* :func:`write_results`: every user's recovered w (and the true w when known) as CSV + JSON.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from irl.metrics import mae, pearson  # noqa: E402
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write to a temp file in the same directory, fsync, os.replace: never half a file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _save(fig: plt.Figure, path: str | os.PathLike) -> Path:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def smooth(x: np.ndarray, window: int) -> np.ndarray:
+    """Trailing moving average along axis 0 (the first entries average what exists)."""
+    x = np.asarray(x, np.float64)
+    if window <= 1:
+        return x
+    c = np.cumsum(np.concatenate([np.zeros((1, *x.shape[1:])), x]), axis=0)
+    n = np.arange(1, len(x) + 1)
+    lo = np.maximum(0, n - window)
+    return (c[n] - c[lo]) / (n - lo).reshape(-1, *([1] * (x.ndim - 1)))
+
+
+def plot_convergence(path: str | os.PathLike, w_history: np.ndarray,
+                     names: Sequence[str], true_w: np.ndarray | None = None,
+                     window: int = 1, title: str | None = None) -> Path:
+    """w_history (I + 1, K) of one user; dashed horizontal lines at ``true_w`` if known."""
+    h = smooth(w_history, window)
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for k, name in enumerate(names):
+        col = colors[k % len(colors)]
+        ax.plot(np.arange(len(h)), h[:, k], color=col, label=f"{name} (recovered)")
+        if true_w is not None and np.all(np.isfinite(true_w)):
+            ax.axhline(float(true_w[k]), color=col, ls="--", lw=1, label=f"{name} (true)")
+    ax.set_xlabel("IRL iteration")
+    ax.set_ylabel("weight" + (f" ({window}-iteration moving average)" if window > 1 else ""))
+    ax.set_ylim(0, 1)
+    ax.set_title(title or "Convergence of the recovered weights")
+    ax.legend(fontsize=7, ncol=2)
+    return _save(fig, path)
+
+
+def plot_population_histograms(path: str | os.PathLike, true_w: np.ndarray,
+                               recovered_w: np.ndarray, labels: Sequence[str],
+                               name: str = "w_dmg", bins: int = 20) -> Path:
+    """Histograms of true and recovered weights (1-D per user) for each sub-population."""
+    t, r = np.asarray(true_w, float).ravel(), np.asarray(recovered_w, float).ravel()
+    lab = np.asarray(labels)
+    edges = np.linspace(0, 1, bins + 1)
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, group in enumerate(dict.fromkeys(lab.tolist())):
+        sel, col = lab == group, colors[i % len(colors)]
+        ax.hist(t[sel], bins=edges, color=col, alpha=0.35, label=f"{group} true")
+        ax.hist(r[sel], bins=edges, color=col, histtype="step", lw=2,
+                label=f"{group} recovered")  # fmt: skip
+    ax.set_xlabel(name)
+    ax.set_ylabel("users")
+    ax.set_title(f"True and recovered {name} per sub-population")
+    ax.legend(fontsize=7)
+    return _save(fig, path)
+
+
+def plot_cross(path: str | os.PathLike, true_w: np.ndarray, recovered_w: np.ndarray,
+               labels: Sequence[str] | None = None, name: str = "w_dmg") -> Path:
+    """Scatter of recovered against true weights with the diagonal; rho and MAE in the title."""
+    t, r = np.asarray(true_w, float).ravel(), np.asarray(recovered_w, float).ravel()
+    lab = np.asarray(labels if labels is not None else ["users"] * len(t))
+    fig, ax = plt.subplots(figsize=(4.2, 4.2))
+    for group in dict.fromkeys(lab.tolist()):
+        sel = lab == group
+        ax.scatter(t[sel], r[sel], s=18, label=group)
+    ax.plot([0, 1], [0, 1], color="grey", lw=1, ls="--")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel(f"true {name}")
+    ax.set_ylabel(f"recovered {name}")
+    rho = pearson(t, r) if len(t) > 1 else float("nan")
+    ax.set_title(f"rho = {rho:.2f}, MAE = {mae(t, r):.3f}")
+    ax.legend(fontsize=7)
+    return _save(fig, path)
+
+
+def write_results(out_dir: str | os.PathLike, user_ids: Sequence[int],
+                  recovered_w: np.ndarray, names: Sequence[str],
+                  true_w: np.ndarray | None = None, extra: dict[str, Sequence[Any]] | None = None,
+                  summary: dict[str, Any] | None = None, stem: str = "recovered_weights"
+                  ) -> tuple[Path, Path]:
+    """``stem.csv`` (one row per user: id, extra columns, w_hat_<name>..., w_true_<name>...)
+    and ``stem.json`` (the same rows plus ``summary``). True weights that are NaN (unknown)
+    are written as empty CSV cells and JSON null."""
+    out = Path(out_dir)
+    rec = np.asarray(recovered_w, np.float64)
+    extra = dict(extra or {})
+    rows: list[dict[str, Any]] = []
+    for j, u in enumerate(user_ids):
+        row: dict[str, Any] = {"user_id": int(u)}
+        for key, values in extra.items():
+            v = values[j]
+            row[key] = v.item() if isinstance(v, np.generic) else v
+        row.update({f"w_hat_{n}": float(rec[j, k]) for k, n in enumerate(names)})
+        if true_w is not None:
+            tw = np.asarray(true_w, np.float64)[j]
+            row.update({f"w_true_{n}": (None if not np.isfinite(tw[k]) else float(tw[k]))
+                        for k, n in enumerate(names)})  # fmt: skip
+        rows.append(row)
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=list(rows[0]) if rows else ["user_id"])
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: "" if v is None else v for k, v in row.items()})
+    csv_path = atomic_write_bytes(out / f"{stem}.csv", text.getvalue().encode())
+    payload = {"subreward_names": list(names), "users": rows, "summary": summary or {}}
+    json_path = atomic_write_bytes(out / f"{stem}.json", to_json(payload).encode())
+    return csv_path, json_path
+
+
+def to_json(payload: Any) -> str:
+    """Strict JSON (NaN and inf become null, numpy values plain numbers)."""
+    return json.dumps(_finite(payload), indent=1, default=_default, allow_nan=False)
+
+
+def _finite(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    if isinstance(x, (np.ndarray, np.generic)):
+        return _finite(x.tolist())
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
+
+
+def _default(x: Any) -> Any:
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    return str(x)

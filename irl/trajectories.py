@@ -1,0 +1,445 @@
+"""The toolkit's one trajectory type and the batched rollout that fills it.
+
+:class:`Trajectories` holds E episodes padded to a common horizon T: observations, actions,
+sub-reward vectors phi, the number of valid steps of each episode, the weights w the episode
+was played under (NaN for real players whose w is unknown) and the user it belongs to. IRL
+only ever needs the per-episode sums of phi (:meth:`Trajectories.returns`), so
+:func:`simulate_returns` plays the same rollout without storing observations.
+
+Rollouts are *slot-seeded*: an env is a set of independent episode streams ("slots": an
+arena of :class:`arena.VectorArena`, a task of :class:`arena.navigation.VectorNavigation`),
+every slot gets its own ``np.random.SeedSequence`` and the policy's action noise of a learner
+row is a counter-based hash of its slot seed and the step. A row's episode therefore depends
+only on its slot seed and its w, never on which other users share the batch, which is what
+lets the population IRL be split into shards that reproduce the whole-population run. The
+policy network is evaluated in float64 so that batch-size-dependent float32 rounding of the
+matmul cannot flip a sampled action.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from arena.core import VectorArena
+from arena.navigation import VectorNavigation
+from arena.observe import OBSERVATION_NAMES
+from arena.protocol import BatchedEnv, check_simplex
+from irl.checkpoint import ContextualPolicy
+from irl.policy import ContextualActorCritic
+
+BotPolicy = Callable[[np.ndarray, np.ndarray, np.ndarray | None], np.ndarray]
+PolicyLike = ContextualActorCritic | ContextualPolicy | BotPolicy
+
+
+@dataclass(frozen=True)
+class Trajectories:
+    """E episodes padded to horizon T (steps at and past ``lengths[e]`` are zeros)."""
+
+    obs: np.ndarray  # (E, T, D) float32, observation the action was chosen on
+    actions: np.ndarray  # (E, T, A) int64
+    subrewards: np.ndarray  # (E, T, K) float32, phi of each step
+    lengths: np.ndarray  # (E,) int64, valid steps (a unit's episode ends at its death)
+    weights: np.ndarray  # (E, K) float64, w the episode was played under; NaN rows = unknown
+    users: np.ndarray  # (E,) int64, user index
+    subreward_names: tuple[str, ...]
+    observation_names: tuple[str, ...]
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        conv = {"obs": np.float32, "actions": np.int64, "subrewards": np.float32,
+                "lengths": np.int64, "weights": np.float64, "users": np.int64}  # fmt: skip
+        for name, dtype in conv.items():
+            object.__setattr__(self, name, np.asarray(getattr(self, name), dtype=dtype))
+        object.__setattr__(self, "subreward_names", tuple(str(s) for s in self.subreward_names))
+        object.__setattr__(
+            self, "observation_names", tuple(str(s) for s in self.observation_names)
+        )
+        problems = consistency_problems(self)
+        if problems:
+            raise ValueError("inconsistent Trajectories: " + "; ".join(problems))
+
+    @property
+    def num_episodes(self) -> int:
+        return int(self.lengths.shape[0])
+
+    @property
+    def horizon(self) -> int:
+        return int(self.obs.shape[1])
+
+    def valid(self) -> np.ndarray:
+        """(E, T) bool: which steps are real."""
+        return np.arange(self.horizon)[None, :] < self.lengths[:, None]
+
+    def returns(self) -> np.ndarray:
+        """(E, K) float64: undiscounted sums of phi over each episode's valid steps."""
+        phi = self.subrewards.astype(np.float64) * self.valid()[..., None]
+        return phi.sum(axis=1)
+
+    def user_ids(self) -> np.ndarray:
+        """Sorted distinct user indices."""
+        return np.unique(self.users)
+
+    def select(self, index: np.ndarray) -> Trajectories:
+        """The episodes at ``index`` (indices or a boolean mask), same metadata."""
+        i = np.asarray(index)
+        return dataclasses.replace(
+            self, obs=self.obs[i], actions=self.actions[i], subrewards=self.subrewards[i],
+            lengths=self.lengths[i], weights=self.weights[i], users=self.users[i],
+        )  # fmt: skip
+
+    def for_user(self, user: int) -> Trajectories:
+        """Episodes of one user (possibly none)."""
+        return self.select(self.users == int(user))
+
+    @staticmethod
+    def concat(parts: Sequence[Trajectories]) -> Trajectories:
+        """Episodes of several batches, padded to the longest horizon; names must agree.
+
+        Metadata comes from the first part (merged keys of later parts are ignored).
+        """
+        if not parts:
+            raise ValueError("concat: need at least one Trajectories")
+        first = parts[0]
+        for p in parts[1:]:
+            if p.subreward_names != first.subreward_names:
+                raise ValueError(
+                    f"concat: sub-reward names differ: {first.subreward_names} vs "
+                    f"{p.subreward_names}"
+                )
+            if p.observation_names != first.observation_names:
+                raise ValueError("concat: observation names differ")
+        t = max(p.horizon for p in parts)
+
+        def pad(x: np.ndarray) -> np.ndarray:
+            return np.pad(x, [(0, 0), (0, t - x.shape[1])] + [(0, 0)] * (x.ndim - 2))
+
+        return Trajectories(
+            obs=np.concatenate([pad(p.obs) for p in parts]),
+            actions=np.concatenate([pad(p.actions) for p in parts]),
+            subrewards=np.concatenate([pad(p.subrewards) for p in parts]),
+            lengths=np.concatenate([p.lengths for p in parts]),
+            weights=np.concatenate([p.weights for p in parts]),
+            users=np.concatenate([p.users for p in parts]),
+            subreward_names=first.subreward_names,
+            observation_names=first.observation_names,
+            metadata=dict(first.metadata),
+        )
+
+
+def consistency_problems(tr: Trajectories) -> list[str]:
+    """Everything wrong with the arrays' shapes and values (empty list: consistent)."""
+    out: list[str] = []
+    for name, nd in (("obs", 3), ("actions", 3), ("subrewards", 3), ("lengths", 1),
+                     ("weights", 2), ("users", 1)):  # fmt: skip
+        if getattr(tr, name).ndim != nd:
+            out.append(f"{name} must have {nd} dimensions, has shape {getattr(tr, name).shape}")
+    if out:
+        return out
+    e, t, d = tr.obs.shape
+    k = len(tr.subreward_names)
+    want = {"actions": (e, t), "subrewards": (e, t, k), "lengths": (e,), "weights": (e, k),
+            "users": (e,)}  # fmt: skip
+    for name, shape in want.items():
+        if getattr(tr, name).shape[: len(shape)] != shape:
+            out.append(f"{name} has shape {getattr(tr, name).shape}, expected {shape}(...)")
+    if tr.observation_names and len(tr.observation_names) != d:
+        out.append(f"{len(tr.observation_names)} observation names for D={d} features")
+    if out:
+        return out
+    if np.any(tr.lengths < 0) or np.any(tr.lengths > t):
+        out.append(f"lengths must lie in [0, {t}], got range [{tr.lengths.min()}, "
+                   f"{tr.lengths.max()}]")  # fmt: skip
+    if np.any(tr.users < 0):
+        out.append("users must be non-negative indices")
+    if not np.all(np.isfinite(tr.obs)) or not np.all(np.isfinite(tr.subrewards)):
+        out.append("obs and subrewards must be finite")
+    if np.any(tr.actions < 0):
+        out.append("actions must be non-negative")
+    known = ~np.isnan(tr.weights).any(axis=1)
+    w = tr.weights[known]
+    if w.size and (np.any(~np.isfinite(w)) or np.any(w < 0)
+                   or not np.allclose(w.sum(1), 1.0, atol=1e-6)):  # fmt: skip
+        out.append("weights rows must be on the simplex or all NaN (unknown)")
+    return out
+
+
+# ---- env helpers ----------------------------------------------------------------------------
+def num_slots(env: BatchedEnv) -> int:
+    """Independent episode streams of ``env``: arenas of a VectorArena, else rows."""
+    return env.num_arenas if isinstance(env, VectorArena) else env.num_agents
+
+
+def observation_names(env: BatchedEnv) -> tuple[str, ...]:
+    if isinstance(env, VectorArena):
+        return tuple(OBSERVATION_NAMES)
+    names = getattr(env, "observation_names", None)
+    return tuple(names) if names is not None else tuple(
+        f"obs_{i}" for i in range(env.observation_size)
+    )
+
+
+def env_config_dict(env: BatchedEnv) -> dict[str, Any]:
+    """The env's configuration as a JSON-able dict (arena or navigation), tagged by type."""
+    cfg = getattr(env, "config", None)
+    if cfg is None:
+        body: dict[str, Any] = {}
+    elif hasattr(cfg, "to_dict"):
+        body = cfg.to_dict()
+    else:
+        body = dataclasses.asdict(cfg)
+    return {"env": type(env).__name__, **_jsonable(body)}
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
+
+
+def slot_seeds(seed: int | Sequence[np.random.SeedSequence], n: int
+               ) -> list[np.random.SeedSequence]:
+    """``SeedSequence(seed).spawn(n)`` (what ``VectorArena.reset(seed)`` uses), or the list."""
+    if isinstance(seed, Sequence):
+        seqs = list(seed)
+        if len(seqs) != n:
+            raise ValueError(f"seeds: expected {n} SeedSequences (one per slot), got {len(seqs)}")
+        return seqs
+    return np.random.SeedSequence(int(seed)).spawn(n)
+
+
+def reset_slots(env: BatchedEnv, seeds: Sequence[np.random.SeedSequence]) -> np.ndarray:
+    """Start a new episode in every slot, slot j seeded by ``seeds[j]``; returns obs.
+
+    VectorNavigation takes per-task seeds natively. VectorArena only takes an int seed whose
+    children go to arenas by position, so its per-arena generators are set here directly
+    (the same generators ``reset(seed)`` would build from ``SeedSequence(seed).spawn``).
+    Any other env gets an int seed derived from the first slot (no per-slot guarantee).
+    """
+    if isinstance(env, VectorArena):
+        env._rngs = [np.random.default_rng(s) for s in seeds]
+        env.reset_arenas(np.arange(env.num_arenas))
+        return env.observe()
+    if isinstance(env, VectorNavigation):
+        return env.reset(seed=list(seeds))
+    return env.reset(seed=int(seeds[0].generate_state(1)[0]))
+
+
+def default_learner_rows(env: BatchedEnv, unit: int = 0) -> np.ndarray:
+    """Unit ``unit`` (0 = home_0) of every arena for a VectorArena; every row otherwise."""
+    if isinstance(env, VectorArena):
+        return np.arange(env.num_arenas, dtype=np.int64) * 6 + int(unit)
+    return np.arange(env.num_agents, dtype=np.int64)
+
+
+# ---- the policy's side of a rollout ---------------------------------------------------------
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+
+
+def _mix64(x: np.ndarray) -> np.ndarray:
+    """splitmix64 finaliser, vectorised (a counter-based generator of uniform bits)."""
+    with np.errstate(over="ignore"):
+        z = x.astype(np.uint64) + _GOLDEN
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        return z ^ (z >> np.uint64(31))
+
+
+class _Actor:
+    """Actions of the learner rows: Gumbel-max over the policy's float64 log-probabilities
+    with noise hashed from (row key, step, choice), or the callable itself if it is no
+    :class:`ContextualActorCritic`."""
+
+    def __init__(self, policy: PolicyLike, deterministic: bool) -> None:
+        module = policy.module if isinstance(policy, ContextualPolicy) else policy
+        self.module: ContextualActorCritic | None = None
+        self.callable = policy
+        if isinstance(module, ContextualActorCritic):
+            self.module = copy.deepcopy(module).double().eval()
+        self.deterministic = deterministic
+
+    def __call__(self, obs: np.ndarray, w: np.ndarray, mask: np.ndarray | None,
+                 keys: np.ndarray, step: int) -> np.ndarray:
+        if self.module is None:
+            return np.asarray(self.callable(obs, w, mask), dtype=np.int64)
+        with torch.no_grad():
+            logps = self.module.log_probs(
+                torch.as_tensor(obs, dtype=torch.float64), torch.as_tensor(w),
+                None if mask is None else torch.as_tensor(mask),
+            )
+        logp = torch.cat(logps, dim=-1).numpy()
+        if not self.deterministic:
+            c = logp.shape[1]
+            counter = np.uint64(step) * np.uint64(c) + np.arange(c, dtype=np.uint64)
+            with np.errstate(over="ignore"):
+                bits = _mix64(keys[:, None] + _mix64(counter)[None, :])
+            u = ((bits >> np.uint64(11)).astype(np.float64) + 0.5) * (1.0 / (1 << 53))
+            logp = logp - np.log(-np.log(u))
+        sizes = self.module.action_nvec
+        parts = np.split(logp, np.cumsum(sizes)[:-1], axis=1)
+        return np.stack([p.argmax(axis=1) for p in parts], axis=1).astype(np.int64)
+
+
+def policy_info(policy: PolicyLike) -> dict[str, Any]:
+    """What a results file should say about the policy that produced it."""
+    if isinstance(policy, ContextualPolicy):
+        keep = ("preset", "architecture", "subreward_names", "source", "total_steps")
+        return {"type": "ContextualPolicy", **{k: policy.metadata[k] for k in keep
+                                               if k in policy.metadata}}  # fmt: skip
+    if isinstance(policy, ContextualActorCritic):
+        return {"type": "ContextualActorCritic", "architecture": policy.architecture()}
+    return {"type": type(policy).__name__}
+
+
+# ---- the rollout ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class EpisodeReturns:
+    """Lean rollout result: per learner row, ``episodes`` sub-reward returns."""
+
+    returns: np.ndarray  # (L, n, K) float64
+    lengths: np.ndarray  # (L, n) int64, active steps of each episode
+    env_steps: int  # env.step calls made (each advances every slot once)
+
+
+def _rollout(env: BatchedEnv, policy: PolicyLike, weights: np.ndarray,
+             learner_rows: np.ndarray | None, episodes: int, bot: BotPolicy | None,
+             seed: int | Sequence[np.random.SeedSequence], deterministic: bool,
+             record: bool, horizon: int | None) -> tuple[EpisodeReturns, dict | None]:
+    rows = default_learner_rows(env) if learner_rows is None else np.asarray(learner_rows)
+    rows = rows.astype(np.int64)
+    n_rows, k = env.num_agents, len(env.subreward_names)
+    if rows.size == 0 or len(np.unique(rows)) != rows.size or rows.min() < 0 \
+            or rows.max() >= n_rows:  # fmt: skip
+        raise ValueError(f"learner_rows: expected distinct indices in [0, {n_rows}), got {rows}")
+    w = check_simplex(np.array(np.broadcast_to(np.asarray(weights, np.float64), (rows.size, k))), k)
+    if episodes < 1:
+        raise ValueError(f"episodes: expected >= 1, got {episodes}")
+    others = np.setdiff1d(np.arange(n_rows), rows)
+    if others.size and bot is None:
+        raise ValueError(f"{others.size} rows are not learner rows: give a bot policy")
+    slots = num_slots(env)
+    seqs = slot_seeds(seed, slots)
+    per_slot = n_rows // slots
+    keys = np.array([int(seqs[r // per_slot].generate_state(4, np.uint64)[3]) for r in rows],
+                    dtype=np.uint64) + (rows % per_slot).astype(np.uint64)  # fmt: skip
+    actor = _Actor(policy, deterministic)
+    obs = reset_slots(env, seqs)
+    env.set_weights(w, rows)
+    mask = np.asarray(env.action_mask(), bool)
+    full_mask = bool(mask.all())
+    cfg_steps = getattr(getattr(env, "config", None), "max_steps", None)
+    t_max = int(horizon or cfg_steps or 1000)
+    n_l, n_act = rows.size, len(env.action_nvec)
+    out_ret = np.zeros((n_l, episodes, k))
+    out_len = np.zeros((n_l, episodes), np.int64)
+    done = np.zeros(n_l, np.int64)
+    ret, length = np.zeros((n_l, k)), np.zeros(n_l, np.int64)
+    rec = None
+    if record:
+        d = env.observation_size
+        cur = {"obs": np.zeros((n_l, t_max, d), np.float32),
+               "actions": np.zeros((n_l, t_max, n_act), np.int64),
+               "subrewards": np.zeros((n_l, t_max, k), np.float32)}  # fmt: skip
+        rec = {name: np.zeros((n_l, episodes, *a.shape[1:]), a.dtype) for name, a in cur.items()}
+    steps = 0
+    while done.min() < episodes:
+        if steps > 100 * t_max * episodes:
+            raise RuntimeError("simulate: episodes never ended (check the env's auto-reset)")
+        m = None if full_mask else mask[rows]
+        actions = np.zeros((n_rows, n_act), np.int64)
+        actions[rows] = actor(obs[rows], w, m, keys, steps)
+        if others.size:
+            assert bot is not None
+            actions[others] = bot(obs[others], env.weights[others],
+                                  None if full_mask else mask[others])  # fmt: skip
+        b = env.step(actions)
+        phi = np.asarray(b.subrewards, np.float64)[rows]
+        active = np.asarray(b.active, bool)[rows]
+        if rec is not None:
+            i = np.flatnonzero(active & (done < episodes))
+            if i.size and length[i].max() >= t_max:
+                raise ValueError(f"simulate: an episode is longer than the horizon {t_max}")
+            cur["obs"][i, length[i]] = obs[rows[i]]
+            cur["actions"][i, length[i]] = actions[rows[i]]
+            cur["subrewards"][i, length[i]] = phi[i]
+        ret += phi
+        length += active
+        for i in np.flatnonzero(np.asarray(b.episode_start, bool)[rows]):
+            if done[i] < episodes:
+                out_ret[i, done[i]], out_len[i, done[i]] = ret[i], length[i]
+                if rec is not None:
+                    for name, arr in cur.items():
+                        rec[name][i, done[i]] = arr[i]
+                        arr[i] = 0
+                done[i] += 1
+            ret[i], length[i] = 0.0, 0
+        obs = np.asarray(b.obs, np.float32)
+        mask = np.asarray(b.action_mask, bool)
+        steps += 1
+    return EpisodeReturns(out_ret, out_len, steps), rec
+
+
+def simulate_returns(env: BatchedEnv, policy: PolicyLike, weights: np.ndarray, *,
+                     learner_rows: np.ndarray | None = None, episodes: int = 1,
+                     bot: BotPolicy | None = None,
+                     seed: int | Sequence[np.random.SeedSequence] = 0,
+                     deterministic: bool = False) -> EpisodeReturns:
+    """Play ``episodes`` episodes on every learner row (row i under ``weights[i]``) and keep
+    only the per-episode sub-reward returns; the lean mode IRL uses. See :func:`simulate`."""
+    res, _ = _rollout(env, policy, weights, learner_rows, episodes, bot, seed, deterministic,
+                      record=False, horizon=None)  # fmt: skip
+    return res
+
+
+def simulate(env: BatchedEnv, policy: PolicyLike, weights: np.ndarray, *,
+             learner_rows: np.ndarray | None = None, episodes: int = 1,
+             bot: BotPolicy | None = None, seed: int | Sequence[np.random.SeedSequence] = 0,
+             users: np.ndarray | None = None, deterministic: bool = False,
+             horizon: int | None = None, metadata: dict | None = None) -> Trajectories:
+    """Play a batched env: the contextual ``policy`` on ``learner_rows`` (row i under
+    ``weights[i]``, (L, K) or (K,)), ``bot`` on every other row; return the learner rows'
+    first ``episodes`` episodes each, ordered row by row (E = L * episodes).
+
+    Args:
+        learner_rows: default unit 0 of every arena (VectorArena) or every row (others).
+        bot: ``(obs, w, mask) -> actions`` for the non-learner rows, e.g. ``HeuristicBot()``.
+        seed: an int (slots get ``SeedSequence(seed).spawn``) or one SeedSequence per slot.
+        users: user index of each learner row (default 0..L-1).
+        deterministic: take every component's most likely choice instead of sampling.
+        horizon: padding length T (default ``env.config.max_steps``).
+
+    The env is reset at the start. A unit's episode ends at its death (its ``lengths``
+    entry counts active steps) even though the row waits for its arena to finish.
+    """
+    res, rec = _rollout(env, policy, weights, learner_rows, episodes, bot, seed, deterministic,
+                        record=True, horizon=horizon)  # fmt: skip
+    assert rec is not None
+    n_l, n = res.lengths.shape
+    k = len(env.subreward_names)
+    w = np.broadcast_to(np.asarray(weights, np.float64), (n_l, k))
+    u = np.arange(n_l) if users is None else np.asarray(users, np.int64)
+    if u.shape != (n_l,):
+        raise ValueError(f"users: expected one index per learner row ({n_l}), got {u.shape}")
+    meta = {"env_config": env_config_dict(env), "policy": policy_info(policy),
+            "bot": None if bot is None else type(bot).__name__,
+            "seed": seed if isinstance(seed, int) else "per-slot SeedSequences",
+            "deterministic": deterministic,
+            "action_nvec": np.asarray(env.action_nvec).tolist()}  # fmt: skip
+    meta.update(metadata or {})
+    flat = {name: a.reshape(n_l * n, *a.shape[2:]) for name, a in rec.items()}
+    return Trajectories(
+        obs=flat["obs"], actions=flat["actions"], subrewards=flat["subrewards"],
+        lengths=res.lengths.reshape(-1), weights=np.repeat(w, n, axis=0),
+        users=np.repeat(u, n), subreward_names=tuple(env.subreward_names),
+        observation_names=observation_names(env), metadata=meta,
+    )
