@@ -1,0 +1,426 @@
+"""Episode replays as rerun ``.rrd`` files: buffer an episode in numpy, write it in one go.
+
+An episode is buffered step by step in an :class:`EpisodeBuffer` (a few array copies per step,
+~6 us, no rerun calls), then :func:`write_recording` sends each entity path's whole time series
+with one columnar ``send_columns`` call. Entity paths and the layout are in
+:mod:`replays.blueprint`.
+
+Files appear only when complete: rerun writes to a hidden ``.NAME.rrd.*.part`` file in the
+target directory, which is moved to ``NAME.rrd`` by ``os.replace`` after the stream has been
+flushed and disconnected, so a crash never leaves a broken file under a final name (a killed
+process may leave a ``.part`` file behind; nothing reads those).
+
+Memory stays flat over thousands of files: every file has its own short-lived stream (a
+recording id is fixed per stream), dropped streams are swept every ``SWEEP_EVERY`` files, and
+the embedded blueprint comes from one long-lived blueprint stream (see
+``replays.blueprint.save_with_blueprint``).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import uuid
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rerun as rr
+
+from arena.config import ArenaConfig
+from arena.rules import ArenaState, StepEvents, U
+from replays import blueprint as bp
+
+try:  # a sweep that frees the native threads of dropped streams (rr.init calls it too)
+    from rerun_bindings import flush_and_cleanup_orphaned_recordings as _sweep_streams
+except ImportError:  # pragma: no cover - a future rerun without it
+    _sweep_streams = None
+SWEEP_EVERY = 16  # files between sweeps: one sweep costs ~5 ms, whatever the number of streams
+_unswept = 0
+
+APPLICATION_ID = "crlirl_arena"
+_OFF = ("off", "0", "false", "no")
+_UMASK = os.umask(0o022)
+os.umask(_UMASK)
+
+
+def recording_enabled(enabled: bool = True) -> bool:
+    """Whether to record: ``enabled`` and not ``RERUN=off`` (rerun's own switch).
+
+    Checked once when a recorder is made, so a disabled recorder costs one ``if`` per step.
+    """
+    return bool(enabled) and os.environ.get("RERUN", "").strip().lower() not in _OFF
+
+
+class EpisodeBuffer:
+    """The states, rewards and events of one episode of one arena, as numpy arrays.
+
+    ``add`` is called after every env step with the state *after* the step (row ``i`` holds
+    env step ``step[i]``, 1-based) and the step's events, sub-rewards (6, K), rewards (6,) and
+    the weights the step was taken under (6, K). ``info`` holds the episode's properties
+    (seed, episode index, policy metadata, ...), written with the recording.
+    """
+
+    def __init__(self, config: ArenaConfig, info: Mapping[str, Any] | None = None) -> None:
+        self.config = config
+        self.subreward_names = tuple(config.subrewards)
+        self.info: dict[str, Any] = dict(info or {})
+        self._alloc(config.max_steps)
+        self.n = 0
+        self.events: list[tuple[int, str, str]] = []  # (step, level, text)
+
+    def _alloc(self, cap: int) -> None:
+        k = len(self.subreward_names)
+        self.step = np.zeros(cap, np.int64)
+        self.pos = np.zeros((cap, 8, 2), np.float32)
+        self.heading = np.zeros((cap, U), np.float32)
+        self.hp = np.zeros((cap, 8), np.float32)
+        self.alive = np.zeros((cap, 8), bool)
+        self.focus = np.zeros((cap, U), np.int16)
+        self.score = np.zeros((cap, 2), np.float32)
+        self.subrewards = np.zeros((cap, U, k), np.float32)
+        self.rewards = np.zeros((cap, U), np.float32)
+        self.weights = np.zeros((cap, U, k), np.float32)
+
+    def _grow(self) -> None:
+        old = {k: v for k, v in self.__dict__.items() if isinstance(v, np.ndarray)}
+        self._alloc(2 * len(self.step))
+        for k, v in old.items():
+            getattr(self, k)[: len(v)] = v
+
+    def clear(self, info: Mapping[str, Any] | None = None) -> None:
+        """Start over (arrays are reused, so recording many episodes allocates nothing)."""
+        self.n = 0
+        self.events = []
+        self.info = dict(info or {})
+
+    def add(self, state: ArenaState, arena: int, events: StepEvents | None,
+            subrewards: np.ndarray, rewards: np.ndarray, weights: np.ndarray) -> None:
+        """Append the state of ``arena`` after a step, and what happened in that step."""
+        if self.n == len(self.step):
+            self._grow()
+        i, a = self.n, arena
+        self.step[i] = state.t[a]
+        self.pos[i] = state.pos[a]
+        self.heading[i] = state.heading[a]
+        self.hp[i] = state.hp[a]
+        self.alive[i] = state.alive[a]
+        self.focus[i] = state.focus[a]
+        self.score[i] = state.score[a]
+        self.subrewards[i] = subrewards
+        self.rewards[i] = rewards
+        self.weights[i] = weights
+        self.n += 1
+        if events is not None and (events.fired[a].any() or events.aborted[a].any()
+                                   or events.died[a].any()):
+            self._describe(int(state.t[a]), a, events)
+
+    def _describe(self, step: int, a: int, ev: StepEvents) -> None:
+        """One TextLog line per attack, heal, aborted cast, kill and death of the step."""
+        names, out = bp.ENTITY_NAMES, self.events
+        fired = np.flatnonzero(ev.fired[a])
+        for u in fired:
+            slot, target = int(ev.fired_slot[a, u]), int(ev.fired_target[a, u])
+            who, whom = names[u], names[target] if target >= 0 else "nobody"
+            if slot == 2:
+                out.append((step, "INFO", f"HEAL {who} heals {whom}"))
+            else:
+                dmg = float(ev.damage_to_units[a, u] + ev.damage_to_statue[a, u])
+                out.append((step, "INFO", f"ATTACK {who} hits {whom} for {dmg:.0f} HP"))
+        for u in np.flatnonzero(ev.aborted[a]):
+            out.append((step, "DEBUG", f"ABORT {names[u]}'s cast was aborted"))
+        for e in np.flatnonzero(ev.died[a]):
+            killers = [names[u] for u in fired
+                       if ev.fired_target[a, u] == e and ev.kills[a, u] > 0]
+            if killers:
+                out.append((step, "WARN", f"KILL {' and '.join(killers)} killed {names[e]}"))
+            out.append((step, "WARN", f"DEATH {names[e]} died"))
+
+    def outcome(self) -> str:
+        """'home', 'away' or 'tie', by the final score."""
+        if self.n == 0:
+            return "tie"
+        home, away = self.score[self.n - 1]
+        return "home" if home > away else "away" if away > home else "tie"
+
+
+# ------------------------------------------------------------------------------- writing
+def write_recording(path: str | os.PathLike, episodes: EpisodeBuffer | Mapping[str, EpisodeBuffer],
+                    *, application_id: str = APPLICATION_ID, recording_id: str | None = None,
+                    name: str | None = None) -> Path | None:
+    """Write one ``.rrd`` (one recording, its own id) of one episode or several side by side.
+
+    ``episodes`` is a buffer, or a mapping label -> buffer: each episode then lives under
+    ``/{label}`` and the embedded blueprint shows them in columns side by side (the IRL tools'
+    expert against inferred). The file appears under ``path`` only once complete. Returns the
+    path, or None under ``RERUN=off`` (then nothing is written).
+    """
+    if not recording_enabled():
+        return None
+    path = Path(path)
+    eps = {"": episodes} if isinstance(episodes, EpisodeBuffer) else dict(episodes)
+    if not eps:
+        raise ValueError("write_recording: no episodes to write")
+    prefixes = {label: bp.prefix_of(label) for label in eps}
+    if len(set(prefixes.values())) != len(prefixes) or ("" in prefixes.values() and len(eps) > 1):
+        raise ValueError(f"write_recording: episode labels must be distinct and non-empty "
+                         f"when there are several, got {list(eps)}")
+    config = next(iter(eps.values())).config
+    blueprint = bp.make_blueprint(list(prefixes.values()), config,
+                                  [label or None for label in eps])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    os.close(fd)
+    rec = rr.RecordingStream(application_id, recording_id=recording_id or uuid.uuid4().hex)
+    done = False
+    try:
+        bp.save_with_blueprint(rec, tmp, blueprint)
+        rec.send_recording_name(name or path.stem)
+        rec.log("/", bp.annotation_context(), static=True)
+        for label, buf in eps.items():
+            bp.send_episode(rec, prefixes[label], buf, label)
+        rec.flush()
+        rec.disconnect()  # finalises the file: footer and manifest
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp made it private
+        os.replace(tmp, path)
+        done = True
+    finally:
+        if not done:
+            rec.disconnect()
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+        del rec
+        release_streams(force=False)
+    return path
+
+
+def release_streams(force: bool = True) -> None:
+    """Free the native threads and buffers of finished recording streams.
+
+    rerun-sdk 0.41 keeps ~2 threads and ~0.4 MiB per stream after ``disconnect`` until a
+    sweep (upstream issue 2116); :func:`write_recording` sweeps every ``SWEEP_EVERY`` files,
+    ``force`` sweeps now (e.g. at the end of a run).
+    """
+    global _unswept
+    _unswept += 0 if force else 1
+    if _sweep_streams is not None and (force or _unswept >= SWEEP_EVERY):
+        _sweep_streams()
+        _unswept = 0
+
+
+# ------------------------------------------------------------------------------- hooks
+DEFAULT_PATTERN = "episode_{episode:05d}_slot{slot}.rrd"
+
+
+class EpisodeRecorder:
+    """Records arena ``slot`` of a batch that someone else steps: call :meth:`after_step`.
+
+    Call ``recorder.after_step(env, batch)`` right after every ``env.step`` (before changing
+    the weights for the next episode). Works with and without autoreset: under autoreset the
+    episode's last state is read from ``env.final_state``. An episode is recorded from its
+    first step; a recorder attached mid-episode waits for the next one. Every ``every``-th
+    episode of the slot is written, to ``out_dir / pattern.format(**info)`` (info has
+    ``episode``, ``slot`` and whatever :meth:`annotate` added). Disabled (``enabled=False``
+    or ``RERUN=off``), it does nothing and writes nothing.
+
+    Args:
+        out_dir: directory of the files (created when the first one is written).
+        slot: the arena of the batch to record.
+        every: record episodes 0, every, 2 * every, ... of the slot.
+        pattern: file name, formatted with the episode's info.
+        metadata: properties of every recording, e.g. ``{"policy": checkpoint_metadata}``.
+        enabled: False turns recording off.
+        application_id: the rerun application id (files with the same one open together).
+    """
+
+    def __init__(self, out_dir: str | os.PathLike, slot: int = 0, *, every: int = 1,
+                 pattern: str = DEFAULT_PATTERN, metadata: Mapping[str, Any] | None = None,
+                 enabled: bool = True, application_id: str = APPLICATION_ID) -> None:
+        if every < 1:
+            raise ValueError(f"every: expected a positive integer, got {every}")
+        self.enabled = recording_enabled(enabled)
+        self.out_dir = Path(out_dir)
+        self.slot, self.every, self.pattern = int(slot), int(every), pattern
+        self.metadata = dict(metadata or {})
+        self.application_id = application_id
+        self.episodes_seen = 0  # episodes of the slot that ended, recorded or not
+        self.paths: list[Path] = []
+        self._buf: EpisodeBuffer | None = None
+        self._active = False
+        self._pending: dict[str, Any] = {}
+
+    def annotate(self, **info: Any) -> None:
+        """Add properties (e.g. ``seed=3``) to the episode in progress, or to the next one."""
+        if self._active and self._buf is not None:
+            self._buf.info.update(info)
+        else:
+            self._pending.update(info)
+
+    def begin(self, **info: Any) -> None:
+        """The env was just reset: drop any unfinished episode; ``info`` is for the next one."""
+        self._active = False
+        self._pending = dict(info)
+
+    def after_step(self, env: Any, batch: Any) -> Path | None:
+        """Record the step ``env`` (a VectorArena) just took; returns a path when one is written."""
+        if not self.enabled:
+            return None
+        a, rows = self.slot, slice(U * self.slot, U * self.slot + U)
+        reset = bool(batch.episode_start[U * a])
+        state = env.final_state if reset else env.state
+        if state is None:
+            raise RuntimeError("after_step: env has no final_state; an arena core without it "
+                               "cannot be recorded under autoreset")
+        ended = reset or int(state.t[a]) >= env.config.max_steps
+        return self.record_step(env.config, state, env.last_events, batch.subrewards[rows],
+                                batch.rewards[rows], env.weights[rows], ended)
+
+    def record_step(self, config: ArenaConfig, state: ArenaState, events: StepEvents | None,
+                    subrewards: np.ndarray, rewards: np.ndarray, weights: np.ndarray,
+                    ended: bool) -> Path | None:
+        """The adapter-neutral core of :meth:`after_step` (the PettingZoo wrapper uses it)."""
+        if not self.enabled:
+            return None
+        a = self.slot
+        if int(state.t[a]) == 1:  # a new episode (a reset mid-episode drops the old one)
+            self._active = self.episodes_seen % self.every == 0
+            if self._active:
+                if self._buf is None or self._buf.config is not config:
+                    self._buf = EpisodeBuffer(config)
+                info = {"episode": self.episodes_seen, "slot": a, **self.metadata,
+                        **self._pending}
+                self._buf.clear(info)
+            self._pending = {}
+        if self._active:
+            self._buf.add(state, a, events, subrewards, rewards, weights)
+        if not ended:
+            return None
+        path = None
+        if self._active:
+            path = write_recording(self.out_dir / self.pattern.format(**self._buf.info),
+                                   self._buf, application_id=self.application_id)
+            if path is not None:
+                self.paths.append(path)
+        self._active = False
+        self.episodes_seen += 1
+        return path
+
+
+class RecordingParallelEnv:
+    """The PettingZoo parallel arena env, recording every ``every``-th episode to ``out_dir``.
+
+    Behaves exactly like the wrapped env (attributes pass through); the episode is written
+    when ``env.agents`` becomes empty. The seed given to ``reset`` goes into the recording.
+    """
+
+    def __init__(self, env: Any, out_dir: str | os.PathLike, *, every: int = 1,
+                 pattern: str = "episode_{episode:05d}.rrd",
+                 metadata: Mapping[str, Any] | None = None, enabled: bool = True,
+                 application_id: str = APPLICATION_ID) -> None:
+        self.env = env
+        self.recorder = EpisodeRecorder(out_dir, 0, every=every, pattern=pattern,
+                                        metadata=metadata, enabled=enabled,
+                                        application_id=application_id)
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "env":
+            raise AttributeError(name)
+        return getattr(self.env, name)
+
+    @property
+    def paths(self) -> list[Path]:
+        return self.recorder.paths
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        out = self.env.reset(seed=seed, options=options)
+        if self.recorder.enabled:
+            self.recorder.begin(seed=seed)
+        return out
+
+    def step(self, actions: dict[str, Any]):
+        out = self.env.step(actions)
+        rewards, infos, rec = out[1], out[4], self.recorder
+        if rec.enabled:
+            core, names = self.env.core, list(self.env.possible_agents)
+            sub = np.zeros((U, len(core.subreward_names)), np.float32)
+            rew = np.zeros(U, np.float32)
+            for agent, info in infos.items():
+                i = names.index(agent)
+                sub[i], rew[i] = info["subrewards"], rewards[agent]
+            rec.record_step(core.config, core.state, core.last_events, sub, rew, core.weights,
+                            ended=not self.env.agents)
+        return out
+
+
+# ------------------------------------------------------------------------------- playing
+PolicyByUnit = Any  # a policy, 6 policies, or {unit index or name: policy} (others heuristic)
+
+
+def _policy_rows(policy_by_unit: PolicyByUnit) -> list[tuple[Any, np.ndarray]]:
+    """Group the units by policy object, so each policy is called once per step."""
+    if callable(policy_by_unit):
+        per_unit = [policy_by_unit] * U
+    elif isinstance(policy_by_unit, Mapping):
+        from selfplay.bots import HeuristicBot
+
+        default = HeuristicBot()
+        per_unit = [default] * U
+        for key, pol in policy_by_unit.items():
+            per_unit[bp.UNIT_NAMES.index(key) if isinstance(key, str) else int(key)] = pol
+    else:
+        per_unit = list(policy_by_unit)
+        if len(per_unit) != U:
+            raise ValueError(f"policy_by_unit: expected {U} policies, got {len(per_unit)}")
+    groups: dict[int, tuple[Any, list[int]]] = {}
+    for u, pol in enumerate(per_unit):
+        groups.setdefault(id(pol), (pol, []))[1].append(u)
+    return [(pol, np.array(rows)) for pol, rows in groups.values()]
+
+
+def play_episode(policy_by_unit: PolicyByUnit, config: ArenaConfig | None = None,
+                 seed: int = 0, weights: np.ndarray | None = None,
+                 info: Mapping[str, Any] | None = None) -> EpisodeBuffer:
+    """Play one episode in a fresh one-arena batch and return it buffered (nothing written).
+
+    ``policy_by_unit``: one policy for all units, a list of 6, or ``{unit: policy}`` with
+    heuristic bots elsewhere; policies have the shape ``(obs, w, mask) -> actions (n, 5)``.
+    ``weights``: (K,) or (6, K) reward weights (uniform if None), handed to the policies.
+    Buffers from here go to :func:`write_recording`, alone or side by side.
+    """
+    from arena.core import VectorArena
+
+    env = VectorArena(1, config, seed=seed, weights=weights, autoreset=False)
+    groups = _policy_rows(policy_by_unit)
+    buf = EpisodeBuffer(env.config, {"seed": seed, **(info or {})})
+    obs, mask = env.reset(seed), env.action_mask()
+    actions = np.zeros((U, len(env.action_nvec)), np.int64)
+    while int(env.state.t[0]) < env.config.max_steps:
+        for pol, rows in groups:
+            actions[rows] = pol(obs[rows], env.weights[rows], mask[rows])
+        batch = env.step(actions)
+        buf.add(env.state, 0, env.last_events, batch.subrewards, batch.rewards, env.weights)
+        obs, mask = batch.obs, batch.action_mask
+    return buf
+
+
+def record_episodes(policy_by_unit: PolicyByUnit, config: ArenaConfig | None = None,
+                    seeds: Any = (0,), out_dir: str | os.PathLike = "runs/replays",
+                    metadata: Mapping[str, Any] | None = None,
+                    weights: np.ndarray | None = None,
+                    pattern: str = "episode_{episode:04d}_seed{seed}.rrd",
+                    enabled: bool = True) -> list[Path]:
+    """Play one episode per seed with the given policies and write one ``.rrd`` each.
+
+    E.g. ``record_episodes({0: learner}, seeds=range(3), weights=[0.8, 0.2],
+    metadata={"policy": meta})``: the learner on unit 0, heuristic bots on the others.
+    Returns the paths written (none when disabled, and then nothing is played).
+    """
+    if not recording_enabled(enabled):
+        return []
+    out = []
+    for episode, seed in enumerate(seeds):
+        info = {"episode": episode, **(metadata or {})}
+        buf = play_episode(policy_by_unit, config, int(seed), weights, info)
+        out.append(write_recording(Path(out_dir) / pattern.format(**buf.info), buf))
+    return out
