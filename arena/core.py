@@ -97,15 +97,32 @@ class VectorArena:
             raise ValueError(f"rows: expected indices in [0, {self.num_agents}), got {rows}")
         self.weights[rows] = np.broadcast_to(w, (rows.size, k))
 
-    def reset(self, seed: int | None = None) -> np.ndarray:
-        """Reset every arena; with ``seed``, re-seed them first. Returns obs (N, 64)."""
+    def reset(self, seed: int | np.random.SeedSequence | list | None = None) -> np.ndarray:
+        """Reset every arena; with ``seed``, re-seed them first. Returns obs (N, 64).
+
+        ``seed`` is an int (arena i gets child i of ``SeedSequence(seed)``), a SeedSequence
+        (its children likewise), or a list of one SeedSequence per arena, so that any slot of
+        any batch can replay the episodes of a given seed.
+        """
         if seed is not None:
             self._seed = seed
         if seed is not None or self._rngs is None:
-            children = np.random.SeedSequence(self._seed).spawn(self.num_arenas)
-            self._rngs = [np.random.default_rng(c) for c in children]
+            self._rngs = [np.random.default_rng(c) for c in self._arena_seeds(self._seed)]
         self.reset_arenas(np.arange(self.num_arenas))
         return self.observe()
+
+    def _arena_seeds(self, seed) -> list:
+        if isinstance(seed, list | tuple):
+            if len(seed) != self.num_arenas or not all(
+                    isinstance(s, np.random.SeedSequence) for s in seed):
+                raise ValueError(f"seed: expected {self.num_arenas} SeedSequences (one per "
+                                 f"arena), got {len(seed)} items")
+            return list(seed)
+        if not isinstance(seed, np.random.SeedSequence):
+            if seed is not None and (isinstance(seed, bool) or int(seed) != seed):
+                raise ValueError(f"seed: expected an int, a SeedSequence or a list, got {seed!r}")
+            seed = np.random.SeedSequence(None if seed is None else int(seed))
+        return seed.spawn(self.num_arenas)
 
     def reset_arenas(self, arenas: np.ndarray) -> None:
         """Start a new episode in the given arenas (their generators continue)."""

@@ -59,6 +59,8 @@ class PPOConfig:
     adam_eps: float = 1e-5  # not in Table 1 (CleanRL): Adam epsilon
     anneal_lr: bool = False  # not in Table 1: linearly anneal both learning rates to 0
     norm_adv: bool = True  # not in Table 1 (CleanRL): normalise advantages per minibatch
+    norm_adv_per_context: bool = False  # ours: normalise within each context archetype
+    # (argmax of w), so a sub-reward with small returns is not drowned by one with large ones
     clip_value_loss: bool = False  # not in Table 1 (CleanRL option): clip value updates too
     target_kl: float | None = None  # not in Table 1 (CleanRL option): stop epochs above this KL
     hidden_sizes: tuple[int, ...] = (64, 64)  # Sec. 3.2.3: two hidden layers (width ours), for
@@ -108,6 +110,17 @@ class PPOConfig:
 
 
 PRESETS: dict[str, PPOConfig] = {"nav5d": PPOConfig.nav5d(), "derk": PPOConfig.derk()}
+
+
+def _normalise_per_context(adv: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """Advantages normalised to mean 0, std 1 within each archetype (argmax of w)."""
+    group = w.argmax(dim=-1)
+    out = torch.empty_like(adv)
+    for g in group.unique():
+        sel = group == g
+        a = adv[sel]
+        out[sel] = (a - a.mean()) / (a.std() + 1e-8) if a.numel() > 1 else a * 0
+    return out
 
 
 @dataclass
@@ -304,7 +317,11 @@ class PPOTrainer:
         if n == 0:  # every learner row was inactive for the whole rollout
             return {"num_samples": 0, "epochs": 0, "explained_variance": float("nan")}
         num_mb = max(1, n // min(c.batch_size, n))
-        params = [p for g in (self.actor_opt, self.critic_opt) for p in g.param_groups[0]["params"]]
+        # Actor and critic are clipped apart: they have their own optimisers and learning
+        # rates (Table 1), and one global norm would let the critic's large value-loss
+        # gradients (returns of -40 in the arena) shrink the actor's step to nothing.
+        actor_params = self.actor_opt.param_groups[0]["params"]
+        critic_params = self.critic_opt.param_groups[0]["params"]
         names = ("policy_loss", "value_loss", "entropy", "old_approx_kl", "approx_kl", "clipfrac")
         logs: dict[str, list[float]] = {k: [] for k in names}
         epochs_run = 0
@@ -322,7 +339,9 @@ class PPOTrainer:
                     logs["approx_kl"].append(float(((ratio - 1) - logratio).mean()))
                     logs["clipfrac"].append(float(((ratio - 1).abs() > c.clip_coef).float().mean()))
                 adv = b_adv[mb]
-                if c.norm_adv and adv.numel() > 1:
+                if c.norm_adv and c.norm_adv_per_context:
+                    adv = _normalise_per_context(adv, b_w[mb])
+                elif c.norm_adv and adv.numel() > 1:
                     adv = (adv - adv.mean()) / (adv.std() + 1e-8)
                 pg_loss = torch.max(
                     -adv * ratio, -adv * ratio.clamp(1 - c.clip_coef, 1 + c.clip_coef)
@@ -337,7 +356,8 @@ class PPOTrainer:
                 self.actor_opt.zero_grad()
                 self.critic_opt.zero_grad()
                 loss.backward()
-                nn.utils.clip_grad_norm_(params, c.max_grad_norm)
+                nn.utils.clip_grad_norm_(actor_params, c.max_grad_norm)
+                nn.utils.clip_grad_norm_(critic_params, c.max_grad_norm)
                 self.actor_opt.step()
                 self.critic_opt.step()
                 logs["policy_loss"].append(pg_loss.item())

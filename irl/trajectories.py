@@ -221,16 +221,9 @@ def slot_seeds(seed: int | Sequence[np.random.SeedSequence], n: int
 def reset_slots(env: BatchedEnv, seeds: Sequence[np.random.SeedSequence]) -> np.ndarray:
     """Start a new episode in every slot, slot j seeded by ``seeds[j]``; returns obs.
 
-    VectorNavigation takes per-task seeds natively. VectorArena only takes an int seed whose
-    children go to arenas by position, so its per-arena generators are set here directly
-    (the same generators ``reset(seed)`` would build from ``SeedSequence(seed).spawn``).
-    Any other env gets an int seed derived from the first slot (no per-slot guarantee).
+    VectorNavigation and VectorArena take one SeedSequence per slot. Any other env gets an int seed derived from the first slot (no per-slot guarantee).
     """
-    if isinstance(env, VectorArena):
-        env._rngs = [np.random.default_rng(s) for s in seeds]
-        env.reset_arenas(np.arange(env.num_arenas))
-        return env.observe()
-    if isinstance(env, VectorNavigation):
+    if isinstance(env, VectorArena | VectorNavigation):
         return env.reset(seed=list(seeds))
     return env.reset(seed=int(seeds[0].generate_state(1)[0]))
 

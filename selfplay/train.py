@@ -287,7 +287,8 @@ def parser() -> argparse.ArgumentParser:
                    help="updates between win-rate checks against heuristic bots (0: never)")
     p.add_argument("--eval-episodes", type=int, default=64,
                    help="episodes per w_dmg in the final evaluation (default 64)")
-    p.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads (default 1: more threads slow small MLPs on a busy box)")
     p.add_argument("--quiet", action="store_true", help="no progress bar or table")
     return p
 
