@@ -15,7 +15,7 @@ from arena.config import PAPER, ArenaConfig
 from arena.observe import NUM_FEATURES, observe
 from arena.physics import PhysicsWorld
 from arena.protocol import StepBatch, check_simplex
-from arena.rewards import subrewards
+from arena.rewards import paper_subrewards, subrewards
 from arena.rules import (
     TEAM_OF_ENTITY,
     ArenaState,
@@ -249,6 +249,7 @@ class VectorArena:
 
         geo = self._geo
         update_focus(st, self._can_focus, cmd.focus)
+        paper = paper_subrewards(st, geo, cfg, cmd.cast)  # r(s, a): before anything changes
         start_casts(st, geo, cfg, cmd.cast)
         velocity = movement(st, geo, cfg, cmd.move, cmd.rotate, cmd.chase)
         old = st.pos[:, :U].copy()
@@ -271,7 +272,7 @@ class VectorArena:
         self._can_focus = focusable(st, geo, cfg)
         update_focus(st, self._can_focus, None)
 
-        phi = subrewards(st, geo, cfg, cmd.cast, events, self.subreward_names)
+        phi = subrewards(st, cfg, paper, events, self.subreward_names)
         phi = np.where(active[..., None], phi, 0.0).reshape(self.num_agents, -1)
         rewards = np.einsum("nk,nk->n", phi, self.weights)
         ended = st.t >= cfg.max_steps

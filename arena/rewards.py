@@ -1,11 +1,16 @@
 """Sub-rewards phi of every unit: the paper's r_dmg and r_heal, and Derk-style event features.
 
-r_dmg and r_heal are equations 10 and 11 of the paper (Appendix B.5.3). They depend on the
-action taken (the casting component) and on the observation that follows it: ``d_f`` and
+r_dmg and r_heal are equations 10 and 11 of the paper (Appendix B.5.3), functions r(s, a) of
+the action taken (its casting component) and the situation it was taken in: ``d_f`` and
 ``rho_f`` are the observation-scale distance (distance / 30, clipped to 1) and angle (bearing /
-pi) of the unit's focus after the step, ``min(d)`` the smallest observation-scale distance to
-an enemy unit (1 for a dead one). "Focus enemy" and "focus teammate" mean an enemy unit and a
-teammate unit; statues count for neither.
+pi) of the unit's focus once the step's focus choice is applied, ``min(d)`` the smallest
+observation-scale distance to an enemy unit (1 for a dead one), all before the step moves
+anything; "using" an ability means ordering it while its slot is ready. Both matter: with
+them, "using heal" close to a facing teammate is always a real heal, whereas geometry after
+the move let a policy earn r_heal every step by pressing heal just outside the cast arc and
+turning into the reward arc, healing nobody, and presses during a cooldown earned it too.
+"Focus enemy" and "focus teammate" mean an enemy unit and a teammate unit; statues count
+for neither.
 
 The event features are raw amounts of the step: HP (after armour, no overkill, no
 over-healing), counts, and seconds spent in a territory (the field split by the anti-diagonal;
@@ -25,6 +30,7 @@ from arena.rules import (
     Geometry,
     StepEvents,
     U,
+    slot_ready,
     take,
 )
 
@@ -65,8 +71,11 @@ def paper_subrewards(state: ArenaState, geo: Geometry, config: ArenaConfig,
     d_enemy = np.minimum(geo.dist[:, np.arange(U)[:, None], enemies] / config.focus_range, 1.0)
     d_enemy = np.where(state.alive[:, enemies], d_enemy, 1.0)
     min_d = d_enemy.min(axis=2)
-    melee = cast_choice == CAST_MELEE
-    heal = cast_choice == CAST_HEAL
+    # "Using" an ability is an order the unit can carry out now (slot ready, not busy): a
+    # press during a cooldown or wind-down does nothing, so it earns nothing either.
+    usable = slot_ready(state, config)
+    melee = (cast_choice == CAST_MELEE) & usable[:, :, 0]
+    heal = (cast_choice == CAST_HEAL) & usable[:, :, 2]
     close = (d_f < 0.072) & (rho_f < 0.24)
     edge = (d_f > 0.06) & (d_f < 0.072) & (rho_f < 0.2)
     r_dmg = np.where(focus_enemy & melee & close, 0.1 - min_d,
@@ -76,18 +85,16 @@ def paper_subrewards(state: ArenaState, geo: Geometry, config: ArenaConfig,
     return r_dmg, r_heal
 
 
-def subrewards(state: ArenaState, geo: Geometry, config: ArenaConfig, cast_choice: np.ndarray,
+def subrewards(state: ArenaState, config: ArenaConfig, paper: tuple[np.ndarray, np.ndarray],
                events: StepEvents, names: tuple[str, ...] = ALL_SUBREWARDS) -> np.ndarray:
     """(A, U, len(names)): the named sub-rewards (from ``ALL_SUBREWARDS``), in that order.
 
-    Only the requested ones are computed: this runs every step."""
-    out = np.empty(cast_choice.shape + (len(names),))
-    paper = None
+    ``paper`` is ``paper_subrewards`` of the situation the actions were taken in; the event
+    features come from ``events`` and the state after the step."""
+    out = np.empty(paper[0].shape + (len(names),))
     team = (np.arange(U) >= 3).astype(int)
     for k, name in enumerate(names):
         if name in ("dmg", "heal"):
-            if paper is None:
-                paper = paper_subrewards(state, geo, config, cast_choice)
             out[..., k] = paper[0] if name == "dmg" else paper[1]
         elif name in ("damage_to_units", "damage_to_statue", "hp_healed", "kills"):
             out[..., k] = getattr(events, name)

@@ -67,10 +67,13 @@ class IRLConfig:
     init: str = "random"  # "random": nu ~ N(0, init_scale^2) per user (paper); "uniform": 0
     init_scale: float = 1.0  # our choice: std of the random initial nu
     deterministic: bool = False  # our choice: sample actions (paper) or take the mode
+    average_last: int = 1  # ours: report the mean w of the last N iterations (1 = the last
+    # iterate, the paper); averaging smooths the oscillation that B.2 describes
     preset: str = "derk"  # name of the preset these values started from (for results)
 
     def __post_init__(self) -> None:
-        for name in ("iterations", "n_sim", "n_w", "n_expert", "updates_per_iteration"):
+        for name in ("iterations", "n_sim", "n_w", "n_expert", "updates_per_iteration",
+                     "average_last"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"IRLConfig.{name} must be a positive integer, got {v!r}")
@@ -284,7 +287,8 @@ def solve_population(expert: Mapping[int, np.ndarray] | Sequence[np.ndarray] | T
     bar.close()
     w_history = np.stack(w_hist)
     return IRLResult(
-        user_ids=np.asarray(ids, np.int64), weights=w_history[-1].copy(),
+        user_ids=np.asarray(ids, np.int64),
+        weights=w_history[-min(c.average_last, len(w_history)):].mean(axis=0),
         nu=nu.detach().numpy().copy(), w_history=w_history, loss_history=np.stack(loss_hist),
         env_steps=env_steps, learner_steps=learner_steps,
         seconds=time.perf_counter() - start, subreward_names=tuple(env.subreward_names),

@@ -221,7 +221,8 @@ def slot_seeds(seed: int | Sequence[np.random.SeedSequence], n: int
 def reset_slots(env: BatchedEnv, seeds: Sequence[np.random.SeedSequence]) -> np.ndarray:
     """Start a new episode in every slot, slot j seeded by ``seeds[j]``; returns obs.
 
-    VectorNavigation and VectorArena take one SeedSequence per slot. Any other env gets an int seed derived from the first slot (no per-slot guarantee).
+    VectorNavigation and VectorArena take one SeedSequence per slot. Any other env gets an
+    int seed derived from the first slot (no per-slot guarantee).
     """
     if isinstance(env, VectorArena | VectorNavigation):
         return env.reset(seed=list(seeds))

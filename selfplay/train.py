@@ -42,6 +42,10 @@ from selfplay.evaluate import W_GRID, contextual_checks, evaluate_contextual, fo
 from selfplay.evaluate import win_rate as heuristic_win_rate
 from selfplay.schedule import MODES, SelfPlayConfig, SelfPlayOpponent, learner_rows
 
+# The settings the shipped policy and the README's figures come from (see the README).
+RECOMMENDED = ["--mode", "shared", "--total-steps", "3000000", "--ppo", "episodes_per_update=1",
+               "norm_adv_per_context=true"]
+
 CSV_FIELDS = (
     "update", "global_step", "env_steps", "time_s", "sps", "episode_return", "episode_length",
     "dmg_archetype_r_dmg", "heal_archetype_r_heal", "dmg_archetype_r_heal",
@@ -139,6 +143,18 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
     return out
 
 
+def record_progress(policy: ContextualActorCritic, folder: Path, update: int, seed: int) -> None:
+    """One rerun file: the learner (home_0) at w = (1, 0) beside w = (0, 1), heuristic bots."""
+    from replays import play_episode, write_recording
+
+    episodes = {
+        name: play_episode({0: policy.act}, PAPER, seed=seed + update, weights=w,
+                           info={"update": update, "w": list(w)})
+        for name, w in (("attacker", (1.0, 0.0)), ("healer", (0.0, 1.0)))
+    }
+    write_recording(folder / f"update_{update:05d}.rrd", episodes, name=f"update {update}")
+
+
 def build(args: argparse.Namespace) -> tuple:
     ppo = PRESETS[args.preset]
     changes = {"preset": args.preset}
@@ -226,6 +242,8 @@ def train(args: argparse.Namespace) -> dict:
                         sps=f"{stats['sps']:.0f}", refreshed=int(refreshed))
         if trainer.update % args.checkpoint_every == 0 or trainer.update == trainer.num_updates:
             save(ckpt)
+        if args.record_every and trainer.update % args.record_every == 0:
+            record_progress(policy, out / "replays", trainer.update, args.seed)
     bar.close()
     logger.close()
     train_time = time.perf_counter() - start
@@ -287,6 +305,9 @@ def parser() -> argparse.ArgumentParser:
                    help="updates between win-rate checks against heuristic bots (0: never)")
     p.add_argument("--eval-episodes", type=int, default=64,
                    help="episodes per w_dmg in the final evaluation (default 64)")
+    p.add_argument("--record-every", type=int, default=0,
+                   help="updates between rerun recordings of the learner into --out/replays "
+                        "(default 0: off)")
     p.add_argument("--threads", type=int, default=1,
                    help="torch threads (default 1: more threads slow small MLPs on a busy box)")
     p.add_argument("--quiet", action="store_true", help="no progress bar or table")

@@ -226,3 +226,27 @@ def test_focus_on_statue_earns_neither_bonus(hybrid_arena):
     env.state.focus[0, 0] = 7
     r_dmg, r_heal = paper_rewards(env, 0, MELEE)
     assert r_dmg == pytest.approx(-min_enemy_distance(env)) and r_heal == 0.0
+
+
+def test_presses_while_busy_or_on_cooldown_earn_nothing(hybrid_arena):
+    env = hybrid_arena()
+    setup(env, u0=(0, 0), u1=(1.5, 0))
+    env.state.focus[0, 0] = 1
+    assert paper_rewards(env, 0, HEAL)[1] == 1.0
+    env.state.cooldown_left[0, 0, 2] = 100
+    assert paper_rewards(env, 0, HEAL)[1] == 0.0
+    env.state.cooldown_left[0, 0, 2] = 0
+    env.state.winddown_left[0, 0] = 10  # busy
+    assert paper_rewards(env, 0, HEAL)[1] == 0.0
+
+
+def test_reward_is_judged_where_the_action_was_taken(hybrid_arena):
+    """A heal pressed facing a teammate at 2 units earns r_heal on that step, even though the
+    unit's chase then moves it; and it really heals (the cast starts)."""
+    env = hybrid_arena()
+    setup(env, hp=[100, 50, 100, 100, 100, 100, 100, 100], u0=(0, 0), u1=(2.0, 0))
+    a = idle()
+    a[0] = [0.0, 0.0, 1.0, HEAL, FOCUS_FRIEND1]
+    batch = env.step(a)
+    assert batch.subrewards[0, 1] == 1.0
+    assert env.state.cooldown_left[0, 0, 2] > 0

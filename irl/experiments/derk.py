@@ -47,23 +47,76 @@ from irl.population import DERK_POPULATION, simulate_population
 from selfplay.bots import BOTS
 
 
-def train_policy(out_dir: Path, **kwargs: object) -> Path:
-    """Hook for training the Derk contextual policy; returns the checkpoint path.
+def train_policy(out_dir: Path, seed: int = 0, extra: Sequence[str] | None = None) -> Path:
+    """Train the Derk contextual policy with ``selfplay.train`` (its recommended settings
+    unless ``extra`` gives others) into ``out_dir/policy_training``; returns the checkpoint."""
+    from selfplay.train import RECOMMENDED
+    from selfplay.train import main as train_main
 
-    Not wired yet: train with ``python -m selfplay.train`` and pass ``--policy CKPT``.
+    run = Path(out_dir) / "policy_training"
+    train_main(["--out", str(run), "--seed", str(seed), *(RECOMMENDED if extra is None
+                                                           else extra)])
+    return run / "policy.pt"
+
+
+def run_experiment(policy: ContextualPolicy, out: Path, arena_cfg, subpops, episodes: int,
+                   config: IRLConfig, seed: int = 0, bot_name: str = "heuristic",
+                   shard_size: int | None = None, progress: bool = True,
+                   save_all_demos: bool = False, policy_path: str | None = None,
+                   plots: int = 4) -> tuple[dict, object, object]:
+    """Simulate the population, infer every user's w, write results and figures to ``out``.
+
+    Returns (summary, population, IRL result); shared by this CLI and ``irl.demo``.
     """
-    raise NotImplementedError(
-        "training the Derk contextual policy is not wired into this script yet: run "
-        "`python -m selfplay.train` and pass the checkpoint with --policy CKPT"
-    )
+    out.mkdir(parents=True, exist_ok=True)
+    names = tuple(arena_cfg.subrewards)
+
+    def factory(n: int) -> VectorArena:
+        return VectorArena(n, arena_cfg)
+
+    bot = BOTS[bot_name]()
+    t0 = time.perf_counter()
+    pop = simulate_population(policy, factory, 2, subpops, episodes=episodes, seed=seed,
+                              bot=bot, lean=not save_all_demos)
+    t_pop = time.perf_counter() - t0
+    if pop.trajectories is not None:
+        save_demos(out / "demos.npz", pop.trajectories)
+    result = solve_population(pop.expert_returns(), policy, factory, config, seed=seed,
+                              bot=bot, shard_size=shard_size, progress=progress)
+    n_users = len(pop.user_ids)
+    true_d, rec_d = pop.weights[:, 0], result.weights[:, 0]
+    rho = pearson(true_d, rec_d) if n_users > 1 else float("nan")
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    summary = {
+        "users": n_users, "episodes_per_user": episodes, "rho_w_dmg": rho,
+        "mae_w_dmg": mae(true_d, rec_d), "per_subreward": per_subreward(
+            pop.weights, result.weights, names),
+        "irl_seconds": result.seconds, "seconds_per_user": result.seconds / n_users,
+        "env_steps_per_user": float(result.env_steps.mean()),
+        "learner_steps_per_user": float(result.learner_steps.mean()),
+        "population_seconds": t_pop, "peak_memory_mb": peak_mb, "config": result.config,
+        "policy": policy_path, "bot": bot_name, "seed": seed,
+    }  # fmt: skip
+    write_results(out, result.user_ids, result.weights, names, pop.weights,
+                  extra={"subpopulation": list(pop.labels),
+                         "env_steps": result.env_steps.tolist()}, summary=summary)
+    plot_population_histograms(out / "population_histograms.png", true_d, rec_d, pop.labels)
+    plot_cross(out / "cross_plot.png", true_d, rec_d, pop.labels)
+    for j in range(min(plots, n_users)):
+        plot_convergence(out / f"convergence_user_{j}.png", result.w_history[:, j], names,
+                         pop.weights[j], title=f"user {j} ({pop.labels[j]})")
+    atomic_write_bytes(out / "summary.json", to_json(summary).encode())
+    return summary, pop, result
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m irl.experiments.derk", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", required=True, help="output directory (created)")
-    p.add_argument("--policy", help="contextual policy checkpoint (required for now; see "
-                   "train_policy)")
+    p.add_argument("--policy", help="contextual policy checkpoint (default: the one shipped "
+                   "in irl/data, or a freshly trained one with --retrain)")
+    p.add_argument("--retrain", action="store_true", help="train the contextual policy with "
+                   "python -m selfplay.train first (10-20 min on 2 cores)")
     p.add_argument("--arena", choices=sorted(ARENA_PRESETS), default="paper",
                    help="arena preset the policy was trained on (default: paper)")
     p.add_argument("--users-scale", type=float, default=1.0, help="multiply both "
@@ -91,7 +144,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     torch.set_num_threads(max(1, args.threads))
     out = Path(args.out)
     if args.policy is None:
-        train_policy(out)
+        from irl.demo import SHIPPED_POLICY
+
+        if args.retrain or not SHIPPED_POLICY.exists():
+            args.policy = str(train_policy(out, seed=args.seed))
+        else:
+            args.policy = str(SHIPPED_POLICY)
     arena_cfg = ARENA_PRESETS[args.arena]
     try:
         policy = ContextualPolicy.load(args.policy)
@@ -105,49 +163,18 @@ def main(argv: Sequence[str] | None = None) -> int:
               file=sys.stderr)
         return 2
 
-    def factory(n: int) -> VectorArena:
-        return VectorArena(n, arena_cfg)
-
-    bot = BOTS[args.bot]()
     subpops = [sp.scaled(args.users_scale) for sp in DERK_POPULATION]
-    t0 = time.perf_counter()
-    pop = simulate_population(policy, factory, 2, subpops, episodes=args.episodes,
-                              seed=args.seed, bot=bot, lean=not args.save_demos)
-    t_pop = time.perf_counter() - t0
-    if pop.trajectories is not None:
-        save_demos(out / "demos.npz", pop.trajectories)
     config = IRLConfig.derk()
     if args.iterations is not None:
         config = replace(config, iterations=args.iterations)
     if args.n_sim is not None:
         config = replace(config, n_sim=args.n_sim, n_w=min(config.n_w, args.n_sim))
-    result = solve_population(pop.expert_returns(), policy, factory, config, seed=args.seed,
-                              bot=bot, shard_size=args.shard_size,
-                              progress=not args.no_progress)  # fmt: skip
-    n_users = len(pop.user_ids)
-    true_d, rec_d = pop.weights[:, 0], result.weights[:, 0]
-    rho = pearson(true_d, rec_d) if n_users > 1 else float("nan")
-    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    summary = {
-        "users": n_users, "episodes_per_user": args.episodes, "rho_w_dmg": rho,
-        "mae_w_dmg": mae(true_d, rec_d), "per_subreward": per_subreward(
-            pop.weights, result.weights, names),
-        "irl_seconds": result.seconds, "seconds_per_user": result.seconds / n_users,
-        "env_steps_per_user": float(result.env_steps.mean()),
-        "learner_steps_per_user": float(result.learner_steps.mean()),
-        "population_seconds": t_pop, "peak_memory_mb": peak_mb, "config": result.config,
-        "policy": args.policy, "bot": args.bot, "seed": args.seed,
-    }  # fmt: skip
-    write_results(out, result.user_ids, result.weights, names, pop.weights,
-                  extra={"subpopulation": list(pop.labels),
-                         "env_steps": result.env_steps.tolist()}, summary=summary)
-    plot_population_histograms(out / "population_histograms.png", true_d, rec_d, pop.labels)
-    plot_cross(out / "cross_plot.png", true_d, rec_d, pop.labels)
-    for j in range(min(4, n_users)):
-        plot_convergence(out / f"convergence_user_{j}.png", result.w_history[:, j], names,
-                         pop.weights[j], title=f"user {j} ({pop.labels[j]})")
-    atomic_write_bytes(out / "summary.json", to_json(summary).encode())
-    print(f"{'users':>24}: {n_users} ({', '.join(f'{sp.name} {sp.size}' for sp in subpops)})")
+    summary, _, _ = run_experiment(
+        policy, out, arena_cfg, subpops, episodes=args.episodes, config=config, seed=args.seed,
+        bot_name=args.bot, shard_size=args.shard_size, progress=not args.no_progress,
+        save_all_demos=args.save_demos, policy_path=args.policy)
+    print(f"{'users':>24}: {summary['users']} "
+          f"({', '.join(f'{sp.name} {sp.size}' for sp in subpops)})")
     for key in ("rho_w_dmg", "mae_w_dmg", "seconds_per_user", "env_steps_per_user",
                 "learner_steps_per_user", "population_seconds", "peak_memory_mb"):
         print(f"{key:>24}: {summary[key]:.4g}")

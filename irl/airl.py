@@ -1,0 +1,433 @@
+"""The AIRL baseline (Fu et al., 2018) of Section 4.1.2 / Appendix B.2 and Table 3.
+
+One AIRL run recovers one user's reward weights from that user's expert episodes:
+
+* the discriminator's logit is ``f(s, a, s') - log pi(a | s)`` (equation 4 in its numerically
+  stable form: D = exp(f) / (exp(f) + pi) = sigmoid(f - log pi)), with
+  ``f = g(s') + gamma h(s') - h(s)``;
+* ``g = beta * softmax(psi) . phi`` is the linear combination of the task's sub-rewards phi
+  (the sub-reward vector of the transition, a function of the next state) with softmax
+  weights, so AIRL yields a w to compare with cRL+IRL (Section 4.1.2). ``beta = exp(log_beta)``
+  is a learned positive scale (our addition, ``learn_scale``): without it the logit could not
+  grow beyond the fixed size of phi and the discriminator would stay weak; it does not change
+  the recovered w. A learned constant ``b`` (also ours) is added to g: the logit f - log pi
+  starts near log(number of actions) for a near-uniform policy, and h cannot supply a constant
+  (gamma h(s') - h(s) cancels it), so without b every transition looks like an expert's. It is
+  initialised to -log(prod action_nvec) so the logit starts at about 0; a constant reward per
+  step changes neither w nor the optimal policy of fixed-length episodes;
+* ``h`` is a small tanh MLP on the observation (Fu et al. D.1: the shaping term);
+* the generator is our contextual PPO (:class:`irl.ppo.PPOTrainer`, unchanged) with a
+  constant one-dimensional context (w = [1]), trained on R = log D - log(1 - D) =
+  f - log pi, which :class:`AIRLRewardEnv` computes inside a BatchedEnv wrapper around
+  :class:`arena.navigation.VectorNavigation`;
+* the discriminator is trained with binary cross-entropy (expert transitions labelled 1, the
+  last N_w simulated episodes labelled 0, each class weighted 1/2) and AdamW(betas 0.5, 0.999);
+  Table 3's regulariser c_3 is AdamW's (decoupled) weight decay on every discriminator
+  parameter.
+
+One iteration (``N_AIRL`` of them): the PPO trainer simulates N_sim episodes with the current
+reward and policy and updates the policy on them (``train_update``), then the discriminator
+takes ``disc_updates`` steps on those episodes' ring buffer and an expert batch. (Appendix B.2
+updates the discriminator between simulation and policy update; doing it after lets PPOTrainer
+run unchanged and only shifts the reward by one iteration.) "Interactions" are env steps: one
+agent step in one navigation task.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from arena.navigation import NavConfig, VectorNavigation
+from arena.protocol import StepBatch, check_simplex
+from irl.context import ContextSampler
+from irl.plots import atomic_write_bytes
+from irl.policy import ContextualActorCritic, _mlp
+from irl.ppo import PPOConfig, PPOTrainer
+from irl.trajectories import Trajectories
+
+CHECKPOINT_FORMAT = "crlirl.airl.v1"
+
+
+@dataclass(frozen=True)
+class AIRLConfig:
+    """AIRL hyperparameters; defaults are Table 3 (5-D navigation)."""
+
+    iterations: int = 10_000  # N_AIRL, Table 3: discriminator + policy iterations
+    episodes_per_update: int = 8  # N, Table 3: PPO episodes per update (= N_sim here)
+    num_epochs: int = 3  # N_epoch, Table 3: PPO passes over each rollout
+    batch_size: int = 150  # N_batch, Table 3: PPO minibatch size
+    clip_coef: float = 0.2  # epsilon, Table 3: PPO ratio clip
+    value_coef: float = 0.5  # c_1, Table 3: weight of the value loss
+    entropy_coef: float = 0.01  # c_2, Table 3: weight of the entropy bonus
+    actor_lr: float = 3e-4  # alpha_actor, Table 3
+    critic_lr: float = 1e-3  # alpha_critic, Table 3
+    disc_lr: float = 1e-3  # alpha_D, Table 3: AdamW learning rate of the discriminator
+    gamma: float = 0.99  # gamma, Table 3: discount of PPO and of the shaping gamma h(s')
+    gae_lambda: float = 0.95  # lambda, Table 3
+    n_sim: int = 8  # N_sim, Table 3: episodes simulated per iteration (parallel env rows)
+    n_w: int = 40  # N_w, Table 3: the last N_w simulated episodes are the negatives
+    n_expert: int = 32  # N_expert, Table 3: expert episodes sampled per discriminator step
+    disc_reg: float = 0.01  # c_3, Table 3: used as AdamW weight decay (see module docstring)
+    disc_betas: tuple[float, float] = (0.5, 0.999)  # B.2: AdamW smoothing parameters
+    disc_updates: int = 1  # ours: discriminator steps per iteration (B.2: one update)
+    h_hidden: tuple[int, ...] = (32, 32)  # ours: widths of the shaping network h
+    policy_hidden: tuple[int, ...] = (64, 64)  # ours: same widths as the contextual policy
+    learn_scale: bool = True  # ours: learn beta in g = beta * w . phi (module docstring)
+    init: str = "random"  # "random": psi ~ N(0, init_scale^2) seeded like cRL+IRL's nu
+    init_scale: float = 1.0  # our choice, as IRLConfig.init_scale
+    warmstart_iteration: int = 2000  # Sec. 4.1.2: AIRL warmstart starts from this iteration
+    preset: str = "nav5d"
+
+    def __post_init__(self) -> None:
+        for name in ("iterations", "episodes_per_update", "num_epochs", "batch_size", "n_sim",
+                     "n_w", "n_expert", "disc_updates", "warmstart_iteration"):  # fmt: skip
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"AIRLConfig.{name} must be a positive integer, got {v!r}")
+        for name in ("clip_coef", "actor_lr", "critic_lr", "disc_lr", "init_scale"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"AIRLConfig.{name} must be a positive number, got {v!r}")
+        if self.episodes_per_update % self.n_sim:
+            raise ValueError(f"AIRLConfig: episodes_per_update ({self.episodes_per_update}) "
+                             f"must be a multiple of n_sim ({self.n_sim}), the env rows")
+        if self.init not in ("random", "uniform"):
+            raise ValueError(f"AIRLConfig.init must be 'random' or 'uniform', got {self.init!r}")
+        if not 0 <= self.gamma <= 1 or self.disc_reg < 0:
+            raise ValueError("AIRLConfig: gamma must lie in [0, 1] and disc_reg be >= 0")
+
+    @classmethod
+    def nav5d(cls, **overrides: Any) -> AIRLConfig:
+        """Table 3, 5-D navigation."""
+        return replace(cls(), **overrides)
+
+    def ppo_config(self, episode_length: int) -> PPOConfig:
+        """Table 3's PPO values as a :class:`PPOConfig` for an env of ``n_sim`` rows."""
+        return PPOConfig(total_steps=10**12, num_arenas=self.n_sim,
+                         episodes_per_update=self.episodes_per_update // self.n_sim,
+                         episode_length=episode_length, num_epochs=self.num_epochs,
+                         batch_size=self.batch_size, clip_coef=self.clip_coef,
+                         value_coef=self.value_coef, entropy_coef=self.entropy_coef,
+                         actor_lr=self.actor_lr, critic_lr=self.critic_lr, gamma=self.gamma,
+                         gae_lambda=self.gae_lambda, hidden_sizes=self.policy_hidden,
+                         preset="airl-" + self.preset)  # fmt: skip
+
+
+class AIRLDiscriminator(nn.Module):
+    """f(s, a, s') = beta softmax(psi) . phi + b + gamma h(s') - h(s); logit = f - log pi."""
+
+    def __init__(self, obs_size: int, num_subrewards: int, gamma: float = 0.99,
+                 hidden_sizes: tuple[int, ...] = (32, 32), learn_scale: bool = True,
+                 bias_init: float = 0.0, seed: int | None = None) -> None:
+        super().__init__()
+        gen = torch.Generator().manual_seed(seed) if seed is not None else None
+        self.obs_size, self.num_subrewards, self.gamma = obs_size, num_subrewards, float(gamma)
+        self.psi = nn.Parameter(torch.zeros(num_subrewards))
+        self.log_scale = nn.Parameter(torch.zeros(()), requires_grad=learn_scale)
+        self.bias = nn.Parameter(torch.tensor(float(bias_init)))
+        self.h = _mlp([obs_size, *hidden_sizes, 1], 1.0, gen)
+
+    def weights(self) -> torch.Tensor:
+        """The recovered reward weights softmax(psi), (K,)."""
+        return torch.softmax(self.psi, -1)
+
+    def f(self, obs: torch.Tensor, next_obs: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
+        g = self.log_scale.exp() * (phi @ self.weights()) + self.bias
+        h = self.h(torch.cat([obs, next_obs])).squeeze(-1)  # one forward for s and s'
+        return g + self.gamma * h[obs.shape[0]:] - h[: obs.shape[0]]
+
+    def logits(self, obs: torch.Tensor, next_obs: torch.Tensor, phi: torch.Tensor,
+               log_pi: torch.Tensor) -> torch.Tensor:
+        """log D - log(1 - D): the classifier logit and the generator's reward."""
+        return self.f(obs, next_obs, phi) - log_pi
+
+
+def policy_log_prob(policy: ContextualActorCritic, obs: torch.Tensor,
+                    actions: torch.Tensor) -> torch.Tensor:
+    """log pi(a | s) of the non-contextual AIRL policy (its context is the constant [1])."""
+    w = torch.ones(obs.shape[0], policy.num_subrewards)
+    logps = policy.log_probs(obs, w)  # the actor only: no critic forward on the hot path
+    a = actions.long()
+    return sum(lp.gather(-1, a[:, i : i + 1]).squeeze(-1) for i, lp in enumerate(logps))
+
+
+@dataclass
+class Transitions:
+    """Transitions stacked (T, N, ...) in step order, as one rollout of the wrapper saw them."""
+
+    obs: np.ndarray
+    actions: np.ndarray
+    next_obs: np.ndarray
+    phi: np.ndarray
+
+    def episodes(self, length: int) -> list[Transitions]:
+        """Split a rollout whose T is a multiple of the episode length into (length, ...)
+        episodes, row by row (episodes are aligned: the env auto-resets every ``length``)."""
+        t, n = self.obs.shape[:2]
+        if t % length:
+            raise ValueError(f"rollout of {t} steps is not a multiple of episodes of {length}")
+        out = []
+        for r in range(n):
+            for e in range(t // length):
+                s = slice(e * length, (e + 1) * length)
+                out.append(Transitions(self.obs[s, r], self.actions[s, r],
+                                       self.next_obs[s, r], self.phi[s, r]))  # fmt: skip
+        return out
+
+
+class AIRLRewardEnv:
+    """A :class:`BatchedEnv` over a VectorNavigation whose reward is AIRL's f - log pi.
+
+    It exposes one sub-reward (the learned reward) and constant weights [1], so the
+    non-contextual AIRL policy is a ContextualActorCritic with K = 1 and PPOTrainer runs
+    unchanged. Every transition (s, a, s', phi) is kept until :meth:`drain`, for the
+    discriminator; s' is the observation before any auto-reset (``final_obs``).
+    """
+
+    subreward_names = ("airl_reward",)
+
+    def __init__(self, env: VectorNavigation, discriminator: AIRLDiscriminator,
+                 policy: ContextualActorCritic) -> None:
+        self.env, self.discriminator, self.policy = env, discriminator, policy
+        self.num_agents = env.num_agents
+        self.observation_size = env.observation_size
+        self.action_nvec = env.action_nvec
+        self.weights = np.ones((env.num_agents, 1))
+        self._obs: np.ndarray | None = None
+        self._log: list[tuple[np.ndarray, ...]] = []
+
+    def reset(self, seed: Any = None) -> np.ndarray:
+        self._obs = np.asarray(self.env.reset(seed), np.float32)
+        return self._obs.copy()
+
+    def step(self, actions: np.ndarray) -> StepBatch:
+        if self._obs is None:
+            raise RuntimeError("AIRLRewardEnv.step called before reset")
+        b = self.env.step(actions)
+        s, s_next = self._obs, np.asarray(self.env.final_obs, np.float32)
+        a = np.asarray(actions, np.int64)
+        phi = np.asarray(b.subrewards, np.float32)
+        with torch.no_grad():
+            st = torch.as_tensor(s)
+            r = self.discriminator.logits(st, torch.as_tensor(s_next), torch.as_tensor(phi),
+                                          policy_log_prob(self.policy, st, torch.as_tensor(a)))
+        reward = r.numpy().astype(np.float32)
+        self._log.append((s, a, s_next, phi))
+        self._obs = np.asarray(b.obs, np.float32)
+        return StepBatch(obs=b.obs, subrewards=reward[:, None], rewards=reward,
+                         terminated=b.terminated, truncated=b.truncated, active=b.active,
+                         episode_start=b.episode_start, action_mask=b.action_mask)
+
+    def set_weights(self, weights: np.ndarray, rows: np.ndarray | None = None) -> None:
+        """Accepts the constant context [1] only (AIRL's policy is not contextual)."""
+        check_simplex(weights, 1)
+
+    def action_mask(self) -> np.ndarray:
+        return self.env.action_mask()
+
+    def drain(self) -> Transitions:
+        """Transitions since the last drain, (T, N, ...), and forget them."""
+        if not self._log:
+            raise RuntimeError("AIRLRewardEnv.drain: no steps recorded")
+        cols = [np.stack(c) for c in zip(*self._log, strict=True)]
+        self._log = []
+        return Transitions(*cols)
+
+
+def nav_next_obs(obs: np.ndarray, actions: np.ndarray, config: NavConfig) -> np.ndarray:
+    """s' of recorded navigation steps from s and a (the task's deterministic dynamics), so
+    expert episodes stored as Trajectories give (s, a, s') triplets, the last step included."""
+    m = config.dims
+    nxt = np.array(obs, np.float64)
+    axis, sign = actions[..., 0] // 2, 1.0 - 2.0 * (actions[..., 0] % 2)
+    delta = sign * np.asarray(config.strides)[actions[..., 1]]
+    pos = nxt[..., :m]
+    np.put_along_axis(pos, axis[..., None], np.take_along_axis(pos, axis[..., None], -1)
+                      + delta[..., None], -1)  # fmt: skip
+    nxt[..., :m] = np.clip(pos, -1.0, 1.0)
+    return nxt.astype(np.float32)
+
+
+def expert_transitions(traj: Trajectories, config: NavConfig) -> list[Transitions]:
+    """One :class:`Transitions` per expert episode (its valid steps only)."""
+    out = []
+    for e in range(traj.num_episodes):
+        n = int(traj.lengths[e])
+        obs, act = traj.obs[e, :n], traj.actions[e, :n]
+        out.append(Transitions(obs, act, nav_next_obs(obs, act, config), traj.subrewards[e, :n]))
+    return out
+
+
+@dataclass
+class AIRLResult:
+    """Record of one AIRL run: w and cumulative env steps before and after each iteration."""
+
+    w_history: np.ndarray  # (I + 1, K)
+    env_steps: np.ndarray  # (I + 1,) int64, generator env steps so far
+    disc_accuracy: np.ndarray  # (I,) balanced accuracy of the discriminator step's batch
+    disc_loss: np.ndarray  # (I,)
+    episode_return: np.ndarray  # (I,) mean learned-reward return of the simulated episodes
+    seconds: float
+    config: dict[str, Any] = field(default_factory=dict)
+
+
+class AIRL:
+    """One user's AIRL run on the navigation task (see the module docstring).
+
+    Args:
+        expert: the user's expert episodes (Trajectories from ``simulate``/``record_population``).
+        nav_config: the navigation task they were recorded on.
+        config: :class:`AIRLConfig`.
+        seed: seeds the policy, h, the env and the expert batches.
+        init_w: initial softmax weights (e.g. cRL+IRL's random start for the same user);
+            default from ``config.init``.
+        warmstart: path of a checkpoint (:meth:`save`) to initialise policy and
+            discriminator from (AIRL warmstart); ``init_w`` is then ignored.
+    """
+
+    def __init__(self, expert: Trajectories, nav_config: NavConfig, config: AIRLConfig,
+                 seed: int = 0, init_w: np.ndarray | None = None,
+                 warmstart: str | os.PathLike | None = None) -> None:
+        self.config, self.nav_config = config, nav_config
+        k = nav_config.num_goals
+        if len(expert.subreward_names) != k:
+            raise ValueError(f"expert has {len(expert.subreward_names)} sub-rewards, task {k}")
+        self.expert = expert_transitions(expert, nav_config)
+        env = VectorNavigation(config.n_sim, nav_config, seed=seed)
+        self.policy = ContextualActorCritic(env.observation_size, 1, env.action_nvec,
+                                            config.policy_hidden, seed=seed)  # fmt: skip
+        self.disc = AIRLDiscriminator(env.observation_size, k, config.gamma, config.h_hidden,
+                                      config.learn_scale, -float(np.log(env.action_nvec).sum()),
+                                      seed=seed + 1)  # fmt: skip
+        if warmstart is not None:
+            load_checkpoint(warmstart, self.policy, self.disc)
+        else:
+            if init_w is None and config.init == "random":
+                nu = np.random.default_rng(seed).normal(0.0, config.init_scale, k)
+            else:
+                w = np.full(k, 1.0 / k) if init_w is None else check_simplex(init_w, k)
+                nu = np.log(np.maximum(w, 1e-12))
+            with torch.no_grad():
+                self.disc.psi.copy_(torch.as_tensor(nu - nu.mean(), dtype=torch.float32))
+        self.env = AIRLRewardEnv(env, self.disc, self.policy)
+        self.ppo = PPOTrainer(self.env, self.policy, config.ppo_config(nav_config.max_steps),
+                              ContextSampler(1, seed=seed), seed=seed)  # fmt: skip
+        self.disc_opt = torch.optim.AdamW(self.disc.parameters(), lr=config.disc_lr,
+                                          betas=config.disc_betas, weight_decay=config.disc_reg)
+        self.rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(7,)))
+        self.sim: deque[Transitions] = deque(maxlen=config.n_w)
+        self.iteration, self.env_steps = 0, 0
+
+    def weights(self) -> np.ndarray:
+        with torch.no_grad():
+            return self.disc.weights().double().numpy().copy()
+
+    def _batch(self, eps: list[Transitions]) -> tuple[torch.Tensor, ...]:
+        return tuple(torch.as_tensor(np.concatenate([getattr(e, n) for e in eps]))
+                     for n in ("obs", "actions", "next_obs", "phi"))  # fmt: skip
+
+    def discriminator_step(self) -> tuple[float, float]:
+        """One BCE step (expert = 1, simulated = 0, classes weighted equally); returns
+        (loss, balanced accuracy) on the batch."""
+        c = self.config
+        pick = self.rng.choice(len(self.expert), c.n_expert, replace=len(self.expert) < c.n_expert)
+        parts = [self._batch([self.expert[i] for i in pick]), self._batch(list(self.sim))]
+        logits = []
+        for obs, act, nxt, phi in parts:
+            with torch.no_grad():
+                log_pi = policy_log_prob(self.policy, obs, act)
+            logits.append(self.disc.logits(obs, nxt, phi, log_pi))
+        bce = nn.functional.binary_cross_entropy_with_logits
+        loss = 0.5 * (bce(logits[0], torch.ones_like(logits[0]))
+                      + bce(logits[1], torch.zeros_like(logits[1])))  # fmt: skip
+        self.disc_opt.zero_grad()
+        loss.backward()
+        self.disc_opt.step()
+        acc = 0.5 * (float((logits[0] > 0).float().mean()) + float((logits[1] < 0).float().mean()))
+        return loss.item(), acc
+
+    def iterate(self) -> dict[str, float]:
+        """One AIRL iteration: simulate + PPO update, then the discriminator step(s)."""
+        stats = self.ppo.train_update()
+        self.env_steps += self.ppo.steps_per_update
+        self.sim.extend(self.env.drain().episodes(self.nav_config.max_steps))
+        loss, acc = zip(*[self.discriminator_step() for _ in range(self.config.disc_updates)],
+                        strict=True)  # fmt: skip
+        self.iteration += 1
+        return {"disc_loss": loss[-1], "disc_accuracy": acc[-1],
+                "episode_return": float(stats["episode_return_mean"])}
+
+    def train(self, iterations: int | None = None, progress: bool = False,
+              checkpoint: tuple[int, str | os.PathLike] | None = None,
+              callback: Callable[[int, np.ndarray], None] | None = None) -> AIRLResult:
+        """Run ``iterations`` (default ``config.iterations``); ``checkpoint=(i, path)`` saves
+        the warmstart checkpoint after iteration i."""
+        start = time.perf_counter()
+        n = self.config.iterations if iterations is None else int(iterations)
+        w_hist, steps, logs = [self.weights()], [self.env_steps], []
+        for _ in tqdm(range(n), desc="AIRL", disable=not progress, leave=False):
+            logs.append(self.iterate())
+            w_hist.append(self.weights())
+            steps.append(self.env_steps)
+            if checkpoint is not None and self.iteration == checkpoint[0]:
+                self.save(checkpoint[1])
+            if callback is not None:
+                callback(self.iteration, w_hist[-1])
+        col = {k: np.array([x[k] for x in logs]) for k in
+               ("disc_accuracy", "disc_loss", "episode_return")}  # fmt: skip
+        return AIRLResult(np.stack(w_hist), np.asarray(steps, np.int64), seconds=
+                          time.perf_counter() - start, config=asdict(self.config), **col)
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Atomically write policy and discriminator (weights_only-loadable) for warmstart."""
+        meta = {"iteration": self.iteration, "env_steps": self.env_steps,
+                "config": asdict(self.config), "nav_config": asdict(self.nav_config),
+                "policy_architecture": self.policy.architecture(),
+                "weights": self.weights().tolist()}  # fmt: skip
+        return save_checkpoint(path, self.policy, self.disc, meta)
+
+
+def save_checkpoint(path: str | os.PathLike, policy: ContextualActorCritic,
+                    disc: AIRLDiscriminator, metadata: dict[str, Any]) -> Path:
+    """{format, policy, discriminator, metadata_json} via torch.save, written atomically."""
+    buf = io.BytesIO()
+    torch.save({"format": CHECKPOINT_FORMAT, "policy": policy.state_dict(),
+                "discriminator": disc.state_dict(),
+                "metadata_json": json.dumps(metadata, sort_keys=True)}, buf)  # fmt: skip
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def load_checkpoint(path: str | os.PathLike, policy: ContextualActorCritic,
+                    disc: AIRLDiscriminator) -> dict[str, Any]:
+    """Load a :func:`save_checkpoint` file into ``policy`` and ``disc`` (weights_only, so it
+    can never run code); returns its metadata. Anything unreadable raises ValueError."""
+    path = Path(path)
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise
+    except Exception as exc:
+        raise ValueError(f"{path}: not a readable AIRL checkpoint ({exc})") from exc
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not an AIRL checkpoint (format {CHECKPOINT_FORMAT!r} missing)")
+    try:
+        meta = json.loads(payload["metadata_json"])
+        policy.load_state_dict(payload["policy"], strict=True)
+        disc.load_state_dict(payload["discriminator"], strict=True)
+    except (KeyError, TypeError, RuntimeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: AIRL checkpoint does not fit this task/config: {exc}") from exc
+    return meta

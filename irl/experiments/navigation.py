@@ -1,0 +1,403 @@
+"""Section 4.1 end to end: the m-D navigation experiment (Figures 2 middle/right, 6, 7).
+
+    python -m irl.experiments.navigation --out runs/nav --quick   # whole pipeline, minutes
+    python -m irl.experiments.navigation --out runs/nav           # K = 2..8, 20 users
+
+1. pretrain one contextual policy per K with PPO (Table 1's nav5d preset, one-hot contexts;
+   cached in OUT/policies/ so reruns skip it);
+2. per K: 20 users with w ~ Dir(1), 128 expert episodes each played with that policy;
+3. recover every user's w with cRL+IRL (Table 2's nav5d preset, solve_population), report the
+   symmetric KL against the truth and the 1/K baseline (Figure 2 middle) and the regret of
+   the policy played at the recovered weights (Figure 7, Appendix D);
+4. for K = 3: AIRL (Table 3) and AIRL warmstart on a subset of the users, sKL quantiles
+   against environment interactions per user (Figure 2 right), the env steps each method
+   needs to reach the same accuracy, and the break-even population size.
+
+Interactions are env steps: one agent step in one navigation task. cRL+IRL counts only its
+IRL simulation steps (I * N_sim * 150 per user); pretraining is reported apart. AIRL counts
+its generator's env steps (N_sim * 150 per iteration). The recovered w of cRL+IRL is the
+trailing mean over ``--smooth`` iterations (the paper smooths over 50), AIRL's is its raw w.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from arena.navigation import NavConfig, VectorNavigation
+from irl.airl import AIRL, AIRLConfig
+from irl.checkpoint import load_policy, save_policy
+from irl.context import ContextSampler
+from irl.experiments import nav_plots
+from irl.gradient import IRLConfig, solve_population, user_seed
+from irl.metrics import normalised_regret, regret, skl, skl_baseline
+from irl.plots import atomic_write_bytes, plot_convergence, smooth, to_json
+from irl.policy import ContextualActorCritic
+from irl.population import SubPopulation, record_population, sample_weights
+from irl.ppo import PPOConfig, PPOTrainer
+from irl.trajectories import simulate_returns
+
+_TAG_REGRET = 4  # seed tag of the regret episodes (gradient.py: 0-2, population.py: 3)
+
+
+@dataclass(frozen=True)
+class NavExperiment:
+    """Budgets of one run; the defaults are the full experiment, :meth:`quick` the small one."""
+
+    ks: tuple[int, ...] = (2, 3, 4, 5, 6, 7, 8)  # numbers of goals K (Figure 2 middle)
+    dims: int = 5  # m
+    users: int = 20  # users per K (paper: 20)
+    episodes: int = 128  # expert episodes per user (paper: 128)
+    pretrain_steps: int = 600_000  # PPO env steps per K (Table 1: 2M; B.4.2: ~500K suffice)
+    pretrain_envs: int = 64  # parallel tasks of the PPO rollouts
+    irl_iterations: int = 1200  # I (Table 2)
+    irl_lr: float = 0.01  # alpha_IRL (Table 2)
+    smooth: int = 50  # trailing window (iterations) of cRL+IRL's recovered w
+    regret_points: int = 9  # IRL iterations at which Figure 7's regret is evaluated
+    regret_episodes: int = 32  # episodes per user and point (paper: 100)
+    airl_k: int = 3  # K of the AIRL comparison
+    airl_users: int = 3  # users (the first ones) AIRL is run on: it costs minutes each
+    airl_iterations: int = 2000  # AIRL iterations per user (Table 3: 10000)
+    warm_iterations: int = 1000  # AIRL warmstart iterations per user
+    warmstart_iteration: int = 2000  # the source run's checkpoint (Section 4.1.2: 2000)
+    seed: int = 0
+
+    @classmethod
+    def quick(cls, **overrides: Any) -> NavExperiment:
+        base = cls(ks=(2, 3, 4), users=4, episodes=32, pretrain_steps=100_000,
+                   irl_iterations=300, irl_lr=0.05, smooth=20, regret_points=4,
+                   regret_episodes=8, airl_users=2, airl_iterations=60, warm_iterations=40,
+                   warmstart_iteration=30)  # fmt: skip
+        return replace(base, **overrides)
+
+
+def nav_config(k: int, dims: int) -> NavConfig:
+    return NavConfig(dims=dims, num_goals=k)
+
+
+def pretrain(k: int, exp: NavExperiment, cache: Path, progress: bool = True
+             ) -> tuple[ContextualActorCritic, dict[str, Any]]:
+    """The contextual policy of K goals: loaded from ``cache`` if it was trained there with
+    the same task and step budget, else trained with PPO (nav5d preset) and saved."""
+    cfg = nav_config(k, exp.dims)
+    path = cache / f"nav{exp.dims}d_K{k}_{exp.pretrain_steps}.pt"
+    env = VectorNavigation(exp.pretrain_envs, cfg, seed=exp.seed)
+    want = {"subreward_names": list(env.subreward_names), "nav_config": asdict(cfg),
+            "total_steps_requested": exp.pretrain_steps}  # fmt: skip
+    if path.exists():
+        try:
+            return load_policy(path, expect=want)
+        except ValueError as exc:
+            print(f"retraining K = {k}: {exc}")
+    pol = ContextualActorCritic(env.observation_size, k, env.action_nvec, seed=exp.seed)
+    trainer = PPOTrainer(env, pol, PPOConfig.nav5d(total_steps=exp.pretrain_steps),
+                         ContextSampler(k, seed=exp.seed), seed=exp.seed)  # fmt: skip
+    steps, rets = [], []
+    bar = tqdm(total=exp.pretrain_steps, desc=f"pretrain K={k}", disable=not progress,
+               leave=False, unit="step")  # fmt: skip
+    start = time.perf_counter()
+
+    def log(stats: dict[str, Any]) -> None:
+        steps.append(int(stats["global_step"]))
+        rets.append(float(stats["episode_return_mean"]))
+        bar.update(trainer.steps_per_update)
+        bar.set_postfix(ret=f"{rets[-1]:.2f}")
+
+    trainer.train(callback=log)
+    bar.close()
+    meta = {**want, "observation_names": list(env.observation_names), "preset": "nav5d",
+            "total_steps": trainer.global_step, "seconds": time.perf_counter() - start,
+            "curve_steps": steps, "curve_returns": rets}  # fmt: skip
+    save_policy(path, pol, meta)
+    return pol.eval(), {**meta, "architecture": pol.architecture()}
+
+
+def skl_curve(w_hist: np.ndarray, true_w: np.ndarray, window: int) -> np.ndarray:
+    """(I + 1, U) sKL of the trailing-``window`` mean of w_history against the truth."""
+    return skl(true_w[None], smooth(w_hist, window))
+
+
+def quantiles(curve: np.ndarray) -> dict[str, np.ndarray]:
+    q = np.quantile(curve, [0.25, 0.5, 0.75], axis=1)
+    return {"q25": q[0], "q50": q[1], "q75": q[2]}
+
+
+def steps_to_reach(steps: np.ndarray, median: np.ndarray, target: float) -> float:
+    """First env-step count at which the median sKL is <= target (NaN if never)."""
+    hit = np.flatnonzero(median <= target)
+    return float(steps[hit[0]]) if hit.size else float("nan")
+
+
+def regret_table(policy: ContextualActorCritic, cfg: NavConfig, w_gen: np.ndarray,
+                 w_hats: Sequence[np.ndarray], episodes: int, seed: int
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Raw (P, U) regret E_{pi(w_hat)}[w_gen . R] at each of P recovered-weight sets and the
+    (U,) reference E_{pi(w_gen)}[w_gen . R]; the same episode seeds everywhere (common
+    random numbers keep the ratio's noise small)."""
+    u = len(w_gen)
+    seqs = [user_seed(seed, j, _TAG_REGRET, e) for j in range(u) for e in range(episodes)]
+    env = VectorNavigation(u * episodes, cfg)
+
+    def returns(w: np.ndarray) -> np.ndarray:
+        r = simulate_returns(env, policy, np.repeat(w, episodes, axis=0), seed=seqs)
+        return r.returns[:, 0].reshape(u, episodes, -1)
+
+    ref = returns(w_gen)
+    r_gen = np.array([regret(ref[j], w_gen[j]) for j in range(u)])
+    raw = np.array([[regret(r[j], w_gen[j]) for j in range(u)] for r in map(returns, w_hats)])
+    return raw, r_gen
+
+
+def run_k(k: int, exp: NavExperiment, out: Path, progress: bool) -> dict[str, Any]:
+    """Pretrain (or load), record the population, solve it, compute sKL and regrets."""
+    cfg = nav_config(k, exp.dims)
+    t0 = time.perf_counter()
+    policy, meta = pretrain(k, exp, out / "policies", progress)
+    t_pre = time.perf_counter() - t0
+
+    def factory(n: int) -> VectorNavigation:
+        return VectorNavigation(n, cfg)
+
+    w_true, _ = sample_weights([SubPopulation("dir1", exp.users, "dirichlet", (1.0,) * k)], k,
+                               seed=exp.seed + k)  # fmt: skip
+    pop = record_population(policy, factory, w_true, exp.episodes, seed=exp.seed,
+                            lean=k != exp.airl_k)  # fmt: skip
+    irl_cfg = IRLConfig.nav5d(iterations=exp.irl_iterations, lr=exp.irl_lr)
+    res = solve_population(pop.expert_returns(), policy, factory, irl_cfg, seed=exp.seed,
+                           progress=progress)  # fmt: skip
+    curve = skl_curve(res.w_history, w_true, exp.smooth)
+    points = np.unique(np.linspace(0, exp.irl_iterations, exp.regret_points).astype(int))
+    w_s = smooth(res.w_history, exp.smooth)
+    raw, r_gen = regret_table(policy, cfg, w_true, [w_s[p] for p in points],
+                              exp.regret_episodes, exp.seed)  # fmt: skip
+    norm = np.array([[normalised_regret(r, g) for r, g in zip(row, r_gen, strict=True)]
+                     for row in raw])  # fmt: skip
+    plot_convergence(out / f"convergence_K{k}_user0.png", res.w_history[:, 0],
+                     [f"w_{i}" for i in range(k)], w_true[0], window=exp.smooth,
+                     title=f"K = {k}, user 0")  # fmt: skip
+    return {"k": k, "w_true": w_true, "w_hat": w_s[-1], "skl": curve[-1], "curve": curve,
+            "irl": res, "population": pop, "policy": policy, "pretrain_meta": meta,
+            "pretrain_seconds": t_pre, "irl_seconds": res.seconds,
+            "regret_points": points, "regret_raw": raw, "regret_gen": r_gen,
+            "regret_norm": norm, "seconds": time.perf_counter() - t0}  # fmt: skip
+
+
+def run_airl(kres: dict[str, Any], exp: NavExperiment, out: Path, progress: bool
+             ) -> dict[str, Any]:
+    """AIRL on the first ``airl_users`` users of K = airl_k (user 0's run also provides the
+    warmstart checkpoint at ``warmstart_iteration``), then AIRL warmstart on the others."""
+    cfg = nav_config(kres["k"], exp.dims)
+    traj, w_true = kres["population"].trajectories, kres["w_true"]
+    init_w = kres["irl"].w_history[0]  # the same random start as cRL+IRL
+    acfg = AIRLConfig.nav5d(iterations=exp.airl_iterations,
+                            warmstart_iteration=exp.warmstart_iteration)  # fmt: skip
+    users = list(range(min(exp.airl_users, exp.users)))
+    ckpt = out / "airl_warmstart.pt"
+    runs, warm, t0 = {}, {}, time.perf_counter()
+    for u in tqdm(users, desc="AIRL users", disable=not progress, leave=False):
+        a = AIRL(traj.for_user(u), cfg, acfg, seed=exp.seed + 100 + u, init_w=init_w[u])
+        cp = (min(exp.warmstart_iteration, exp.airl_iterations), ckpt) if u == users[0] else None
+        runs[u] = a.train(progress=progress, checkpoint=cp)
+    for u in tqdm(users[1:], desc="AIRL warmstart", disable=not progress, leave=False):
+        a = AIRL(traj.for_user(u), cfg, acfg, seed=exp.seed + 200 + u, warmstart=ckpt)
+        warm[u] = a.train(exp.warm_iterations, progress=progress)
+
+    def curve(rs: dict[int, Any]) -> dict[str, Any]:
+        c = np.stack([skl(w_true[u][None], rs[u].w_history) for u in rs], axis=1)
+        return {"steps": next(iter(rs.values())).env_steps, "users": list(rs), **quantiles(c)}
+
+    out_ = {"users": users, "warm_users": users[1:], "airl": curve(runs),
+            "warm": curve(warm) if warm else None, "seconds": time.perf_counter() - t0,
+            "seconds_per_iteration": (time.perf_counter() - t0) / max(1, len(users) *
+                                      exp.airl_iterations + len(warm) * exp.warm_iterations),
+            "final_w": {u: runs[u].w_history[-1] for u in users},
+            "disc_accuracy_last": {u: float(runs[u].disc_accuracy[-1]) for u in users},
+            "warmstart_source": {"user": users[0], "iteration": min(exp.warmstart_iteration,
+                                 exp.airl_iterations)}}  # fmt: skip
+    return out_
+
+
+def compare(kres: dict[str, Any], airl: dict[str, Any], pretrain_steps: int) -> dict[str, Any]:
+    """Figure 2 (right): the sKL curves of cRL+IRL (on all users and on AIRL's users) and the
+    env steps each method needs to reach the accuracy both reach (the worse of the two final
+    medians), the ratio (cRL+IRL's count floored at one IRL iteration, so a target met by the
+    random start still gives a finite ratio), and the break-even population size."""
+    res = kres["irl"]
+    per_it = float(res.env_steps[0]) / max(1, res.w_history.shape[0] - 1)
+    steps = np.arange(res.w_history.shape[0]) * per_it
+    curves = {"cRL+IRL (all users)": {"steps": steps, **quantiles(kres["curve"])}}
+    out: dict[str, Any] = {"curves": curves}
+    for name, key, users in (("AIRL", "airl", airl["users"]),
+                             ("AIRL warmstart", "warm", airl["warm_users"])):  # fmt: skip
+        if airl[key] is None:
+            continue
+        sub = {"steps": steps, **quantiles(kres["curve"][:, users])}
+        curves[f"cRL+IRL ({name} users)"] = sub
+        curves[name] = airl[key]
+        target = float(max(airl[key]["q50"][-1], sub["q50"][-1]))
+        s_crl = steps_to_reach(steps, sub["q50"], target)
+        s_airl = steps_to_reach(np.asarray(airl[key]["steps"], float), airl[key]["q50"], target)
+        gap = s_airl - s_crl
+        out[key] = {"users": users, "target_median_skl": target, "crl_irl_steps": s_crl,
+                    "airl_steps": s_airl, "ratio": s_airl / max(s_crl, per_it),
+                    "break_even_users": pretrain_steps / gap if gap > 0 else
+                    float("inf"), "airl_final_median_skl": float(airl[key]["q50"][-1]),
+                    "crl_irl_final_median_skl": float(sub["q50"][-1])}  # fmt: skip
+    return out
+
+
+def write_outputs(out: Path, exp: NavExperiment, results: dict[int, dict[str, Any]],
+                  airl: dict[str, Any] | None, cmp: dict[str, Any] | None,
+                  wall: float) -> dict[str, Any]:
+    """Every CSV, PNG and summary.json; returns the summary."""
+    ks = sorted(results)
+    base = {k: skl_baseline(1.0, k, samples=20_000, seed=exp.seed) for k in ks}
+    per_user, table, reg_rows, pre_rows = [], [], [], []
+    for k in ks:
+        r = results[k]
+        for j in range(exp.users):
+            per_user.append({"K": k, "user": j, "skl": r["skl"][j],
+                             "w_true": " ".join(f"{x:.4f}" for x in r["w_true"][j]),
+                             "w_hat": " ".join(f"{x:.4f}" for x in r["w_hat"][j])})  # fmt: skip
+        q = np.quantile(r["skl"], [0.25, 0.5, 0.75])
+        table.append({"K": k, "median_skl": q[1], "q25": q[0], "q75": q[2],
+                      "mean_skl": float(r["skl"].mean()), "baseline_1_over_K": base[k],
+                      "median_below_baseline": bool(q[1] < base[k]),
+                      "normalised_regret_mean": float(r["regret_norm"][-1].mean()),
+                      "normalised_regret_median": float(np.median(r["regret_norm"][-1])),
+                      "raw_regret_mean": float(r["regret_raw"][-1].mean()),
+                      "reference_return_mean": float(r["regret_gen"].mean()),
+                      "irl_env_steps_per_user": int(r["irl"].env_steps[0]),
+                      "irl_seconds": r["irl_seconds"],
+                      "pretrain_steps": int(r["pretrain_meta"]["total_steps"]),
+                      "pretrain_seconds": float(r["pretrain_meta"]["seconds"])})  # fmt: skip
+        for p, it in enumerate(r["regret_points"]):
+            reg_rows.append({"K": k, "iteration": int(it), "raw_mean": r["regret_raw"][p].mean(),
+                             "normalised_mean": r["regret_norm"][p].mean(),
+                             "normalised_median": float(np.median(r["regret_norm"][p]))})
+        m = r["pretrain_meta"]
+        pre_rows += [{"K": k, "env_steps": s, "episode_return_mean": v}
+                     for s, v in zip(m["curve_steps"], m["curve_returns"], strict=True)]
+    nav_plots.write_csv(out / "skl_per_user.csv", per_user)
+    nav_plots.write_csv(out / "skl_summary.csv", table)
+    nav_plots.write_csv(out / "regret.csv", reg_rows)
+    nav_plots.write_csv(out / "pretraining.csv", pre_rows)
+    nav_plots.plot_skl_vs_k(out / "fig2_middle_skl_vs_K.png", {k: results[k]["skl"] for k in ks},
+                            base)
+    pts = results[ks[0]]["regret_points"]
+    nav_plots.plot_regret(out / "fig7_regret.png", pts,
+                          {k: results[k]["regret_raw"].mean(1) for k in ks},
+                          {k: results[k]["regret_norm"].mean(1) for k in ks})  # fmt: skip
+    nav_plots.plot_pretraining(out / "fig6_pretraining.png", {
+        k: (results[k]["pretrain_meta"]["curve_steps"],
+            results[k]["pretrain_meta"]["curve_returns"]) for k in ks})  # fmt: skip
+    summary: dict[str, Any] = {"config": asdict(exp), "wall_seconds": wall,
+                               "skl_table": table, "regret": reg_rows,
+                               "interaction_unit": "env steps (one agent step in one task); "
+                               "cRL+IRL: IRL simulation steps only; AIRL: generator steps"}
+    if cmp is not None and airl is not None:
+        rows = [{"method": name, "env_steps": s, "q25": a, "q50": b, "q75": c}
+                for name, cv in cmp["curves"].items()
+                for s, a, b, c in zip(cv["steps"], cv["q25"], cv["q50"], cv["q75"],
+                                      strict=True)]  # fmt: skip
+        nav_plots.write_csv(out / "skl_vs_interactions.csv", rows)
+        pre = int(results[exp.airl_k]["pretrain_meta"]["total_steps"])
+        a = cmp.get("airl", {})
+        note = (f"pretraining of the contextual policy: {pre:,} env steps; break-even "
+                f"population: {a.get('break_even_users', float('nan')):.3g} users; AIRL on "
+                f"users {airl['users']}, warmstart on {airl['warm_users']}")
+        nav_plots.plot_skl_vs_interactions(out / "fig2_right_skl_vs_interactions.png",
+                                           cmp["curves"], note)  # fmt: skip
+        summary["airl_comparison"] = {k: v for k, v in cmp.items() if k != "curves"}
+        summary["airl_comparison"].update(
+            pretrain_steps=pre, note=note, seconds=airl["seconds"],
+            seconds_per_iteration=airl["seconds_per_iteration"],
+            final_w={str(u): w for u, w in airl["final_w"].items()},
+            disc_accuracy_last=airl["disc_accuracy_last"],
+            warmstart_source=airl["warmstart_source"])  # fmt: skip
+    atomic_write_bytes(out / "summary.json", to_json(summary).encode())
+    return summary
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m irl.experiments.navigation", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    d = NavExperiment()
+    p.add_argument("--out", required=True, help="output directory (created; pretrained "
+                   "policies are cached in OUT/policies and reused by reruns)")
+    p.add_argument("--quick", action="store_true", help="small budgets for every step (K in "
+                   "2..4, 4 users, 100K pretraining steps, 300 IRL iterations, AIRL on 2 users "
+                   "for 60 iterations): the whole pipeline in a few minutes")
+    p.add_argument("--ks", type=int, nargs="+", help=f"numbers of goals K (default {d.ks})")
+    p.add_argument("--users", type=int, help=f"users per K (default {d.users})")
+    p.add_argument("--episodes", type=int, help=f"expert episodes per user ({d.episodes})")
+    p.add_argument("--pretrain-steps", type=int, help="PPO env steps per K (default "
+                   f"{d.pretrain_steps:,}; Table 1 uses 2M, Appendix B.4.2 says ~500K suffice)")
+    p.add_argument("--irl-iterations", type=int, help=f"IRL iterations I ({d.irl_iterations})")
+    p.add_argument("--irl-lr", type=float, help=f"IRL Adam learning rate ({d.irl_lr})")
+    p.add_argument("--smooth", type=int, help="trailing window (iterations) of cRL+IRL's "
+                   f"recovered w ({d.smooth}, as the paper's 50-step smoothing)")
+    p.add_argument("--regret-episodes", type=int, help="episodes per user for each regret "
+                   f"evaluation ({d.regret_episodes})")
+    p.add_argument("--airl-users", type=int, help="run AIRL on the first N users of K=3 "
+                   f"(default {d.airl_users}; 0 skips AIRL); AIRL warmstart on all but the first")
+    p.add_argument("--airl-iterations", type=int, help="AIRL iterations per user (default "
+                   f"{d.airl_iterations}; Table 3: 10000)")
+    p.add_argument("--warm-iterations", type=int, help="AIRL warmstart iterations per user "
+                   f"({d.warm_iterations})")
+    p.add_argument("--warmstart-iteration", type=int, help="iteration of the first AIRL run "
+                   f"whose checkpoint warm-starts the others ({d.warmstart_iteration})")
+    p.add_argument("--seed", type=int, help="root seed (default 0)")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    torch.set_num_threads(max(1, args.threads))
+    exp = NavExperiment.quick() if args.quick else NavExperiment()
+    names = ("ks", "users", "episodes", "pretrain_steps", "irl_iterations", "irl_lr", "smooth",
+             "regret_episodes", "airl_users", "airl_iterations", "warm_iterations",
+             "warmstart_iteration", "seed")  # fmt: skip
+    over = {n: getattr(args, n) for n in names if getattr(args, n) is not None}
+    if "ks" in over:
+        over["ks"] = tuple(over["ks"])
+    exp = replace(exp, **over)
+    out, progress, start = Path(args.out), not args.no_progress, time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    results = {}
+    for k in tqdm(exp.ks, desc="K", disable=not progress):
+        results[k] = run_k(k, exp, out, progress)
+        print(f"K = {k}: median sKL {np.median(results[k]['skl']):.4f}, "
+              f"normalised regret {results[k]['regret_norm'][-1].mean():.3f}, "
+              f"{results[k]['seconds']:.0f} s", flush=True)
+    airl = cmp = None
+    if exp.airl_users > 0 and exp.airl_k in results:
+        airl = run_airl(results[exp.airl_k], exp, out, progress)
+        pre = int(results[exp.airl_k]["pretrain_meta"]["total_steps"])
+        cmp = compare(results[exp.airl_k], airl, pre)
+    summary = write_outputs(out, exp, results, airl, cmp, time.perf_counter() - start)
+    print(f"{'K':>3} {'median sKL':>11} {'1/K base':>9} {'norm. regret':>13}")
+    for row in summary["skl_table"]:
+        print(f"{row['K']:>3} {row['median_skl']:>11.4f} {row['baseline_1_over_K']:>9.4f} "
+              f"{row['normalised_regret_mean']:>13.3f}")
+    for key, v in (summary.get("airl_comparison") or {}).items():
+        if key in ("airl", "warm"):
+            print(f"{key}: target median sKL {v['target_median_skl']:.4f}: cRL+IRL "
+                  f"{v['crl_irl_steps']:.4g} steps/user, AIRL {v['airl_steps']:.4g} "
+                  f"(x{v['ratio']:.3g}); break-even {v['break_even_users']:.3g} users")
+    print(f"wall time {summary['wall_seconds']:.0f} s; results in {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,41 @@
+"""The main job end to end at a tiny size: table, plots, results and replays are written."""
+
+import json
+
+import numpy as np
+
+from arena import OBSERVATION_NAMES, PAPER
+from irl.checkpoint import save_policy
+from irl.demo import SHIPPED_CARD, SHIPPED_POLICY, main
+from irl.policy import ContextualActorCritic
+from selfplay.train import load_arena_policy
+
+
+def test_demo_runs_end_to_end(tmp_path, capsys):
+    policy = ContextualActorCritic(64, 2, np.array([5, 5, 5, 4, 8]), seed=0)
+    ckpt = save_policy(tmp_path / "p.pt", policy, {
+        "observation_names": list(OBSERVATION_NAMES), "subreward_names": ["dmg", "heal"],
+        "arena_config": PAPER.to_dict()})
+    out = tmp_path / "demo"
+    code = main(["--policy", str(ckpt), "--out", str(out), "--users-scale", "0.1",
+                 "--episodes", "2", "--n-sim", "2", "--iterations", "3", "--no-progress"])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "Pearson rho" in printed and "rerun " in printed
+    for name in ("results.csv", "results.json", "summary.json", "population_histograms.png",
+                 "cross_plot.png", "demo.json"):
+        assert (out / name).stat().st_size > 0, name
+    replays = sorted(out.glob("replay_*.rrd"))
+    assert [p.name.split("_")[1] for p in replays] == ["attacker", "healer"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["users"] == 4 and summary["env_steps_per_user"] == 3 * 2 * 150
+
+
+def test_shipped_policy_loads_for_the_paper_arena():
+    if not SHIPPED_POLICY.exists():  # pragma: no cover - the package ships one
+        raise AssertionError(f"missing {SHIPPED_POLICY}")
+    policy = load_arena_policy(SHIPPED_POLICY)
+    card = json.loads(SHIPPED_CARD.read_text())
+    assert card["command"].startswith("python -m selfplay.train")
+    obs = np.zeros((4, 64), np.float32)
+    assert policy(obs, np.tile([0.5, 0.5], (4, 1)), None).shape == (4, 5)

@@ -1,0 +1,74 @@
+"""The navigation experiment pipeline (irl/experiments/navigation.py) at a tiny size."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from irl.experiments.navigation import build_parser, main, steps_to_reach
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread() -> Iterator[None]:
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+TINY = ["--quick", "--ks", "2", "3", "--users", "3", "--episodes", "8", "--pretrain-steps",
+        "20000", "--irl-iterations", "30", "--smooth", "5", "--regret-episodes", "4",
+        "--airl-users", "2", "--airl-iterations", "4", "--warm-iterations", "3",
+        "--warmstart-iteration", "2", "--no-progress"]  # fmt: skip
+
+
+def test_pipeline_end_to_end(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "nav"
+    assert main(["--out", str(out), *TINY]) == 0
+    printed = capsys.readouterr().out
+    assert "median sKL" in printed and "break-even" in printed
+    for name in ("skl_per_user.csv", "skl_summary.csv", "skl_vs_interactions.csv",
+                 "regret.csv", "pretraining.csv", "fig2_middle_skl_vs_K.png",
+                 "fig2_right_skl_vs_interactions.png", "fig6_pretraining.png",
+                 "fig7_regret.png", "convergence_K3_user0.png", "airl_warmstart.pt"):  # fmt: skip
+        assert (out / name).stat().st_size > 0, name
+    assert (out / "fig7_regret.png").read_bytes()[:4] == b"\x89PNG"
+    s = json.loads((out / "summary.json").read_text())
+    assert [r["K"] for r in s["skl_table"]] == [2, 3]
+    for r in s["skl_table"]:
+        assert r["irl_env_steps_per_user"] == 30 * 150  # I * N_sim * 150: IRL steps only
+        assert r["median_skl"] >= 0 and r["baseline_1_over_K"] > 0.3
+        assert r["normalised_regret_mean"] > 0
+    a = s["airl_comparison"]
+    assert a["airl"]["users"] == [0, 1] and a["warm"]["users"] == [1]
+    assert a["pretrain_steps"] >= 20000 and "break-even" in a["note"]
+    lines = (out / "skl_vs_interactions.csv").read_text().splitlines()
+    assert lines[0] == "method,env_steps,q25,q50,q75"
+    airl_rows = [x for x in lines if x.startswith("AIRL,")]
+    assert len(airl_rows) == 5 and airl_rows[-1].split(",")[1] == str(4 * 8 * 150)
+    assert len((out / "skl_per_user.csv").read_text().splitlines()) == 1 + 2 * 3
+    # A rerun reuses the cached policies (no new files in OUT/policies, same numbers).
+    cached = sorted(p.name for p in (out / "policies").iterdir())
+    assert len(cached) == 2
+    assert main(["--out", str(out), *TINY, "--airl-users", "0"]) == 0
+    assert sorted(p.name for p in (out / "policies").iterdir()) == cached
+    s2 = json.loads((out / "summary.json").read_text())
+    np.testing.assert_allclose([r["median_skl"] for r in s2["skl_table"]],
+                               [r["median_skl"] for r in s["skl_table"]])  # fmt: skip
+    assert "airl_comparison" not in s2
+
+
+def test_steps_to_reach_and_help(capsys) -> None:
+    steps = np.array([0.0, 150.0, 300.0, 450.0])
+    assert steps_to_reach(steps, np.array([1.0, 0.5, 0.2, 0.1]), 0.3) == 300.0
+    assert np.isnan(steps_to_reach(steps, np.array([1.0, 0.9, 0.8, 0.7]), 0.3))
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["--help"])
+    text = capsys.readouterr().out
+    for opt in ("--quick", "--pretrain-steps", "--airl-users", "--warmstart-iteration"):
+        assert opt in text
