@@ -17,6 +17,7 @@ import numpy as np
 from PIL import Image
 
 from arena import OBSERVATION_NAMES, VectorArena
+from arena.atomic import atomic_write
 from arena.render import render_arena
 
 _ENEMY_D = [OBSERVATION_NAMES.index(f"Enemy{i}Distance") for i in (1, 2, 3)]
@@ -84,11 +85,9 @@ def main(argv: list[str] | None = None) -> int:
     if frames:
         args.out.mkdir(parents=True, exist_ok=True)
         path = args.out / "episode0.gif"
-        tmp = path.with_suffix(".gif.tmp")
         images = [Image.fromarray(f) for f in frames]
-        images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=133,
-                       loop=0)
-        tmp.replace(path)
+        atomic_write(path, lambda f: images[0].save(
+            f, format="GIF", save_all=True, append_images=images[1:], duration=133, loop=0))
         print(f"wrote {path} ({len(frames)} frames)")
     return 0
 

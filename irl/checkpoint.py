@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from arena.atomic import atomic_write
 from irl.policy import ContextualActorCritic
 
 FORMAT = "crlirl.contextual_policy.v1"
@@ -40,19 +40,7 @@ def _jsonable(value: Any) -> Any:
 
 
 def _atomic_torch_save(path: Path, payload: Any) -> None:
-    """torch.save to a temp file in the same directory, fsync, then os.replace."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(payload, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write(path, lambda f: torch.save(payload, f))
 
 
 def _safe_load(path: Path, what: str) -> Any:

@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from arena import PAPER, VectorArena
+from arena.atomic import atomic_write_text
 from irl.checkpoint import ContextualPolicy
 from irl.gradient import IRLConfig
 from irl.infer import check_match
@@ -146,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     for path in replays:
         print(f"replay: {path}   view with: rerun {path}")
     print(f"total time: {total / 60:.1f} min")
-    (out / "demo.json").write_text(json.dumps({"total_seconds": total, **{
+    atomic_write_text(out / "demo.json", json.dumps({"total_seconds": total, **{
         k: summary[k] for k in ("rho_w_dmg", "mae_w_dmg", "seconds_per_user", "users")}}))
     return 0
 

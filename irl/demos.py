@@ -43,13 +43,13 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from arena.atomic import atomic_write
 from irl.trajectories import Trajectories, consistency_problems
 
 SCHEMA = "crlirl.demos"
@@ -110,20 +110,9 @@ def save_demos(path: str | os.PathLike, traj: Trajectories,
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{path}: metadata is not JSON-able: {exc}") from exc
     arrays = {name: getattr(traj, name) for name in ARRAY_KINDS}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, metadata_json=np.array(meta_json), **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        load_demos(tmp)  # never move an unreadable file into place
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    # load_demos as the check: an unreadable file is never moved into place
+    return atomic_write(path, lambda f: np.savez(f, metadata_json=np.array(meta_json), **arrays),
+                        check=load_demos)
 
 
 def _read(path: Path) -> dict[str, np.ndarray]:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import io
 import json
 import math
 import os
@@ -34,6 +35,7 @@ import torch
 from tqdm import tqdm
 
 from arena import OBSERVATION_NAMES, PAPER, ArenaConfig, VectorArena
+from arena.atomic import atomic_write_text
 from irl.checkpoint import ContextualPolicy, load_trainer_state, save_policy, save_trainer_state
 from irl.context import ContextSampler, archetype_returns
 from irl.policy import ContextualActorCritic
@@ -92,12 +94,11 @@ class Logger:
         if resume_update and self.path.exists():
             with self.path.open() as f:
                 rows = [r for r in csv.DictReader(f) if int(r["update"]) <= resume_update]
-        tmp = self.path.with_suffix(".csv.tmp")
-        with tmp.open("w", newline="") as f:
-            w = csv.DictWriter(f, CSV_FIELDS)
-            w.writeheader()
-            w.writerows(rows)
-        tmp.replace(self.path)
+        text = io.StringIO()
+        w = csv.DictWriter(text, CSV_FIELDS)
+        w.writeheader()
+        w.writerows(rows)
+        atomic_write_text(self.path, text.getvalue())
         self.file = self.path.open("a", newline="")
         self.writer = csv.DictWriter(self.file, CSV_FIELDS)
         try:
@@ -199,7 +200,7 @@ def train(args: argparse.Namespace) -> dict:
         print(f"--resume: no checkpoint in {out}, starting fresh", file=sys.stderr)
     run_config = {"args": vars(args), "ppo": dataclasses.asdict(ppo),
                   "selfplay": dataclasses.asdict(selfplay), "arena": PAPER.to_dict()}
-    (out / "config.json").write_text(json.dumps(run_config, indent=2, default=str))
+    atomic_write_text(out / "config.json", json.dumps(run_config, indent=2, default=str))
 
     logger = Logger(out, trainer.update)
     names = env.subreward_names
@@ -259,17 +260,13 @@ def train(args: argparse.Namespace) -> dict:
     report = {"train_time_s": train_time, "global_step": trainer.global_step,
               "env_steps": trainer.update * ppo.rollout_steps * ppo.num_arenas,
               "mode": selfplay.mode, "evaluation": rows, "checks": checks}
-    tmp = out / "eval.json.tmp"
-    tmp.write_text(json.dumps(report, indent=2))
-    tmp.replace(out / "eval.json")
+    atomic_write_text(out / "eval.json", json.dumps(report, indent=2))
     table = format_table(rows)
     md = (f"# Contextual evaluation against heuristic bots\n\n{args.eval_episodes} episodes "
           f"per row, learner = home_0 with w = (w_dmg, 1 - w_dmg).\n\n```\n{table}\n```\n\n"
           f"checks: {json.dumps(checks)}\n\ntraining: {train_time / 60:.1f} min, "
           f"{trainer.global_step:,} learner steps, mode {selfplay.mode}\n")
-    tmp = out / "eval.md.tmp"
-    tmp.write_text(md)
-    tmp.replace(out / "eval.md")
+    atomic_write_text(out / "eval.md", md)
     if not args.quiet:
         print(table)
         print(f"checks: {checks}")

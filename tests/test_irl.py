@@ -259,8 +259,10 @@ def test_infer_cli_end_to_end_and_mismatch(tmp_path: Path, capsys) -> None:
 def test_derk_experiment_smoke(tmp_path: Path, capsys) -> None:
     from irl.experiments.derk import main, train_policy
 
-    with pytest.raises(NotImplementedError, match="selfplay.train"):
-        train_policy(tmp_path)
+    trained = train_policy(tmp_path / "t", extra=[
+        "--arenas", "1", "--total-steps", "600", "--eval-episodes", "1", "--eval-every", "0",
+        "--quiet"])
+    assert ContextualPolicy.load(trained).subreward_names == ["dmg", "heal"]
     pol = ContextualActorCritic(64, 2, VectorArena(1).action_nvec, seed=0)
     ckpt = save_policy(tmp_path / "derk.pt", pol, {"subreward_names": ["dmg", "heal"]})
     out = tmp_path / "run"
