@@ -23,6 +23,15 @@ _EXPORTS = {
     "ContextualPolicy": "irl.checkpoint",
     "save_trainer_state": "irl.checkpoint",
     "load_trainer_state": "irl.checkpoint",
+    "Trajectories": "irl.trajectories",
+    "simulate": "irl.trajectories",
+    "save_demos": "irl.demos",
+    "load_demos": "irl.demos",
+    "IRLConfig": "irl.gradient",
+    "solve_population": "irl.gradient",
+    "skl": "irl.metrics",
+    "AIRL": "irl.airl",
+    "AIRLConfig": "irl.airl",
 }
 
 __all__ = sorted(_EXPORTS)

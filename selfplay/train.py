@@ -187,6 +187,7 @@ def train(args: argparse.Namespace) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(args.threads)
     ppo, selfplay, env, policy, trainer, opponent = build(args)
+    commit = git_commit()  # the code that trains, not whatever is checked out at the end
     ckpt = out / "checkpoint.pt"
     elapsed_before = 0.0
     if args.resume and ckpt.exists():
@@ -253,7 +254,7 @@ def train(args: argparse.Namespace) -> dict:
     checks = contextual_checks(rows)
     meta = policy_metadata(PAPER, ppo, seed=args.seed, mode=selfplay.mode,
                            global_step=trainer.global_step, updates=trainer.update,
-                           train_time_s=round(train_time, 1), commit=git_commit(),
+                           train_time_s=round(train_time, 1), commit=commit,
                            command=" ".join(["python -m selfplay.train", *sys.argv[1:]]),
                            evaluation=rows, checks=checks)
     save_policy(out / "policy.pt", policy, meta)

@@ -69,7 +69,7 @@ def plot_skl_vs_interactions(path: str | os.PathLike, curves: Mapping[str, dict[
     ax.set_ylabel("symmetric KL")
     ax.set_title("Sample complexity, K = 3")
     if note:
-        ax.text(0.01, 0.02, note, transform=ax.transAxes, fontsize=6.5, va="bottom")
+        fig.text(0.01, -0.04, note, fontsize=6.5, va="top", wrap=True)  # below the axes
     ax.legend(fontsize=7)
     return _save(fig, path)
 

@@ -1,0 +1,38 @@
+"""Copy a trained run's policy into the package as the shipped Derk policy, with its card.
+
+    python benchmarks/ship_policy.py runs/derk
+
+Writes ``irl/data/derk_policy.pt`` and ``irl/data/derk_policy.json``: the exact command,
+seed, commit, preset, step count, training time and contextual evaluation figures, all taken
+from the checkpoint's own metadata and the run's eval.json, so anyone can reproduce it.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from arena.atomic import atomic_write, atomic_write_text
+from irl.checkpoint import load_policy
+from irl.demo import SHIPPED_CARD, SHIPPED_POLICY
+
+
+def main() -> None:
+    run = Path(sys.argv[1])
+    _, meta = load_policy(run / "policy.pt")
+    report = json.loads((run / "eval.json").read_text())
+    card = {k: meta.get(k) for k in ("command", "seed", "commit", "preset", "mode",
+                                     "global_step", "updates", "train_time_s")}
+    card["env_steps"] = report["env_steps"]
+    card["evaluation_vs_heuristic_bots"] = report["evaluation"]
+    card["checks"] = report["checks"]
+    card["reproduce"] = f"{meta['command']}  # then: python benchmarks/ship_policy.py RUN"
+    src = (run / "policy.pt").read_bytes()
+    atomic_write(SHIPPED_POLICY, lambda f: f.write(src))
+    atomic_write_text(SHIPPED_CARD, json.dumps(card, indent=2) + "\n")
+    print(f"shipped {run / 'policy.pt'} -> {SHIPPED_POLICY}\n{json.dumps(card, indent=2)}")
+
+
+if __name__ == "__main__":
+    main()
