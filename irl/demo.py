@@ -142,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     print_table(pop, weights, summary)
     replays = [] if args.no_replays else record_pairs(policy, pop, weights, out, args.seed)
     total = time.perf_counter() - start
-    print(f"\nwrote to {out}/: results.csv, results.json, summary.json, "
+    print(f"\nwrote to {out}/: recovered_weights.csv, recovered_weights.json, summary.json, "
           "population_histograms.png, cross_plot.png, convergence_user_*.png")
     for path in replays:
         print(f"replay: {path}   view with: rerun {path}")

@@ -84,8 +84,9 @@ def load_inputs(policy_path: str, demos_path: str) -> tuple[ContextualPolicy, Tr
 
 
 def print_table(result: IRLResult, names: dict[int, str], true_w: dict[int, np.ndarray],
-                file: Any = sys.stdout) -> None:
+                file: Any = None) -> None:
     """One line per user: id, name, recovered (and true) weights, env steps."""
+    file = sys.stdout if file is None else file  # looked up now, so redirection works
     sub = result.subreward_names
     head = ["user", "name", *[f"w_{n}" for n in sub]]
     if true_w:

@@ -22,7 +22,8 @@ def test_demo_runs_end_to_end(tmp_path, capsys):
     assert code == 0
     printed = capsys.readouterr().out
     assert "Pearson rho" in printed and "rerun " in printed
-    for name in ("results.csv", "results.json", "summary.json", "population_histograms.png",
+    for name in ("recovered_weights.csv", "recovered_weights.json", "summary.json",
+                 "population_histograms.png",
                  "cross_plot.png", "demo.json"):
         assert (out / name).stat().st_size > 0, name
     replays = sorted(out.glob("replay_*.rrd"))
