@@ -101,8 +101,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="scale both sub-populations (default 1.0: 20 + 25 players)")
     p.add_argument("--episodes", type=int, default=64,
                    help="recorded episodes per player (default 64; paper 128)")
-    p.add_argument("--n-sim", type=int, default=8,
-                   help="episodes simulated per player per IRL iteration (default 8; paper 32)")
+    p.add_argument("--n-sim", type=int, default=16,
+                   help="episodes simulated per player per IRL iteration (default 16; paper 32)")
     p.add_argument("--iterations", type=int, default=None,
                    help="IRL iterations (default: Table 2's 40)")
     p.add_argument("--full", action="store_true",
