@@ -106,8 +106,9 @@ class ArenaParallelEnv(ParallelEnv):
         self.agents: list[str] = []
         self.core = VectorArena(1, self.config, autoreset=False)
         self.k = len(self.config.subrewards)
-        self._weights = parse_weights(
-            np.full(self.k, 1.0 / self.k) if weights is None else weights, AGENT_NAMES, self.k)
+        uniform = parse_weights(np.full(self.k, 1.0 / self.k), AGENT_NAMES, self.k)
+        given = {} if weights is None else parse_weights(weights, AGENT_NAMES, self.k)
+        self._weights = {**uniform, **given}  # agents not named keep uniform weights
         self._push_weights()
 
     # ------------------------------------------------------------------ spaces

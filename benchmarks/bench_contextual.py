@@ -18,12 +18,11 @@ import json
 import time
 
 from selfplay.evaluate import W_GRID, contextual_checks, evaluate_contextual, format_table
-from selfplay.train import load_arena_policy
+from selfplay.train import RECOMMENDED, load_arena_policy
 from selfplay.train import main as train_main
 
-# The configuration the README's figures come from (see the README's "Contextual policy").
-DEFAULT_TRAINING = ["--mode", "shared", "--total-steps", "4000000", "--ppo",
-                    "episodes_per_update=1"]
+# The configuration the shipped policy and the README's figures come from.
+DEFAULT_TRAINING = RECOMMENDED
 
 
 def run() -> None:

@@ -139,6 +139,12 @@ def test_arena_in_a_batch_plays_as_if_alone():
         assert np.array_equal(ra.obs, rb.obs[:6]) and np.array_equal(ra.rewards, rb.rewards[:6])
 
 
+def test_weights_for_some_agents_only():
+    env = arena.parallel_env(weights={"home_0": [0.9, 0.1]})
+    obs, _ = env.reset(seed=0)
+    assert np.allclose(obs["home_0"][-2:], [0.9, 0.1]) and np.allclose(obs["away_2"][-2:], 0.5)
+
+
 def test_reward_space_and_weights_per_episode():
     env = arena.parallel_env(loadout=("Pistol", None, "HealingGland"))
     assert env.reward_space("home_0").shape == (2,)
