@@ -127,7 +127,7 @@ class NavConfig:
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 
 
-def _splitmix64(x: np.ndarray) -> np.ndarray:
+def splitmix64(x: np.ndarray) -> np.ndarray:
     """Vectorised splitmix64 finaliser: a good 64-bit hash of each uint64 element."""
     with np.errstate(over="ignore"):
         z = x.astype(np.uint64) + _GOLDEN
@@ -197,7 +197,7 @@ class VectorNavigation:
             m, dtype=np.uint64
         )
         with np.errstate(over="ignore"):
-            h = _splitmix64(self._keys[rows, None] + _splitmix64(counter))
+            h = splitmix64(self._keys[rows, None] + splitmix64(counter))
         u = (h >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
         return (2.0 * u - 1.0) * self.config.start_half_width
 

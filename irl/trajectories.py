@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from arena.core import VectorArena
-from arena.navigation import VectorNavigation
+from arena.navigation import VectorNavigation, splitmix64
 from arena.observe import OBSERVATION_NAMES
 from arena.protocol import BatchedEnv, check_simplex
 from irl.checkpoint import ContextualPolicy
@@ -237,16 +237,6 @@ def default_learner_rows(env: BatchedEnv, unit: int = 0) -> np.ndarray:
 
 
 # ---- the policy's side of a rollout ---------------------------------------------------------
-_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-
-
-def _mix64(x: np.ndarray) -> np.ndarray:
-    """splitmix64 finaliser, vectorised (a counter-based generator of uniform bits)."""
-    with np.errstate(over="ignore"):
-        z = x.astype(np.uint64) + _GOLDEN
-        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-        return z ^ (z >> np.uint64(31))
 
 
 class _Actor:
@@ -276,7 +266,7 @@ class _Actor:
             c = logp.shape[1]
             counter = np.uint64(step) * np.uint64(c) + np.arange(c, dtype=np.uint64)
             with np.errstate(over="ignore"):
-                bits = _mix64(keys[:, None] + _mix64(counter)[None, :])
+                bits = splitmix64(keys[:, None] + splitmix64(counter)[None, :])
             u = ((bits >> np.uint64(11)).astype(np.float64) + 0.5) * (1.0 / (1 << 53))
             logp = logp - np.log(-np.log(u))
         sizes = self.module.action_nvec

@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+import torch
 
 from arena import ArenaConfig, VectorArena
 
@@ -30,3 +31,13 @@ def spread_positions(**units) -> np.ndarray:
     for u, p in units.items():
         pos[int(u[1:])] = p
     return pos
+
+
+@pytest.fixture(scope="session", autouse=True)
+def one_torch_thread():
+    """The policies' batches are small: one torch thread is many times faster on a shared
+    2-core machine than two that wait on each other."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

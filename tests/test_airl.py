@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -26,13 +25,6 @@ NAV = NavConfig(dims=2, num_goals=2, max_steps=20)
 SMALL = AIRLConfig.nav5d(n_sim=4, episodes_per_update=4, n_w=8, n_expert=8, disc_lr=0.05,
                          disc_updates=10, init="uniform")  # fmt: skip
 
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread() -> Iterator[None]:
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 def go_to_goal_0(obs: np.ndarray, w: np.ndarray, mask: np.ndarray | None) -> np.ndarray:

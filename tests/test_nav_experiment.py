@@ -3,23 +3,12 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 from irl.experiments.navigation import build_parser, main, steps_to_reach
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread() -> Iterator[None]:
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
 
 TINY = ["--quick", "--ks", "2", "3", "--users", "3", "--episodes", "8", "--pretrain-steps",
         "20000", "--irl-iterations", "30", "--smooth", "5", "--regret-episodes", "4",
