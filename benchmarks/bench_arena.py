@@ -69,13 +69,18 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--steps", type=int, default=300, help="env steps per measurement")
+    p.add_argument("--repeats", type=int, default=5, help="measurements per figure (best kept)")
     args = p.parse_args()
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})  # one core
     print(f"{'arenas':>6} {'game unit-steps/s':>18} {'bare pymunk':>12} {'game/bare':>9}")
     for n in (1, 32, 128):
-        game = game_speed(n, args.steps)
-        bare = bare_physics_speed(n, args.steps)
+        # Best of --repeats, game and bare interleaved: the machine is shared and noisy,
+        # and the fastest run is the one least disturbed by others.
+        game = bare = 0.0
+        for r in range(args.repeats):
+            game = max(game, game_speed(n, args.steps, seed=r))
+            bare = max(bare, bare_physics_speed(n, args.steps, seed=r))
         print(f"{n:>6} {game:>18,.0f} {bare:>12,.0f} {game / bare:>9.0%}")
     print(f"memory: {peak_memory_per_arena() * 1024:.0f} KiB per arena (128 arenas, 150 steps)")
 
