@@ -48,7 +48,7 @@ def load_or_train(args: argparse.Namespace, out: Path) -> tuple[ContextualPolicy
         from irl.experiments.derk import train_policy
 
         why = "--retrain" if args.retrain else f"no shipped policy at {SHIPPED_POLICY}"
-        print(f"training a contextual policy ({why}); this takes about 30-40 minutes on a "
+        print(f"training a contextual policy ({why}); this takes about 20-30 minutes on a "
               "2-core CPU", file=sys.stderr)
         path = train_policy(out, seed=args.seed)
         return ContextualPolicy.load(path), str(path)
@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
     p.add_argument("--policy", default=None, help="use this checkpoint, not the shipped one")
     p.add_argument("--retrain", action="store_true",
-                   help="train a fresh contextual policy first (30-40 min on 2 cores)")
+                   help="train a fresh contextual policy first (20-30 min on 2 cores)")
     p.add_argument("--users-scale", type=float, default=1.0,
                    help="scale both sub-populations (default 1.0: 20 + 25 players)")
     p.add_argument("--episodes", type=int, default=64,

@@ -45,7 +45,7 @@ from selfplay.evaluate import win_rate as heuristic_win_rate
 from selfplay.schedule import MODES, SelfPlayConfig, SelfPlayOpponent, learner_rows
 
 # The settings the shipped policy and the README's figures come from (see the README).
-RECOMMENDED = ["--mode", "shared", "--total-steps", "14000000", "--ppo",
+RECOMMENDED = ["--mode", "shared", "--total-steps", "10000000", "--ppo",
                "episodes_per_update=1", "norm_adv_per_context=true"]
 
 CSV_FIELDS = (

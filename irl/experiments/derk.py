@@ -116,7 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", help="contextual policy checkpoint (default: the one shipped "
                    "in irl/data, or a freshly trained one with --retrain)")
     p.add_argument("--retrain", action="store_true", help="train the contextual policy with "
-                   "python -m selfplay.train first (30-40 min on 2 cores)")
+                   "python -m selfplay.train first (20-30 min on 2 cores)")
     p.add_argument("--arena", choices=sorted(ARENA_PRESETS), default="paper",
                    help="arena preset the policy was trained on (default: paper)")
     p.add_argument("--users-scale", type=float, default=1.0, help="multiply both "
