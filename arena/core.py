@@ -29,8 +29,6 @@ from arena.rules import (
     update_focus,
 )
 
-AGENTS_PER_ARENA = U
-
 
 class VectorArena:
     """``num_arenas`` independent 3v3 arenas; rows are units, ``num_arenas * 6`` of them.

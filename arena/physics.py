@@ -38,6 +38,7 @@ class PhysicsWorld:
             self._set_buffers.append(buf)
         self._get_buffer = pb.Buffer()
         self._dt = config.step_seconds / config.physics_substeps
+        self._order_checked = False
 
     def reset_arena(self, arena: int, unit_positions: np.ndarray) -> None:
         """Build a fresh space for ``arena`` with units at ``unit_positions`` (6, 2)."""
@@ -70,7 +71,9 @@ class PhysicsWorld:
             space.add(wall)
         self.spaces[arena] = space
         self.shapes[arena] = shapes
-        self._check_body_order(space, bodies)
+        if not self._order_checked:  # a property of pymunk.batch, not of an episode
+            self._check_body_order(space, bodies)
+            self._order_checked = True
 
     def _check_body_order(self, space: pymunk.Space, bodies: list[pymunk.Body]) -> None:
         buf = pb.Buffer()

@@ -51,10 +51,10 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from arena.atomic import atomic_write_bytes
 from arena.navigation import NavConfig, VectorNavigation
 from arena.protocol import StepBatch, check_simplex
 from irl.context import ContextSampler
-from irl.plots import atomic_write_bytes
 from irl.policy import ContextualActorCritic, _mlp
 from irl.ppo import PPOConfig, PPOTrainer
 from irl.trajectories import Trajectories

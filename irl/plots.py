@@ -25,7 +25,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from arena.atomic import atomic_write_bytes  # noqa: E402,F401 - re-exported for callers
+from arena.atomic import atomic_write_bytes  # noqa: E402
 from irl.metrics import mae, pearson  # noqa: E402
 
 

@@ -19,7 +19,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from irl.plots import _save, atomic_write_bytes  # noqa: E402
+from arena.atomic import atomic_write_bytes  # noqa: E402
+from irl.plots import _save  # noqa: E402
 
 
 def write_csv(path: str | os.PathLike, rows: Sequence[Mapping[str, Any]]) -> Path:

@@ -32,6 +32,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from arena.atomic import atomic_write_bytes
 from arena.navigation import NavConfig, VectorNavigation
 from irl.airl import AIRL, AIRLConfig
 from irl.checkpoint import load_policy, save_policy
@@ -39,7 +40,7 @@ from irl.context import ContextSampler
 from irl.experiments import nav_plots
 from irl.gradient import IRLConfig, solve_population, user_seed
 from irl.metrics import normalised_regret, regret, skl, skl_baseline
-from irl.plots import atomic_write_bytes, plot_convergence, smooth, to_json
+from irl.plots import plot_convergence, smooth, to_json
 from irl.policy import ContextualActorCritic
 from irl.population import SubPopulation, record_population, sample_weights
 from irl.ppo import PPOConfig, PPOTrainer
