@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from arena.rules import OBS_ENTITIES, ArenaState, E, U, slot_ready
+from arena.layout import U, slot_pairs
+from arena.rules import ArenaState, slot_ready
 
 MOVE_CHOICES = np.array([-0.8, -0.4, 0.0, 0.4, 0.8])
 ROTATE_CHOICES = np.array([-0.8, -0.4, 0.0, 0.4, 0.8])
@@ -20,8 +21,6 @@ CHASE_CHOICES = np.array([0.1, 0.3, 0.5, 0.7, 0.9])
 ACTION_NVEC = np.array([5, 5, 5, 4, 8], dtype=np.int64)
 ACTION_COMPONENTS = ("move", "rotate", "chase_focus", "cast", "focus")
 NUM_CAST, NUM_FOCUS = 4, 8
-# Flat (unit, entity) indices of each unit's 7 focus targets, in focus-choice order.
-_FOCUS_FLAT = (np.arange(U)[:, None] * E + OBS_ENTITIES).ravel()
 
 
 @dataclass
@@ -85,7 +84,8 @@ def decode(actions: np.ndarray, mode: str, num_arenas: int) -> Commands:
                     a[..., 4].astype(np.int64))
 
 
-def action_mask(state: ArenaState, can_focus: np.ndarray, config) -> np.ndarray:
+def action_mask(state: ArenaState, can_focus: np.ndarray, config,
+                ready: np.ndarray | None = None) -> np.ndarray:
     """(A * U, 27) bool over the MultiDiscrete choices; the hybrid action uses the last 12.
 
     Movement choices are always allowed. A casting slot is allowed when it holds an item that
@@ -98,8 +98,9 @@ def action_mask(state: ArenaState, can_focus: np.ndarray, config) -> np.ndarray:
     mask = np.empty((a, U, int(ACTION_NVEC.sum())), bool)
     mask[:, :, :15] = alive
     mask[:, :, [0, 5, 10, 15, 19]] = True  # the first choice of every component
-    mask[:, :, 16:19] = slot_ready(state, config)  # already False for dead units
-    mask[:, :, 20:] = can_focus.reshape(a, U * E)[:, _FOCUS_FLAT].reshape(a, U, 7) & alive
+    # ``ready`` is ``slot_ready(state, config)``, passed in when the caller has it.
+    mask[:, :, 16:19] = slot_ready(state, config) if ready is None else ready  # False if dead
+    mask[:, :, 20:] = can_focus.reshape(-1)[slot_pairs(a)].reshape(a, U, 7) & alive
     return mask.reshape(a * U, -1)
 
 

@@ -19,12 +19,15 @@ from arena.rewards import paper_subrewards, subrewards
 from arena.rules import (
     TEAM_OF_ENTITY,
     ArenaState,
+    Geometry,
     StepEvents,
     U,
     focusable,
     geometry,
+    hp_max,
     movement,
     resolve,
+    slot_ready,
     start_casts,
     update_focus,
 )
@@ -70,7 +73,7 @@ class VectorArena:
         self.state = ArenaState.empty(self.num_arenas)
         self._seed = seed
         self._rngs: list[np.random.Generator] | None = None
-        self._geo = None
+        self._geo: Geometry | None = None
         self._can_focus = None
         self._ended = np.zeros(self.num_arenas, bool)
         self.last_events: StepEvents | None = None
@@ -127,21 +130,21 @@ class VectorArena:
         if self._rngs is None:
             raise RuntimeError("call reset() before reset_arenas()")
         cfg, st = self.config, self.state
-        for i in np.asarray(arenas, dtype=np.int64):
-            units = self._spawn(self._rngs[i])
-            st.pos[i, :U] = units
-            st.pos[i, U:] = [[-cfg.statue_offset] * 2, [cfg.statue_offset] * 2]
-            st.heading[i] = [np.pi / 4] * 3 + [-3 * np.pi / 4] * 3
-            st.hp[i] = [cfg.unit_hp] * U + [cfg.statue_hp] * 2
-            st.alive[i] = True
-            st.focus[i] = st.cast_slot[i] = st.cast_target[i] = st.buff_target[i] = -1
-            st.cast_left[i] = st.winddown_left[i] = st.buff_left[i] = st.buff_rate[i] = 0.0
-            st.cooldown_left[i] = 0.0
-            st.stuck[i] = False
-            st.t[i] = 0
-            st.score[i] = 0.0
-            self.physics.reset_arena(int(i), units)
-            self._ended[i] = False
+        idx = np.asarray(arenas, dtype=np.int64)
+        units = np.stack([self._spawn(self._rngs[i]) for i in idx]) if idx.size else None
+        st.pos[idx, :U] = units
+        st.pos[idx, U:] = [[-cfg.statue_offset] * 2, [cfg.statue_offset] * 2]
+        st.heading[idx] = [np.pi / 4] * 3 + [-3 * np.pi / 4] * 3
+        st.hp[idx] = hp_max(cfg)
+        st.alive[idx] = True
+        for name in ("focus", "cast_slot", "cast_target", "buff_target"):
+            getattr(st, name)[idx] = -1
+        for name in ("cast_left", "winddown_left", "buff_left", "buff_rate", "cooldown_left",
+                     "stuck", "t", "score"):
+            getattr(st, name)[idx] = 0
+        for k, i in enumerate(idx):
+            self.physics.reset_arena(int(i), units[k])
+        self._ended[idx] = False
         self._refresh_geometry()
 
     def place(self, arena: int, positions: np.ndarray | None = None,
@@ -203,9 +206,13 @@ class VectorArena:
         self._ended[:] = False
         self._refresh_geometry()
 
-    def _refresh_geometry(self) -> None:
-        self._geo = geometry(self.state)
-        self._can_focus = focusable(self.state, self._geo, self.config)
+    def _refresh_geometry(self, geo: Geometry | None = None) -> None:
+        """Derive what the next step and the observation read from the current state: the
+        geometry and what each unit can focus (dropping foci that became invalid)."""
+        st = self.state
+        self._geo = geo = geometry(st) if geo is None else geo
+        self._can_focus = focusable(st, geo, self.config)
+        update_focus(st, self._can_focus, None)
 
     def _spawn(self, rng: np.random.Generator) -> np.ndarray:
         """Home units 7-10 units from their statue towards the centre; away team mirrored."""
@@ -247,9 +254,12 @@ class VectorArena:
 
         geo = self._geo
         update_focus(st, self._can_focus, cmd.focus)
-        paper = paper_subrewards(st, geo, cfg, cmd.cast)  # r(s, a): before anything changes
-        start_casts(st, geo, cfg, cmd.cast)
-        velocity = movement(st, geo, cfg, cmd.move, cmd.rotate, cmd.chase)
+        # Shared by the reward, the casts and the movement: the situation the action is in.
+        at_focus = geo.at(st.focus)
+        ready = slot_ready(st, cfg)
+        paper = paper_subrewards(st, geo, cfg, cmd.cast, ready, at_focus)  # r(s, a)
+        start_casts(st, geo, cfg, cmd.cast, ready, at_focus)
+        velocity = movement(st, geo, cfg, cmd.move, cmd.rotate, cmd.chase, at_focus)
         old = st.pos[:, :U].copy()
         new = self.physics.step(velocity)
         limit = cfg.half_size - cfg.unit_radius
@@ -263,12 +273,11 @@ class VectorArena:
         moved = np.sqrt(np.einsum("aui,aui->au", step, step))
         st.stuck = (commanded > 1e-6) & (moved < cfg.stuck_fraction * commanded)
 
-        geo = self._geo = geometry(st)
+        geo = geometry(st)
         events = resolve(st, geo, cfg)
         self._apply_deaths(events)
         st.t += 1
-        self._can_focus = focusable(st, geo, cfg)
-        update_focus(st, self._can_focus, None)
+        self._refresh_geometry(geo)
 
         phi = subrewards(st, cfg, paper, events, self.subreward_names)
         phi = np.where(active[..., None], phi, 0.0).reshape(self.num_agents, -1)
@@ -277,7 +286,7 @@ class VectorArena:
         terminated = (events.died[:, :U] & active).reshape(-1)
         truncated = (np.repeat(ended, U) & active.reshape(-1)) & ~terminated
         self.last_events = events
-        obs = self.observe()
+        obs, mask = self._observe_and_mask()
         episode_start = np.zeros(self.num_agents, bool)
         if ended.any():
             self.final_observations = obs.copy()
@@ -285,15 +294,22 @@ class VectorArena:
             self.final_state = st.copy()
             if self.autoreset:
                 self.reset_arenas(np.flatnonzero(ended))
-                obs = self.observe()
+                obs, mask = self._observe_and_mask()
                 episode_start = np.repeat(ended, U)
             else:
                 self._ended |= ended
         return StepBatch(
             obs=obs, subrewards=phi.astype(np.float32), rewards=rewards.astype(np.float32),
             terminated=terminated, truncated=truncated, active=active.reshape(-1),
-            episode_start=episode_start, action_mask=self.action_mask(),
+            episode_start=episode_start, action_mask=mask,
         )
+
+    def _observe_and_mask(self) -> tuple[np.ndarray, np.ndarray]:
+        """What ``observe`` and ``action_mask`` return, sharing the work they have in common."""
+        st, cfg = self.state, self.config
+        ready = slot_ready(st, cfg)
+        obs = observe(st, self._geo, cfg, ready, self._geo.at(st.focus))
+        return obs, action_mask(st, self._can_focus, cfg, ready)
 
     def _apply_deaths(self, events: StepEvents) -> None:
         died = events.died

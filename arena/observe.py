@@ -16,7 +16,8 @@ from __future__ import annotations
 import numpy as np
 
 from arena.config import ITEM_NAMES, ArenaConfig
-from arena.rules import NO_TARGET, OBS_ENTITIES, ArenaState, E, Geometry, U, pick, slot_ready, take
+from arena.layout import NO_TARGET, E, Geometry, U, arena_base, slot_entities, slot_pairs
+from arena.rules import ArenaState, hp_max, slot_ready
 
 OBSERVATION_NAMES: tuple[str, ...] = (
     "Hitpoints", "Ability0Ready",
@@ -44,11 +45,9 @@ OBS_LOW = np.array([-1.0 if n in _SIGNED else 0.0 for n in OBSERVATION_NAMES], n
 OBS_HIGH = np.ones(NUM_FEATURES, np.float32)
 _IDX = {name: i for i, name in enumerate(OBSERVATION_NAMES)}
 _UNITS = np.arange(U)[None, :]
-_SLOT_ENTITY = OBS_ENTITIES.ravel()  # entity seen in each (unit, slot)
-_SLOT_FLAT = (np.arange(U)[:, None] * E + OBS_ENTITIES).ravel()  # into (unit, entity)
 _SIGN = np.where(np.arange(U) >= 3, -1.0, 1.0)[None, :, None]  # the away team's view
-_READY = [_IDX["Ability0Ready"], _IDX["Ability1Ready"], _IDX["Ability2Ready"]]
-_POSITION = [_IDX["PositionLeftRight"], _IDX["PositionUpDown"]]
+_READY0, _READY12 = _IDX["Ability0Ready"], slice(_IDX["Ability1Ready"], _IDX["Ability2Ready"] + 1)
+_POSITION = slice(_IDX["PositionLeftRight"], _IDX["PositionUpDown"] + 1)
 _FOCUS_HAS = slice(_IDX["FocusHasTalons"], _IDX["FocusHasTalons"] + 15)
 
 
@@ -69,34 +68,43 @@ def _build_template(config: ArenaConfig) -> np.ndarray:
     return row
 
 
-def observe(state: ArenaState, geo: Geometry, config: ArenaConfig) -> np.ndarray:
-    """Observations of every unit, (A * 6, 64) float32, rows ordered arena-major."""
+def observe(state: ArenaState, geo: Geometry, config: ArenaConfig,
+            ready: np.ndarray | None = None, at_focus: np.ndarray | None = None) -> np.ndarray:
+    """Observations of every unit, (A * 6, 64) float32, rows ordered arena-major.
+
+    ``ready`` (``slot_ready``) and ``at_focus`` (``geo.at(state.focus)``) may be passed in
+    when the caller already has them for this state."""
     a = state.pos.shape[0]
     obs = np.empty((a, U, NUM_FEATURES), np.float32)
     obs[:] = _template(config)  # constants (own items, unused senses) in one copy
-    seen_alive = state.alive[:, _SLOT_ENTITY].reshape(a, U, 7)
-    dist = geo.dist.reshape(a, U * E)[:, _SLOT_FLAT].reshape(a, U, 7)
-    bearing = geo.bearing.reshape(a, U * E)[:, _SLOT_FLAT].reshape(a, U, 7)
-    obs[:, :, 2:16:2] = np.where(seen_alive, np.minimum(dist * (1 / config.focus_range), 1.0), 1.0)
-    obs[:, :, 3:16:2] = bearing * (seen_alive * (1 / np.pi))
+    seen_alive = state.alive.reshape(-1)[slot_entities(a)].reshape(a, U, 7)
+    seen = np.take(geo.rel[:2].reshape(2, -1), slot_pairs(a), axis=1).reshape(2, a, U, 7)
+    obs[:, :, 2:16:2] = np.where(seen_alive, np.minimum(seen[0] * (1 / config.focus_range), 1.0),
+                                 1.0)
+    obs[:, :, 3:16:2] = seen[1] * (seen_alive * (1 / np.pi))
 
     obs[:, :, 0] = state.hp[:, :U] * (1 / config.unit_hp)
-    obs[:, :, _READY] = slot_ready(state, config)
+    if ready is None:
+        ready = slot_ready(state, config)
+    obs[:, :, _READY0] = ready[:, :, 0]
+    obs[:, :, _READY12] = ready[:, :, 1:]
 
     focus = state.focus
     has = focus != NO_TARGET
     focus_is_unit = has & (focus < U)
+    if at_focus is None:
+        at_focus = geo.at(focus)
     obs[:, :, _IDX["HasFocus"]] = has
-    obs[:, :, _IDX["FocusRelativeRotation"]] = take(geo.bearing, focus) * (has * (1 / np.pi))
+    obs[:, :, _IDX["FocusRelativeRotation"]] = at_focus[1] * (has * (1 / np.pi))
     # How squarely the focused unit faces us: its facing against the direction to us.
-    f_unit = np.minimum(np.maximum(focus, 0), U - 1)
-    f_heading = pick(state.heading, f_unit)
-    facing_us = -(np.cos(f_heading) * take(geo.dx, focus) + np.sin(f_heading) * take(geo.dy, focus))
+    f_unit = arena_base(a, U) + np.minimum(np.maximum(focus, 0), U - 1)  # into (A, U)
+    f_heading = state.heading.reshape(-1)[f_unit]
+    facing_us = -(np.cos(f_heading) * at_focus[2] + np.sin(f_heading) * at_focus[3])
     obs[:, :, _IDX["FocusFacingUs"]] = facing_us * focus_is_unit
-    their_focus = pick(state.focus, f_unit)
+    their_focus = state.focus.reshape(-1)[f_unit]
     obs[:, :, _IDX["FocusFocusingBack"]] = focus_is_unit & (their_focus == _UNITS)
-    hp_max = np.array([config.unit_hp] * U + [config.statue_hp] * 2)
-    obs[:, :, _IDX["FocusHitpoints"]] = pick(state.hp / hp_max, focus) * has
+    f_entity = arena_base(a, E) + np.maximum(focus, 0)  # into (A, E)
+    obs[:, :, _IDX["FocusHitpoints"]] = (state.hp / hp_max(config)).reshape(-1)[f_entity] * has
 
     obs[:, :, _POSITION] = state.pos[:, :U] * _SIGN * (1 / config.half_size)
     obs[:, :, _IDX["Stuck"]] = state.stuck

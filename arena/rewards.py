@@ -22,21 +22,19 @@ from __future__ import annotations
 import numpy as np
 
 from arena.config import ALL_SUBREWARDS, ArenaConfig
-from arena.rules import (
+from arena.layout import (
     IS_ENEMY_UNIT,
     IS_FRIEND_UNIT,
-    OBS_ENTITIES,
-    ArenaState,
+    UNIT_ROW_OFFSET,
     Geometry,
-    StepEvents,
     U,
-    slot_ready,
-    take,
+    enemy_entities,
+    enemy_pairs,
 )
+from arena.rules import ArenaState, StepEvents, slot_ready
 
 CAST_MELEE = 1  # the paper's a4: 1 melee (arms slot)
 CAST_HEAL = 3  # the paper's a4: 3 heal (tail slot)
-_UNIT_IDX = np.arange(U)[None, :]
 
 # Per-step range of every sub-reward, for reward_space (HP amounts are bounded by max HP).
 _BOUNDS = {
@@ -58,28 +56,34 @@ _AWAY = np.arange(U) >= 3
 
 
 def paper_subrewards(state: ArenaState, geo: Geometry, config: ArenaConfig,
-                     cast_choice: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(r_dmg, r_heal), each (A, U), exactly as equations 10 and 11 define them."""
+                     cast_choice: np.ndarray, ready: np.ndarray | None = None,
+                     at_focus: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(r_dmg, r_heal), each (A, U), exactly as equations 10 and 11 define them.
+
+    ``ready`` (``slot_ready``) and ``at_focus`` (``geo.at(state.focus)``) may be passed in
+    when the caller already has them for this state."""
+    a = cast_choice.shape[0]
     focus = state.focus
-    idx = np.maximum(focus, 0)
+    pair = UNIT_ROW_OFFSET + np.maximum(focus, 0)  # into the (U, E) tables
     has = focus >= 0
-    focus_enemy = has & IS_ENEMY_UNIT[_UNIT_IDX, idx]
-    focus_mate = has & IS_FRIEND_UNIT[_UNIT_IDX, idx]
-    d_f = np.minimum(take(geo.dist, focus) / config.focus_range, 1.0)
-    rho_f = np.abs(take(geo.bearing, focus) / np.pi)
-    enemies = OBS_ENTITIES[:, 4:7]  # (U, 3)
-    d_enemy = np.minimum(geo.dist[:, np.arange(U)[:, None], enemies] / config.focus_range, 1.0)
-    d_enemy = np.where(state.alive[:, enemies], d_enemy, 1.0)
-    min_d = d_enemy.min(axis=2)
+    if at_focus is None:
+        at_focus = geo.at(focus)
+    d_f = np.minimum(at_focus[0] / config.focus_range, 1.0)
+    rho_f = np.abs(at_focus[1] / np.pi)
+    d_enemy = np.minimum(geo.dist.reshape(-1)[enemy_pairs(a)] / config.focus_range, 1.0)
+    d_enemy = np.where(state.alive.reshape(-1)[enemy_entities(a)], d_enemy, 1.0)
+    min_d = d_enemy.reshape(a, U, 3).min(axis=2)
     # "Using" an ability is an order the unit can carry out now (slot ready, not busy): a
     # press during a cooldown or wind-down does nothing, so it earns nothing either.
-    usable = slot_ready(state, config)
+    usable = slot_ready(state, config) if ready is None else ready
     melee = (cast_choice == CAST_MELEE) & usable[:, :, 0]
     heal = (cast_choice == CAST_HEAL) & usable[:, :, 2]
     close = (d_f < 0.072) & (rho_f < 0.24)
     edge = (d_f > 0.06) & (d_f < 0.072) & (rho_f < 0.2)
+    focus_enemy = has & IS_ENEMY_UNIT.reshape(-1)[pair]
     r_dmg = np.where(focus_enemy & melee & close, 0.1 - min_d,
                      np.where(focus_enemy & heal & edge, -0.5 - min_d, -min_d))
+    focus_mate = has & IS_FRIEND_UNIT.reshape(-1)[pair]
     r_heal = np.where(focus_mate & heal & close, 1.0,
                       np.where(focus_mate & melee & edge, -5.0, 0.0))
     return r_dmg, r_heal

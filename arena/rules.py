@@ -21,24 +21,32 @@ from dataclasses import dataclass
 import numpy as np
 
 from arena.config import ArenaConfig
+from arena.layout import (
+    FOCUS_CHOICE_OFFSET,
+    IS_ENEMY,
+    NO_TARGET,
+    NOT_SELF,
+    OBS_ENTITIES,
+    TEAM_OF_ENTITY,
+    UNIT_ROW_OFFSET,
+    E,
+    Geometry,
+    U,
+    arena_base,
+    entity_index,
+    geometry,
+    pick,
+    take,
+    unit_base,
+    wrap_angle,
+)
 
-U = 6  # units per arena
-E = 8  # entities per arena: 6 units + 2 statues
-TEAM_OF_ENTITY = np.array([0, 0, 0, 1, 1, 1, 0, 1])
-# Observation slot order per unit: own statue, friend 1, friend 2, enemy statue, enemies 1-3.
-# Focus choice f in 1..7 targets OBS_ENTITIES[u, f - 1] (the paper's a5 and Derk's focus).
-OBS_ENTITIES = np.array([
-    [6, 1, 2, 7, 3, 4, 5],
-    [6, 0, 2, 7, 3, 4, 5],
-    [6, 0, 1, 7, 3, 4, 5],
-    [7, 4, 5, 6, 0, 1, 2],
-    [7, 3, 5, 6, 0, 1, 2],
-    [7, 3, 4, 6, 0, 1, 2],
-])
-IS_ENEMY = TEAM_OF_ENTITY[None, :] != TEAM_OF_ENTITY[:U, None]  # (U, E)
-IS_FRIEND_UNIT = (~IS_ENEMY) & (np.arange(E)[None, :] < U) & ~np.eye(U, E, dtype=bool)
-IS_ENEMY_UNIT = IS_ENEMY & (np.arange(E)[None, :] < U)
-NO_TARGET = -1
+# Re-exported: the layout is part of what the rules module describes.
+__all__ = [
+    "E", "NO_TARGET", "OBS_ENTITIES", "TEAM_OF_ENTITY", "U", "ArenaState", "Geometry",
+    "SlotTable", "StepEvents", "busy", "focusable", "geometry", "hp_max", "movement", "resolve",
+    "slot_ready", "slot_table", "start_casts", "update_focus",
+]
 
 
 @dataclass
@@ -79,69 +87,30 @@ class ArenaState:
         return ArenaState(**{k: v.copy() for k, v in self.__dict__.items()})
 
 
-@dataclass
-class Geometry:
-    """Where every entity is seen from every unit: distances and signed bearings."""
-
-    dist: np.ndarray  # (A, U, E) centre-to-centre distance
-    bearing: np.ndarray  # (A, U, E) angle of the entity relative to the unit's facing, [-pi, pi)
-    dx: np.ndarray  # (A, U, E) x of the unit vector from unit to entity
-    dy: np.ndarray  # (A, U, E) its y
-
-
-def wrap_angle(x: np.ndarray) -> np.ndarray:
-    return (x + np.pi) % (2 * np.pi) - np.pi
-
-
-def geometry(state: ArenaState) -> Geometry:
-    x, y = state.pos[..., 0], state.pos[..., 1]
-    rx = x[:, None, :] - x[:, :U, None]
-    ry = y[:, None, :] - y[:, :U, None]
-    dist = np.sqrt(rx * rx + ry * ry)
-    bearing = wrap_angle(np.arctan2(ry, rx) - state.heading[:, :, None])
-    inv = 1.0 / np.maximum(dist, 1e-9)
-    return Geometry(dist, bearing, rx * inv, ry * inv)
-
-
-def take(values: np.ndarray, index: np.ndarray) -> np.ndarray:
-    """values (A, U, E[, ...]) gathered at entity index (A, U); NO_TARGET reads entity 0."""
-    a = index.shape[0]
-    flat = values.reshape(a * U, E, *values.shape[3:])
-    return flat[_rows(a), np.maximum(index, 0).ravel()].reshape(a, U, *values.shape[3:])
-
-
-def pick(values: np.ndarray, index: np.ndarray) -> np.ndarray:
-    """values (A, X) gathered at index (A, U) along X; negative indices read element 0."""
-    return values[np.arange(values.shape[0])[:, None], np.maximum(index, 0)]
-
-
-_ROWS: dict[int, np.ndarray] = {}
-
-
-def _rows(n: int) -> np.ndarray:
-    """Cached arange(n * U), the row index of every (arena, unit) pair."""
-    if n not in _ROWS:
-        _ROWS[n] = np.arange(n * U)
-    return _ROWS[n]
-
-
 def focusable(state: ArenaState, geo: Geometry, config: ArenaConfig) -> np.ndarray:
     """(A, U, E) bool: alive, within focus range, in the front half-plane, and not oneself."""
     ok = state.alive[:, None, :] & (geo.dist <= config.focus_range)
     ok &= np.abs(geo.bearing) < np.pi / 2
-    ok[:, np.arange(U), np.arange(U)] = False
+    ok &= NOT_SELF
     return ok
 
 
 def update_focus(state: ArenaState, can_focus: np.ndarray, choice: np.ndarray | None) -> None:
-    """Take the chosen focus (choice 1..7; 0 keeps), then drop every focus that is invalid.
-
-    ``can_focus`` is ``focusable(...)`` of the current state."""
+    """Take the chosen focus (choice 1..7; 0 keeps), then drop every focus that is invalid
+    (and every dead unit's). ``can_focus`` is ``focusable(...)`` of the current state."""
     if choice is not None:
-        wanted = OBS_ENTITIES[np.arange(U)[None, :], np.maximum(choice - 1, 0)]
+        wanted = OBS_ENTITIES.reshape(-1)[FOCUS_CHOICE_OFFSET + np.maximum(choice - 1, 0)]
         state.focus = np.where(choice > 0, wanted, state.focus)
-    valid = take(can_focus, state.focus) & (state.focus != NO_TARGET)
-    state.focus = np.where(valid & state.alive[:, :U], state.focus, NO_TARGET)
+    valid = can_focus.reshape(-1)[entity_index(state.focus)]
+    valid &= state.focus != NO_TARGET
+    valid &= state.alive[:, :U]
+    state.focus = np.where(valid, state.focus, NO_TARGET)
+
+
+def hp_max(config: ArenaConfig) -> np.ndarray:
+    """(E,) the full HP of each entity: units, then the two statues."""
+    return config.derived("hp_max", lambda c: np.array([c.unit_hp] * U + [c.statue_hp] * 2,
+                                                       dtype=np.float64))
 
 
 def busy(state: ArenaState) -> np.ndarray:
@@ -170,6 +139,9 @@ class SlotTable:
     duration: np.ndarray
     lifesteal: np.ndarray
     on_enemy: np.ndarray
+    # damage, lifesteal, heal_rate, duration, winddown stacked (5, 4): what a cast does when
+    # it fires, gathered for every unit in one indexing operation.
+    effects: np.ndarray
 
 
 def slot_table(config: ArenaConfig) -> SlotTable:
@@ -177,7 +149,8 @@ def slot_table(config: ArenaConfig) -> SlotTable:
 
 
 def _build_slot_table(config: ArenaConfig) -> SlotTable:
-    cols: dict[str, list] = {f.name: [0] for f in dataclasses.fields(SlotTable)}
+    cols: dict[str, list] = {f.name: [0] for f in dataclasses.fields(SlotTable)
+                             if f.name != "effects"}
     cols["has_item"] = [False]
     cols["on_enemy"] = [False]
     for item in config.items:
@@ -193,38 +166,48 @@ def _build_slot_table(config: ArenaConfig) -> SlotTable:
         cols["duration"].append(item.duration if present else 0)
         cols["lifesteal"].append(item.lifesteal if present else 0.0)
         cols["on_enemy"].append(present and item.targets == "enemy")
-    return SlotTable(**{k: np.array(v, dtype=bool if k in ("has_item", "on_enemy") else float)
-                        for k, v in cols.items()})
+    arrays = {k: np.array(v, dtype=bool if k in ("has_item", "on_enemy") else float)
+              for k, v in cols.items()}
+    effects = np.stack([arrays[k] for k in ("damage", "lifesteal", "heal_rate", "duration",
+                                             "winddown")])
+    return SlotTable(**arrays, effects=effects)
 
 
-def start_casts(state: ArenaState, geo: Geometry, config: ArenaConfig, slot_choice: np.ndarray
+def start_casts(state: ArenaState, geo: Geometry, config: ArenaConfig, slot_choice: np.ndarray,
+                ready: np.ndarray | None = None, at_focus: np.ndarray | None = None
                 ) -> np.ndarray:
-    """Start the ordered casts (slot_choice 1..3, 0 none) that are possible; return (A, U) bool."""
+    """Start the ordered casts (slot_choice 1..3, 0 none) that are possible; return (A, U) bool.
+
+    ``ready`` (``slot_ready``) and ``at_focus`` (``geo.at(state.focus)``) may be passed in
+    when the caller already has them for this state."""
     tbl = slot_table(config)
     a = slot_choice.shape[0]
     ordered = slot_choice > 0
     if not ordered.any():
         return ordered
+    if ready is None:
+        ready = slot_ready(state, config)
+    if at_focus is None:
+        at_focus = geo.at(state.focus)
     slot = np.maximum(slot_choice - 1, 0)
-    cooldown = state.cooldown_left.reshape(a * U, 3)[_rows(a), slot.ravel()].reshape(a, U)
-    d_focus = take(geo.dist, state.focus)
-    enemy_focus = IS_ENEMY[np.arange(U)[None, :], np.maximum(state.focus, 0)]
-    go = ordered & tbl.has_item[slot_choice] & (cooldown <= 0) & state.alive[:, :U] & ~busy(state)
+    slot_index = unit_base(a, 3) + slot  # into the (A, U, 3) slot arrays
+    go = ordered & ready.reshape(-1)[slot_index]
+    enemy_focus = IS_ENEMY.reshape(-1)[UNIT_ROW_OFFSET + np.maximum(state.focus, 0)]
     go &= (state.focus != NO_TARGET) & (enemy_focus == tbl.on_enemy[slot_choice])
+    d_focus = at_focus[0]
     go &= (d_focus >= tbl.min_range[slot_choice]) & (d_focus <= tbl.max_range[slot_choice])
-    go &= np.abs(take(geo.bearing, state.focus)) <= config.cast_arc
+    go &= np.abs(at_focus[1]) <= config.cast_arc
     if go.any():
         state.cast_slot = np.where(go, slot, state.cast_slot)
         state.cast_target = np.where(go, state.focus, state.cast_target)
         state.cast_left = np.where(go, tbl.cast[slot_choice], state.cast_left)
-        cd = state.cooldown_left.reshape(a * U, 3)
-        hit = go.ravel()
-        cd[_rows(a)[hit], slot.ravel()[hit]] = tbl.cooldown[slot_choice].ravel()[hit]
+        np.put(state.cooldown_left, slot_index[go], tbl.cooldown[slot_choice[go]])
     return go
 
 
 def movement(state: ArenaState, geo: Geometry, config: ArenaConfig, move: np.ndarray,
-             rotate: np.ndarray, chase: np.ndarray) -> np.ndarray:
+             rotate: np.ndarray, chase: np.ndarray, at_focus: np.ndarray | None = None
+             ) -> np.ndarray:
     """Turn units and return their velocities (A, U, 2) for this env step.
 
     Chase-focus blends the commanded move/turn with going straight for the focus; it does
@@ -232,24 +215,25 @@ def movement(state: ArenaState, geo: Geometry, config: ArenaConfig, move: np.nda
     """
     g = config.game_steps_per_step
     max_turn = config.turn_rate * g
+    if at_focus is None:
+        at_focus = geo.at(state.focus)
+    d_focus, to_focus, dx_focus, dy_focus = at_focus
     can_act = state.alive[:, :U] & ~busy(state)
-    has_focus = state.focus != NO_TARGET
-    c = np.where(has_focus, chase, 0.0)
-    to_focus = take(geo.bearing, state.focus)
+    c = np.where(state.focus != NO_TARGET, chase, 0.0)
     turn = (1 - c) * rotate * max_turn + c * np.minimum(np.maximum(to_focus, -max_turn), max_turn)
     turn = np.where(can_act, turn, 0.0)
     state.heading = wrap_angle(state.heading + turn)
-    facing = np.empty(state.heading.shape + (2,))
-    facing[..., 0] = np.cos(state.heading)
-    facing[..., 1] = np.sin(state.heading)
     # Chasing stops at contact instead of pushing into the target every step.
     radius = np.where(state.focus >= U, config.statue_radius, config.unit_radius)
-    gap = take(geo.dist, state.focus) - config.unit_radius - radius
+    gap = d_focus - config.unit_radius - radius
     chase_speed = np.minimum(np.maximum(gap / config.step_seconds, 0.0), config.move_speed)
-    vel = ((1 - c) * move * config.move_speed)[..., None] * facing
-    vel[..., 0] += c * chase_speed * take(geo.dx, state.focus)
-    vel[..., 1] += c * chase_speed * take(geo.dy, state.focus)
-    return np.where(can_act[..., None], vel, 0.0)
+    chase_speed *= c
+    speed = (1 - c) * move * config.move_speed
+    vel = np.empty(state.heading.shape + (2,))
+    vel[..., 0] = speed * np.cos(state.heading) + chase_speed * dx_focus
+    vel[..., 1] = speed * np.sin(state.heading) + chase_speed * dy_focus
+    vel *= can_act[..., None]
+    return vel
 
 
 @dataclass
@@ -275,19 +259,19 @@ def _credit(amount: np.ndarray, target: np.ndarray, capacity: np.ndarray) -> tup
     a = amount.shape[0]
     if not amount.any():
         return np.zeros((a, E)), np.zeros((a, U))
-    flat = (np.arange(a)[:, None] * E + np.maximum(target, 0)).ravel()
+    flat = (arena_base(a, E) + np.maximum(target, 0)).ravel()
     total = np.bincount(flat, weights=amount.ravel(), minlength=a * E).reshape(a, E)
     applied = np.minimum(total, capacity)
-    scale = np.divide(applied, total, out=np.zeros_like(total), where=total > 0)
-    credited = amount * pick(scale, target)
+    scale = np.divide(applied, total, out=np.zeros((a, E)), where=total > 0)
+    credited = amount * scale.reshape(-1)[flat].reshape(a, U)
     return applied, credited
 
 
 def resolve(state: ArenaState, geo: Geometry, config: ArenaConfig) -> StepEvents:
     """Advance casts, buffs, cooldowns and HP by one env step, after movement."""
     g = float(config.game_steps_per_step)
-    alive_u = state.alive[:, :U]
-    hp_max = np.array([config.unit_hp] * U + [config.statue_hp] * 2)
+    alive_u = state.alive[:, :U]  # a view: it follows the deaths below
+    full_hp = hp_max(config)
 
     # Casts in flight: abort when the target died or left range, else count down and fire.
     tbl = slot_table(config)
@@ -298,19 +282,15 @@ def resolve(state: ArenaState, geo: Geometry, config: ArenaConfig) -> StepEvents
     in_range = (d_target >= tbl.min_range[choice]) & (d_target <= tbl.max_range[choice])
     aborted = casting & ~(target_alive & in_range & alive_u)
     casting &= ~aborted
-    state.winddown_left = np.maximum(state.winddown_left - g, 0.0)
     state.cast_left = np.where(casting, state.cast_left - g, 0.0)
     fired = casting & (state.cast_left <= 0)
     overshoot = np.where(fired, -state.cast_left, 0.0)  # game steps of this step after firing
     fired_slot = np.where(fired, state.cast_slot, -1)
     fired_target = np.where(fired, state.cast_target, NO_TARGET)
-    fired_choice = fired_slot + 1
-    damage = tbl.damage[fired_choice]
-    lifesteal = tbl.lifesteal[fired_choice]
-    heal_rate = tbl.heal_rate[fired_choice]
-    heal_duration = tbl.duration[fired_choice]
-    state.winddown_left = np.where(
-        fired, np.maximum(tbl.winddown[fired_choice] - overshoot, 0.0), state.winddown_left)
+    damage, lifesteal, heal_rate, heal_duration, winddown = np.take(tbl.effects, fired_slot + 1,
+                                                                    axis=1)
+    state.winddown_left = np.where(fired, np.maximum(winddown - overshoot, 0.0),
+                                   np.maximum(state.winddown_left - g, 0.0))
     done = fired | aborted
     state.cast_slot = np.where(done, -1, state.cast_slot)
     state.cast_target = np.where(done, NO_TARGET, state.cast_target)
@@ -330,24 +310,29 @@ def resolve(state: ArenaState, geo: Geometry, config: ArenaConfig) -> StepEvents
     dealt, dmg_credit = _credit(damage, fired_target, state.hp)
     state.hp -= dealt
     died = state.alive & (state.hp <= 0)
-    state.alive &= ~died
-    state.hp = np.where(state.alive, state.hp, 0.0)
-    hit = (damage > 0)[:, :, None] & (fired_target[:, :, None] == np.arange(E)[None, None, :])
-    kills = (hit & died[:, None, :]).sum(axis=2).astype(np.float64)
-    room = np.where(state.alive, hp_max - state.hp, 0.0)
+    if died.any():
+        state.alive &= ~died
+        state.hp = np.where(state.alive, state.hp, 0.0)
+        killed = (damage > 0) & (fired_target != NO_TARGET) & pick(died, fired_target)
+        kills = killed.astype(np.float64)
+    else:
+        kills = np.zeros(fired.shape)
+    room = np.where(state.alive, full_hp - state.hp, 0.0)
     healed, heal_credit = _credit(heal_req, heal_target, room)
     state.hp += healed
-    steal = np.minimum(lifesteal, np.where(alive_u, hp_max[:U] - state.hp[:, :U], 0.0))
-    state.hp[:, :U] += np.where(state.alive[:, :U], steal, 0.0)
+    if tbl.effects[1].any():  # lifesteal: only when some item has it
+        steal = np.minimum(lifesteal, np.where(alive_u, full_hp[:U] - state.hp[:, :U], 0.0))
+        state.hp[:, :U] += np.where(state.alive[:, :U], steal, 0.0)
 
     # Statues regenerate over the episode; dead units drop their casts and focus.
     regen = config.statue_regen_per_episode / config.max_steps
     state.hp[:, U:] = np.where(state.alive[:, U:],
                                np.minimum(state.hp[:, U:] + regen, config.statue_hp), 0.0)
-    dead_u = ~state.alive[:, :U]
-    state.cast_left[dead_u] = 0.0
-    state.cast_slot[dead_u] = -1
-    state.winddown_left[dead_u] = 0.0
+    if not alive_u.all():
+        dead_u = ~alive_u
+        state.cast_left[dead_u] = 0.0
+        state.cast_slot[dead_u] = -1
+        state.winddown_left[dead_u] = 0.0
     state.cooldown_left = np.maximum(state.cooldown_left - g, 0.0)
 
     to_statue = fired_target >= U
