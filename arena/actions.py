@@ -21,6 +21,7 @@ CHASE_CHOICES = np.array([0.1, 0.3, 0.5, 0.7, 0.9])
 ACTION_NVEC = np.array([5, 5, 5, 4, 8], dtype=np.int64)
 ACTION_COMPONENTS = ("move", "rotate", "chase_focus", "cast", "focus")
 NUM_CAST, NUM_FOCUS = 4, 8
+_NVEC_U64 = ACTION_NVEC.astype(np.uint64)
 
 
 @dataclass
@@ -47,14 +48,16 @@ def validate(actions: object, num_rows: int, mode: str, names: list[str] | None 
                 f"actions: expected integers for MultiDiscrete{ACTION_NVEC.tolist()}, "
                 f"got dtype {arr.dtype}"
             )
-        bad = (arr < 0) | (arr >= ACTION_NVEC[None, :])
-        if bad.any():
+        arr = arr.astype(np.int64, copy=False)
+        # One comparison finds both ends: a negative choice reads as a huge unsigned one.
+        if (arr.view(np.uint64) >= _NVEC_U64).any():
+            bad = (arr < 0) | (arr >= ACTION_NVEC[None, :])
             r, c = np.argwhere(bad)[0]
             raise ValueError(
                 f"actions: {label(r)} component {ACTION_COMPONENTS[c]} = {arr[r, c]} is out of "
                 f"range [0, {ACTION_NVEC[c] - 1}]"
             )
-        return arr.astype(np.int64)
+        return arr
     if arr.dtype.kind not in "iuf":
         raise ValueError(f"actions: expected numbers for the hybrid action, got dtype {arr.dtype}")
     arr = arr.astype(np.float64)
@@ -96,12 +99,16 @@ def action_mask(state: ArenaState, can_focus: np.ndarray, config,
     a = state.pos.shape[0]
     alive = state.alive[:, :U, None]
     mask = np.empty((a, U, int(ACTION_NVEC.sum())), bool)
-    mask[:, :, :15] = alive
-    mask[:, :, [0, 5, 10, 15, 19]] = True  # the first choice of every component
+    np.logical_or(alive, _FIRST_CHOICE[:15], out=mask[:, :, :15])  # moves: alive, or the first
+    mask[:, :, 15] = mask[:, :, 19] = True  # cast nothing, keep the focus
     # ``ready`` is ``slot_ready(state, config)``, passed in when the caller has it.
     mask[:, :, 16:19] = slot_ready(state, config) if ready is None else ready  # False if dead
-    mask[:, :, 20:] = can_focus.reshape(-1)[slot_pairs(a)].reshape(a, U, 7) & alive
+    np.logical_and(can_focus.reshape(-1)[slot_pairs(a)].reshape(a, U, 7), alive,
+                   out=mask[:, :, 20:])
     return mask.reshape(a * U, -1)
+
+
+_FIRST_CHOICE = np.isin(np.arange(int(ACTION_NVEC.sum())), np.cumsum(ACTION_NVEC) - ACTION_NVEC)
 
 
 def split_mask(flat: np.ndarray, mode: str = "discrete") -> tuple:

@@ -45,8 +45,12 @@ class ItemSpec:
             raise ValueError(f"item {self.name}: slot must be 0, 1 or 2, got {self.slot}")
         if self.targets not in ("enemy", "friend"):
             raise ValueError(f"item {self.name}: targets must be 'enemy' or 'friend'")
-        if min(self.cast, self.duration, self.winddown, self.cooldown) < 0 or self.duration < 1:
-            raise ValueError(f"item {self.name}: timings must be >= 0 and duration >= 1")
+        if min(self.duration, self.winddown, self.cooldown) < 0 or min(self.cast,
+                                                                     self.duration) < 1:
+            raise ValueError(f"item {self.name}: timings must be >= 0, and cast and duration "
+                             f">= 1 (the effect fires when the cast ends), got cast {self.cast},"
+                             f" duration {self.duration}, winddown {self.winddown}, cooldown "
+                             f"{self.cooldown}")
         if not 0 <= self.min_range < self.max_range:
             raise ValueError(f"item {self.name}: need 0 <= min_range < max_range")
 

@@ -22,7 +22,9 @@ from arena.rules import (
     Geometry,
     StepEvents,
     U,
+    drop_casts,
     focusable,
+    free_to_act,
     geometry,
     hp_max,
     movement,
@@ -162,6 +164,9 @@ class VectorArena:
         if hp is not None:
             st.hp[arena] = np.asarray(hp, np.float64).reshape(-1)
             st.alive[arena] = st.hp[arena] > 0
+            dead = np.zeros(st.focus.shape, bool)
+            dead[arena] = ~st.alive[arena, :U]
+            drop_casts(st, dead)
         self.physics.reset_arena(int(arena), st.pos[arena, :U])
         for u in np.flatnonzero(~st.alive[arena, :U]):
             self.physics.remove_unit(int(arena), int(u))
@@ -256,10 +261,13 @@ class VectorArena:
         update_focus(st, self._can_focus, cmd.focus)
         # Shared by the reward, the casts and the movement: the situation the action is in.
         at_focus = geo.at(st.focus)
-        ready = slot_ready(st, cfg)
+        free = free_to_act(st)
+        ready = slot_ready(st, cfg, free)
         paper = paper_subrewards(st, geo, cfg, cmd.cast, ready, at_focus)  # r(s, a)
-        start_casts(st, geo, cfg, cmd.cast, ready, at_focus)
-        velocity = movement(st, geo, cfg, cmd.move, cmd.rotate, cmd.chase, at_focus)
+        started = start_casts(st, geo, cfg, cmd.cast, ready, at_focus)
+        # Every cast lasts at least a game step, so a unit that starts one is busy now.
+        velocity = movement(st, geo, cfg, cmd.move, cmd.rotate, cmd.chase, at_focus,
+                            can_act=free & ~started)
         old = st.pos[:, :U].copy()
         new = self.physics.step(velocity)
         limit = cfg.half_size - cfg.unit_radius
@@ -268,9 +276,11 @@ class VectorArena:
             for i in np.flatnonzero(np.any(clamped != new, axis=(1, 2))):
                 self.physics.set_positions(int(i), clamped[i])
         st.pos[:, :U] = clamped
-        commanded = np.sqrt(np.einsum("aui,aui->au", velocity, velocity)) * cfg.step_seconds
+        vx, vy = velocity[..., 0], velocity[..., 1]
+        commanded = np.sqrt(vx * vx + vy * vy) * cfg.step_seconds
         step = clamped - old
-        moved = np.sqrt(np.einsum("aui,aui->au", step, step))
+        sx, sy = step[..., 0], step[..., 1]
+        moved = np.sqrt(sx * sx + sy * sy)
         st.stuck = (commanded > 1e-6) & (moved < cfg.stuck_fraction * commanded)
 
         geo = geometry(st)

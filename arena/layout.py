@@ -42,8 +42,6 @@ SLOT_PAIRS = (np.arange(U)[:, None] * E + OBS_ENTITIES).ravel()
 ENEMY_PAIRS = (np.arange(U)[:, None] * E + OBS_ENTITIES[:, 4:7]).ravel()
 # Flat (unit, entity) offsets of each unit's row, for gathers from the (U, E) tables above.
 UNIT_ROW_OFFSET = (np.arange(U) * E)[None, :]
-# Flat (unit, choice) offsets into OBS_ENTITIES.
-FOCUS_CHOICE_OFFSET = (np.arange(U) * 7)[None, :]
 
 
 def _frozen(x: np.ndarray) -> np.ndarray:
@@ -146,7 +144,18 @@ class Geometry:
 
 
 def wrap_angle(x: np.ndarray) -> np.ndarray:
-    return (x + np.pi) % (2 * np.pi) - np.pi
+    """Angles ``x`` with ``|x| < 3 pi`` (a difference or sum of two angles in [-pi, pi]) mapped
+    to [-pi, pi), exactly as ``(x + pi) % (2 pi) - pi`` does: within that range the remainder
+    is a single shift by 2 pi, which is exact, and two masked shifts cost half a float modulo.
+    """
+    y = x + np.pi
+    y -= _TWO_PI * (y >= _TWO_PI)
+    y += _TWO_PI * (y < 0.0)
+    y -= np.pi
+    return y
+
+
+_TWO_PI = 2 * np.pi
 
 
 def geometry(state: ArenaState) -> Geometry:

@@ -57,6 +57,11 @@ def item_flags(config: ArenaConfig) -> np.ndarray:
         [name in c.loadout for name in ITEM_NAMES], np.float32))
 
 
+def _position_scale(config: ArenaConfig) -> np.ndarray:
+    """(1, U, 1): field position to PositionLeftRight/UpDown, seen from the unit's side."""
+    return config.derived("obs_position_scale", lambda c: _SIGN * (1 / c.half_size))
+
+
 def _template(config: ArenaConfig) -> np.ndarray:
     return config.derived("obs_template", _build_template)
 
@@ -106,11 +111,13 @@ def observe(state: ArenaState, geo: Geometry, config: ArenaConfig,
     f_entity = arena_base(a, E) + np.maximum(focus, 0)  # into (A, E)
     obs[:, :, _IDX["FocusHitpoints"]] = (state.hp / hp_max(config)).reshape(-1)[f_entity] * has
 
-    obs[:, :, _POSITION] = state.pos[:, :U] * _SIGN * (1 / config.half_size)
+    np.multiply(state.pos[:, :U], _position_scale(config), out=obs[:, :, _POSITION])
     obs[:, :, _IDX["Stuck"]] = state.stuck
-    obs[:, :, _FOCUS_HAS] = focus_is_unit[..., None] * item_flags(config)
-    obs[:, :, _IDX["FriendsAlive"]] = seen_alive[:, :, 1:3].sum(axis=2) * 0.5
-    obs[:, :, _IDX["EnemiesAlive"]] = seen_alive[:, :, 4:7].sum(axis=2) * (1 / 3)
+    np.multiply(focus_is_unit[..., None], item_flags(config), out=obs[:, :, _FOCUS_HAS])
+    counts = seen_alive.view(np.uint8)  # bools added as small integers
+    obs[:, :, _IDX["FriendsAlive"]] = (counts[:, :, 1] + counts[:, :, 2]) * 0.5
+    enemies = counts[:, :, 4] + counts[:, :, 5] + counts[:, :, 6]
+    obs[:, :, _IDX["EnemiesAlive"]] = enemies * (1 / 3)
     obs[:, :, _IDX["TimeLeft"]] = (1.0 - state.t / config.max_steps)[:, None]
     np.maximum(obs, OBS_LOW, out=obs)  # guard rounding at the edges; np.clip is 10x slower
     np.minimum(obs, OBS_HIGH, out=obs)

@@ -43,32 +43,23 @@ class PhysicsWorld:
     def reset_arena(self, arena: int, unit_positions: np.ndarray) -> None:
         """Build a fresh space for ``arena`` with units at ``unit_positions`` (6, 2)."""
         cfg = self.config
+        # pymunk's defaults are what the arena wants (10 solver iterations, no friction, no
+        # bounce), so nothing is set that need not be: each attribute write costs a Python
+        # call, and resets happen every episode.
         space = pymunk.Space()
-        space.iterations = 10
-        bodies = []
-        shapes = []
-        for u in range(UNITS_PER_ARENA):
-            body = pymunk.Body(1.0, float("inf"))
-            body.position = (float(unit_positions[u, 0]), float(unit_positions[u, 1]))
-            shape = pymunk.Circle(body, cfg.unit_radius)
-            shape.friction = 0.0
-            shape.elasticity = 0.0
-            space.add(body, shape)
-            bodies.append(body)
-            shapes.append(shape)
         static = space.static_body
-        for sign in (-1.0, 1.0):
-            centre = (sign * cfg.statue_offset, sign * cfg.statue_offset)
-            statue = pymunk.Circle(static, cfg.statue_radius, centre)
-            statue.friction = 0.0
-            space.add(statue)
+        bodies = [pymunk.Body(1.0, float("inf")) for _ in range(UNITS_PER_ARENA)]
+        for body, (x, y) in zip(bodies, unit_positions.tolist(), strict=True):
+            body.position = (x, y)
+        shapes = [pymunk.Circle(body, cfg.unit_radius) for body in bodies]
+        statues = [pymunk.Circle(static, cfg.statue_radius, (sign * cfg.statue_offset,) * 2)
+                   for sign in (-1.0, 1.0)]
         # Thick walls just outside the field: nothing tunnels through a 2-unit slab.
         h, r = cfg.half_size + 1.0, 1.0
         corners = [(-h, -h), (h, -h), (h, h), (-h, h)]
-        for i in range(4):
-            wall = pymunk.Segment(static, corners[i], corners[(i + 1) % 4], r)
-            wall.friction = 0.0
-            space.add(wall)
+        walls = [pymunk.Segment(static, corners[i], corners[(i + 1) % 4], r) for i in range(4)]
+        space.add(*[x for pair in zip(bodies, shapes, strict=True) for x in pair], *statues,
+                  *walls)
         self.spaces[arena] = space
         self.shapes[arena] = shapes
         if not self._order_checked:  # a property of pymunk.batch, not of an episode

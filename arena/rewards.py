@@ -72,7 +72,8 @@ def paper_subrewards(state: ArenaState, geo: Geometry, config: ArenaConfig,
     rho_f = np.abs(at_focus[1] / np.pi)
     d_enemy = np.minimum(geo.dist.reshape(-1)[enemy_pairs(a)] / config.focus_range, 1.0)
     d_enemy = np.where(state.alive.reshape(-1)[enemy_entities(a)], d_enemy, 1.0)
-    min_d = d_enemy.reshape(a, U, 3).min(axis=2)
+    d_enemy = d_enemy.reshape(a, U, 3)
+    min_d = np.minimum(np.minimum(d_enemy[..., 0], d_enemy[..., 1]), d_enemy[..., 2])
     # "Using" an ability is an order the unit can carry out now (slot ready, not busy): a
     # press during a cooldown or wind-down does nothing, so it earns nothing either.
     usable = slot_ready(state, config) if ready is None else ready

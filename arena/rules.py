@@ -22,7 +22,6 @@ import numpy as np
 
 from arena.config import ArenaConfig
 from arena.layout import (
-    FOCUS_CHOICE_OFFSET,
     IS_ENEMY,
     NO_TARGET,
     NOT_SELF,
@@ -44,8 +43,8 @@ from arena.layout import (
 # Re-exported: the layout is part of what the rules module describes.
 __all__ = [
     "E", "NO_TARGET", "OBS_ENTITIES", "TEAM_OF_ENTITY", "U", "ArenaState", "Geometry",
-    "SlotTable", "StepEvents", "busy", "focusable", "geometry", "hp_max", "movement", "resolve",
-    "slot_ready", "slot_table", "start_casts", "update_focus",
+    "SlotTable", "StepEvents", "busy", "drop_casts", "focusable", "free_to_act", "geometry",
+    "hp_max", "movement", "resolve", "slot_ready", "slot_table", "start_casts", "update_focus",
 ]
 
 
@@ -95,11 +94,16 @@ def focusable(state: ArenaState, geo: Geometry, config: ArenaConfig) -> np.ndarr
     return ok
 
 
+# Entity targeted by each focus choice of each unit; choice 0 ("keep") reads a placeholder.
+_FOCUS_OF_CHOICE = np.concatenate([np.full((U, 1), NO_TARGET), OBS_ENTITIES], axis=1)
+_CHOICE_ROW_OFFSET = (np.arange(U) * 8)[None, :]
+
+
 def update_focus(state: ArenaState, can_focus: np.ndarray, choice: np.ndarray | None) -> None:
     """Take the chosen focus (choice 1..7; 0 keeps), then drop every focus that is invalid
     (and every dead unit's). ``can_focus`` is ``focusable(...)`` of the current state."""
     if choice is not None:
-        wanted = OBS_ENTITIES.reshape(-1)[FOCUS_CHOICE_OFFSET + np.maximum(choice - 1, 0)]
+        wanted = _FOCUS_OF_CHOICE.reshape(-1)[_CHOICE_ROW_OFFSET + choice]
         state.focus = np.where(choice > 0, wanted, state.focus)
     valid = can_focus.reshape(-1)[entity_index(state.focus)]
     valid &= state.focus != NO_TARGET
@@ -114,13 +118,28 @@ def hp_max(config: ArenaConfig) -> np.ndarray:
 
 
 def busy(state: ArenaState) -> np.ndarray:
+    """(A, U) bool: casting or winding down."""
     return (state.cast_left > 0) | (state.winddown_left > 0)
 
 
-def slot_ready(state: ArenaState, config: ArenaConfig) -> np.ndarray:
-    """(A, U, 3) bool: the slot holds an item, is off cooldown and the unit is free to act."""
-    free = state.alive[:, :U] & ~busy(state)
-    return slot_table(config).has_item[1:] & (state.cooldown_left <= 0) & free[:, :, None]
+def free_to_act(state: ArenaState) -> np.ndarray:
+    """(A, U) bool: alive and neither casting nor winding down."""
+    free = state.cast_left <= 0
+    free &= state.winddown_left <= 0
+    free &= state.alive[:, :U]
+    return free
+
+
+def slot_ready(state: ArenaState, config: ArenaConfig, free: np.ndarray | None = None
+               ) -> np.ndarray:
+    """(A, U, 3) bool: the slot holds an item, is off cooldown and the unit is free to act
+    (``free``: ``free_to_act(state)``, passed in when the caller has it)."""
+    if free is None:
+        free = free_to_act(state)
+    ready = state.cooldown_left <= 0
+    ready &= slot_table(config).has_item[1:]
+    ready &= free[:, :, None]
+    return ready
 
 
 @dataclass(frozen=True)
@@ -206,19 +225,21 @@ def start_casts(state: ArenaState, geo: Geometry, config: ArenaConfig, slot_choi
 
 
 def movement(state: ArenaState, geo: Geometry, config: ArenaConfig, move: np.ndarray,
-             rotate: np.ndarray, chase: np.ndarray, at_focus: np.ndarray | None = None
-             ) -> np.ndarray:
+             rotate: np.ndarray, chase: np.ndarray, at_focus: np.ndarray | None = None,
+             can_act: np.ndarray | None = None) -> np.ndarray:
     """Turn units and return their velocities (A, U, 2) for this env step.
 
     Chase-focus blends the commanded move/turn with going straight for the focus; it does
-    nothing without a focus. Busy and dead units stand still.
+    nothing without a focus. Busy and dead units stand still. ``at_focus`` and ``can_act``
+    (``free_to_act`` once this step's casts have started) may be passed in.
     """
     g = config.game_steps_per_step
     max_turn = config.turn_rate * g
     if at_focus is None:
         at_focus = geo.at(state.focus)
     d_focus, to_focus, dx_focus, dy_focus = at_focus
-    can_act = state.alive[:, :U] & ~busy(state)
+    if can_act is None:
+        can_act = free_to_act(state)
     c = np.where(state.focus != NO_TARGET, chase, 0.0)
     turn = (1 - c) * rotate * max_turn + c * np.minimum(np.maximum(to_focus, -max_turn), max_turn)
     turn = np.where(can_act, turn, 0.0)
@@ -265,6 +286,13 @@ def _credit(amount: np.ndarray, target: np.ndarray, capacity: np.ndarray) -> tup
     scale = np.divide(applied, total, out=np.zeros((a, E)), where=total > 0)
     credited = amount * scale.reshape(-1)[flat].reshape(a, U)
     return applied, credited
+
+
+def drop_casts(state: ArenaState, units: np.ndarray) -> None:
+    """Units (A, U) bool lose their cast and wind-down: what death does to them."""
+    state.cast_left[units] = 0.0
+    state.cast_slot[units] = -1
+    state.winddown_left[units] = 0.0
 
 
 def resolve(state: ArenaState, geo: Geometry, config: ArenaConfig) -> StepEvents:
@@ -315,6 +343,7 @@ def resolve(state: ArenaState, geo: Geometry, config: ArenaConfig) -> StepEvents
         state.hp = np.where(state.alive, state.hp, 0.0)
         killed = (damage > 0) & (fired_target != NO_TARGET) & pick(died, fired_target)
         kills = killed.astype(np.float64)
+        drop_casts(state, died[:, :U])
     else:
         kills = np.zeros(fired.shape)
     room = np.where(state.alive, full_hp - state.hp, 0.0)
@@ -324,15 +353,10 @@ def resolve(state: ArenaState, geo: Geometry, config: ArenaConfig) -> StepEvents
         steal = np.minimum(lifesteal, np.where(alive_u, full_hp[:U] - state.hp[:, :U], 0.0))
         state.hp[:, :U] += np.where(state.alive[:, :U], steal, 0.0)
 
-    # Statues regenerate over the episode; dead units drop their casts and focus.
+    # Statues regenerate over the episode.
     regen = config.statue_regen_per_episode / config.max_steps
     state.hp[:, U:] = np.where(state.alive[:, U:],
                                np.minimum(state.hp[:, U:] + regen, config.statue_hp), 0.0)
-    if not alive_u.all():
-        dead_u = ~alive_u
-        state.cast_left[dead_u] = 0.0
-        state.cast_slot[dead_u] = -1
-        state.winddown_left[dead_u] = 0.0
     state.cooldown_left = np.maximum(state.cooldown_left - g, 0.0)
 
     to_statue = fired_target >= U
