@@ -222,11 +222,7 @@ class VectorArena:
     def _spawn(self, rng: np.random.Generator) -> np.ndarray:
         """Home units 7-10 units from their statue towards the centre; away team mirrored."""
         cfg = self.config
-        towards = np.array([1.0, 1.0]) / np.sqrt(2.0)
-        side = np.array([-1.0, 1.0]) / np.sqrt(2.0)
-        statue = np.array([-cfg.statue_offset] * 2)
-        base = np.array([statue + d * towards + s * side
-                         for d, s in zip(cfg.spawn_distance, cfg.spawn_lateral, strict=True)])
+        base = cfg.derived("spawn_base", _spawn_base)
         jitter = rng.uniform(-cfg.spawn_jitter, cfg.spawn_jitter, size=(2, 3, 2))
         return np.concatenate([base + jitter[0], -base + jitter[1]])
 
@@ -271,14 +267,15 @@ class VectorArena:
         old = st.pos[:, :U].copy()
         new = self.physics.step(velocity)
         limit = cfg.half_size - cfg.unit_radius
-        clamped = np.minimum(np.maximum(new, -limit), limit)  # np.clip is slower
-        if not np.array_equal(clamped, new):
-            for i in np.flatnonzero(np.any(clamped != new, axis=(1, 2))):
-                self.physics.set_positions(int(i), clamped[i])
-        st.pos[:, :U] = clamped
+        outside = np.abs(new) > limit  # pushed past the walls' inner face by a contact
+        if outside.any():
+            new = np.minimum(np.maximum(new, -limit), limit)  # np.clip is slower
+            for i in np.flatnonzero(outside.any(axis=(1, 2))):
+                self.physics.set_positions(int(i), new[i])
+        st.pos[:, :U] = new
         vx, vy = velocity[..., 0], velocity[..., 1]
         commanded = np.sqrt(vx * vx + vy * vy) * cfg.step_seconds
-        step = clamped - old
+        step = new - old
         sx, sy = step[..., 0], step[..., 1]
         moved = np.sqrt(sx * sx + sy * sy)
         st.stuck = (commanded > 1e-6) & (moved < cfg.stuck_fraction * commanded)
@@ -338,3 +335,12 @@ class VectorArena:
         """(A,) +1 home win, -1 away win, 0 tie, by the score so far."""
         s = self.state.score
         return np.sign(s[:, 0] - s[:, 1]).astype(np.int64)
+
+
+def _spawn_base(cfg: ArenaConfig) -> np.ndarray:
+    """(3, 2) the home team's spawn points before jitter."""
+    towards = np.array([1.0, 1.0]) / np.sqrt(2.0)
+    side = np.array([-1.0, 1.0]) / np.sqrt(2.0)
+    statue = np.array([-cfg.statue_offset] * 2)
+    return np.array([statue + d * towards + s * side
+                     for d, s in zip(cfg.spawn_distance, cfg.spawn_lateral, strict=True)])

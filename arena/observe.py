@@ -62,6 +62,12 @@ def _position_scale(config: ArenaConfig) -> np.ndarray:
     return config.derived("obs_position_scale", lambda c: _SIGN * (1 / c.half_size))
 
 
+def _focus_item_columns(config: ArenaConfig) -> tuple[int, ...]:
+    """Columns of FocusHas<item> for the items every unit carries (the focus' loadout)."""
+    return config.derived("obs_focus_item_columns", lambda c: tuple(
+        _FOCUS_HAS.start + int(i) for i in np.flatnonzero(item_flags(c))))
+
+
 def _template(config: ArenaConfig) -> np.ndarray:
     return config.derived("obs_template", _build_template)
 
@@ -113,12 +119,15 @@ def observe(state: ArenaState, geo: Geometry, config: ArenaConfig,
 
     np.multiply(state.pos[:, :U], _position_scale(config), out=obs[:, :, _POSITION])
     obs[:, :, _IDX["Stuck"]] = state.stuck
-    np.multiply(focus_is_unit[..., None], item_flags(config), out=obs[:, :, _FOCUS_HAS])
+    for column in _focus_item_columns(config):  # the template holds 0 in the others
+        obs[:, :, column] = focus_is_unit
     counts = seen_alive.view(np.uint8)  # bools added as small integers
     obs[:, :, _IDX["FriendsAlive"]] = (counts[:, :, 1] + counts[:, :, 2]) * 0.5
     enemies = counts[:, :, 4] + counts[:, :, 5] + counts[:, :, 6]
     obs[:, :, _IDX["EnemiesAlive"]] = enemies * (1 / 3)
     obs[:, :, _IDX["TimeLeft"]] = (1.0 - state.t / config.max_steps)[:, None]
-    np.maximum(obs, OBS_LOW, out=obs)  # guard rounding at the edges; np.clip is 10x slower
-    np.minimum(obs, OBS_HIGH, out=obs)
+    # Every feature is inside [OBS_LOW, OBS_HIGH] by construction: ratios of bounded amounts
+    # (HP, time left, positions inside the field), distances clipped at 1, bearings in
+    # [-pi, pi] over pi and dot products of unit vectors, whose float64 rounding (an ulp or
+    # two past 1) the float32 cast removes. The fuzz test checks it on random play.
     return obs.reshape(a * U, NUM_FEATURES)

@@ -35,7 +35,6 @@ from arena.layout import (
     entity_index,
     geometry,
     pick,
-    take,
     unit_base,
     wrap_angle,
 )
@@ -241,7 +240,8 @@ def movement(state: ArenaState, geo: Geometry, config: ArenaConfig, move: np.nda
     if can_act is None:
         can_act = free_to_act(state)
     c = np.where(state.focus != NO_TARGET, chase, 0.0)
-    turn = (1 - c) * rotate * max_turn + c * np.minimum(np.maximum(to_focus, -max_turn), max_turn)
+    own = 1 - c  # the share of the commanded move and turn
+    turn = own * rotate * max_turn + c * np.minimum(np.maximum(to_focus, -max_turn), max_turn)
     turn = np.where(can_act, turn, 0.0)
     state.heading = wrap_angle(state.heading + turn)
     # Chasing stops at contact instead of pushing into the target every step.
@@ -249,7 +249,7 @@ def movement(state: ArenaState, geo: Geometry, config: ArenaConfig, move: np.nda
     gap = d_focus - config.unit_radius - radius
     chase_speed = np.minimum(np.maximum(gap / config.step_seconds, 0.0), config.move_speed)
     chase_speed *= c
-    speed = (1 - c) * move * config.move_speed
+    speed = own * move * config.move_speed
     vel = np.empty(state.heading.shape + (2,))
     vel[..., 0] = speed * np.cos(state.heading) + chase_speed * dx_focus
     vel[..., 1] = speed * np.sin(state.heading) + chase_speed * dy_focus
@@ -298,6 +298,7 @@ def drop_casts(state: ArenaState, units: np.ndarray) -> None:
 def resolve(state: ArenaState, geo: Geometry, config: ArenaConfig) -> StepEvents:
     """Advance casts, buffs, cooldowns and HP by one env step, after movement."""
     g = float(config.game_steps_per_step)
+    a = state.hp.shape[0]
     alive_u = state.alive[:, :U]  # a view: it follows the deaths below
     full_hp = hp_max(config)
 
@@ -305,11 +306,14 @@ def resolve(state: ArenaState, geo: Geometry, config: ArenaConfig) -> StepEvents
     tbl = slot_table(config)
     choice = state.cast_slot + 1  # index into the slot table; 0 where nothing is cast
     casting = state.cast_left > 0
-    d_target = take(geo.dist, state.cast_target)
-    target_alive = pick(state.alive, state.cast_target)
-    in_range = (d_target >= tbl.min_range[choice]) & (d_target <= tbl.max_range[choice])
-    aborted = casting & ~(target_alive & in_range & alive_u)
-    casting &= ~aborted
+    target = np.maximum(state.cast_target, 0)  # NO_TARGET reads entity 0; masked by casting
+    d_target = geo.dist.reshape(-1)[unit_base(a) + target]
+    keep = state.alive.reshape(-1)[arena_base(a, E) + target]  # the target is alive ...
+    keep &= d_target >= tbl.min_range[choice]  # ... and in range,
+    keep &= d_target <= tbl.max_range[choice]
+    keep &= alive_u  # and so is the caster
+    aborted = casting & ~keep
+    casting &= keep
     state.cast_left = np.where(casting, state.cast_left - g, 0.0)
     fired = casting & (state.cast_left <= 0)
     overshoot = np.where(fired, -state.cast_left, 0.0)  # game steps of this step after firing
