@@ -93,7 +93,7 @@ def action_mask(state: ArenaState, can_focus: np.ndarray, config,
 
     Movement choices are always allowed. A casting slot is allowed when it holds an item that
     is off cooldown and the unit is not busy; a focus choice when its target can be focused
-    (``can_focus``, from ``rules.focusable``: alive, within range, in front). "None" and
+    (``can_focus``, from ``rules.focusable``: both alive, within range, in front). "None" and
     "keep" are always allowed. A dead unit may only choose the first option of each component.
     """
     a = state.pos.shape[0]

@@ -249,9 +249,8 @@ class VectorArena:
         cfg, st = self.config, self.state
         acts = validate(actions, self.num_agents, cfg.action_mode, agent_names)
         cmd = decode(acts, cfg.action_mode, self.num_arenas)
+        # Dead units' commands need no masking: every rule checks that the unit is alive.
         active = st.alive[:, :U].copy()
-        cmd.cast = np.where(active, cmd.cast, 0)
-        cmd.focus = np.where(active, cmd.focus, 0)
 
         geo = self._geo
         update_focus(st, self._can_focus, cmd.focus)
@@ -282,20 +281,28 @@ class VectorArena:
 
         geo = geometry(st)
         events = resolve(st, geo, cfg)
-        self._apply_deaths(events)
+        someone_died = self._apply_deaths(events)
         st.t += 1
         self._refresh_geometry(geo)
 
         phi = subrewards(st, cfg, paper, events, self.subreward_names)
         phi = np.where(active[..., None], phi, 0.0).reshape(self.num_agents, -1)
-        rewards = np.einsum("nk,nk->n", phi, self.weights)
+        rewards = phi[:, 0] * self.weights[:, 0]  # w . phi; einsum costs more at these sizes
+        for k in range(1, phi.shape[1]):
+            rewards += phi[:, k] * self.weights[:, k]
         ended = st.t >= cfg.max_steps
-        terminated = (events.died[:, :U] & active).reshape(-1)
-        truncated = (np.repeat(ended, U) & active.reshape(-1)) & ~terminated
+        any_ended = bool(ended.any())
+        n = self.num_agents
+        terminated = np.zeros(n, bool)
+        if someone_died:
+            terminated = (events.died[:, :U] & active).reshape(-1)
+        truncated = np.zeros(n, bool)
+        if any_ended:
+            truncated = (np.repeat(ended, U) & active.reshape(-1)) & ~terminated
         self.last_events = events
         obs, mask = self._observe_and_mask()
-        episode_start = np.zeros(self.num_agents, bool)
-        if ended.any():
+        episode_start = np.zeros(n, bool)
+        if any_ended:
             self.final_observations = obs.copy()
             self.final_scores = st.score.copy()
             self.final_state = st.copy()
@@ -318,10 +325,11 @@ class VectorArena:
         obs = observe(st, self._geo, cfg, ready, self._geo.at(st.focus))
         return obs, action_mask(st, self._can_focus, cfg, ready)
 
-    def _apply_deaths(self, events: StepEvents) -> None:
+    def _apply_deaths(self, events: StepEvents) -> bool:
+        """Take the dead out of the physics and score them; return whether anyone died."""
         died = events.died
         if not died.any():
-            return
+            return False
         for i, u in np.argwhere(died[:, :U]):
             self.physics.remove_unit(int(i), int(u))
         # A death scores for the other team: 4 per unit, 13 per statue (Derk).
@@ -330,6 +338,7 @@ class VectorArena:
         for team in (0, 1):
             lost = died & (team == TEAM_OF_ENTITY)[None, :]
             self.state.score[:, 1 - team] += (lost * points).sum(axis=1)
+        return True
 
     def outcome(self) -> np.ndarray:
         """(A,) +1 home win, -1 away win, 0 tie, by the score so far."""

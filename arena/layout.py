@@ -78,6 +78,20 @@ def slot_entities(num_arenas: int) -> np.ndarray:
 
 
 @functools.cache
+def focus_base(num_arenas: int) -> np.ndarray:
+    """(A, U): flat index into an (A, U, 1 + E) array, with NO_TARGET in column 0, of each
+    row's column 0 plus one, so that adding an entity index (or NO_TARGET) finds its column."""
+    return _frozen(unit_base(num_arenas, 1 + E) + 1)
+
+
+@functools.cache
+def focus_slot_pairs(num_arenas: int) -> np.ndarray:
+    """(A, 42): flat indices into an (A, U, 1 + E) focus table of each unit's 7 slots."""
+    pairs = (np.arange(U)[:, None] * (1 + E) + 1 + OBS_ENTITIES).ravel()
+    return _pairs_of_every_arena(num_arenas, pairs, U * (1 + E))
+
+
+@functools.cache
 def enemy_pairs(num_arenas: int) -> np.ndarray:
     """(A, 18): flat indices into an (A, U, E) array of each unit's 3 enemy units."""
     return _pairs_of_every_arena(num_arenas, ENEMY_PAIRS, U * E)
@@ -140,7 +154,10 @@ class Geometry:
     def at(self, index: np.ndarray) -> np.ndarray:
         """(4, A, U): distance, bearing, dx, dy of entity ``index`` (A, U) seen by each unit;
         NO_TARGET reads entity 0, so callers mask those rows."""
-        return np.take(self.rel.reshape(4, -1), entity_index(index), axis=1)
+        flat, i = self.rel.reshape(4, -1), entity_index(index)
+        out = np.empty((4,) + index.shape)
+        out[0], out[1], out[2], out[3] = flat[0][i], flat[1][i], flat[2][i], flat[3][i]
+        return out  # four 1-D gathers: np.take(..., axis=1) costs more than all of them
 
 
 def wrap_angle(x: np.ndarray) -> np.ndarray:

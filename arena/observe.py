@@ -74,9 +74,20 @@ def _template(config: ArenaConfig) -> np.ndarray:
 
 def _build_template(config: ArenaConfig) -> np.ndarray:
     row = np.zeros(NUM_FEATURES, np.float32)
+    row[_DISTANCES] = 1.0  # what a dead unit or destroyed statue reads
     first = _IDX["HasTalons"]
     row[first:first + 15] = item_flags(config)
     return row
+
+
+def _time_left(config: ArenaConfig) -> np.ndarray:
+    """(max_steps + 1,) TimeLeft at every step of the episode."""
+    return config.derived("obs_time_left",
+                          lambda c: 1.0 - np.arange(c.max_steps + 1) / c.max_steps)
+
+
+_DISTANCES, _ANGLES = slice(2, 16, 2), slice(3, 16, 2)
+_FRIENDS_ALIVE, _ENEMIES_ALIVE = _IDX["FriendsAlive"], _IDX["EnemiesAlive"]
 
 
 def observe(state: ArenaState, geo: Geometry, config: ArenaConfig,
@@ -84,17 +95,21 @@ def observe(state: ArenaState, geo: Geometry, config: ArenaConfig,
     """Observations of every unit, (A * 6, 64) float32, rows ordered arena-major.
 
     ``ready`` (``slot_ready``) and ``at_focus`` (``geo.at(state.focus)``) may be passed in
-    when the caller already has them for this state."""
+    when the caller already has them for this state. Features are computed in float64 and
+    written straight into the float32 array (``out=``), one call each where possible: at
+    training batch sizes the cost of a step is mostly the number of numpy calls."""
     a = state.pos.shape[0]
     obs = np.empty((a, U, NUM_FEATURES), np.float32)
     obs[:] = _template(config)  # constants (own items, unused senses) in one copy
     seen_alive = state.alive.reshape(-1)[slot_entities(a)].reshape(a, U, 7)
-    seen = np.take(geo.rel[:2].reshape(2, -1), slot_pairs(a), axis=1).reshape(2, a, U, 7)
-    obs[:, :, 2:16:2] = np.where(seen_alive, np.minimum(seen[0] * (1 / config.focus_range), 1.0),
-                                 1.0)
-    obs[:, :, 3:16:2] = seen[1] * (seen_alive * (1 / np.pi))
+    pairs = slot_pairs(a)
+    seen_dist = geo.dist.reshape(-1)[pairs].reshape(a, U, 7)
+    seen_bearing = geo.bearing.reshape(-1)[pairs].reshape(a, U, 7)
+    np.minimum(seen_dist * (1 / config.focus_range), 1.0, out=obs[:, :, _DISTANCES],
+               where=seen_alive)  # the template has 1 where nothing alive is seen
+    np.multiply(seen_bearing, seen_alive * (1 / np.pi), out=obs[:, :, _ANGLES])
 
-    obs[:, :, 0] = state.hp[:, :U] * (1 / config.unit_hp)
+    np.multiply(state.hp[:, :U], 1 / config.unit_hp, out=obs[:, :, 0])
     if ready is None:
         ready = slot_ready(state, config)
     obs[:, :, _READY0] = ready[:, :, 0]
@@ -106,26 +121,28 @@ def observe(state: ArenaState, geo: Geometry, config: ArenaConfig,
     if at_focus is None:
         at_focus = geo.at(focus)
     obs[:, :, _IDX["HasFocus"]] = has
-    obs[:, :, _IDX["FocusRelativeRotation"]] = at_focus[1] * (has * (1 / np.pi))
+    np.multiply(at_focus[1], has * (1 / np.pi), out=obs[:, :, _IDX["FocusRelativeRotation"]])
     # How squarely the focused unit faces us: its facing against the direction to us.
     f_unit = arena_base(a, U) + np.minimum(np.maximum(focus, 0), U - 1)  # into (A, U)
     f_heading = state.heading.reshape(-1)[f_unit]
     facing_us = -(np.cos(f_heading) * at_focus[2] + np.sin(f_heading) * at_focus[3])
-    obs[:, :, _IDX["FocusFacingUs"]] = facing_us * focus_is_unit
+    np.multiply(facing_us, focus_is_unit, out=obs[:, :, _IDX["FocusFacingUs"]])
     their_focus = state.focus.reshape(-1)[f_unit]
-    obs[:, :, _IDX["FocusFocusingBack"]] = focus_is_unit & (their_focus == _UNITS)
+    np.logical_and(focus_is_unit, their_focus == _UNITS,
+                   out=obs[:, :, _IDX["FocusFocusingBack"]])
     f_entity = arena_base(a, E) + np.maximum(focus, 0)  # into (A, E)
-    obs[:, :, _IDX["FocusHitpoints"]] = (state.hp / hp_max(config)).reshape(-1)[f_entity] * has
+    np.multiply((state.hp / hp_max(config)).reshape(-1)[f_entity], has,
+                out=obs[:, :, _IDX["FocusHitpoints"]])
 
     np.multiply(state.pos[:, :U], _position_scale(config), out=obs[:, :, _POSITION])
     obs[:, :, _IDX["Stuck"]] = state.stuck
     for column in _focus_item_columns(config):  # the template holds 0 in the others
         obs[:, :, column] = focus_is_unit
     counts = seen_alive.view(np.uint8)  # bools added as small integers
-    obs[:, :, _IDX["FriendsAlive"]] = (counts[:, :, 1] + counts[:, :, 2]) * 0.5
+    obs[:, :, _FRIENDS_ALIVE] = (counts[:, :, 1] + counts[:, :, 2]) * 0.5
     enemies = counts[:, :, 4] + counts[:, :, 5] + counts[:, :, 6]
-    obs[:, :, _IDX["EnemiesAlive"]] = enemies * (1 / 3)
-    obs[:, :, _IDX["TimeLeft"]] = (1.0 - state.t / config.max_steps)[:, None]
+    obs[:, :, _ENEMIES_ALIVE] = enemies * (1 / 3)
+    obs[:, :, _IDX["TimeLeft"]] = _time_left(config)[state.t][:, None]
     # Every feature is inside [OBS_LOW, OBS_HIGH] by construction: ratios of bounded amounts
     # (HP, time left, positions inside the field), distances clipped at 1, bearings in
     # [-pi, pi] over pi and dot products of unit vectors, whose float64 rounding (an ulp or

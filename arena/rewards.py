@@ -97,6 +97,9 @@ def subrewards(state: ArenaState, config: ArenaConfig, paper: tuple[np.ndarray, 
     ``paper`` is ``paper_subrewards`` of the situation the actions were taken in; the event
     features come from ``events`` and the state after the step."""
     out = np.empty(paper[0].shape + (len(names),))
+    if names == ("dmg", "heal"):  # the paper's set, every step of training
+        out[..., 0], out[..., 1] = paper
+        return out
     team = (np.arange(U) >= 3).astype(int)
     for k, name in enumerate(names):
         if name in ("dmg", "heal"):

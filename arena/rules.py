@@ -160,6 +160,9 @@ class SlotTable:
     # damage, lifesteal, heal_rate, duration, winddown stacked (5, 4): what a cast does when
     # it fires, gathered for every unit in one indexing operation.
     effects: np.ndarray
+    # Rules a loadout may not need at all (the paper's has no minimum range, no lifesteal).
+    any_min_range: bool
+    any_lifesteal: bool
 
 
 def slot_table(config: ArenaConfig) -> SlotTable:
@@ -168,7 +171,7 @@ def slot_table(config: ArenaConfig) -> SlotTable:
 
 def _build_slot_table(config: ArenaConfig) -> SlotTable:
     cols: dict[str, list] = {f.name: [0] for f in dataclasses.fields(SlotTable)
-                             if f.name != "effects"}
+                             if f.name not in ("effects", "any_min_range", "any_lifesteal")}
     cols["has_item"] = [False]
     cols["on_enemy"] = [False]
     for item in config.items:
@@ -188,7 +191,8 @@ def _build_slot_table(config: ArenaConfig) -> SlotTable:
               for k, v in cols.items()}
     effects = np.stack([arrays[k] for k in ("damage", "lifesteal", "heal_rate", "duration",
                                              "winddown")])
-    return SlotTable(**arrays, effects=effects)
+    return SlotTable(**arrays, effects=effects, any_min_range=bool(arrays["min_range"].any()),
+                     any_lifesteal=bool(arrays["lifesteal"].any()))
 
 
 def start_casts(state: ArenaState, geo: Geometry, config: ArenaConfig, slot_choice: np.ndarray,
@@ -213,7 +217,9 @@ def start_casts(state: ArenaState, geo: Geometry, config: ArenaConfig, slot_choi
     enemy_focus = IS_ENEMY.reshape(-1)[UNIT_ROW_OFFSET + np.maximum(state.focus, 0)]
     go &= (state.focus != NO_TARGET) & (enemy_focus == tbl.on_enemy[slot_choice])
     d_focus = at_focus[0]
-    go &= (d_focus >= tbl.min_range[slot_choice]) & (d_focus <= tbl.max_range[slot_choice])
+    go &= d_focus <= tbl.max_range[slot_choice]
+    if tbl.any_min_range:  # distances are >= 0, so a zero minimum holds everywhere
+        go &= d_focus >= tbl.min_range[slot_choice]
     go &= np.abs(at_focus[1]) <= config.cast_arc
     if go.any():
         state.cast_slot = np.where(go, slot, state.cast_slot)
@@ -309,8 +315,9 @@ def resolve(state: ArenaState, geo: Geometry, config: ArenaConfig) -> StepEvents
     target = np.maximum(state.cast_target, 0)  # NO_TARGET reads entity 0; masked by casting
     d_target = geo.dist.reshape(-1)[unit_base(a) + target]
     keep = state.alive.reshape(-1)[arena_base(a, E) + target]  # the target is alive ...
-    keep &= d_target >= tbl.min_range[choice]  # ... and in range,
-    keep &= d_target <= tbl.max_range[choice]
+    keep &= d_target <= tbl.max_range[choice]  # ... and in range,
+    if tbl.any_min_range:
+        keep &= d_target >= tbl.min_range[choice]
     keep &= alive_u  # and so is the caster
     aborted = casting & ~keep
     casting &= keep
@@ -319,8 +326,8 @@ def resolve(state: ArenaState, geo: Geometry, config: ArenaConfig) -> StepEvents
     overshoot = np.where(fired, -state.cast_left, 0.0)  # game steps of this step after firing
     fired_slot = np.where(fired, state.cast_slot, -1)
     fired_target = np.where(fired, state.cast_target, NO_TARGET)
-    damage, lifesteal, heal_rate, heal_duration, winddown = np.take(tbl.effects, fired_slot + 1,
-                                                                    axis=1)
+    fired_choice = fired_slot + 1
+    damage, lifesteal, heal_rate, heal_duration, winddown = (e[fired_choice] for e in tbl.effects)
     state.winddown_left = np.where(fired, np.maximum(winddown - overshoot, 0.0),
                                    np.maximum(state.winddown_left - g, 0.0))
     done = fired | aborted
@@ -353,7 +360,7 @@ def resolve(state: ArenaState, geo: Geometry, config: ArenaConfig) -> StepEvents
     room = np.where(state.alive, full_hp - state.hp, 0.0)
     healed, heal_credit = _credit(heal_req, heal_target, room)
     state.hp += healed
-    if tbl.effects[1].any():  # lifesteal: only when some item has it
+    if tbl.any_lifesteal:
         steal = np.minimum(lifesteal, np.where(alive_u, full_hp[:U] - state.hp[:, :U], 0.0))
         state.hp[:, :U] += np.where(state.alive[:, :U], steal, 0.0)
 
