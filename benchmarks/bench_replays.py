@@ -1,12 +1,14 @@
 """What recording replays costs: time next to the simulation, memory over many files, file size.
 
-    python benchmarks/bench_replays.py [--episodes 12] [--memory-episodes 500]
+    python benchmarks/bench_replays.py [--episodes 6] [--blocks 5] [--memory-episodes 500]
 
 1. Overhead: the same seeded episodes (heuristic home team against random bots) simulated
-   with and without an :class:`replays.EpisodeRecorder` hook, alternating episode by episode
-   so both see the same machine load; median wall time per episode of each, and the ratio.
-   Done for a one-arena batch (the worst case: the whole batch is recorded) and a 16-arena
-   batch recording one slot (what a training script does).
+   without recording, with an :class:`replays.EpisodeRecorder` writing in the background
+   (the default) and with one writing synchronously, in alternating blocks so all see the
+   same machine load; a recorded block's time ends when its last file is on disk. Median
+   wall time per episode of each, and the overhead. Done for a one-arena batch (the worst
+   case: the whole batch is recorded) and a 16-arena batch recording one slot (what a
+   training script does).
 2. Memory: a child process writes ``--memory-episodes`` recordings of played episodes and
    reports its resident-set growth and thread count after the first 50 and at the end.
 3. Size of one 150-step recording.
@@ -32,15 +34,14 @@ from replays import EpisodeRecorder
 from selfplay.bots import HeuristicBot, RandomBot
 
 
-def run_episode(num_arenas: int, seed: int, recorder: EpisodeRecorder | None) -> float:
-    """Seconds to play one 150-step episode in every arena, optionally recording slot 0."""
+def run_episode(num_arenas: int, seed: int, recorder: EpisodeRecorder | None) -> None:
+    """Play one 150-step episode in every arena, optionally recording slot 0."""
     env = VectorArena(num_arenas, seed=seed)
     home, away = HeuristicBot(), RandomBot(seed)
     rows = np.arange(env.num_agents)
     home_rows, away_rows = rows[rows % 6 < 3], rows[rows % 6 >= 3]
     obs, mask = env.reset(), env.action_mask()
     actions = np.zeros((env.num_agents, 5), np.int64)
-    start = time.perf_counter()
     for _ in range(env.config.max_steps):
         actions[home_rows] = home(obs[home_rows], None, mask[home_rows])
         actions[away_rows] = away(obs[away_rows], None, mask[away_rows])
@@ -48,20 +49,35 @@ def run_episode(num_arenas: int, seed: int, recorder: EpisodeRecorder | None) ->
         if recorder is not None:
             recorder.after_step(env, batch)
         obs, mask = batch.obs, batch.action_mask
-    return time.perf_counter() - start
 
 
-def overhead(num_arenas: int, episodes: int, out: Path) -> None:
-    run_episode(num_arenas, 999, EpisodeRecorder(out / "warm"))  # imports, caches
-    plain, recorded = [], []
-    recorder = EpisodeRecorder(out / f"a{num_arenas}")
-    for seed in range(episodes):
-        plain.append(run_episode(num_arenas, seed, None))
-        recorded.append(run_episode(num_arenas, seed, recorder))
-    p, r = np.median(plain), np.median(recorded)
-    print(f"{num_arenas:3d} arena(s), {episodes} episodes: {p * 1e3:7.1f} ms plain, "
-          f"{r * 1e3:7.1f} ms recorded, overhead {100 * (r / p - 1):+5.1f}% "
-          f"({(r - p) * 1e3:.1f} ms per recorded episode)")
+def timed_block(num_arenas: int, seeds: range, recorder: EpisodeRecorder | None) -> float:
+    """Seconds per episode of a block of episodes, every file on disk at the end."""
+    start = time.perf_counter()
+    for seed in seeds:
+        run_episode(num_arenas, seed, recorder)
+    if recorder is not None:
+        recorder.wait()
+    return (time.perf_counter() - start) / len(seeds)
+
+
+def overhead(num_arenas: int, episodes: int, blocks: int, out: Path) -> None:
+    """Blocks of ``episodes`` episodes, plain, recorded in the background and recorded
+    synchronously, in turn, so all three see the same machine load; medians over blocks."""
+    run_episode(num_arenas, 999, EpisodeRecorder(out / "warm", background=False))  # imports
+    times: dict[str, list[float]] = {"plain": [], "background": [], "synchronous": []}
+    for b in range(blocks):
+        seeds = range(b * episodes, (b + 1) * episodes)
+        times["plain"].append(timed_block(num_arenas, seeds, None))
+        for mode in ("background", "synchronous"):
+            rec = EpisodeRecorder(out / f"a{num_arenas}_{mode}", background=mode == "background")
+            times[mode].append(timed_block(num_arenas, seeds, rec))
+    p = float(np.median(times["plain"]))
+    line = f"{num_arenas:3d} arena(s), {blocks} x {episodes} episodes: {p * 1e3:6.1f} ms plain"
+    for mode in ("background", "synchronous"):
+        r = float(np.median(times[mode]))
+        line += f"; {mode} {r * 1e3:6.1f} ms ({100 * (r / p - 1):+5.1f}%, {(r - p) * 1e3:+.1f} ms)"
+    print(line + " per episode")
 
 
 MEMORY_CHILD = """
@@ -108,14 +124,15 @@ def size(out: Path) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--episodes", type=int, default=12, help="episodes per overhead figure")
+    ap.add_argument("--episodes", type=int, default=6, help="episodes per timed block")
+    ap.add_argument("--blocks", type=int, default=5, help="blocks per overhead figure")
     ap.add_argument("--memory-episodes", type=int, default=500,
                     help="recordings written in the memory test (>= 50)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp)
-        overhead(1, args.episodes, out)
-        overhead(16, max(2, args.episodes // 4), out)
+        overhead(1, args.episodes, args.blocks, out)
+        overhead(16, max(2, args.episodes // 3), args.blocks, out)
         memory(max(50, args.memory_episodes), out)
         size(out)
 

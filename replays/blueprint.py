@@ -32,6 +32,7 @@ from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 import rerun_bindings as _bindings
@@ -214,15 +215,16 @@ save_with_blueprint = _BlueprintStreams().save
 
 
 # ------------------------------------------------------------------------------- columns
-def _jsonable(value: Any) -> Any:
+def jsonable(value: Any) -> Any:
+    """``value`` with numpy arrays and scalars as lists and numbers, mappings as dicts."""
     if isinstance(value, np.ndarray):
         return value.tolist()
     if isinstance(value, np.generic):
         return value.item()
     if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
+        return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
+        return [jsonable(v) for v in value]
     return value
 
 
@@ -239,7 +241,7 @@ def _properties(buf: EpisodeBuffer) -> dict[str, dict[str, Any]]:
             groups[str(key)] = dict(value)
         else:
             episode[str(key)] = value
-    return {name: _jsonable(g) for name, g in groups.items()}
+    return {name: jsonable(g) for name, g in groups.items()}
 
 
 @functools.lru_cache(maxsize=64)
@@ -274,6 +276,19 @@ def send_episode(rec: rr.RecordingStream, prefix: str, buf: EpisodeBuffer,
     doc = "\n\n".join(f"## {name}\n```json\n{json.dumps(group, indent=1, default=str)}\n```"
                       for name, group in props.items())
     rec.log(p["info"], rr.TextDocument(doc, media_type=rr.MediaType.MARKDOWN), static=True)
+
+
+def _strips(points: np.ndarray) -> Any:
+    """Strips of equal length (S, L, 2) as the Arrow array rerun stores, built in one go:
+    rerun's own conversion walks the strips in a Python loop (~1 ms per 1000 strips)."""
+    dtype = getattr(rr.components.LineStrip2DBatch, "_ARROW_DATATYPE", None)
+    if dtype is None or len(points) == 0:  # pragma: no cover - another rerun version
+        return points
+    s, length = points.shape[:2]
+    offsets = pa.array(np.arange(0, s * length + 1, length, dtype=np.int32))
+    values = pa.FixedSizeListArray.from_arrays(
+        pa.array(np.ascontiguousarray(points, np.float32).reshape(-1)), 2)
+    return pa.ListArray.from_arrays(offsets, values.cast(dtype.value_type), type=dtype)
 
 
 def _send_series(rec: rr.RecordingStream, p: dict[str, str], buf: EpisodeBuffer) -> None:
@@ -314,7 +329,7 @@ def _send_series(rec: rr.RecordingStream, p: dict[str, str], buf: EpisodeBuffer)
     back = np.maximum(np.arange(n)[:, None] - np.arange(TRAIL_LENGTH - 1, -1, -1), 0)
     trails = pos[back][:, :, :U].transpose(0, 2, 1, 3).reshape(n * U, TRAIL_LENGTH, 2)
     rec.send_columns(p["trails"], index, [
-        *rr.LineStrips2D.columns(strips=trails, class_ids=unit_cls).partition(six),
+        *rr.LineStrips2D.columns(strips=_strips(trails), class_ids=unit_cls).partition(six),
         *rr.LineStrips2D.columns(show_labels=no_labels)])
 
     focus = buf.focus[:n].astype(np.int64)
@@ -322,7 +337,8 @@ def _send_series(rec: rr.RecordingStream, p: dict[str, str], buf: EpisodeBuffer)
     t, u = np.nonzero(has)
     lines = np.stack([pos[t, u], pos[t, focus[t, u]]], axis=1)
     rec.send_columns(p["focus"], index, [
-        *rr.LineStrips2D.columns(strips=lines, class_ids=cls[t, u]).partition(has.sum(axis=1)),
+        *rr.LineStrips2D.columns(strips=_strips(lines),
+                                 class_ids=cls[t, u]).partition(has.sum(axis=1)),
         *rr.LineStrips2D.columns(show_labels=no_labels)])
 
     rec.send_columns(p["hp"], index, rr.Scalars.columns(scalars=hp))

@@ -18,6 +18,8 @@ the embedded blueprint comes from one long-lived blueprint stream (see
 
 from __future__ import annotations
 
+import io
+import json
 import os
 import tempfile
 import uuid
@@ -30,6 +32,7 @@ import rerun as rr
 
 from arena.config import ArenaConfig
 from arena.rules import ArenaState, StepEvents, U
+from replays import background
 from replays import blueprint as bp
 
 try:  # a sweep that frees the native threads of dropped streams (rr.init calls it too)
@@ -137,6 +140,34 @@ class EpisodeBuffer:
                 out.append((step, "WARN", f"KILL {' and '.join(killers)} killed {names[e]}"))
             out.append((step, "WARN", f"DEATH {names[e]} died"))
 
+    _ARRAYS = ("step", "pos", "heading", "hp", "alive", "focus", "score", "subrewards",
+               "rewards", "weights")
+
+    def to_bytes(self) -> bytes:
+        """The episode as one ``.npz`` blob (arrays, and JSON for config, info and events),
+        for the writer process: plain data, nothing that needs unpickling."""
+        meta = {"config": self.config.to_dict(), "info": bp.jsonable(self.info),
+                "events": self.events, "n": self.n}
+        out = io.BytesIO()
+        np.savez(out, meta=np.frombuffer(json.dumps(meta, default=str).encode(), np.uint8),
+                 **{k: getattr(self, k)[:self.n] for k in self._ARRAYS})
+        return out.getvalue()
+
+    @classmethod
+    def from_bytes(cls, blob: bytes) -> EpisodeBuffer:
+        """The inverse of :meth:`to_bytes`."""
+        with np.load(io.BytesIO(blob), allow_pickle=False) as data:
+            meta = json.loads(data["meta"].tobytes())
+            buf = cls(ArenaConfig.from_dict(meta["config"]), meta["info"])
+            n = int(meta["n"])
+            while len(buf.step) < n:
+                buf._grow()
+            for k in cls._ARRAYS:
+                getattr(buf, k)[:n] = data[k]
+        buf.n = n
+        buf.events = [tuple(e) for e in meta["events"]]
+        return buf
+
     def outcome(self) -> str:
         """'home', 'away' or 'tie', by the final score."""
         if self.n == 0:
@@ -180,8 +211,7 @@ def write_recording(path: str | os.PathLike, episodes: EpisodeBuffer | Mapping[s
         rec.log("/", bp.annotation_context(), static=True)
         for label, buf in eps.items():
             bp.send_episode(rec, prefixes[label], buf, label)
-        rec.flush()
-        rec.disconnect()  # finalises the file: footer and manifest
+        rec.disconnect()  # flushes, then finalises the file: footer and manifest
         os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp made it private
         os.replace(tmp, path)
         done = True
@@ -224,6 +254,11 @@ class EpisodeRecorder:
     ``episode``, ``slot`` and whatever :meth:`annotate` added). Disabled (``enabled=False``
     or ``RERUN=off``), it does nothing and writes nothing.
 
+    With ``background=True`` (the default) a finished episode is handed to the shared
+    :mod:`replays.background` writer and the loop goes on at once: the file appears a few
+    milliseconds later, complete (:meth:`wait` blocks until every file is on disk, and
+    pending files are finished at exit). ``background=False`` writes before returning.
+
     Args:
         out_dir: directory of the files (created when the first one is written).
         slot: the arena of the batch to record.
@@ -232,23 +267,41 @@ class EpisodeRecorder:
         metadata: properties of every recording, e.g. ``{"policy": checkpoint_metadata}``.
         enabled: False turns recording off.
         application_id: the rerun application id (files with the same one open together).
+        background: write finished episodes on a worker thread (see above).
     """
 
     def __init__(self, out_dir: str | os.PathLike, slot: int = 0, *, every: int = 1,
                  pattern: str = DEFAULT_PATTERN, metadata: Mapping[str, Any] | None = None,
-                 enabled: bool = True, application_id: str = APPLICATION_ID) -> None:
+                 enabled: bool = True, application_id: str = APPLICATION_ID,
+                 background: bool = True) -> None:
         if every < 1:
             raise ValueError(f"every: expected a positive integer, got {every}")
+        self.background = bool(background)
         self.enabled = recording_enabled(enabled)
         self.out_dir = Path(out_dir)
         self.slot, self.every, self.pattern = int(slot), int(every), pattern
         self.metadata = dict(metadata or {})
         self.application_id = application_id
         self.episodes_seen = 0  # episodes of the slot that ended, recorded or not
-        self.paths: list[Path] = []
+        self.paths: list[Path] = []  # every file written or, in the background, being written
         self._buf: EpisodeBuffer | None = None
         self._active = False
         self._pending: dict[str, Any] = {}
+
+    def wait(self) -> None:
+        """Block until every file of this process's background writer is on disk (raises a
+        failed write as :class:`replays.background.RecordingError`)."""
+        background.wait()
+
+    def close(self) -> None:
+        """Finish writing (see :meth:`wait`); recording may go on afterwards."""
+        self.wait()
+
+    def __enter__(self) -> EpisodeRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     def annotate(self, **info: Any) -> None:
         """Add properties (e.g. ``seed=3``) to the episode in progress, or to the next one."""
@@ -298,8 +351,13 @@ class EpisodeRecorder:
             return None
         path = None
         if self._active:
-            path = write_recording(self.out_dir / self.pattern.format(**self._buf.info),
-                                   self._buf, application_id=self.application_id)
+            target = self.out_dir / self.pattern.format(**self._buf.info)
+            if self.background:
+                path = background.submit(target, self._buf,
+                                         {"application_id": self.application_id})
+                self._buf = None  # the writer owns it now; the next episode gets a new one
+            else:
+                path = write_recording(target, self._buf, application_id=self.application_id)
             if path is not None:
                 self.paths.append(path)
         self._active = False
@@ -311,17 +369,24 @@ class RecordingParallelEnv:
     """The PettingZoo parallel arena env, recording every ``every``-th episode to ``out_dir``.
 
     Behaves exactly like the wrapped env (attributes pass through); the episode is written
-    when ``env.agents`` becomes empty. The seed given to ``reset`` goes into the recording.
+    when ``env.agents`` becomes empty, in the background unless ``background=False`` (see
+    :class:`EpisodeRecorder`; ``close`` waits for the files). The seed given to ``reset``
+    goes into the recording.
     """
 
     def __init__(self, env: Any, out_dir: str | os.PathLike, *, every: int = 1,
                  pattern: str = "episode_{episode:05d}.rrd",
                  metadata: Mapping[str, Any] | None = None, enabled: bool = True,
-                 application_id: str = APPLICATION_ID) -> None:
+                 application_id: str = APPLICATION_ID, background: bool = True) -> None:
         self.env = env
         self.recorder = EpisodeRecorder(out_dir, 0, every=every, pattern=pattern,
                                         metadata=metadata, enabled=enabled,
-                                        application_id=application_id)
+                                        application_id=application_id, background=background)
+
+    def close(self) -> None:
+        """Finish writing the recordings, then close the wrapped env."""
+        self.recorder.close()
+        self.env.close()
 
     def __getattr__(self, name: str) -> Any:
         if name == "env":

@@ -22,6 +22,7 @@ from replays import (
     record_episodes,
     write_recording,
 )
+from replays.background import BackgroundWriter, RecordingError
 from replays.blueprint import UNIT_NAMES, paths, reward_series
 from selfplay.bots import HeuristicBot, RandomBot
 
@@ -70,6 +71,7 @@ def play_and_capture(out_dir: Path, autoreset: bool, seed: int = SEED):
             written.append(path)
         obs, mask = batch.obs, batch.action_mask
     assert len(written) == 1 and recorder.paths == written
+    recorder.wait()  # written in the background
     return written[0], np.array(pos), np.array(hp), np.array(died)
 
 
@@ -83,6 +85,10 @@ def test_recording_holds_the_episode(tmp_path):
     positions = np.array(column(units, "Points2D:positions"))
     assert positions.shape == (150, 6, 2)
     np.testing.assert_allclose(positions, pos[:, :6], atol=1e-4)  # incl. the last step
+    trails = np.array(column(data[p["trails"]], "LineStrips2D:strips"))
+    assert trails.shape == (150, 6, 10, 2)  # every unit's last 10 positions, newest last
+    np.testing.assert_allclose(trails[:, :, -1], pos[:, :6], atol=1e-4)
+    np.testing.assert_allclose(trails[20:, :, 0], pos[11:-9, :6], atol=1e-4)
     np.testing.assert_allclose(np.array(column(data[p["hp"]], "Scalars:scalars")), hp,
                                atol=1e-4)
     labels = column(units, "Points2D:labels")
@@ -196,6 +202,7 @@ def test_pettingzoo_wrapper_records_every_nth_episode(tmp_path):
         env.reset(seed=seed)
         while env.agents:
             env.step({a: env.action_space(a).sample() for a in env.agents})
+    env.close()  # waits for the background writer
     assert [p.name for p in env.paths] == ["episode_00000.rrd", "episode_00002.rrd"]
     assert sorted(os.listdir(tmp_path)) == ["episode_00000.rrd", "episode_00002.rrd"]
     data = read(env.paths[1])
@@ -208,6 +215,7 @@ def test_pettingzoo_wrapper_records_every_nth_episode(tmp_path):
     env.reset(seed=4)
     while env.agents:
         env.step({a: env.action_space(a).sample() for a in env.agents})
+    env.close()
     assert [p.name for p in env.paths] == ["episode_00000.rrd"]
     data = read(env.paths[0])
     assert data["/__properties/episode"][0].column("seed").to_pylist() == [[4]]
@@ -249,3 +257,23 @@ def test_cli_records_bots_and_a_policy(tmp_path):
     for option in ("--policy", "--weights", "--units", "--bots", "--episodes", "--seed",
                    "--preset", "--out", "--name"):
         assert option in helptext
+
+
+def test_background_writer_matches_direct_writes_and_reports_failures(tmp_path):
+    bufs = [play_episode(HeuristicBot(), seed=s) for s in range(3)]
+    writer = BackgroundWriter(max_pending=1)  # the queue is full at once: submit must block
+    queued = [writer.submit(tmp_path / f"bg{i}.rrd", b) for i, b in enumerate(bufs)]
+    direct = write_recording(tmp_path / "direct.rrd", bufs[2])
+    writer.wait()
+    assert writer.pending == 0 and all(p.exists() for p in queued)
+    got = column(read(queued[2])[paths("")["units"]], "Points2D:positions")
+    assert got == column(read(direct)[paths("")["units"]], "Points2D:positions")
+    assert not [n for n in os.listdir(tmp_path) if n.endswith(".part")]
+    (tmp_path / "not_a_dir").write_text("x")
+    writer.submit(tmp_path / "not_a_dir" / "x.rrd", bufs[0])
+    with pytest.raises(RecordingError, match="not_a_dir"):
+        writer.wait()
+    writer.wait()  # reported once; the writer goes on working
+    assert writer.submit(tmp_path / "after.rrd", bufs[0]).name == "after.rrd"
+    writer.close()
+    assert (tmp_path / "after.rrd").exists()

@@ -1,0 +1,224 @@
+"""Write recordings in a helper process, so that a training or simulation loop does not wait.
+
+Writing a 150-step recording costs ~12 ms of CPU, nearly all of it holding the GIL (column
+building in Python, rerun's encoder called from Python), so a writer *thread* only trades
+that for GIL contention: measured, it cost the loop more than writing in place. A writer
+*process* costs the loop only the copy of the episode into one ``.npz`` blob (~0.3 ms) and
+does the rest on another core. :class:`BackgroundWriter` starts one lazily
+(``python -m replays.writer_process``), feeds it through a pipe from a sender thread and
+collects results on a reader thread; both threads spend their time blocked in I/O.
+
+Guarantees:
+
+- Files appear only when complete (``write_recording`` writes a hidden temporary and renames
+  it), so a crash loses at most the recordings in flight and never leaves a broken file.
+- Nothing is lost at a normal exit: pending files are finished by an ``atexit`` hook.
+- A failed write is raised by the next :meth:`BackgroundWriter.submit` or
+  :meth:`BackgroundWriter.wait` as :class:`RecordingError`, with the path that failed.
+- At most ``max_pending`` episodes are in flight; a caller that records faster than they are
+  written blocks in ``submit`` instead of growing memory.
+- Where no helper process can be started, recordings are written in place (and the reason
+  is printed once).
+
+The payload is plain data (arrays and JSON, no pickles), and the child process re-imports
+nothing of the caller's ``__main__``.
+"""
+
+from __future__ import annotations
+
+import atexit
+import json
+import os
+import subprocess
+import sys
+import threading
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+MAX_PENDING = 8  # episodes in flight before submit() blocks (one is ~60 KiB)
+_HEADER = 8  # bytes of the little-endian length that starts every frame on the pipe
+
+
+class RecordingError(RuntimeError):
+    """A recording written in the background failed; ``path`` is the file it was for."""
+
+    def __init__(self, path: Path, error: str) -> None:
+        super().__init__(f"writing the recording {path} failed: {error}")
+        self.path = path
+
+
+def encode_job(job: int, path: Path, episodes: Any, kwargs: Mapping[str, Any]) -> bytes:
+    """One frame: header length, JSON header, then each episode's ``.npz`` blob."""
+    from replays.recorder import EpisodeBuffer
+
+    if isinstance(episodes, EpisodeBuffer):
+        labels, bufs = None, [episodes]
+    else:
+        labels, bufs = list(episodes), list(episodes.values())
+    blobs = [b.to_bytes() for b in bufs]
+    header = json.dumps({"id": job, "path": str(path), "labels": labels, "kwargs": dict(kwargs),
+                         "sizes": [len(b) for b in blobs]}).encode()
+    return b"".join([len(header).to_bytes(_HEADER, "little"), header, *blobs])
+
+
+class BackgroundWriter:
+    """Recordings written by one helper process, in submission order (see the module doc)."""
+
+    def __init__(self, max_pending: int = MAX_PENDING) -> None:
+        if max_pending < 1:
+            raise ValueError(f"max_pending: expected a positive integer, got {max_pending}")
+        self.max_pending = max_pending
+        self._reset()
+
+    def _reset(self) -> None:
+        """No process, nothing pending (also what a forked child needs: the parent's helper
+        and threads do not belong to it, and its locks may have been held at the fork)."""
+        self._pid = os.getpid()
+        self._proc: subprocess.Popen | None = None
+        self._in_place = False
+        self._lock = threading.Lock()
+        self._changed = threading.Condition(self._lock)
+        self._slots = threading.BoundedSemaphore(self.max_pending)
+        self._pending: dict[int, Path] = {}
+        self._errors: list[RecordingError] = []
+        self._next_id = 0
+
+    # ----------------------------------------------------------------------- interface
+    def submit(self, path: str | os.PathLike, episodes: Any, **kwargs: Any) -> Path:
+        """Queue ``write_recording(path, episodes, **kwargs)``; return ``path`` at once.
+
+        The episodes are copied here, so the caller may reuse its buffers right away.
+        """
+        if self._pid != os.getpid():
+            self._reset()
+        self._raise_errors()
+        path = Path(path)
+        if not self._in_place and self._proc is None:
+            self._start()
+        if self._in_place:
+            from replays.recorder import write_recording
+
+            write_recording(path, episodes, **kwargs)
+            return path
+        self._slots.acquire()
+        with self._lock:
+            job, self._next_id = self._next_id, self._next_id + 1
+        try:
+            frame = encode_job(job, path, episodes, kwargs)
+        except BaseException:
+            self._slots.release()
+            raise
+        with self._lock:
+            self._pending[job] = path
+        try:
+            self._proc.stdin.write(frame)  # blocks (GIL released) while the pipe is full
+            self._proc.stdin.flush()
+        except (BrokenPipeError, OSError, ValueError) as error:
+            self._fail_pending(f"the writer process is gone ({error!r})")
+            self._raise_errors()
+        return path
+
+    def wait(self) -> None:
+        """Block until every submitted recording is on disk; raise the first failure."""
+        if self._pid != os.getpid():
+            self._reset()
+        with self._lock:
+            while self._pending:  # the reader thread fails them all if the process dies
+                self._changed.wait(timeout=1.0)
+        self._raise_errors()
+
+    def close(self) -> None:
+        """Finish the pending files and stop the helper process (a later submit restarts it)."""
+        try:
+            self.wait()
+        finally:
+            proc, self._proc = self._proc, None
+            if proc is not None and self._pid == os.getpid():
+                try:
+                    proc.stdin.write((0).to_bytes(_HEADER, "little"))  # "no more jobs"
+                    proc.stdin.close()
+                except (BrokenPipeError, OSError, ValueError):
+                    pass
+                try:
+                    proc.wait(timeout=30)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+
+    @property
+    def pending(self) -> int:
+        """Recordings submitted and not yet written."""
+        with self._lock:
+            return len(self._pending)
+
+    # ----------------------------------------------------------------------- internals
+    def _start(self) -> None:
+        root = str(Path(__file__).resolve().parents[1])  # where the packages are importable
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
+        try:
+            self._proc = subprocess.Popen(
+                [sys.executable, "-m", "replays.writer_process"], stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE, env=env, cwd=root)
+        except OSError as error:
+            print(f"replays: no writer process ({error!r}); writing recordings in place",
+                  file=sys.stderr, flush=True)
+            self._in_place = True
+            return
+        threading.Thread(target=self._read_results, args=(self._proc,),
+                         name="replays-writer-results", daemon=True).start()
+
+    def _read_results(self, proc: subprocess.Popen) -> None:
+        for line in proc.stdout:
+            result = json.loads(line)
+            with self._lock:
+                path = self._pending.pop(result["id"], None)
+                if path is not None:
+                    if result["error"] is not None:
+                        self._errors.append(RecordingError(path, result["error"]))
+                    self._slots.release()
+                self._changed.notify_all()
+        self._fail_pending(f"the writer process exited with code {proc.wait()}")
+
+    def _fail_pending(self, reason: str) -> None:
+        with self._lock:
+            for path in self._pending.values():
+                self._errors.append(RecordingError(path, reason))
+                self._slots.release()
+            self._pending.clear()
+            self._changed.notify_all()
+
+    def _raise_errors(self) -> None:
+        with self._lock:
+            if self._errors:
+                error, self._errors = self._errors[0], []
+                raise error
+
+
+_WRITER = BackgroundWriter()
+
+
+def background_writer() -> BackgroundWriter:
+    """The process's shared writer (its pending files are finished at exit)."""
+    return _WRITER
+
+
+def submit(path: str | os.PathLike, episodes: Any,
+           kwargs: Mapping[str, Any] | None = None) -> Path:
+    """Queue one recording on the shared writer (see :meth:`BackgroundWriter.submit`)."""
+    return _WRITER.submit(path, episodes, **dict(kwargs or {}))
+
+
+def wait() -> None:
+    """Block until every recording queued on the shared writer is on disk."""
+    _WRITER.wait()
+
+
+def _finish_at_exit() -> None:
+    try:
+        _WRITER.close()
+    except RecordingError as error:  # at exit there is nobody left to raise to
+        print(f"replays: {error}", file=sys.stderr, flush=True)
+
+
+atexit.register(_finish_at_exit)
