@@ -10,7 +10,8 @@
    case: the whole batch is recorded) and a 16-arena batch recording one slot (what a
    training script does).
 2. Memory: a child process writes ``--memory-episodes`` recordings of played episodes and
-   reports its resident-set growth and thread count after the first 50 and at the end.
+   reports its resident-set growth and thread count after the first 50 and at the end; then
+   the same through the background writer, with the writer process's resident set too.
 3. Size of one 150-step recording.
 
 Prints figures, checks nothing.
@@ -83,35 +84,52 @@ def overhead(num_arenas: int, episodes: int, blocks: int, out: Path) -> None:
 MEMORY_CHILD = """
 import json, os, sys, time
 from replays import play_episode, write_recording
+from replays.background import background_writer
 from replays.recorder import release_streams
 from selfplay.bots import HeuristicBot, RandomBot
 
-def rss():
-    return int(open('/proc/self/statm').read().split()[1]) * 4096 / 2**20
+def rss(pid='self'):
+    return int(open(f'/proc/{pid}/statm').read().split()[1]) * 4096 / 2**20
 
-n, out = int(sys.argv[1]), sys.argv[2]
+n, out, mode = int(sys.argv[1]), sys.argv[2], sys.argv[3]
 bufs = [play_episode([HeuristicBot()] * 3 + [RandomBot(s)] * 3, seed=s) for s in range(4)]
+writer = background_writer()
 marks = {}
 start = time.perf_counter()
 for i in range(n):
-    write_recording(os.path.join(out, f"m{i % 8}.rrd"), bufs[i % 4])
+    path = os.path.join(out, f"{mode}{i % 8}.rrd")
+    if mode == "direct":
+        write_recording(path, bufs[i % 4])
+    else:
+        writer.submit(path, bufs[i % 4])
     if i + 1 in (50, n):
-        release_streams()
-        marks[i + 1] = (rss(), len(os.listdir('/proc/self/task')))
+        if mode == "direct":
+            release_streams()
+            marks[i + 1] = (rss(), len(os.listdir('/proc/self/task')))
+        else:
+            writer.wait()
+            marks[i + 1] = (rss(), rss(writer.process_id))
 print(json.dumps({"marks": marks, "write_ms": (time.perf_counter() - start) / n * 1e3}))
 """
 
 
 def memory(n: int, out: Path) -> None:
-    res = subprocess.run([sys.executable, "-c", MEMORY_CHILD, str(n), str(out)],
-                         capture_output=True, text=True, check=True,
-                         cwd=Path(__file__).resolve().parents[1])
-    data = json.loads(res.stdout.strip().splitlines()[-1])
-    marks = {int(k): v for k, v in data["marks"].items()}
-    (r50, t50), (rn, tn) = marks[50], marks[n]
-    print(f"memory: {n} recordings written in one process, {data['write_ms']:.1f} ms each; "
-          f"RSS {r50:.0f} MiB after 50, {rn:.0f} MiB after {n} (growth {rn - r50:+.1f} MiB); "
-          f"threads {t50} -> {tn}")
+    """RSS over ``n`` recordings written in place, then ``n`` handed to the writer process."""
+    for mode in ("direct", "background"):
+        res = subprocess.run([sys.executable, "-c", MEMORY_CHILD, str(n), str(out), mode],
+                             capture_output=True, text=True, check=True,
+                             cwd=Path(__file__).resolve().parents[1])
+        data = json.loads(res.stdout.strip().splitlines()[-1])
+        marks = {int(k): v for k, v in data["marks"].items()}
+        (a50, b50), (an, bn) = marks[50], marks[n]
+        if mode == "direct":
+            print(f"memory: {n} recordings written in one process, {data['write_ms']:.1f} ms "
+                  f"each; RSS {a50:.0f} MiB after 50, {an:.0f} MiB after {n} (growth "
+                  f"{an - a50:+.1f} MiB); threads {b50} -> {bn}")
+        else:
+            print(f"memory: {n} recordings through the writer process, {data['write_ms']:.1f} "
+                  f"ms each; caller RSS {a50:.0f} -> {an:.0f} MiB ({an - a50:+.1f}), writer "
+                  f"RSS {b50:.0f} -> {bn:.0f} MiB ({bn - b50:+.1f}) from 50 to {n}")
 
 
 def size(out: Path) -> None:
@@ -133,7 +151,8 @@ def main() -> None:
         out = Path(tmp)
         overhead(1, args.episodes, args.blocks, out)
         overhead(16, max(2, args.episodes // 3), args.blocks, out)
-        memory(max(50, args.memory_episodes), out)
+        if args.memory_episodes:
+            memory(max(50, args.memory_episodes), out)
         size(out)
 
 

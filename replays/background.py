@@ -146,6 +146,12 @@ class BackgroundWriter:
                     proc.kill()
 
     @property
+    def process_id(self) -> int | None:
+        """The writer process's pid, or None before the first submit (or when writing in
+        place)."""
+        return None if self._proc is None else self._proc.pid
+
+    @property
     def pending(self) -> int:
         """Recordings submitted and not yet written."""
         with self._lock:
