@@ -73,7 +73,7 @@ def _template(config: ArenaConfig) -> np.ndarray:
 
 
 def _build_template(config: ArenaConfig) -> np.ndarray:
-    row = np.zeros(NUM_FEATURES, np.float32)
+    row = np.zeros(NUM_FEATURES)
     row[_DISTANCES] = 1.0  # what a dead unit or destroyed statue reads
     first = _IDX["HasTalons"]
     row[first:first + 15] = item_flags(config)
@@ -96,10 +96,12 @@ def observe(state: ArenaState, geo: Geometry, config: ArenaConfig,
 
     ``ready`` (``slot_ready``) and ``at_focus`` (``geo.at(state.focus)``) may be passed in
     when the caller already has them for this state. Features are computed in float64 and
-    written straight into the float32 array (``out=``), one call each where possible: at
+    written straight into their columns (``out=``), one call each where possible: at
     training batch sizes the cost of a step is mostly the number of numpy calls."""
     a = state.pos.shape[0]
-    obs = np.empty((a, U, NUM_FEATURES), np.float32)
+    # Built in float64 and cast once at the end: writes into float32 columns would each go
+    # through numpy's buffered casting path, which costs more than the one cast.
+    obs = np.empty((a, U, NUM_FEATURES))
     obs[:] = _template(config)  # constants (own items, unused senses) in one copy
     seen_alive = state.alive.reshape(-1)[slot_entities(a)].reshape(a, U, 7)
     pairs = slot_pairs(a)
@@ -147,4 +149,4 @@ def observe(state: ArenaState, geo: Geometry, config: ArenaConfig,
     # (HP, time left, positions inside the field), distances clipped at 1, bearings in
     # [-pi, pi] over pi and dot products of unit vectors, whose float64 rounding (an ulp or
     # two past 1) the float32 cast removes. The fuzz test checks it on random play.
-    return obs.reshape(a * U, NUM_FEATURES)
+    return obs.astype(np.float32).reshape(a * U, NUM_FEATURES)

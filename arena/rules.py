@@ -288,6 +288,8 @@ def _credit(amount: np.ndarray, target: np.ndarray, capacity: np.ndarray) -> tup
         return np.zeros((a, E)), np.zeros((a, U))
     flat = (arena_base(a, E) + np.maximum(target, 0)).ravel()
     total = np.bincount(flat, weights=amount.ravel(), minlength=a * E).reshape(a, E)
+    if (total <= capacity).all():  # the usual case: everything fits, nothing to scale
+        return total, amount
     applied = np.minimum(total, capacity)
     scale = np.divide(applied, total, out=np.zeros((a, E)), where=total > 0)
     credited = amount * scale.reshape(-1)[flat].reshape(a, U)
