@@ -42,12 +42,12 @@ from arena.config import ArenaConfig
 from arena.pettingzoo_env import AGENT_NAMES
 from arena.render import TEAM_COLOURS
 from arena.rules import TEAM_OF_ENTITY, U
+from replays.buffer import ENTITY_NAMES, jsonable
 
 if TYPE_CHECKING:
-    from replays.recorder import EpisodeBuffer
+    from replays.buffer import EpisodeBuffer
 
 UNIT_NAMES: tuple[str, ...] = tuple(AGENT_NAMES)
-ENTITY_NAMES: tuple[str, ...] = (*UNIT_NAMES, "home_statue", "away_statue")
 HOME, AWAY, DEAD = 0, 1, 2  # class ids of the annotation context
 DEAD_COLOUR = (150, 150, 150)
 ARENA_PARTS = ("field", "statues", "trails", "focus", "units", "headings")
@@ -215,19 +215,6 @@ save_with_blueprint = _BlueprintStreams().save
 
 
 # ------------------------------------------------------------------------------- columns
-def jsonable(value: Any) -> Any:
-    """``value`` with numpy arrays and scalars as lists and numbers, mappings as dicts."""
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, Mapping):
-        return {str(k): jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [jsonable(v) for v in value]
-    return value
-
-
 def _properties(buf: EpisodeBuffer) -> dict[str, dict[str, Any]]:
     """The episode's info split into property groups: scalars under 'episode', each dict
     (e.g. 'policy') under its own name, plus the arena config."""

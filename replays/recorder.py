@@ -18,8 +18,6 @@ the embedded blueprint comes from one long-lived blueprint stream (see
 
 from __future__ import annotations
 
-import io
-import json
 import os
 import tempfile
 import uuid
@@ -34,6 +32,7 @@ from arena.config import ArenaConfig
 from arena.rules import ArenaState, StepEvents, U
 from replays import background
 from replays import blueprint as bp
+from replays.buffer import EpisodeBuffer
 
 try:  # a sweep that frees the native threads of dropped streams (rr.init calls it too)
     from rerun_bindings import flush_and_cleanup_orphaned_recordings as _sweep_streams
@@ -54,126 +53,6 @@ def recording_enabled(enabled: bool = True) -> bool:
     Checked once when a recorder is made, so a disabled recorder costs one ``if`` per step.
     """
     return bool(enabled) and os.environ.get("RERUN", "").strip().lower() not in _OFF
-
-
-class EpisodeBuffer:
-    """The states, rewards and events of one episode of one arena, as numpy arrays.
-
-    ``add`` is called after every env step with the state *after* the step (row ``i`` holds
-    env step ``step[i]``, 1-based) and the step's events, sub-rewards (6, K), rewards (6,) and
-    the weights the step was taken under (6, K). ``info`` holds the episode's properties
-    (seed, episode index, policy metadata, ...), written with the recording.
-    """
-
-    def __init__(self, config: ArenaConfig, info: Mapping[str, Any] | None = None) -> None:
-        self.config = config
-        self.subreward_names = tuple(config.subrewards)
-        self.info: dict[str, Any] = dict(info or {})
-        self._alloc(config.max_steps)
-        self.n = 0
-        self.events: list[tuple[int, str, str]] = []  # (step, level, text)
-
-    def _alloc(self, cap: int) -> None:
-        k = len(self.subreward_names)
-        self.step = np.zeros(cap, np.int64)
-        self.pos = np.zeros((cap, 8, 2), np.float32)
-        self.heading = np.zeros((cap, U), np.float32)
-        self.hp = np.zeros((cap, 8), np.float32)
-        self.alive = np.zeros((cap, 8), bool)
-        self.focus = np.zeros((cap, U), np.int16)
-        self.score = np.zeros((cap, 2), np.float32)
-        self.subrewards = np.zeros((cap, U, k), np.float32)
-        self.rewards = np.zeros((cap, U), np.float32)
-        self.weights = np.zeros((cap, U, k), np.float32)
-
-    def _grow(self) -> None:
-        old = {k: v for k, v in self.__dict__.items() if isinstance(v, np.ndarray)}
-        self._alloc(2 * len(self.step))
-        for k, v in old.items():
-            getattr(self, k)[: len(v)] = v
-
-    def clear(self, info: Mapping[str, Any] | None = None) -> None:
-        """Start over (arrays are reused, so recording many episodes allocates nothing)."""
-        self.n = 0
-        self.events = []
-        self.info = dict(info or {})
-
-    def add(self, state: ArenaState, arena: int, events: StepEvents | None,
-            subrewards: np.ndarray, rewards: np.ndarray, weights: np.ndarray) -> None:
-        """Append the state of ``arena`` after a step, and what happened in that step."""
-        if self.n == len(self.step):
-            self._grow()
-        i, a = self.n, arena
-        self.step[i] = state.t[a]
-        self.pos[i] = state.pos[a]
-        self.heading[i] = state.heading[a]
-        self.hp[i] = state.hp[a]
-        self.alive[i] = state.alive[a]
-        self.focus[i] = state.focus[a]
-        self.score[i] = state.score[a]
-        self.subrewards[i] = subrewards
-        self.rewards[i] = rewards
-        self.weights[i] = weights
-        self.n += 1
-        if events is not None and (events.fired[a].any() or events.aborted[a].any()
-                                   or events.died[a].any()):
-            self._describe(int(state.t[a]), a, events)
-
-    def _describe(self, step: int, a: int, ev: StepEvents) -> None:
-        """One TextLog line per attack, heal, aborted cast, kill and death of the step."""
-        names, out = bp.ENTITY_NAMES, self.events
-        fired = np.flatnonzero(ev.fired[a])
-        for u in fired:
-            slot, target = int(ev.fired_slot[a, u]), int(ev.fired_target[a, u])
-            who, whom = names[u], names[target] if target >= 0 else "nobody"
-            if slot == 2:
-                out.append((step, "INFO", f"HEAL {who} heals {whom}"))
-            else:
-                dmg = float(ev.damage_to_units[a, u] + ev.damage_to_statue[a, u])
-                out.append((step, "INFO", f"ATTACK {who} hits {whom} for {dmg:.0f} HP"))
-        for u in np.flatnonzero(ev.aborted[a]):
-            out.append((step, "DEBUG", f"ABORT {names[u]}'s cast was aborted"))
-        for e in np.flatnonzero(ev.died[a]):
-            killers = [names[u] for u in fired
-                       if ev.fired_target[a, u] == e and ev.kills[a, u] > 0]
-            if killers:
-                out.append((step, "WARN", f"KILL {' and '.join(killers)} killed {names[e]}"))
-            out.append((step, "WARN", f"DEATH {names[e]} died"))
-
-    _ARRAYS = ("step", "pos", "heading", "hp", "alive", "focus", "score", "subrewards",
-               "rewards", "weights")
-
-    def to_bytes(self) -> bytes:
-        """The episode as one ``.npz`` blob (arrays, and JSON for config, info and events),
-        for the writer process: plain data, nothing that needs unpickling."""
-        meta = {"config": self.config.to_dict(), "info": bp.jsonable(self.info),
-                "events": self.events, "n": self.n}
-        out = io.BytesIO()
-        np.savez(out, meta=np.frombuffer(json.dumps(meta, default=str).encode(), np.uint8),
-                 **{k: getattr(self, k)[:self.n] for k in self._ARRAYS})
-        return out.getvalue()
-
-    @classmethod
-    def from_bytes(cls, blob: bytes) -> EpisodeBuffer:
-        """The inverse of :meth:`to_bytes`."""
-        with np.load(io.BytesIO(blob), allow_pickle=False) as data:
-            meta = json.loads(data["meta"].tobytes())
-            buf = cls(ArenaConfig.from_dict(meta["config"]), meta["info"])
-            n = int(meta["n"])
-            while len(buf.step) < n:
-                buf._grow()
-            for k in cls._ARRAYS:
-                getattr(buf, k)[:n] = data[k]
-        buf.n = n
-        buf.events = [tuple(e) for e in meta["events"]]
-        return buf
-
-    def outcome(self) -> str:
-        """'home', 'away' or 'tie', by the final score."""
-        if self.n == 0:
-            return "tie"
-        home, away = self.score[self.n - 1]
-        return "home" if home > away else "away" if away > home else "tie"
 
 
 # ------------------------------------------------------------------------------- writing
