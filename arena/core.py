@@ -44,6 +44,10 @@ class VectorArena:
     episode that a batch of one would play with that child seed, and the same seed gives the
     same episodes bit for bit in a fresh process.
 
+    :attr:`state` holds every array of the game; what the rules derive from it (geometry,
+    focusable targets, ready slots) is computed once at the end of each step and reused by
+    the next, so after editing ``state`` by hand call :meth:`refresh` (or use :meth:`place`).
+
     Args:
         num_arenas: arenas stepped together.
         config: an :class:`ArenaConfig` (the paper's set-up by default).
@@ -76,7 +80,7 @@ class VectorArena:
         self._seed = seed
         self._rngs: list[np.random.Generator] | None = None
         self._geo: Geometry | None = None
-        self._can_focus = None
+        self._can_focus = self._free = self._ready = None
         self._ended = np.zeros(self.num_arenas, bool)
         self.last_events: StepEvents | None = None
         # Set when episodes end: the last observations and team scores before the reset.
@@ -211,10 +215,17 @@ class VectorArena:
         self._ended[:] = False
         self._refresh_geometry()
 
+    def refresh(self) -> None:
+        """Recompute what the next step reads from :attr:`state` besides the state itself (the
+        geometry, what each unit can focus, which slots are ready). Steps, resets and
+        :meth:`place` do it; call it after editing ``state`` by hand."""
+        self._refresh_geometry()
+
     def _refresh_geometry(self, geo: Geometry | None = None) -> None:
         """Derive what the next step and the observation read from the current state: the
         geometry and what each unit can focus (dropping foci that became invalid)."""
         st = self.state
+        self._free = self._ready = None  # until _observe_and_mask computes them
         self._geo = geo = geometry(st) if geo is None else geo
         self._can_focus = focusable(st, geo, self.config)
         update_focus(st, self._can_focus, None)
@@ -256,8 +267,10 @@ class VectorArena:
         update_focus(st, self._can_focus, cmd.focus)
         # Shared by the reward, the casts and the movement: the situation the action is in.
         at_focus = geo.at(st.focus)
-        free = free_to_act(st)
-        ready = slot_ready(st, cfg, free)
+        # Free units and ready slots as the last observation saw them (focus choices, the only
+        # thing that changed since, do not affect them).
+        free = free_to_act(st) if self._free is None else self._free
+        ready = slot_ready(st, cfg, free) if self._ready is None else self._ready
         paper = paper_subrewards(st, geo, cfg, cmd.cast, ready, at_focus)  # r(s, a)
         started = start_casts(st, geo, cfg, cmd.cast, ready, at_focus)
         # Every cast lasts at least a game step, so a unit that starts one is busy now.
@@ -321,7 +334,8 @@ class VectorArena:
     def _observe_and_mask(self) -> tuple[np.ndarray, np.ndarray]:
         """What ``observe`` and ``action_mask`` return, sharing the work they have in common."""
         st, cfg = self.state, self.config
-        ready = slot_ready(st, cfg)
+        self._free = free = free_to_act(st)
+        self._ready = ready = slot_ready(st, cfg, free)
         obs = observe(st, self._geo, cfg, ready, self._geo.at(st.focus))
         return obs, action_mask(st, self._can_focus, cfg, ready)
 

@@ -49,6 +49,7 @@ def test_cast_aborted_when_target_leaves_range(hybrid_arena):
     a = idle()
     a[3, 0] = -1.0  # the target backs off... it faces away from us, so it walks backwards
     env.state.heading[0, 3] = np.pi  # face the attacker: moving backwards leaves range
+    env.refresh()
     env.step(a)
     env.step(a)
     assert env.state.hp[0, 3] == 100.0
