@@ -29,6 +29,7 @@ from __future__ import annotations
 import atexit
 import json
 import os
+import queue
 import subprocess
 import sys
 import threading
@@ -76,6 +77,7 @@ class BackgroundWriter:
         and threads do not belong to it, and its locks may have been held at the fork)."""
         self._pid = os.getpid()
         self._proc: subprocess.Popen | None = None
+        self._frames: queue.Queue = queue.Queue()  # to the sender thread of the process
         self._in_place = False
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)
@@ -94,6 +96,8 @@ class BackgroundWriter:
             self._reset()
         self._raise_errors()
         path = Path(path)
+        if self._proc is not None and self._proc.poll() is not None:
+            self._proc = None  # it died (its jobs have failed): start a new one
         if not self._in_place and self._proc is None:
             self._start()
         if self._in_place:
@@ -111,12 +115,9 @@ class BackgroundWriter:
             raise
         with self._lock:
             self._pending[job] = path
-        try:
-            self._proc.stdin.write(frame)  # blocks (GIL released) while the pipe is full
-            self._proc.stdin.flush()
-        except (BrokenPipeError, OSError, ValueError) as error:
-            self._fail_pending(f"the writer process is gone ({error!r})")
-            self._raise_errors()
+        # A sender thread writes the frame: the caller never blocks on a full pipe, and an
+        # interrupt in the caller can never cut a frame in half.
+        self._frames.put(frame)
         return path
 
     def wait(self) -> None:
@@ -135,11 +136,7 @@ class BackgroundWriter:
         finally:
             proc, self._proc = self._proc, None
             if proc is not None and self._pid == os.getpid():
-                try:
-                    proc.stdin.write((0).to_bytes(_HEADER, "little"))  # "no more jobs"
-                    proc.stdin.close()
-                except (BrokenPipeError, OSError, ValueError):
-                    pass
+                self._frames.put(None)  # the sender ends the stream: "no more jobs"
                 try:
                     proc.wait(timeout=30)
                 except subprocess.TimeoutExpired:
@@ -171,8 +168,24 @@ class BackgroundWriter:
                   file=sys.stderr, flush=True)
             self._in_place = True
             return
+        self._frames = queue.Queue()
+        threading.Thread(target=self._send_frames, args=(self._proc, self._frames),
+                         name="replays-writer-jobs", daemon=True).start()
         threading.Thread(target=self._read_results, args=(self._proc,),
                          name="replays-writer-results", daemon=True).start()
+
+    def _send_frames(self, proc: subprocess.Popen, frames: queue.Queue) -> None:
+        while True:
+            frame = frames.get()
+            try:
+                if frame is None:
+                    proc.stdin.write((0).to_bytes(_HEADER, "little"))
+                    proc.stdin.close()
+                    return
+                proc.stdin.write(frame)
+                proc.stdin.flush()
+            except (BrokenPipeError, OSError, ValueError):
+                return  # the process is gone; the reader thread fails what was pending
 
     def _read_results(self, proc: subprocess.Popen) -> None:
         for line in proc.stdout:

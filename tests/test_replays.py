@@ -277,3 +277,20 @@ def test_background_writer_matches_direct_writes_and_reports_failures(tmp_path):
     assert writer.submit(tmp_path / "after.rrd", bufs[0]).name == "after.rrd"
     writer.close()
     assert (tmp_path / "after.rrd").exists()
+
+
+def test_background_writer_outlives_its_process(tmp_path):
+    buf = play_episode(HeuristicBot(), seed=0)
+    writer = BackgroundWriter()
+    writer.submit(tmp_path / "first.rrd", buf)
+    writer.wait()
+    pid = writer.process_id
+    os.kill(pid, signal.SIGSTOP)  # the job below is surely pending when the process dies
+    writer.submit(tmp_path / "lost.rrd", buf)
+    os.kill(pid, signal.SIGKILL)
+    with pytest.raises(RecordingError, match="lost.rrd"):
+        writer.wait()  # fails, does not hang
+    assert not (tmp_path / "lost.rrd").exists()
+    writer.submit(tmp_path / "again.rrd", buf)  # a new process takes over
+    writer.close()
+    assert writer.process_id is None and (tmp_path / "again.rrd").exists()
