@@ -78,20 +78,6 @@ def slot_entities(num_arenas: int) -> np.ndarray:
 
 
 @functools.cache
-def focus_base(num_arenas: int) -> np.ndarray:
-    """(A, U): flat index into an (A, U, 1 + E) array, with NO_TARGET in column 0, of each
-    row's column 0 plus one, so that adding an entity index (or NO_TARGET) finds its column."""
-    return _frozen(unit_base(num_arenas, 1 + E) + 1)
-
-
-@functools.cache
-def focus_slot_pairs(num_arenas: int) -> np.ndarray:
-    """(A, 42): flat indices into an (A, U, 1 + E) focus table of each unit's 7 slots."""
-    pairs = (np.arange(U)[:, None] * (1 + E) + 1 + OBS_ENTITIES).ravel()
-    return _pairs_of_every_arena(num_arenas, pairs, U * (1 + E))
-
-
-@functools.cache
 def enemy_pairs(num_arenas: int) -> np.ndarray:
     """(A, 18): flat indices into an (A, U, E) array of each unit's 3 enemy units."""
     return _pairs_of_every_arena(num_arenas, ENEMY_PAIRS, U * E)
@@ -106,11 +92,6 @@ def enemy_entities(num_arenas: int) -> np.ndarray:
 def entity_index(index: np.ndarray) -> np.ndarray:
     """(A, U) flat indices into an (A, U, E) array at entity ``index``; NO_TARGET reads 0."""
     return unit_base(index.shape[0]) + np.maximum(index, 0)
-
-
-def take(values: np.ndarray, index: np.ndarray) -> np.ndarray:
-    """values (A, U, E) gathered at entity index (A, U); NO_TARGET reads entity 0."""
-    return values.reshape(-1)[entity_index(index)]
 
 
 def pick(values: np.ndarray, index: np.ndarray) -> np.ndarray:

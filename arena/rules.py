@@ -42,7 +42,7 @@ from arena.layout import (
 # Re-exported: the layout is part of what the rules module describes.
 __all__ = [
     "E", "NO_TARGET", "OBS_ENTITIES", "TEAM_OF_ENTITY", "U", "ArenaState", "Geometry",
-    "SlotTable", "StepEvents", "busy", "drop_casts", "focusable", "free_to_act", "geometry",
+    "SlotTable", "StepEvents", "drop_casts", "focusable", "free_to_act", "geometry",
     "hp_max", "movement", "resolve", "slot_ready", "slot_table", "start_casts", "update_focus",
 ]
 
@@ -114,11 +114,6 @@ def hp_max(config: ArenaConfig) -> np.ndarray:
     """(E,) the full HP of each entity: units, then the two statues."""
     return config.derived("hp_max", lambda c: np.array([c.unit_hp] * U + [c.statue_hp] * 2,
                                                        dtype=np.float64))
-
-
-def busy(state: ArenaState) -> np.ndarray:
-    """(A, U) bool: casting or winding down."""
-    return (state.cast_left > 0) | (state.winddown_left > 0)
 
 
 def free_to_act(state: ArenaState) -> np.ndarray:

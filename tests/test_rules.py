@@ -41,6 +41,29 @@ def test_melee_misses_out_of_range_or_arc(hybrid_arena, target):
     assert env.state.hp[0, 3] == 100.0
 
 
+def test_hand_edited_state_counts_after_refresh(hybrid_arena):
+    env = hybrid_arena()
+    setup(env, u0=(0, 0), u3=(1.6, 0))
+    env.step(idle())  # the step leaves what the next one reads (ready slots...) computed
+    env.state.cooldown_left[0, 0, 0] = 100.0  # Talons on cooldown, edited by hand
+    env.refresh()
+    cast(env, 0, MELEE, FOCUS_ENEMY1, steps=1)
+    assert env.state.cast_slot[0, 0] == -1 and env.state.focus[0, 0] == 3  # no cast started
+    assert not env.action_mask()[0, 16]
+
+
+def test_wrap_angle_is_the_float_modulo_in_its_range():
+    from arena.layout import wrap_angle
+
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.uniform(-3 * np.pi, 3 * np.pi, 100_000),
+                        [-2 * np.pi, 2 * np.pi, -np.pi, np.pi, 0.0, -0.0, 1e-300, -1e-300,
+                         np.nextafter(np.pi, 0), np.nextafter(-np.pi, 0),
+                         np.nextafter(3 * np.pi, 0), np.nextafter(-3 * np.pi, 0)]])
+    expected = (x + np.pi) % (2 * np.pi) - np.pi
+    np.testing.assert_array_equal(wrap_angle(x).view(np.int64), expected.view(np.int64))
+
+
 def test_cast_aborted_when_target_leaves_range(hybrid_arena):
     env = hybrid_arena()
     setup(env, u0=(0, 0), u3=(1.6, 0))
