@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
                 frames.append(render_arena(env.state, 0, env.config, size=320))
             batch = env.step(acts)
             ev = env.last_events
-            damage += (ev.damage_to_units + ev.damage_to_statue).sum(axis=1)
+            damage += ev.damage_dealt.sum(axis=1)
             healed += ev.hp_healed.sum(axis=1)
             deaths += ev.died[:, :6].sum(axis=1)
             obs = batch.obs

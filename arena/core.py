@@ -274,8 +274,9 @@ class VectorArena:
         paper = paper_subrewards(st, geo, cfg, cmd.cast, ready, at_focus)  # r(s, a)
         started = start_casts(st, geo, cfg, cmd.cast, ready, at_focus)
         # Every cast lasts at least a game step, so a unit that starts one is busy now.
+        facing: list = [None, None]  # cos and sin of the new headings, for the observation
         velocity = movement(st, geo, cfg, cmd.move, cmd.rotate, cmd.chase, at_focus,
-                            can_act=free & ~started)
+                            can_act=free & ~started, facing=facing)
         old = st.pos[:, :U].copy()
         new = self.physics.step(velocity)
         limit = cfg.half_size - cfg.unit_radius
@@ -313,7 +314,7 @@ class VectorArena:
         if any_ended:
             truncated = (np.repeat(ended, U) & active.reshape(-1)) & ~terminated
         self.last_events = events
-        obs, mask = self._observe_and_mask()
+        obs, mask = self._observe_and_mask(facing)
         episode_start = np.zeros(n, bool)
         if any_ended:
             self.final_observations = obs.copy()
@@ -331,12 +332,13 @@ class VectorArena:
             episode_start=episode_start, action_mask=mask,
         )
 
-    def _observe_and_mask(self) -> tuple[np.ndarray, np.ndarray]:
-        """What ``observe`` and ``action_mask`` return, sharing the work they have in common."""
+    def _observe_and_mask(self, facing: list | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """What ``observe`` and ``action_mask`` return, sharing the work they have in common
+        (``facing``: cosines and sines of the current headings, when the step has them)."""
         st, cfg = self.state, self.config
         self._free = free = free_to_act(st)
         self._ready = ready = slot_ready(st, cfg, free)
-        obs = observe(st, self._geo, cfg, ready, self._geo.at(st.focus))
+        obs = observe(st, self._geo, cfg, ready, self._geo.at(st.focus), facing)
         return obs, action_mask(st, self._can_focus, cfg, ready)
 
     def _apply_deaths(self, events: StepEvents) -> bool:

@@ -132,13 +132,12 @@ class Geometry:
         """(A, U, E) its y."""
         return self.rel[3]
 
-    def at(self, index: np.ndarray) -> np.ndarray:
-        """(4, A, U): distance, bearing, dx, dy of entity ``index`` (A, U) seen by each unit;
-        NO_TARGET reads entity 0, so callers mask those rows."""
+    def at(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Distance, bearing, dx, dy (each (A, U)) of entity ``index`` (A, U) seen by each
+        unit; NO_TARGET reads entity 0, so callers mask those rows. Four 1-D gathers: one
+        ``np.take(..., axis=1)`` costs more than all of them."""
         flat, i = self.rel.reshape(4, -1), entity_index(index)
-        out = np.empty((4,) + index.shape)
-        out[0], out[1], out[2], out[3] = flat[0][i], flat[1][i], flat[2][i], flat[3][i]
-        return out  # four 1-D gathers: np.take(..., axis=1) costs more than all of them
+        return flat[0][i], flat[1][i], flat[2][i], flat[3][i]
 
 
 def wrap_angle(x: np.ndarray) -> np.ndarray:

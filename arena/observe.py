@@ -91,11 +91,13 @@ _FRIENDS_ALIVE, _ENEMIES_ALIVE = _IDX["FriendsAlive"], _IDX["EnemiesAlive"]
 
 
 def observe(state: ArenaState, geo: Geometry, config: ArenaConfig,
-            ready: np.ndarray | None = None, at_focus: np.ndarray | None = None) -> np.ndarray:
+            ready: np.ndarray | None = None, at_focus: tuple | None = None,
+            facing: tuple | list | None = None) -> np.ndarray:
     """Observations of every unit, (A * 6, 64) float32, rows ordered arena-major.
 
-    ``ready`` (``slot_ready``) and ``at_focus`` (``geo.at(state.focus)``) may be passed in
-    when the caller already has them for this state. Features are computed in float64 and
+    ``ready`` (``slot_ready``), ``at_focus`` (``geo.at(state.focus)``) and ``facing`` (the
+    cosines and sines of ``state.heading``) may be passed in when the caller already has
+    them for this state. Features are computed in float64 and
     written straight into their columns (``out=``), one call each where possible: at
     training batch sizes the cost of a step is mostly the number of numpy calls."""
     a = state.pos.shape[0]
@@ -125,14 +127,17 @@ def observe(state: ArenaState, geo: Geometry, config: ArenaConfig,
     obs[:, :, _IDX["HasFocus"]] = has
     np.multiply(at_focus[1], has * (1 / np.pi), out=obs[:, :, _IDX["FocusRelativeRotation"]])
     # How squarely the focused unit faces us: its facing against the direction to us.
-    f_unit = arena_base(a, U) + np.minimum(np.maximum(focus, 0), U - 1)  # into (A, U)
-    f_heading = state.heading.reshape(-1)[f_unit]
-    facing_us = -(np.cos(f_heading) * at_focus[2] + np.sin(f_heading) * at_focus[3])
+    f_entity = np.maximum(focus, 0)
+    f_unit = arena_base(a, U) + np.minimum(f_entity, U - 1)  # into (A, U)
+    if facing is None:
+        facing = np.cos(state.heading), np.sin(state.heading)
+    f_cos, f_sin = facing[0].reshape(-1)[f_unit], facing[1].reshape(-1)[f_unit]
+    facing_us = -(f_cos * at_focus[2] + f_sin * at_focus[3])
     np.multiply(facing_us, focus_is_unit, out=obs[:, :, _IDX["FocusFacingUs"]])
     their_focus = state.focus.reshape(-1)[f_unit]
     np.logical_and(focus_is_unit, their_focus == _UNITS,
                    out=obs[:, :, _IDX["FocusFocusingBack"]])
-    f_entity = arena_base(a, E) + np.maximum(focus, 0)  # into (A, E)
+    f_entity += arena_base(a, E)  # into (A, E)
     np.multiply((state.hp / hp_max(config)).reshape(-1)[f_entity], has,
                 out=obs[:, :, _IDX["FocusHitpoints"]])
 

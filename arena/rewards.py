@@ -79,8 +79,9 @@ def paper_subrewards(state: ArenaState, geo: Geometry, config: ArenaConfig,
     usable = slot_ready(state, config) if ready is None else ready
     melee = (cast_choice == CAST_MELEE) & usable[:, :, 0]
     heal = (cast_choice == CAST_HEAL) & usable[:, :, 2]
-    close = (d_f < 0.072) & (rho_f < 0.24)
-    edge = (d_f > 0.06) & (d_f < 0.072) & (rho_f < 0.2)
+    near = d_f < 0.072
+    close = near & (rho_f < 0.24)
+    edge = near & (d_f > 0.06) & (rho_f < 0.2)
     focus_enemy = has & IS_ENEMY_UNIT.reshape(-1)[pair]
     r_dmg = np.where(focus_enemy & melee & close, 0.1 - min_d,
                      np.where(focus_enemy & heal & edge, -0.5 - min_d, -min_d))

@@ -226,12 +226,13 @@ def start_casts(state: ArenaState, geo: Geometry, config: ArenaConfig, slot_choi
 
 def movement(state: ArenaState, geo: Geometry, config: ArenaConfig, move: np.ndarray,
              rotate: np.ndarray, chase: np.ndarray, at_focus: np.ndarray | None = None,
-             can_act: np.ndarray | None = None) -> np.ndarray:
+             can_act: np.ndarray | None = None, facing: list | None = None) -> np.ndarray:
     """Turn units and return their velocities (A, U, 2) for this env step.
 
     Chase-focus blends the commanded move/turn with going straight for the focus; it does
     nothing without a focus. Busy and dead units stand still. ``at_focus`` and ``can_act``
-    (``free_to_act`` once this step's casts have started) may be passed in.
+    (``free_to_act`` once this step's casts have started) may be passed in; a ``facing``
+    list receives the cosines and sines of the new headings.
     """
     g = config.game_steps_per_step
     max_turn = config.turn_rate * g
@@ -252,8 +253,11 @@ def movement(state: ArenaState, geo: Geometry, config: ArenaConfig, move: np.nda
     chase_speed *= c
     speed = own * move * config.move_speed
     vel = np.empty(state.heading.shape + (2,))
-    vel[..., 0] = speed * np.cos(state.heading) + chase_speed * dx_focus
-    vel[..., 1] = speed * np.sin(state.heading) + chase_speed * dy_focus
+    cos_h, sin_h = np.cos(state.heading), np.sin(state.heading)
+    if facing is not None:  # the caller keeps the new headings' cosines and sines
+        facing[:] = cos_h, sin_h
+    vel[..., 0] = speed * cos_h + chase_speed * dx_focus
+    vel[..., 1] = speed * sin_h + chase_speed * dy_focus
     vel *= can_act[..., None]
     return vel
 
@@ -266,12 +270,21 @@ class StepEvents:
     fired_slot: np.ndarray  # slot of that ability (-1 where none)
     fired_target: np.ndarray  # entity it hit or healed
     aborted: np.ndarray  # bool: a cast was aborted (target dead or out of range)
-    damage_to_units: np.ndarray  # HP taken from enemy units, after armour, no overkill
-    damage_to_statue: np.ndarray  # HP taken from the enemy statue
+    damage_dealt: np.ndarray  # HP taken from enemies (units or statue), after armour, no overkill
     hp_healed: np.ndarray  # HP restored to friends and the own statue (over-healing excluded)
     kills: np.ndarray  # enemy units and statue destroyed (shared by all who hit it that step)
     died: np.ndarray  # (A, E) bool: entity reached 0 HP this step
     damage_taken: np.ndarray  # (A, E) HP lost
+
+    @property
+    def damage_to_units(self) -> np.ndarray:
+        """HP taken from enemy units (``damage_dealt`` where the target is a unit)."""
+        return np.where(self.fired_target >= U, 0.0, self.damage_dealt)
+
+    @property
+    def damage_to_statue(self) -> np.ndarray:
+        """HP taken from the enemy statue."""
+        return np.where(self.fired_target >= U, self.damage_dealt, 0.0)
 
 
 def _credit(amount: np.ndarray, target: np.ndarray, capacity: np.ndarray) -> tuple:
@@ -324,7 +337,8 @@ def resolve(state: ArenaState, geo: Geometry, config: ArenaConfig) -> StepEvents
     fired_slot = np.where(fired, state.cast_slot, -1)
     fired_target = np.where(fired, state.cast_target, NO_TARGET)
     fired_choice = fired_slot + 1
-    damage, lifesteal, heal_rate, heal_duration, winddown = (e[fired_choice] for e in tbl.effects)
+    damage, lifesteal, heal_rate, heal_duration, winddown = (
+        e[fired_choice] if k != 1 or tbl.any_lifesteal else None for k, e in enumerate(tbl.effects))
     state.winddown_left = np.where(fired, np.maximum(winddown - overshoot, 0.0),
                                    np.maximum(state.winddown_left - g, 0.0))
     done = fired | aborted
@@ -367,11 +381,8 @@ def resolve(state: ArenaState, geo: Geometry, config: ArenaConfig) -> StepEvents
                                np.minimum(state.hp[:, U:] + regen, config.statue_hp), 0.0)
     state.cooldown_left = np.maximum(state.cooldown_left - g, 0.0)
 
-    to_statue = fired_target >= U
     return StepEvents(
         fired=fired, fired_slot=fired_slot, fired_target=fired_target, aborted=aborted,
-        damage_to_units=np.where(to_statue, 0.0, dmg_credit),
-        damage_to_statue=np.where(to_statue, dmg_credit, 0.0),
-        hp_healed=heal_credit, kills=kills, died=died,
+        damage_dealt=dmg_credit, hp_healed=heal_credit, kills=kills, died=died,
         damage_taken=dealt,
     )

@@ -69,7 +69,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--steps", type=int, default=300, help="env steps per measurement")
-    p.add_argument("--repeats", type=int, default=5, help="measurements per figure (best kept)")
+    p.add_argument("--repeats", type=int, default=9, help="measurements per figure (best kept)")
     args = p.parse_args()
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})  # one core

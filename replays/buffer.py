@@ -114,7 +114,7 @@ class EpisodeBuffer:
             self.died[i] = events.died[a]
             self.fired_slot[i] = events.fired_slot[a]
             self.fired_target[i] = events.fired_target[a]
-            self.damage[i] = events.damage_to_units[a] + events.damage_to_statue[a]
+            self.damage[i] = events.damage_dealt[a]
             self.kills[i] = events.kills[a]
         self.n += 1
 

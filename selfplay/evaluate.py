@@ -45,7 +45,7 @@ def evaluate_contextual(policy: Policy, w_dmg: Sequence[float] = W_GRID, episode
         acts[bots] = bot(obs[bots], weights[bots], mask[bots])
         batch = env.step(acts)
         ev = env.last_events
-        totals["damage"] += ev.damage_to_units[:, 0] + ev.damage_to_statue[:, 0]
+        totals["damage"] += ev.damage_dealt[:, 0]
         totals["healed"] += ev.hp_healed[:, 0]
         totals["heals"] += ev.fired[:, 0] & (ev.fired_slot[:, 0] == HEAL_SLOT)
         totals["melee"] += ev.fired[:, 0] & (ev.fired_slot[:, 0] == MELEE_SLOT)
