@@ -44,6 +44,19 @@ ENEMY_PAIRS = (np.arange(U)[:, None] * E + OBS_ENTITIES[:, 4:7]).ravel()
 UNIT_ROW_OFFSET = (np.arange(U) * E)[None, :]
 
 
+def _with_no_target(table: np.ndarray) -> np.ndarray:
+    """A (U, E) table with a False column 0 for NO_TARGET in front, flattened: read it at
+    ``FOCUS_ROW + focus`` for any focus, NO_TARGET included, in one gather."""
+    return np.concatenate([np.zeros((U, 1), bool), table], axis=1).ravel()
+
+
+FOCUS_ROW = (np.arange(U) * (1 + E) + 1)[None, :]
+FOCUS_IS_ENEMY = _with_no_target(IS_ENEMY)  # an enemy unit or the enemy statue
+FOCUS_IS_NOT_ENEMY = _with_no_target(~IS_ENEMY)  # a teammate or the own statue
+FOCUS_IS_ENEMY_UNIT = _with_no_target(IS_ENEMY_UNIT)
+FOCUS_IS_FRIEND_UNIT = _with_no_target(IS_FRIEND_UNIT)
+
+
 def _frozen(x: np.ndarray) -> np.ndarray:
     x.flags.writeable = False
     return x

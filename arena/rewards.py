@@ -23,9 +23,9 @@ import numpy as np
 
 from arena.config import ALL_SUBREWARDS, ArenaConfig
 from arena.layout import (
-    IS_ENEMY_UNIT,
-    IS_FRIEND_UNIT,
-    UNIT_ROW_OFFSET,
+    FOCUS_IS_ENEMY_UNIT,
+    FOCUS_IS_FRIEND_UNIT,
+    FOCUS_ROW,
     Geometry,
     U,
     enemy_entities,
@@ -64,8 +64,6 @@ def paper_subrewards(state: ArenaState, geo: Geometry, config: ArenaConfig,
     when the caller already has them for this state."""
     a = cast_choice.shape[0]
     focus = state.focus
-    pair = UNIT_ROW_OFFSET + np.maximum(focus, 0)  # into the (U, E) tables
-    has = focus >= 0
     if at_focus is None:
         at_focus = geo.at(focus)
     d_f = np.minimum(at_focus[0] / config.focus_range, 1.0)
@@ -82,10 +80,11 @@ def paper_subrewards(state: ArenaState, geo: Geometry, config: ArenaConfig,
     near = d_f < 0.072
     close = near & (rho_f < 0.24)
     edge = near & (d_f > 0.06) & (rho_f < 0.2)
-    focus_enemy = has & IS_ENEMY_UNIT.reshape(-1)[pair]
+    kind = FOCUS_ROW + focus  # into the FOCUS_IS_* tables; no focus reads False
+    focus_enemy = FOCUS_IS_ENEMY_UNIT[kind]
     r_dmg = np.where(focus_enemy & melee & close, 0.1 - min_d,
                      np.where(focus_enemy & heal & edge, -0.5 - min_d, -min_d))
-    focus_mate = has & IS_FRIEND_UNIT.reshape(-1)[pair]
+    focus_mate = FOCUS_IS_FRIEND_UNIT[kind]
     r_heal = np.where(focus_mate & heal & close, 1.0,
                       np.where(focus_mate & melee & edge, -5.0, 0.0))
     return r_dmg, r_heal

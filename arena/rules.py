@@ -22,12 +22,13 @@ import numpy as np
 
 from arena.config import ArenaConfig
 from arena.layout import (
-    IS_ENEMY,
+    FOCUS_IS_ENEMY,
+    FOCUS_IS_NOT_ENEMY,
+    FOCUS_ROW,
     NO_TARGET,
     NOT_SELF,
     OBS_ENTITIES,
     TEAM_OF_ENTITY,
-    UNIT_ROW_OFFSET,
     E,
     Geometry,
     U,
@@ -209,8 +210,8 @@ def start_casts(state: ArenaState, geo: Geometry, config: ArenaConfig, slot_choi
     slot = np.maximum(slot_choice - 1, 0)
     slot_index = unit_base(a, 3) + slot  # into the (A, U, 3) slot arrays
     go = ordered & ready.reshape(-1)[slot_index]
-    enemy_focus = IS_ENEMY.reshape(-1)[UNIT_ROW_OFFSET + np.maximum(state.focus, 0)]
-    go &= (state.focus != NO_TARGET) & (enemy_focus == tbl.on_enemy[slot_choice])
+    focus = FOCUS_ROW + state.focus  # into the FOCUS_IS_* tables; no focus reads False
+    go &= np.where(tbl.on_enemy[slot_choice], FOCUS_IS_ENEMY[focus], FOCUS_IS_NOT_ENEMY[focus])
     d_focus = at_focus[0]
     go &= d_focus <= tbl.max_range[slot_choice]
     if tbl.any_min_range:  # distances are >= 0, so a zero minimum holds everywhere

@@ -81,7 +81,7 @@ def main() -> None:
         for r in range(args.repeats):
             game = max(game, game_speed(n, args.steps, seed=r))
             bare = max(bare, bare_physics_speed(n, args.steps, seed=r))
-        print(f"{n:>6} {game:>18,.0f} {bare:>12,.0f} {game / bare:>9.0%}")
+        print(f"{n:>6} {game:>18,.0f} {bare:>12,.0f} {game / bare:>9.1%}")
     print(f"memory: {peak_memory_per_arena() * 1024:.0f} KiB per arena (128 arenas, 150 steps)")
 
 
