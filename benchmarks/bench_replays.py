@@ -1,11 +1,12 @@
 """What recording replays costs: time next to the simulation, memory over many files, file size.
 
-    python benchmarks/bench_replays.py [--episodes 6] [--blocks 5] [--memory-episodes 500]
+    python benchmarks/bench_replays.py [--episodes 12] [--blocks 12] [--memory-episodes 500]
 
 1. Overhead: the same seeded episodes (heuristic home team against random bots) simulated
    without recording, with an :class:`replays.EpisodeRecorder` writing in the background
    (the default) and with one writing synchronously, in alternating blocks so all see the
-   same machine load; a recorded block's time ends when its last file is on disk. Median
+   same machine load; a recorded block's time ends when its last file is on disk (so the
+   background writer's last file, written while nothing else runs, counts in full). Median
    wall time per episode of each, and the overhead. Done for a one-arena batch (the worst
    case: the whole batch is recorded) and a 16-arena batch recording one slot (what a
    training script does).
@@ -142,8 +143,9 @@ def size(out: Path) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--episodes", type=int, default=6, help="episodes per timed block")
-    ap.add_argument("--blocks", type=int, default=5, help="blocks per overhead figure")
+    ap.add_argument("--episodes", type=int, default=12,
+                    help="episodes per timed block (one arena; a third of it for 16 arenas)")
+    ap.add_argument("--blocks", type=int, default=12, help="blocks per overhead figure")
     ap.add_argument("--memory-episodes", type=int, default=500,
                     help="recordings written in the memory test (>= 50)")
     args = ap.parse_args()

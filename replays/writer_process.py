@@ -14,6 +14,8 @@ import sys
 
 
 def main() -> None:
+    if hasattr(os, "nice"):
+        os.nice(10)  # background work: the simulation it serves comes first
     results = os.fdopen(os.dup(1), "w")
     os.dup2(2, 1)  # stray prints (ours, rerun's) must not reach the results pipe
     jobs = sys.stdin.buffer
