@@ -8,7 +8,6 @@ costs a simulation loop as little as possible.
 
 from __future__ import annotations
 
-import io
 import json
 from collections.abc import Mapping
 from typing import Any
@@ -89,6 +88,8 @@ class EpisodeBuffer:
         """Start over (arrays are reused, so recording many episodes allocates nothing)."""
         self.n = 0
         self.info = dict(info or {})
+        for flags in (self.fired, self.aborted, self.died):  # add() writes only event rows
+            flags[:] = False
 
     def add(self, state: ArenaState, arena: int, events: StepEvents | None,
             subrewards: np.ndarray, rewards: np.ndarray, weights: np.ndarray) -> None:
@@ -106,9 +107,8 @@ class EpisodeBuffer:
         self.subrewards[i] = subrewards
         self.rewards[i] = rewards
         self.weights[i] = weights
-        if events is None:
-            self.fired[i] = self.aborted[i] = self.died[i] = False
-        else:
+        if events is not None and (events.fired[a].any() or events.aborted[a].any()
+                                   or events.died[a].any()):
             self.fired[i] = events.fired[a]
             self.aborted[i] = events.aborted[a]
             self.died[i] = events.died[a]
@@ -155,24 +155,31 @@ class EpisodeBuffer:
         return "home" if home > away else "away" if away > home else "tie"
 
     def to_bytes(self) -> bytes:
-        """The episode as one ``.npz`` blob (arrays, and JSON for the config and info), for
-        the writer process: plain data, nothing that needs unpickling."""
-        meta = {"config": self.config.to_dict(), "info": jsonable(self.info), "n": self.n}
-        out = io.BytesIO()
-        np.savez(out, meta=np.frombuffer(json.dumps(meta, default=str).encode(), np.uint8),
-                 **{k: getattr(self, k)[:self.n] for k in self._ARRAYS})
-        return out.getvalue()
+        """The episode as one blob for the writer process: a JSON header (config, info, and
+        each array's dtype and shape) and the arrays' raw bytes. Plain data: nothing in it
+        needs unpickling."""
+        arrays = [np.ascontiguousarray(getattr(self, k)[:self.n]) for k in self._ARRAYS]
+        meta = {"config": self.config.to_dict(), "info": jsonable(self.info), "n": self.n,
+                "arrays": [[a.dtype.str, a.shape] for a in arrays]}
+        header = json.dumps(meta, default=str).encode()
+        return b"".join([len(header).to_bytes(8, "little"), header, *(a.data for a in arrays)])
 
     @classmethod
     def from_bytes(cls, blob: bytes) -> EpisodeBuffer:
         """The inverse of :meth:`to_bytes`."""
-        with np.load(io.BytesIO(blob), allow_pickle=False) as data:
-            meta = json.loads(data["meta"].tobytes())
-            buf = cls(ArenaConfig.from_dict(meta["config"]), meta["info"])
-            n = int(meta["n"])
-            while len(buf.step) < n:
-                buf._grow()
-            for k in cls._ARRAYS:
-                getattr(buf, k)[:n] = data[k]
+        size = int.from_bytes(blob[:8], "little")
+        meta = json.loads(blob[8:8 + size])
+        buf = cls(ArenaConfig.from_dict(meta["config"]), meta["info"])
+        n = int(meta["n"])
+        while len(buf.step) < n:
+            buf._grow()
+        offset = 8 + size
+        for k, (dtype, shape) in zip(cls._ARRAYS, meta["arrays"], strict=True):
+            count = int(np.prod(shape))
+            data = np.frombuffer(blob, np.dtype(dtype), count, offset)
+            getattr(buf, k)[:n] = data.reshape(shape)
+            offset += data.nbytes
+        if offset != len(blob):
+            raise ValueError(f"EpisodeBuffer.from_bytes: {len(blob) - offset} bytes left over")
         buf.n = n
         return buf

@@ -24,6 +24,7 @@ from replays import (
 )
 from replays.background import BackgroundWriter, RecordingError
 from replays.blueprint import UNIT_NAMES, paths, reward_series
+from replays.buffer import EpisodeBuffer
 from selfplay.bots import HeuristicBot, RandomBot
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -294,3 +295,14 @@ def test_background_writer_outlives_its_process(tmp_path):
     writer.submit(tmp_path / "again.rrd", buf)  # a new process takes over
     writer.close()
     assert writer.process_id is None and (tmp_path / "again.rrd").exists()
+
+
+def test_episode_buffer_round_trips_through_bytes():
+    buf = play_episode(HeuristicBot(), seed=SEED, info={"policy": {"name": "bots"}, "seed": 7})
+    copy = EpisodeBuffer.from_bytes(buf.to_bytes())
+    assert copy.n == buf.n == 150 and copy.info == buf.info and copy.config == buf.config
+    for name in EpisodeBuffer._ARRAYS:
+        np.testing.assert_array_equal(getattr(copy, name)[:150], getattr(buf, name)[:150])
+    assert copy.events == buf.events and any(e[2].startswith("DEATH") for e in buf.events)
+    with pytest.raises(ValueError, match="left over"):
+        EpisodeBuffer.from_bytes(buf.to_bytes() + b"x")
