@@ -74,7 +74,6 @@ def _template(config: ArenaConfig) -> np.ndarray:
 
 def _build_template(config: ArenaConfig) -> np.ndarray:
     row = np.zeros(NUM_FEATURES)
-    row[_DISTANCES] = 1.0  # what a dead unit or destroyed statue reads
     first = _IDX["HasTalons"]
     row[first:first + 15] = item_flags(config)
     return row
@@ -109,8 +108,9 @@ def observe(state: ArenaState, geo: Geometry, config: ArenaConfig,
     pairs = slot_pairs(a)
     seen_dist = geo.dist.reshape(-1)[pairs].reshape(a, U, 7)
     seen_bearing = geo.bearing.reshape(-1)[pairs].reshape(a, U, 7)
-    np.minimum(seen_dist * (1 / config.focus_range), 1.0, out=obs[:, :, _DISTANCES],
-               where=seen_alive)  # the template has 1 where nothing alive is seen
+    # (a masked ufunc, out=... where=..., would cost twice this)
+    obs[:, :, _DISTANCES] = np.where(seen_alive, np.minimum(seen_dist * (1 / config.focus_range),
+                                                            1.0), 1.0)
     np.multiply(seen_bearing, seen_alive * (1 / np.pi), out=obs[:, :, _ANGLES])
 
     np.multiply(state.hp[:, :U], 1 / config.unit_hp, out=obs[:, :, 0])
@@ -135,8 +135,7 @@ def observe(state: ArenaState, geo: Geometry, config: ArenaConfig,
     facing_us = -(f_cos * at_focus[2] + f_sin * at_focus[3])
     np.multiply(facing_us, focus_is_unit, out=obs[:, :, _IDX["FocusFacingUs"]])
     their_focus = state.focus.reshape(-1)[f_unit]
-    np.logical_and(focus_is_unit, their_focus == _UNITS,
-                   out=obs[:, :, _IDX["FocusFocusingBack"]])
+    obs[:, :, _IDX["FocusFocusingBack"]] = focus_is_unit & (their_focus == _UNITS)
     f_entity += arena_base(a, E)  # into (A, E)
     np.multiply((state.hp / hp_max(config)).reshape(-1)[f_entity], has,
                 out=obs[:, :, _IDX["FocusHitpoints"]])
