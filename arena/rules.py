@@ -288,6 +288,9 @@ class StepEvents:
         return np.where(self.fired_target >= U, self.damage_dealt, 0.0)
 
 
+_TINY = np.finfo(np.float64).tiny
+
+
 def _credit(amount: np.ndarray, target: np.ndarray, capacity: np.ndarray) -> tuple:
     """Apply per-unit requests ``amount`` (A, U) on entities ``target`` with room ``capacity``
     (A, E). Returns (applied per entity (A, E), credited per unit (A, U)); requests that
@@ -300,7 +303,9 @@ def _credit(amount: np.ndarray, target: np.ndarray, capacity: np.ndarray) -> tup
     if (total <= capacity).all():  # the usual case: everything fits, nothing to scale
         return total, amount
     applied = np.minimum(total, capacity)
-    scale = np.divide(applied, total, out=np.zeros((a, E)), where=total > 0)
+    # Where nothing is requested, applied is 0 too: dividing by the smallest normal float
+    # gives the 0 a masked division would, at half the cost (requests are never subnormal).
+    scale = applied / np.maximum(total, _TINY)
     credited = amount * scale.reshape(-1)[flat].reshape(a, U)
     return applied, credited
 
