@@ -1,14 +1,15 @@
 """Episode replays as rerun ``.rrd`` files: buffer an episode in numpy, write it in one go.
 
 An episode is buffered step by step in an :class:`EpisodeBuffer` (a few array copies per step,
-~6 us, no rerun calls), then :func:`write_recording` sends each entity path's whole time series
+~10 us, no rerun calls), then :func:`write_recording` sends each entity path's whole time series
 with one columnar ``send_columns`` call. Entity paths and the layout are in
 :mod:`replays.blueprint`.
 
 Files appear only when complete: rerun writes to a hidden ``.NAME.rrd.*.part`` file in the
 target directory, which is moved to ``NAME.rrd`` by ``os.replace`` after the stream has been
 flushed and disconnected, so a crash never leaves a broken file under a final name (a killed
-process may leave a ``.part`` file behind; nothing reads those).
+process leaves its ``.NAME.rrd.PID.*.part`` behind, which the next write into that
+directory deletes once that PID has ended).
 
 Memory stays flat over thousands of files: every file has its own short-lived stream (a
 recording id is fixed per stream), dropped streams are swept every ``SWEEP_EVERY`` files, and
@@ -18,6 +19,7 @@ the embedded blueprint comes from one long-lived blueprint stream (see
 
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
 import uuid
@@ -80,7 +82,9 @@ def write_recording(path: str | os.PathLike, episodes: EpisodeBuffer | Mapping[s
     blueprint = bp.make_blueprint(list(prefixes.values()), config,
                                   [label or None for label in eps])
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    _remove_orphaned_parts(path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".part",
+                               dir=path.parent)
     os.close(fd)
     rec = rr.RecordingStream(application_id, recording_id=recording_id or uuid.uuid4().hex)
     done = False
@@ -102,6 +106,34 @@ def write_recording(path: str | os.PathLike, episodes: EpisodeBuffer | Mapping[s
         del rec
         release_streams(force=False)
     return path
+
+
+_SWEPT_DIRS: set[Path] = set()
+
+
+def _remove_orphaned_parts(folder: Path) -> None:
+    """Delete the temporaries that killed writers left in ``folder`` (once per folder and
+    process): ``.NAME.PID.XXXX.part`` files whose PID is no longer running."""
+    folder = folder.resolve()
+    if folder in _SWEPT_DIRS:
+        return
+    _SWEPT_DIRS.add(folder)
+    for part in folder.glob(".*.part"):
+        fields = part.name.rsplit(".", 3)  # ".NAME", PID, random, "part"
+        if len(fields) != 4 or not fields[1].isdigit() or _running(int(fields[1])):
+            continue
+        with contextlib.suppress(OSError):  # another process got there first, or not ours
+            part.unlink()
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # it exists, under another user
+        return True
+    return True
 
 
 def release_streams(force: bool = True) -> None:

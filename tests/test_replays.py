@@ -159,6 +159,11 @@ def test_a_killed_process_leaves_no_file_under_the_final_name(tmp_path):
     leftovers = os.listdir(tmp_path)
     assert leftovers and all(n.startswith(".crash.rrd.") and n.endswith(".part")
                              for n in leftovers)
+    # The next write into the folder removes what the dead writer left, not a live one's.
+    live = tmp_path / f".other.rrd.{os.getpid()}.abc123.part"
+    live.write_bytes(b"in progress")
+    write_recording(tmp_path / "next.rrd", play_episode(HeuristicBot(), seed=0))
+    assert sorted(os.listdir(tmp_path)) == sorted(["next.rrd", live.name])
 
 
 def test_disabled_recording_writes_nothing(tmp_path, monkeypatch):
