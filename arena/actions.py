@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from arena.layout import U, slot_pairs
+from arena.layout import U, focus_slot_pairs
 from arena.rules import ArenaState, slot_ready
 
 MOVE_CHOICES = np.array([-0.8, -0.4, 0.0, 0.4, 0.8])
@@ -103,8 +103,7 @@ def action_mask(state: ArenaState, can_focus: np.ndarray, config,
     mask[:, :, 15] = mask[:, :, 19] = True  # cast nothing, keep the focus
     # ``ready`` is ``slot_ready(state, config)``, passed in when the caller has it.
     mask[:, :, 16:19] = slot_ready(state, config) if ready is None else ready  # False if dead
-    np.logical_and(can_focus.reshape(-1)[slot_pairs(a)].reshape(a, U, 7), alive,
-                   out=mask[:, :, 20:])
+    mask[:, :, 20:] = can_focus.reshape(-1)[focus_slot_pairs(a)].reshape(a, U, 7)
     return mask.reshape(a * U, -1)
 
 

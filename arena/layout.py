@@ -91,6 +91,20 @@ def slot_entities(num_arenas: int) -> np.ndarray:
 
 
 @functools.cache
+def focus_base(num_arenas: int) -> np.ndarray:
+    """(A, U): where each (arena, unit) row of an (A, U, 1 + E) focus table starts, plus one,
+    so that adding an entity index (or NO_TARGET, -1) finds its column."""
+    return _frozen(unit_base(num_arenas, 1 + E) + 1)
+
+
+@functools.cache
+def focus_slot_pairs(num_arenas: int) -> np.ndarray:
+    """(A, 42): flat indices into an (A, U, 1 + E) focus table of each unit's 7 slots."""
+    pairs = (np.arange(U)[:, None] * (1 + E) + 1 + OBS_ENTITIES).ravel()
+    return _pairs_of_every_arena(num_arenas, pairs, U * (1 + E))
+
+
+@functools.cache
 def enemy_pairs(num_arenas: int) -> np.ndarray:
     """(A, 18): flat indices into an (A, U, E) array of each unit's 3 enemy units."""
     return _pairs_of_every_arena(num_arenas, ENEMY_PAIRS, U * E)

@@ -33,7 +33,7 @@ from arena.layout import (
     Geometry,
     U,
     arena_base,
-    entity_index,
+    focus_base,
     geometry,
     pick,
     unit_base,
@@ -87,11 +87,16 @@ class ArenaState:
 
 
 def focusable(state: ArenaState, geo: Geometry, config: ArenaConfig) -> np.ndarray:
-    """(A, U, E) bool: alive, within focus range, in the front half-plane, and not oneself."""
+    """(A, U, 1 + E) bool: column ``1 + e`` says whether unit u can focus entity e (both are
+    alive, e is within focus range and in the front half-plane, and is not u itself); column
+    0, for NO_TARGET, is False, so ``focus + 1`` reads any focus in one gather."""
     ok = state.alive[:, None, :] & (geo.dist <= config.focus_range)
     ok &= np.abs(geo.bearing) < np.pi / 2
     ok &= NOT_SELF
-    return ok
+    ok &= state.alive[:, :U, None]
+    table = np.zeros(ok.shape[:2] + (1 + E,), bool)
+    table[:, :, 1:] = ok
+    return table
 
 
 # Entity targeted by each focus choice of each unit; choice 0 ("keep") reads a placeholder.
@@ -105,9 +110,7 @@ def update_focus(state: ArenaState, can_focus: np.ndarray, choice: np.ndarray | 
     if choice is not None:
         wanted = _FOCUS_OF_CHOICE.reshape(-1)[_CHOICE_ROW_OFFSET + choice]
         state.focus = np.where(choice > 0, wanted, state.focus)
-    valid = can_focus.reshape(-1)[entity_index(state.focus)]
-    valid &= state.focus != NO_TARGET
-    valid &= state.alive[:, :U]
+    valid = can_focus.reshape(-1)[focus_base(state.focus.shape[0]) + state.focus]
     state.focus = np.where(valid, state.focus, NO_TARGET)
 
 
