@@ -274,9 +274,8 @@ class VectorArena:
         paper = paper_subrewards(st, geo, cfg, cmd.cast, ready, at_focus)  # r(s, a)
         started = start_casts(st, geo, cfg, cmd.cast, ready, at_focus)
         # Every cast lasts at least a game step, so a unit that starts one is busy now.
-        facing: list = [None, None]  # cos and sin of the new headings, for the observation
-        velocity = movement(st, geo, cfg, cmd.move, cmd.rotate, cmd.chase, at_focus,
-                            can_act=free & ~started, facing=facing)
+        velocity, facing = movement(st, geo, cfg, cmd.move, cmd.rotate, cmd.chase, at_focus,
+                                    can_act=free & ~started)
         old = st.pos[:, :U].copy()
         new = self.physics.step(velocity)
         limit = cfg.half_size - cfg.unit_radius
@@ -332,7 +331,7 @@ class VectorArena:
             episode_start=episode_start, action_mask=mask,
         )
 
-    def _observe_and_mask(self, facing: list | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def _observe_and_mask(self, facing: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
         """What ``observe`` and ``action_mask`` return, sharing the work they have in common
         (``facing``: cosines and sines of the current headings, when the step has them)."""
         st, cfg = self.state, self.config

@@ -130,8 +130,8 @@ def pick(values: np.ndarray, index: np.ndarray) -> np.ndarray:
 class Geometry:
     """Where every entity is seen from every unit: distances, signed bearings, directions.
 
-    The four quantities live in one (4, A, U, E) array so that a rule needing all of them at
-    each unit's focus gathers them in one call (:meth:`at`).
+    The four quantities live in one (4, A, U, E) array, made in one pass, and :meth:`at`
+    gathers all of them at each unit's focus.
     """
 
     __slots__ = ("rel",)

@@ -91,14 +91,14 @@ _FRIENDS_ALIVE, _ENEMIES_ALIVE = _IDX["FriendsAlive"], _IDX["EnemiesAlive"]
 
 def observe(state: ArenaState, geo: Geometry, config: ArenaConfig,
             ready: np.ndarray | None = None, at_focus: tuple | None = None,
-            facing: tuple | list | None = None) -> np.ndarray:
+            facing: tuple | None = None) -> np.ndarray:
     """Observations of every unit, (A * 6, 64) float32, rows ordered arena-major.
 
     ``ready`` (``slot_ready``), ``at_focus`` (``geo.at(state.focus)``) and ``facing`` (the
     cosines and sines of ``state.heading``) may be passed in when the caller already has
-    them for this state. Features are computed in float64 and
-    written straight into their columns (``out=``), one call each where possible: at
-    training batch sizes the cost of a step is mostly the number of numpy calls."""
+    them for this state. Features are computed in float64, written into their columns in
+    one call each where possible: at training batch sizes the cost of a step is mostly the
+    number of numpy calls."""
     a = state.pos.shape[0]
     # Built in float64 and cast once at the end: writes into float32 columns would each go
     # through numpy's buffered casting path, which costs more than the one cast.
@@ -127,8 +127,8 @@ def observe(state: ArenaState, geo: Geometry, config: ArenaConfig,
     obs[:, :, _IDX["HasFocus"]] = has
     np.multiply(at_focus[1], has * (1 / np.pi), out=obs[:, :, _IDX["FocusRelativeRotation"]])
     # How squarely the focused unit faces us: its facing against the direction to us.
-    f_entity = np.maximum(focus, 0)
-    f_unit = arena_base(a, U) + np.minimum(f_entity, U - 1)  # into (A, U)
+    focused = np.maximum(focus, 0)  # the focused entity; NO_TARGET reads 0, masked by has
+    f_unit = arena_base(a, U) + np.minimum(focused, U - 1)  # into (A, U)
     if facing is None:
         facing = np.cos(state.heading), np.sin(state.heading)
     f_cos, f_sin = facing[0].reshape(-1)[f_unit], facing[1].reshape(-1)[f_unit]
@@ -136,7 +136,7 @@ def observe(state: ArenaState, geo: Geometry, config: ArenaConfig,
     np.multiply(facing_us, focus_is_unit, out=obs[:, :, _IDX["FocusFacingUs"]])
     their_focus = state.focus.reshape(-1)[f_unit]
     obs[:, :, _IDX["FocusFocusingBack"]] = focus_is_unit & (their_focus == _UNITS)
-    f_entity += arena_base(a, E)  # into (A, E)
+    f_entity = arena_base(a, E) + focused  # into (A, E)
     np.multiply((state.hp / hp_max(config)).reshape(-1)[f_entity], has,
                 out=obs[:, :, _IDX["FocusHitpoints"]])
 

@@ -101,7 +101,7 @@ def focusable(state: ArenaState, geo: Geometry, config: ArenaConfig) -> np.ndarr
 
 # Entity targeted by each focus choice of each unit; choice 0 ("keep") reads a placeholder.
 _FOCUS_OF_CHOICE = np.concatenate([np.full((U, 1), NO_TARGET), OBS_ENTITIES], axis=1)
-_CHOICE_ROW_OFFSET = (np.arange(U) * 8)[None, :]
+_CHOICE_ROW_OFFSET = (np.arange(U) * _FOCUS_OF_CHOICE.shape[1])[None, :]
 
 
 def update_focus(state: ArenaState, can_focus: np.ndarray, choice: np.ndarray | None) -> None:
@@ -156,9 +156,6 @@ class SlotTable:
     duration: np.ndarray
     lifesteal: np.ndarray
     on_enemy: np.ndarray
-    # damage, lifesteal, heal_rate, duration, winddown stacked (5, 4): what a cast does when
-    # it fires, gathered for every unit in one indexing operation.
-    effects: np.ndarray
     # Rules a loadout may not need at all (the paper's has no minimum range, no lifesteal).
     any_min_range: bool
     any_lifesteal: bool
@@ -170,7 +167,7 @@ def slot_table(config: ArenaConfig) -> SlotTable:
 
 def _build_slot_table(config: ArenaConfig) -> SlotTable:
     cols: dict[str, list] = {f.name: [0] for f in dataclasses.fields(SlotTable)
-                             if f.name not in ("effects", "any_min_range", "any_lifesteal")}
+                             if f.name not in ("any_min_range", "any_lifesteal")}
     cols["has_item"] = [False]
     cols["on_enemy"] = [False]
     for item in config.items:
@@ -188,9 +185,7 @@ def _build_slot_table(config: ArenaConfig) -> SlotTable:
         cols["on_enemy"].append(present and item.targets == "enemy")
     arrays = {k: np.array(v, dtype=bool if k in ("has_item", "on_enemy") else float)
               for k, v in cols.items()}
-    effects = np.stack([arrays[k] for k in ("damage", "lifesteal", "heal_rate", "duration",
-                                             "winddown")])
-    return SlotTable(**arrays, effects=effects, any_min_range=bool(arrays["min_range"].any()),
+    return SlotTable(**arrays, any_min_range=bool(arrays["min_range"].any()),
                      any_lifesteal=bool(arrays["lifesteal"].any()))
 
 
@@ -230,13 +225,14 @@ def start_casts(state: ArenaState, geo: Geometry, config: ArenaConfig, slot_choi
 
 def movement(state: ArenaState, geo: Geometry, config: ArenaConfig, move: np.ndarray,
              rotate: np.ndarray, chase: np.ndarray, at_focus: np.ndarray | None = None,
-             can_act: np.ndarray | None = None, facing: list | None = None) -> np.ndarray:
-    """Turn units and return their velocities (A, U, 2) for this env step.
+             can_act: np.ndarray | None = None
+             ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """Turn units; return their velocities (A, U, 2) for this env step and the cosines and
+    sines of their new headings (each (A, U), which the observation reuses).
 
     Chase-focus blends the commanded move/turn with going straight for the focus; it does
     nothing without a focus. Busy and dead units stand still. ``at_focus`` and ``can_act``
-    (``free_to_act`` once this step's casts have started) may be passed in; a ``facing``
-    list receives the cosines and sines of the new headings.
+    (``free_to_act`` once this step's casts have started) may be passed in.
     """
     g = config.game_steps_per_step
     max_turn = config.turn_rate * g
@@ -258,12 +254,10 @@ def movement(state: ArenaState, geo: Geometry, config: ArenaConfig, move: np.nda
     speed = own * move * config.move_speed
     vel = np.empty(state.heading.shape + (2,))
     cos_h, sin_h = np.cos(state.heading), np.sin(state.heading)
-    if facing is not None:  # the caller keeps the new headings' cosines and sines
-        facing[:] = cos_h, sin_h
     vel[..., 0] = speed * cos_h + chase_speed * dx_focus
     vel[..., 1] = speed * sin_h + chase_speed * dy_focus
     vel *= can_act[..., None]
-    return vel
+    return vel, (cos_h, sin_h)
 
 
 @dataclass
@@ -346,8 +340,8 @@ def resolve(state: ArenaState, geo: Geometry, config: ArenaConfig) -> StepEvents
     fired_slot = np.where(fired, state.cast_slot, -1)
     fired_target = np.where(fired, state.cast_target, NO_TARGET)
     fired_choice = fired_slot + 1
-    damage, lifesteal, heal_rate, heal_duration, winddown = (
-        e[fired_choice] if k != 1 or tbl.any_lifesteal else None for k, e in enumerate(tbl.effects))
+    damage, heal_rate = tbl.damage[fired_choice], tbl.heal_rate[fired_choice]
+    heal_duration, winddown = tbl.duration[fired_choice], tbl.winddown[fired_choice]
     state.winddown_left = np.where(fired, np.maximum(winddown - overshoot, 0.0),
                                    np.maximum(state.winddown_left - g, 0.0))
     done = fired | aborted
@@ -381,7 +375,8 @@ def resolve(state: ArenaState, geo: Geometry, config: ArenaConfig) -> StepEvents
     healed, heal_credit = _credit(heal_req, heal_target, room)
     state.hp += healed
     if tbl.any_lifesteal:
-        steal = np.minimum(lifesteal, np.where(alive_u, full_hp[:U] - state.hp[:, :U], 0.0))
+        room_u = np.where(alive_u, full_hp[:U] - state.hp[:, :U], 0.0)
+        steal = np.minimum(tbl.lifesteal[fired_choice], room_u)
         state.hp[:, :U] += np.where(state.alive[:, :U], steal, 0.0)
 
     # Statues regenerate over the episode.

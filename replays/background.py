@@ -77,6 +77,7 @@ class BackgroundWriter:
         and threads do not belong to it, and its locks may have been held at the fork)."""
         self._pid = os.getpid()
         self._proc: subprocess.Popen | None = None
+        self._proc_alive = False  # until its reader thread sees it end (under the lock)
         self._frames: queue.Queue = queue.Queue()  # to the sender thread of the process
         self._in_place = False
         self._lock = threading.Lock()
@@ -114,7 +115,12 @@ class BackgroundWriter:
             self._slots.release()
             raise
         with self._lock:
-            self._pending[job] = path
+            if not self._proc_alive:  # it died since the check above: fail, do not hang
+                self._errors.append(RecordingError(path, "the writer process exited"))
+                self._slots.release()
+            else:
+                self._pending[job] = path
+        self._raise_errors()
         # A sender thread writes the frame: the caller never blocks on a full pipe, and an
         # interrupt in the caller can never cut a frame in half.
         self._frames.put(frame)
@@ -169,6 +175,7 @@ class BackgroundWriter:
             self._in_place = True
             return
         self._frames = queue.Queue()
+        self._proc_alive = True
         threading.Thread(target=self._send_frames, args=(self._proc, self._frames),
                          name="replays-writer-jobs", daemon=True).start()
         threading.Thread(target=self._read_results, args=(self._proc,),
@@ -197,12 +204,13 @@ class BackgroundWriter:
                         self._errors.append(RecordingError(path, result["error"]))
                     self._slots.release()
                 self._changed.notify_all()
-        self._fail_pending(f"the writer process exited with code {proc.wait()}")
-
-    def _fail_pending(self, reason: str) -> None:
-        with self._lock:
+        code = proc.wait()
+        with self._lock:  # one critical section, so no job can slip in after it
+            if proc is self._proc:
+                self._proc_alive = False
             for path in self._pending.values():
-                self._errors.append(RecordingError(path, reason))
+                self._errors.append(RecordingError(path, f"the writer process exited with "
+                                                         f"code {code}"))
                 self._slots.release()
             self._pending.clear()
             self._changed.notify_all()

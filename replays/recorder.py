@@ -263,10 +263,9 @@ class EpisodeRecorder:
         path = None
         if self._active:
             target = self.out_dir / self.pattern.format(**self._buf.info)
-            if self.background:
+            if self.background:  # submit copies the episode: the buffer is free again
                 path = background.submit(target, self._buf,
                                          {"application_id": self.application_id})
-                self._buf = None  # the writer owns it now; the next episode gets a new one
             else:
                 path = write_recording(target, self._buf, application_id=self.application_id)
             if path is not None:
