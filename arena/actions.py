@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from arena.layout import U, focus_slot_pairs
-from arena.rules import ArenaState, slot_ready
+from arena.rules import slot_ready
+from arena.state import ArenaState
 
 MOVE_CHOICES = np.array([-0.8, -0.4, 0.0, 0.4, 0.8])
 ROTATE_CHOICES = np.array([-0.8, -0.4, 0.0, 0.4, 0.8])

@@ -12,12 +12,9 @@ indices built once per batch size (``unit_base``, ``arena_base``).
 from __future__ import annotations
 
 import functools
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
-
-if TYPE_CHECKING:
-    from arena.rules import ArenaState
 
 U = 6  # units per arena
 E = 8  # entities per arena: 6 units + 2 statues
@@ -182,7 +179,14 @@ def wrap_angle(x: np.ndarray) -> np.ndarray:
 _TWO_PI = 2 * np.pi
 
 
-def geometry(state: ArenaState) -> Geometry:
+class Placed(Protocol):
+    """What :func:`geometry` reads of an :class:`arena.state.ArenaState`."""
+
+    pos: np.ndarray  # (A, E, 2)
+    heading: np.ndarray  # (A, U)
+
+
+def geometry(state: Placed) -> Geometry:
     """Geometry of the entities at ``state.pos`` seen by units facing ``state.heading``."""
     pos, heading = state.pos, state.heading
     x, y = pos[..., 0], pos[..., 1]

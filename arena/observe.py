@@ -17,7 +17,8 @@ import numpy as np
 
 from arena.config import ITEM_NAMES, ArenaConfig
 from arena.layout import NO_TARGET, E, Geometry, U, arena_base, slot_entities, slot_pairs
-from arena.rules import ArenaState, hp_max, slot_ready
+from arena.rules import hp_max, slot_ready
+from arena.state import ArenaState
 
 OBSERVATION_NAMES: tuple[str, ...] = (
     "Hitpoints", "Ability0Ready",

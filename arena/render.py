@@ -6,7 +6,8 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from arena.config import ArenaConfig
-from arena.rules import NO_TARGET, ArenaState, U
+from arena.layout import NO_TARGET, U
+from arena.state import ArenaState
 
 TEAM_COLOURS = ((52, 152, 219), (231, 76, 60))  # home blue, away red
 _FIELD = (236, 240, 223)

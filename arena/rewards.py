@@ -31,7 +31,8 @@ from arena.layout import (
     enemy_entities,
     enemy_pairs,
 )
-from arena.rules import ArenaState, StepEvents, slot_ready
+from arena.rules import StepEvents, slot_ready
+from arena.state import ArenaState
 
 CAST_MELEE = 1  # the paper's a4: 1 melee (arms slot)
 CAST_HEAL = 3  # the paper's a4: 3 heal (tail slot)

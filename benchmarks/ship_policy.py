@@ -14,8 +14,8 @@ import sys
 from pathlib import Path
 
 from arena.atomic import atomic_write, atomic_write_text
-from irl.checkpoint import load_policy
-from irl.demo import SHIPPED_CARD, SHIPPED_POLICY
+from irl.shipped import SHIPPED_CARD, SHIPPED_POLICY
+from selfplay.checkpoint import load_policy
 
 
 def main() -> None:

@@ -16,7 +16,7 @@ One AIRL run recovers one user's reward weights from that user's expert episodes
   initialised to -log(prod action_nvec) so the logit starts at about 0; a constant reward per
   step changes neither w nor the optimal policy of fixed-length episodes;
 * ``h`` is a small tanh MLP on the observation (Fu et al. D.1: the shaping term);
-* the generator is our contextual PPO (:class:`irl.ppo.PPOTrainer`, unchanged) with a
+* the generator is our contextual PPO (:class:`selfplay.ppo.PPOTrainer`, unchanged) with a
   constant one-dimensional context (w = [1]), trained on R = log D - log(1 - D) =
   f - log pi, which :class:`AIRLRewardEnv` computes inside a BatchedEnv wrapper around
   :class:`arena.navigation.VectorNavigation`;
@@ -54,10 +54,10 @@ from tqdm import tqdm
 from arena.atomic import atomic_write_bytes
 from arena.navigation import NavConfig, VectorNavigation
 from arena.protocol import StepBatch, check_simplex
-from irl.context import ContextSampler
-from irl.policy import ContextualActorCritic, _mlp
-from irl.ppo import PPOConfig, PPOTrainer
 from irl.trajectories import Trajectories
+from selfplay.context import ContextSampler
+from selfplay.policy import ContextualActorCritic, _mlp
+from selfplay.ppo import PPOConfig, PPOTrainer
 
 CHECKPOINT_FORMAT = "crlirl.airl.v1"
 

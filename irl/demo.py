@@ -32,13 +32,12 @@ import torch
 
 from arena import PAPER, VectorArena
 from arena.atomic import atomic_write_text
-from irl.checkpoint import ContextualPolicy
+from irl.compat import check_match
 from irl.gradient import IRLConfig
-from irl.infer import check_match
 from irl.population import DERK_POPULATION
-
-SHIPPED_POLICY = Path(__file__).resolve().parent / "data" / "derk_policy.pt"
-SHIPPED_CARD = SHIPPED_POLICY.with_suffix(".json")
+from irl.recovery import run_experiment
+from irl.shipped import SHIPPED_POLICY
+from selfplay.checkpoint import ContextualPolicy
 
 
 def load_or_train(args: argparse.Namespace, out: Path) -> tuple[ContextualPolicy, str]:
@@ -125,8 +124,6 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    from irl.experiments.derk import run_experiment
-
     config = replace(IRLConfig.derk(), n_sim=args.n_sim, n_w=min(32, args.n_sim))
     if args.iterations is not None:
         config = replace(config, iterations=args.iterations)

@@ -2,7 +2,7 @@
 
     python -m irl.infer --policy policy.pt --demos players.npz --out results/
 
-reads a contextual policy checkpoint (:mod:`irl.checkpoint`) and a demonstrations file
+reads a contextual policy checkpoint (:mod:`selfplay.checkpoint`) and a demonstrations file
 (:mod:`irl.demos`), checks that they describe the same game (observation names, sub-reward
 names, environment config), runs the population IRL of :mod:`irl.gradient` and writes
 ``recovered_weights.csv``/``.json`` and one convergence PNG per user (``--plots``) to
@@ -21,54 +21,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from arena.config import ArenaConfig
-from arena.core import VectorArena
-from arena.navigation import NavConfig, VectorNavigation
-from irl.checkpoint import ContextualPolicy
+from irl.compat import check_match, env_factory_from_config
 from irl.demos import load_demos, user_names
-from irl.gradient import PRESETS, EnvFactory, IRLConfig, IRLResult, solve_population
+from irl.gradient import PRESETS, IRLConfig, IRLResult, solve_population
 from irl.plots import plot_convergence, write_results
-from irl.trajectories import Trajectories, observation_names
+from irl.trajectories import Trajectories
 from selfplay.bots import BOTS
-
-
-def env_factory_from_config(env_config: dict[str, Any]) -> EnvFactory:
-    """``n -> env`` for the environment a demos file or checkpoint names."""
-    cfg = dict(env_config)
-    kind = cfg.pop("env", "VectorArena")
-    if kind == "VectorArena":
-        arena_cfg = ArenaConfig.from_dict(cfg)
-        return lambda n: VectorArena(n, arena_cfg)
-    if kind == "VectorNavigation":
-        nav_cfg = NavConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()})
-        return lambda n: VectorNavigation(n, nav_cfg)
-    raise ValueError(f"unknown environment {kind!r} in env_config (VectorArena or "
-                     "VectorNavigation)")  # fmt: skip
-
-
-def check_match(policy: ContextualPolicy, env_factory: EnvFactory) -> None:
-    """Raise ValueError if the policy cannot act in the env (shapes or names differ)."""
-    env = env_factory(1)
-    arch = policy.module.architecture()
-    problems = []
-    if arch["obs_size"] != env.observation_size:
-        problems.append(f"policy takes {arch['obs_size']} observation features, the env "
-                        f"has {env.observation_size}")  # fmt: skip
-    if arch["num_subrewards"] != len(env.subreward_names):
-        problems.append(f"policy takes {arch['num_subrewards']} weights, the env has "
-                        f"{len(env.subreward_names)} sub-rewards")  # fmt: skip
-    if list(arch["action_nvec"]) != np.asarray(env.action_nvec).tolist():
-        problems.append(f"policy actions {arch['action_nvec']} vs env "
-                        f"{np.asarray(env.action_nvec).tolist()}")  # fmt: skip
-    names = policy.observation_names
-    if names is not None and list(names) != list(observation_names(env)):
-        problems.append("policy observation_names differ from the env's")
-    if policy.subreward_names is not None and list(policy.subreward_names) != list(
-            env.subreward_names):  # fmt: skip
-        problems.append(f"policy sub-rewards {policy.subreward_names} vs env "
-                        f"{list(env.subreward_names)}")  # fmt: skip
-    if problems:
-        raise ValueError("policy and demonstrations do not match: " + "; ".join(problems))
+from selfplay.checkpoint import ContextualPolicy
 
 
 def load_inputs(policy_path: str, demos_path: str) -> tuple[ContextualPolicy, Trajectories]:
@@ -118,7 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )  # fmt: skip
     p.add_argument("--policy", required=True, help="contextual policy checkpoint "
-                   "(irl.checkpoint.save_policy) trained on the same game as the demos")
+                   "(selfplay.checkpoint.save_policy) trained on the same game as the demos")
     p.add_argument("--demos", required=True, help="demonstrations file (.npz, format in "
                    "irl/demos.py): the players' episodes")
     p.add_argument("--out", required=True, help="directory for the results (created)")

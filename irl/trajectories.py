@@ -31,8 +31,8 @@ from arena.core import VectorArena
 from arena.navigation import VectorNavigation, splitmix64
 from arena.observe import OBSERVATION_NAMES
 from arena.protocol import BatchedEnv, check_simplex
-from irl.checkpoint import ContextualPolicy
-from irl.policy import ContextualActorCritic
+from selfplay.checkpoint import ContextualPolicy
+from selfplay.policy import ContextualActorCritic
 
 BotPolicy = Callable[[np.ndarray, np.ndarray, np.ndarray | None], np.ndarray]
 PolicyLike = ContextualActorCritic | ContextualPolicy | BotPolicy

@@ -67,7 +67,7 @@ def _load_policy(path: str, subrewards: tuple[str, ...], seed: int) -> tuple[Any
     """The checkpoint as a ``(obs, w, mask) -> actions`` callable with its own generator."""
     import torch
 
-    from irl.checkpoint import ContextualPolicy
+    from selfplay.checkpoint import ContextualPolicy
 
     try:
         policy = ContextualPolicy.load(path)
@@ -97,7 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "(several files of one run open together with `rerun DIR/*.rrd`).",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     rec.add_argument("--policy", metavar="CKPT",
-                     help="contextual policy checkpoint (irl.checkpoint) to drive --units; "
+                     help="contextual policy checkpoint (selfplay.checkpoint) to drive --units; "
                           "without it the bots play every unit")
     rec.add_argument("--weights", metavar="W1,W2,...",
                      help="reward weights of every unit, one per sub-reward, summing to 1 "

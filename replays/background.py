@@ -37,6 +37,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from replays.buffer import EpisodeBuffer
+
 MAX_PENDING = 8  # episodes in flight before submit() blocks (one is ~60 KiB)
 _HEADER = 8  # bytes of the little-endian length that starts every frame on the pipe
 
@@ -51,8 +53,6 @@ class RecordingError(RuntimeError):
 
 def encode_job(job: int, path: Path, episodes: Any, kwargs: Mapping[str, Any]) -> bytes:
     """One frame: header length, JSON header, then each episode's ``.npz`` blob."""
-    from replays.recorder import EpisodeBuffer
-
     if isinstance(episodes, EpisodeBuffer):
         labels, bufs = None, [episodes]
     else:

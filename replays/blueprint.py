@@ -39,9 +39,9 @@ import rerun_bindings as _bindings
 from rerun.chunk import Chunk, RrdReader
 
 from arena.config import ArenaConfig
+from arena.layout import TEAM_OF_ENTITY, U
 from arena.pettingzoo_env import AGENT_NAMES
 from arena.render import TEAM_COLOURS
-from arena.rules import TEAM_OF_ENTITY, U
 from replays.buffer import ENTITY_NAMES, jsonable
 
 if TYPE_CHECKING:

@@ -17,7 +17,8 @@ import numpy as np
 from arena.config import ArenaConfig
 from arena.layout import E, U
 from arena.pettingzoo_env import AGENT_NAMES
-from arena.rules import ArenaState, StepEvents
+from arena.rules import StepEvents
+from arena.state import ArenaState
 
 ENTITY_NAMES: tuple[str, ...] = (*AGENT_NAMES, "home_statue", "away_statue")
 HEAL_SLOT = 2

@@ -31,7 +31,9 @@ import numpy as np
 import rerun as rr
 
 from arena.config import ArenaConfig
-from arena.rules import ArenaState, StepEvents, U
+from arena.layout import U
+from arena.rules import StepEvents
+from arena.state import ArenaState
 from replays import background
 from replays import blueprint as bp
 from replays.buffer import EpisodeBuffer

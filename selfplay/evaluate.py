@@ -13,7 +13,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from arena import PAPER, ArenaConfig, VectorArena
-from arena.rules import U
+from arena.layout import U
 from selfplay.bots import HeuristicBot, Policy
 
 HEAL_SLOT, MELEE_SLOT = 2, 0

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from arena.rules import U
+from arena.layout import U
 from selfplay.bots import FrozenPolicy
 
 MODES = ("frozen", "pool", "shared")

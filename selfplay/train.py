@@ -36,12 +36,17 @@ from tqdm import tqdm
 
 from arena import OBSERVATION_NAMES, PAPER, ArenaConfig, VectorArena
 from arena.atomic import atomic_write_text
-from irl.checkpoint import ContextualPolicy, load_trainer_state, save_policy, save_trainer_state
-from irl.context import ContextSampler, archetype_returns
-from irl.policy import ContextualActorCritic
-from irl.ppo import PRESETS, PPOConfig, PPOTrainer
+from selfplay.checkpoint import (
+    ContextualPolicy,
+    load_trainer_state,
+    save_policy,
+    save_trainer_state,
+)
+from selfplay.context import ContextSampler, archetype_returns
 from selfplay.evaluate import W_GRID, contextual_checks, evaluate_contextual, format_table
 from selfplay.evaluate import win_rate as heuristic_win_rate
+from selfplay.policy import ContextualActorCritic
+from selfplay.ppo import PRESETS, PPOConfig, PPOTrainer
 from selfplay.schedule import MODES, SelfPlayConfig, SelfPlayOpponent, learner_rows
 
 # The settings the shipped policy and the README's figures come from (see the README).
@@ -296,7 +301,7 @@ def parser() -> argparse.ArgumentParser:
                    help="hidden layer widths, e.g. 128,128 (default: the preset's)")
     p.add_argument("--ppo", nargs="*", default=[], metavar="KEY=VALUE",
                    help="override PPOConfig fields, e.g. --ppo episodes_per_update=1 "
-                        "num_epochs=10 (see irl.ppo.PPOConfig)")
+                        "num_epochs=10 (see selfplay.ppo.PPOConfig)")
     p.add_argument("--checkpoint-every", type=int, default=5,
                    help="updates between atomic checkpoints (default 5)")
     p.add_argument("--eval-every", type=int, default=5,

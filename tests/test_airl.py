@@ -18,8 +18,8 @@ from irl.airl import (
     load_checkpoint,
     nav_next_obs,
 )
-from irl.policy import ContextualActorCritic
 from irl.trajectories import Trajectories, simulate
+from selfplay.policy import ContextualActorCritic
 
 NAV = NavConfig(dims=2, num_goals=2, max_steps=20)
 SMALL = AIRLConfig.nav5d(n_sim=4, episodes_per_update=4, n_w=8, n_expert=8, disc_lr=0.05,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from irl.context import ContextSampler, EpisodeRecord, archetype_returns
+from selfplay.context import ContextSampler, EpisodeRecord, archetype_returns
 
 
 def on_simplex(w: np.ndarray) -> bool:

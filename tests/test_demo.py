@@ -5,9 +5,10 @@ import json
 import numpy as np
 
 from arena import OBSERVATION_NAMES, PAPER
-from irl.checkpoint import save_policy
-from irl.demo import SHIPPED_CARD, SHIPPED_POLICY, main
-from irl.policy import ContextualActorCritic
+from irl.demo import main
+from irl.shipped import SHIPPED_CARD, SHIPPED_POLICY
+from selfplay.checkpoint import save_policy
+from selfplay.policy import ContextualActorCritic
 from selfplay.train import load_arena_policy
 
 

@@ -12,8 +12,8 @@ import pytest
 
 from arena.navigation import NavConfig, VectorNavigation
 from irl.demos import MEMBERS, load_demos, save_demos, user_names
-from irl.policy import ContextualActorCritic
 from irl.trajectories import Trajectories, simulate
+from selfplay.policy import ContextualActorCritic
 
 CFG = NavConfig(dims=2, num_goals=2, max_steps=6)
 

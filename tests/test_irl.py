@@ -11,16 +11,16 @@ import torch
 
 from arena import VectorArena
 from arena.navigation import NavConfig, VectorNavigation
-from irl.checkpoint import ContextualPolicy, save_policy
-from irl.context import ContextSampler
 from irl.demos import save_demos
 from irl.gradient import PRESETS, IRLConfig, irl_loss, shard, solve_population
 from irl.metrics import skl, skl_baseline
-from irl.policy import ContextualActorCritic
 from irl.population import DERK_POPULATION, record_population, sample_weights
-from irl.ppo import PPOConfig, PPOTrainer
 from irl.trajectories import simulate, simulate_returns
 from selfplay.bots import HeuristicBot
+from selfplay.checkpoint import ContextualPolicy, save_policy
+from selfplay.context import ContextSampler
+from selfplay.policy import ContextualActorCritic
+from selfplay.ppo import PPOConfig, PPOTrainer
 
 NAV = NavConfig(dims=2, num_goals=3, max_steps=30)  # K = 3 goals in 2-D: w is identifiable
 

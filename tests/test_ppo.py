@@ -12,16 +12,16 @@ import torch
 
 from arena.navigation import NavConfig, VectorNavigation, optimal_position
 from arena.protocol import StepBatch
-from irl.checkpoint import (
+from selfplay.checkpoint import (
     ContextualPolicy,
     load_policy,
     load_trainer_state,
     save_policy,
     save_trainer_state,
 )
-from irl.context import ContextSampler
-from irl.policy import ContextualActorCritic
-from irl.ppo import PRESETS, PPOConfig, PPOTrainer
+from selfplay.context import ContextSampler
+from selfplay.policy import ContextualActorCritic
+from selfplay.ppo import PRESETS, PPOConfig, PPOTrainer
 
 TINY = NavConfig(dims=2, num_goals=2, max_steps=30)
 # Threshold picked from real runs (seed 0, 256 envs, 2 episodes/update, 10 epochs): the mean

@@ -238,8 +238,8 @@ def test_many_recordings_keep_threads_flat(tmp_path):
 
 
 def test_cli_records_bots_and_a_policy(tmp_path):
-    from irl.checkpoint import save_policy
-    from irl.policy import ContextualActorCritic
+    from selfplay.checkpoint import save_policy
+    from selfplay.policy import ContextualActorCritic
 
     ckpt = save_policy(tmp_path / "p.pt", ContextualActorCritic(64, 2, arena.ACTION_NVEC,
                                                                 (16,), seed=0),

@@ -5,9 +5,9 @@ import pytest
 import torch
 
 from arena import OBSERVATION_NAMES, VectorArena
-from irl.checkpoint import load_policy, save_policy
-from irl.policy import ContextualActorCritic
 from selfplay.bots import HeuristicBot, RandomBot
+from selfplay.checkpoint import load_policy, save_policy
+from selfplay.policy import ContextualActorCritic
 from selfplay.schedule import SelfPlayConfig, SelfPlayOpponent, learner_rows
 from selfplay.train import load_arena_policy, main
 

@@ -19,9 +19,7 @@
 from __future__ import annotations
 
 import argparse
-import resource
 import sys
-import time
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -30,21 +28,13 @@ import torch
 
 from arena.config import PRESETS as ARENA_PRESETS
 from arena.core import VectorArena
-from irl.checkpoint import ContextualPolicy
-from irl.demos import save_demos
-from irl.gradient import IRLConfig, solve_population
-from irl.infer import check_match
-from irl.metrics import mae, pearson, per_subreward
-from irl.plots import (
-    atomic_write_bytes,
-    plot_convergence,
-    plot_cross,
-    plot_population_histograms,
-    to_json,
-    write_results,
-)
-from irl.population import DERK_POPULATION, simulate_population
+from irl.compat import check_match
+from irl.gradient import IRLConfig
+from irl.population import DERK_POPULATION
+from irl.recovery import run_experiment
+from irl.shipped import SHIPPED_POLICY
 from selfplay.bots import BOTS
+from selfplay.checkpoint import ContextualPolicy
 
 
 def train_policy(out_dir: Path, seed: int = 0, extra: Sequence[str] | None = None) -> Path:
@@ -57,56 +47,6 @@ def train_policy(out_dir: Path, seed: int = 0, extra: Sequence[str] | None = Non
     train_main(["--out", str(run), "--seed", str(seed), *(RECOMMENDED if extra is None
                                                            else extra)])
     return run / "policy.pt"
-
-
-def run_experiment(policy: ContextualPolicy, out: Path, arena_cfg, subpops, episodes: int,
-                   config: IRLConfig, seed: int = 0, bot_name: str = "heuristic",
-                   shard_size: int | None = None, progress: bool = True,
-                   save_all_demos: bool = False, policy_path: str | None = None,
-                   plots: int = 4) -> tuple[dict, object, object]:
-    """Simulate the population, infer every user's w, write results and figures to ``out``.
-
-    Returns (summary, population, IRL result); shared by this CLI and ``irl.demo``.
-    """
-    out.mkdir(parents=True, exist_ok=True)
-    names = tuple(arena_cfg.subrewards)
-
-    def factory(n: int) -> VectorArena:
-        return VectorArena(n, arena_cfg)
-
-    bot = BOTS[bot_name]()
-    t0 = time.perf_counter()
-    pop = simulate_population(policy, factory, 2, subpops, episodes=episodes, seed=seed,
-                              bot=bot, lean=not save_all_demos)
-    t_pop = time.perf_counter() - t0
-    if pop.trajectories is not None:
-        save_demos(out / "demos.npz", pop.trajectories)
-    result = solve_population(pop.expert_returns(), policy, factory, config, seed=seed,
-                              bot=bot, shard_size=shard_size, progress=progress)
-    n_users = len(pop.user_ids)
-    true_d, rec_d = pop.weights[:, 0], result.weights[:, 0]
-    rho = pearson(true_d, rec_d) if n_users > 1 else float("nan")
-    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    summary = {
-        "users": n_users, "episodes_per_user": episodes, "rho_w_dmg": rho,
-        "mae_w_dmg": mae(true_d, rec_d), "per_subreward": per_subreward(
-            pop.weights, result.weights, names),
-        "irl_seconds": result.seconds, "seconds_per_user": result.seconds / n_users,
-        "env_steps_per_user": float(result.env_steps.mean()),
-        "learner_steps_per_user": float(result.learner_steps.mean()),
-        "population_seconds": t_pop, "peak_memory_mb": peak_mb, "config": result.config,
-        "policy": policy_path, "bot": bot_name, "seed": seed,
-    }  # fmt: skip
-    write_results(out, result.user_ids, result.weights, names, pop.weights,
-                  extra={"subpopulation": list(pop.labels),
-                         "env_steps": result.env_steps.tolist()}, summary=summary)
-    plot_population_histograms(out / "population_histograms.png", true_d, rec_d, pop.labels)
-    plot_cross(out / "cross_plot.png", true_d, rec_d, pop.labels)
-    for j in range(min(plots, n_users)):
-        plot_convergence(out / f"convergence_user_{j}.png", result.w_history[:, j], names,
-                         pop.weights[j], title=f"user {j} ({pop.labels[j]})")
-    atomic_write_bytes(out / "summary.json", to_json(summary).encode())
-    return summary, pop, result
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -144,8 +84,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     torch.set_num_threads(max(1, args.threads))
     out = Path(args.out)
     if args.policy is None:
-        from irl.demo import SHIPPED_POLICY
-
         if args.retrain or not SHIPPED_POLICY.exists():
             args.policy = str(train_policy(out, seed=args.seed))
         else:

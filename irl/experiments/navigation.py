@@ -35,16 +35,16 @@ from tqdm import tqdm
 from arena.atomic import atomic_write_bytes
 from arena.navigation import NavConfig, VectorNavigation
 from irl.airl import AIRL, AIRLConfig
-from irl.checkpoint import load_policy, save_policy
-from irl.context import ContextSampler
 from irl.experiments import nav_plots
 from irl.gradient import IRLConfig, solve_population, user_seed
 from irl.metrics import normalised_regret, regret, skl, skl_baseline
 from irl.plots import plot_convergence, smooth, to_json
-from irl.policy import ContextualActorCritic
 from irl.population import SubPopulation, record_population, sample_weights
-from irl.ppo import PPOConfig, PPOTrainer
 from irl.trajectories import simulate_returns
+from selfplay.checkpoint import load_policy, save_policy
+from selfplay.context import ContextSampler
+from selfplay.policy import ContextualActorCritic
+from selfplay.ppo import PPOConfig, PPOTrainer
 
 _TAG_REGRET = 4  # seed tag of the regret episodes (gradient.py: 0-2, population.py: 3)
 

@@ -70,7 +70,7 @@ class ContextualActorCritic(nn.Module):
         self.critic = _mlp([n_in, *hidden, 1], 1.0, gen)
 
     def architecture(self) -> dict[str, Any]:
-        """Constructor arguments (JSON-able), used by :mod:`irl.checkpoint`."""
+        """Constructor arguments (JSON-able), used by :mod:`selfplay.checkpoint`."""
         return {
             "obs_size": self.obs_size,
             "num_subrewards": self.num_subrewards,

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from arena.atomic import atomic_write
-from irl.policy import ContextualActorCritic
+from selfplay.policy import ContextualActorCritic
 
 FORMAT = "crlirl.contextual_policy.v1"
 TRAINER_FORMAT = "crlirl.ppo_trainer.v1"

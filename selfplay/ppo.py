@@ -31,9 +31,9 @@ import torch
 from torch import nn
 
 from arena.protocol import BatchedEnv
-from irl.checkpoint import to_numpy_tree, to_torch_tree
-from irl.context import ContextSampler, EpisodeRecord
-from irl.policy import ContextualActorCritic
+from selfplay.checkpoint import to_numpy_tree, to_torch_tree
+from selfplay.context import ContextSampler, EpisodeRecord
+from selfplay.policy import ContextualActorCritic
 
 Opponent = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 

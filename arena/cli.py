@@ -1,0 +1,165 @@
+"""Command lines from frozen configuration dataclasses, with their field docstrings as help.
+
+Configuration is declared once, as a dataclass whose every field has a docstring under it
+(CleanRL's ``Args`` convention). :func:`field_docs` reads those docstrings from the source,
+:func:`add_dataclass_arguments` turns the fields into ``--kebab-case`` options whose help is
+that text, and :func:`parse_overrides` turns ``KEY=VALUE`` strings into typed overrides, with
+the type taken from the field's annotation. :func:`positive_int` and friends are the one
+validation of numeric configuration values.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import functools
+import inspect
+import math
+import textwrap
+import types
+import typing
+from collections.abc import Sequence
+from typing import Any
+
+
+@functools.cache
+def field_docs(cls: type) -> dict[str, str]:
+    """``{field: docstring}`` for the string literals right under each field of ``cls``."""
+    try:
+        source = textwrap.dedent(inspect.getsource(cls))
+    except (OSError, TypeError):
+        return {}
+    body = ast.parse(source).body[0].body  # type: ignore[attr-defined]
+    docs: dict[str, str] = {}
+    for node, after in zip(body, body[1:], strict=False):
+        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+                and isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
+                and isinstance(after.value.value, str)):
+            docs[node.target.id] = " ".join(inspect.cleandoc(after.value.value).split())
+    return docs
+
+
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _base_type(hint: Any) -> tuple[Any, bool]:
+    """(the non-None type of ``hint``, whether None is allowed)."""
+    args = typing.get_args(hint)
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        rest = [a for a in args if a is not type(None)]
+        return (rest[0] if len(rest) == 1 else str), len(rest) != len(args)
+    return hint, False
+
+
+def convert(value: str, hint: Any, what: str) -> Any:
+    """``value`` (a command-line string) as the annotated type ``hint``; ValueError if not."""
+    base, optional = _base_type(hint)
+    if optional and value.lower() in ("none", "null", ""):
+        return None
+    try:
+        if base is bool:
+            if value.lower() in ("1", "true", "yes", "on"):
+                return True
+            if value.lower() in ("0", "false", "no", "off"):
+                return False
+            raise ValueError(value)
+        if typing.get_origin(base) is tuple:
+            inner = typing.get_args(base)[0]
+            return tuple(inner(v) for v in value.split(",") if v.strip())
+        if base in (int, float, str):
+            return base(value)
+    except ValueError:
+        raise ValueError(f"{what}: expected {getattr(base, '__name__', base)}, "
+                         f"got {value!r}") from None
+    return value
+
+
+def parse_overrides(cls: type, items: Sequence[str], option: str = "--set") -> dict[str, Any]:
+    """``["num_epochs=10", "norm_adv=false"]`` -> typed overrides of fields of ``cls``.
+
+    Unknown keys and values that do not convert raise ValueError naming the item and what was
+    expected.
+    """
+    hints, names = _hints(cls), [f.name for f in dataclasses.fields(cls)]
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or key not in names:
+            raise ValueError(f"{option} {item!r}: expected KEY=VALUE with KEY one of "
+                             f"{sorted(names)}")
+        out[key] = convert(value, hints[key], f"{option} {key}")
+    return out
+
+
+def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type,
+                            skip: Sequence[str] = ()) -> None:
+    """One ``--field-name`` option per field of ``cls`` (help: the field's docstring)."""
+    hints, docs = _hints(cls), field_docs(cls)
+    for f in dataclasses.fields(cls):
+        if f.name in skip:
+            continue
+        flag = "--" + f.name.replace("_", "-")
+        default = f.default if f.default is not dataclasses.MISSING else (
+            f.default_factory() if f.default_factory is not dataclasses.MISSING else None)
+        text = docs.get(f.name, "")
+        base, _ = _base_type(hints[f.name])
+        if base is bool and default is False:
+            parser.add_argument(flag, dest=f.name, action="store_true", help=text)
+            continue
+        required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+        shown = "" if required or default is None else f" (default: {_show(default)})"
+        parser.add_argument(
+            flag, dest=f.name, default=default, required=required,
+            type=functools.partial(_typed, hint=hints[f.name], what=flag),
+            metavar=f.name.upper(), help=text + shown,
+        )
+
+
+def _typed(value: str, hint: Any, what: str) -> Any:
+    try:
+        return convert(value, hint, what)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _show(value: Any) -> str:
+    if isinstance(value, tuple):
+        return ",".join(str(v) for v in value)
+    return str(value)
+
+
+def from_namespace(cls: type, namespace: argparse.Namespace, **extra: Any) -> Any:
+    """An instance of ``cls`` from the parsed options of :func:`add_dataclass_arguments`."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    values = {k: v for k, v in vars(namespace).items() if k in names}
+    return cls(**{**values, **extra})
+
+
+# ---- the one validation of numeric configuration values --------------------------------
+def positive_int(owner: str, name: str, value: Any) -> None:
+    """Raise ValueError unless ``value`` is an integer >= 1 (bools are refused)."""
+    if isinstance(value, bool) or not isinstance(value, int | _np_integer()) or value < 1:
+        raise ValueError(f"{owner}.{name} must be a positive integer, got {value!r}")
+
+
+def positive_number(owner: str, name: str, value: Any, allow_zero: bool = False) -> None:
+    """Raise ValueError unless ``value`` is a finite number > 0 (>= 0 with ``allow_zero``)."""
+    ok = (isinstance(value, int | float) and not isinstance(value, bool)
+          and math.isfinite(value) and (value >= 0 if allow_zero else value > 0))
+    if not ok:
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ValueError(f"{owner}.{name} must be a finite number {bound}, got {value!r}")
+
+
+def unit_interval(owner: str, name: str, value: Any) -> None:
+    """Raise ValueError unless ``value`` is a number in [0, 1]."""
+    if not (isinstance(value, int | float) and not isinstance(value, bool) and 0 <= value <= 1):
+        raise ValueError(f"{owner}.{name} must lie in [0, 1], got {value!r}")
+
+
+def _np_integer() -> type:
+    import numpy as np
+
+    return np.integer
