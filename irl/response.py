@@ -74,11 +74,10 @@ class DesignConfig:
     """Play the policy's most likely action instead of sampling."""
 
     def __post_init__(self) -> None:
-        for name in ("episodes", "grid", "degree", "max_slots"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"DesignConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if self.grid < 2:
-            raise ValueError(f"DesignConfig.grid must be >= 2, got {self.grid}")
+        for name, least in (("episodes", 2), ("grid", 2), ("degree", 1), ("max_slots", 1)):
+            if int(getattr(self, name)) < least:
+                raise ValueError(f"DesignConfig.{name} must be >= {least}, got "
+                                 f"{getattr(self, name)}")  # fmt: skip
 
 
 def simplex_lattice(k: int, divisions: int) -> np.ndarray:
@@ -128,9 +127,10 @@ class ResponseModel:
     design: np.ndarray
     """(G, K) the weight vectors simulated, rows on the simplex."""
     returns: np.ndarray
-    """(G, N, K) sub-reward return vector of every episode at every design point."""
+    """(G, N, D) return vector of every episode at every design point: the K sub-reward
+    returns in a stored model, D features of them in one :mod:`irl.amortised` derives."""
     subreward_names: tuple[str, ...]
-    """Names of the K sub-rewards, in the order of the returns' last axis."""
+    """Names of the D entries of the returns' last axis."""
     policy_sha256: str
     """:func:`policy_sha256` of the policy simulated."""
     env_config: dict[str, Any]
@@ -142,10 +142,12 @@ class ResponseModel:
 
     def __post_init__(self) -> None:
         g, k = self.design.shape
-        if self.returns.ndim != 3 or self.returns.shape[0] != g or self.returns.shape[2] != k:
-            raise ValueError(f"returns shape {self.returns.shape} does not fit design {g} x {k}")
-        if len(self.subreward_names) != k:
-            raise ValueError(f"{len(self.subreward_names)} sub-reward names for K = {k}")
+        if self.returns.ndim != 3 or self.returns.shape[0] != g or self.returns.shape[1] < 2:
+            raise ValueError(f"returns shape {self.returns.shape} does not fit design {g} x {k} "
+                             "(and at least 2 episodes per point)")  # fmt: skip
+        if len(self.subreward_names) != self.returns.shape[2]:
+            raise ValueError(f"{len(self.subreward_names)} names for {self.returns.shape[2]} "
+                             "returns per episode")  # fmt: skip
         if not (np.all(np.isfinite(self.design)) and np.all(np.isfinite(self.returns))):
             raise ValueError("response model holds NaN or infinite values")
         if np.any(self.design < -1e-9) or np.any(np.abs(self.design.sum(1) - 1) > 1e-6):

@@ -1,0 +1,119 @@
+"""Accuracy and calibration of amortised IRL on simulated populations with known w.
+
+    python benchmarks/eval_amortised.py simulate --cache runs/amortised_pops
+    python benchmarks/eval_amortised.py evaluate --cache runs/amortised_pops \
+        --response runs/shipped.response.npz
+
+``simulate`` records the populations once with the shipped policy (returns only), one file
+per (population, seed): the paper's Derk population at 128 episodes per player (its first 64
+episodes are the 64-episode population: episode k of user u is seeded by (seed, u, 3, k)
+alone), a population spread over [0, 1] (40 players, w_dmg ~ Beta(1, 1)) and the paper's
+population acting greedily, each at seeds 0, 1, 2 (reported) and 100 (validation: any tuning
+is chosen there, never on a reported seed). ``evaluate`` infers every player with
+:mod:`irl.amortised` and prints rho, MAE, 90% coverage and the mean interval width of w_dmg,
+per seed and as mean +- sd over the reported seeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from arena import PAPER, VectorArena
+from arena.atomic import atomic_write
+from irl.amortised import AmortisedConfig, infer_returns
+from irl.metrics import mae, pearson
+from irl.population import DERK_POPULATION, SubPopulation, simulate_population
+from irl.response import load_response
+from irl.shipped import SHIPPED_POLICY
+from selfplay.bots import HeuristicBot
+from selfplay.checkpoint import ContextualPolicy
+
+SPREAD = (SubPopulation("spread", 40, "beta", (1.0, 1.0)),)
+# name: (sub-populations, episodes simulated, episodes used, greedy players)
+POPULATIONS = {
+    "derk64": (DERK_POPULATION, 128, 64, False),
+    "derk128": (DERK_POPULATION, 128, 128, False),
+    "spread64": (SPREAD, 64, 64, False),
+    "greedy64": (DERK_POPULATION, 64, 64, True),
+}
+REPORTED_SEEDS = (0, 1, 2)
+VALIDATION_SEED = 100
+
+
+def cache_file(cache: Path, name: str, seed: int) -> Path:
+    subpops, sim_eps, _, greedy = POPULATIONS[name]
+    stem = f"{subpops[0].name}_{sim_eps}{'_greedy' if greedy else ''}_seed{seed}"
+    return cache / f"{stem}.npz"
+
+
+def simulate(cache: Path, seeds: list[int]) -> None:
+    policy = ContextualPolicy.load(SHIPPED_POLICY)
+    for name, (subpops, sim_eps, _, greedy) in POPULATIONS.items():
+        for seed in seeds:
+            path = cache_file(cache, name, seed)
+            if path.exists():
+                continue
+            pop = simulate_population(policy, lambda n: VectorArena(n, PAPER), 2, subpops,
+                                      episodes=sim_eps, seed=seed, bot=HeuristicBot(),
+                                      lean=True, deterministic=greedy)  # fmt: skip
+            atomic_write(path, lambda f, p=pop: np.savez(f, weights=p.weights,
+                                                         returns=p.returns))  # fmt: skip
+            print(f"simulated {path.name}", flush=True)
+
+
+def evaluate_one(model, cache: Path, name: str, seed: int, config: AmortisedConfig) -> dict:
+    _, _, use_eps, _ = POPULATIONS[name]
+    with np.load(cache_file(cache, name, seed), allow_pickle=False) as z:
+        w_true, returns = z["weights"], z["returns"][:, :use_eps]
+    post = infer_returns(model, returns, config=config)
+    t, r = w_true[:, 0], post.mean[:, 0]
+    lo, hi = post.lower[:, 0], post.upper[:, 0]
+    return {"rho": pearson(t, r), "mae": mae(t, r),
+            "coverage": float(np.mean((t >= lo) & (t <= hi))),
+            "width": float(np.mean(hi - lo)), "wide": float(np.mean(post.wide))}
+
+
+def evaluate(cache: Path, response: Path, seeds: list[int], config: AmortisedConfig) -> dict:
+    model = load_response(response)
+    table = {}
+    for name in POPULATIONS:
+        rows = [evaluate_one(model, cache, name, s, config) for s in seeds
+                if cache_file(cache, name, s).exists()]
+        if not rows:
+            continue
+        table[name] = {k: (float(np.mean([r[k] for r in rows])),
+                           float(np.std([r[k] for r in rows], ddof=1)) if len(rows) > 1
+                           else float("nan")) for k in rows[0]}  # fmt: skip
+        cells = "  ".join(f"{k} {m:.3f} +- {s:.3f}" for k, (m, s) in table[name].items())
+        print(f"{name:>9} ({len(rows)} seeds)  {cells}")
+    return table
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("mode", choices=("simulate", "evaluate"))
+    p.add_argument("--cache", default="runs/amortised_pops", help="population files")
+    p.add_argument("--response", help="response model file (evaluate)")
+    p.add_argument("--seeds", type=int, nargs="*", help="default: 0 1 2 (evaluate), "
+                   "0 1 2 100 (simulate)")
+    p.add_argument("--validation", action="store_true", help="evaluate on seed 100 only")
+    p.add_argument("--config", default="{}", help="JSON overrides of AmortisedConfig")
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    cache = Path(args.cache)
+    if args.mode == "simulate":
+        simulate(cache, args.seeds or [*REPORTED_SEEDS, VALIDATION_SEED])
+        return 0
+    seeds = [VALIDATION_SEED] if args.validation else (args.seeds or list(REPORTED_SEEDS))
+    evaluate(cache, Path(args.response), seeds, AmortisedConfig(**json.loads(args.config)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
