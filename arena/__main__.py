@@ -69,13 +69,13 @@ def main(argv: list[str] | None = None) -> int:
             if episode == 0 and not args.no_gif:
                 frames.append(render_arena(env.state, 0, env.config, size=320))
             batch = env.step(acts)
-            ev = env.last_events
+            ev = batch.info["events"]
             damage += ev.damage_dealt.sum(axis=1)
             healed += ev.hp_healed.sum(axis=1)
             deaths += ev.died[:, :6].sum(axis=1)
             obs = batch.obs
             steps += 1
-        score = env.final_scores
+        score = batch.info["final_state"].score
         for i in range(args.arenas):
             print(f"{episode:>7} {i:>5} {score[i, 0]:>5.0f} {score[i, 1]:>5.0f}"
                   f" {damage[i]:>7.0f} {healed[i]:>7.0f} {deaths[i]:>6.0f}")

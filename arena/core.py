@@ -9,12 +9,13 @@ from __future__ import annotations
 import json
 
 import numpy as np
+from gymnasium.vector import AutoresetMode
 
 from arena.actions import ACTION_NVEC, action_mask, decode, validate
 from arena.config import PAPER, ArenaConfig
-from arena.observe import NUM_FEATURES, observe
+from arena.observe import NUM_FEATURES, OBSERVATION_NAMES, observe
 from arena.physics import PhysicsWorld
-from arena.protocol import StepBatch, check_simplex
+from arena.protocol import AUTORESET_MODE, StepBatch, check_simplex
 from arena.rewards import paper_subrewards, subrewards
 from arena.rules import (
     TEAM_OF_ENTITY,
@@ -48,6 +49,10 @@ class VectorArena:
     focusable targets, ready slots) is computed once at the end of each step and reused by
     the next, so after editing ``state`` by hand call :meth:`refresh` (or use :meth:`place`).
 
+    ``StepBatch.info`` carries ``"events"`` (the step's :class:`arena.rules.StepEvents`:
+    casts fired, damage dealt, HP healed, deaths) and, on a step that ended an episode,
+    ``"final_state"``: the whole :class:`ArenaState` before the reset.
+
     Args:
         num_arenas: arenas stepped together.
         config: an :class:`ArenaConfig` (the paper's set-up by default).
@@ -65,9 +70,12 @@ class VectorArena:
         if config is not None and not isinstance(config, ArenaConfig):
             raise ValueError(f"config: expected an ArenaConfig, got {type(config).__name__}")
         self.config = config or PAPER
-        self.num_arenas = int(num_arenas)
+        self.metadata = {"autoreset_mode": AUTORESET_MODE if autoreset else AutoresetMode.DISABLED}
+        self.num_arenas = self.num_slots = int(num_arenas)
+        self.agents_per_slot = U
         self.num_agents = self.num_arenas * U
         self.observation_size = NUM_FEATURES
+        self.observation_names = tuple(OBSERVATION_NAMES)
         self.action_nvec = ACTION_NVEC.copy()
         self.subreward_names = tuple(self.config.subrewards)
         self.autoreset = autoreset
@@ -83,12 +91,6 @@ class VectorArena:
         self._can_focus = self._free = self._ready = None
         self._ended = np.zeros(self.num_arenas, bool)
         self.last_events: StepEvents | None = None
-        # Set when episodes end: the last observations and team scores before the reset.
-        self.final_observations: np.ndarray | None = None
-        self.final_scores: np.ndarray | None = None
-        # A copy of the whole state taken just before that reset, so recorders see the
-        # episode's last positions and HP even under autoreset (only when an episode ends).
-        self.final_state: ArenaState | None = None
 
     # ----------------------------------------------------------------- weights and resets
     def set_weights(self, weights: np.ndarray, rows: np.ndarray | None = None) -> None:
@@ -244,6 +246,10 @@ class VectorArena:
     def action_mask(self) -> np.ndarray:
         return action_mask(self.state, self._can_focus, self.config)
 
+    def config_dict(self) -> dict:
+        """The configuration as a JSON-able dict, tagged ``"env": "VectorArena"``."""
+        return {"env": type(self).__name__, **self.config.to_dict()}
+
     @property
     def alive(self) -> np.ndarray:
         """(N,) bool: which rows' units are alive."""
@@ -313,12 +319,15 @@ class VectorArena:
         if any_ended:
             truncated = (np.repeat(ended, U) & active.reshape(-1)) & ~terminated
         self.last_events = events
+        info: dict = {"events": events}
         obs, mask = self._observe_and_mask(facing)
+        final_obs = None
         episode_start = np.zeros(n, bool)
         if any_ended:
-            self.final_observations = obs.copy()
-            self.final_scores = st.score.copy()
-            self.final_state = st.copy()
+            # The episode's last observation and state (positions, HP, scores) before the
+            # reset, so learners bootstrap from it and recorders draw the last frame.
+            final_obs = obs.copy()
+            info["final_state"] = st.copy()
             if self.autoreset:
                 self.reset_arenas(np.flatnonzero(ended))
                 obs, mask = self._observe_and_mask()
@@ -328,7 +337,7 @@ class VectorArena:
         return StepBatch(
             obs=obs, subrewards=phi.astype(np.float32), rewards=rewards.astype(np.float32),
             terminated=terminated, truncated=truncated, active=active.reshape(-1),
-            episode_start=episode_start, action_mask=mask,
+            episode_start=episode_start, action_mask=mask, final_obs=final_obs, info=info,
         )
 
     def _observe_and_mask(self, facing: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -16,6 +16,7 @@ task's episode index. That keeps every reset vectorised (no Python loop over tas
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -23,7 +24,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from arena.protocol import StepBatch, check_simplex
+from arena.protocol import AUTORESET_MODE, StepBatch, check_simplex
 
 POSITION_BOUND = 1.0  # positions are clipped to [-1, 1]^m, so observations stay in [-1, 1]
 
@@ -166,7 +167,9 @@ class VectorNavigation:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         self.config = config if config is not None else NavConfig()
         c = self.config
-        self.num_agents = int(num_envs)
+        self.metadata = {"autoreset_mode": AUTORESET_MODE}
+        self.num_agents = self.num_slots = int(num_envs)
+        self.agents_per_slot = 1
         self.observation_size = c.observation_size
         self.action_nvec = c.action_nvec
         self.subreward_names = tuple(f"goal_{k}" for k in range(c.num_goals))
@@ -184,7 +187,6 @@ class VectorNavigation:
         self._obs[:, c.dims :] = self.goals.reshape(-1).astype(np.float32)
         self._rows = np.arange(num_envs)
         self._started = False
-        self.final_obs = self._obs.copy()  # last step's observation before any auto-reset
 
     def _keys_from(self, seed: SeedLike) -> np.ndarray:
         seqs = env_seeds(seed, self.num_agents)
@@ -218,8 +220,7 @@ class VectorNavigation:
             self._episode[:] = -1
         self._begin_episodes(self._rows)
         self._started = True
-        self.final_obs = self._write_obs()
-        return self.final_obs.copy()
+        return self._write_obs()
 
     def _validate_actions(self, actions: Any) -> np.ndarray:
         a = np.asarray(actions)
@@ -257,12 +258,13 @@ class VectorNavigation:
         rewards = np.einsum("nk,nk->n", phi, self.weights)
         self._t += 1
         truncated = self._t >= self.config.max_steps
-        self.final_obs = self._write_obs()
+        final_obs = None
         if truncated.any():
+            final_obs = self._write_obs()
             self._begin_episodes(np.flatnonzero(truncated))
         n = self.num_agents
         return StepBatch(
-            obs=self._write_obs(),
+            obs=self._write_obs(), final_obs=final_obs,
             subrewards=phi.astype(np.float32),
             rewards=rewards.astype(np.float32),
             terminated=np.zeros(n, dtype=bool),
@@ -280,6 +282,12 @@ class VectorNavigation:
 
     def action_mask(self) -> np.ndarray:
         return np.ones((self.num_agents, int(self.action_nvec.sum())), dtype=bool)
+
+    def config_dict(self) -> dict[str, Any]:
+        """The configuration as a JSON-able dict, tagged ``"env": "VectorNavigation"``."""
+        body = {k: list(v) if isinstance(v, tuple) else v
+                for k, v in dataclasses.asdict(self.config).items()}
+        return {"env": type(self).__name__, **body}
 
     def state_dict(self) -> dict[str, Any]:
         """Everything that determines future episodes (for trainer checkpoints)."""
@@ -303,7 +311,7 @@ class VectorNavigation:
         self._pos = np.asarray(state["pos"], dtype=np.float64).copy()
         self.weights = np.asarray(state["weights"], dtype=np.float64).copy()
         self._started = bool(state["started"])
-        self.final_obs = self._write_obs()
+        self._write_obs()
 
 
 class NavigationEnv(gym.Env):
@@ -393,7 +401,8 @@ class NavigationEnv(gym.Env):
             )
         batch = self._vec.step(a[None])
         truncated = bool(batch.truncated[0])
-        obs = self._vec.final_obs[0]  # before auto-reset: Gymnasium wants the final state
+        # Before auto-reset: Gymnasium wants the final state.
+        obs = (batch.obs if batch.final_obs is None else batch.final_obs)[0]
         # The vector env already reset a truncated task; keep its obs for the next reset().
         self._pending_obs = batch.obs.copy() if truncated else None
         info = {"subrewards": batch.subrewards[0].copy(), "weights": self.weights}

@@ -8,13 +8,21 @@ A batched environment holds ``num_agents`` rows (one row per controllable agent
 slot, e.g. ``num_arenas * 6`` units). Every row has reward weights ``w`` on the
 simplex over ``subreward_names``; the environment computes the sub-reward vector
 ``phi`` and the scalar reward ``w . phi``. Observations do *not* include ``w``:
-a policy is a function ``(obs, w) -> actions`` and appends ``w`` itself.
+a :class:`Policy` is a function ``(obs, w, mask) -> actions`` and appends ``w`` itself.
+
+Rows are grouped into ``num_slots`` independent episode streams ("slots": an arena of six
+units, a navigation task) of ``agents_per_slot`` rows each, row ``r`` in slot
+``r // agents_per_slot``. ``reset(seed)`` takes an int or one ``np.random.SeedSequence`` per
+slot, and a slot's episodes depend only on its own seed: that is what lets a population be
+split into shards that reproduce the whole-population run.
 
 Auto-reset: when an episode ends, the rows of that episode are reset inside the
 same ``step`` call. The returned ``obs`` is then the first observation of the new
 episode and ``episode_start`` is ``True`` for those rows; ``subrewards``,
 ``rewards``, ``terminated`` and ``truncated`` still describe the step that ended
-the old episode. The caller may give the new episode new weights with
+the old episode, and ``final_obs`` holds the observation each row's ended episode finished
+on (Gymnasium's same-step auto-reset, declared as ``metadata["autoreset_mode"]``). The
+caller may give the new episode new weights with
 ``set_weights(w, rows)`` before the next ``step``.
 
 Rows that are not acting (a dead unit waiting for the end of its arena's
@@ -25,10 +33,27 @@ trainer keeps exactly the transitions where it is ``True``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+from gymnasium.vector import AutoresetMode
+
+AUTORESET_MODE = AutoresetMode.SAME_STEP
+"""How every batched env of the toolkit resets (see the module docstring)."""
+
+
+class Policy(Protocol):
+    """The toolkit's one policy shape, over a batch of rows.
+
+    ``obs`` (n, D) float32, ``w`` (n, K) reward weights, ``mask`` (n, sum(action_nvec)) bool
+    of allowed choices or None when everything is allowed -> actions (n, A) int64. Bots,
+    frozen learners and trained policies all have it, so they mix per row.
+    """
+
+    def __call__(self, obs: np.ndarray, w: np.ndarray, mask: np.ndarray | None = None
+                 ) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)
@@ -43,20 +68,33 @@ class StepBatch:
     active: np.ndarray  # (N,) bool, the row acted in this step
     episode_start: np.ndarray  # (N,) bool, obs is the first observation of a new episode
     action_mask: np.ndarray  # (N, sum(action_nvec)) bool, allowed choices for the next step
+    final_obs: np.ndarray | None = None  # (N, D) last observation of each row's episode
+    # before an auto-reset (equal to obs for rows not reset); None when no episode ended
+    info: Mapping[str, Any] = field(default_factory=dict)  # engine-specific extras, named in
+    # the engine's docstring (the arena: "events", and "final_state" when an episode ended)
 
 
 @runtime_checkable
 class BatchedEnv(Protocol):
     """A batch of environments with numpy arrays in and out (see module docstring)."""
 
-    num_agents: int
+    metadata: dict[str, Any]  # includes "autoreset_mode": AUTORESET_MODE
+    num_agents: int  # N rows
+    num_slots: int  # independent episode streams
+    agents_per_slot: int  # rows per slot (N = num_slots * agents_per_slot)
     observation_size: int
+    observation_names: tuple[str, ...]  # (D,)
     action_nvec: np.ndarray  # (A,) int64, sizes of the MultiDiscrete action components
     subreward_names: tuple[str, ...]
     weights: np.ndarray  # (N, K) float64, current reward weights of every row
 
-    def reset(self, seed: int | None = None) -> np.ndarray:
-        """Reset every episode; return the observations (N, D) float32."""
+    def reset(self, seed: int | list[np.random.SeedSequence] | None = None) -> np.ndarray:
+        """Reset every episode (slot j seeded by ``seed[j]`` when given a list); return the
+        observations (N, D) float32."""
+        ...
+
+    def config_dict(self) -> dict[str, Any]:
+        """The configuration as a JSON-able dict, tagged ``"env": <engine class name>``."""
         ...
 
     def step(self, actions: np.ndarray) -> StepBatch:

@@ -18,11 +18,11 @@ import json
 import time
 
 from selfplay.evaluate import W_GRID, contextual_checks, evaluate_contextual, format_table
-from selfplay.train import RECOMMENDED, load_arena_policy
+from selfplay.train import load_arena_policy, recommended_args
 from selfplay.train import main as train_main
 
 # The configuration the shipped policy and the README's figures come from.
-DEFAULT_TRAINING = RECOMMENDED
+DEFAULT_TRAINING = recommended_args()
 
 
 def run() -> None:

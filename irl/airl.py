@@ -203,8 +203,11 @@ class AIRLRewardEnv:
     def __init__(self, env: VectorNavigation, discriminator: AIRLDiscriminator,
                  policy: ContextualActorCritic) -> None:
         self.env, self.discriminator, self.policy = env, discriminator, policy
-        self.num_agents = env.num_agents
+        self.metadata = env.metadata
+        self.num_agents, self.num_slots = env.num_agents, env.num_slots
+        self.agents_per_slot = env.agents_per_slot
         self.observation_size = env.observation_size
+        self.observation_names = env.observation_names
         self.action_nvec = env.action_nvec
         self.weights = np.ones((env.num_agents, 1))
         self._obs: np.ndarray | None = None
@@ -218,7 +221,8 @@ class AIRLRewardEnv:
         if self._obs is None:
             raise RuntimeError("AIRLRewardEnv.step called before reset")
         b = self.env.step(actions)
-        s, s_next = self._obs, np.asarray(self.env.final_obs, np.float32)
+        s, s_next = self._obs, np.asarray(b.obs if b.final_obs is None else b.final_obs,
+                                          np.float32)
         a = np.asarray(actions, np.int64)
         phi = np.asarray(b.subrewards, np.float32)
         with torch.no_grad():
@@ -230,7 +234,8 @@ class AIRLRewardEnv:
         self._obs = np.asarray(b.obs, np.float32)
         return StepBatch(obs=b.obs, subrewards=reward[:, None], rewards=reward,
                          terminated=b.terminated, truncated=b.truncated, active=b.active,
-                         episode_start=b.episode_start, action_mask=b.action_mask)
+                         episode_start=b.episode_start, action_mask=b.action_mask,
+                         final_obs=b.final_obs)
 
     def set_weights(self, weights: np.ndarray, rows: np.ndarray | None = None) -> None:
         """Accepts the constant context [1] only (AIRL's policy is not contextual)."""
@@ -238,6 +243,9 @@ class AIRLRewardEnv:
 
     def action_mask(self) -> np.ndarray:
         return self.env.action_mask()
+
+    def config_dict(self) -> dict[str, Any]:
+        return {**self.env.config_dict(), "reward": "airl"}
 
     def drain(self) -> Transitions:
         """Transitions since the last drain, (T, N, ...), and forget them."""

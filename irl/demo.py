@@ -37,15 +37,16 @@ from irl.gradient import IRLConfig
 from irl.population import DERK_POPULATION
 from irl.recovery import run_experiment
 from irl.shipped import SHIPPED_POLICY
+from replays import play_episode, write_recording
+from selfplay.bots import HeuristicBot
 from selfplay.checkpoint import ContextualPolicy
+from selfplay.training import train_policy
 
 
 def load_or_train(args: argparse.Namespace, out: Path) -> tuple[ContextualPolicy, str]:
     if args.policy:
         return ContextualPolicy.load(args.policy), args.policy
     if args.retrain or not SHIPPED_POLICY.exists():
-        from irl.experiments.derk import train_policy
-
         why = "--retrain" if args.retrain else f"no shipped policy at {SHIPPED_POLICY}"
         print(f"training a contextual policy ({why}); this takes about 20-30 minutes on a "
               "2-core CPU", file=sys.stderr)
@@ -57,17 +58,16 @@ def load_or_train(args: argparse.Namespace, out: Path) -> tuple[ContextualPolicy
 def record_pairs(policy: ContextualPolicy, pop, weights: np.ndarray, out: Path,
                  seed: int) -> list[Path]:
     """One rerun file per chosen player: their episode beside the inferred policy's."""
-    from replays import play_episode, write_recording
-
+    bot = HeuristicBot()
     paths = []
     true_d = pop.weights[:, 0]
     for tag, j in (("attacker", int(np.argmax(true_d))), ("healer", int(np.argmin(true_d)))):
         w_true, w_hat = pop.weights[j], weights[j]
         info = {"user": int(pop.user_ids[j]), "w_true": w_true.tolist(),
                 "w_recovered": w_hat.tolist()}
-        expert = play_episode({0: policy}, PAPER, seed=seed + j, weights=w_true,
+        expert = play_episode({0: policy}, PAPER, seed=seed + j, weights=w_true, others=bot,
                               info={**info, "role": "player"})
-        inferred = play_episode({0: policy}, PAPER, seed=seed + j, weights=w_hat,
+        inferred = play_episode({0: policy}, PAPER, seed=seed + j, weights=w_hat, others=bot,
                                 info={**info, "role": "policy at recovered w"})
         path = write_recording(out / f"replay_{tag}_user{pop.user_ids[j]}.rrd",
                                {"player": expert, "inferred": inferred},

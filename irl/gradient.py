@@ -42,7 +42,6 @@ from irl.trajectories import (
     PolicyLike,
     Trajectories,
     default_learner_rows,
-    num_slots,
     simulate_returns,
 )
 
@@ -234,8 +233,8 @@ def solve_population(expert: Mapping[int, np.ndarray] | Sequence[np.ndarray] | T
     start = time.perf_counter()
     c, n_users, k = config, len(ids), data[0].shape[1]
     env = env_factory(n_users * c.n_sim)
-    if num_slots(env) != n_users * c.n_sim:
-        raise ValueError(f"env_factory({n_users * c.n_sim}) built {num_slots(env)} slots")
+    if env.num_slots != n_users * c.n_sim:
+        raise ValueError(f"env_factory({n_users * c.n_sim}) built {env.num_slots} slots")
     if len(env.subreward_names) != k:
         raise ValueError(f"env has {len(env.subreward_names)} sub-rewards, experts have {k}")
     rows = default_learner_rows(env, learner_unit)

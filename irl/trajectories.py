@@ -20,22 +20,21 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import torch
 
-from arena.core import VectorArena
-from arena.navigation import VectorNavigation, splitmix64
-from arena.observe import OBSERVATION_NAMES
-from arena.protocol import BatchedEnv, check_simplex
+from arena.navigation import splitmix64
+from arena.protocol import BatchedEnv, Policy, check_simplex
+from arena.rollout import Rollout
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.policy import ContextualActorCritic
 
-BotPolicy = Callable[[np.ndarray, np.ndarray, np.ndarray | None], np.ndarray]
-PolicyLike = ContextualActorCritic | ContextualPolicy | BotPolicy
+BotPolicy = Policy
+PolicyLike = ContextualActorCritic | ContextualPolicy | Policy
 
 
 @dataclass(frozen=True)
@@ -171,30 +170,13 @@ def consistency_problems(tr: Trajectories) -> list[str]:
 
 
 # ---- env helpers ----------------------------------------------------------------------------
-def num_slots(env: BatchedEnv) -> int:
-    """Independent episode streams of ``env``: arenas of a VectorArena, else rows."""
-    return env.num_arenas if isinstance(env, VectorArena) else env.num_agents
-
-
 def observation_names(env: BatchedEnv) -> tuple[str, ...]:
-    if isinstance(env, VectorArena):
-        return tuple(OBSERVATION_NAMES)
-    names = getattr(env, "observation_names", None)
-    return tuple(names) if names is not None else tuple(
-        f"obs_{i}" for i in range(env.observation_size)
-    )
+    return tuple(env.observation_names)
 
 
 def env_config_dict(env: BatchedEnv) -> dict[str, Any]:
-    """The env's configuration as a JSON-able dict (arena or navigation), tagged by type."""
-    cfg = getattr(env, "config", None)
-    if cfg is None:
-        body: dict[str, Any] = {}
-    elif hasattr(cfg, "to_dict"):
-        body = cfg.to_dict()
-    else:
-        body = dataclasses.asdict(cfg)
-    return {"env": type(env).__name__, **_jsonable(body)}
+    """The env's configuration as a JSON-able dict, tagged by type (``env.config_dict()``)."""
+    return _jsonable(env.config_dict())
 
 
 def _jsonable(x: Any) -> Any:
@@ -218,42 +200,34 @@ def slot_seeds(seed: int | Sequence[np.random.SeedSequence], n: int
     return np.random.SeedSequence(int(seed)).spawn(n)
 
 
-def reset_slots(env: BatchedEnv, seeds: Sequence[np.random.SeedSequence]) -> np.ndarray:
-    """Start a new episode in every slot, slot j seeded by ``seeds[j]``; returns obs.
-
-    VectorNavigation and VectorArena take one SeedSequence per slot. Any other env gets an
-    int seed derived from the first slot (no per-slot guarantee).
-    """
-    if isinstance(env, VectorArena | VectorNavigation):
-        return env.reset(seed=list(seeds))
-    return env.reset(seed=int(seeds[0].generate_state(1)[0]))
-
-
 def default_learner_rows(env: BatchedEnv, unit: int = 0) -> np.ndarray:
-    """Unit ``unit`` (0 = home_0) of every arena for a VectorArena; every row otherwise."""
-    if isinstance(env, VectorArena):
-        return np.arange(env.num_arenas, dtype=np.int64) * 6 + int(unit)
-    return np.arange(env.num_agents, dtype=np.int64)
+    """Agent ``unit`` of every slot (unit 0 = home_0 of every arena; every navigation task)."""
+    return np.arange(env.num_slots, dtype=np.int64) * env.agents_per_slot + int(unit)
 
 
 # ---- the policy's side of a rollout ---------------------------------------------------------
 
 
-class _Actor:
-    """Actions of the learner rows: Gumbel-max over the policy's float64 log-probabilities
-    with noise hashed from (row key, step, choice), or the callable itself if it is no
-    :class:`ContextualActorCritic`."""
+class SlotSeededActor:
+    """A :class:`arena.protocol.Policy` for the learner rows of a rollout: Gumbel-max over the
+    policy's float64 log-probabilities with noise hashed from (row key, step, choice), so a
+    row's actions depend on its own key alone; or the callable itself if it is no
+    :class:`ContextualActorCritic`. Each call is the next step."""
 
-    def __init__(self, policy: PolicyLike, deterministic: bool) -> None:
+    def __init__(self, policy: PolicyLike, keys: np.ndarray, deterministic: bool) -> None:
         module = policy.module if isinstance(policy, ContextualPolicy) else policy
         self.module: ContextualActorCritic | None = None
         self.callable = policy
         if isinstance(module, ContextualActorCritic):
             self.module = copy.deepcopy(module).double().eval()
+        self.keys = keys
         self.deterministic = deterministic
+        self.step = 0
 
-    def __call__(self, obs: np.ndarray, w: np.ndarray, mask: np.ndarray | None,
-                 keys: np.ndarray, step: int) -> np.ndarray:
+    def __call__(self, obs: np.ndarray, w: np.ndarray, mask: np.ndarray | None = None
+                 ) -> np.ndarray:
+        step, keys = self.step, self.keys
+        self.step += 1
         if self.module is None:
             return np.asarray(self.callable(obs, w, mask), dtype=np.int64)
         with torch.no_grad():
@@ -295,82 +269,97 @@ class EpisodeReturns:
     env_steps: int  # env.step calls made (each advances every slot once)
 
 
+def _learner_rows(env: BatchedEnv, learner_rows: np.ndarray | None) -> np.ndarray:
+    rows = default_learner_rows(env) if learner_rows is None else np.asarray(learner_rows)
+    rows = rows.astype(np.int64)
+    n_rows = env.num_agents
+    if rows.size == 0 or len(np.unique(rows)) != rows.size or rows.min() < 0 \
+            or rows.max() >= n_rows:  # fmt: skip
+        raise ValueError(f"learner_rows: expected distinct indices in [0, {n_rows}), got {rows}")
+    return rows
+
+
+def _row_keys(seqs: Sequence[np.random.SeedSequence], rows: np.ndarray, per_slot: int
+              ) -> np.ndarray:
+    """The action-noise key of each learner row, from its slot's seed and place in the slot."""
+    return np.array([int(seqs[r // per_slot].generate_state(4, np.uint64)[3]) for r in rows],
+                    dtype=np.uint64) + (rows % per_slot).astype(np.uint64)  # fmt: skip
+
+
+class _EpisodeRecorder:
+    """Per learner row: sums of phi and active steps of the running episode, kept for the
+    first ``episodes`` episodes; with ``record``, their observations, actions and phi too."""
+
+    def __init__(self, n_l: int, episodes: int, k: int, record: tuple[int, int, int] | None):
+        self.episodes = episodes
+        self.returns = np.zeros((n_l, episodes, k))
+        self.lengths = np.zeros((n_l, episodes), np.int64)
+        self.done = np.zeros(n_l, np.int64)
+        self.ret, self.length = np.zeros((n_l, k)), np.zeros(n_l, np.int64)
+        self.cur: dict[str, np.ndarray] | None = None
+        self.rec: dict[str, np.ndarray] | None = None
+        if record is not None:
+            t_max, d, n_act = record
+            self.cur = {"obs": np.zeros((n_l, t_max, d), np.float32),
+                        "actions": np.zeros((n_l, t_max, n_act), np.int64),
+                        "subrewards": np.zeros((n_l, t_max, k), np.float32)}  # fmt: skip
+            self.rec = {name: np.zeros((n_l, episodes, *a.shape[1:]), a.dtype)
+                        for name, a in self.cur.items()}  # fmt: skip
+
+    def add(self, obs: np.ndarray, actions: np.ndarray, phi: np.ndarray, active: np.ndarray,
+            ended: np.ndarray) -> None:
+        if self.cur is not None:
+            i = np.flatnonzero(active & (self.done < self.episodes))
+            t_max = self.cur["obs"].shape[1]
+            if i.size and self.length[i].max() >= t_max:
+                raise ValueError(f"simulate: an episode is longer than the horizon {t_max}")
+            self.cur["obs"][i, self.length[i]] = obs[i]
+            self.cur["actions"][i, self.length[i]] = actions[i]
+            self.cur["subrewards"][i, self.length[i]] = phi[i]
+        self.ret += phi
+        self.length += active
+        for i in np.flatnonzero(ended):
+            e = self.done[i]
+            if e < self.episodes:
+                self.returns[i, e], self.lengths[i, e] = self.ret[i], self.length[i]
+                if self.cur is not None and self.rec is not None:
+                    for name, arr in self.cur.items():
+                        self.rec[name][i, e] = arr[i]
+                        arr[i] = 0
+                self.done[i] += 1
+            self.ret[i], self.length[i] = 0.0, 0
+
+
 def _rollout(env: BatchedEnv, policy: PolicyLike, weights: np.ndarray,
              learner_rows: np.ndarray | None, episodes: int, bot: BotPolicy | None,
              seed: int | Sequence[np.random.SeedSequence], deterministic: bool,
              record: bool, horizon: int | None) -> tuple[EpisodeReturns, dict | None]:
-    rows = default_learner_rows(env) if learner_rows is None else np.asarray(learner_rows)
-    rows = rows.astype(np.int64)
+    rows = _learner_rows(env, learner_rows)
     n_rows, k = env.num_agents, len(env.subreward_names)
-    if rows.size == 0 or len(np.unique(rows)) != rows.size or rows.min() < 0 \
-            or rows.max() >= n_rows:  # fmt: skip
-        raise ValueError(f"learner_rows: expected distinct indices in [0, {n_rows}), got {rows}")
     w = check_simplex(np.array(np.broadcast_to(np.asarray(weights, np.float64), (rows.size, k))), k)
     if episodes < 1:
         raise ValueError(f"episodes: expected >= 1, got {episodes}")
     others = np.setdiff1d(np.arange(n_rows), rows)
     if others.size and bot is None:
         raise ValueError(f"{others.size} rows are not learner rows: give a bot policy")
-    slots = num_slots(env)
-    seqs = slot_seeds(seed, slots)
-    per_slot = n_rows // slots
-    keys = np.array([int(seqs[r // per_slot].generate_state(4, np.uint64)[3]) for r in rows],
-                    dtype=np.uint64) + (rows % per_slot).astype(np.uint64)  # fmt: skip
-    actor = _Actor(policy, deterministic)
-    obs = reset_slots(env, seqs)
+    seqs = slot_seeds(seed, env.num_slots)
+    actor = SlotSeededActor(policy, _row_keys(seqs, rows, env.agents_per_slot), deterministic)
+    rollout = Rollout(env, [(rows, actor), (others, bot)])
+    rollout.reset(seqs)
     env.set_weights(w, rows)
-    mask = np.asarray(env.action_mask(), bool)
-    full_mask = bool(mask.all())
     cfg_steps = getattr(getattr(env, "config", None), "max_steps", None)
     t_max = int(horizon or cfg_steps or 1000)
-    n_l, n_act = rows.size, len(env.action_nvec)
-    out_ret = np.zeros((n_l, episodes, k))
-    out_len = np.zeros((n_l, episodes), np.int64)
-    done = np.zeros(n_l, np.int64)
-    ret, length = np.zeros((n_l, k)), np.zeros(n_l, np.int64)
-    rec = None
-    if record:
-        d = env.observation_size
-        cur = {"obs": np.zeros((n_l, t_max, d), np.float32),
-               "actions": np.zeros((n_l, t_max, n_act), np.int64),
-               "subrewards": np.zeros((n_l, t_max, k), np.float32)}  # fmt: skip
-        rec = {name: np.zeros((n_l, episodes, *a.shape[1:]), a.dtype) for name, a in cur.items()}
-    steps = 0
-    while done.min() < episodes:
-        if steps > 100 * t_max * episodes:
+    shape = (t_max, env.observation_size, len(env.action_nvec)) if record else None
+    out = _EpisodeRecorder(rows.size, episodes, k, shape)
+    for step in rollout.play():
+        if step.t > 100 * t_max * episodes:
             raise RuntimeError("simulate: episodes never ended (check the env's auto-reset)")
-        m = None if full_mask else mask[rows]
-        actions = np.zeros((n_rows, n_act), np.int64)
-        actions[rows] = actor(obs[rows], w, m, keys, steps)
-        if others.size:
-            assert bot is not None
-            actions[others] = bot(obs[others], env.weights[others],
-                                  None if full_mask else mask[others])  # fmt: skip
-        b = env.step(actions)
-        phi = np.asarray(b.subrewards, np.float64)[rows]
-        active = np.asarray(b.active, bool)[rows]
-        if rec is not None:
-            i = np.flatnonzero(active & (done < episodes))
-            if i.size and length[i].max() >= t_max:
-                raise ValueError(f"simulate: an episode is longer than the horizon {t_max}")
-            cur["obs"][i, length[i]] = obs[rows[i]]
-            cur["actions"][i, length[i]] = actions[rows[i]]
-            cur["subrewards"][i, length[i]] = phi[i]
-        ret += phi
-        length += active
-        for i in np.flatnonzero(np.asarray(b.episode_start, bool)[rows]):
-            if done[i] < episodes:
-                out_ret[i, done[i]], out_len[i, done[i]] = ret[i], length[i]
-                if rec is not None:
-                    for name, arr in cur.items():
-                        rec[name][i, done[i]] = arr[i]
-                        arr[i] = 0
-                done[i] += 1
-            ret[i], length[i] = 0.0, 0
-        obs = np.asarray(b.obs, np.float32)
-        mask = np.asarray(b.action_mask, bool)
-        steps += 1
-    return EpisodeReturns(out_ret, out_len, steps), rec
+        b = step.batch
+        out.add(step.obs[rows], step.actions[rows], np.asarray(b.subrewards, np.float64)[rows],
+                np.asarray(b.active, bool)[rows], np.asarray(b.episode_start, bool)[rows])
+        if out.done.min() >= episodes:
+            break
+    return EpisodeReturns(out.returns, out.lengths, rollout.t), out.rec
 
 
 def simulate_returns(env: BatchedEnv, policy: PolicyLike, weights: np.ndarray, *,
@@ -395,7 +384,7 @@ def simulate(env: BatchedEnv, policy: PolicyLike, weights: np.ndarray, *,
     first ``episodes`` episodes each, ordered row by row (E = L * episodes).
 
     Args:
-        learner_rows: default unit 0 of every arena (VectorArena) or every row (others).
+        learner_rows: default agent 0 of every slot (home_0 of every arena, every task).
         bot: ``(obs, w, mask) -> actions`` for the non-learner rows, e.g. ``HeuristicBot()``.
         seed: an int (slots get ``SeedSequence(seed).spawn``) or one SeedSequence per slot.
         users: user index of each learner row (default 0..L-1).

@@ -23,7 +23,7 @@ import contextlib
 import os
 import tempfile
 import uuid
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +31,10 @@ import numpy as np
 import rerun as rr
 
 from arena.config import ArenaConfig
+from arena.core import VectorArena
 from arena.layout import U
+from arena.protocol import Policy, StepBatch
+from arena.rollout import Rollout
 from arena.rules import StepEvents
 from arena.state import ArenaState
 from replays import background
@@ -161,7 +164,7 @@ class EpisodeRecorder:
 
     Call ``recorder.after_step(env, batch)`` right after every ``env.step`` (before changing
     the weights for the next episode). Works with and without autoreset: under autoreset the
-    episode's last state is read from ``env.final_state``. An episode is recorded from its
+    episode's last state is read from ``batch.info["final_state"]``. An episode is recorded from its
     first step; a recorder attached mid-episode waits for the next one. Every ``every``-th
     episode of the slot is written, to ``out_dir / pattern.format(**info)`` (info has
     ``episode``, ``slot`` and whatever :meth:`annotate` added). Disabled (``enabled=False``
@@ -180,7 +183,7 @@ class EpisodeRecorder:
         metadata: properties of every recording, e.g. ``{"policy": checkpoint_metadata}``.
         enabled: False turns recording off.
         application_id: the rerun application id (files with the same one open together).
-        background: write finished episodes on a worker thread (see above).
+        background: write finished episodes in the background writer process (see above).
     """
 
     def __init__(self, out_dir: str | os.PathLike, slot: int = 0, *, every: int = 1,
@@ -228,18 +231,15 @@ class EpisodeRecorder:
         self._active = False
         self._pending = dict(info)
 
-    def after_step(self, env: Any, batch: Any) -> Path | None:
-        """Record the step ``env`` (a VectorArena) just took; returns a path when one is written."""
+    def after_step(self, env: VectorArena, batch: StepBatch) -> Path | None:
+        """Record the step ``env`` just took; returns a path when one is written."""
         if not self.enabled:
             return None
         a, rows = self.slot, slice(U * self.slot, U * self.slot + U)
         reset = bool(batch.episode_start[U * a])
-        state = env.final_state if reset else env.state
-        if state is None:
-            raise RuntimeError("after_step: env has no final_state; an arena core without it "
-                               "cannot be recorded under autoreset")
+        state = batch.info["final_state"] if reset else env.state
         ended = reset or int(state.t[a]) >= env.config.max_steps
-        return self.record_step(env.config, state, env.last_events, batch.subrewards[rows],
+        return self.record_step(env.config, state, batch.info["events"], batch.subrewards[rows],
                                 batch.rewards[rows], env.weights[rows], ended)
 
     def record_step(self, config: ArenaConfig, state: ArenaState, events: StepEvents | None,
@@ -331,53 +331,54 @@ class RecordingParallelEnv:
 
 
 # ------------------------------------------------------------------------------- playing
-PolicyByUnit = Any  # a policy, 6 policies, or {unit index or name: policy} (others heuristic)
+PolicyByUnit = Policy | Sequence[Policy] | Mapping[int | str, Policy]
+"""One policy for every unit, one per unit (6), or ``{unit index or name: policy}``."""
 
 
-def _policy_rows(policy_by_unit: PolicyByUnit) -> list[tuple[Any, np.ndarray]]:
-    """Group the units by policy object, so each policy is called once per step."""
+def policy_groups(policy_by_unit: PolicyByUnit, others: Policy | None = None
+                  ) -> list[tuple[np.ndarray, Policy]]:
+    """``(rows, policy)`` per distinct policy, so each is called once per step.
+
+    A mapping names some units; ``others`` plays the rest (a ValueError names the units left
+    without a policy when it is None).
+    """
     if callable(policy_by_unit):
-        per_unit = [policy_by_unit] * U
+        per_unit: list[Policy | None] = [policy_by_unit] * U
     elif isinstance(policy_by_unit, Mapping):
-        from selfplay.bots import HeuristicBot
-
-        default = HeuristicBot()
-        per_unit = [default] * U
+        per_unit = [others] * U
         for key, pol in policy_by_unit.items():
             per_unit[bp.UNIT_NAMES.index(key) if isinstance(key, str) else int(key)] = pol
+        missing = [bp.UNIT_NAMES[u] for u, pol in enumerate(per_unit) if pol is None]
+        if missing:
+            raise ValueError(f"units {missing} have no policy: name them or give others=")
     else:
         per_unit = list(policy_by_unit)
         if len(per_unit) != U:
             raise ValueError(f"policy_by_unit: expected {U} policies, got {len(per_unit)}")
-    groups: dict[int, tuple[Any, list[int]]] = {}
+    groups: dict[int, tuple[Policy, list[int]]] = {}
     for u, pol in enumerate(per_unit):
         groups.setdefault(id(pol), (pol, []))[1].append(u)
-    return [(pol, np.array(rows)) for pol, rows in groups.values()]
+    return [(np.array(rows), pol) for pol, rows in groups.values()]
 
 
 def play_episode(policy_by_unit: PolicyByUnit, config: ArenaConfig | None = None,
                  seed: int = 0, weights: np.ndarray | None = None,
-                 info: Mapping[str, Any] | None = None) -> EpisodeBuffer:
+                 info: Mapping[str, Any] | None = None, others: Policy | None = None
+                 ) -> EpisodeBuffer:
     """Play one episode in a fresh one-arena batch and return it buffered (nothing written).
 
     ``policy_by_unit``: one policy for all units, a list of 6, or ``{unit: policy}`` with
-    heuristic bots elsewhere; policies have the shape ``(obs, w, mask) -> actions (n, 5)``.
+    ``others`` on the remaining units; policies are :class:`arena.protocol.Policy` callables.
     ``weights``: (K,) or (6, K) reward weights (uniform if None), handed to the policies.
     Buffers from here go to :func:`write_recording`, alone or side by side.
     """
-    from arena.core import VectorArena
-
     env = VectorArena(1, config, seed=seed, weights=weights, autoreset=False)
-    groups = _policy_rows(policy_by_unit)
     buf = EpisodeBuffer(env.config, {"seed": seed, **(info or {})})
-    obs, mask = env.reset(seed), env.action_mask()
-    actions = np.zeros((U, len(env.action_nvec)), np.int64)
-    while int(env.state.t[0]) < env.config.max_steps:
-        for pol, rows in groups:
-            actions[rows] = pol(obs[rows], env.weights[rows], mask[rows])
-        batch = env.step(actions)
-        buf.add(env.state, 0, env.last_events, batch.subrewards, batch.rewards, env.weights)
-        obs, mask = batch.obs, batch.action_mask
+    rollout = Rollout(env, policy_groups(policy_by_unit, others))
+    rollout.reset(seed)
+    for step in rollout.play(steps=env.config.max_steps):
+        b = step.batch
+        buf.add(env.state, 0, b.info["events"], b.subrewards, b.rewards, env.weights)
     return buf
 
 
@@ -386,11 +387,12 @@ def record_episodes(policy_by_unit: PolicyByUnit, config: ArenaConfig | None = N
                     metadata: Mapping[str, Any] | None = None,
                     weights: np.ndarray | None = None,
                     pattern: str = "episode_{episode:04d}_seed{seed}.rrd",
-                    enabled: bool = True) -> list[Path]:
+                    enabled: bool = True, others: Policy | None = None) -> list[Path]:
     """Play one episode per seed with the given policies and write one ``.rrd`` each.
 
     E.g. ``record_episodes({0: learner}, seeds=range(3), weights=[0.8, 0.2],
-    metadata={"policy": meta})``: the learner on unit 0, heuristic bots on the others.
+    metadata={"policy": meta}, others=HeuristicBot())``: the learner on unit 0, heuristic
+    bots on the others.
     Returns the paths written (none when disabled, and then nothing is played).
     """
     if not recording_enabled(enabled):
@@ -398,6 +400,6 @@ def record_episodes(policy_by_unit: PolicyByUnit, config: ArenaConfig | None = N
     out = []
     for episode, seed in enumerate(seeds):
         info = {"episode": episode, **(metadata or {})}
-        buf = play_episode(policy_by_unit, config, int(seed), weights, info)
+        buf = play_episode(policy_by_unit, config, int(seed), weights, info, others)
         out.append(write_recording(Path(out_dir) / pattern.format(**buf.info), buf))
     return out

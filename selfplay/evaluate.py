@@ -14,7 +14,9 @@ import numpy as np
 
 from arena import PAPER, ArenaConfig, VectorArena
 from arena.layout import U
-from selfplay.bots import HeuristicBot, Policy
+from arena.protocol import Policy
+from arena.rollout import Rollout
+from selfplay.bots import HeuristicBot
 
 HEAL_SLOT, MELEE_SLOT = 2, 0
 W_GRID = (0.0, 0.25, 0.5, 0.75, 1.0)
@@ -36,22 +38,18 @@ def evaluate_contextual(policy: Policy, w_dmg: Sequence[float] = W_GRID, episode
     weights[learner, 1] = 1 - weights[learner, 0]
     env.set_weights(weights)
     bots = np.setdiff1d(np.arange(env.num_agents), learner)
-    bot = HeuristicBot()
-    mask = env.action_mask()
+    rollout = Rollout(env, [(learner, policy), (bots, HeuristicBot())])
+    rollout.attach(obs, env.action_mask())
     totals = {k: np.zeros(n) for k in ("damage", "healed", "heals", "melee", "r_dmg", "r_heal")}
-    for _ in range(config.max_steps):
-        acts = np.zeros((env.num_agents, 5), np.int64)
-        acts[learner] = policy(obs[learner], weights[learner], mask[learner])
-        acts[bots] = bot(obs[bots], weights[bots], mask[bots])
-        batch = env.step(acts)
-        ev = env.last_events
+    for step in rollout.play(config.max_steps):
+        batch = step.batch
+        ev = batch.info["events"]
         totals["damage"] += ev.damage_dealt[:, 0]
         totals["healed"] += ev.hp_healed[:, 0]
         totals["heals"] += ev.fired[:, 0] & (ev.fired_slot[:, 0] == HEAL_SLOT)
         totals["melee"] += ev.fired[:, 0] & (ev.fired_slot[:, 0] == MELEE_SLOT)
         totals["r_dmg"] += batch.subrewards[learner, 0]
         totals["r_heal"] += batch.subrewards[learner, 1]
-        obs, mask = batch.obs, batch.action_mask
     score = env.state.score
     win = score[:, 0] > score[:, 1]
     rows = []
@@ -71,14 +69,13 @@ def win_rate(policy: Policy, w: Sequence[float] = (1.0, 0.0), episodes: int = 32
     heuristic bots, by Derk's score (unit kill 4, statue kill 13)."""
     env = VectorArena(episodes, config, seed=seed, autoreset=False)
     obs = env.reset()
-    team = (np.arange(env.num_agents) % U) < 3
-    weights = np.tile(np.asarray(w, float), (env.num_agents, 1))
-    bot = HeuristicBot()
-    mask = env.action_mask()
-    for _ in range(config.max_steps):
-        acts = np.where(team[:, None], policy(obs, weights, mask), bot(obs, weights, mask))
-        batch = env.step(acts)
-        obs, mask = batch.obs, batch.action_mask
+    env.set_weights(np.asarray(w, float))
+    home = (np.arange(env.num_agents) % U) < 3
+    rollout = Rollout(env, [(np.flatnonzero(home), policy),
+                            (np.flatnonzero(~home), HeuristicBot())])
+    rollout.attach(obs, env.action_mask())
+    for _ in rollout.play(config.max_steps):
+        pass
     return float(np.mean(env.state.score[:, 0] > env.state.score[:, 1]))
 
 

@@ -30,12 +30,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from arena.protocol import BatchedEnv
+from arena.protocol import BatchedEnv, Policy
+from arena.rollout import Rollout
 from selfplay.checkpoint import to_numpy_tree, to_torch_tree
 from selfplay.context import ContextSampler, EpisodeRecord
 from selfplay.policy import ContextualActorCritic
-
-Opponent = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 
 @dataclass(frozen=True)
@@ -158,7 +157,7 @@ class PPOTrainer:
         context_sampler: ContextSampler,
         seed: int = 0,
         learner_rows: np.ndarray | None = None,
-        opponent: Opponent | None = None,
+        opponent: Policy | None = None,
     ) -> None:
         self.env, self.policy, self.config, self.sampler = env, policy, config, context_sampler
         n = env.num_agents
@@ -183,6 +182,7 @@ class PPOTrainer:
                 f"{len(env.subreward_names)} sub-rewards"
             )
         self.opponent = opponent
+        self.rollout = Rollout(env, [(self.opponent_rows, opponent)], caller_rows=self.learner_rows)
         self.generator = torch.Generator().manual_seed(int(seed))
         c = config
         self.actor_opt = torch.optim.Adam(policy.actor.parameters(), lr=c.actor_lr, eps=c.adam_eps)
@@ -193,8 +193,7 @@ class PPOTrainer:
         self.num_updates = max(1, math.ceil(c.total_steps / self.steps_per_update))
         self.update, self.global_step = 0, 0
         k = len(env.subreward_names)
-        self._obs = np.asarray(env.reset(seed=int(seed)), dtype=np.float32)
-        self._mask = np.asarray(env.action_mask(), dtype=bool)
+        self.rollout.reset(int(seed))
         self._weights = np.zeros((n, k))
         self._ep_return, self._ep_sub = np.zeros(n), np.zeros((n, k))
         self._ep_len = np.zeros(n, dtype=np.int64)
@@ -207,26 +206,23 @@ class PPOTrainer:
             self._weights[rows] = self.sampler.sample(rows.size)
             self.env.set_weights(self._weights[rows], rows)
 
-    def _actions(self, gen: torch.Generator) -> tuple[np.ndarray, torch.Tensor, torch.Tensor]:
-        rows, env = self.learner_rows, self.env
-        obs = torch.as_tensor(self._obs[rows])
+    def _learner_actions(self) -> tuple[np.ndarray, torch.Tensor, torch.Tensor]:
+        """pi's sampled actions of the learner rows, with their log-probabilities and values."""
+        rows, ro = self.learner_rows, self.rollout
+        obs = torch.as_tensor(ro.obs[rows])
         w = torch.as_tensor(self._weights[rows], dtype=torch.float32)
-        mask = None if self._mask.all() else torch.as_tensor(self._mask[rows])
+        m = ro.masked(rows)
+        mask = None if m is None else torch.as_tensor(m)
         with torch.no_grad():
-            act, logp, _, value = self.policy.get_action_and_value(obs, w, mask=mask, generator=gen)
-        actions = np.zeros((env.num_agents, len(env.action_nvec)), dtype=np.int64)
-        actions[rows] = act.numpy()
-        if self.opponent_rows.size:
-            o = self.opponent_rows
-            assert self.opponent is not None
-            actions[o] = self.opponent(self._obs[o], self._weights[o], self._mask[o])
-        return actions, logp, value
+            act, logp, _, value = self.policy.get_action_and_value(
+                obs, w, mask=mask, generator=self.generator)
+        return act.numpy(), logp, value
 
     def collect_rollout(self) -> _Rollout:
         """Run ``rollout_steps`` steps, recording learner transitions and finished episodes."""
-        t_len, rows = self.config.rollout_steps, self.learner_rows
+        t_len, rows, ro = self.config.rollout_steps, self.learner_rows, self.rollout
         n_l, d = rows.size, self.env.observation_size
-        k, m = self._weights.shape[1], self._mask.shape[1]
+        k, m = self._weights.shape[1], ro.mask.shape[1]
         buf = _Rollout(
             obs=torch.zeros(t_len, n_l, d), w=torch.zeros(t_len, n_l, k),
             mask=torch.ones(t_len, n_l, m, dtype=torch.bool),
@@ -239,14 +235,14 @@ class PPOTrainer:
         learner = np.zeros(self.env.num_agents, dtype=bool)
         learner[rows] = True
         for t in range(t_len):
-            buf.obs[t] = torch.as_tensor(self._obs[rows])
+            buf.obs[t] = torch.as_tensor(ro.obs[rows])
             buf.w[t] = torch.as_tensor(self._weights[rows], dtype=torch.float32)
-            buf.mask[t] = torch.as_tensor(self._mask[rows])
-            any_masked |= not self._mask[rows].all()
-            actions, logp, value = self._actions(self.generator)
-            buf.actions[t] = torch.as_tensor(actions[rows])
+            buf.mask[t] = torch.as_tensor(ro.mask[rows])
+            any_masked |= not ro.mask[rows].all()
+            act, logp, value = self._learner_actions()
+            buf.actions[t] = torch.as_tensor(act)
             buf.logprobs[t], buf.values[t] = logp, value
-            step = self.env.step(actions)
+            step = ro.step(act).batch
             active = np.asarray(step.active, dtype=bool)
             ended = np.asarray(step.episode_start, dtype=bool)
             buf.rewards[t] = torch.as_tensor(np.asarray(step.rewards, np.float32)[rows])
@@ -263,8 +259,6 @@ class PPOTrainer:
                     self._weights[r].copy(), int(r)))  # fmt: skip
             self._ep_return[ended], self._ep_sub[ended], self._ep_len[ended] = 0.0, 0.0, 0
             self._new_contexts(np.flatnonzero(ended))
-            self._obs = np.asarray(step.obs, dtype=np.float32)
-            self._mask = np.asarray(step.action_mask, dtype=bool)
         if not any_masked:
             buf.mask = None
         return buf
@@ -275,7 +269,7 @@ class PPOTrainer:
         c, rows = self.config, self.learner_rows
         with torch.no_grad():
             next_value = self.policy.get_value(
-                torch.as_tensor(self._obs[rows]),
+                torch.as_tensor(self.rollout.obs[rows]),
                 torch.as_tensor(self._weights[rows], dtype=torch.float32),
             )
         # A step is a boundary if its episode ended or the row is not acting in the next step.
@@ -420,7 +414,7 @@ class PPOTrainer:
     # ---- checkpointing -------------------------------------------------------------------
     def _carry(self) -> dict[str, np.ndarray]:
         return {
-            "obs": self._obs, "mask": self._mask, "weights": self._weights,
+            "obs": self.rollout.obs, "mask": self.rollout.mask, "weights": self._weights,
             "ep_return": self._ep_return, "ep_sub": self._ep_sub, "ep_len": self._ep_len,
         }  # fmt: skip
 
@@ -453,6 +447,7 @@ class PPOTrainer:
         if state.get("env") is not None and hasattr(self.env, "load_state_dict"):
             self.env.load_state_dict(to_numpy_tree(state["env"], self.env.state_dict()))
             carry = to_numpy_tree(state["carry"], self._carry())
-            self._obs, self._mask, self._weights = carry["obs"], carry["mask"], carry["weights"]
+            self.rollout.attach(carry["obs"], carry["mask"])
+            self._weights = carry["weights"]
             self._ep_return, self._ep_sub = carry["ep_return"], carry["ep_sub"]
             self._ep_len = carry["ep_len"]

@@ -248,11 +248,11 @@ def test_infer_cli_end_to_end_and_mismatch(tmp_path: Path, capsys) -> None:
 
 
 def test_derk_experiment_smoke(tmp_path: Path, capsys) -> None:
-    from irl.experiments.derk import main, train_policy
+    from irl.experiments.derk import main
+    from selfplay.training import train_policy
 
-    trained = train_policy(tmp_path / "t", extra=[
-        "--arenas", "1", "--total-steps", "600", "--eval-episodes", "1", "--eval-every", "0",
-        "--quiet"])
+    trained = train_policy(tmp_path / "t", mode="frozen", ppo=(), arenas=1, total_steps=600,
+                           eval_episodes=1, eval_every=0, quiet=True)
     assert ContextualPolicy.load(trained).subreward_names == ["dmg", "heal"]
     pol = ContextualActorCritic(64, 2, VectorArena(1).action_nvec, seed=0)
     ckpt = save_policy(tmp_path / "derk.pt", pol, {"subreward_names": ["dmg", "heal"]})

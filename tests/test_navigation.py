@@ -99,7 +99,7 @@ def test_truncation_and_auto_reset() -> None:
         assert not b.terminated.any()
         if ends:  # obs is the first of the new episode, final_obs the last of the old
             assert np.all(np.abs(b.obs[:, :3]) <= SMALL.start_half_width)
-            assert not np.array_equal(b.obs, env.final_obs)
+            assert not np.array_equal(b.obs, b.final_obs)
 
 
 def test_same_seed_bit_identical_and_batch_member_equals_batch_of_one() -> None:
@@ -142,7 +142,8 @@ def test_gym_env_matches_batched_episodes() -> None:
             a = random_actions(rng, 3, SMALL.action_nvec)
             b = vec.step(a)
             obs_g, r, term, trunc, info = gym_env.step(a[0])
-            np.testing.assert_array_equal(obs_g[:12], vec.final_obs[0])
+            np.testing.assert_array_equal(obs_g[:12], (b.obs if b.final_obs is None
+                                                      else b.final_obs)[0])
             np.testing.assert_array_equal(info["subrewards"], b.subrewards[0])
             assert r == float(b.rewards[0]) and not term
             assert trunc == (t == SMALL.max_steps - 1)

@@ -209,8 +209,8 @@ def test_inactive_rows_excluded_and_opponent_rows() -> None:
     pol = ContextualActorCritic(env.observation_size, 2, env.action_nvec, seed=0)
     calls: list[tuple] = []
 
-    def opponent(obs: np.ndarray, w: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        calls.append((obs.shape, w.copy(), mask.shape))
+    def opponent(obs: np.ndarray, w: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
+        calls.append((obs.shape, w.copy(), mask))
         return np.zeros((obs.shape[0], 3), dtype=np.int64)
 
     pc = PPOConfig.nav5d(episode_length=10, episodes_per_update=2, num_epochs=1, batch_size=16)
@@ -222,7 +222,8 @@ def test_inactive_rows_excluded_and_opponent_rows() -> None:
     assert stats["num_samples"] == 20 + 20 + 8
     lengths = sorted((e.row, e.length) for e in stats["episodes"])
     assert lengths == [(0, 10), (0, 10), (1, 4), (1, 4), (2, 10), (2, 10)]
-    assert len(calls) == 20 and calls[0][0] == (3, 6) and calls[0][2] == (3, 10)
+    # Navigation allows every choice, so the opponent is told so with mask=None.
+    assert len(calls) == 20 and calls[0][0] == (3, 6) and calls[0][2] is None
     # Every row gets a fresh context per episode: 6 draws at reset, 6 at each episode end.
     replay = ContextSampler(2, seed=0)
     draws = [replay.sample(6) for _ in range(3)]

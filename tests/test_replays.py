@@ -63,10 +63,10 @@ def play_and_capture(out_dir: Path, autoreset: bool, seed: int = SEED):
     for _ in range(env.config.max_steps):
         acts[h], acts[a] = home(obs[h], None, mask[h]), away(obs[a], None, mask[a])
         batch = env.step(acts)
-        state = env.final_state if batch.episode_start[6] else env.state
+        state = batch.info["final_state"] if batch.episode_start[6] else env.state
         pos.append(state.pos[1].copy())
         hp.append(state.hp[1].copy())
-        died.append(env.last_events.died[1].copy())
+        died.append(batch.info["events"].died[1].copy())
         path = recorder.after_step(env, batch)
         if path is not None:
             written.append(path)

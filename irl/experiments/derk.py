@@ -5,7 +5,7 @@
         --users-scale 0.2 --episodes 32          # a couple of minutes on a laptop
 
 1. load the contextual policy pi(a | s, w) (trained by ``python -m selfplay.train``; see
-   :func:`train_policy`);
+   :func:`selfplay.training.train_policy`);
 2. simulate the population of Section 4.2.3: 20 users with w_dmg ~ Beta(127.2, 31.8) and 25
    with w_dmg ~ Beta(9.6, 17.8), 128 episodes each, the learner on unit home_0 and the
    other five units driven by the bot (the paper's heuristic bot by default);
@@ -35,18 +35,7 @@ from irl.recovery import run_experiment
 from irl.shipped import SHIPPED_POLICY
 from selfplay.bots import BOTS
 from selfplay.checkpoint import ContextualPolicy
-
-
-def train_policy(out_dir: Path, seed: int = 0, extra: Sequence[str] | None = None) -> Path:
-    """Train the Derk contextual policy with ``selfplay.train`` (its recommended settings
-    unless ``extra`` gives others) into ``out_dir/policy_training``; returns the checkpoint."""
-    from selfplay.train import RECOMMENDED
-    from selfplay.train import main as train_main
-
-    run = Path(out_dir) / "policy_training"
-    train_main(["--out", str(run), "--seed", str(seed), *(RECOMMENDED if extra is None
-                                                           else extra)])
-    return run / "policy.pt"
+from selfplay.training import train_policy
 
 
 def build_parser() -> argparse.ArgumentParser:

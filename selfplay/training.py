@@ -1,0 +1,346 @@
+"""Self-play training of a contextual policy for the battle arena (Algorithm 2, lines 1-4).
+
+One policy pi(a | s, w) learns for every reward weighting w at once: each episode every
+learner gets a random one-hot w (Dirichlet with alpha -> 0), and is rewarded w . phi. With
+``mode="frozen"`` one unit per arena learns and the other five are a frozen copy of the
+learner, refreshed every 20 updates (Section 4.2.2); ``"pool"`` plays a pool of past
+snapshots, ``"shared"`` lets all six units learn with one shared network.
+
+:func:`train` writes to ``config.out``: ``config.json``; ``progress.csv`` and TensorBoard
+scalars under ``tb/`` (episode sub-reward returns per context archetype, win rate against
+the heuristic bot, PPO debug figures, steps per second); ``checkpoint.pt`` every
+``checkpoint_every`` updates (atomic; ``resume`` continues from it, losing at most one
+interval); ``policy.pt``, the policy with its preset, observation layout and sub-reward
+names; and a final evaluation report (``eval.json``, ``eval.md``): damage and healing
+against heuristic bots across w_dmg. ``python -m selfplay.train`` is its command line.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from tqdm import tqdm
+
+from arena import OBSERVATION_NAMES, PAPER, ArenaConfig, VectorArena
+from arena.atomic import atomic_write_text
+from arena.cli import parse_overrides, positive_int
+from selfplay.checkpoint import (
+    ContextualPolicy,
+    load_trainer_state,
+    save_policy,
+    save_trainer_state,
+)
+from selfplay.context import ContextSampler, archetype_returns
+from selfplay.evaluate import W_GRID, contextual_checks, evaluate_contextual, format_table
+from selfplay.evaluate import win_rate as heuristic_win_rate
+from selfplay.policy import ContextualActorCritic
+from selfplay.ppo import PRESETS, PPOConfig, PPOTrainer
+from selfplay.schedule import MODES, SelfPlayConfig, SelfPlayOpponent, learner_rows
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One self-play training run."""
+
+    out: str
+    """Run folder (created if missing)."""
+    preset: str = "derk"
+    """PPO hyperparameters of Table 1: derk or nav5d."""
+    total_steps: int | None = None
+    """Learner transitions to train for (default: the preset's N_total)."""
+    seed: int = 0
+    """Seed of everything: arenas, network initialisation, contexts, action sampling."""
+    resume: bool = False
+    """Continue from OUT/checkpoint.pt if it exists (bit-identical to an uninterrupted run)."""
+    mode: str = "frozen"
+    """frozen: one learner per arena against a frozen copy (the paper); pool: against past
+    snapshots; shared: all six units learn one network."""
+    refresh_every: int = 20
+    """Updates between copies of the learner into the frozen bots (paper: 20)."""
+    arenas: int | None = None
+    """Arenas stepped together (default: the preset's N_arenas)."""
+    hidden: tuple[int, ...] | None = None
+    """Hidden layer widths, e.g. 128,128 (default: the preset's)."""
+    ppo: tuple[str, ...] = ()
+    """PPOConfig fields to override as KEY=VALUE, e.g. episodes_per_update=1 num_epochs=10."""
+    checkpoint_every: int = 5
+    """Updates between atomic checkpoints."""
+    eval_every: int = 5
+    """Updates between win-rate checks against heuristic bots (0: never)."""
+    eval_episodes: int = 64
+    """Episodes per w_dmg in the final evaluation."""
+    record_every: int = 0
+    """Updates between rerun recordings of the learner into OUT/replays (0: off)."""
+    threads: int = 1
+    """Torch threads (1: more threads slow small MLPs on a busy machine)."""
+    quiet: bool = False
+    """No progress bar or table."""
+
+    def __post_init__(self) -> None:
+        if self.preset not in PRESETS:
+            raise ValueError(f"TrainConfig.preset: expected one of {sorted(PRESETS)}, "
+                             f"got {self.preset!r}")
+        if self.mode not in MODES:
+            raise ValueError(f"TrainConfig.mode: expected one of {list(MODES)}, got {self.mode!r}")
+        for name in ("refresh_every", "checkpoint_every", "eval_episodes", "threads"):
+            positive_int("TrainConfig", name, getattr(self, name))
+        for name in ("total_steps", "arenas"):
+            if getattr(self, name) is not None:
+                positive_int("TrainConfig", name, getattr(self, name))
+        object.__setattr__(self, "ppo", tuple(self.ppo))
+        self.ppo_config()  # unknown or mistyped overrides fail here, before any work
+
+    def ppo_config(self) -> PPOConfig:
+        """The preset with this run's changes applied."""
+        changes: dict[str, Any] = {"preset": self.preset}
+        if self.total_steps is not None:
+            changes["total_steps"] = self.total_steps
+        if self.arenas is not None:
+            changes["num_arenas"] = self.arenas
+        if self.hidden is not None:
+            changes["hidden_sizes"] = tuple(self.hidden)
+        changes.update(parse_overrides(PPOConfig, self.ppo, option="--ppo"))
+        return dataclasses.replace(PRESETS[self.preset], **changes)
+
+
+# The settings the shipped policy and the README's figures come from (see the README).
+RECOMMENDED: dict[str, Any] = {
+    "mode": "shared", "total_steps": 10_000_000,
+    "ppo": ("episodes_per_update=1", "norm_adv_per_context=true"),
+}
+
+UpdateHook = Callable[[ContextualActorCritic, int], None]
+"""Called as ``hook(policy, update)`` after every update (e.g. to record a replay)."""
+
+CSV_FIELDS = (
+    "update", "global_step", "env_steps", "time_s", "sps", "episode_return", "episode_length",
+    "dmg_archetype_r_dmg", "heal_archetype_r_heal", "dmg_archetype_r_heal",
+    "heal_archetype_r_dmg", "win_rate_vs_heuristic", "policy_loss", "value_loss", "entropy",
+    "approx_kl", "clipfrac", "explained_variance", "opponent_refreshes",
+)
+
+
+def policy_metadata(arena_config: ArenaConfig, ppo: PPOConfig, **extra: Any) -> dict:
+    """What is stored beside the weights, so the policy only ever meets arenas it knows."""
+    return {
+        "env": "DerkArena-v0",
+        "preset": ppo.preset,
+        "observation_names": list(OBSERVATION_NAMES),
+        "subreward_names": list(arena_config.subrewards),
+        "arena_config": arena_config.to_dict(),
+        "ppo_config": dataclasses.asdict(ppo),
+        **extra,
+    }
+
+
+def load_arena_policy(path: str | os.PathLike, config: ArenaConfig = PAPER) -> ContextualPolicy:
+    """pi(a | s, w) from a checkpoint, checked against the arena it will play in."""
+    expect = {"observation_names": list(OBSERVATION_NAMES),
+              "subreward_names": list(config.subrewards)}
+    return ContextualPolicy.load(path, expect=expect)
+
+
+def git_commit() -> str | None:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                             cwd=Path(__file__).resolve().parent, timeout=5)
+        return out.stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+class Logger:
+    """progress.csv (appended on resume, without the rows after the checkpoint) + TensorBoard."""
+
+    def __init__(self, out: Path, resume_update: int) -> None:
+        self.path = out / "progress.csv"
+        rows = []
+        if resume_update and self.path.exists():
+            with self.path.open() as f:
+                rows = [r for r in csv.DictReader(f) if int(r["update"]) <= resume_update]
+        text = io.StringIO()
+        w = csv.DictWriter(text, CSV_FIELDS)
+        w.writeheader()
+        w.writerows(rows)
+        atomic_write_text(self.path, text.getvalue())
+        self.file = self.path.open("a", newline="")
+        self.writer = csv.DictWriter(self.file, CSV_FIELDS)
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.tb = SummaryWriter(str(out / "tb"))
+        except ImportError:  # tensorboard is optional: the CSV has every figure
+            self.tb = None
+
+    def log(self, row: dict) -> None:
+        self.writer.writerow({k: row.get(k, "") for k in CSV_FIELDS})
+        self.file.flush()
+        if self.tb is not None:
+            for k, v in row.items():
+                if k not in ("update", "global_step") and isinstance(v, float | int) \
+                        and math.isfinite(v):
+                    self.tb.add_scalar(k, v, row["global_step"])
+
+    def close(self) -> None:
+        self.file.close()
+        if self.tb is not None:
+            self.tb.close()
+
+
+def build(args: TrainConfig) -> tuple:
+    """The PPO and self-play configurations, arenas, policy, trainer and opponent of a run."""
+    ppo = args.ppo_config()
+    selfplay = SelfPlayConfig(mode=args.mode, refresh_every=args.refresh_every)
+    env = VectorArena(ppo.num_arenas, PAPER, seed=args.seed)
+    policy = ContextualActorCritic(env.observation_size, len(env.subreward_names),
+                                   env.action_nvec, hidden_sizes=ppo.hidden_sizes,
+                                   seed=args.seed)
+    sampler = ContextSampler(len(env.subreward_names), alpha=0.0, seed=args.seed)
+    rows = learner_rows(ppo.num_arenas, selfplay.mode)
+    opponent = None
+    if selfplay.mode != "shared":
+        opponent = SelfPlayOpponent(policy, ppo.num_arenas, selfplay, seed=args.seed)
+    trainer = PPOTrainer(env, policy, ppo, sampler, seed=args.seed, learner_rows=rows,
+                         opponent=opponent)
+    return ppo, selfplay, env, policy, trainer, opponent
+
+
+def train(args: TrainConfig, on_update: UpdateHook | None = None) -> dict:
+    """Train, checkpoint, evaluate and save the policy; returns the evaluation report."""
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(args.threads)
+    ppo, selfplay, env, policy, trainer, opponent = build(args)
+    commit = git_commit()  # the code that trains, not whatever is checked out at the end
+    ckpt = out / "checkpoint.pt"
+    elapsed_before = 0.0
+    if args.resume and ckpt.exists():
+        state = load_trainer_state(ckpt)
+        trainer.load_state_dict(state["trainer"])
+        if opponent is not None:
+            opponent.load_state_dict(state["opponent"], policy)
+        elapsed_before = float(state["elapsed"])
+        print(f"resumed from {ckpt} at update {trainer.update}", file=sys.stderr)
+    elif args.resume:
+        print(f"--resume: no checkpoint in {out}, starting fresh", file=sys.stderr)
+    run_config = {"args": dataclasses.asdict(args), "ppo": dataclasses.asdict(ppo),
+                  "selfplay": dataclasses.asdict(selfplay), "arena": PAPER.to_dict()}
+    atomic_write_text(out / "config.json", json.dumps(run_config, indent=2, default=str))
+
+    logger = Logger(out, trainer.update)
+    names = env.subreward_names
+    start = time.perf_counter() - elapsed_before
+    bar = tqdm(total=trainer.num_updates, initial=trainer.update, desc="self-play", unit="upd",
+               disable=args.quiet)
+
+    def save(path: Path) -> None:
+        save_trainer_state(path, {
+            "trainer": trainer.state_dict(),
+            "opponent": opponent.state_dict() if opponent is not None else None,
+            "elapsed": time.perf_counter() - start,
+        })
+
+    while trainer.update < trainer.num_updates:
+        stats = trainer.train_update()
+        refreshed = opponent.maybe_refresh(policy, trainer.update) if opponent else False
+        arch = archetype_returns(stats["episodes"], names)
+        row = {
+            "update": trainer.update, "global_step": trainer.global_step,
+            "env_steps": trainer.update * ppo.rollout_steps * ppo.num_arenas,
+            "time_s": time.perf_counter() - start, "sps": stats["sps"],
+            "episode_return": stats["episode_return_mean"],
+            "episode_length": stats["episode_length_mean"],
+            "opponent_refreshes": opponent.refreshes if opponent else 0,
+        }
+        for a, k in (("dmg", "dmg"), ("heal", "heal"), ("dmg", "heal"), ("heal", "dmg")):
+            if a in arch:
+                row[f"{a}_archetype_r_{k}"] = arch[a][k]
+        for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac",
+                  "explained_variance"):
+            row[k] = stats[k]
+        if args.eval_every and trainer.update % args.eval_every == 0:
+            row["win_rate_vs_heuristic"] = heuristic_win_rate(policy.act, episodes=16,
+                                                              seed=trainer.update)
+        logger.log(row)
+        bar.update(1)
+        bar.set_postfix(dmg=f"{row.get('dmg_archetype_r_dmg', float('nan')):.1f}",
+                        heal=f"{row.get('heal_archetype_r_heal', float('nan')):.1f}",
+                        sps=f"{stats['sps']:.0f}", refreshed=int(refreshed))
+        if trainer.update % args.checkpoint_every == 0 or trainer.update == trainer.num_updates:
+            save(ckpt)
+        if on_update is not None:
+            on_update(policy, trainer.update)
+    bar.close()
+    logger.close()
+    train_time = time.perf_counter() - start
+
+    rows = evaluate_contextual(policy.act, W_GRID, episodes=args.eval_episodes, seed=args.seed)
+    checks = contextual_checks(rows)
+    meta = policy_metadata(PAPER, ppo, seed=args.seed, mode=selfplay.mode,
+                           global_step=trainer.global_step, updates=trainer.update,
+                           train_time_s=round(train_time, 1), commit=commit,
+                           command=command_line(args),
+                           evaluation=rows, checks=checks)
+    save_policy(out / "policy.pt", policy, meta)
+    report = {"train_time_s": train_time, "global_step": trainer.global_step,
+              "env_steps": trainer.update * ppo.rollout_steps * ppo.num_arenas,
+              "mode": selfplay.mode, "evaluation": rows, "checks": checks}
+    atomic_write_text(out / "eval.json", json.dumps(report, indent=2))
+    table = format_table(rows)
+    md = (f"# Contextual evaluation against heuristic bots\n\n{args.eval_episodes} episodes "
+          f"per row, learner = home_0 with w = (w_dmg, 1 - w_dmg).\n\n```\n{table}\n```\n\n"
+          f"checks: {json.dumps(checks)}\n\ntraining: {train_time / 60:.1f} min, "
+          f"{trainer.global_step:,} learner steps, mode {selfplay.mode}\n")
+    atomic_write_text(out / "eval.md", md)
+    if not args.quiet:
+        print(table)
+        print(f"checks: {checks}")
+        print(f"training took {train_time / 60:.1f} min; policy saved to {out / 'policy.pt'}")
+    return report
+
+
+
+
+def command_line(config: TrainConfig) -> str:
+    """The ``python -m selfplay.train`` command that runs ``config``."""
+    return " ".join(["python -m selfplay.train", *to_args(config)])
+
+
+def to_args(config: TrainConfig) -> list[str]:
+    """Command-line arguments of ``python -m selfplay.train`` for ``config``."""
+    out: list[str] = []
+    for f in dataclasses.fields(TrainConfig):
+        value = getattr(config, f.name)
+        if value == f.default:
+            continue
+        flag = "--" + f.name.replace("_", "-")
+        if isinstance(value, bool):
+            out.append(flag)
+        elif f.name == "ppo":
+            out += [flag, *value]
+        elif isinstance(value, tuple):
+            out += [flag, ",".join(str(v) for v in value)]
+        else:
+            out += [flag, str(value)]
+    return out
+
+
+def train_policy(out_dir: str | os.PathLike, seed: int = 0, **overrides: Any) -> Path:
+    """Train the Derk contextual policy with the recommended settings (``overrides`` replace
+    any of them) into ``out_dir/policy_training``; returns the path of ``policy.pt``."""
+    run = Path(out_dir) / "policy_training"
+    train(TrainConfig(out=str(run), seed=seed, **{**RECOMMENDED, **overrides}))
+    return run / "policy.pt"
