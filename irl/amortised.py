@@ -61,6 +61,14 @@ class AmortisedConfig:
     sub-reward's return) or ``"returns"`` (the mean return vector)."""
     levels: tuple[float, ...] = QUANTILE_LEVELS
     """Quantile levels of the indicator features."""
+    smoother: str = "auto"
+    """m(w) between design points: ``"auto"`` (the lowest polynomial degree from 3 to
+    ``max_degree`` whose lack of fit is within chance, else straight lines between the
+    design points for K = 2), ``"poly"`` (the model's degree) or ``"linear"``."""
+    max_degree: int = 6
+    """Highest polynomial degree ``"auto"`` tries."""
+    interval: str = "hpd"
+    """Credible intervals: ``"hpd"`` (highest posterior density) or ``"equal-tailed"``."""
     divisions: int | None = None
     """Lattice divisions of the posterior's support for K <= 3 (default 400 for K = 2,
     60 for K = 3)."""
@@ -75,6 +83,9 @@ class AmortisedConfig:
     ``"pooled"`` (S averaged over the design)."""
     prior_episodes: float = 4.0
     """nu0: episodes' worth of the model's covariance the player's own is shrunk towards."""
+    misfit: str = "scale"
+    """``"scale"``: flatten the likelihood of a player whose moments no w reproduces by their
+    misfit ratio (min distance / its degrees of freedom, at least 1); ``"none"``."""
     model_error: bool = True
     """Add the response model's estimation error of m(w) to every player's covariance."""
     wide_width: float = 0.5
@@ -87,6 +98,12 @@ class AmortisedConfig:
     def __post_init__(self) -> None:
         if self.features not in ("quantiles", "returns"):
             raise ValueError(f"features must be 'quantiles' or 'returns', got {self.features!r}")
+        if self.smoother not in ("auto", "poly", "linear"):
+            raise ValueError(f"smoother must be 'auto', 'poly' or 'linear', got {self.smoother!r}")
+        if self.interval not in ("hpd", "equal-tailed"):
+            raise ValueError(f"interval must be 'hpd' or 'equal-tailed', got {self.interval!r}")
+        if self.misfit not in ("scale", "none"):
+            raise ValueError(f"misfit must be 'scale' or 'none', got {self.misfit!r}")
         if self.covariance not in ("sandwich", "pooled"):
             raise ValueError(f"covariance must be 'sandwich' or 'pooled', got {self.covariance!r}")
         if self.floor not in ("local", "pooled"):
@@ -224,18 +241,52 @@ class _Tables:
     pooled: np.ndarray  # (D, D) S averaged over the design
     model_err: np.ndarray  # (D, D) estimation error of m, averaged over the support
     order: list[np.ndarray]  # per weight: support indices sorted by that weight
+    bins: list[tuple[np.ndarray, np.ndarray]]  # per weight: its distinct values, where each
+    # starts in ``order`` (support points sharing a value form one bin of the marginal)
 
 
-def _tables(model: ResponseModel, features: Features, config: AmortisedConfig) -> _Tables:
+def choose_smoother(fm: ResponseModel, config: AmortisedConfig) -> tuple[ResponseModel, float]:
+    """The smoother of the features' response, and the factor (chi2 / dof, at least 1) by
+    which its lack of fit inflates the model's estimation error."""
+    if config.smoother != "auto":
+        fm = replace(fm, smoother=config.smoother)
+        chi2, dof = fm.lack_of_fit()
+        return fm, max(1.0, chi2 / dof) if dof > 0 else 1.0
+    k, best = fm.design.shape[1], None
+    for degree in range(3, config.max_degree + 1):
+        cand = replace(fm, smoother="poly", degree=degree)
+        chi2, dof = cand.lack_of_fit()
+        if dof <= 0:
+            break
+        best = (cand, max(1.0, chi2 / dof))
+        if chi2 <= dof + 2.0 * np.sqrt(2.0 * dof):  # within two sd of chance
+            return best
+    if k == 2:
+        return replace(fm, smoother="linear"), 1.0
+    if best is None:
+        raise ValueError(f"{len(fm.design)} design points are too few for a cubic response")
+    return best
+
+
+def _tables(model: ResponseModel, features: Features, config: AmortisedConfig
+            ) -> tuple[_Tables, ResponseModel]:
     fm = replace(model, returns=features(model.returns), subreward_names=features.names)
+    fm, inflate = choose_smoother(fm, config)
     w = support(model.design.shape[1], config)
     pooled = fm.pooled_cov()
     # A small ridge, relative to each feature's own variance: indicators can be collinear.
     ridge = np.diag(1e-3 * np.diag(pooled) + 1e-12)
     dim = len(features.names)
-    err = fm.mean_error_cov(w).mean(axis=0) if config.model_error else np.zeros((dim, dim))
+    err = inflate * fm.mean_error_cov(w).mean(axis=0) if config.model_error else np.zeros(
+        (dim, dim))  # fmt: skip
     order = [np.argsort(w[:, k], kind="stable") for k in range(w.shape[1])]
-    return _Tables(w, fm.mean(w), fm.cov(w) + ridge, pooled + ridge, err, order)
+    bins = []
+    for k, o in enumerate(order):
+        # Lattice values repeat exactly; random (K > 3) support is binned to 1/200.
+        v = w[o, k] if w.shape[1] <= 3 else np.round(w[o, k] * 200) / 200
+        starts = np.flatnonzero(np.r_[True, np.diff(v) > 1e-12])
+        bins.append((v[starts], starts))
+    return _Tables(w, fm.mean(w), fm.cov(w) + ridge, pooled + ridge, err, order, bins), fm
 
 
 def _floored(own: np.ndarray, floor: np.ndarray) -> np.ndarray:
@@ -266,10 +317,39 @@ def _normalise(logp: np.ndarray) -> np.ndarray:
     return p / p.sum(axis=1, keepdims=True)
 
 
-def _posterior_of(t: _Tables, stats: PlayerStats, sigma: np.ndarray) -> np.ndarray:
+def _interval(marg: np.ndarray, vals: np.ndarray, config: AmortisedConfig
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Ends of each row's credible interval over the sorted values ``vals``. ``"hpd"``: the
+    hull of the fewest values holding ``level`` of the mass, so a weight at 0 or 1 (where an
+    equal-tailed interval always leaves it out) is covered; ``"equal-tailed"``: quantiles."""
+    if config.interval == "equal-tailed":
+        cdf = np.cumsum(marg, axis=1)
+        alpha, last = 0.5 * (1.0 - config.level), len(vals) - 1
+        return (vals[np.minimum((cdf < alpha).sum(axis=1), last)],
+                vals[np.minimum((cdf < 1.0 - alpha).sum(axis=1), last)])
+    rank_order = np.argsort(-marg, axis=1, kind="stable")
+    cum = np.cumsum(np.take_along_axis(marg, rank_order, axis=1), axis=1)
+    keep = (cum < config.level).sum(axis=1) + 1  # values needed to reach the level
+    ranks = np.empty_like(rank_order)
+    np.put_along_axis(ranks, rank_order, np.arange(marg.shape[1])[None, :], axis=1)
+    inside = ranks < keep[:, None]
+    return (np.where(inside, vals[None, :], np.inf).min(axis=1),
+            np.where(inside, vals[None, :], -np.inf).max(axis=1))
+
+
+def _posterior_of(t: _Tables, stats: PlayerStats, sigma: np.ndarray, misfit: str = "none"
+                  ) -> np.ndarray:
     n = stats.count.astype(np.float64)[:, None, None]
     v = sigma / n + t.model_err[None]
-    return _normalise(_log_likelihood(t, stats.mean, np.linalg.inv(v)))
+    ll = _log_likelihood(t, stats.mean, np.linalg.inv(v))
+    if misfit == "scale":
+        # Overidentified: D moments, K - 1 free weights. A player the policy cannot
+        # reproduce at any w (min distance far above its D - K + 1 degrees of freedom) gets
+        # a likelihood flattened by that ratio, as a quasi-likelihood with an estimated
+        # dispersion (floored at 1, so a player who fits is left as is).
+        dof = max(1, stats.mean.shape[1] - t.w.shape[1] + 1)
+        ll = ll / np.maximum(1.0, -2.0 * ll.max(axis=1) / dof)[:, None]
+    return _normalise(ll)
 
 
 def _chunk(t: _Tables, stats: PlayerStats, config: AmortisedConfig) -> Posterior:
@@ -277,7 +357,7 @@ def _chunk(t: _Tables, stats: PlayerStats, config: AmortisedConfig) -> Posterior
     k = t.w.shape[1]
     pooled = np.broadcast_to(t.pooled, (p_count, dim, dim))
     if config.covariance == "pooled":
-        post = _posterior_of(t, stats, pooled)
+        post = _posterior_of(t, stats, pooled, config.misfit)
     else:
         n = stats.count.astype(np.float64)[:, None, None]
         nu0 = config.prior_episodes
@@ -289,16 +369,14 @@ def _chunk(t: _Tables, stats: PlayerStats, config: AmortisedConfig) -> Posterior
                                         for b in range(dim)], axis=1)
                               for a in range(dim)], axis=1)  # fmt: skip
         shrunk = (nu0 * floor + (n - 1.0) * stats.cov) / np.maximum(nu0 + n - 1.0, 1e-12)
-        post = _posterior_of(t, stats, _floored(shrunk, floor))
+        post = _posterior_of(t, stats, _floored(shrunk, floor), config.misfit)
     mean = np.stack([(post * t.w[:, j]).sum(axis=1) for j in range(k)], axis=1)
     second = np.stack([(post * t.w[:, j] ** 2).sum(axis=1) for j in range(k)], axis=1)
-    alpha = 0.5 * (1.0 - config.level)
     lower, upper = np.zeros((p_count, k)), np.zeros((p_count, k))
     for j in range(k):
-        cdf = np.cumsum(post[:, t.order[j]], axis=1)
-        vals = t.w[t.order[j], j]
-        lower[:, j] = vals[np.minimum((cdf < alpha).sum(axis=1), len(vals) - 1)]
-        upper[:, j] = vals[np.minimum((cdf < 1.0 - alpha).sum(axis=1), len(vals) - 1)]
+        vals, starts = t.bins[j]
+        marg = np.add.reduceat(post[:, t.order[j]], starts, axis=1)  # (P, B) marginal of w_j
+        lower[:, j], upper[:, j] = _interval(marg, vals, config)
     wide = (upper - lower).max(axis=1) > config.wide_width
     return Posterior(mean, np.sqrt(np.maximum(second - mean**2, 0.0)), lower, upper, wide,
                      stats.count.copy(), config.level)  # fmt: skip
@@ -310,7 +388,7 @@ class AmortisedEstimator:
     def __init__(self, model: ResponseModel, config: AmortisedConfig = AmortisedConfig()):
         self.model, self.config = model, config
         self.features = Features.fit(model, config)
-        self.tables = _tables(model, self.features, config)
+        self.tables, self.smoothed = _tables(model, self.features, config)
 
     @property
     def num_subrewards(self) -> int:

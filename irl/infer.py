@@ -1,18 +1,28 @@
 """Recover every player's reward weights from a studio's own demonstrations.
 
-    python -m irl.infer --policy policy.pt --demos players.npz --out results/
+    python -m irl.infer --policy policy.pt --demos players.npz --out results/ \
+        [--method amortised|gradient] [--response policy.response.npz]
 
 reads a contextual policy checkpoint (:mod:`selfplay.checkpoint`) and a demonstrations file
 (:mod:`irl.demos`), checks that they describe the same game (observation names, sub-reward
-names, environment config), runs the population IRL of :mod:`irl.gradient` and writes
-``recovered_weights.csv``/``.json`` and one convergence PNG per user (``--plots``) to
-``--out``, printing a table of the recovered weights.
+names, environment config), and infers every player's w:
+
+* ``--method amortised`` (default): :mod:`irl.amortised`, every player's posterior from the
+  policy's response model (``--response FILE``, or simulated once here and saved to
+  ``--out``/response_model.npz), no per-player simulation; ``recovered_weights.csv``/``.json``
+  gain each weight's credible interval, posterior sd and a ``wide`` flag, and
+  ``intervals.png`` shows every player's interval against the truth where known;
+* ``--method gradient``: the population IRL of :mod:`irl.gradient` (the paper's Algorithm
+  2), with one convergence PNG per user (``--plots``).
+
+Both write ``recovered_weights.csv``/``.json`` to ``--out`` and print a table.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import time
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -21,10 +31,12 @@ from typing import Any
 import numpy as np
 import torch
 
+from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
 from irl.compat import check_match, env_factory_from_config
 from irl.demos import load_demos, user_names
 from irl.gradient import PRESETS, IRLConfig, IRLResult, solve_population
-from irl.plots import plot_convergence, write_results
+from irl.plots import plot_convergence, plot_intervals, write_results
+from irl.response import DesignConfig, ResponseModel, build_response, load_response
 from irl.trajectories import Trajectories
 from selfplay.bots import BOTS
 from selfplay.checkpoint import ContextualPolicy
@@ -81,7 +93,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--demos", required=True, help="demonstrations file (.npz, format in "
                    "irl/demos.py): the players' episodes")
     p.add_argument("--out", required=True, help="directory for the results (created)")
-    p.add_argument("--preset", choices=sorted(PRESETS), default="derk",
+    p.add_argument("--method", choices=("amortised", "gradient"),
+                   help="amortised (the default: posteriors from the response model, with "
+                   "intervals; more accurate on every population measured) or gradient "
+                   "(the paper's population IRL, simulating per player; chosen by default "
+                   "when a gradient option --preset/--iterations/--lr/--n-sim/--init is given)")
+    p.add_argument("--response", help="amortised: response model file of this policy and "
+                   "env (python -m irl.response); built and saved to OUT if not given")
+    p.add_argument("--response-episodes", type=int, default=DesignConfig().episodes,
+                   help="amortised: episodes per design point when building the model")
+    p.add_argument("--response-grid", type=int, default=DesignConfig().grid,
+                   help="amortised: design points per axis when building the model")
+    p.add_argument("--level", type=float, default=0.9, help="amortised: credible level "
+                   "of the intervals (default 0.9)")
+    p.add_argument("--preset", choices=sorted(PRESETS),
                    help="Table 2 hyperparameters to start from (default: derk)")
     p.add_argument("--iterations", type=int, help="IRL iterations I (overrides the preset)")
     p.add_argument("--lr", type=float, help="Adam learning rate on nu (overrides the preset)")
@@ -111,7 +136,15 @@ def build_parser() -> argparse.ArgumentParser:
 def config_from_args(args: argparse.Namespace) -> IRLConfig:
     over = {k: v for k, v in (("iterations", args.iterations), ("lr", args.lr),
                               ("n_sim", args.n_sim), ("init", args.init)) if v is not None}
-    return replace(PRESETS[args.preset], **over)
+    return replace(PRESETS[args.preset or "derk"], **over)
+
+
+def chosen_method(args: argparse.Namespace) -> str:
+    """--method, else gradient when a gradient-IRL option was given, else amortised."""
+    if args.method:
+        return args.method
+    gradient_opts = (args.preset, args.iterations, args.lr, args.n_sim, args.init)
+    return "gradient" if any(v is not None for v in gradient_opts) else "amortised"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -128,6 +161,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     bot = BOTS[args.bot]() if is_arena else None
     names, truth = user_names(demos), true_weights(demos)
     ids = args.users if args.users else [int(u) for u in demos.user_ids()]
+    if chosen_method(args) == "amortised":
+        return run_amortised(args, policy, demos, factory, bot, ids, names, truth)
     result = solve_population(demos, policy, factory, config, seed=args.seed, user_ids=ids,
                               bot=bot, learner_unit=args.learner_unit,
                               shard_size=args.shard_size, progress=not args.no_progress)
@@ -145,6 +180,72 @@ def main(argv: Sequence[str] | None = None) -> int:
                          title=f"user {int(u)} ({names.get(int(u), u)})")  # fmt: skip
     print_table(result, names, truth)
     print(f"{len(ids)} users in {result.seconds:.1f} s; results in {out}")
+    return 0
+
+
+def response_for(args: argparse.Namespace, policy: ContextualPolicy, demos: Trajectories,
+                 factory: Any, bot: Any) -> ResponseModel:
+    """The stored response model (checked against policy and env), or a fresh one."""
+    env_config = demos.metadata["env_config"]
+    if args.response:
+        return load_response(args.response, policy, env_config)
+    config = DesignConfig(episodes=args.response_episodes, grid=args.response_grid,
+                          seed=args.seed, learner_unit=args.learner_unit)  # fmt: skip
+    model = build_response(policy, factory, config, bot, progress=not args.no_progress)
+    model.check(env_config=env_config, where="the response model just simulated")
+    model.save(Path(args.out) / "response_model.npz")
+    return model
+
+
+def print_intervals(ids: Sequence[int], post: Posterior, sub: Sequence[str],
+                    names: dict[int, str], truth: dict[int, np.ndarray]) -> None:
+    head = ["user", "name", *[f"w_{n}" for n in sub], f"{post.level:.0%} interval"]
+    head += [f"true_{n}" for n in sub] if truth else []
+    print("  ".join(f"{h:>12}" for h in [*head, "episodes", "wide"]))
+    for j, u in enumerate(ids):
+        cells = [str(u), names.get(u, str(u))[:12], *[f"{x:.3f}" for x in post.mean[j]],
+                 f"[{post.lower[j, 0]:.2f}, {post.upper[j, 0]:.2f}]"]  # fmt: skip
+        if truth:
+            cells += [f"{x:.3f}" for x in truth.get(u, np.full(len(sub), np.nan))]
+        cells += [str(int(post.count[j])), "wide" if post.wide[j] else ""]
+        print("  ".join(f"{c:>12}" for c in cells))
+
+
+def run_amortised(args: argparse.Namespace, policy: ContextualPolicy, demos: Trajectories,
+                  factory: Any, bot: Any, ids: list[int], names: dict[int, str],
+                  truth: dict[int, np.ndarray]) -> int:
+    """``--method amortised``: posteriors of every user from the response model."""
+    t0 = time.perf_counter()
+    try:
+        model = response_for(args, policy, demos, factory, bot)
+        estimator = AmortisedEstimator(model, AmortisedConfig(level=args.level))
+        known = set(int(u) for u in demos.user_ids())
+        missing = [u for u in ids if u not in known]
+        if missing:
+            raise ValueError(f"--users: no episodes for users {missing[:10]}")
+        rets = demos.returns()
+        stats = estimator.stats([rets[demos.users == u] for u in ids], demos.subreward_names)
+        post = estimator.infer(stats)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    seconds = time.perf_counter() - t0
+    out, sub = Path(args.out), tuple(demos.subreward_names)
+    tw = np.stack([truth.get(u, np.full(len(sub), np.nan)) for u in ids])
+    extra: dict[str, Any] = {"name": [names.get(u, str(u)) for u in ids],
+                             "episodes": post.count.tolist(), "wide": post.wide.tolist()}
+    for k, n in enumerate(sub):
+        extra |= {f"lower_{n}": post.lower[:, k].tolist(),
+                  f"upper_{n}": post.upper[:, k].tolist(), f"sd_{n}": post.sd[:, k].tolist()}
+    write_results(out, ids, post.mean, sub, tw if truth else None, extra=extra,
+                  summary={"method": "amortised", "level": post.level, "seconds": seconds,
+                           "response": args.response or str(out / "response_model.npz"),
+                           "response_info": model.info, "policy": args.policy,
+                           "demos": args.demos})  # fmt: skip
+    plot_intervals(out / "intervals.png", post.mean[:, 0], post.lower[:, 0], post.upper[:, 0],
+                   tw[:, 0] if truth else None, name=f"w_{sub[0]}", level=post.level)
+    print_intervals(ids, post, sub, names, truth)
+    print(f"{len(ids)} users in {seconds:.1f} s (amortised); results in {out}")
     return 0
 
 

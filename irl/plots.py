@@ -6,7 +6,9 @@
 * :func:`plot_population_histograms`: Figure 3 (middle), true and recovered w_dmg per
   sub-population;
 * :func:`plot_cross`: Figure 3 (right), true vs recovered with rho and MAE in the title;
-* :func:`write_results`: every user's recovered w (and the true w when known) as CSV + JSON.
+* :func:`write_results`: every user's recovered w (and the true w when known) as CSV + JSON;
+* :func:`plot_intervals`: every player's credible interval of one weight against the truth;
+* :func:`plot_calibration`: observed coverage of the credible intervals against their level.
 """
 
 from __future__ import annotations
@@ -165,3 +167,47 @@ def _default(x: Any) -> Any:
     if isinstance(x, np.generic):
         return x.item()
     return str(x)
+
+
+def plot_intervals(path: str | os.PathLike, mean: np.ndarray, lower: np.ndarray,
+                   upper: np.ndarray, true_w: np.ndarray | None = None, name: str = "w_dmg",
+                   level: float = 0.9) -> Path:
+    """Every player's posterior mean and credible interval of one weight (1-D arrays), sorted
+    by the mean, with the true weight where known; coverage and mean width in the title."""
+    m, lo, hi = (np.asarray(a, float).ravel() for a in (mean, lower, upper))
+    order = np.argsort(m, kind="stable")
+    x = np.arange(len(m))
+    fig, ax = plt.subplots(figsize=(max(4.5, min(14.0, 0.12 * len(m) + 3)), 3.8))
+    ax.vlines(x, lo[order], hi[order], color="tab:blue", lw=1.5, alpha=0.7,
+              label=f"{level:.0%} interval")  # fmt: skip
+    ax.scatter(x, m[order], s=10, color="tab:blue", label="posterior mean", zorder=3)
+    title = f"mean width {np.mean(hi - lo):.2f}"
+    if true_w is not None and np.any(np.isfinite(true_w)):
+        t = np.asarray(true_w, float).ravel()[order]
+        known = np.isfinite(t)
+        inside = known & (t >= lo[order]) & (t <= hi[order])
+        ax.scatter(x[inside], t[inside], s=14, marker="x", color="tab:green", zorder=4,
+                   label="true (inside)")  # fmt: skip
+        ax.scatter(x[known & ~inside], t[known & ~inside], s=18, marker="x", color="tab:red",
+                   zorder=4, label="true (outside)")  # fmt: skip
+        title = f"coverage {inside.sum() / max(1, known.sum()):.2f}, " + title
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("player (sorted by posterior mean)")
+    ax.set_ylabel(name)
+    ax.set_title(title)
+    ax.legend(fontsize=7, loc="best")
+    return _save(fig, path)
+
+
+def plot_calibration(path: str | os.PathLike, levels: Sequence[float],
+                     coverage: Sequence[float], label: str = "players") -> Path:
+    """Observed coverage of the credible intervals against their nominal level."""
+    fig, ax = plt.subplots(figsize=(4.2, 4.2))
+    ax.plot([0, 1], [0, 1], color="grey", lw=1, ls="--")
+    ax.plot(levels, coverage, marker="o", label=label)
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("nominal level")
+    ax.set_ylabel("observed coverage")
+    ax.legend(fontsize=7)
+    return _save(fig, path)

@@ -137,6 +137,10 @@ class ResponseModel:
     """:func:`irl.trajectories.env_config_dict` of the env simulated."""
     degree: int = 3
     """Total degree of the polynomial regression of m(w) and S(w)."""
+    smoother: str = "poly"
+    """How m(w), S(w) are read between design points: ``"poly"`` (the regression of total
+    degree ``degree``) or ``"linear"`` (K = 2: straight lines between neighbouring points,
+    exact at the design; for responses a low-degree polynomial cannot follow)."""
     info: dict[str, Any] = field(default_factory=dict)
     """How it was made: bot, seed, learner unit, seconds, env steps (JSON-able)."""
 
@@ -152,7 +156,11 @@ class ResponseModel:
             raise ValueError("response model holds NaN or infinite values")
         if np.any(self.design < -1e-9) or np.any(np.abs(self.design.sum(1) - 1) > 1e-6):
             raise ValueError("design rows must lie on the simplex")
-        if poly_features(self.design, self.degree).shape[1] > g:
+        if self.smoother not in ("poly", "linear"):
+            raise ValueError(f"smoother must be 'poly' or 'linear', got {self.smoother!r}")
+        if self.smoother == "linear" and (k != 2 or np.any(np.diff(self.design[:, 0]) <= 0)):
+            raise ValueError("the linear smoother needs K = 2 and a design sorted by w_0")
+        if self.smoother == "poly" and poly_features(self.design, self.degree).shape[1] > g:
             raise ValueError(f"degree {self.degree} needs more than {g} design points")
 
     # ---- what the design measured ------------------------------------------------------
@@ -175,7 +183,15 @@ class ResponseModel:
 
     # ---- the smooth model between design points ------------------------------------------
     def hat(self, w: np.ndarray) -> np.ndarray:
-        """(M, G): the regression's weights on the design values, m(w) = hat(w) @ means."""
+        """(M, G): the smoother's weights on the design values, m(w) = hat(w) @ means."""
+        if self.smoother == "linear":
+            x, t = self.design[:, 0], np.atleast_2d(w)[:, 0]
+            i = np.clip(np.searchsorted(x, t, side="right") - 1, 0, len(x) - 2)
+            frac = np.clip((t - x[i]) / (x[i + 1] - x[i]), 0.0, 1.0)
+            h = np.zeros((len(t), len(x)))
+            h[np.arange(len(t)), i] = 1.0 - frac
+            h[np.arange(len(t)), i + 1] += frac
+            return h
         x = poly_features(self.design, self.degree)
         return poly_features(np.atleast_2d(w), self.degree) @ np.linalg.pinv(x)
 
@@ -198,6 +214,18 @@ class ResponseModel:
         return np.einsum("mkj,mj,mlj->mkl", vecs, np.maximum(vals, floor), vecs)
 
     # ---- matching against a policy, env or demos ---------------------------------------------
+    def lack_of_fit(self) -> tuple[float, int]:
+        """(chi2, dof): the design means' standardised residuals from the smooth m, summed;
+        chi2 far above dof says the smoother cannot follow the response."""
+        means, covs = self.design_means(), self.design_covs()
+        covs = covs + np.diag(1e-3 * np.diag(self.pooled_cov()) + 1e-12)
+        res = means - self.hat(self.design) @ means
+        chi2 = float(sum(r @ np.linalg.solve(c / self.episodes, r) for r, c in
+                         zip(res, covs, strict=True)))  # fmt: skip
+        params = len(self.design) if self.smoother == "linear" else poly_features(
+            self.design[:1], self.degree).shape[1]  # fmt: skip
+        return chi2, (len(self.design) - params) * means.shape[1]
+
     def check(self, policy: PolicyLike | None = None, env_config: dict | None = None,
               subreward_names: Sequence[str] | None = None, where: str = "response model"
               ) -> None:
@@ -222,7 +250,7 @@ class ResponseModel:
     def header(self) -> dict[str, Any]:
         return {"format": FORMAT, "version": VERSION, "policy_sha256": self.policy_sha256,
                 "env_config": self.env_config, "subreward_names": list(self.subreward_names),
-                "degree": int(self.degree), "info": self.info,
+                "degree": int(self.degree), "smoother": self.smoother, "info": self.info,
                 "checksum": _checksum(self.design, self.returns)}  # fmt: skip
 
     def save(self, path: str | Path) -> Path:
@@ -277,7 +305,8 @@ def load_response(path: str | Path, policy: PolicyLike | None = None,
     try:
         model = ResponseModel(design, returns, tuple(head["subreward_names"]),
                               str(head["policy_sha256"]), dict(head["env_config"]),
-                              int(head["degree"]), dict(head.get("info", {})))  # fmt: skip
+                              int(head["degree"]), str(head.get("smoother", "poly")),
+                              dict(head.get("info", {})))  # fmt: skip
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{path}: invalid response model ({exc})") from exc
     model.check(policy, env_config, where=str(path))
@@ -314,7 +343,7 @@ def build_response(policy: PolicyLike, env_factory: EnvFactory,
     info = {**asdict(config), "bot": None if bot is None else type(bot).__name__,
             "seconds": time.perf_counter() - t0, "env_steps": int(env_steps)}  # fmt: skip
     return ResponseModel(design, returns, names, policy_sha256(policy), env_config_dict(probe),
-                         config.degree, info)  # fmt: skip
+                         config.degree, "poly", info)  # fmt: skip
 
 
 def default_env_config(policy: ContextualPolicy) -> dict[str, Any]:

@@ -1,0 +1,208 @@
+"""Amortised IRL (irl/response.py, irl/amortised.py) and ``irl.infer --method amortised``.
+
+Everything runs on a 2-goal navigation task with a small scripted policy (a walker towards the
+w-weighted barycentre of the goals that takes a random action some of the time), so a real
+response model simulates in well under a second.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from arena.navigation import NavConfig, VectorNavigation
+from irl.amortised import AmortisedConfig, AmortisedEstimator, infer_returns
+from irl.demos import save_demos
+from irl.population import record_population
+from irl.response import DesignConfig, ResponseModel, build_response, load_response
+from irl.trajectories import env_config_dict
+from selfplay.checkpoint import save_policy
+from selfplay.policy import ContextualActorCritic
+
+NAV = NavConfig(dims=2, num_goals=2, max_steps=20)
+
+
+def nav_factory(n: int) -> VectorNavigation:
+    return VectorNavigation(n, NAV)
+
+
+class Walker(torch.nn.Module):
+    """Strides along the axis furthest from the barycentre sum_k w_k g_k; with probability
+    ``noise`` a uniformly random direction instead (a seeded generator of its own)."""
+
+    def __init__(self, noise: float = 0.3, seed: int = 0) -> None:
+        super().__init__()
+        self.register_buffer("goals", torch.as_tensor(NAV.goals()))
+        self.register_buffer("noise", torch.tensor(float(noise)))
+        self.rng = np.random.default_rng(seed)
+
+    def forward(self, obs: np.ndarray, w: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
+        pos = np.asarray(obs, np.float64)[:, : NAV.dims]
+        diff = np.asarray(w, np.float64) @ self.goals.numpy() - pos
+        axis = np.abs(diff).argmax(axis=1)
+        direction = 2 * axis + (diff[np.arange(len(pos)), axis] < 0)
+        rand = self.rng.random(len(pos)) < float(self.noise)
+        direction[rand] = self.rng.integers(0, 2 * NAV.dims, rand.sum())
+        stride = np.full(len(pos), 1)  # 0.03 per step
+        return np.stack([direction, stride, np.zeros(len(pos), np.int64)], axis=1)
+
+
+DESIGN = DesignConfig(episodes=48, grid=9, degree=3, seed=0)
+
+
+@pytest.fixture(scope="module")
+def walker() -> Walker:
+    return Walker()
+
+
+@pytest.fixture(scope="module")
+def model(walker: Walker) -> ResponseModel:
+    return build_response(walker, nav_factory, DESIGN, progress=False)
+
+
+def draw_players(model: ResponseModel, n_players: int, episodes: int, seed: int
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Synthetic players at design points, their episodes resampled from the model's own."""
+    rng = np.random.default_rng(seed)
+    g = rng.integers(0, len(model.design), n_players)
+    e = rng.integers(0, model.episodes, (n_players, episodes))
+    return model.design[g], model.returns[g[:, None], e]
+
+
+# ---- the response model file ------------------------------------------------------------
+def test_response_file_round_trips_and_checks(model: ResponseModel, walker: Walker,
+                                              tmp_path: Path) -> None:
+    path = model.save(tmp_path / "resp.npz")
+    back = load_response(path, walker, env_config_dict(nav_factory(1)))
+    np.testing.assert_array_equal(back.returns, model.returns)
+    np.testing.assert_array_equal(back.design, model.design)
+    assert back.subreward_names == ("goal_0", "goal_1") and back.degree == DESIGN.degree
+    assert back.info["episodes"] == DESIGN.episodes and back.info["env_steps"] > 0
+    assert model.design.shape == (9, 2) and model.returns.shape == (9, 48, 2)
+    # The walker heads for the barycentre: goal 0's return rises with w_0.
+    assert model.design_means()[-1, 0] > model.design_means()[0, 0] + 1.0
+
+
+def test_response_refuses_other_policy_and_env(model: ResponseModel, tmp_path: Path) -> None:
+    path = model.save(tmp_path / "resp.npz")
+    with pytest.raises(ValueError, match="policy sha256"):
+        load_response(path, Walker(noise=0.5))
+    other = env_config_dict(VectorNavigation(1, NavConfig(dims=2, num_goals=2, max_steps=25)))
+    with pytest.raises(ValueError, match=r"env_config\['max_steps'\] is 20 in the model, 25"):
+        load_response(path, env_config=other)
+
+
+def test_response_refuses_truncated_and_corrupted_files(model: ResponseModel,
+                                                        tmp_path: Path) -> None:
+    data = model.save(tmp_path / "resp.npz").read_bytes()
+    (tmp_path / "short.npz").write_bytes(data[: len(data) // 2])
+    with pytest.raises(ValueError, match="truncated or corrupted"):
+        load_response(tmp_path / "short.npz")
+    flipped = bytearray(data)
+    flipped[len(data) // 2] ^= 0xFF
+    (tmp_path / "flipped.npz").write_bytes(bytes(flipped))
+    with pytest.raises(ValueError, match="resp|flipped"):
+        load_response(tmp_path / "flipped.npz")
+    np.savez(tmp_path / "other.npz", x=np.zeros(3))
+    with pytest.raises(ValueError, match="missing members"):
+        load_response(tmp_path / "other.npz")
+    with pytest.raises(FileNotFoundError, match="python -m irl.response"):
+        load_response(tmp_path / "absent.npz")
+
+
+# ---- inference --------------------------------------------------------------------------
+def test_recovers_far_apart_players_in_order(model: ResponseModel, walker: Walker) -> None:
+    w0 = np.array([0.1, 0.5, 0.9])
+    pop = record_population(walker, nav_factory, np.stack([w0, 1 - w0], 1), episodes=16,
+                            seed=3, lean=True)  # fmt: skip
+    post = infer_returns(model, pop.returns, ("goal_0", "goal_1"))
+    assert np.all(np.diff(post.mean[:, 0]) > 0.15), post.mean[:, 0]
+    assert np.all(post.lower <= post.mean) and np.all(post.mean <= post.upper)
+    np.testing.assert_allclose(post.mean.sum(axis=1), 1.0)
+
+
+def test_one_episode_gives_a_wide_but_valid_interval(model: ResponseModel) -> None:
+    _, returns = draw_players(model, 1, 32, seed=1)
+    est = AmortisedEstimator(model)
+    many, one = est(returns), est([returns[0, :1]])
+    width_one = (one.upper - one.lower)[0, 0]
+    assert width_one > 1.5 * (many.upper - many.lower)[0, 0]
+    assert 0 <= one.lower[0, 0] <= one.mean[0, 0] <= one.upper[0, 0] <= 1
+    assert np.isfinite(one.sd).all() and one.count[0] == 1
+    assert one.wide[0] == (width_one > AmortisedConfig().wide_width)
+
+
+def test_bad_returns_are_refused(model: ResponseModel) -> None:
+    _, returns = draw_players(model, 3, 8, seed=2)
+    bad = returns.copy()
+    bad[1, 4, 0] = np.nan
+    with pytest.raises(ValueError, match="player 1: returns contain NaN"):
+        infer_returns(model, bad)
+    with pytest.raises(ValueError, match="player 2: returns contain NaN"):
+        infer_returns(model, [returns[0], returns[1], bad[1]])
+    with pytest.raises(ValueError, match=r"sub-rewards \['goal_0', 'goal_1'\] in the model"):
+        infer_returns(model, returns, subreward_names=("dmg", "heal"))
+    with pytest.raises(ValueError, match=r"expected \(n, 2\)"):
+        infer_returns(model, [np.zeros((4, 3))])
+    with pytest.raises(ValueError, match="no episodes"):
+        infer_returns(model, [np.zeros((0, 2))])
+
+
+def test_shards_give_identical_results(model: ResponseModel) -> None:
+    _, returns = draw_players(model, 300, 12, seed=4)
+    whole = AmortisedEstimator(model, AmortisedConfig(chunk=64))(returns)
+    est = AmortisedEstimator(model, AmortisedConfig(chunk=1000))
+    parts = [est(returns[a:b]) for a, b in ((0, 37), (37, 200), (200, 300))]
+    for name in ("mean", "sd", "lower", "upper", "wide", "count"):
+        np.testing.assert_array_equal(np.concatenate([getattr(p, name) for p in parts]),
+                                      getattr(whole, name))  # fmt: skip
+
+
+@pytest.mark.parametrize("features", ["quantiles", "returns"])
+def test_coverage_on_players_drawn_from_the_model(model: ResponseModel, features: str) -> None:
+    w, returns = draw_players(model, 400, 16, seed=5)
+    post = AmortisedEstimator(model, AmortisedConfig(features=features))(returns)
+    inside = (w[:, 0] >= post.lower[:, 0]) & (w[:, 0] <= post.upper[:, 0])
+    print(features, "coverage", inside.mean(), "width", (post.upper - post.lower)[:, 0].mean())
+    assert 0.82 <= inside.mean() <= 0.99
+    assert np.abs(post.mean[:, 0] - w[:, 0]).mean() < 0.15
+
+
+# ---- the command lines ------------------------------------------------------------------
+def test_response_and_infer_cli_amortised(tmp_path: Path, capsys) -> None:
+    from irl.infer import main as infer_main
+    from irl.response import main as response_main
+
+    env = nav_factory(1)
+    pol = ContextualActorCritic(env.observation_size, 2, env.action_nvec, seed=2)
+    meta = {"observation_names": list(env.observation_names),
+            "subreward_names": list(env.subreward_names), "env_config": env_config_dict(env)}
+    ckpt = save_policy(tmp_path / "pol.pt", pol, meta)
+    resp = tmp_path / "pol.response.npz"
+    assert response_main(["--policy", str(ckpt), "--out", str(resp), "--episodes", "6",
+                          "--grid", "5", "--no-progress"]) == 0  # fmt: skip
+    pop = record_population(pol, nav_factory, np.array([[0.2, 0.8], [0.7, 0.3]]), episodes=5,
+                            seed=0, user_ids=[4, 9])  # fmt: skip
+    demos = save_demos(tmp_path / "demos.npz", pop.trajectories)
+    out = tmp_path / "out"
+    args = ["--policy", str(ckpt), "--demos", str(demos), "--out", str(out), "--no-progress"]
+    assert infer_main([*args, "--response", str(resp)]) == 0
+    assert "90% interval" in capsys.readouterr().out
+    rows = json.loads((out / "recovered_weights.json").read_text())["users"]
+    assert [r["user_id"] for r in rows] == [4, 9] and rows[1]["w_true_goal_0"] == 0.7
+    for r in rows:
+        assert r["lower_goal_0"] <= r["w_hat_goal_0"] <= r["upper_goal_0"]
+        assert r["episodes"] == 5 and isinstance(r["wide"], bool)
+    assert "lower_goal_0" in (out / "recovered_weights.csv").read_text().splitlines()[0]
+    assert (out / "intervals.png").read_bytes()[:4] == b"\x89PNG"
+    # Another policy's response model is refused with the reason; none given: built here.
+    other = save_policy(tmp_path / "other.pt", ContextualActorCritic(
+        env.observation_size, 2, env.action_nvec, seed=3), meta)  # fmt: skip
+    assert infer_main([*args[:1], str(other), *args[2:], "--response", str(resp)]) == 2
+    assert "policy sha256" in capsys.readouterr().err
+    assert infer_main([*args, "--response-episodes", "4", "--response-grid", "4"]) == 0
+    assert load_response(out / "response_model.npz", pol).episodes == 4
