@@ -86,7 +86,7 @@ MEMORY_CHILD = """
 import json, os, sys, time
 from replays import play_episode, write_recording
 from replays.background import background_writer
-from replays.recorder import release_streams
+from replays.writer import release_streams
 from selfplay.bots import HeuristicBot, RandomBot
 
 def rss(pid='self'):

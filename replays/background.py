@@ -102,7 +102,7 @@ class BackgroundWriter:
         if not self._in_place and self._proc is None:
             self._start()
         if self._in_place:
-            from replays.recorder import write_recording
+            from replays.writer import write_recording
 
             write_recording(path, episodes, **kwargs)
             return path

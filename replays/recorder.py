@@ -19,16 +19,12 @@ the embedded blueprint comes from one long-lived blueprint stream (see
 
 from __future__ import annotations
 
-import contextlib
 import os
-import tempfile
-import uuid
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import rerun as rr
 
 from arena.config import ArenaConfig
 from arena.core import VectorArena
@@ -40,120 +36,7 @@ from arena.state import ArenaState
 from replays import background
 from replays import blueprint as bp
 from replays.buffer import EpisodeBuffer
-
-try:  # a sweep that frees the native threads of dropped streams (rr.init calls it too)
-    from rerun_bindings import flush_and_cleanup_orphaned_recordings as _sweep_streams
-except ImportError:  # pragma: no cover - a future rerun without it
-    _sweep_streams = None
-SWEEP_EVERY = 16  # files between sweeps: one sweep costs ~5 ms, whatever the number of streams
-_unswept = 0
-
-APPLICATION_ID = "crlirl_arena"
-_OFF = ("off", "0", "false", "no")
-_UMASK = os.umask(0o022)
-os.umask(_UMASK)
-
-
-def recording_enabled(enabled: bool = True) -> bool:
-    """Whether to record: ``enabled`` and not ``RERUN=off`` (rerun's own switch).
-
-    Checked once when a recorder is made, so a disabled recorder costs one ``if`` per step.
-    """
-    return bool(enabled) and os.environ.get("RERUN", "").strip().lower() not in _OFF
-
-
-# ------------------------------------------------------------------------------- writing
-def write_recording(path: str | os.PathLike, episodes: EpisodeBuffer | Mapping[str, EpisodeBuffer],
-                    *, application_id: str = APPLICATION_ID, recording_id: str | None = None,
-                    name: str | None = None) -> Path | None:
-    """Write one ``.rrd`` (one recording, its own id) of one episode or several side by side.
-
-    ``episodes`` is a buffer, or a mapping label -> buffer: each episode then lives under
-    ``/{label}`` and the embedded blueprint shows them in columns side by side (the IRL tools'
-    expert against inferred). The file appears under ``path`` only once complete. Returns the
-    path, or None under ``RERUN=off`` (then nothing is written).
-    """
-    if not recording_enabled():
-        return None
-    path = Path(path)
-    eps = {"": episodes} if isinstance(episodes, EpisodeBuffer) else dict(episodes)
-    if not eps:
-        raise ValueError("write_recording: no episodes to write")
-    prefixes = {label: bp.prefix_of(label) for label in eps}
-    if len(set(prefixes.values())) != len(prefixes) or ("" in prefixes.values() and len(eps) > 1):
-        raise ValueError(f"write_recording: episode labels must be distinct and non-empty "
-                         f"when there are several, got {list(eps)}")
-    config = next(iter(eps.values())).config
-    blueprint = bp.make_blueprint(list(prefixes.values()), config,
-                                  [label or None for label in eps])
-    path.parent.mkdir(parents=True, exist_ok=True)
-    _remove_orphaned_parts(path.parent)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".part",
-                               dir=path.parent)
-    os.close(fd)
-    rec = rr.RecordingStream(application_id, recording_id=recording_id or uuid.uuid4().hex)
-    done = False
-    try:
-        bp.save_with_blueprint(rec, tmp, blueprint)
-        rec.send_recording_name(name or path.stem)
-        rec.log("/", bp.annotation_context(), static=True)
-        for label, buf in eps.items():
-            bp.send_episode(rec, prefixes[label], buf, label)
-        rec.disconnect()  # flushes, then finalises the file: footer and manifest
-        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp made it private
-        os.replace(tmp, path)
-        done = True
-    finally:
-        if not done:
-            rec.disconnect()
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-        del rec
-        release_streams(force=False)
-    return path
-
-
-_SWEPT_DIRS: set[Path] = set()
-
-
-def _remove_orphaned_parts(folder: Path) -> None:
-    """Delete the temporaries that killed writers left in ``folder`` (once per folder and
-    process): ``.NAME.PID.XXXX.part`` files whose PID is no longer running."""
-    folder = folder.resolve()
-    if folder in _SWEPT_DIRS:
-        return
-    _SWEPT_DIRS.add(folder)
-    for part in folder.glob(".*.part"):
-        fields = part.name.rsplit(".", 3)  # ".NAME", PID, random, "part"
-        if len(fields) != 4 or not fields[1].isdigit() or _running(int(fields[1])):
-            continue
-        with contextlib.suppress(OSError):  # another process got there first, or not ours
-            part.unlink()
-
-
-def _running(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # it exists, under another user
-        return True
-    return True
-
-
-def release_streams(force: bool = True) -> None:
-    """Free the native threads and buffers of finished recording streams.
-
-    rerun-sdk 0.41 keeps ~2 threads and ~0.4 MiB per stream after ``disconnect`` until a
-    sweep (upstream issue 2116); :func:`write_recording` sweeps every ``SWEEP_EVERY`` files,
-    ``force`` sweeps now (e.g. at the end of a run).
-    """
-    global _unswept
-    _unswept += 0 if force else 1
-    if _sweep_streams is not None and (force or _unswept >= SWEEP_EVERY):
-        _sweep_streams()
-        _unswept = 0
-
+from replays.writer import APPLICATION_ID, recording_enabled, write_recording
 
 # ------------------------------------------------------------------------------- hooks
 DEFAULT_PATTERN = "episode_{episode:05d}_slot{slot}.rrd"

@@ -19,7 +19,8 @@ def main() -> None:
     results = os.fdopen(os.dup(1), "w")
     os.dup2(2, 1)  # stray prints (ours, rerun's) must not reach the results pipe
     jobs = sys.stdin.buffer
-    from replays.recorder import EpisodeBuffer, release_streams, write_recording
+    from replays.buffer import EpisodeBuffer
+    from replays.writer import release_streams, write_recording
 
     while True:
         head = jobs.read(8)
