@@ -22,6 +22,21 @@ CHASE_CHOICES = np.array([0.1, 0.3, 0.5, 0.7, 0.9])
 ACTION_NVEC = np.array([5, 5, 5, 4, 8], dtype=np.int64)
 ACTION_COMPONENTS = ("move", "rotate", "chase_focus", "cast", "focus")
 NUM_CAST, NUM_FOCUS = 4, 8
+MOVE, ROTATE, CHASE, CAST, FOCUS = range(5)  # columns of an action row
+# Where each component's choices start in a flat action mask (sum(ACTION_NVEC) columns).
+MASK_OFFSETS = np.concatenate([[0], np.cumsum(ACTION_NVEC)[:-1]])
+
+# The action vocabulary, named once. Choice indices of the discrete components:
+MOVE_FULL_FORWARD = 4  # MOVE_CHOICES[4] = 0.8
+ROTATE_LEFT, ROTATE_NONE, ROTATE_RIGHT = 4, 2, 0  # +0.8 turns counter-clockwise
+CHASE_MOST = 4  # CHASE_CHOICES[4] = 0.9
+# a4 (Appendix B.5.2): which slot to cast; a choice c > 0 uses slot c - 1.
+CAST_NONE, CAST_MELEE, CAST_MISC, CAST_HEAL = 0, 1, 2, 3
+# Derk's three item slots, as StepEvents.fired_slot and ArenaState.cast_slot name them.
+SLOT_ARMS, SLOT_MISC, SLOT_TAIL = 0, 1, 2
+MELEE_SLOT, HEAL_SLOT = CAST_MELEE - 1, CAST_HEAL - 1
+# a5: 0 keep the focus, 1 own statue, 2-3 teammates, 4 enemy statue, 5-7 enemy units.
+FOCUS_KEEP, FOCUS_OWN_STATUE, FOCUS_ENEMY_STATUE, FOCUS_ENEMY1 = 0, 1, 4, 5
 _NVEC_U64 = ACTION_NVEC.astype(np.uint64)
 
 
@@ -100,10 +115,11 @@ def action_mask(state: ArenaState, can_focus: np.ndarray, config,
     a = state.pos.shape[0]
     alive = state.alive[:, :U, None]
     mask = np.empty((a, U, int(ACTION_NVEC.sum())), bool)
-    np.logical_or(alive, _FIRST_CHOICE[:15], out=mask[:, :, :15])  # moves: alive, or the first
-    mask[:, :, 15] = mask[:, :, 19] = True  # cast nothing, keep the focus
+    c, f = MASK_OFFSETS[CAST], MASK_OFFSETS[FOCUS]
+    np.logical_or(alive, _FIRST_CHOICE[:c], out=mask[:, :, :c])  # moves: alive, or the first
+    mask[:, :, c + CAST_NONE] = mask[:, :, f + FOCUS_KEEP] = True
     # ``ready`` is ``slot_ready(state, config)``, passed in when the caller has it.
-    mask[:, :, 16:19] = slot_ready(state, config) if ready is None else ready  # False if dead
+    mask[:, :, c + 1:f] = slot_ready(state, config) if ready is None else ready  # False if dead
     mask[:, :, 20:] = can_focus.reshape(-1)[focus_slot_pairs(a)].reshape(a, U, 7)
     return mask.reshape(a * U, -1)
 

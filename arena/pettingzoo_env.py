@@ -15,7 +15,7 @@ from arena.actions import ACTION_NVEC, split_mask
 from arena.config import PAPER, ArenaConfig
 from arena.core import VectorArena
 from arena.observe import OBS_HIGH, OBS_LOW, OBSERVATION_NAMES
-from arena.protocol import check_simplex
+from arena.protocol import Policy, check_simplex
 from arena.render import render_arena
 from arena.rewards import subreward_bounds
 
@@ -153,6 +153,30 @@ class ArenaParallelEnv(ParallelEnv):
         if self.include_weights:
             raw = np.concatenate([raw, self.core.weights.astype(np.float32)], axis=1)
         return {a: raw[i] for i, a in enumerate(AGENT_NAMES) if a in self.agents}
+
+    def act(self, policy: Policy, observations: dict[str, np.ndarray],
+            infos: dict[str, dict[str, Any]]) -> dict[str, np.ndarray]:
+        """The action dict of a :class:`arena.protocol.Policy` for the live agents.
+
+        Takes what ``reset`` and ``step`` return: splits each observation into the 64
+        features and w (the weights in the info when the observation has none), joins the
+        per-component masks of ``infos[agent]["action_mask"]``, and calls ``policy`` once
+        on the batch of live agents, e.g. ``env.step(env.act(load_arena_policy(p), obs,
+        infos))``. Discrete action mode only.
+        """
+        if self.config.action_mode != "discrete":
+            raise ValueError("act: policies act in action_mode='discrete' only")
+        agents = [a for a in self.agents if a in observations]
+        if not agents:
+            return {}
+        d = len(OBSERVATION_NAMES)
+        raw = np.stack([np.asarray(observations[a], np.float32) for a in agents])
+        w = raw[:, d:] if self.include_weights else np.stack(
+            [infos[a]["weights"] for a in agents])
+        mask = np.stack([np.concatenate([np.asarray(m, bool) for m in infos[a]["action_mask"]])
+                         for a in agents])
+        actions = np.asarray(policy(raw[:, :d], w, mask), np.int64)
+        return {a: actions[i] for i, a in enumerate(agents)}
 
     def _mask(self, mask: np.ndarray, i: int) -> tuple:
         return split_mask(mask[i], self.config.action_mode)

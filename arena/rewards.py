@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from arena.actions import CAST_HEAL, CAST_MELEE, HEAL_SLOT, MELEE_SLOT
 from arena.config import ALL_SUBREWARDS, ArenaConfig
 from arena.layout import (
     FOCUS_IS_ENEMY_UNIT,
@@ -33,9 +34,6 @@ from arena.layout import (
 )
 from arena.rules import StepEvents, slot_ready
 from arena.state import ArenaState
-
-CAST_MELEE = 1  # the paper's a4: 1 melee (arms slot)
-CAST_HEAL = 3  # the paper's a4: 3 heal (tail slot)
 
 # Per-step range of every sub-reward, for reward_space (HP amounts are bounded by max HP).
 _BOUNDS = {
@@ -76,8 +74,8 @@ def paper_subrewards(state: ArenaState, geo: Geometry, config: ArenaConfig,
     # "Using" an ability is an order the unit can carry out now (slot ready, not busy): a
     # press during a cooldown or wind-down does nothing, so it earns nothing either.
     usable = slot_ready(state, config) if ready is None else ready
-    melee = (cast_choice == CAST_MELEE) & usable[:, :, 0]
-    heal = (cast_choice == CAST_HEAL) & usable[:, :, 2]
+    melee = (cast_choice == CAST_MELEE) & usable[:, :, MELEE_SLOT]
+    heal = (cast_choice == CAST_HEAL) & usable[:, :, HEAL_SLOT]
     near = d_f < 0.072
     close = near & (rho_f < 0.24)
     edge = near & (d_f > 0.06) & (rho_f < 0.2)

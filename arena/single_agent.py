@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -14,10 +13,8 @@ from arena.config import ArenaConfig
 from arena.core import VectorArena
 from arena.observe import OBS_HIGH, OBS_LOW
 from arena.pettingzoo_env import AGENT_NAMES, make_config
-from arena.protocol import check_simplex
+from arena.protocol import Policy, check_simplex
 from arena.render import render_arena
-
-OtherPolicy = Callable[[np.ndarray], np.ndarray]
 
 
 class SingleAgentArena(gym.Env):
@@ -31,10 +28,10 @@ class SingleAgentArena(gym.Env):
 
     Arguments:
         agent: which unit is controlled (``"home_0"`` by default).
-        others: a policy for the other units: one callable ``obs (n, 64 + K) -> actions (n, 5)``
-            applied to all five at once, or one callable per other unit (in
-            ``AGENT_NAMES`` order, skipping ``agent``) mapping one observation to one action.
-            By default they act uniformly at random, drawn from the env's seeded generator.
+        others: an :class:`arena.protocol.Policy` ``(obs (5, 64), w (5, K), mask) -> actions
+            (5, 5)`` for the five other units at once (e.g. ``selfplay.HeuristicBot()`` or a
+            trained contextual policy). By default they act uniformly at random, drawn from
+            the env's seeded generator.
         weights: the controlled unit's reward weights (uniform by default); the others keep
             uniform weights unless ``other_weights`` (K,) is given.
         config, render_mode, and keyword overrides of ``ArenaConfig`` fields as for the
@@ -47,7 +44,7 @@ class SingleAgentArena(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 7.5}
 
     def __init__(self, agent: str = "home_0",
-                 others: OtherPolicy | Sequence[Callable[[np.ndarray], np.ndarray]] | None = None,
+                 others: Policy | None = None,
                  weights: Any = None, other_weights: Any = None,
                  config: ArenaConfig | None = None, render_mode: str | None = None,
                  **overrides: Any) -> None:
@@ -63,9 +60,8 @@ class SingleAgentArena(gym.Env):
         self.index = AGENT_NAMES.index(agent)
         self.other_index = [i for i in range(6) if i != self.index]
         if others is not None and not callable(others):
-            others = list(others)
-            if len(others) != 5 or not all(callable(f) for f in others):
-                raise ValueError("others: expected one callable, or a list of 5 callables")
+            raise ValueError(f"others: expected a policy (obs, w, mask) -> actions, got "
+                             f"{type(others).__name__}")
         self.others = others
         k = len(self.config.subrewards)
         self.k = k
@@ -84,14 +80,12 @@ class SingleAgentArena(gym.Env):
     def _full_obs(self, raw: np.ndarray) -> np.ndarray:
         return np.concatenate([raw, self.core.weights.astype(np.float32)], axis=1)
 
-    def _other_actions(self, obs: np.ndarray) -> np.ndarray:
-        rows = obs[self.other_index]
+    def _other_actions(self) -> np.ndarray:
         if self.others is None:
             return self.np_random.integers(0, ACTION_NVEC, size=(5, len(ACTION_NVEC)))
-        if callable(self.others):
-            return np.asarray(self.others(rows), dtype=np.int64).reshape(5, -1)
-        return np.stack([np.asarray(f(r), dtype=np.int64) for f, r in zip(self.others, rows,
-                                                                         strict=True)])
+        rows = self.other_index
+        actions = self.others(self._raw[rows], self.core.weights[rows], self._mask[rows])
+        return np.asarray(actions, dtype=np.int64).reshape(5, -1)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -103,10 +97,10 @@ class SingleAgentArena(gym.Env):
         if "weights" in options:
             self.core.set_weights(check_simplex(options["weights"], self.k), rows=[self.index])
         # Each episode's spawns are seeded from the env's generator, so seed= fixes them all.
-        raw = self.core.reset(int(self.np_random.integers(2**63 - 1)))
-        self._obs = self._full_obs(raw)
-        mask = split_mask(self.core.action_mask()[self.index])
-        return self._obs[self.index].copy(), {"action_mask": mask}
+        self._raw = self.core.reset(int(self.np_random.integers(2**63 - 1)))
+        self._mask = self.core.action_mask()
+        obs = self._full_obs(self._raw)[self.index]
+        return obs, {"action_mask": split_mask(self._mask[self.index])}
 
     def step(self, action: Any):
         act = np.asarray(action)
@@ -114,14 +108,14 @@ class SingleAgentArena(gym.Env):
             raise ValueError(f"action: expected 5 integers for MultiDiscrete"
                              f"{ACTION_NVEC.tolist()}, got {action!r}")
         rows = np.zeros((6, 5), np.int64)
-        rows[self.other_index] = self._other_actions(self._obs)
+        rows[self.other_index] = self._other_actions()
         rows[self.index] = act
         batch = self.core.step(rows, agent_names=list(AGENT_NAMES))
-        self._obs = self._full_obs(batch.obs)
+        self._raw, self._mask = batch.obs, batch.action_mask
         i = self.index
         info = {"subrewards": batch.subrewards[i].copy(),
                 "action_mask": split_mask(batch.action_mask[i])}
-        return (self._obs[i].copy(), float(batch.rewards[i]), bool(batch.terminated[i]),
+        return (self._full_obs(batch.obs)[i], float(batch.rewards[i]), bool(batch.terminated[i]),
                 bool(batch.truncated[i]), info)
 
     def render(self) -> np.ndarray | None:

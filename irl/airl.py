@@ -54,6 +54,7 @@ from tqdm import tqdm
 from arena.atomic import atomic_write_bytes
 from arena.navigation import NavConfig, VectorNavigation
 from arena.protocol import StepBatch, check_simplex
+from irl.seeds import SeedTag
 from irl.trajectories import Trajectories
 from selfplay.context import ContextSampler
 from selfplay.policy import ContextualActorCritic, _mlp
@@ -336,7 +337,7 @@ class AIRL:
                               ContextSampler(1, seed=seed), seed=seed)  # fmt: skip
         self.disc_opt = torch.optim.AdamW(self.disc.parameters(), lr=config.disc_lr,
                                           betas=config.disc_betas, weight_decay=config.disc_reg)
-        self.rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(7,)))
+        self.rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(SeedTag.AIRL,)))
         self.sim: deque[Transitions] = deque(maxlen=config.n_w)
         self.iteration, self.env_steps = 0, 0
 

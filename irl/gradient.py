@@ -37,6 +37,7 @@ import torch
 from tqdm import tqdm
 
 from arena.protocol import BatchedEnv
+from irl.seeds import SeedTag
 from irl.trajectories import (
     BotPolicy,
     PolicyLike,
@@ -48,8 +49,6 @@ from irl.trajectories import (
 EnvFactory = Callable[[int], BatchedEnv]
 """``env_factory(num_slots) -> env`` with that many independent slots (arenas or tasks)."""
 
-# Purpose tags inside a user's seed tree (population.py uses 3 for expert episodes).
-_TAG_INIT, _TAG_EXPERT, _TAG_SIM = 0, 1, 2
 
 
 @dataclass(frozen=True)
@@ -242,9 +241,9 @@ def solve_population(expert: Mapping[int, np.ndarray] | Sequence[np.ndarray] | T
     nu0 = np.zeros((n_users, k))
     if c.init == "random":
         for j, u in enumerate(ids):
-            nu0[j] = np.random.default_rng(user_seed(seed, u, _TAG_INIT)).normal(
+            nu0[j] = np.random.default_rng(user_seed(seed, u, SeedTag.IRL_INIT)).normal(
                 0.0, c.init_scale, k)
-    expert_rngs = [np.random.default_rng(user_seed(seed, u, _TAG_EXPERT)) for u in ids]
+    expert_rngs = [np.random.default_rng(user_seed(seed, u, SeedTag.IRL_EXPERT_BATCH)) for u in ids]
     nu = torch.tensor(nu0, dtype=torch.float64, requires_grad=True)
     opt = torch.optim.Adam([nu], lr=c.lr)
     ring = np.zeros((n_users, c.n_w, k))
@@ -258,7 +257,8 @@ def solve_population(expert: Mapping[int, np.ndarray] | Sequence[np.ndarray] | T
     for it in bar:
         # Simulate N_sim episodes per user at the current w (no gradient through this).
         w_now = torch.softmax(nu.detach(), -1).numpy()
-        seqs = [user_seed(seed, u, _TAG_SIM, it, i) for u in ids for i in range(c.n_sim)]
+        seqs = [user_seed(seed, u, SeedTag.IRL_SIMULATION, it, i)
+                for u in ids for i in range(c.n_sim)]
         sim = simulate_returns(env, policy, np.repeat(w_now, c.n_sim, axis=0),
                                learner_rows=rows, episodes=1, bot=bot, seed=seqs,
                                deterministic=c.deterministic)  # fmt: skip

@@ -7,8 +7,9 @@ episodes with the contextual policy, batched over users (``max_slots`` slots at 
 
 The default is the paper's Derk population: 20 users with w_dmg ~ Beta(127.2, 31.8)
 ("pop1", damage dealers) and 25 with w_dmg ~ Beta(9.6, 17.8) ("pop2", healers), 128 episodes
-each. Episode k of user u is seeded by (seed, u, 3, k) alone, so the recorded demonstrations
-do not depend on the batching, and never coincide with the IRL's own simulations (tag 2).
+each. Episode k of user u is seeded by (seed, u, SeedTag.EXPERT_EPISODE, k) alone, so the
+recorded demonstrations do not depend on the batching, and never coincide with the IRL's own
+simulations (:class:`irl.seeds.SeedTag`).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from irl.gradient import EnvFactory, user_seed
+from irl.seeds import SeedTag
 from irl.trajectories import (
     BotPolicy,
     PolicyLike,
@@ -27,8 +29,6 @@ from irl.trajectories import (
     simulate,
     simulate_returns,
 )
-
-TAG_EXPERT_EPISODE = 3
 
 
 @dataclass(frozen=True)
@@ -65,7 +65,8 @@ DERK_POPULATION: tuple[SubPopulation, ...] = (
 def sample_weights(subpops: Sequence[SubPopulation], num_subrewards: int, seed: int = 0
                    ) -> tuple[np.ndarray, tuple[str, ...]]:
     """Weights (U, K) of every user, sub-populations in order, and each user's label."""
-    rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(2**31,)))
+    seq = np.random.SeedSequence(int(seed), spawn_key=(SeedTag.POPULATION_WEIGHTS,))
+    rng = np.random.default_rng(seq)
     k = int(num_subrewards)
     ws, labels = [], []
     for sp in subpops:
@@ -116,7 +117,7 @@ def record_population(policy: PolicyLike, env_factory: EnvFactory, weights: np.n
         chunk = jobs[start:start + max_slots]
         env = env_factory(len(chunk))
         rows = default_learner_rows(env, learner_unit)
-        seqs = [user_seed(seed, int(ids[j]), TAG_EXPERT_EPISODE, e) for j, e in chunk]
+        seqs = [user_seed(seed, int(ids[j]), SeedTag.EXPERT_EPISODE, e) for j, e in chunk]
         cw = w[[j for j, _ in chunk]]
         if lean:
             res = simulate_returns(env, policy, cw, learner_rows=rows, episodes=1, bot=bot,

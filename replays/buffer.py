@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from arena.actions import HEAL_SLOT
 from arena.config import ArenaConfig
 from arena.layout import E, U
 from arena.pettingzoo_env import AGENT_NAMES
@@ -21,7 +22,6 @@ from arena.rules import StepEvents
 from arena.state import ArenaState
 
 ENTITY_NAMES: tuple[str, ...] = (*AGENT_NAMES, "home_statue", "away_statue")
-HEAL_SLOT = 2
 
 
 def jsonable(value: Any) -> Any:

@@ -14,16 +14,27 @@ import numpy as np
 import torch
 
 from arena import ACTION_NVEC, OBSERVATION_NAMES
+from arena.actions import (
+    CAST,
+    CAST_MELEE,
+    CAST_NONE,
+    CHASE,
+    CHASE_MOST,
+    FOCUS,
+    FOCUS_ENEMY1,
+    MASK_OFFSETS,
+    MOVE,
+    MOVE_FULL_FORWARD,
+    ROTATE,
+    ROTATE_LEFT,
+    ROTATE_NONE,
+    ROTATE_RIGHT,
+)
 
 _ENEMY_DIST = np.array([OBSERVATION_NAMES.index(f"Enemy{i}Distance") for i in (1, 2, 3)])
 _ENEMY_ANGLE = _ENEMY_DIST + 1
 _HAS_FOCUS = OBSERVATION_NAMES.index("HasFocus")
 _FOCUS_ROT = OBSERVATION_NAMES.index("FocusRelativeRotation")
-# Indices of the paper's action tables (arena.actions): move/rotate 0.8 forward/right etc.
-_MOVE_FORWARD, _NO_TURN, _TURN_LEFT, _TURN_RIGHT = 4, 2, 4, 0
-_CHASE_MOST = 4
-_CAST_NONE, _CAST_MELEE = 0, 1
-_FOCUS_ENEMY1 = 5
 
 
 class Policy(Protocol):
@@ -58,16 +69,16 @@ class HeuristicBot:
         rows = np.arange(len(obs))
         angle = obs[rows, _ENEMY_ANGLE[nearest]]
         acts = np.empty((len(obs), len(ACTION_NVEC)), np.int64)
-        acts[:, 0] = _MOVE_FORWARD
+        acts[:, MOVE] = MOVE_FULL_FORWARD
         # Turn towards the enemy until the focus (front half-plane only) can take over.
-        acts[:, 1] = np.where(angle > 0.05, _TURN_LEFT, np.where(angle < -0.05, _TURN_RIGHT,
-                                                                   _NO_TURN))
-        acts[:, 2] = _CHASE_MOST
-        acts[:, 3] = np.where(dist[rows, nearest] < self.threshold, _CAST_MELEE, _CAST_NONE)
-        acts[:, 4] = _FOCUS_ENEMY1 + nearest
+        acts[:, ROTATE] = np.where(angle > 0.05, ROTATE_LEFT,
+                                   np.where(angle < -0.05, ROTATE_RIGHT, ROTATE_NONE))
+        acts[:, CHASE] = CHASE_MOST
+        acts[:, CAST] = np.where(dist[rows, nearest] < self.threshold, CAST_MELEE, CAST_NONE)
+        acts[:, FOCUS] = FOCUS_ENEMY1 + nearest
         if mask is not None:  # never order a cast the arena would refuse anyway
-            allowed = np.asarray(mask, bool)[rows, 15 + acts[:, 3]]
-            acts[:, 3] = np.where(allowed, acts[:, 3], _CAST_NONE)
+            allowed = np.asarray(mask, bool)[rows, MASK_OFFSETS[CAST] + acts[:, CAST]]
+            acts[:, CAST] = np.where(allowed, acts[:, CAST], CAST_NONE)
         return acts
 
 

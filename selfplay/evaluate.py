@@ -13,12 +13,12 @@ from collections.abc import Sequence
 import numpy as np
 
 from arena import PAPER, ArenaConfig, VectorArena
+from arena.actions import HEAL_SLOT, MELEE_SLOT
 from arena.layout import U
 from arena.protocol import Policy
 from arena.rollout import Rollout
 from selfplay.bots import HeuristicBot
 
-HEAL_SLOT, MELEE_SLOT = 2, 0
 W_GRID = (0.0, 0.25, 0.5, 0.75, 1.0)
 
 

@@ -73,17 +73,19 @@ def test_single_agent_view_passes_check_env():
     assert r == pytest.approx(float(np.dot([0.3, 0.7], info["subrewards"])), abs=1e-5)
 
 
-def test_single_agent_others_callable_drives_five_units():
+def test_single_agent_others_policy_drives_five_units():
     seen = []
 
-    def others(obs):
-        seen.append(obs.shape)
+    def others(obs, w, mask):
+        seen.append((obs.shape, w.shape, mask.shape))
         return np.tile([2, 2, 0, 0, 0], (len(obs), 1))
 
     env = arena.SingleAgentArena(others=others)
     env.reset(seed=0)
     env.step(env.action_space.sample())
-    assert seen == [(5, 66)]
+    assert seen == [((5, 64), (5, 2), (5, 27))]
+    with pytest.raises(ValueError, match="others: expected a policy"):
+        arena.SingleAgentArena(others=[others] * 5)
 
 
 def test_dead_agents_leave_and_episode_truncates_at_150():
@@ -164,3 +166,23 @@ def test_action_mask_marks_cooldown_and_focus():
     assert mask[0, 15] and mask[0, 16] and not mask[0, 17] and mask[0, 18]  # misc slot empty
     core.state.cooldown_left[0, 0, 2] = 100
     assert not core.action_mask()[0, 18]
+
+
+def test_parallel_env_act_plays_the_shipped_policy_without_glue():
+    from irl.shipped import SHIPPED_POLICY
+    from selfplay.training import load_arena_policy
+
+    policy = load_arena_policy(SHIPPED_POLICY)
+    env = arena.parallel_env(weights={"home_0": [0.9, 0.1]})
+    obs, infos = env.reset(seed=0)
+    steps = 0
+    while env.agents:
+        actions = env.act(policy, obs, infos)
+        assert set(actions) == set(env.agents)
+        for a, act in actions.items():  # the policy never picks a choice the mask forbids
+            offsets = np.concatenate([[0], np.cumsum(env.action_space(a).nvec)[:-1]])
+            mask = np.concatenate(infos[a]["action_mask"])
+            assert mask[offsets + act].all()
+        obs, rewards, terms, truncs, infos = env.step(actions)
+        steps += 1
+    assert steps == 150

@@ -40,13 +40,12 @@ from irl.gradient import IRLConfig, solve_population, user_seed
 from irl.metrics import normalised_regret, regret, skl, skl_baseline
 from irl.plots import plot_convergence, smooth, to_json
 from irl.population import SubPopulation, record_population, sample_weights
+from irl.seeds import SeedTag
 from irl.trajectories import simulate_returns
 from selfplay.checkpoint import load_policy, save_policy
 from selfplay.context import ContextSampler
 from selfplay.policy import ContextualActorCritic
 from selfplay.ppo import PPOConfig, PPOTrainer
-
-_TAG_REGRET = 4  # seed tag of the regret episodes (gradient.py: 0-2, population.py: 3)
 
 
 @dataclass(frozen=True)
@@ -144,7 +143,8 @@ def regret_table(policy: ContextualActorCritic, cfg: NavConfig, w_gen: np.ndarra
     (U,) reference E_{pi(w_gen)}[w_gen . R]; the same episode seeds everywhere (common
     random numbers keep the ratio's noise small)."""
     u = len(w_gen)
-    seqs = [user_seed(seed, j, _TAG_REGRET, e) for j in range(u) for e in range(episodes)]
+    seqs = [user_seed(seed, j, SeedTag.REGRET_EPISODE, e)
+            for j in range(u) for e in range(episodes)]
     env = VectorNavigation(u * episodes, cfg)
 
     def returns(w: np.ndarray) -> np.ndarray:

@@ -1,0 +1,23 @@
+"""Every purpose a random stream of the IRL tools serves, as one table of spawn-key tags.
+
+A stream is ``SeedSequence(seed, spawn_key=(...))``: per user it is ``(user_id, tag, ...)``
+(:func:`irl.gradient.user_seed`), for a whole run ``(tag,)``. Two purposes sharing a tag
+would share random numbers, so every tag is declared here and nowhere else.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+
+class SeedTag(IntEnum):
+    """Spawn-key tags of the IRL tools' random streams (values are part of every result)."""
+
+    IRL_INIT = 0  # a user's initial nu of gradient IRL
+    IRL_EXPERT_BATCH = 1  # which expert episodes a gradient-IRL iteration averages
+    IRL_SIMULATION = 2  # the episodes gradient IRL simulates per iteration
+    EXPERT_EPISODE = 3  # a simulated player's demonstration episodes
+    REGRET_EPISODE = 4  # navigation: episodes that score the recovered weights
+    RESPONSE_EPISODE = 5  # the episodes a response model is estimated from
+    AIRL = 7  # the AIRL baseline's own generator (per run)
+    POPULATION_WEIGHTS = 2**31  # the true weights drawn for a simulated population (per run)
