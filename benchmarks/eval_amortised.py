@@ -9,9 +9,10 @@ per (population, seed): the paper's Derk population at 128 episodes per player (
 episodes are the 64-episode population: episode k of user u is seeded by (seed, u, 3, k)
 alone), a population spread over [0, 1] (40 players, w_dmg ~ Beta(1, 1)) and the paper's
 population acting greedily, each at seeds 0, 1, 2 (reported) and 100 (validation: any tuning
-is chosen there, never on a reported seed). ``evaluate`` infers every player with
-:mod:`irl.amortised` and prints rho, MAE, 90% coverage and the mean interval width of w_dmg,
-per seed and as mean +- sd over the reported seeds.
+is chosen there, never on a reported seed), and two larger validation populations (seed 101:
+160 players with w_dmg ~ Beta(1, 1), as the policy and acting greedily). ``evaluate`` infers
+every player with :mod:`irl.amortised` and prints rho, MAE, 90% coverage and the mean
+interval width of w_dmg, as mean +- sd over the seeds asked for.
 """
 
 from __future__ import annotations
@@ -34,15 +35,20 @@ from selfplay.bots import HeuristicBot
 from selfplay.checkpoint import ContextualPolicy
 
 SPREAD = (SubPopulation("spread", 40, "beta", (1.0, 1.0)),)
+VALIDATION = (SubPopulation("val", 160, "beta", (1.0, 1.0)),)
 # name: (sub-populations, episodes simulated, episodes used, greedy players)
 POPULATIONS = {
     "derk64": (DERK_POPULATION, 128, 64, False),
     "derk128": (DERK_POPULATION, 128, 128, False),
     "spread64": (SPREAD, 64, 64, False),
     "greedy64": (DERK_POPULATION, 64, 64, True),
+    # validation only (seed 101): 160 players spread over [0, 1], as the policy and greedy
+    "val64": (VALIDATION, 64, 64, False),
+    "valgreedy64": (VALIDATION, 64, 64, True),
 }
 REPORTED_SEEDS = (0, 1, 2)
 VALIDATION_SEED = 100
+LARGE_VALIDATION_SEED = 101
 
 
 def cache_file(cache: Path, name: str, seed: int) -> Path:
@@ -56,7 +62,7 @@ def simulate(cache: Path, seeds: list[int]) -> None:
     for name, (subpops, sim_eps, _, greedy) in POPULATIONS.items():
         for seed in seeds:
             path = cache_file(cache, name, seed)
-            if path.exists():
+            if path.exists() or (subpops is VALIDATION) != (seed == LARGE_VALIDATION_SEED):
                 continue
             pop = simulate_population(policy, lambda n: VectorArena(n, PAPER), 2, subpops,
                                       episodes=sim_eps, seed=seed, bot=HeuristicBot(),
@@ -83,7 +89,8 @@ def evaluate(cache: Path, response: Path, seeds: list[int], config: AmortisedCon
     table = {}
     for name in POPULATIONS:
         rows = [evaluate_one(model, cache, name, s, config) for s in seeds
-                if cache_file(cache, name, s).exists()]
+                if cache_file(cache, name, s).exists()
+                and (POPULATIONS[name][0] is VALIDATION) == (s == LARGE_VALIDATION_SEED)]
         if not rows:
             continue
         table[name] = {k: (float(np.mean([r[k] for r in rows])),
@@ -102,15 +109,18 @@ def main() -> int:
     p.add_argument("--response", help="response model file (evaluate)")
     p.add_argument("--seeds", type=int, nargs="*", help="default: 0 1 2 (evaluate), "
                    "0 1 2 100 (simulate)")
-    p.add_argument("--validation", action="store_true", help="evaluate on seed 100 only")
+    p.add_argument("--validation", action="store_true", help="evaluate on the validation "
+                   "seeds only (100, and 101 for the 160-player populations)")
     p.add_argument("--config", default="{}", help="JSON overrides of AmortisedConfig")
     args = p.parse_args()
     torch.set_num_threads(1)
     cache = Path(args.cache)
     if args.mode == "simulate":
-        simulate(cache, args.seeds or [*REPORTED_SEEDS, VALIDATION_SEED])
+        simulate(cache, args.seeds or [*REPORTED_SEEDS, VALIDATION_SEED,
+                                       LARGE_VALIDATION_SEED])
         return 0
-    seeds = [VALIDATION_SEED] if args.validation else (args.seeds or list(REPORTED_SEEDS))
+    seeds = [VALIDATION_SEED, LARGE_VALIDATION_SEED] if args.validation else (
+        args.seeds or list(REPORTED_SEEDS))
     evaluate(cache, Path(args.response), seeds, AmortisedConfig(**json.loads(args.config)))
     return 0
 

@@ -28,16 +28,18 @@ mean feature vector rbar and sample covariance S_i:
   the policy widens their own interval; a player quieter than it never narrows it below what
   the policy's own randomness allows. ``covariance="pooled"`` uses F = S averaged over the
   design for everyone (the measurements' estimator).
-* posterior: a uniform prior on the simplex, evaluated exactly on a lattice (K <= 3; 401
+* posterior: a uniform prior on the simplex, evaluated exactly on a lattice (K <= 3; 201
   points of w_0 for K = 2), or on ``samples`` seeded uniform draws on the simplex for
   K > 3 (a self-normalised Monte Carlo posterior). Reported: the posterior mean, sd,
   marginal ``level`` credible interval per weight, and ``wide`` where any interval is wider
   than ``wide_width`` (the policy cannot tell those w apart at this player's n).
 
-All players are one numpy batch (``chunk`` players at a time, to bound memory); every step
-acts row by row (elementwise products and row sums, batched LAPACK on K x K matrices), so a
-player's result does not depend on which other players share the batch: shards give
-identical numbers.
+All players are one numpy batch (``chunk`` players at a time, to bound memory). Every step
+acts row by row: matrix products of a player's row with fixed tables (each output element
+its own dot product), batched LAPACK on D x D matrices, and quantiles searched with exact
+row offsets, so a player's result does not depend on which players share the batch: shards
+give identical numbers (tested, and checked on a million players by
+``benchmarks/bench_amortised.py``).
 """
 
 from __future__ import annotations
@@ -70,8 +72,8 @@ class AmortisedConfig:
     interval: str = "hpd"
     """Credible intervals: ``"hpd"`` (highest posterior density) or ``"equal-tailed"``."""
     divisions: int | None = None
-    """Lattice divisions of the posterior's support for K <= 3 (default 400 for K = 2,
-    60 for K = 3)."""
+    """Lattice divisions of the posterior's support for K <= 3 (default 200 for K = 2, a
+    step of 0.005, a tenth of the narrowest posterior sd measured; 60 for K = 3)."""
     samples: int = 4096
     """Support points drawn uniformly on the simplex for K > 3."""
     level: float = 0.9
@@ -145,14 +147,22 @@ class Posterior:
     """(P,) bool: some interval is wider than ``AmortisedConfig.wide_width``."""
     count: np.ndarray
     """(P,) episodes each player had."""
+    rationality: np.ndarray
+    """(P, R) posterior probability of each rationality level (columns: ``levels``)."""
     level: float
     """Credible level of the intervals."""
+    levels: tuple[str, ...] = ("sampled",)
+    """Rationality level of each response model: how the policy chose its actions."""
+
+    ARRAYS = ("mean", "sd", "lower", "upper", "wide", "count", "rationality")
+
+    def select(self, index: slice | np.ndarray) -> Posterior:
+        return replace(self, **{f: getattr(self, f)[index] for f in self.ARRAYS})
 
     @staticmethod
     def concat(parts: Sequence[Posterior]) -> Posterior:
-        return Posterior(*(np.concatenate([getattr(p, f) for p in parts]) for f in
-                           ("mean", "sd", "lower", "upper", "wide", "count")),
-                         level=parts[0].level)  # fmt: skip
+        return replace(parts[0], **{f: np.concatenate([getattr(p, f) for p in parts])
+                                    for f in Posterior.ARRAYS})  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -185,7 +195,7 @@ class Features:
         if self.kind == "returns":
             return r
         cols = [r[..., k:k + 1] <= np.asarray(q) for k, q in enumerate(self.thresholds)]
-        return np.concatenate(cols, axis=-1).astype(np.float64)
+        return np.concatenate(cols, axis=-1).astype(np.float32)  # 0/1, exact in float32
 
 
 def player_stats(returns: np.ndarray | Sequence[np.ndarray], k: int,
@@ -203,9 +213,13 @@ def player_stats(returns: np.ndarray | Sequence[np.ndarray], k: int,
                              f"values ({int(bad.sum())} players in all)")  # fmt: skip
         f = features(r)
         n = f.shape[1]
-        mean = f.mean(axis=1)
-        d = f - mean[:, None]
-        cov = np.einsum("pnd,pne->pde", d, d) / max(n - 1, 1)
+        mean = f.mean(axis=1, dtype=np.float64)
+        if features.kind == "returns":
+            d = f - mean[:, None]
+            cov = np.matmul(np.swapaxes(d, 1, 2), d) / max(n - 1, 1)
+        else:  # 0/1 indicators: float32 products are exact counts (up to 2^24 episodes)
+            m2 = np.matmul(np.swapaxes(f, 1, 2), f).astype(np.float64)
+            cov = (m2 - n * mean[:, :, None] * mean[:, None, :]) / max(n - 1, 1)
         return PlayerStats(mean, cov, np.full(len(f), n, np.int64))
     players = [np.asarray(x, np.float64) for x in returns]
     if not players:
@@ -226,7 +240,7 @@ def player_stats(returns: np.ndarray | Sequence[np.ndarray], k: int,
 def support(k: int, config: AmortisedConfig) -> np.ndarray:
     """The points the posterior is evaluated on: a lattice (K <= 3) or uniform draws."""
     if k <= 3:
-        return simplex_lattice(k, config.divisions or (400 if k == 2 else 60))
+        return simplex_lattice(k, config.divisions or (200 if k == 2 else 60))
     rng = np.random.default_rng(np.random.SeedSequence(config.seed, spawn_key=(7,)))
     return rng.dirichlet(np.ones(k), size=config.samples)
 
@@ -240,9 +254,11 @@ class _Tables:
     s: np.ndarray  # (M, D, D) S(w)
     pooled: np.ndarray  # (D, D) S averaged over the design
     model_err: np.ndarray  # (D, D) estimation error of m, averaged over the support
+    quad: np.ndarray  # (M, T) rows [m_a m_b (a <= b), m, 1] of the expanded quadratic form
     order: list[np.ndarray]  # per weight: support indices sorted by that weight
     bins: list[tuple[np.ndarray, np.ndarray]]  # per weight: its distinct values, where each
     # starts in ``order`` (support points sharing a value form one bin of the marginal)
+    levels: int = 1  # rationality levels: the support is R consecutive copies of the w grid
 
 
 def choose_smoother(fm: ResponseModel, config: AmortisedConfig) -> tuple[ResponseModel, float]:
@@ -268,25 +284,39 @@ def choose_smoother(fm: ResponseModel, config: AmortisedConfig) -> tuple[Respons
     return best
 
 
-def _tables(model: ResponseModel, features: Features, config: AmortisedConfig
-            ) -> tuple[_Tables, ResponseModel]:
-    fm = replace(model, returns=features(model.returns), subreward_names=features.names)
-    fm, inflate = choose_smoother(fm, config)
-    w = support(model.design.shape[1], config)
-    pooled = fm.pooled_cov()
-    # A small ridge, relative to each feature's own variance: indicators can be collinear.
-    ridge = np.diag(1e-3 * np.diag(pooled) + 1e-12)
+def _tables(models: Sequence[ResponseModel], features: Features, config: AmortisedConfig
+            ) -> tuple[_Tables, list[ResponseModel]]:
+    """The support (every w once per rationality level) and each model's features there."""
+    w = support(models[0].design.shape[1], config)
     dim = len(features.names)
-    err = inflate * fm.mean_error_cov(w).mean(axis=0) if config.model_error else np.zeros(
-        (dim, dim))  # fmt: skip
-    order = [np.argsort(w[:, k], kind="stable") for k in range(w.shape[1])]
+    ms, ss, pooled, err, smoothed = [], [], [], [], []
+    for model in models:
+        fm = replace(model, returns=features(model.returns).astype(np.float64),
+                     subreward_names=features.names)
+        fm, inflate = choose_smoother(fm, config)
+        smoothed.append(fm)
+        ms.append(fm.mean(w))
+        ss.append(fm.cov(w))
+        pooled.append(fm.pooled_cov())
+        err.append(inflate * fm.mean_error_cov(w).mean(axis=0) if config.model_error
+                   else np.zeros((dim, dim)))  # fmt: skip
+    pool = np.mean(pooled, axis=0)
+    # A small ridge, relative to each feature's own variance: indicators can be collinear.
+    ridge = np.diag(1e-3 * np.diag(pool) + 1e-12)
+    w_all = np.tile(w, (len(models), 1))
+    order = [np.argsort(w_all[:, k], kind="stable") for k in range(w.shape[1])]
     bins = []
     for k, o in enumerate(order):
         # Lattice values repeat exactly; random (K > 3) support is binned to 1/200.
-        v = w[o, k] if w.shape[1] <= 3 else np.round(w[o, k] * 200) / 200
+        v = w_all[o, k] if w.shape[1] <= 3 else np.round(w_all[o, k] * 200) / 200
         starts = np.flatnonzero(np.r_[True, np.diff(v) > 1e-12])
         bins.append((v[starts], starts))
-    return _Tables(w, fm.mean(w), fm.cov(w) + ridge, pooled + ridge, err, order, bins), fm
+    m = np.concatenate(ms)
+    ia, ib, _ = _sym_pairs(dim)
+    quad = np.concatenate([m[:, ia] * m[:, ib], m, np.ones((len(m), 1))], axis=1)
+    tables = _Tables(w_all, m, np.concatenate(ss) + ridge, pool + ridge, np.mean(err, axis=0),
+                     quad, order, bins, len(models))  # fmt: skip
+    return tables, smoothed
 
 
 def _floored(own: np.ndarray, floor: np.ndarray) -> np.ndarray:
@@ -299,17 +329,30 @@ def _floored(own: np.ndarray, floor: np.ndarray) -> np.ndarray:
     return low @ core @ np.swapaxes(low, -1, -2)
 
 
+def _rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(P, M) a @ b.T by numpy's own loops, never BLAS: BLAS kernels sum a row's products in
+    an order that depends on where the row sits in the batch (measured: 1e-13 apart), which
+    would make shards differ."""
+    return np.einsum("pt,mt->pm", a, b, optimize=False)
+
+
+def _sym_pairs(dim: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Index pairs a <= b of a symmetric D x D matrix and their multiplicity (1 or 2)."""
+    ia, ib = np.triu_indices(dim)
+    return ia, ib, np.where(ia == ib, 1.0, 2.0)
+
+
 def _log_likelihood(t: _Tables, mean: np.ndarray, prec: np.ndarray) -> np.ndarray:
-    """(P, M): -0.5 (rbar - m)' A (rbar - m) per player and support point, elementwise so
-    each row is computed alone (no BLAS blocking across players)."""
-    d = mean[:, None, :] - t.m[None, :, :]  # (P, M, D)
-    dim = mean.shape[1]
-    q = np.zeros(d.shape[:2])
-    for a in range(dim):
-        q += prec[:, a, a, None] * d[:, :, a] ** 2
-        for b in range(a + 1, dim):
-            q += 2.0 * prec[:, a, b, None] * d[:, :, a] * d[:, :, b]
-    return -0.5 * q
+    """(P, M): -0.5 (rbar - m)' A (rbar - m) for every player and support point, expanded as
+    rbar'A rbar - 2 rbar'A m + m'A m so that it is one matrix product of a per-player row
+    with a fixed table (each output element is its own dot product over the same terms in
+    the same order, whichever players share the batch)."""
+    ia, ib, mult = _sym_pairs(mean.shape[1])
+    am = np.einsum("pab,pb->pa", prec, mean)
+    rows = np.concatenate([prec[:, ia, ib] * mult, -2.0 * am,
+                           np.einsum("pa,pa->p", am, mean)[:, None]], axis=1)  # fmt: skip
+    q = _rowdot(rows, t.quad)
+    return -0.5 * np.maximum(q, 0.0)
 
 
 def _normalise(logp: np.ndarray) -> np.ndarray:
@@ -317,24 +360,40 @@ def _normalise(logp: np.ndarray) -> np.ndarray:
     return p / p.sum(axis=1, keepdims=True)
 
 
+_CDF_SCALE = float(2**30)  # cdf quantum: row offsets 2i + cdf stay exact in float64
+
+
+def _quantile_index(cdf: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """(P, Q): for each row the first column whose cdf reaches each target. The rows are
+    laid end to end (row i offset by 2i, the cdf rounded down to 2^-30 so every sum is
+    exact) and searched at once, so a row's answer never depends on the others."""
+    p_count, m = cdf.shape
+    if p_count >= 2**20:
+        raise ValueError("at most 2^20 players per chunk")
+    cq = np.floor(cdf * _CDF_SCALE) / _CDF_SCALE
+    offs = 2.0 * np.arange(p_count)[:, None]
+    flat = (cq + offs).ravel()
+    tq = np.ceil(np.asarray(targets) * _CDF_SCALE) / _CDF_SCALE
+    idx = np.searchsorted(flat, (offs + tq[None, :]).ravel()).reshape(p_count, -1)
+    return np.minimum(idx - m * np.arange(p_count)[:, None], m - 1)
+
+
 def _interval(marg: np.ndarray, vals: np.ndarray, config: AmortisedConfig
               ) -> tuple[np.ndarray, np.ndarray]:
     """Ends of each row's credible interval over the sorted values ``vals``. ``"hpd"``: the
-    hull of the fewest values holding ``level`` of the mass, so a weight at 0 or 1 (where an
-    equal-tailed interval always leaves it out) is covered; ``"equal-tailed"``: quantiles."""
-    if config.interval == "equal-tailed":
-        cdf = np.cumsum(marg, axis=1)
-        alpha, last = 0.5 * (1.0 - config.level), len(vals) - 1
-        return (vals[np.minimum((cdf < alpha).sum(axis=1), last)],
-                vals[np.minimum((cdf < 1.0 - alpha).sum(axis=1), last)])
-    rank_order = np.argsort(-marg, axis=1, kind="stable")
-    cum = np.cumsum(np.take_along_axis(marg, rank_order, axis=1), axis=1)
-    keep = (cum < config.level).sum(axis=1) + 1  # values needed to reach the level
-    ranks = np.empty_like(rank_order)
-    np.put_along_axis(ranks, rank_order, np.arange(marg.shape[1])[None, :], axis=1)
-    inside = ranks < keep[:, None]
-    return (np.where(inside, vals[None, :], np.inf).min(axis=1),
-            np.where(inside, vals[None, :], -np.inf).max(axis=1))
+    shortest of the intervals [Q(a), Q(a + level)], a in 0, (1 - level) / 10, ..., 1 - level
+    (for a one-peaked posterior, the highest-density interval), so a weight at 0 or 1, which
+    an equal-tailed interval always leaves out, is covered; ``"equal-tailed"``: a = half."""
+    cdf = np.cumsum(marg, axis=1)
+    rest = 1.0 - config.level
+    starts = np.array([0.5 * rest]) if config.interval == "equal-tailed" else np.linspace(
+        0.0, rest, 11)  # fmt: skip
+    lo_i = _quantile_index(cdf, np.maximum(starts, 1e-9))
+    hi_i = _quantile_index(cdf, np.minimum(starts + config.level, 1.0 - 1e-9))
+    lo, hi = vals[lo_i], vals[hi_i]
+    best = np.argmin(hi - lo, axis=1)[:, None]
+    return (np.take_along_axis(lo, best, axis=1)[:, 0],
+            np.take_along_axis(hi, best, axis=1)[:, 0])
 
 
 def _posterior_of(t: _Tables, stats: PlayerStats, sigma: np.ndarray, misfit: str = "none"
@@ -365,30 +424,61 @@ def _chunk(t: _Tables, stats: PlayerStats, config: AmortisedConfig) -> Posterior
         if config.floor == "local":
             # S(w) averaged over the posterior of a first pass on the pooled covariance.
             first = _posterior_of(t, stats, pooled)
-            floor = np.stack([np.stack([(first * t.s[:, a, b]).sum(axis=1)
-                                        for b in range(dim)], axis=1)
-                              for a in range(dim)], axis=1)  # fmt: skip
+            floor = _rowdot(first, t.s.reshape(len(t.s), -1).T).reshape(p_count, dim, dim)
         shrunk = (nu0 * floor + (n - 1.0) * stats.cov) / np.maximum(nu0 + n - 1.0, 1e-12)
         post = _posterior_of(t, stats, _floored(shrunk, floor), config.misfit)
-    mean = np.stack([(post * t.w[:, j]).sum(axis=1) for j in range(k)], axis=1)
-    second = np.stack([(post * t.w[:, j] ** 2).sum(axis=1) for j in range(k)], axis=1)
+    mean, second = _rowdot(post, t.w.T), _rowdot(post, (t.w**2).T)
     lower, upper = np.zeros((p_count, k)), np.zeros((p_count, k))
     for j in range(k):
+        if k == 2 and j == 1:  # w_1 = 1 - w_0: its interval mirrors w_0's
+            lower[:, 1], upper[:, 1] = 1.0 - upper[:, 0], 1.0 - lower[:, 0]
+            continue
         vals, starts = t.bins[j]
-        marg = np.add.reduceat(post[:, t.order[j]], starts, axis=1)  # (P, B) marginal of w_j
+        marg = post[:, t.order[j]]
+        if len(starts) < len(t.w):  # support points sharing a value of w_j form one bin
+            marg = np.add.reduceat(marg, starts, axis=1)
         lower[:, j], upper[:, j] = _interval(marg, vals, config)
     wide = (upper - lower).max(axis=1) > config.wide_width
+    rationality = post.reshape(p_count, t.levels, -1).sum(axis=2)
     return Posterior(mean, np.sqrt(np.maximum(second - mean**2, 0.0)), lower, upper, wide,
-                     stats.count.copy(), config.level)  # fmt: skip
+                     stats.count.copy(), rationality, config.level)  # fmt: skip
+
+
+def level_name(model: ResponseModel) -> str:
+    """The rationality level a response model was simulated at."""
+    return "greedy" if model.info.get("deterministic") else "sampled"
 
 
 class AmortisedEstimator:
-    """A response model made ready for inference: features fitted, tables evaluated once."""
+    """Response models made ready for inference: features fitted, tables evaluated once.
 
-    def __init__(self, model: ResponseModel, config: AmortisedConfig = AmortisedConfig()):
-        self.model, self.config = model, config
-        self.features = Features.fit(model, config)
-        self.tables, self.smoothed = _tables(model, self.features, config)
+    Several models of one policy at different rationality levels (the policy sampling its
+    actions, or acting greedily: ``python -m irl.response --deterministic``) are inferred
+    jointly: the support is every (level, w) pair under a uniform prior, the w posterior is
+    the mixture over levels, and ``Posterior.rationality`` says how likely each level is.
+    A greedy player is then compared with the greedy policy instead of being forced onto
+    the sampling policy's returns (which biases w and undercovers it).
+    """
+
+    def __init__(self, model: ResponseModel | Sequence[ResponseModel],
+                 config: AmortisedConfig = AmortisedConfig()) -> None:
+        models = [model] if isinstance(model, ResponseModel) else list(model)
+        if not models:
+            raise ValueError("no response model given")
+        for other in models[1:]:
+            models[0].check(subreward_names=other.subreward_names, env_config=other.env_config,
+                            where="response models of different levels")  # fmt: skip
+            if other.policy_sha256 != models[0].policy_sha256:
+                raise ValueError("response models of different policies cannot be combined")
+            if other.design.shape[1] != models[0].design.shape[1]:
+                raise ValueError("response models with different K cannot be combined")
+        self.models, self.model, self.config = models, models[0], config
+        self.levels = tuple(level_name(m) for m in models)
+        if len(set(self.levels)) != len(self.levels):
+            raise ValueError(f"two response models of the same level: {self.levels}")
+        self.features = Features.fit(models[0], config)
+        self.tables, smoothed = _tables(models, self.features, config)
+        self.smoothed = smoothed[0]
 
     @property
     def num_subrewards(self) -> int:
@@ -413,16 +503,18 @@ class AmortisedEstimator:
         if np.any(stats.count < 1):
             raise ValueError("every player needs at least one episode")
         step = self.config.chunk
-        return Posterior.concat([_chunk(self.tables, stats.select(slice(i, i + step)),
+        post = Posterior.concat([_chunk(self.tables, stats.select(slice(i, i + step)),
                                         self.config)
                                  for i in range(0, len(stats.count), step)])  # fmt: skip
+        return replace(post, levels=self.levels)
 
     def __call__(self, returns: np.ndarray | Sequence[np.ndarray],
                  subreward_names: Sequence[str] | None = None) -> Posterior:
         return self.infer(self.stats(returns, subreward_names))
 
 
-def infer_returns(model: ResponseModel, returns: np.ndarray | Sequence[np.ndarray],
+def infer_returns(model: ResponseModel | Sequence[ResponseModel],
+                  returns: np.ndarray | Sequence[np.ndarray],
                   subreward_names: Sequence[str] | None = None,
                   config: AmortisedConfig = AmortisedConfig()) -> Posterior:
     """Every player's posterior from raw episode returns ((P, N, K) or one (n_i, K) array

@@ -370,6 +370,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=d.seed, help="root seed (default 0)")
     p.add_argument("--learner-unit", type=int, default=0, help="arena unit the policy plays")
     p.add_argument("--bot", default="heuristic", help="policy of the other units (arena only)")
+    p.add_argument("--deterministic", action="store_true", help="the policy acts greedily "
+                   "(its most likely action): a response model of greedy players, to infer "
+                   "jointly with the sampling one (irl.amortised, rationality levels)")
     p.add_argument("--env-config", help="JSON env configuration (default: the checkpoint's "
                    "env_config, else the paper's Derk arena)")
     p.add_argument("--max-slots", type=int, default=d.max_slots,
@@ -391,7 +394,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         factory = env_factory_from_config(env_cfg)
         check_match(policy, factory)
         config = DesignConfig(args.episodes, args.grid, args.degree, args.seed,
-                              args.learner_unit, args.max_slots)  # fmt: skip
+                              args.learner_unit, args.max_slots, args.deterministic)  # fmt: skip
         if args.bot not in BOTS:
             raise ValueError(f"unknown bot {args.bot!r} (one of {sorted(BOTS)})")
     except (ValueError, FileNotFoundError) as exc:

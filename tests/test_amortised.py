@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from arena.navigation import NavConfig, VectorNavigation
-from irl.amortised import AmortisedConfig, AmortisedEstimator, infer_returns
+from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior, infer_returns
 from irl.demos import save_demos
 from irl.population import record_population
 from irl.response import DesignConfig, ResponseModel, build_response, load_response
@@ -157,7 +157,7 @@ def test_shards_give_identical_results(model: ResponseModel) -> None:
     whole = AmortisedEstimator(model, AmortisedConfig(chunk=64))(returns)
     est = AmortisedEstimator(model, AmortisedConfig(chunk=1000))
     parts = [est(returns[a:b]) for a, b in ((0, 37), (37, 200), (200, 300))]
-    for name in ("mean", "sd", "lower", "upper", "wide", "count"):
+    for name in Posterior.ARRAYS:
         np.testing.assert_array_equal(np.concatenate([getattr(p, name) for p in parts]),
                                       getattr(whole, name))  # fmt: skip
 
