@@ -26,7 +26,7 @@ import torch
 
 from arena import PAPER, VectorArena
 from arena.atomic import atomic_write
-from irl.amortised import AmortisedConfig, infer_returns
+from irl.amortised import AmortisedConfig, AmortisedEstimator
 from irl.metrics import mae, pearson
 from irl.population import DERK_POPULATION, SubPopulation, simulate_population
 from irl.response import load_response
@@ -72,23 +72,28 @@ def simulate(cache: Path, seeds: list[int]) -> None:
             print(f"simulated {path.name}", flush=True)
 
 
-def evaluate_one(model, cache: Path, name: str, seed: int, config: AmortisedConfig) -> dict:
+def evaluate_one(est: AmortisedEstimator, cache: Path, name: str, seed: int) -> dict:
     _, _, use_eps, _ = POPULATIONS[name]
     with np.load(cache_file(cache, name, seed), allow_pickle=False) as z:
         w_true, returns = z["weights"], z["returns"][:, :use_eps]
-    post = infer_returns(model, returns, config=config)
+    post = est(returns)
     t, r = w_true[:, 0], post.mean[:, 0]
     lo, hi = post.lower[:, 0], post.upper[:, 0]
     return {"rho": pearson(t, r), "mae": mae(t, r),
             "coverage": float(np.mean((t >= lo) & (t <= hi))),
-            "width": float(np.mean(hi - lo)), "wide": float(np.mean(post.wide))}
+            "width": float(np.mean(hi - lo)), "wide": float(np.mean(post.wide)),
+            **({"p_greedy": float(post.rationality[:, post.levels.index("greedy")].mean())}
+               if "greedy" in post.levels else {})}
 
 
-def evaluate(cache: Path, response: Path, seeds: list[int], config: AmortisedConfig) -> dict:
-    model = load_response(response)
+def evaluate(cache: Path, responses: list[Path], seeds: list[int], config: AmortisedConfig
+             ) -> dict:
+    est = AmortisedEstimator([load_response(r) for r in responses], config)
+    print(f"levels {est.levels}, smoother {est.smoothed.smoother} (degree "
+          f"{est.smoothed.degree}), {len(est.features.names)} features")
     table = {}
     for name in POPULATIONS:
-        rows = [evaluate_one(model, cache, name, s, config) for s in seeds
+        rows = [evaluate_one(est, cache, name, s) for s in seeds
                 if cache_file(cache, name, s).exists()
                 and (POPULATIONS[name][0] is VALIDATION) == (s == LARGE_VALIDATION_SEED)]
         if not rows:
@@ -106,7 +111,8 @@ def main() -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("mode", choices=("simulate", "evaluate"))
     p.add_argument("--cache", default="runs/amortised_pops", help="population files")
-    p.add_argument("--response", help="response model file (evaluate)")
+    p.add_argument("--response", nargs="+", help="response model file(s) (evaluate; one per "
+                   "rationality level)")
     p.add_argument("--seeds", type=int, nargs="*", help="default: 0 1 2 (evaluate), "
                    "0 1 2 100 (simulate)")
     p.add_argument("--validation", action="store_true", help="evaluate on the validation "
@@ -121,7 +127,8 @@ def main() -> int:
         return 0
     seeds = [VALIDATION_SEED, LARGE_VALIDATION_SEED] if args.validation else (
         args.seeds or list(REPORTED_SEEDS))
-    evaluate(cache, Path(args.response), seeds, AmortisedConfig(**json.loads(args.config)))
+    config = AmortisedConfig(**json.loads(args.config))
+    evaluate(cache, [Path(r) for r in args.response], seeds, config)
     return 0
 
 

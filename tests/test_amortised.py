@@ -8,6 +8,7 @@ response model simulates in well under a second.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -206,3 +207,25 @@ def test_response_and_infer_cli_amortised(tmp_path: Path, capsys) -> None:
     assert "policy sha256" in capsys.readouterr().err
     assert infer_main([*args, "--response-episodes", "4", "--response-grid", "4"]) == 0
     assert load_response(out / "response_model.npz", pol).episodes == 4
+
+
+def test_rationality_levels_tell_greedy_from_sampling_players(model: ResponseModel) -> None:
+    # The walker without its random moves stands in for the policy acting greedily.
+    calm = build_response(Walker(noise=0.0), nav_factory, DESIGN, progress=False)
+    greedy = replace(calm, policy_sha256=model.policy_sha256,
+                     info={**calm.info, "deterministic": True})
+    est = AmortisedEstimator([model, greedy])
+    assert est.levels == ("sampled", "greedy")
+    # At design points: the calm walker's returns are almost deterministic, so between
+    # points the straight-line smoother's error would dominate its likelihood.
+    w0 = np.array([0.25, 0.75])
+    w = np.stack([w0, 1 - w0], 1)
+    noisy = record_population(Walker(seed=7), nav_factory, w, episodes=16, seed=8, lean=True)
+    calm_pop = record_population(Walker(noise=0.0), nav_factory, w, episodes=16, seed=8,
+                                 lean=True)  # fmt: skip
+    p_noisy, p_calm = est(noisy.returns), est(calm_pop.returns)
+    assert np.all(p_noisy.rationality[:, 0] > 0.5) and np.all(p_calm.rationality[:, 1] > 0.9)
+    np.testing.assert_allclose(p_calm.rationality.sum(axis=1), 1.0)
+    assert np.all(np.abs(p_calm.mean[:, 0] - w0) < 0.1), p_calm.mean
+    with pytest.raises(ValueError, match="same level"):
+        AmortisedEstimator([model, model])
