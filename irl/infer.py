@@ -98,8 +98,12 @@ def build_parser() -> argparse.ArgumentParser:
                    "intervals; more accurate on every population measured) or gradient "
                    "(the paper's population IRL, simulating per player; chosen by default "
                    "when a gradient option --preset/--iterations/--lr/--n-sim/--init is given)")
-    p.add_argument("--response", help="amortised: response model file of this policy and "
-                   "env (python -m irl.response); built and saved to OUT if not given")
+    p.add_argument("--response", nargs="+", help="amortised: response model file(s) of this "
+                   "policy and env (python -m irl.response; one per rationality level, e.g. "
+                   "a sampling and a --deterministic one); built and saved to OUT if not given")
+    p.add_argument("--greedy-level", action="store_true", help="amortised, no --response: "
+                   "also simulate the policy acting greedily and infer each player's "
+                   "rationality level (sampling or greedy) jointly with w")
     p.add_argument("--response-episodes", type=int, default=DesignConfig().episodes,
                    help="amortised: episodes per design point when building the model")
     p.add_argument("--response-grid", type=int, default=DesignConfig().grid,
@@ -184,17 +188,21 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def response_for(args: argparse.Namespace, policy: ContextualPolicy, demos: Trajectories,
-                 factory: Any, bot: Any) -> ResponseModel:
-    """The stored response model (checked against policy and env), or a fresh one."""
+                 factory: Any, bot: Any) -> list[ResponseModel]:
+    """The stored response models (checked against policy and env), or fresh ones."""
     env_config = demos.metadata["env_config"]
     if args.response:
-        return load_response(args.response, policy, env_config)
-    config = DesignConfig(episodes=args.response_episodes, grid=args.response_grid,
-                          seed=args.seed, learner_unit=args.learner_unit)  # fmt: skip
-    model = build_response(policy, factory, config, bot, progress=not args.no_progress)
-    model.check(env_config=env_config, where="the response model just simulated")
-    model.save(Path(args.out) / "response_model.npz")
-    return model
+        return [load_response(path, policy, env_config) for path in args.response]
+    models = []
+    for greedy in (False, True) if args.greedy_level else (False,):
+        config = DesignConfig(episodes=args.response_episodes, grid=args.response_grid,
+                              seed=args.seed, learner_unit=args.learner_unit,
+                              deterministic=greedy)  # fmt: skip
+        model = build_response(policy, factory, config, bot, progress=not args.no_progress)
+        model.check(env_config=env_config, where="the response model just simulated")
+        model.save(Path(args.out) / f"response_model{'_greedy' if greedy else ''}.npz")
+        models.append(model)
+    return models
 
 
 def print_intervals(ids: Sequence[int], post: Posterior, sub: Sequence[str],
@@ -217,8 +225,8 @@ def run_amortised(args: argparse.Namespace, policy: ContextualPolicy, demos: Tra
     """``--method amortised``: posteriors of every user from the response model."""
     t0 = time.perf_counter()
     try:
-        model = response_for(args, policy, demos, factory, bot)
-        estimator = AmortisedEstimator(model, AmortisedConfig(level=args.level))
+        models = response_for(args, policy, demos, factory, bot)
+        estimator = AmortisedEstimator(models, AmortisedConfig(level=args.level))
         known = set(int(u) for u in demos.user_ids())
         missing = [u for u in ids if u not in known]
         if missing:
@@ -234,13 +242,16 @@ def run_amortised(args: argparse.Namespace, policy: ContextualPolicy, demos: Tra
     tw = np.stack([truth.get(u, np.full(len(sub), np.nan)) for u in ids])
     extra: dict[str, Any] = {"name": [names.get(u, str(u)) for u in ids],
                              "episodes": post.count.tolist(), "wide": post.wide.tolist()}
+    if len(post.levels) > 1:
+        extra |= {f"p_{lv}": post.rationality[:, i].tolist() for i, lv in enumerate(post.levels)}
     for k, n in enumerate(sub):
         extra |= {f"lower_{n}": post.lower[:, k].tolist(),
                   f"upper_{n}": post.upper[:, k].tolist(), f"sd_{n}": post.sd[:, k].tolist()}
     write_results(out, ids, post.mean, sub, tw if truth else None, extra=extra,
                   summary={"method": "amortised", "level": post.level, "seconds": seconds,
                            "response": args.response or str(out / "response_model.npz"),
-                           "response_info": model.info, "policy": args.policy,
+                           "levels": list(post.levels), "policy": args.policy,
+                           "response_info": [m.info for m in models],
                            "demos": args.demos})  # fmt: skip
     plot_intervals(out / "intervals.png", post.mean[:, 0], post.lower[:, 0], post.upper[:, 0],
                    tw[:, 0] if truth else None, name=f"w_{sub[0]}", level=post.level)
