@@ -10,19 +10,6 @@ import importlib
 from typing import Any
 
 _EXPORTS = {
-    "ContextSampler": "selfplay.context",
-    "ContextualActorCritic": "selfplay.policy",
-    "MASKED_LOGIT": "selfplay.policy",
-    "PPOConfig": "selfplay.ppo",
-    "PPOTrainer": "selfplay.ppo",
-    "PRESETS": "selfplay.ppo",
-    "EpisodeRecord": "selfplay.context",
-    "archetype_returns": "selfplay.context",
-    "save_policy": "selfplay.checkpoint",
-    "load_policy": "selfplay.checkpoint",
-    "ContextualPolicy": "selfplay.checkpoint",
-    "save_trainer_state": "selfplay.checkpoint",
-    "load_trainer_state": "selfplay.checkpoint",
     "Trajectories": "irl.trajectories",
     "simulate": "irl.trajectories",
     "save_demos": "irl.demos",

@@ -14,8 +14,8 @@ in numpy and sent with one columnar ``send_columns`` call per entity path. Four 
   that shows them in two columns. One file, one recording id: nothing to open together.
 
 Every file has its own recording id, appears under its final name only when complete, and
-``enabled=False`` or ``RERUN=off`` turns recording off entirely. Depends on ``arena`` (and
-``selfplay`` for default bots) only.
+``enabled=False`` or ``RERUN=off`` turns recording off entirely. Depends on ``arena`` only:
+policies reach it as :class:`arena.protocol.Policy` callables.
 """
 
 from replays.blueprint import ENTITY_NAMES, UNIT_NAMES, make_blueprint, paths

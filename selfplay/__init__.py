@@ -1,5 +1,39 @@
-"""Bot policies for the battle arena and the self-play training of contextual policies."""
+"""Everything that makes a contextual policy: bots, the policy network, contexts, contextual
+PPO, checkpoints, the self-play schedule and training.
 
-from selfplay.bots import BOTS, FrozenPolicy, HeuristicBot, Policy, RandomBot
+Light imports only: torch-heavy submodules are resolved on first use.
+"""
 
-__all__ = ["BOTS", "FrozenPolicy", "HeuristicBot", "Policy", "RandomBot"]
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "BOTS": "selfplay.bots",
+    "FrozenPolicy": "selfplay.bots",
+    "HeuristicBot": "selfplay.bots",
+    "RandomBot": "selfplay.bots",
+    "ContextSampler": "selfplay.context",
+    "EpisodeRecord": "selfplay.context",
+    "archetype_returns": "selfplay.context",
+    "ContextualActorCritic": "selfplay.policy",
+    "MASKED_LOGIT": "selfplay.policy",
+    "PPOConfig": "selfplay.ppo",
+    "PPOTrainer": "selfplay.ppo",
+    "save_policy": "selfplay.checkpoint",
+    "load_policy": "selfplay.checkpoint",
+    "ContextualPolicy": "selfplay.checkpoint",
+    "save_trainer_state": "selfplay.checkpoint",
+    "load_trainer_state": "selfplay.checkpoint",
+    "TrainConfig": "selfplay.training",
+    "load_arena_policy": "selfplay.training",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'selfplay' has no attribute {name!r}")

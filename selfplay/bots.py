@@ -1,6 +1,6 @@
 """Bot policies for the battle arena, vectorised over every unit of a batch.
 
-Every policy here has the toolkit's one policy shape, ``(obs (n, 64), w (n, K), mask (n, 27)
+Every policy here is an :class:`arena.protocol.Policy`, ``(obs (n, 64), w (n, K), mask (n, 27)
 or None) -> actions (n, 5) int64`` over the paper's MultiDiscrete action, so bots, frozen
 learners and trained policies can be mixed per unit in self-play, IRL rollouts and recordings.
 """
@@ -8,7 +8,6 @@ learners and trained policies can be mixed per unit in self-play, IRL rollouts a
 from __future__ import annotations
 
 import copy
-from typing import Protocol
 
 import numpy as np
 import torch
@@ -35,13 +34,6 @@ _ENEMY_DIST = np.array([OBSERVATION_NAMES.index(f"Enemy{i}Distance") for i in (1
 _ENEMY_ANGLE = _ENEMY_DIST + 1
 _HAS_FOCUS = OBSERVATION_NAMES.index("HasFocus")
 _FOCUS_ROT = OBSERVATION_NAMES.index("FocusRelativeRotation")
-
-
-class Policy(Protocol):
-    """What a policy is to self-play, IRL and recording."""
-
-    def __call__(self, obs: np.ndarray, w: np.ndarray, mask: np.ndarray | None = None
-                 ) -> np.ndarray: ...
 
 
 class HeuristicBot:
