@@ -23,16 +23,24 @@ mean feature vector rbar and sample covariance S_i:
   by the central limit theorem at the tens of episodes a player has.
 * Sigma_i (``covariance="sandwich"``, the default): the player's own episode spread, shrunk
   towards the model for few episodes, ``(nu0 F + (n - 1) S_i) / (nu0 + n - 1)``, and floored
-  by the model's F in every direction (eigenvalues of F^-1/2 Sigma_i F^-1/2 clipped at 1). F
-  is S(w) averaged over a first pass's posterior (``floor="local"``). A player noisier than
-  the policy widens their own interval; a player quieter than it never narrows it below what
-  the policy's own randomness allows. ``covariance="pooled"`` uses F = S averaged over the
-  design for everyone (the measurements' estimator).
+  by the model's F (S averaged over the design) in every direction: the eigenvalues of
+  F^-1/2 Sigma_i F^-1/2 are clipped at 1. A player noisier than the policy widens their own
+  interval; a player quieter than it never narrows it below the policy's own randomness.
+  ``covariance="pooled"`` uses F for everyone (the measurements' estimator).
+* misfit (``misfit="scale"``): D moments against K - 1 free weights over-identify w; a
+  player no w reproduces (a minimum distance far above its D - K + 1 degrees of freedom,
+  e.g. a player who is not the policy) has their likelihood flattened by that ratio.
+* m(w) between design points: the lowest polynomial degree (3 up to ``max_degree``) whose
+  lack of fit to the design means is within chance, else straight lines (K = 2).
 * posterior: a uniform prior on the simplex, evaluated exactly on a lattice (K <= 3; 201
   points of w_0 for K = 2), or on ``samples`` seeded uniform draws on the simplex for
-  K > 3 (a self-normalised Monte Carlo posterior). Reported: the posterior mean, sd,
-  marginal ``level`` credible interval per weight, and ``wide`` where any interval is wider
-  than ``wide_width`` (the policy cannot tell those w apart at this player's n).
+  K > 3 (a self-normalised Monte Carlo posterior). Reported: the posterior mean, sd, the
+  shortest ``level`` credible interval of each weight's marginal (a weight at 0 or 1 is
+  covered, which an equal-tailed interval never does), and ``wide`` where an interval is
+  wider than ``wide_width`` (the policy cannot tell those w apart at this player's n).
+* rationality levels: response models of the policy sampling its actions and acting
+  greedily are inferred jointly (:class:`AmortisedEstimator`), with each level's posterior
+  probability per player.
 
 All players are one numpy batch (``chunk`` players at a time, to bound memory). Every step
 acts row by row: matrix products of a player's row with fixed tables (each output element
@@ -49,9 +57,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from irl.player_stats import QUANTILE_LEVELS, Features, PlayerStats, player_stats
 from irl.response import ResponseModel, simplex_lattice
 
-QUANTILE_LEVELS = (0.1, 0.25, 0.5, 0.75, 0.9)
+__all__ = ["AmortisedConfig", "AmortisedEstimator", "Features", "PlayerStats", "Posterior",
+           "infer_returns", "player_stats"]
 
 
 @dataclass(frozen=True)
@@ -80,9 +90,10 @@ class AmortisedConfig:
     """Credible level of the intervals."""
     covariance: str = "sandwich"
     """``"sandwich"`` (each player's own spread, floored by the model's) or ``"pooled"``."""
-    floor: str = "local"
-    """Floor of the sandwich: ``"local"`` (S(w) averaged over a first pass's posterior) or
-    ``"pooled"`` (S averaged over the design)."""
+    floor: str = "pooled"
+    """Floor of the sandwich: ``"pooled"`` (S averaged over the design) or ``"local"`` (S(w)
+    averaged over a first pass's posterior: a second pass, and no better calibrated on the
+    validation populations)."""
     prior_episodes: float = 4.0
     """nu0: episodes' worth of the model's covariance the player's own is shrunk towards."""
     misfit: str = "scale"
@@ -117,21 +128,6 @@ class AmortisedConfig:
 
 
 @dataclass(frozen=True)
-class PlayerStats:
-    """What the posterior needs of each player's episodes."""
-
-    mean: np.ndarray
-    """(P, K) mean sub-reward return vector."""
-    cov: np.ndarray
-    """(P, K, K) sample covariance of the episodes' return vectors (zeros for one episode)."""
-    count: np.ndarray
-    """(P,) number of episodes."""
-
-    def select(self, index: np.ndarray | slice) -> PlayerStats:
-        return PlayerStats(self.mean[index], self.cov[index], self.count[index])
-
-
-@dataclass(frozen=True)
 class Posterior:
     """Every player's posterior over w."""
 
@@ -163,78 +159,6 @@ class Posterior:
     def concat(parts: Sequence[Posterior]) -> Posterior:
         return replace(parts[0], **{f: np.concatenate([getattr(p, f) for p in parts])
                                     for f in Posterior.ARRAYS})  # fmt: skip
-
-
-@dataclass(frozen=True)
-class Features:
-    """The per-episode feature map T: (..., K) returns -> (..., D)."""
-
-    kind: str
-    """``"quantiles"`` or ``"returns"``."""
-    thresholds: tuple[tuple[float, ...], ...]
-    """Per sub-reward, the cut points q of the indicators 1{r_k <= q}."""
-    names: tuple[str, ...]
-    """Name of every feature."""
-
-    @staticmethod
-    def fit(model: ResponseModel, config: AmortisedConfig) -> Features:
-        """Cut points from the design's pooled returns (the model's, never a player's)."""
-        if config.features == "returns":
-            return Features("returns", (), tuple(model.subreward_names))
-        flat = model.returns.reshape(-1, model.returns.shape[2])
-        cuts, names = [], []
-        for k, name in enumerate(model.subreward_names):
-            q = np.unique(np.quantile(flat[:, k], config.levels))
-            q = q[q < flat[:, k].max()]  # a cut at the maximum is always 1: no information
-            cuts.append(tuple(float(x) for x in q))
-            names += [f"{name}<={x:.4g}" for x in q]
-        return Features("quantiles", tuple(cuts), tuple(names))
-
-    def __call__(self, returns: np.ndarray) -> np.ndarray:
-        r = np.asarray(returns, np.float64)
-        if self.kind == "returns":
-            return r
-        cols = [r[..., k:k + 1] <= np.asarray(q) for k, q in enumerate(self.thresholds)]
-        return np.concatenate(cols, axis=-1).astype(np.float32)  # 0/1, exact in float32
-
-
-def player_stats(returns: np.ndarray | Sequence[np.ndarray], k: int,
-                 features: Features) -> PlayerStats:
-    """Validate raw returns ((P, N, K), or one (n_i, K) array per player) and summarise their
-    features; NaN/inf, a player without episodes and a wrong K raise ValueError naming the
-    player. A (P, N, K) array is summarised in one vectorised pass."""
-    if isinstance(returns, np.ndarray) and returns.ndim == 3:
-        r = np.asarray(returns, np.float64)
-        if r.shape[2] != k or r.shape[1] == 0 or r.shape[0] == 0:
-            raise ValueError(f"returns have shape {r.shape}, expected (players, n >= 1, {k})")
-        bad = ~np.isfinite(r).all(axis=(1, 2))
-        if bad.any():
-            raise ValueError(f"player {int(np.argmax(bad))}: returns contain NaN or infinite "
-                             f"values ({int(bad.sum())} players in all)")  # fmt: skip
-        f = features(r)
-        n = f.shape[1]
-        mean = f.mean(axis=1, dtype=np.float64)
-        if features.kind == "returns":
-            d = f - mean[:, None]
-            cov = np.matmul(np.swapaxes(d, 1, 2), d) / max(n - 1, 1)
-        else:  # 0/1 indicators: float32 products are exact counts (up to 2^24 episodes)
-            m2 = np.matmul(np.swapaxes(f, 1, 2), f).astype(np.float64)
-            cov = (m2 - n * mean[:, :, None] * mean[:, None, :]) / max(n - 1, 1)
-        return PlayerStats(mean, cov, np.full(len(f), n, np.int64))
-    players = [np.asarray(x, np.float64) for x in returns]
-    if not players:
-        raise ValueError("no players given")
-    for i, x in enumerate(players):
-        if x.ndim != 2 or x.shape[1] != k:
-            raise ValueError(f"player {i}: returns have shape {x.shape}, expected (n, {k})")
-        if len(x) == 0:
-            raise ValueError(f"player {i}: no episodes")
-        if not np.all(np.isfinite(x)):
-            raise ValueError(f"player {i}: returns contain NaN or infinite values")
-    parts = [player_stats(x[None], k, features) for x in players]
-    return PlayerStats(np.concatenate([p.mean for p in parts]),
-                       np.concatenate([p.cov for p in parts]),
-                       np.concatenate([p.count for p in parts]))  # fmt: skip
 
 
 def support(k: int, config: AmortisedConfig) -> np.ndarray:
@@ -476,7 +400,7 @@ class AmortisedEstimator:
         self.levels = tuple(level_name(m) for m in models)
         if len(set(self.levels)) != len(self.levels):
             raise ValueError(f"two response models of the same level: {self.levels}")
-        self.features = Features.fit(models[0], config)
+        self.features = Features.fit(models[0], config.features, config.levels)
         self.tables, smoothed = _tables(models, self.features, config)
         self.smoothed = smoothed[0]
 

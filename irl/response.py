@@ -2,15 +2,18 @@
 
     python -m irl.response --policy policy.pt --out policy.response.npz
 
+(the shipped Derk policy, 41 points x 512 episodes: 3.6 min on a shared 2-core CPU).
+
 The policy pi(a | s, w) is the same for every player, so its feature expectations
 m(w) = E_pi(w)[phi] and their per-episode covariance S(w) can be estimated once and shared
 by a whole population (:mod:`irl.amortised` infers every player's w from them without any
 further simulation). The policy plays ``episodes`` episodes at each point of a design of
 weight vectors: an evenly spaced grid of w_0 for K = 2, the simplex lattice with ``grid - 1``
 divisions (every vertex, edge and interior point on it; space-filling and reproducible) for
-K > 2. m(w) and S(w) between the design points come from one polynomial regression of total
-degree ``degree`` in (w_0, ..., w_{K-2}) fitted to the design means and covariances; the
-estimation error of m(w) is the regression's own, ``sum_g h_g(w)^2 S_g / N`` with h(w) the
+K > 2. m(w) and S(w) between the design points come from a polynomial regression of total
+degree ``degree`` in (w_0, ..., w_{K-2}) fitted to the design means and covariances, or
+straight lines between the points (K = 2; :mod:`irl.amortised` picks by lack of fit); the
+estimation error of m(w) is the smoother's own, ``sum_g h_g(w)^2 S_g / N`` with h(w) its
 hat vector, so a player's likelihood can carry it.
 
 The file (``crlirl.response``, version 1) is an ``.npz`` read with ``allow_pickle=False``:
@@ -57,9 +60,9 @@ TAG_RESPONSE_EPISODE = 5  # seed tag of the design's episodes (the IRL uses 2, d
 class DesignConfig:
     """How the response model is simulated and smoothed."""
 
-    episodes: int = 256
+    episodes: int = 512
     """Episodes simulated at every design point."""
-    grid: int = 21
+    grid: int = 41
     """Design points per axis: ``grid`` evenly spaced w_0 for K = 2, the simplex lattice
     with ``grid - 1`` divisions for K > 2."""
     degree: int = 3
