@@ -130,6 +130,19 @@ def _show(value: Any) -> str:
     return str(value)
 
 
+def fields_help(cls: type, title: str) -> str:
+    """A help epilog listing every field of ``cls`` with its type, default and docstring."""
+    docs, hints = field_docs(cls), _hints(cls)
+    lines = [title]
+    for f in dataclasses.fields(cls):
+        default = "" if f.default is dataclasses.MISSING else f" = {_show(f.default)}"
+        kind = getattr(hints[f.name], "__name__", str(hints[f.name]))
+        lines.append(f"  {f.name} ({kind}{default})")
+        lines += textwrap.wrap(docs.get(f.name, ""), 88, initial_indent="      ",
+                               subsequent_indent="      ")
+    return "\n".join(lines)
+
+
 def from_namespace(cls: type, namespace: argparse.Namespace, **extra: Any) -> Any:
     """An instance of ``cls`` from the parsed options of :func:`add_dataclass_arguments`."""
     names = {f.name for f in dataclasses.fields(cls)}

@@ -26,17 +26,29 @@ class ItemSpec:
     """One ability: timings in game steps, range in world units, its effect on the focus."""
 
     name: str
-    slot: int  # 0 arms, 1 misc, 2 tail (the casting actions 1, 2, 3)
-    cast: int  # game steps from the order to the effect; the unit is busy meanwhile
-    duration: int  # game steps the effect lasts on the target (1 = instant)
-    winddown: int  # game steps the unit stays busy after the effect starts
-    cooldown: int  # game steps from the start of the cast until the slot is ready again
+    """One of ITEM_NAMES."""
+    slot: int
+    """0 arms, 1 misc, 2 tail (the casting actions 1, 2, 3)."""
+    cast: int
+    """Game steps from the order to the effect; the unit is busy meanwhile."""
+    duration: int
+    """Game steps the effect lasts on the target (1 = instant)."""
+    winddown: int
+    """Game steps the unit stays busy after the effect starts."""
+    cooldown: int
+    """Game steps from the start of the cast until the slot is ready again."""
     min_range: float
+    """Nearest the target may be, in world units."""
     max_range: float
-    damage: float = 0.0  # HP taken from the target (before armour) when the effect starts
-    heal: float = 0.0  # HP restored to the target over the whole duration
-    lifesteal: float = 0.0  # HP restored to the caster when the damage lands
-    targets: str = "enemy"  # "enemy" or "friend": whom the ability can be cast on
+    """Farthest the target may be, in world units."""
+    damage: float = 0.0
+    """HP taken from the target (before armour) when the effect starts."""
+    heal: float = 0.0
+    """HP restored to the target over the whole duration."""
+    lifesteal: float = 0.0
+    """HP restored to the caster when the damage lands."""
+    targets: str = "enemy"
+    """enemy or friend: whom the ability can be cast on."""
 
     def __post_init__(self) -> None:
         if self.name not in ITEM_NAMES:
@@ -83,45 +95,60 @@ ALL_SUBREWARDS: tuple[str, ...] = (
 
 @dataclass(frozen=True)
 class ArenaConfig:
-    """All parameters of the battle arena. Defaults are Derk's numbers and the paper's set-up."""
+    """All parameters of the battle arena. Defaults are Derk's numbers and the paper's set-up.
 
-    # Time: 60 game steps/s, 8 game steps per env step, 150 env steps = 20 s (paper, Derk).
+    Times are in game steps at ``game_hz``; distances in world units."""
+
     game_steps_per_step: int = 8
+    """Game steps (60 Hz) per environment step (Derk: 8)."""
     max_steps: int = 150
+    """Environment steps per episode: 150 = 20 s of game time (the paper's time limit)."""
     game_hz: float = 60.0
-    # Field: 40 x 40, statues at (-13,-13) and (13,13) (Derk).
+    """Game steps per second (Derk)."""
     half_size: float = 20.0
+    """Half the side of the square field: 40 x 40 world units (Derk)."""
     statue_offset: float = 13.0
-    statue_radius: float = 1.0  # our choice: Derk's statue footprint is not published
+    """Statues stand at (-offset, -offset) for home and (offset, offset) for away (Derk)."""
+    statue_radius: float = 1.0
+    """Statue footprint (our choice: Derk's is not published)."""
     unit_radius: float = 0.5
-    # Spawns: 7-10 units from the own statue towards the centre, +/- 1 of jitter (Derk).
+    """Unit footprint in world units."""
     spawn_distance: tuple[float, float, float] = (7.0, 8.5, 10.0)
-    spawn_lateral: tuple[float, float, float] = (-2.5, 0.0, 2.5)  # our choice: side by side
+    """Distance of the three spawn points from the own statue towards the centre (Derk: 7-10)."""
+    spawn_lateral: tuple[float, float, float] = (-2.5, 0.0, 2.5)
+    """Sideways offsets of the spawn points (our choice: side by side)."""
     spawn_jitter: float = 1.0
-    # Units and statues: 100 HP, armour 1; statues regain 25 HP per episode (Derk).
+    """Uniform jitter of every spawn coordinate, +/- this (Derk)."""
     unit_hp: float = 100.0
+    """Hit points of a unit (Derk)."""
     statue_hp: float = 100.0
+    """Hit points of a statue (Derk)."""
     armour: float = 1.0
+    """Damage taken is divided by this (Derk: 1)."""
     statue_regen_per_episode: float = 25.0
-    # Movement: 12 units/s at full move, 0.15 rad per game step at full rotate (Derk).
+    """HP a statue regains over an episode (Derk)."""
     move_speed: float = 12.0
+    """World units per second at full move (Derk)."""
     turn_rate: float = 0.15
-    # Focus: only targets alive, within 30 units and in front of the unit (Derk).
+    """Radians per game step at full rotate (Derk)."""
     focus_range: float = 30.0
-    # Casting: an ability needs its target within +/- 45 degrees of facing (Derk).
+    """Only targets alive, within this distance and in front of the unit can be focused (Derk)."""
     cast_arc: float = 0.7853981633974483
+    """An ability needs its target within +/- this angle of the unit's facing (Derk: 45 deg)."""
     loadout: tuple[str | None, str | None, str | None] = PAPER_LOADOUT
-    # Scoring for victory/loss/tie: statue kill 13 points, unit kill 4 (Derk).
+    """Item per slot (arms, misc, tail), None for empty; the paper: Talons and HealingGland."""
     statue_kill_points: float = 13.0
+    """Points a team scores for destroying the other statue (Derk)."""
     unit_kill_points: float = 4.0
-    # Which sub-rewards make up phi (and so the reward weights w); the paper's two by default.
+    """Points a team scores for killing an enemy unit (Derk)."""
     subrewards: tuple[str, ...] = ("dmg", "heal")
-    # Actions: "discrete" = the paper's MultiDiscrete([5,5,5,4,8]); "hybrid" = Derk's own.
+    """Which sub-rewards make up phi (and so the reward weights w), from ALL_SUBREWARDS."""
     action_mode: str = "discrete"
-    # Physics: pymunk steps per env step. 2 keeps contacts stable at 12 units/s (our choice).
+    """discrete: the paper's MultiDiscrete([5, 5, 5, 4, 8]); hybrid: Derk's own action."""
     physics_substeps: int = 2
-    # Derk's "stuck" sense: moved less than this fraction of the commanded distance.
+    """pymunk steps per environment step (our choice: 2 keeps contacts stable at 12 units/s)."""
     stuck_fraction: float = 0.25
+    """Derk's Stuck sense: the unit moved less than this fraction of the commanded distance."""
 
     def __post_init__(self) -> None:
         problems = []

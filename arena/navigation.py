@@ -24,6 +24,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from arena.cli import positive_int
 from arena.protocol import AUTORESET_MODE, StepBatch, check_simplex
 
 POSITION_BOUND = 1.0  # positions are clipped to [-1, 1]^m, so observations stay in [-1, 1]
@@ -79,27 +80,27 @@ def optimal_position(goals: np.ndarray, w: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class NavConfig:
-    """Parameters of the navigation task (defaults: the paper's 5-D task with 3 goals).
-
-    ``strides``: step lengths of the stride action. 0.3 crosses to any goal (distance 0.5 from
-    the origin, at most 0.5 along an axis) in a handful of steps, the finest 0.01 lets the agent
-    settle within 0.005 per axis of the barycentre; 150 steps are far more than enough.
-    ``start_half_width``: start positions are uniform in the cube [-h, h]^m around the origin.
-    """
+    """Parameters of the navigation task (defaults: the paper's 5-D task with 3 goals)."""
 
     dims: int = 5
+    """m, the dimension of the space (Section 4.1.2: 5)."""
     num_goals: int = 3
+    """K, goals and so sub-rewards (Figure 2: 2 to 8)."""
     max_steps: int = 150
+    """Steps per episode before truncation."""
     strides: tuple[float, ...] = (0.01, 0.03, 0.1, 0.3)
+    """Step lengths of the stride action. 0.3 crosses to any goal (0.5 from the origin) in a
+    handful of steps; the finest, 0.01, settles within 0.005 per axis of the barycentre."""
     start_half_width: float = 0.05
+    """Start positions are uniform in the cube [-h, h]^m around the origin."""
     goal_seed: int = 0
+    """Seed of the goal placement (B.4.1: the most spread of ``goal_candidates`` draws)."""
     goal_candidates: int = 1000
+    """Random goal sets drawn to pick the most spread one from (B.4.1: 1000)."""
 
     def __post_init__(self) -> None:
         for name in ("dims", "num_goals", "max_steps", "goal_candidates"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"NavConfig.{name} must be a positive integer, got {value!r}")
+            positive_int("NavConfig", name, getattr(self, name))
         if not isinstance(self.goal_seed, (int, np.integer)) or isinstance(self.goal_seed, bool):
             raise ValueError(f"NavConfig.goal_seed must be an integer, got {self.goal_seed!r}")
         strides = np.asarray(self.strides, dtype=np.float64)

@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import io
 import json
-import math
 import os
 import time
 from collections import deque
@@ -52,6 +51,7 @@ from torch import nn
 from tqdm import tqdm
 
 from arena.atomic import atomic_write_bytes
+from arena.cli import positive_int, positive_number
 from arena.navigation import NavConfig, VectorNavigation
 from arena.protocol import StepBatch, check_simplex
 from irl.seeds import SeedTag
@@ -67,42 +67,63 @@ CHECKPOINT_FORMAT = "crlirl.airl.v1"
 class AIRLConfig:
     """AIRL hyperparameters; defaults are Table 3 (5-D navigation)."""
 
-    iterations: int = 10_000  # N_AIRL, Table 3: discriminator + policy iterations
-    episodes_per_update: int = 8  # N, Table 3: PPO episodes per update (= N_sim here)
-    num_epochs: int = 3  # N_epoch, Table 3: PPO passes over each rollout
-    batch_size: int = 150  # N_batch, Table 3: PPO minibatch size
-    clip_coef: float = 0.2  # epsilon, Table 3: PPO ratio clip
-    value_coef: float = 0.5  # c_1, Table 3: weight of the value loss
-    entropy_coef: float = 0.01  # c_2, Table 3: weight of the entropy bonus
-    actor_lr: float = 3e-4  # alpha_actor, Table 3
-    critic_lr: float = 1e-3  # alpha_critic, Table 3
-    disc_lr: float = 1e-3  # alpha_D, Table 3: AdamW learning rate of the discriminator
-    gamma: float = 0.99  # gamma, Table 3: discount of PPO and of the shaping gamma h(s')
-    gae_lambda: float = 0.95  # lambda, Table 3
-    n_sim: int = 8  # N_sim, Table 3: episodes simulated per iteration (parallel env rows)
-    n_w: int = 40  # N_w, Table 3: the last N_w simulated episodes are the negatives
-    n_expert: int = 32  # N_expert, Table 3: expert episodes sampled per discriminator step
-    disc_reg: float = 0.01  # c_3, Table 3: used as AdamW weight decay (see module docstring)
-    disc_betas: tuple[float, float] = (0.5, 0.999)  # B.2: AdamW smoothing parameters
-    disc_updates: int = 1  # ours: discriminator steps per iteration (B.2: one update)
-    h_hidden: tuple[int, ...] = (32, 32)  # ours: widths of the shaping network h
-    policy_hidden: tuple[int, ...] = (64, 64)  # ours: same widths as the contextual policy
-    learn_scale: bool = True  # ours: learn beta in g = beta * w . phi (module docstring)
-    init: str = "random"  # "random": psi ~ N(0, init_scale^2) seeded like cRL+IRL's nu
-    init_scale: float = 1.0  # our choice, as IRLConfig.init_scale
-    warmstart_iteration: int = 2000  # Sec. 4.1.2: AIRL warmstart starts from this iteration
+    iterations: int = 10_000
+    """N_AIRL, Table 3: discriminator + policy iterations."""
+    episodes_per_update: int = 8
+    """N, Table 3: PPO episodes per update (= N_sim here)."""
+    num_epochs: int = 3
+    """N_epoch, Table 3: PPO passes over each rollout."""
+    batch_size: int = 150
+    """N_batch, Table 3: PPO minibatch size."""
+    clip_coef: float = 0.2
+    """epsilon, Table 3: PPO ratio clip."""
+    value_coef: float = 0.5
+    """c_1, Table 3: weight of the value loss."""
+    entropy_coef: float = 0.01
+    """c_2, Table 3: weight of the entropy bonus."""
+    actor_lr: float = 3e-4
+    """alpha_actor, Table 3."""
+    critic_lr: float = 1e-3
+    """alpha_critic, Table 3."""
+    disc_lr: float = 1e-3
+    """alpha_D, Table 3: AdamW learning rate of the discriminator."""
+    gamma: float = 0.99
+    """gamma, Table 3: discount of PPO and of the shaping gamma h(s')."""
+    gae_lambda: float = 0.95
+    """lambda, Table 3."""
+    n_sim: int = 8
+    """N_sim, Table 3: episodes simulated per iteration (parallel env rows)."""
+    n_w: int = 40
+    """N_w, Table 3: the last N_w simulated episodes are the negatives."""
+    n_expert: int = 32
+    """N_expert, Table 3: expert episodes sampled per discriminator step."""
+    disc_reg: float = 0.01
+    """c_3, Table 3: used as AdamW weight decay (see module docstring)."""
+    disc_betas: tuple[float, float] = (0.5, 0.999)
+    """B.2: AdamW smoothing parameters."""
+    disc_updates: int = 1
+    """Ours: discriminator steps per iteration (B.2: one update)."""
+    h_hidden: tuple[int, ...] = (32, 32)
+    """Ours: widths of the shaping network h."""
+    policy_hidden: tuple[int, ...] = (64, 64)
+    """Ours: same widths as the contextual policy."""
+    learn_scale: bool = True
+    """Ours: learn beta in g = beta * w . phi (module docstring)."""
+    init: str = "random"
+    """random: psi ~ N(0, init_scale^2) seeded like cRL+IRL's nu."""
+    init_scale: float = 1.0
+    """Our choice, as IRLConfig.init_scale."""
+    warmstart_iteration: int = 2000
+    """Sec. 4.1.2: AIRL warmstart starts from this iteration."""
     preset: str = "nav5d"
+    """Name of the preset these values started from (for results)."""
 
     def __post_init__(self) -> None:
         for name in ("iterations", "episodes_per_update", "num_epochs", "batch_size", "n_sim",
                      "n_w", "n_expert", "disc_updates", "warmstart_iteration"):  # fmt: skip
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ValueError(f"AIRLConfig.{name} must be a positive integer, got {v!r}")
+            positive_int("AIRLConfig", name, getattr(self, name))
         for name in ("clip_coef", "actor_lr", "critic_lr", "disc_lr", "init_scale"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"AIRLConfig.{name} must be a positive number, got {v!r}")
+            positive_number("AIRLConfig", name, getattr(self, name))
         if self.episodes_per_update % self.n_sim:
             raise ValueError(f"AIRLConfig: episodes_per_update ({self.episodes_per_update}) "
                              f"must be a multiple of n_sim ({self.n_sim}), the env rows")

@@ -26,7 +26,6 @@ into shards (:func:`shard`) solved on different machines with identical per-user
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -36,6 +35,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from arena.cli import positive_int, positive_number
 from arena.protocol import BatchedEnv
 from irl.seeds import SeedTag
 from irl.trajectories import (
@@ -55,30 +55,38 @@ EnvFactory = Callable[[int], BatchedEnv]
 class IRLConfig:
     """Hyperparameters of the IRL loop; defaults are the Derk column of Table 2."""
 
-    iterations: int = 40  # I, Table 2: IRL iterations (each: simulate, then U_IRL updates)
-    lr: float = 0.1  # alpha_IRL, Table 2: Adam learning rate on nu
-    n_sim: int = 32  # N_sim, Table 2: episodes simulated per user per iteration at current w
-    n_w: int = 32  # N_w, Table 2: the last N_w simulated episodes estimate E_sim[phi]
-    n_expert: int = 32  # N_expert, Table 2: expert episodes sampled per update for E_expert
-    updates_per_iteration: int = 1  # U_IRL, Table 2: Adam steps per iteration
-    clamp: bool = False  # B.2: minimise max(0, L) (the nav preset) instead of L
-    init: str = "random"  # "random": nu ~ N(0, init_scale^2) per user (paper); "uniform": 0
-    init_scale: float = 1.0  # our choice: std of the random initial nu
-    deterministic: bool = False  # our choice: sample actions (paper) or take the mode
-    average_last: int = 1  # ours: report the mean w of the last N iterations (1 = the last
-    # iterate, the paper); averaging smooths the oscillation that B.2 describes
-    preset: str = "derk"  # name of the preset these values started from (for results)
+    iterations: int = 40
+    """I, Table 2: IRL iterations (each: simulate, then U_IRL updates)."""
+    lr: float = 0.1
+    """alpha_IRL, Table 2: Adam learning rate on nu."""
+    n_sim: int = 32
+    """N_sim, Table 2: episodes simulated per user per iteration at current w."""
+    n_w: int = 32
+    """N_w, Table 2: the last N_w simulated episodes estimate E_sim[phi]."""
+    n_expert: int = 32
+    """N_expert, Table 2: expert episodes sampled per update for E_expert."""
+    updates_per_iteration: int = 1
+    """U_IRL, Table 2: Adam steps per iteration."""
+    clamp: bool = False
+    """B.2: minimise max(0, L) (the nav preset) instead of L."""
+    init: str = "random"
+    """random: nu ~ N(0, init_scale^2) per user (paper); "uniform": 0."""
+    init_scale: float = 1.0
+    """Our choice: std of the random initial nu."""
+    deterministic: bool = False
+    """Our choice: sample actions (paper) or take the mode."""
+    average_last: int = 1
+    """Ours: report the mean w of the last N iterations (1 = the last iterate, the paper);
+    averaging smooths the oscillation that B.2 describes."""
+    preset: str = "derk"
+    """Name of the preset these values started from (for results)."""
 
     def __post_init__(self) -> None:
         for name in ("iterations", "n_sim", "n_w", "n_expert", "updates_per_iteration",
                      "average_last"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ValueError(f"IRLConfig.{name} must be a positive integer, got {v!r}")
+            positive_int("IRLConfig", name, getattr(self, name))
         for name in ("lr", "init_scale"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"IRLConfig.{name} must be a positive number, got {v!r}")
+            positive_number("IRLConfig", name, getattr(self, name))
         if self.init not in ("random", "uniform"):
             raise ValueError(f"IRLConfig.init must be 'random' or 'uniform', got {self.init!r}")
 

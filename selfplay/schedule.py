@@ -25,9 +25,12 @@ MODES = ("frozen", "pool", "shared")
 class SelfPlayConfig:
     """How self-play is arranged. Defaults follow Section 4.2.2 of the paper."""
 
-    mode: str = "frozen"  # "frozen" (the paper), "pool" of past snapshots, or "shared" (all learn)
-    refresh_every: int = 20  # updates between copies of the learner into the bots (paper: 20)
-    pool_size: int = 5  # snapshots kept in "pool" mode
+    mode: str = "frozen"
+    """frozen (the paper), "pool" of past snapshots, or "shared" (all learn)."""
+    refresh_every: int = 20
+    """Updates between copies of the learner into the bots (paper: 20)."""
+    pool_size: int = 5
+    """Snapshots kept in "pool" mode."""
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:

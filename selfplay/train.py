@@ -14,10 +14,11 @@ import argparse
 from pathlib import Path
 
 from arena import PAPER
-from arena.cli import add_dataclass_arguments, from_namespace
+from arena.cli import add_dataclass_arguments, fields_help, from_namespace
 from replays import play_episode, write_recording
 from selfplay.bots import HeuristicBot
 from selfplay.policy import ContextualActorCritic
+from selfplay.ppo import PPOConfig
 from selfplay.training import RECOMMENDED, TrainConfig, load_arena_policy, to_args, train
 
 __all__ = ["RECOMMENDED", "load_arena_policy", "main", "parser", "recommended_args"]
@@ -39,8 +40,11 @@ def record_progress(policy: ContextualActorCritic, folder: Path, update: int, se
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m selfplay.train", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m selfplay.train", description=__doc__,
+        epilog=fields_help(PPOConfig, "PPOConfig fields for --ppo KEY=VALUE (the derk preset "
+                                      "overrides some defaults; see selfplay.ppo.PRESETS):"),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     add_dataclass_arguments(p, TrainConfig, skip=("ppo",))
     p.add_argument("--ppo", nargs="*", default=[], metavar="KEY=VALUE",
                    help="override PPOConfig fields, e.g. --ppo episodes_per_update=1 "

@@ -218,13 +218,40 @@ def build(args: TrainConfig) -> tuple:
     return ppo, selfplay, env, policy, trainer, opponent
 
 
-def train(args: TrainConfig, on_update: UpdateHook | None = None) -> dict:
-    """Train, checkpoint, evaluate and save the policy; returns the evaluation report."""
+@dataclass
+class Run:
+    """Everything one training run holds while it trains."""
+
+    config: TrainConfig
+    out: Path
+    ppo: PPOConfig
+    selfplay: SelfPlayConfig
+    env: VectorArena
+    policy: ContextualActorCritic
+    trainer: PPOTrainer
+    opponent: SelfPlayOpponent | None
+    commit: str | None
+    start: float = 0.0  # perf_counter at the start, shifted back by a resumed run's time
+
+    def save_checkpoint(self) -> None:
+        save_trainer_state(self.out / "checkpoint.pt", {
+            "trainer": self.trainer.state_dict(),
+            "opponent": self.opponent.state_dict() if self.opponent is not None else None,
+            "elapsed": time.perf_counter() - self.start,
+        })
+
+    def env_steps(self) -> int:
+        return self.trainer.update * self.ppo.rollout_steps * self.ppo.num_arenas
+
+
+def start_run(args: TrainConfig) -> Run:
+    """Build the run, resume it from its checkpoint if asked, and write ``config.json``."""
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(args.threads)
     ppo, selfplay, env, policy, trainer, opponent = build(args)
-    commit = git_commit()  # the code that trains, not whatever is checked out at the end
+    # The code that trains, not whatever is checked out at the end.
+    run = Run(args, out, ppo, selfplay, env, policy, trainer, opponent, git_commit())
     ckpt = out / "checkpoint.pt"
     elapsed_before = 0.0
     if args.resume and ckpt.exists():
@@ -239,79 +266,91 @@ def train(args: TrainConfig, on_update: UpdateHook | None = None) -> dict:
     run_config = {"args": dataclasses.asdict(args), "ppo": dataclasses.asdict(ppo),
                   "selfplay": dataclasses.asdict(selfplay), "arena": PAPER.to_dict()}
     atomic_write_text(out / "config.json", json.dumps(run_config, indent=2, default=str))
+    run.start = time.perf_counter() - elapsed_before
+    return run
 
-    logger = Logger(out, trainer.update)
-    names = env.subreward_names
-    start = time.perf_counter() - elapsed_before
+
+def progress_row(run: Run, stats: dict[str, Any]) -> dict[str, Any]:
+    """One line of progress.csv: counters, returns per context archetype, PPO figures."""
+    trainer, opponent = run.trainer, run.opponent
+    arch = archetype_returns(stats["episodes"], run.env.subreward_names)
+    row = {
+        "update": trainer.update, "global_step": trainer.global_step,
+        "env_steps": run.env_steps(), "time_s": time.perf_counter() - run.start,
+        "sps": stats["sps"], "episode_return": stats["episode_return_mean"],
+        "episode_length": stats["episode_length_mean"],
+        "opponent_refreshes": opponent.refreshes if opponent else 0,
+    }  # fmt: skip
+    for a, k in (("dmg", "dmg"), ("heal", "heal"), ("dmg", "heal"), ("heal", "dmg")):
+        if a in arch:
+            row[f"{a}_archetype_r_{k}"] = arch[a][k]
+    for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac",
+              "explained_variance"):
+        row[k] = stats[k]
+    every = run.config.eval_every
+    if every and trainer.update % every == 0:
+        row["win_rate_vs_heuristic"] = heuristic_win_rate(run.policy.act, episodes=16,
+                                                          seed=trainer.update)
+    return row
+
+
+def train_loop(run: Run, on_update: UpdateHook | None = None) -> float:
+    """PPO updates until the step budget, logging and checkpointing; returns the seconds."""
+    trainer, opponent, args = run.trainer, run.opponent, run.config
+    logger = Logger(run.out, trainer.update)
     bar = tqdm(total=trainer.num_updates, initial=trainer.update, desc="self-play", unit="upd",
                disable=args.quiet)
-
-    def save(path: Path) -> None:
-        save_trainer_state(path, {
-            "trainer": trainer.state_dict(),
-            "opponent": opponent.state_dict() if opponent is not None else None,
-            "elapsed": time.perf_counter() - start,
-        })
-
     while trainer.update < trainer.num_updates:
         stats = trainer.train_update()
-        refreshed = opponent.maybe_refresh(policy, trainer.update) if opponent else False
-        arch = archetype_returns(stats["episodes"], names)
-        row = {
-            "update": trainer.update, "global_step": trainer.global_step,
-            "env_steps": trainer.update * ppo.rollout_steps * ppo.num_arenas,
-            "time_s": time.perf_counter() - start, "sps": stats["sps"],
-            "episode_return": stats["episode_return_mean"],
-            "episode_length": stats["episode_length_mean"],
-            "opponent_refreshes": opponent.refreshes if opponent else 0,
-        }
-        for a, k in (("dmg", "dmg"), ("heal", "heal"), ("dmg", "heal"), ("heal", "dmg")):
-            if a in arch:
-                row[f"{a}_archetype_r_{k}"] = arch[a][k]
-        for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac",
-                  "explained_variance"):
-            row[k] = stats[k]
-        if args.eval_every and trainer.update % args.eval_every == 0:
-            row["win_rate_vs_heuristic"] = heuristic_win_rate(policy.act, episodes=16,
-                                                              seed=trainer.update)
+        refreshed = opponent.maybe_refresh(run.policy, trainer.update) if opponent else False
+        row = progress_row(run, stats)
         logger.log(row)
         bar.update(1)
         bar.set_postfix(dmg=f"{row.get('dmg_archetype_r_dmg', float('nan')):.1f}",
                         heal=f"{row.get('heal_archetype_r_heal', float('nan')):.1f}",
                         sps=f"{stats['sps']:.0f}", refreshed=int(refreshed))
         if trainer.update % args.checkpoint_every == 0 or trainer.update == trainer.num_updates:
-            save(ckpt)
+            run.save_checkpoint()
         if on_update is not None:
-            on_update(policy, trainer.update)
+            on_update(run.policy, trainer.update)
     bar.close()
     logger.close()
-    train_time = time.perf_counter() - start
+    return time.perf_counter() - run.start
 
-    rows = evaluate_contextual(policy.act, W_GRID, episodes=args.eval_episodes, seed=args.seed)
+
+def finish_run(run: Run, train_time: float) -> dict:
+    """Evaluate against heuristic bots, save ``policy.pt`` with its card and the report."""
+    args, trainer = run.config, run.trainer
+    rows = evaluate_contextual(run.policy.act, W_GRID, episodes=args.eval_episodes,
+                               seed=args.seed)
     checks = contextual_checks(rows)
-    meta = policy_metadata(PAPER, ppo, seed=args.seed, mode=selfplay.mode,
+    meta = policy_metadata(PAPER, run.ppo, seed=args.seed, mode=run.selfplay.mode,
                            global_step=trainer.global_step, updates=trainer.update,
-                           train_time_s=round(train_time, 1), commit=commit,
-                           command=command_line(args),
-                           evaluation=rows, checks=checks)
-    save_policy(out / "policy.pt", policy, meta)
+                           train_time_s=round(train_time, 1), commit=run.commit,
+                           command=command_line(args), evaluation=rows, checks=checks)
+    save_policy(run.out / "policy.pt", run.policy, meta)
     report = {"train_time_s": train_time, "global_step": trainer.global_step,
-              "env_steps": trainer.update * ppo.rollout_steps * ppo.num_arenas,
-              "mode": selfplay.mode, "evaluation": rows, "checks": checks}
-    atomic_write_text(out / "eval.json", json.dumps(report, indent=2))
+              "env_steps": run.env_steps(), "mode": run.selfplay.mode, "evaluation": rows,
+              "checks": checks}  # fmt: skip
+    atomic_write_text(run.out / "eval.json", json.dumps(report, indent=2))
     table = format_table(rows)
     md = (f"# Contextual evaluation against heuristic bots\n\n{args.eval_episodes} episodes "
           f"per row, learner = home_0 with w = (w_dmg, 1 - w_dmg).\n\n```\n{table}\n```\n\n"
           f"checks: {json.dumps(checks)}\n\ntraining: {train_time / 60:.1f} min, "
-          f"{trainer.global_step:,} learner steps, mode {selfplay.mode}\n")
-    atomic_write_text(out / "eval.md", md)
+          f"{trainer.global_step:,} learner steps, mode {run.selfplay.mode}\n")
+    atomic_write_text(run.out / "eval.md", md)
     if not args.quiet:
         print(table)
         print(f"checks: {checks}")
-        print(f"training took {train_time / 60:.1f} min; policy saved to {out / 'policy.pt'}")
+        print(f"training took {train_time / 60:.1f} min; policy saved to "
+              f"{run.out / 'policy.pt'}")
     return report
 
 
+def train(args: TrainConfig, on_update: UpdateHook | None = None) -> dict:
+    """Train, checkpoint, evaluate and save the policy; returns the evaluation report."""
+    run = start_run(args)
+    return finish_run(run, train_loop(run, on_update))
 
 
 def command_line(config: TrainConfig) -> str:
