@@ -203,6 +203,23 @@ def load_demos(path: str | os.PathLike, expect: dict[str, Any] | None = None) ->
     path = Path(path)
     arrays = _read(path)
     meta = _parse_meta(path, arrays.pop("metadata_json"))
+    _check_layout(path, arrays, meta)
+    _check_values(path, arrays, meta)
+    _check_expect(path, meta, expect)
+    try:
+        traj = Trajectories(**arrays, subreward_names=tuple(meta["subreward_names"]),
+                            observation_names=tuple(meta["observation_names"]),
+                            metadata=meta)  # fmt: skip
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from exc
+    problems = consistency_problems(traj)
+    if problems:
+        raise ValueError(f"{path}: " + "; ".join(problems))
+    return traj
+
+
+def _check_layout(path: Path, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
+    """Dtypes, dimensions and shapes of the members against each other and the metadata."""
     for name, kinds in ARRAY_KINDS.items():
         if arrays[name].dtype.kind not in kinds:
             want = "floating" if kinds == "f" else "integer"
@@ -226,6 +243,11 @@ def load_demos(path: str | os.PathLike, expect: dict[str, Any] | None = None) ->
                          f"observations of length {d}")  # fmt: skip
     if e == 0:
         raise ValueError(f"{path}: holds no episodes")
+
+
+def _check_values(path: Path, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
+    """Lengths, finiteness, action ranges, user ids and weights on the simplex."""
+    t = arrays["obs"].shape[1]
     lengths = arrays["lengths"]
     if lengths.min() < 1 or lengths.max() > t:
         raise ValueError(f"{path}: lengths must lie in [1, {t}] (T), got [{lengths.min()}, "
@@ -246,17 +268,6 @@ def load_demos(path: str | os.PathLike, expect: dict[str, Any] | None = None) ->
     if known.size and (not np.all(np.isfinite(known)) or np.any(known < 0)
                        or not np.allclose(known.sum(1), 1.0, atol=1e-6)):  # fmt: skip
         raise ValueError(f"{path}: weights rows must be on the simplex or all NaN (unknown)")
-    _check_expect(path, meta, expect)
-    try:
-        traj = Trajectories(**arrays, subreward_names=tuple(meta["subreward_names"]),
-                            observation_names=tuple(meta["observation_names"]),
-                            metadata=meta)  # fmt: skip
-    except ValueError as exc:
-        raise ValueError(f"{path}: {exc}") from exc
-    problems = consistency_problems(traj)
-    if problems:
-        raise ValueError(f"{path}: " + "; ".join(problems))
-    return traj
 
 
 def user_names(traj: Trajectories) -> dict[int, str]:

@@ -237,6 +237,51 @@ def solve_population(expert: Mapping[int, np.ndarray] | Sequence[np.ndarray] | T
             for i in range(0, len(ids), shard_size)
         ]
         return IRLResult.concat(parts)
+    return _solve_batch(ids, data, policy, env_factory, config, seed, bot, learner_unit,
+                        progress, callback)
+
+
+class _RecentReturns:
+    """Per user, a ring of the last N_w simulated return vectors (Table 2's weight batch)."""
+
+    def __init__(self, n_users: int, n_w: int, k: int) -> None:
+        self.ring = np.zeros((n_users, n_w, k))
+        self.filled = self.head = 0
+
+    def add(self, new: np.ndarray) -> None:
+        """``new`` (U, E, K): E more episodes per user, oldest first."""
+        n_w = self.ring.shape[1]
+        for e in range(new.shape[1]):
+            self.ring[:, self.head] = new[:, e]
+            self.head, self.filled = (self.head + 1) % n_w, min(self.filled + 1, n_w)
+
+    def mean(self) -> torch.Tensor:
+        return torch.as_tensor(self.ring[:, :self.filled].mean(axis=1))
+
+
+def _initial_nu(ids: Sequence[int], k: int, config: IRLConfig, seed: int) -> np.ndarray:
+    nu0 = np.zeros((len(ids), k))
+    if config.init == "random":
+        for j, u in enumerate(ids):
+            rng = np.random.default_rng(user_seed(seed, u, SeedTag.IRL_INIT))
+            nu0[j] = rng.normal(0.0, config.init_scale, k)
+    return nu0
+
+
+def _expert_means(data: Sequence[np.ndarray], rngs: Sequence[np.random.Generator],
+                  n_expert: int) -> torch.Tensor:
+    """Per user, the mean of N_expert of their episodes drawn at random (Table 2)."""
+    return torch.as_tensor(np.stack([
+        x[rng.choice(len(x), n_expert, replace=len(x) < n_expert)].mean(0)
+        for x, rng in zip(data, rngs, strict=True)
+    ]))  # fmt: skip
+
+
+def _solve_batch(ids: list[int], data: list[np.ndarray], policy: PolicyLike,
+                 env_factory: EnvFactory, config: IRLConfig, seed: int,
+                 bot: BotPolicy | None, learner_unit: int, progress: bool,
+                 callback: Callable[[int, np.ndarray], None] | None) -> IRLResult:
+    """Every user of ``ids`` side by side in one batched env (see :func:`solve_population`)."""
     start = time.perf_counter()
     c, n_users, k = config, len(ids), data[0].shape[1]
     env = env_factory(n_users * c.n_sim)
@@ -245,17 +290,11 @@ def solve_population(expert: Mapping[int, np.ndarray] | Sequence[np.ndarray] | T
     if len(env.subreward_names) != k:
         raise ValueError(f"env has {len(env.subreward_names)} sub-rewards, experts have {k}")
     rows = default_learner_rows(env, learner_unit)
-    # Per-user initial nu and expert-sampling generators.
-    nu0 = np.zeros((n_users, k))
-    if c.init == "random":
-        for j, u in enumerate(ids):
-            nu0[j] = np.random.default_rng(user_seed(seed, u, SeedTag.IRL_INIT)).normal(
-                0.0, c.init_scale, k)
-    expert_rngs = [np.random.default_rng(user_seed(seed, u, SeedTag.IRL_EXPERT_BATCH)) for u in ids]
-    nu = torch.tensor(nu0, dtype=torch.float64, requires_grad=True)
+    nu = torch.tensor(_initial_nu(ids, k, c, seed), dtype=torch.float64, requires_grad=True)
+    expert_rngs = [np.random.default_rng(user_seed(seed, u, SeedTag.IRL_EXPERT_BATCH))
+                   for u in ids]
     opt = torch.optim.Adam([nu], lr=c.lr)
-    ring = np.zeros((n_users, c.n_w, k))
-    filled, head = 0, 0
+    recent = _RecentReturns(n_users, c.n_w, k)
     w_hist = [torch.softmax(nu.detach(), -1).numpy().copy()]
     loss_hist = []
     env_steps = np.zeros(n_users, np.int64)
@@ -272,18 +311,12 @@ def solve_population(expert: Mapping[int, np.ndarray] | Sequence[np.ndarray] | T
                                deterministic=c.deterministic)  # fmt: skip
         env_steps += sim.env_steps * c.n_sim
         learner_steps += sim.lengths.reshape(n_users, c.n_sim).sum(1)
-        new = sim.returns.reshape(n_users, c.n_sim, k)[:, -c.n_w:]
-        for e in range(new.shape[1]):  # ring buffer of the last N_w episodes per user
-            ring[:, head] = new[:, e]
-            head, filled = (head + 1) % c.n_w, min(filled + 1, c.n_w)
-        sim_mean = torch.as_tensor(ring[:, :filled].mean(axis=1))
+        recent.add(sim.returns.reshape(n_users, c.n_sim, k)[:, -c.n_w:])
+        sim_mean = recent.mean()
         for _ in range(c.updates_per_iteration):
-            exp_mean = np.stack([
-                x[rng.choice(len(x), c.n_expert, replace=len(x) < c.n_expert)].mean(0)
-                for x, rng in zip(data, expert_rngs, strict=True)
-            ])  # fmt: skip
+            exp_mean = _expert_means(data, expert_rngs, c.n_expert)
             opt.zero_grad()
-            raw = irl_loss(nu, sim_mean, torch.as_tensor(exp_mean), clamp=False)
+            raw = irl_loss(nu, sim_mean, exp_mean, clamp=False)
             loss = raw.clamp(min=0.0) if c.clamp else raw
             loss.sum().backward()  # sum: every user's gradient is its own
             opt.step()

@@ -23,107 +23,21 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
-from arena.cli import positive_int, positive_number, unit_interval
 from arena.protocol import BatchedEnv, Policy
 from arena.rollout import Rollout
 from selfplay.checkpoint import to_numpy_tree, to_torch_tree
 from selfplay.context import ContextSampler, EpisodeRecord
 from selfplay.policy import ContextualActorCritic
+from selfplay.ppo_config import PRESETS, PPOConfig
 
-
-@dataclass(frozen=True)
-class PPOConfig:
-    """PPO hyperparameters; defaults are the 5-D navigation column of Table 1."""
-
-    total_steps: int = 2_000_000
-    """N_total, Table 1: learner transitions to train for."""
-    num_arenas: int = 1
-    """N_arenas, Table 1: parallel environments a script should build."""
-    episodes_per_update: int = 3
-    """N, Table 1: episodes collected per row before each update."""
-    episode_length: int = 150
-    """Steps per episode (Section 4.1.2); rollout = N * this per row."""
-    num_epochs: int = 35
-    """N_epoch, Table 1: passes over the rollout per update."""
-    batch_size: int = 2048
-    """N_batch, Table 1: minibatch size (capped at the rollout size)."""
-    clip_coef: float = 0.125
-    """epsilon, Table 1 ("KL clip fraction"): surrogate ratio clip."""
-    value_coef: float = 0.5
-    """c_1, Table 1 ("actor loss coefficient"): weight of value MSE."""
-    entropy_coef: float = 0.031
-    """c_2, Table 1: weight of the entropy bonus."""
-    actor_lr: float = 0.005
-    """alpha_actor, Table 1: Adam learning rate of the actor."""
-    critic_lr: float = 0.021
-    """alpha_critic, Table 1: Adam learning rate of the critic."""
-    gamma: float = 0.91
-    """gamma, Table 1: discount factor."""
-    gae_lambda: float = 0.959
-    """lambda, Table 1: GAE parameter."""
-    max_grad_norm: float = 0.5
-    """Not in Table 1 (CleanRL): global gradient-norm clip."""
-    adam_eps: float = 1e-5
-    """Not in Table 1 (CleanRL): Adam epsilon."""
-    anneal_lr: bool = False
-    """Not in Table 1: linearly anneal both learning rates to 0."""
-    norm_adv: bool = True
-    """Not in Table 1 (CleanRL): normalise advantages per minibatch."""
-    norm_adv_per_context: bool = False
-    """Ours: normalise within each context archetype (argmax of w), so a sub-reward with small
-    returns is not drowned by one with large ones."""
-    clip_value_loss: bool = False
-    """Not in Table 1 (CleanRL option): clip value updates too."""
-    target_kl: float | None = None
-    """Not in Table 1 (CleanRL option): stop epochs above this KL."""
-    hidden_sizes: tuple[int, ...] = (64, 64)
-    """Sec. 3.2.3: two hidden layers (width ours), for scripts that build the
-    ContextualActorCritic; the trainer itself takes a built policy."""
-    preset: str = "nav5d"
-    """Name of the preset these values started from (for metadata)."""
-
-    def __post_init__(self) -> None:
-        for name in ("total_steps", "num_arenas", "episodes_per_update", "episode_length",
-                     "num_epochs", "batch_size"):  # fmt: skip
-            positive_int("PPOConfig", name, getattr(self, name))
-        for name in ("clip_coef", "actor_lr", "critic_lr", "max_grad_norm", "adam_eps"):
-            positive_number("PPOConfig", name, getattr(self, name))
-        for name in ("value_coef", "entropy_coef"):
-            positive_number("PPOConfig", name, getattr(self, name), allow_zero=True)
-        for name in ("gamma", "gae_lambda"):
-            unit_interval("PPOConfig", name, getattr(self, name))
-        if self.target_kl is not None and not self.target_kl > 0:
-            raise ValueError(f"PPOConfig.target_kl must be > 0 or None, got {self.target_kl!r}")
-        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
-
-    @property
-    def rollout_steps(self) -> int:
-        """Time steps per row collected before each update."""
-        return self.episodes_per_update * self.episode_length
-
-    @classmethod
-    def nav5d(cls, **overrides: Any) -> PPOConfig:
-        """Table 1, 5-D navigation column."""
-        return replace(cls(), **overrides)
-
-    @classmethod
-    def derk(cls, **overrides: Any) -> PPOConfig:
-        """Table 1, Derk column."""
-        base = cls(total_steps=500_000, num_arenas=32, episodes_per_update=4, num_epochs=20,
-                   batch_size=4096, clip_coef=0.2, value_coef=0.5, entropy_coef=0.01,
-                   actor_lr=0.003, critic_lr=0.005, gamma=0.99, gae_lambda=0.95,
-                   preset="derk")  # fmt: skip
-        return replace(base, **overrides)
-
-
-PRESETS: dict[str, PPOConfig] = {"nav5d": PPOConfig.nav5d(), "derk": PPOConfig.derk()}
+__all__ = ["PRESETS", "PPOConfig", "PPOTrainer"]
 
 
 def _normalise_per_context(adv: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
@@ -149,6 +63,31 @@ class _Rollout:
     dones: torch.Tensor  # (T, L) bool: episode ended after this step
     active: torch.Tensor  # (T, L) bool: the transition is real
     episodes: list[EpisodeRecord] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class _Batch:
+    """The rollout's real transitions, flattened over (time, row)."""
+
+    obs: torch.Tensor
+    w: torch.Tensor
+    actions: torch.Tensor
+    mask: torch.Tensor | None
+    logprobs: torch.Tensor
+    values: torch.Tensor
+    advantages: torch.Tensor
+    returns: torch.Tensor
+
+    @staticmethod
+    def of_active(buf: _Rollout, advantages: torch.Tensor, returns: torch.Tensor) -> _Batch:
+        keep = buf.active.reshape(-1).nonzero().squeeze(-1)  # only real transitions
+
+        def flat(x: torch.Tensor) -> torch.Tensor:
+            return x.reshape(-1, *x.shape[2:])[keep]
+
+        return _Batch(flat(buf.obs), flat(buf.w), flat(buf.actions),
+                      None if buf.mask is None else flat(buf.mask), flat(buf.logprobs),
+                      flat(buf.values), flat(advantages), flat(returns))
 
 
 class PPOTrainer:
@@ -312,25 +251,12 @@ class PPOTrainer:
 
     def optimise(self, buf: _Rollout, advantages: torch.Tensor, returns: torch.Tensor) -> dict:
         """N_epoch epochs of clipped-surrogate updates over shuffled minibatches."""
-        c, policy = self.config, self.policy
-        keep = buf.active.reshape(-1).nonzero().squeeze(-1)  # only real transitions
-
-        def flat(x: torch.Tensor) -> torch.Tensor:
-            return x.reshape(-1, *x.shape[2:])[keep]
-
-        b_obs, b_w, b_act = flat(buf.obs), flat(buf.w), flat(buf.actions)
-        b_mask = None if buf.mask is None else flat(buf.mask)
-        b_logp, b_val = flat(buf.logprobs), flat(buf.values)
-        b_adv, b_ret = flat(advantages), flat(returns)
-        n = b_obs.shape[0]
+        c = self.config
+        batch = _Batch.of_active(buf, advantages, returns)
+        n = batch.obs.shape[0]
         if n == 0:  # every learner row was inactive for the whole rollout
             return {"num_samples": 0, "epochs": 0, "explained_variance": float("nan")}
         num_mb = max(1, n // min(c.batch_size, n))
-        # Actor and critic are clipped apart: they have their own optimisers and learning
-        # rates (Table 1), and one global norm would let the critic's large value-loss
-        # gradients (returns of -40 in the arena) shrink the actor's step to nothing.
-        actor_params = self.actor_opt.param_groups[0]["params"]
-        critic_params = self.critic_opt.param_groups[0]["params"]
         names = ("policy_loss", "value_loss", "entropy", "old_approx_kl", "approx_kl", "clipfrac")
         logs: dict[str, list[float]] = {k: [] for k in names}
         epochs_run = 0
@@ -338,48 +264,64 @@ class PPOTrainer:
             epochs_run += 1
             perm = torch.randperm(n, generator=self.generator)
             for mb in torch.tensor_split(perm, num_mb):
-                _, logp, entropy, value = policy.get_action_and_value(
-                    b_obs[mb], b_w[mb], b_act[mb], None if b_mask is None else b_mask[mb]
-                )
-                logratio = logp - b_logp[mb]
-                ratio = logratio.exp()
-                with torch.no_grad():
-                    logs["old_approx_kl"].append(float((-logratio).mean()))
-                    logs["approx_kl"].append(float(((ratio - 1) - logratio).mean()))
-                    logs["clipfrac"].append(float(((ratio - 1).abs() > c.clip_coef).float().mean()))
-                adv = b_adv[mb]
-                if c.norm_adv and c.norm_adv_per_context:
-                    adv = _normalise_per_context(adv, b_w[mb])
-                elif c.norm_adv and adv.numel() > 1:
-                    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-                pg_loss = torch.max(
-                    -adv * ratio, -adv * ratio.clamp(1 - c.clip_coef, 1 + c.clip_coef)
-                ).mean()
-                v_err = (value - b_ret[mb]) ** 2
-                if c.clip_value_loss:
-                    v_clip = b_val[mb] + (value - b_val[mb]).clamp(-c.clip_coef, c.clip_coef)
-                    v_err = torch.max(v_err, (v_clip - b_ret[mb]) ** 2)
-                v_loss = v_err.mean()
-                ent = entropy.mean()
-                loss = pg_loss - c.entropy_coef * ent + c.value_coef * v_loss
-                self.actor_opt.zero_grad()
-                self.critic_opt.zero_grad()
-                loss.backward()
-                nn.utils.clip_grad_norm_(actor_params, c.max_grad_norm)
-                nn.utils.clip_grad_norm_(critic_params, c.max_grad_norm)
-                self.actor_opt.step()
-                self.critic_opt.step()
-                logs["policy_loss"].append(pg_loss.item())
-                logs["value_loss"].append(v_loss.item())
-                logs["entropy"].append(ent.item())
+                loss = self._minibatch_loss(batch, mb, logs)
+                self._gradient_step(loss)
             if c.target_kl is not None and logs["approx_kl"][-1] > c.target_kl:
                 break
-        var_y = float(b_ret.var()) if n > 1 else 0.0
-        explained = float("nan") if var_y == 0 else 1.0 - float((b_ret - b_val).var()) / var_y
+        var_y = float(batch.returns.var()) if n > 1 else 0.0
+        explained = (float("nan") if var_y == 0
+                     else 1.0 - float((batch.returns - batch.values).var()) / var_y)
         out = {k: float(np.mean(v)) for k, v in logs.items()}
         out.update(explained_variance=explained, epochs=epochs_run, num_samples=n,
                    num_minibatches=num_mb)  # fmt: skip
         return out
+
+    def _minibatch_loss(self, b: _Batch, mb: torch.Tensor, logs: dict[str, list[float]]
+                        ) -> torch.Tensor:
+        """Equation 9 on one minibatch: clipped surrogate, value MSE, entropy bonus."""
+        c = self.config
+        _, logp, entropy, value = self.policy.get_action_and_value(
+            b.obs[mb], b.w[mb], b.actions[mb], None if b.mask is None else b.mask[mb]
+        )
+        logratio = logp - b.logprobs[mb]
+        ratio = logratio.exp()
+        with torch.no_grad():
+            logs["old_approx_kl"].append(float((-logratio).mean()))
+            logs["approx_kl"].append(float(((ratio - 1) - logratio).mean()))
+            logs["clipfrac"].append(float(((ratio - 1).abs() > c.clip_coef).float().mean()))
+        adv = b.advantages[mb]
+        if c.norm_adv and c.norm_adv_per_context:
+            adv = _normalise_per_context(adv, b.w[mb])
+        elif c.norm_adv and adv.numel() > 1:
+            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        pg_loss = torch.max(
+            -adv * ratio, -adv * ratio.clamp(1 - c.clip_coef, 1 + c.clip_coef)
+        ).mean()
+        v_err = (value - b.returns[mb]) ** 2
+        if c.clip_value_loss:
+            v_clip = b.values[mb] + (value - b.values[mb]).clamp(-c.clip_coef, c.clip_coef)
+            v_err = torch.max(v_err, (v_clip - b.returns[mb]) ** 2)
+        v_loss = v_err.mean()
+        ent = entropy.mean()
+        logs["policy_loss"].append(pg_loss.item())
+        logs["value_loss"].append(v_loss.item())
+        logs["entropy"].append(ent.item())
+        return pg_loss - c.entropy_coef * ent + c.value_coef * v_loss
+
+    def _gradient_step(self, loss: torch.Tensor) -> None:
+        """One Adam step of each optimiser. Actor and critic are clipped apart: they have
+        their own optimisers and learning rates (Table 1), and one global norm would let the
+        critic's large value-loss gradients (returns of -40 in the arena) shrink the actor's
+        step to nothing."""
+        self.actor_opt.zero_grad()
+        self.critic_opt.zero_grad()
+        loss.backward()
+        nn.utils.clip_grad_norm_(self.actor_opt.param_groups[0]["params"],
+                                 self.config.max_grad_norm)
+        nn.utils.clip_grad_norm_(self.critic_opt.param_groups[0]["params"],
+                                 self.config.max_grad_norm)
+        self.actor_opt.step()
+        self.critic_opt.step()
 
     # ---- public loop ---------------------------------------------------------------------
     def train_update(self) -> dict[str, Any]:
