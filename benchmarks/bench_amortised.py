@@ -49,7 +49,8 @@ def same(a: Posterior, b: Posterior) -> bool:
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--response", required=True, help="response model file (K = 2)")
+    p.add_argument("--response", required=True, nargs="+", help="response model file(s), "
+                   "K = 2; players are drawn from the first, all are inferred jointly")
     p.add_argument("--players", type=int, default=1_000_000)
     p.add_argument("--episodes", type=int, default=64, help="episodes per player")
     p.add_argument("--block", type=int, default=50_000, help="players generated at a time")
@@ -57,11 +58,12 @@ def main() -> int:
     p.add_argument("--shard-check", type=int, default=200_000, help="players re-inferred in "
                    "three uneven shards and compared bit for bit (0: skip)")
     args = p.parse_args()
-    model = load_response(Path(args.response))
+    models = [load_response(Path(r)) for r in args.response]
+    model = models[0]
     if model.design.shape[1] != 2:
         raise SystemExit("this benchmark draws K = 2 players")
     t0 = time.perf_counter()
-    est = AmortisedEstimator(model, AmortisedConfig())
+    est = AmortisedEstimator(models, AmortisedConfig())
     t_setup = time.perf_counter() - t0
     ws, parts, t_stats = [], [], 0.0
     for b, start in enumerate(range(0, args.players, args.block)):
@@ -80,7 +82,8 @@ def main() -> int:
     peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
     inside = (w[:, 0] >= post.lower[:, 0]) & (w[:, 0] <= post.upper[:, 0])
     print(f"{args.players:,} players x {args.episodes} episodes, support "
-          f"{len(est.tables.w)} points, {len(est.features.names)} features, smoother "
+          f"{len(est.tables.w)} points (levels {est.levels}), {len(est.features.names)} "
+          "features, smoother "
           f"{est.smoothed.smoother} (degree {est.smoothed.degree})")
     print(f"setup {t_setup:.2f} s, summarise {t_stats:.1f} s, posteriors {t_infer:.1f} s: "
           f"{total:.1f} s in all, {args.players / total:,.0f} players/s, "

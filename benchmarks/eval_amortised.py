@@ -106,6 +106,26 @@ def evaluate(cache: Path, responses: list[Path], seeds: list[int], config: Amort
     return table
 
 
+def calibration(cache: Path, responses: list[Path], seeds: list[int], config: AmortisedConfig,
+                out: Path) -> None:
+    """Observed coverage at several credible levels, per population, as a plot."""
+    from dataclasses import replace
+
+    from irl.plots import plot_calibration
+
+    models = [load_response(r) for r in responses]
+    levels = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95)
+    for name in ("derk64", "spread64", "greedy64"):
+        cover = []
+        for lv in levels:
+            est = AmortisedEstimator(models, replace(config, level=lv))
+            cover.append(float(np.mean([evaluate_one(est, cache, name, s)["coverage"]
+                                        for s in seeds])))  # fmt: skip
+        plot_calibration(out / f"calibration_{name}.png", levels, cover, label=name)
+        print(f"calibration {name}: " + ", ".join(f"{lv:.2f}->{c:.2f}"
+                                                  for lv, c in zip(levels, cover, strict=True)))
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -118,6 +138,8 @@ def main() -> int:
     p.add_argument("--validation", action="store_true", help="evaluate on the validation "
                    "seeds only (100, and 101 for the 160-player populations)")
     p.add_argument("--config", default="{}", help="JSON overrides of AmortisedConfig")
+    p.add_argument("--calibration", help="folder for calibration plots (coverage at levels "
+                   "0.5-0.95) of derk64, spread64 and greedy64")
     args = p.parse_args()
     torch.set_num_threads(1)
     cache = Path(args.cache)
@@ -129,6 +151,9 @@ def main() -> int:
         args.seeds or list(REPORTED_SEEDS))
     config = AmortisedConfig(**json.loads(args.config))
     evaluate(cache, [Path(r) for r in args.response], seeds, config)
+    if args.calibration:
+        calibration(cache, [Path(r) for r in args.response], seeds, config,
+                    Path(args.calibration))
     return 0
 
 
