@@ -1,7 +1,7 @@
 """Accuracy and calibration of amortised IRL on simulated populations with known w.
 
     python benchmarks/eval_amortised.py simulate --cache runs/amortised_pops
-    python benchmarks/eval_amortised.py evaluate --cache runs/amortised_pops \
+    python benchmarks/eval_amortised.py evaluate --cache runs/amortised_pops
         --response runs/shipped.response.npz
 
 ``simulate`` records the populations once with the shipped policy (returns only), one file

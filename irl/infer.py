@@ -1,7 +1,7 @@
 """Recover every player's reward weights from a studio's own demonstrations.
 
-    python -m irl.infer --policy policy.pt --demos players.npz --out results/ \
-        [--method amortised|gradient] [--response policy.response.npz]
+    python -m irl.infer --policy policy.pt --demos players.npz --out results/
+        [--method amortised|gradient] [--response policy.response.npz ...]
 
 reads a contextual policy checkpoint (:mod:`selfplay.checkpoint`) and a demonstrations file
 (:mod:`irl.demos`), checks that they describe the same game (observation names, sub-reward
