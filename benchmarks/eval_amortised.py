@@ -7,12 +7,14 @@
 ``simulate`` records the populations once with the shipped policy (returns only), one file
 per (population, seed): the paper's Derk population at 128 episodes per player (its first 64
 episodes are the 64-episode population: episode k of user u is seeded by (seed, u, 3, k)
-alone), a population spread over [0, 1] (40 players, w_dmg ~ Beta(1, 1)) and the paper's
-population acting greedily, each at seeds 0, 1, 2 (reported) and 100 (validation: any tuning
-is chosen there, never on a reported seed), and two larger validation populations (seed 101:
-160 players with w_dmg ~ Beta(1, 1), as the policy and acting greedily). ``evaluate`` infers
-every player with :mod:`irl.amortised` and prints rho, MAE, 90% coverage and the mean
-interval width of w_dmg, as mean +- sd over the seeds asked for.
+alone), a population spread over [0, 1] (40 players, w_dmg ~ Beta(1, 1)), the paper's
+population acting greedily and the paper's population taking a uniformly random action 25%
+of the time (:class:`irl.rationality.RandomActing`), each at seeds 0, 1, 2 (reported) and
+100 (validation: any tuning is chosen there, never on a reported seed), and two larger
+validation populations (seed 101: 160 players with w_dmg ~ Beta(1, 1), as the policy and
+acting greedily). ``evaluate`` infers every player with :mod:`irl.amortised` and prints rho,
+MAE, 90% coverage and the mean interval width of w_dmg, as mean +- sd over the seeds asked
+for.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from arena.atomic import atomic_write
 from irl.amortised import AmortisedConfig, AmortisedEstimator
 from irl.metrics import mae, pearson
 from irl.population import DERK_POPULATION, SubPopulation, simulate_population
+from irl.rationality import RandomActing
 from irl.response import load_response
 from irl.shipped import SHIPPED_POLICY
 from selfplay.bots import HeuristicBot
@@ -36,15 +39,16 @@ from selfplay.checkpoint import ContextualPolicy
 
 SPREAD = (SubPopulation("spread", 40, "beta", (1.0, 1.0)),)
 VALIDATION = (SubPopulation("val", 160, "beta", (1.0, 1.0)),)
-# name: (sub-populations, episodes simulated, episodes used, greedy players)
+# name: (sub-populations, episodes simulated, episodes used, greedy players, random rate)
 POPULATIONS = {
-    "derk64": (DERK_POPULATION, 128, 64, False),
-    "derk128": (DERK_POPULATION, 128, 128, False),
-    "spread64": (SPREAD, 64, 64, False),
-    "greedy64": (DERK_POPULATION, 64, 64, True),
+    "derk64": (DERK_POPULATION, 128, 64, False, 0.0),
+    "derk128": (DERK_POPULATION, 128, 128, False, 0.0),
+    "spread64": (SPREAD, 64, 64, False, 0.0),
+    "greedy64": (DERK_POPULATION, 64, 64, True, 0.0),
+    "random64": (DERK_POPULATION, 64, 64, False, 0.25),
     # validation only (seed 101): 160 players spread over [0, 1], as the policy and greedy
-    "val64": (VALIDATION, 64, 64, False),
-    "valgreedy64": (VALIDATION, 64, 64, True),
+    "val64": (VALIDATION, 64, 64, False, 0.0),
+    "valgreedy64": (VALIDATION, 64, 64, True, 0.0),
 }
 REPORTED_SEEDS = (0, 1, 2)
 VALIDATION_SEED = 100
@@ -52,19 +56,22 @@ LARGE_VALIDATION_SEED = 101
 
 
 def cache_file(cache: Path, name: str, seed: int) -> Path:
-    subpops, sim_eps, _, greedy = POPULATIONS[name]
-    stem = f"{subpops[0].name}_{sim_eps}{'_greedy' if greedy else ''}_seed{seed}"
+    subpops, sim_eps, _, greedy, eps = POPULATIONS[name]
+    stem = (f"{subpops[0].name}_{sim_eps}{'_greedy' if greedy else ''}"
+            f"{f'_random{eps:g}' if eps else ''}_seed{seed}")
     return cache / f"{stem}.npz"
 
 
 def simulate(cache: Path, seeds: list[int]) -> None:
     policy = ContextualPolicy.load(SHIPPED_POLICY)
-    for name, (subpops, sim_eps, _, greedy) in POPULATIONS.items():
+    for name, (subpops, sim_eps, _, greedy, eps) in POPULATIONS.items():
         for seed in seeds:
             path = cache_file(cache, name, seed)
             if path.exists() or (subpops is VALIDATION) != (seed == LARGE_VALIDATION_SEED):
                 continue
-            pop = simulate_population(policy, lambda n: VectorArena(n, PAPER), 2, subpops,
+            # Players acting randomly at rate eps: their own seeded generator per population.
+            player = RandomActing(policy, eps, seed=1000 + seed) if eps else policy
+            pop = simulate_population(player, lambda n: VectorArena(n, PAPER), 2, subpops,
                                       episodes=sim_eps, seed=seed, bot=HeuristicBot(),
                                       lean=True, deterministic=greedy)  # fmt: skip
             atomic_write(path, lambda f, p=pop: np.savez(f, weights=p.weights,
@@ -73,7 +80,7 @@ def simulate(cache: Path, seeds: list[int]) -> None:
 
 
 def evaluate_one(est: AmortisedEstimator, cache: Path, name: str, seed: int) -> dict:
-    _, _, use_eps, _ = POPULATIONS[name]
+    use_eps = POPULATIONS[name][2]
     with np.load(cache_file(cache, name, seed), allow_pickle=False) as z:
         w_true, returns = z["weights"], z["returns"][:, :use_eps]
     post = est(returns)
@@ -82,8 +89,8 @@ def evaluate_one(est: AmortisedEstimator, cache: Path, name: str, seed: int) -> 
     return {"rho": pearson(t, r), "mae": mae(t, r),
             "coverage": float(np.mean((t >= lo) & (t <= hi))),
             "width": float(np.mean(hi - lo)), "wide": float(np.mean(post.wide)),
-            **({"p_greedy": float(post.rationality[:, post.levels.index("greedy")].mean())}
-               if "greedy" in post.levels else {})}
+            **{f"p_{lv}": float(post.rationality[:, i].mean())
+               for i, lv in enumerate(post.levels) if len(post.levels) > 1}}
 
 
 def evaluate(cache: Path, responses: list[Path], seeds: list[int], config: AmortisedConfig

@@ -58,7 +58,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from irl.player_stats import QUANTILE_LEVELS, Features, PlayerStats, player_stats
-from irl.response import ResponseModel, simplex_lattice
+from irl.response import ResponseModel, poly_features, simplex_lattice
 
 __all__ = ["AmortisedConfig", "AmortisedEstimator", "Features", "PlayerStats", "Posterior",
            "infer_returns", "player_stats"]
@@ -194,6 +194,8 @@ def choose_smoother(fm: ResponseModel, config: AmortisedConfig) -> tuple[Respons
         return fm, max(1.0, chi2 / dof) if dof > 0 else 1.0
     k, best = fm.design.shape[1], None
     for degree in range(3, config.max_degree + 1):
+        if poly_features(fm.design[:1], degree).shape[1] >= len(fm.design):
+            break  # no degrees of freedom left to judge the fit by
         cand = replace(fm, smoother="poly", degree=degree)
         chi2, dof = cand.lack_of_fit()
         if dof <= 0:
@@ -369,8 +371,12 @@ def _chunk(t: _Tables, stats: PlayerStats, config: AmortisedConfig) -> Posterior
 
 
 def level_name(model: ResponseModel) -> str:
-    """The rationality level a response model was simulated at."""
-    return "greedy" if model.info.get("deterministic") else "sampled"
+    """The rationality level a response model was simulated at: ``"greedy"``,
+    ``"sampled"``, or ``"random0.25"`` for a rate of random actions 0.25."""
+    if model.info.get("deterministic"):
+        return "greedy"
+    eps = float(model.info.get("epsilon", 0.0))
+    return f"random{eps:g}" if eps > 0 else "sampled"
 
 
 class AmortisedEstimator:

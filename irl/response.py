@@ -42,6 +42,7 @@ from tqdm import tqdm
 from arena.atomic import atomic_write
 from irl.compat import check_match, env_factory_from_config
 from irl.gradient import EnvFactory
+from irl.rationality import RandomActing
 from irl.trajectories import (
     BotPolicy,
     PolicyLike,
@@ -75,12 +76,17 @@ class DesignConfig:
     """Episodes played side by side in one batched rollout (bounds memory)."""
     deterministic: bool = False
     """Play the policy's most likely action instead of sampling."""
+    epsilon: float = 0.0
+    """Rate of uniformly random valid actions (:class:`irl.rationality.RandomActing`)."""
 
     def __post_init__(self) -> None:
         for name, least in (("episodes", 2), ("grid", 2), ("degree", 1), ("max_slots", 1)):
             if int(getattr(self, name)) < least:
                 raise ValueError(f"DesignConfig.{name} must be >= {least}, got "
                                  f"{getattr(self, name)}")  # fmt: skip
+        if not 0.0 <= self.epsilon <= 1.0 or (self.epsilon > 0 and self.deterministic):
+            raise ValueError("DesignConfig.epsilon must lie in [0, 1], and not with "
+                             "deterministic")  # fmt: skip
 
 
 def simplex_lattice(k: int, divisions: int) -> np.ndarray:
@@ -112,6 +118,7 @@ def poly_features(w: np.ndarray, degree: int) -> np.ndarray:
 def policy_sha256(policy: PolicyLike) -> str:
     """sha256 over the policy's state dict (names, shapes, dtypes and bytes, sorted by name)."""
     module = policy.module if isinstance(policy, ContextualPolicy) else policy
+    module = getattr(module, "base", module)  # irl.rationality.RandomActing: its policy
     if not hasattr(module, "state_dict"):
         raise ValueError(f"cannot hash a {type(policy).__name__}: a response model needs a "
                          "ContextualPolicy or ContextualActorCritic")  # fmt: skip
@@ -324,6 +331,8 @@ def build_response(policy: PolicyLike, env_factory: EnvFactory,
     probe = env_factory(1)
     names = tuple(probe.subreward_names)
     design = design_points(len(names), config.grid)
+    if config.epsilon > 0:
+        policy = RandomActing(policy, config.epsilon, config.seed)
     jobs = [(g, e) for g in range(len(design)) for e in range(config.episodes)]
     returns = np.zeros((len(design), config.episodes, len(names)))
     env_steps, t0 = 0, time.perf_counter()
@@ -376,6 +385,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--deterministic", action="store_true", help="the policy acts greedily "
                    "(its most likely action): a response model of greedy players, to infer "
                    "jointly with the sampling one (irl.amortised, rationality levels)")
+    p.add_argument("--epsilon", type=float, default=0.0, help="the policy takes a uniformly "
+                   "random valid action at this rate: a response model of noisier players")
     p.add_argument("--env-config", help="JSON env configuration (default: the checkpoint's "
                    "env_config, else the paper's Derk arena)")
     p.add_argument("--max-slots", type=int, default=d.max_slots,
@@ -397,7 +408,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         factory = env_factory_from_config(env_cfg)
         check_match(policy, factory)
         config = DesignConfig(args.episodes, args.grid, args.degree, args.seed,
-                              args.learner_unit, args.max_slots, args.deterministic)  # fmt: skip
+                              args.learner_unit, args.max_slots, args.deterministic,
+                              args.epsilon)  # fmt: skip
         if args.bot not in BOTS:
             raise ValueError(f"unknown bot {args.bot!r} (one of {sorted(BOTS)})")
     except (ValueError, FileNotFoundError) as exc:

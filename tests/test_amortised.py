@@ -19,7 +19,14 @@ from arena.navigation import NavConfig, VectorNavigation
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior, infer_returns
 from irl.demos import save_demos
 from irl.population import record_population
-from irl.response import DesignConfig, ResponseModel, build_response, load_response
+from irl.rationality import RandomActing
+from irl.response import (
+    DesignConfig,
+    ResponseModel,
+    build_response,
+    load_response,
+    policy_sha256,
+)
 from irl.trajectories import env_config_dict
 from selfplay.checkpoint import save_policy
 from selfplay.policy import ContextualActorCritic
@@ -229,3 +236,20 @@ def test_rationality_levels_tell_greedy_from_sampling_players(model: ResponseMod
     assert np.all(np.abs(p_calm.mean[:, 0] - w0) < 0.1), p_calm.mean
     with pytest.raises(ValueError, match="same level"):
         AmortisedEstimator([model, model])
+
+
+def test_random_acting_level_shares_the_policy_hash() -> None:
+    env = nav_factory(1)
+    pol = ContextualActorCritic(env.observation_size, 2, env.action_nvec, seed=4)
+    small = DesignConfig(episodes=4, grid=3, degree=1)
+    base = build_response(pol, nav_factory, small, progress=False)
+    noisy = build_response(pol, nav_factory, replace(small, epsilon=0.5), progress=False)
+    assert noisy.policy_sha256 == base.policy_sha256 == policy_sha256(pol)
+    est = AmortisedEstimator([base, noisy])
+    assert est.levels == ("sampled", "random0.5")
+    actions = RandomActing(pol, 1.0, seed=0)(np.zeros((64, env.observation_size)),
+                                             np.full((64, 2), 0.5), None)  # fmt: skip
+    assert actions.shape == (64, 3) and np.all((actions >= 0) & (actions < env.action_nvec))
+    assert len(np.unique(actions[:, 0])) > 1  # uniformly random, not the policy's choice
+    with pytest.raises(ValueError, match="epsilon"):
+        DesignConfig(epsilon=0.2, deterministic=True)

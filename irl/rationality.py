@@ -1,0 +1,53 @@
+"""A contextual policy played less rationally: a uniformly random valid action at a rate.
+
+Real players are noisier than a trained policy. :class:`RandomActing` plays the policy but
+replaces each step's action, with probability ``epsilon``, by a uniformly random valid
+action (every component drawn uniformly among the choices the action mask allows). It is
+how :mod:`irl.response` simulates a rationality level ``epsilon`` of the policy, and how a
+population of such players is simulated to check it. Its state dict is the policy's plus
+``epsilon``; :func:`irl.response.policy_sha256` hashes ``base`` alone, so response models of
+one policy at several rationality levels share its hash.
+
+Its draws come from its own two generators seeded once (not per episode, unlike the
+policy's hashed Gumbel noise in :mod:`irl.trajectories`), so the numbers depend on how the
+episodes are batched; their distribution does not.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from selfplay.checkpoint import ContextualPolicy
+from selfplay.policy import ContextualActorCritic
+
+
+class RandomActing(torch.nn.Module):
+    """``policy`` with a uniformly random valid action at rate ``epsilon`` per step."""
+
+    def __init__(self, policy: ContextualPolicy | ContextualActorCritic, epsilon: float,
+                 seed: int = 0) -> None:  # fmt: skip
+        super().__init__()
+        if not 0.0 <= float(epsilon) <= 1.0:
+            raise ValueError(f"epsilon must lie in [0, 1], got {epsilon}")
+        self.base = policy.module if isinstance(policy, ContextualPolicy) else policy
+        self.register_buffer("epsilon", torch.tensor(float(epsilon), dtype=torch.float64))
+        seq = np.random.SeedSequence(int(seed), spawn_key=(11,))
+        self.rng = np.random.default_rng(seq)
+        self.generator = torch.Generator().manual_seed(int(seq.generate_state(1)[0]))
+
+    def forward(self, obs: np.ndarray, w: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
+        actions = self.base.act(obs, w, mask, generator=self.generator)
+        n = len(actions)
+        swap = self.rng.random(n) < float(self.epsilon)
+        if not swap.any():
+            return actions
+        sizes = list(self.base.action_nvec)
+        allowed = np.ones((n, sum(sizes)), bool) if mask is None else np.asarray(mask, bool)
+        start = 0
+        for c, size in enumerate(sizes):
+            # Uniform among the allowed choices: the largest of uniform keys on them.
+            keys = self.rng.random((int(swap.sum()), size)) * allowed[swap, start:start + size]
+            actions[swap, c] = keys.argmax(axis=1)
+            start += size
+        return actions
