@@ -85,11 +85,14 @@ PAPER_LOADOUT: tuple[str | None, str | None, str | None] = ("Talons", None, "Hea
 PISTOL_LOADOUT: tuple[str | None, str | None, str | None] = ("Pistol", None, "HealingGland")
 
 # Every sub-reward the arena computes, in this order. "dmg" and "heal" are the paper's
-# equations 10 and 11; the rest are Derk-style event features of each step.
+# equations 10 and 11 read literally; "dmg_fixed" and "heal_fixed" the readings that cannot
+# be gamed (arena.rewards says how each differs); the rest are Derk-style event features of
+# each step. New names go at the end, so existing indices keep their meaning.
 ALL_SUBREWARDS: tuple[str, ...] = (
     "dmg", "heal",
     "damage_to_units", "damage_to_statue", "hp_healed", "kills", "deaths",
     "damage_taken", "statue_damage_taken", "time_home_territory", "time_away_territory",
+    "dmg_fixed", "heal_fixed",
 )
 
 
@@ -222,6 +225,8 @@ PAPER = ArenaConfig()
 
 PRESETS: dict[str, ArenaConfig] = {
     "paper": PAPER,
+    "paper_fixed": ArenaConfig(subrewards=("dmg_fixed", "heal_fixed")),
+    "derk_events": ArenaConfig(subrewards=("damage_to_units", "hp_healed")),
     "pistol": ArenaConfig(loadout=PISTOL_LOADOUT),
     "events": ArenaConfig(subrewards=ALL_SUBREWARDS),
 }

@@ -71,6 +71,22 @@ class ArenaParallelEnv(ParallelEnv):
     ``arena.ALL_SUBREWARDS`` (damage dealt to units and statue, HP healed, kills, deaths,
     damage taken, statue damage taken, time in own and enemy territory).
 
+    How equations 10 and 11 are read (``arena.rewards`` has the details):
+
+    - ``dmg`` and ``heal``, literally: d_f, rho_f (focus distance / 30 and bearing / pi) and
+      min(d) (nearest enemy unit, 1 if dead) are those of the situation the action was taken
+      in; "melee" / "heal" means pressing the ability while its slot is ready. They can be
+      gamed: a dead unit earns 0 while a live one earns -min(d) <= 0, so dying early raises
+      the dmg return; the +0.1 pays for pressing melee at 2.0 < d <= 2.16 units, where Talons
+      cannot reach, on every ready step; the +1 pays for healing a teammate at full HP.
+    - ``dmg_fixed`` and ``heal_fixed``: the same terms, except that a unit that dies is
+      charged -1 (far from every enemy) for every step left, in the step it dies; the +0.1
+      pays only when a melee cast starts on the focused enemy (in Talons' range and the cast
+      arc); the +1 only when a heal cast starts on a teammate that is injured (the paper's
+      text: "only rewarded ... close to an injured teammate"). The -0.5 and -5 penalties keep
+      the literal reading: those casts can never start, so the press is what they punish.
+      With a death charge, one step's ``dmg_fixed`` can reach -(max_steps - 1).
+
     Termination: a unit's death. Truncation: 150 steps (``max_cycles``) for everyone.
 
     Arguments:

@@ -16,12 +16,22 @@ import hashlib
 import numpy as np
 
 from arena import VectorArena
-from arena.config import ALL_SUBREWARDS, PAPER
+from arena.config import PAPER
 
+# The "all sub-rewards" configuration is pinned to the 11 names ALL_SUBREWARDS held when the
+# fingerprint was first taken: names added since (dmg_fixed, heal_fixed: issue 12) would
+# change the hash without any engine change. NEW_SUBREWARDS fingerprints them separately
+# (``--new``), so the printed default compares like with like.
+ALL_SUBREWARDS_V1 = (
+    "dmg", "heal",
+    "damage_to_units", "damage_to_statue", "hp_healed", "kills", "deaths",
+    "damage_taken", "statue_damage_taken", "time_home_territory", "time_away_territory",
+)
+NEW_SUBREWARDS = ("dmg_fixed", "heal_fixed")
 CONFIGS = {
     "paper": PAPER,
     "pistol": PAPER.replace(loadout=("Pistol", None, "HealingGland")),
-    "all sub-rewards": PAPER.replace(subrewards=ALL_SUBREWARDS),
+    "all sub-rewards": PAPER.replace(subrewards=ALL_SUBREWARDS_V1),
     "hybrid actions": PAPER.replace(action_mode="hybrid"),
     "lifesteal": PAPER.replace(loadout=("BloodClaws", None, "HealingGland")),
 }
@@ -29,14 +39,14 @@ EVENTS = ("fired", "fired_slot", "fired_target", "aborted", "damage_to_units",
           "damage_to_statue", "hp_healed", "kills", "died", "damage_taken")
 
 
-def fingerprint(steps: int = 400, num_arenas: int = 8) -> str:
+def fingerprint(steps: int = 400, num_arenas: int = 8, configs: dict | None = None) -> str:
     digest = hashlib.sha256()
 
     def feed(*arrays: np.ndarray) -> None:
         for x in arrays:
             digest.update(np.ascontiguousarray(x).tobytes())
 
-    for k, config in enumerate(CONFIGS.values()):
+    for k, config in enumerate((CONFIGS if configs is None else configs).values()):
         env = VectorArena(num_arenas, config=config, seed=k)
         rng = np.random.default_rng(k)
         feed(env.reset())
@@ -56,4 +66,9 @@ def fingerprint(steps: int = 400, num_arenas: int = 8) -> str:
 
 
 if __name__ == "__main__":
-    print(fingerprint())
+    import sys
+
+    if "--new" in sys.argv[1:]:  # the sub-rewards added since the fingerprint was first taken
+        print(fingerprint(configs={"new sub-rewards": PAPER.replace(subrewards=NEW_SUBREWARDS)}))
+    else:
+        print(fingerprint())

@@ -4,11 +4,13 @@ import numpy as np
 import pytest
 from conftest import idle, spread_positions
 
+from arena.actions import CAST_HEAL as HEAL
+from arena.actions import CAST_MELEE as MELEE
+from arena.actions import FOCUS_ENEMY1, FOCUS_ENEMY_STATUE, FOCUS_OWN_STATUE
 from arena.rewards import paper_subrewards
 from arena.rules import geometry
 
-MELEE, HEAL = 1, 3
-FOCUS_FRIEND1, FOCUS_ENEMY_STATUE, FOCUS_ENEMY1 = 2, 4, 5
+FOCUS_FRIEND1 = FOCUS_OWN_STATUE + 1  # a5 = 2: the first teammate
 
 
 def setup(env, hp=None, **units):
@@ -191,8 +193,8 @@ def paper_rewards(env, unit, cast_choice):
     st = env.state
     choice = np.zeros((1, 6), int)
     choice[0, unit] = cast_choice
-    r_dmg, r_heal = paper_subrewards(st, geometry(st), env.config, choice)
-    return r_dmg[0, unit], r_heal[0, unit]
+    terms = paper_subrewards(st, geometry(st), env.config, choice)
+    return terms.dmg[0, unit], terms.heal[0, unit]
 
 
 def min_enemy_distance(env, unit=0):
