@@ -2,12 +2,14 @@
 
 The paper samples w ~ Dir(alpha) once per episode and recommends alpha -> 0: each episode
 rewards a single sub-reward (a uniformly random corner of the simplex) and the network
-interpolates between these archetypes. Real Dirichlet draws (alpha > 0) and a fixed list of
-weight vectors (e.g. a population of users) are also available.
+interpolates between these archetypes. Real Dirichlet draws (alpha > 0), a mixture of the
+two (``one_hot_share``) and a fixed list of weight vectors (e.g. a population of users, or an
+even grid) are also available; :func:`context_sampler` names the trainer's choices.
 """
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -27,6 +29,9 @@ class ContextSampler:
         weights: optional (M, K) list of weight vectors; ``sample`` then picks rows
             uniformly at random. Mutually exclusive with a non-zero ``alpha``.
         seed: seed or ``np.random.Generator`` for all draws.
+        one_hot_share: with ``alpha`` > 0, the probability that a draw is a uniformly random
+            one-hot vector instead of a Dirichlet one (a mixture of the paper's corners and
+            the simplex's interior). 0 (the default) draws every row from the Dirichlet.
     """
 
     def __init__(
@@ -35,6 +40,7 @@ class ContextSampler:
         alpha: float | Sequence[float] = 0.0,
         weights: np.ndarray | Sequence[Sequence[float]] | None = None,
         seed: int | np.random.Generator | None = None,
+        one_hot_share: float = 0.0,
     ) -> None:
         if isinstance(num_subrewards, bool) or not isinstance(num_subrewards, (int, np.integer)):
             raise ValueError(f"num_subrewards must be an integer, got {num_subrewards!r}")
@@ -59,6 +65,12 @@ class ContextSampler:
             if w.ndim != 2 or w.shape[0] < 1:
                 raise ValueError(f"weights must be a non-empty (M, K) array, got shape {w.shape}")
             self.fixed = w.copy()
+        if not 0.0 <= float(one_hot_share) <= 1.0:
+            raise ValueError(f"one_hot_share must be in [0, 1], got {one_hot_share}")
+        if one_hot_share and self.mode != "dirichlet":
+            raise ValueError("one_hot_share mixes one-hot draws into Dirichlet ones: give an "
+                             "alpha > 0 and no fixed weights")
+        self.one_hot_share = float(one_hot_share)
         self.rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
 
     @property
@@ -79,6 +91,10 @@ class ContextSampler:
         if self.mode == "one_hot":
             return np.eye(k)[self.rng.integers(0, k, size=n)]
         w = self.rng.dirichlet(self.alpha, size=n)
+        if self.one_hot_share:
+            # Drawn after the Dirichlet rows so a share of 0 leaves the old stream untouched.
+            corner = self.rng.random(n) < self.one_hot_share
+            w[corner] = np.eye(k)[self.rng.integers(0, k, size=int(corner.sum()))]
         # Very small alpha can underflow to all-zero rows; fall back to the one-hot limit.
         sums = w.sum(axis=1, keepdims=True)
         bad = ~np.isfinite(sums[:, 0]) | (sums[:, 0] <= 0)
@@ -96,7 +112,35 @@ class ContextSampler:
 
     def __repr__(self) -> str:
         extra = f", {len(self.fixed)} fixed" if self.fixed is not None else ""
+        if self.one_hot_share:
+            extra += f", one_hot_share={self.one_hot_share}"
         return f"ContextSampler(K={self.num_subrewards}, mode={self.mode}{extra})"
+
+
+def simplex_grid(k: int, steps: int = 10) -> np.ndarray:
+    """Every w on the K-simplex whose entries are multiples of 1 / ``steps``, (M, K)."""
+    if k < 1 or steps < 1:
+        raise ValueError(f"simplex_grid needs k >= 1 and steps >= 1, got {k}, {steps}")
+    heads = [c for c in itertools.product(range(steps + 1), repeat=k - 1) if sum(c) <= steps]
+    return np.array([[*c, steps - sum(c)] for c in heads], float) / steps
+
+
+CONTEXTS = ("one_hot", "dirichlet", "mix", "grid")
+"""The context distributions a training run may name (``TrainConfig.context``)."""
+
+
+def context_sampler(name: str, k: int, seed: int | np.random.Generator | None = None
+                    ) -> ContextSampler:
+    """The sampler a training run's ``context`` names (one of ``CONTEXTS``)."""
+    if name == "one_hot":
+        return ContextSampler(k, alpha=0.0, seed=seed)
+    if name == "dirichlet":
+        return ContextSampler(k, alpha=1.0, seed=seed)
+    if name == "mix":
+        return ContextSampler(k, alpha=1.0, one_hot_share=0.5, seed=seed)
+    if name == "grid":
+        return ContextSampler(k, weights=simplex_grid(k), seed=seed)
+    raise ValueError(f"context: expected one of {list(CONTEXTS)}, got {name!r}")
 
 
 @dataclass(frozen=True)

@@ -4,6 +4,11 @@ The evidence that a policy is contextual (issue: damage dealt rises with w_dmg, 
 for every w_dmg in a grid, ``episodes`` arenas where unit 0 (home_0) follows the policy with
 w = (w_dmg, 1 - w_dmg) and the other five units are :class:`HeuristicBot`. All grid points run
 in one batch of arenas, so the whole table costs one 150-step pass.
+
+Any sub-rewards work: "w_dmg" is the weight of the first sub-reward (the rest share 1 - w_dmg
+equally), and damage dealt and HP healed come from the engine's events
+(``batch.info["events"]``), which exist whatever phi is; each row also holds the return
+``r_<name>`` of every sub-reward.
 """
 
 from __future__ import annotations
@@ -22,25 +27,32 @@ from selfplay.bots import HeuristicBot
 W_GRID = (0.0, 0.25, 0.5, 0.75, 1.0)
 
 
+def first_weight_line(w_first: np.ndarray, k: int) -> np.ndarray:
+    """(len, K) weights: ``w_first`` on the first sub-reward, the rest sharing 1 - w_first
+    (for K = 2, w = (w_dmg, 1 - w_dmg))."""
+    w_first = np.asarray(w_first, float)
+    out = np.repeat(((1 - w_first) / max(k - 1, 1))[:, None], k, axis=1)
+    out[:, 0] = w_first
+    return out
+
+
 def evaluate_contextual(policy: Policy, w_dmg: Sequence[float] = W_GRID, episodes: int = 64,
                         seed: int = 0, config: ArenaConfig = PAPER) -> list[dict]:
     """One row per w_dmg: the learner's mean damage dealt, HP healed, casts, returns, wins."""
-    if config.subrewards != ("dmg", "heal"):
-        raise ValueError(f"evaluate_contextual needs sub-rewards ('dmg', 'heal'), got "
-                         f"{config.subrewards}")
     grid = np.asarray(w_dmg, float)
+    names = config.subrewards
     n = len(grid) * episodes
     env = VectorArena(n, config, seed=seed, autoreset=False)
     obs = env.reset()
     learner = np.arange(n) * U
-    weights = np.full((env.num_agents, 2), 0.5)
-    weights[learner, 0] = np.repeat(grid, episodes)
-    weights[learner, 1] = 1 - weights[learner, 0]
+    weights = np.full((env.num_agents, len(names)), 1.0 / len(names))
+    weights[learner] = first_weight_line(np.repeat(grid, episodes), len(names))
     env.set_weights(weights)
     bots = np.setdiff1d(np.arange(env.num_agents), learner)
     rollout = Rollout(env, [(learner, policy), (bots, HeuristicBot())])
     rollout.attach(obs, env.action_mask())
-    totals = {k: np.zeros(n) for k in ("damage", "healed", "heals", "melee", "r_dmg", "r_heal")}
+    totals = {k: np.zeros(n) for k in ("damage", "healed", "heals", "melee")}
+    totals.update({f"r_{name}": np.zeros(n) for name in names})
     for step in rollout.play(config.max_steps):
         batch = step.batch
         ev = batch.info["events"]
@@ -48,8 +60,8 @@ def evaluate_contextual(policy: Policy, w_dmg: Sequence[float] = W_GRID, episode
         totals["healed"] += ev.hp_healed[:, 0]
         totals["heals"] += ev.fired[:, 0] & (ev.fired_slot[:, 0] == HEAL_SLOT)
         totals["melee"] += ev.fired[:, 0] & (ev.fired_slot[:, 0] == MELEE_SLOT)
-        totals["r_dmg"] += batch.subrewards[learner, 0]
-        totals["r_heal"] += batch.subrewards[learner, 1]
+        for k, name in enumerate(names):
+            totals[f"r_{name}"] += batch.subrewards[learner, k]
     score = env.state.score
     win = score[:, 0] > score[:, 1]
     rows = []
@@ -63,13 +75,14 @@ def evaluate_contextual(policy: Policy, w_dmg: Sequence[float] = W_GRID, episode
     return rows
 
 
-def win_rate(policy: Policy, w: Sequence[float] = (1.0, 0.0), episodes: int = 32,
+def win_rate(policy: Policy, w: Sequence[float] | None = None, episodes: int = 32,
              seed: int = 0, config: ArenaConfig = PAPER) -> float:
-    """Share of episodes a team of three policy units (weights ``w``) wins against three
-    heuristic bots, by Derk's score (unit kill 4, statue kill 13)."""
+    """Share of episodes a team of three policy units (weights ``w``; default one-hot on the
+    first sub-reward, the paper's attacker) wins against three heuristic bots, by Derk's
+    score (unit kill 4, statue kill 13)."""
     env = VectorArena(episodes, config, seed=seed, autoreset=False)
     obs = env.reset()
-    env.set_weights(np.asarray(w, float))
+    env.set_weights(np.eye(len(config.subrewards))[0] if w is None else np.asarray(w, float))
     home = (np.arange(env.num_agents) % U) < 3
     rollout = Rollout(env, [(np.flatnonzero(home), policy),
                             (np.flatnonzero(~home), HeuristicBot())])

@@ -3,6 +3,9 @@
     python -m selfplay.train --preset derk --out runs/derk --mode shared \\
         --total-steps 10000000 --ppo episodes_per_update=1 norm_adv_per_context=true
 
+``--arena PRESET`` and ``--subrewards a,b`` choose the sub-rewards phi the policy learns (e.g.
+``--subrewards damage_to_units,hp_healed``), ``--context`` how w is drawn each episode.
+
 Every option is a field of :class:`selfplay.training.TrainConfig`; see that module for what a
 run writes. ``--record-every N`` records the learner every N updates into OUT/replays with
 :mod:`replays` (this command line is the one place self-play meets the recorder).
@@ -13,7 +16,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from arena import PAPER
+import numpy as np
+
+from arena import PAPER, ArenaConfig
 from arena.cli import add_dataclass_arguments, fields_help, from_namespace
 from replays import play_episode, write_recording
 from selfplay.bots import HeuristicBot
@@ -29,12 +34,15 @@ def recommended_args() -> list[str]:
     return to_args(TrainConfig(out="_", **RECOMMENDED))[2:]
 
 
-def record_progress(policy: ContextualActorCritic, folder: Path, update: int, seed: int) -> None:
-    """One rerun file: the learner (home_0) at w = (1, 0) beside w = (0, 1), heuristic bots."""
+def record_progress(policy: ContextualActorCritic, folder: Path, update: int, seed: int,
+                    config: ArenaConfig = PAPER) -> None:
+    """One rerun file: the learner (home_0) at each one-hot w (for the paper: the attacker
+    at (1, 0) beside the healer at (0, 1)), heuristic bots on the other units."""
+    names = config.subrewards
     episodes = {
-        name: play_episode({0: policy.act}, PAPER, seed=seed + update, weights=w,
-                           info={"update": update, "w": list(w)}, others=HeuristicBot())
-        for name, w in (("attacker", (1.0, 0.0)), ("healer", (0.0, 1.0)))
+        name: play_episode({0: policy.act}, config, seed=seed + update, weights=w,
+                           info={"update": update, "w": w.tolist()}, others=HeuristicBot())
+        for name, w in zip(names, np.eye(len(names)), strict=True)
     }
     write_recording(folder / f"update_{update:05d}.rrd", episodes, name=f"update {update}")
 
@@ -63,7 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     if config.record_every:
         def hook(policy: ContextualActorCritic, update: int) -> None:
             if update % config.record_every == 0:
-                record_progress(policy, Path(config.out) / "replays", update, config.seed)
+                record_progress(policy, Path(config.out) / "replays", update, config.seed,
+                                config.arena_config())
     train(config, on_update=hook)
     return 0
 

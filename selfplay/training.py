@@ -37,13 +37,14 @@ from tqdm import tqdm
 from arena import OBSERVATION_NAMES, PAPER, ArenaConfig, VectorArena
 from arena.atomic import atomic_write_text
 from arena.cli import parse_overrides, positive_int
+from arena.config import PRESETS as ARENA_PRESETS
 from selfplay.checkpoint import (
     ContextualPolicy,
     load_trainer_state,
     save_policy,
     save_trainer_state,
 )
-from selfplay.context import ContextSampler, archetype_returns
+from selfplay.context import CONTEXTS, archetype_returns, context_sampler
 from selfplay.evaluate import W_GRID, contextual_checks, evaluate_contextual, format_table
 from selfplay.evaluate import win_rate as heuristic_win_rate
 from selfplay.policy import ContextualActorCritic
@@ -59,6 +60,15 @@ class TrainConfig:
     """Run folder (created if missing)."""
     preset: str = "derk"
     """PPO hyperparameters of Table 1: derk or nav5d."""
+    arena: str = "paper"
+    """Arena preset (arena.config.PRESETS): paper, paper_fixed, derk_events, pistol, events."""
+    subrewards: tuple[str, ...] | None = None
+    """Sub-rewards phi the policy learns and w weighs, names from arena.config.ALL_SUBREWARDS,
+    e.g. damage_to_units,hp_healed (default: the arena preset's; the paper: dmg,heal)."""
+    context: str = "one_hot"
+    """How each episode draws w: one_hot (the paper's Dirichlet alpha -> 0), dirichlet
+    (Dirichlet(1), uniform on the simplex), mix (half one-hot, half Dirichlet(1)) or grid
+    (evenly spaced w: 11 points for K = 2, every 0.1 step of the simplex for K > 2)."""
     total_steps: int | None = None
     """Learner transitions to train for (default: the preset's N_total)."""
     seed: int = 0
@@ -93,6 +103,15 @@ class TrainConfig:
         if self.preset not in PRESETS:
             raise ValueError(f"TrainConfig.preset: expected one of {sorted(PRESETS)}, "
                              f"got {self.preset!r}")
+        if self.arena not in ARENA_PRESETS:
+            raise ValueError(f"TrainConfig.arena: expected one of {sorted(ARENA_PRESETS)}, "
+                             f"got {self.arena!r}")
+        if self.context not in CONTEXTS:
+            raise ValueError(f"TrainConfig.context: expected one of {list(CONTEXTS)}, "
+                             f"got {self.context!r}")
+        if self.subrewards is not None:
+            object.__setattr__(self, "subrewards", tuple(self.subrewards))
+        self.arena_config()  # unknown sub-reward names fail here, naming the known ones
         if self.mode not in MODES:
             raise ValueError(f"TrainConfig.mode: expected one of {list(MODES)}, got {self.mode!r}")
         for name in ("refresh_every", "checkpoint_every", "eval_episodes", "threads"):
@@ -102,6 +121,16 @@ class TrainConfig:
                 positive_int("TrainConfig", name, getattr(self, name))
         object.__setattr__(self, "ppo", tuple(self.ppo))
         self.ppo_config()  # unknown or mistyped overrides fail here, before any work
+
+    def arena_config(self) -> ArenaConfig:
+        """The arena the policy trains in: the preset with this run's sub-rewards."""
+        base = ARENA_PRESETS[self.arena]
+        if self.subrewards is None:
+            return base
+        try:
+            return base.replace(subrewards=self.subrewards)
+        except ValueError as exc:
+            raise ValueError(f"TrainConfig.subrewards: {exc}") from None
 
     def ppo_config(self) -> PPOConfig:
         """The preset with this run's changes applied."""
@@ -125,12 +154,18 @@ RECOMMENDED: dict[str, Any] = {
 UpdateHook = Callable[[ContextualActorCritic, int], None]
 """Called as ``hook(policy, update)`` after every update (e.g. to record a replay)."""
 
-CSV_FIELDS = (
-    "update", "global_step", "env_steps", "time_s", "sps", "episode_return", "episode_length",
-    "dmg_archetype_r_dmg", "heal_archetype_r_heal", "dmg_archetype_r_heal",
-    "heal_archetype_r_dmg", "win_rate_vs_heuristic", "policy_loss", "value_loss", "entropy",
-    "approx_kl", "clipfrac", "explained_variance", "opponent_refreshes",
-)
+def csv_fields(names: tuple[str, ...]) -> tuple[str, ...]:
+    """progress.csv's columns for sub-rewards ``names``: ``{a}_archetype_r_{k}`` is the mean
+    return of sub-reward k in episodes whose w is one-hot on a (own sub-reward first)."""
+    arch = [f"{a}_archetype_r_{a}" for a in names]
+    arch += [f"{a}_archetype_r_{k}" for a in names for k in names if k != a]
+    return ("update", "global_step", "env_steps", "time_s", "sps", "episode_return",
+            "episode_length", *arch, "win_rate_vs_heuristic", "policy_loss", "value_loss",
+            "entropy", "approx_kl", "clipfrac", "explained_variance", "opponent_refreshes")
+
+
+CSV_FIELDS = csv_fields(("dmg", "heal"))
+"""The paper's columns (``csv_fields`` of dmg, heal)."""
 
 
 def policy_metadata(arena_config: ArenaConfig, ppo: PPOConfig, **extra: Any) -> dict:
@@ -146,8 +181,30 @@ def policy_metadata(arena_config: ArenaConfig, ppo: PPOConfig, **extra: Any) -> 
     }
 
 
-def load_arena_policy(path: str | os.PathLike, config: ArenaConfig = PAPER) -> ContextualPolicy:
-    """pi(a | s, w) from a checkpoint, checked against the arena it will play in."""
+def policy_arena_config(policy: ContextualPolicy) -> ArenaConfig:
+    """The arena a policy was trained in, from its checkpoint (``arena_config``, with its
+    ``subreward_names``); the paper's for a file that stores neither."""
+    meta = policy.metadata
+    stored = meta.get("arena_config")
+    config = ArenaConfig.from_dict(stored) if stored else PAPER
+    names = meta.get("subreward_names")
+    if names is not None and tuple(names) != config.subrewards:
+        try:
+            config = config.replace(subrewards=tuple(names))
+        except ValueError:
+            raise ValueError(f"policy subreward_names {names} are not sub-rewards of the arena "
+                             f"(arena.config.ALL_SUBREWARDS)") from None
+    return config
+
+
+def load_arena_policy(path: str | os.PathLike, config: ArenaConfig | None = None
+                      ) -> ContextualPolicy:
+    """pi(a | s, w) from a checkpoint, checked against the arena it will play in (``config``;
+    default: the arena stored in the checkpoint, which must still be one the arena knows)."""
+    if config is None:
+        policy = ContextualPolicy.load(path, expect={"observation_names": list(OBSERVATION_NAMES)})
+        policy_arena_config(policy)
+        return policy
     expect = {"observation_names": list(OBSERVATION_NAMES),
               "subreward_names": list(config.subrewards)}
     return ContextualPolicy.load(path, expect=expect)
@@ -165,19 +222,20 @@ def git_commit() -> str | None:
 class Logger:
     """progress.csv (appended on resume, without the rows after the checkpoint) + TensorBoard."""
 
-    def __init__(self, out: Path, resume_update: int) -> None:
-        self.path = out / "progress.csv"
+    def __init__(self, out: Path, resume_update: int, fields: tuple[str, ...] = CSV_FIELDS
+                 ) -> None:
+        self.path, self.fields = out / "progress.csv", fields
         rows = []
         if resume_update and self.path.exists():
             with self.path.open() as f:
                 rows = [r for r in csv.DictReader(f) if int(r["update"]) <= resume_update]
         text = io.StringIO()
-        w = csv.DictWriter(text, CSV_FIELDS)
+        w = csv.DictWriter(text, fields, extrasaction="ignore")
         w.writeheader()
         w.writerows(rows)
         atomic_write_text(self.path, text.getvalue())
         self.file = self.path.open("a", newline="")
-        self.writer = csv.DictWriter(self.file, CSV_FIELDS)
+        self.writer = csv.DictWriter(self.file, fields)
         try:
             from torch.utils.tensorboard import SummaryWriter
 
@@ -186,7 +244,7 @@ class Logger:
             self.tb = None
 
     def log(self, row: dict) -> None:
-        self.writer.writerow({k: row.get(k, "") for k in CSV_FIELDS})
+        self.writer.writerow({k: row.get(k, "") for k in self.fields})
         self.file.flush()
         if self.tb is not None:
             for k, v in row.items():
@@ -204,11 +262,11 @@ def build(args: TrainConfig) -> tuple:
     """The PPO and self-play configurations, arenas, policy, trainer and opponent of a run."""
     ppo = args.ppo_config()
     selfplay = SelfPlayConfig(mode=args.mode, refresh_every=args.refresh_every)
-    env = VectorArena(ppo.num_arenas, PAPER, seed=args.seed)
+    env = VectorArena(ppo.num_arenas, args.arena_config(), seed=args.seed)
     policy = ContextualActorCritic(env.observation_size, len(env.subreward_names),
                                    env.action_nvec, hidden_sizes=ppo.hidden_sizes,
                                    seed=args.seed)
-    sampler = ContextSampler(len(env.subreward_names), alpha=0.0, seed=args.seed)
+    sampler = context_sampler(args.context, len(env.subreward_names), seed=args.seed)
     rows = learner_rows(ppo.num_arenas, selfplay.mode)
     opponent = None
     if selfplay.mode != "shared":
@@ -264,7 +322,8 @@ def start_run(args: TrainConfig) -> Run:
     elif args.resume:
         print(f"--resume: no checkpoint in {out}, starting fresh", file=sys.stderr)
     run_config = {"args": dataclasses.asdict(args), "ppo": dataclasses.asdict(ppo),
-                  "selfplay": dataclasses.asdict(selfplay), "arena": PAPER.to_dict()}
+                  "selfplay": dataclasses.asdict(selfplay),
+                  "arena": run.env.config.to_dict()}
     atomic_write_text(out / "config.json", json.dumps(run_config, indent=2, default=str))
     run.start = time.perf_counter() - elapsed_before
     return run
@@ -281,23 +340,26 @@ def progress_row(run: Run, stats: dict[str, Any]) -> dict[str, Any]:
         "episode_length": stats["episode_length_mean"],
         "opponent_refreshes": opponent.refreshes if opponent else 0,
     }  # fmt: skip
-    for a, k in (("dmg", "dmg"), ("heal", "heal"), ("dmg", "heal"), ("heal", "dmg")):
-        if a in arch:
-            row[f"{a}_archetype_r_{k}"] = arch[a][k]
+    for a in run.env.subreward_names:
+        for k in run.env.subreward_names:
+            if a in arch:
+                row[f"{a}_archetype_r_{k}"] = arch[a][k]
     for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac",
               "explained_variance"):
         row[k] = stats[k]
     every = run.config.eval_every
     if every and trainer.update % every == 0:
         row["win_rate_vs_heuristic"] = heuristic_win_rate(run.policy.act, episodes=16,
-                                                          seed=trainer.update)
+                                                          seed=trainer.update,
+                                                          config=run.env.config)
     return row
 
 
 def train_loop(run: Run, on_update: UpdateHook | None = None) -> float:
     """PPO updates until the step budget, logging and checkpointing; returns the seconds."""
     trainer, opponent, args = run.trainer, run.opponent, run.config
-    logger = Logger(run.out, trainer.update)
+    names = run.env.subreward_names
+    logger = Logger(run.out, trainer.update, csv_fields(names))
     bar = tqdm(total=trainer.num_updates, initial=trainer.update, desc="self-play", unit="upd",
                disable=args.quiet)
     while trainer.update < trainer.num_updates:
@@ -306,9 +368,9 @@ def train_loop(run: Run, on_update: UpdateHook | None = None) -> float:
         row = progress_row(run, stats)
         logger.log(row)
         bar.update(1)
-        bar.set_postfix(dmg=f"{row.get('dmg_archetype_r_dmg', float('nan')):.1f}",
-                        heal=f"{row.get('heal_archetype_r_heal', float('nan')):.1f}",
-                        sps=f"{stats['sps']:.0f}", refreshed=int(refreshed))
+        # Each archetype's return of its own sub-reward, e.g. dmg=-20.1 heal=3.0.
+        own = {a[:8]: f"{row.get(f'{a}_archetype_r_{a}', float('nan')):.1f}" for a in names}
+        bar.set_postfix(**own, sps=f"{stats['sps']:.0f}", refreshed=int(refreshed))
         if trainer.update % args.checkpoint_every == 0 or trainer.update == trainer.num_updates:
             run.save_checkpoint()
         if on_update is not None:
@@ -321,10 +383,12 @@ def train_loop(run: Run, on_update: UpdateHook | None = None) -> float:
 def finish_run(run: Run, train_time: float) -> dict:
     """Evaluate against heuristic bots, save ``policy.pt`` with its card and the report."""
     args, trainer = run.config, run.trainer
+    arena = run.env.config
     rows = evaluate_contextual(run.policy.act, W_GRID, episodes=args.eval_episodes,
-                               seed=args.seed)
+                               seed=args.seed, config=arena)
     checks = contextual_checks(rows)
-    meta = policy_metadata(PAPER, run.ppo, seed=args.seed, mode=run.selfplay.mode,
+    meta = policy_metadata(arena, run.ppo, context=args.context, seed=args.seed,
+                           mode=run.selfplay.mode,
                            global_step=trainer.global_step, updates=trainer.update,
                            train_time_s=round(train_time, 1), commit=run.commit,
                            command=command_line(args), evaluation=rows, checks=checks)

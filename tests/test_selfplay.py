@@ -1,15 +1,19 @@
 """Bots, the self-play schedule, the training script's checkpoints, resume and policy loading."""
 
+import json
+
 import numpy as np
 import pytest
 import torch
 
-from arena import OBSERVATION_NAMES, VectorArena
+from arena import OBSERVATION_NAMES, PAPER, VectorArena
 from selfplay.bots import HeuristicBot, RandomBot
 from selfplay.checkpoint import load_policy, save_policy
+from selfplay.context import ContextSampler, context_sampler, simplex_grid
 from selfplay.policy import ContextualActorCritic
 from selfplay.schedule import SelfPlayConfig, SelfPlayOpponent, learner_rows
 from selfplay.train import load_arena_policy, main
+from selfplay.training import TrainConfig, policy_arena_config
 
 
 def make_policy(seed=0):
@@ -102,3 +106,52 @@ def test_loading_checks_the_arena(tmp_path):
                                             "subreward_names": ["goal_0", "goal_1"]})
     with pytest.raises(ValueError, match="subreward_names"):
         load_arena_policy(tmp_path / "q.pt")
+
+
+def test_the_trained_subrewards_are_a_choice_stored_in_the_checkpoint(tmp_path):
+    """--subrewards picks phi; the arena, the logs, the evaluation and the card follow it."""
+    out = tmp_path / "events"
+    argv = ["--out", str(out), "--arenas", "2", "--total-steps", "1200", "--quiet",
+            "--eval-episodes", "2", "--eval-every", "0", "--mode", "shared",
+            "--subrewards", "damage_to_units,hp_healed", "--context", "mix"]
+    assert main(argv) == 0
+    policy = load_arena_policy(out / "policy.pt")  # checked against its own stored arena
+    assert policy.subreward_names == ["damage_to_units", "hp_healed"]
+    assert policy.metadata["arena_config"]["subrewards"] == ["damage_to_units", "hp_healed"]
+    assert policy.metadata["context"] == "mix"
+    assert policy_arena_config(policy).subrewards == ("damage_to_units", "hp_healed")
+    header = (out / "progress.csv").read_text().splitlines()[0].split(",")
+    assert "damage_to_units_archetype_r_damage_to_units" in header
+    assert "hp_healed_archetype_r_damage_to_units" in header and "dmg_archetype_r_dmg" \
+        not in header
+    rows = json.loads((out / "eval.json").read_text())["evaluation"]
+    assert {"r_damage_to_units", "r_hp_healed", "damage", "healed"} <= set(rows[0])
+    with pytest.raises(ValueError, match="subreward_names"):
+        load_arena_policy(out / "policy.pt", PAPER)  # the paper's arena: names differ
+
+
+def test_unknown_subrewards_or_contexts_are_refused_before_any_work(tmp_path):
+    with pytest.raises(ValueError, match="ALL_SUBREWARDS|subrewards"):
+        TrainConfig(out=str(tmp_path), subrewards=("dmg", "nonsense"))
+    with pytest.raises(ValueError, match="context"):
+        TrainConfig(out=str(tmp_path), context="uniformish")
+    assert TrainConfig(out="x", arena="paper_fixed").arena_config().subrewards == (
+        "dmg_fixed", "heal_fixed")
+
+
+def test_a_mixture_of_corners_and_dirichlet_draws():
+    w = context_sampler("mix", 2, seed=0).sample(4000)
+    corner = np.isclose(w.max(axis=1), 1.0)
+    assert 0.45 < corner.mean() < 0.55  # half one-hot, half Dirichlet(1)
+    interior = w[~corner, 0]
+    assert 0.2 < interior.mean() < 0.8 and interior.std() > 0.2
+    assert np.allclose(w.sum(axis=1), 1.0)
+    # A share of 0 leaves the Dirichlet stream as it was.
+    a = ContextSampler(2, alpha=1.0, seed=5).sample(10)
+    b = ContextSampler(2, alpha=1.0, one_hot_share=0.0, seed=5).sample(10)
+    assert np.array_equal(a, b)
+    with pytest.raises(ValueError, match="one_hot_share"):
+        ContextSampler(2, one_hot_share=0.5)
+    grid = context_sampler("grid", 3, seed=0).fixed
+    assert grid.shape == (66, 3) and np.allclose(grid.sum(axis=1), 1.0)
+    assert simplex_grid(2)[:, 0].tolist() == [i / 10 for i in range(11)]
