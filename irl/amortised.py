@@ -80,10 +80,11 @@ class AmortisedConfig:
     max_degree: int = 6
     """Highest polynomial degree ``"auto"`` tries."""
     interval: str = "hpd"
-    """Credible intervals: ``"hpd"`` (highest posterior density) or ``"equal-tailed"``."""
+    """Credible intervals: ``"hpd"`` (the shortest interval holding ``level``: the highest
+    posterior density one for a one-peaked posterior) or ``"equal-tailed"``."""
     divisions: int | None = None
     """Lattice divisions of the posterior's support for K <= 3 (default 200 for K = 2, a
-    step of 0.005, a tenth of the narrowest posterior sd measured; 60 for K = 3)."""
+    step of 0.005, about a tenth of the narrowest posterior sd measured; 60 for K = 3)."""
     samples: int = 4096
     """Support points drawn uniformly on the simplex for K > 3."""
     level: float = 0.9
