@@ -57,6 +57,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from irl.intervals import credible_interval
 from irl.player_stats import QUANTILE_LEVELS, Features, PlayerStats, player_stats
 from irl.response import ResponseModel, poly_features, simplex_lattice
 
@@ -287,42 +288,6 @@ def _normalise(logp: np.ndarray) -> np.ndarray:
     return p / p.sum(axis=1, keepdims=True)
 
 
-_CDF_SCALE = float(2**30)  # cdf quantum: row offsets 2i + cdf stay exact in float64
-
-
-def _quantile_index(cdf: np.ndarray, targets: np.ndarray) -> np.ndarray:
-    """(P, Q): for each row the first column whose cdf reaches each target. The rows are
-    laid end to end (row i offset by 2i, the cdf rounded down to 2^-30 so every sum is
-    exact) and searched at once, so a row's answer never depends on the others."""
-    p_count, m = cdf.shape
-    if p_count >= 2**20:
-        raise ValueError("at most 2^20 players per chunk")
-    cq = np.floor(cdf * _CDF_SCALE) / _CDF_SCALE
-    offs = 2.0 * np.arange(p_count)[:, None]
-    flat = (cq + offs).ravel()
-    tq = np.ceil(np.asarray(targets) * _CDF_SCALE) / _CDF_SCALE
-    idx = np.searchsorted(flat, (offs + tq[None, :]).ravel()).reshape(p_count, -1)
-    return np.minimum(idx - m * np.arange(p_count)[:, None], m - 1)
-
-
-def _interval(marg: np.ndarray, vals: np.ndarray, config: AmortisedConfig
-              ) -> tuple[np.ndarray, np.ndarray]:
-    """Ends of each row's credible interval over the sorted values ``vals``. ``"hpd"``: the
-    shortest of the intervals [Q(a), Q(a + level)], a in 0, (1 - level) / 10, ..., 1 - level
-    (for a one-peaked posterior, the highest-density interval), so a weight at 0 or 1, which
-    an equal-tailed interval always leaves out, is covered; ``"equal-tailed"``: a = half."""
-    cdf = np.cumsum(marg, axis=1)
-    rest = 1.0 - config.level
-    starts = np.array([0.5 * rest]) if config.interval == "equal-tailed" else np.linspace(
-        0.0, rest, 11)  # fmt: skip
-    lo_i = _quantile_index(cdf, np.maximum(starts, 1e-9))
-    hi_i = _quantile_index(cdf, np.minimum(starts + config.level, 1.0 - 1e-9))
-    lo, hi = vals[lo_i], vals[hi_i]
-    best = np.argmin(hi - lo, axis=1)[:, None]
-    return (np.take_along_axis(lo, best, axis=1)[:, 0],
-            np.take_along_axis(hi, best, axis=1)[:, 0])
-
-
 def _posterior_of(t: _Tables, stats: PlayerStats, sigma: np.ndarray, misfit: str = "none"
                   ) -> np.ndarray:
     n = stats.count.astype(np.float64)[:, None, None]
@@ -364,7 +329,7 @@ def _chunk(t: _Tables, stats: PlayerStats, config: AmortisedConfig) -> Posterior
         marg = post[:, t.order[j]]
         if len(starts) < len(t.w):  # support points sharing a value of w_j form one bin
             marg = np.add.reduceat(marg, starts, axis=1)
-        lower[:, j], upper[:, j] = _interval(marg, vals, config)
+        lower[:, j], upper[:, j] = credible_interval(marg, vals, config.level, config.interval)
     wide = (upper - lower).max(axis=1) > config.wide_width
     rationality = post.reshape(p_count, t.levels, -1).sum(axis=2)
     return Posterior(mean, np.sqrt(np.maximum(second - mean**2, 0.0)), lower, upper, wide,

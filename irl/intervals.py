@@ -1,0 +1,44 @@
+"""Credible intervals of many discrete posteriors at once, each row on its own.
+
+A row's result never depends on the other rows in the batch, so a population split into
+shards gives the same intervals bit for bit (:mod:`irl.amortised` relies on it).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_CDF_SCALE = float(2**30)  # cdf quantum: row offsets 2i + cdf stay exact in float64
+
+
+def quantile_index(cdf: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """(P, Q): for each row the first column whose cdf reaches each target. The rows are
+    laid end to end (row i offset by 2i, the cdf rounded down to 2^-30 so every sum is
+    exact) and searched at once, so a row's answer never depends on the others."""
+    p_count, m = cdf.shape
+    if p_count >= 2**20:
+        raise ValueError("at most 2^20 players per chunk")
+    cq = np.floor(cdf * _CDF_SCALE) / _CDF_SCALE
+    offs = 2.0 * np.arange(p_count)[:, None]
+    flat = (cq + offs).ravel()
+    tq = np.ceil(np.asarray(targets) * _CDF_SCALE) / _CDF_SCALE
+    idx = np.searchsorted(flat, (offs + tq[None, :]).ravel()).reshape(p_count, -1)
+    return np.minimum(idx - m * np.arange(p_count)[:, None], m - 1)
+
+
+def credible_interval(marg: np.ndarray, vals: np.ndarray, level: float, kind: str = "hpd"
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Ends of each row's credible interval over the sorted values ``vals``. ``"hpd"``: the
+    shortest of the intervals [Q(a), Q(a + level)], a in 0, (1 - level) / 10, ..., 1 - level
+    (for a one-peaked posterior, the highest-density interval), so a weight at 0 or 1, which
+    an equal-tailed interval always leaves out, is covered; ``"equal-tailed"``: a = half."""
+    cdf = np.cumsum(marg, axis=1)
+    rest = 1.0 - level
+    starts = np.array([0.5 * rest]) if kind == "equal-tailed" else np.linspace(
+        0.0, rest, 11)  # fmt: skip
+    lo_i = quantile_index(cdf, np.maximum(starts, 1e-9))
+    hi_i = quantile_index(cdf, np.minimum(starts + level, 1.0 - 1e-9))
+    lo, hi = vals[lo_i], vals[hi_i]
+    best = np.argmin(hi - lo, axis=1)[:, None]
+    return (np.take_along_axis(lo, best, axis=1)[:, 0],
+            np.take_along_axis(hi, best, axis=1)[:, 0])
