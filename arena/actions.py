@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from arena.layout import U, focus_slot_pairs
-from arena.rules import slot_ready
+from arena.situation import Situation
 from arena.state import ArenaState
 
 MOVE_CHOICES = np.array([-0.8, -0.4, 0.0, 0.4, 0.8])
@@ -103,13 +103,12 @@ def decode(actions: np.ndarray, mode: str, num_arenas: int) -> Commands:
                     a[..., 4].astype(np.int64))
 
 
-def action_mask(state: ArenaState, can_focus: np.ndarray, config,
-                ready: np.ndarray | None = None) -> np.ndarray:
+def action_mask(state: ArenaState, sit: Situation) -> np.ndarray:
     """(A * U, 27) bool over the MultiDiscrete choices; the hybrid action uses the last 12.
 
     Movement choices are always allowed. A casting slot is allowed when it holds an item that
-    is off cooldown and the unit is not busy; a focus choice when its target can be focused
-    (``can_focus``, from ``rules.focusable``: both alive, within range, in front). "None" and
+    is off cooldown and the unit is not busy (``sit.ready``); a focus choice when its target
+    can be focused (``sit.can_focus``: both alive, within range, in front). "None" and
     "keep" are always allowed. A dead unit may only choose the first option of each component.
     """
     a = state.pos.shape[0]
@@ -118,9 +117,8 @@ def action_mask(state: ArenaState, can_focus: np.ndarray, config,
     c, f = MASK_OFFSETS[CAST], MASK_OFFSETS[FOCUS]
     np.logical_or(alive, _FIRST_CHOICE[:c], out=mask[:, :, :c])  # moves: alive, or the first
     mask[:, :, c + CAST_NONE] = mask[:, :, f + FOCUS_KEEP] = True
-    # ``ready`` is ``slot_ready(state, config)``, passed in when the caller has it.
-    mask[:, :, c + 1:f] = slot_ready(state, config) if ready is None else ready  # False if dead
-    mask[:, :, 20:] = can_focus.reshape(-1)[focus_slot_pairs(a)].reshape(a, U, 7)
+    mask[:, :, c + 1:f] = sit.ready  # False if dead
+    mask[:, :, f + 1:] = sit.can_focus.reshape(-1)[focus_slot_pairs(a)].reshape(a, U, 7)
     return mask.reshape(a * U, -1)
 
 

@@ -11,7 +11,7 @@ import json
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
-from arena.actions import ACTION_NVEC, action_mask, decode, validate
+from arena.actions import ACTION_NVEC, Commands, action_mask, decode, validate
 from arena.config import PAPER, ArenaConfig
 from arena.observe import NUM_FEATURES, OBSERVATION_NAMES, observe
 from arena.physics import PhysicsWorld
@@ -25,15 +25,14 @@ from arena.rules import (
     U,
     drop_casts,
     focusable,
-    free_to_act,
     geometry,
     hp_max,
     movement,
     resolve,
-    slot_ready,
     start_casts,
     update_focus,
 )
+from arena.situation import Situation
 
 
 class VectorArena:
@@ -87,8 +86,7 @@ class VectorArena:
         self.state = ArenaState.empty(self.num_arenas)
         self._seed = seed
         self._rngs: list[np.random.Generator] | None = None
-        self._geo: Geometry | None = None
-        self._can_focus = self._free = self._ready = None
+        self._sit: Situation | None = None  # of the current state, read by the next step
         self._ended = np.zeros(self.num_arenas, bool)
         self.last_events: StepEvents | None = None
 
@@ -223,14 +221,15 @@ class VectorArena:
         :meth:`place` do it; call it after editing ``state`` by hand."""
         self._refresh_geometry()
 
-    def _refresh_geometry(self, geo: Geometry | None = None) -> None:
-        """Derive what the next step and the observation read from the current state: the
-        geometry and what each unit can focus (dropping foci that became invalid)."""
+    def _refresh_geometry(self, geo: Geometry | None = None,
+                          facing: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """Derive the :class:`Situation` of the current state, dropping foci that became
+        invalid (``geo`` and ``facing``: the step's, when it has them for this state)."""
         st = self.state
-        self._free = self._ready = None  # until _observe_and_mask computes them
-        self._geo = geo = geometry(st) if geo is None else geo
-        self._can_focus = focusable(st, geo, self.config)
-        update_focus(st, self._can_focus, None)
+        geo = geometry(st) if geo is None else geo
+        can_focus = focusable(st, geo, self.config)
+        update_focus(st, can_focus, None)
+        self._sit = Situation.of(st, self.config, geo, can_focus, facing)
 
     def _spawn(self, rng: np.random.Generator) -> np.ndarray:
         """Home units 7-10 units from their statue towards the centre; away team mirrored."""
@@ -241,10 +240,17 @@ class VectorArena:
 
     # ----------------------------------------------------------------- stepping
     def observe(self) -> np.ndarray:
-        return observe(self.state, self._geo, self.config)
+        """Observations of the current state (N, 64), edits by hand included."""
+        return observe(self.state, self._fresh_situation(), self.config)
 
     def action_mask(self) -> np.ndarray:
-        return action_mask(self.state, self._can_focus, self.config)
+        """Allowed choices in the current state (N, 27), edits by hand included."""
+        return action_mask(self.state, self._fresh_situation())
+
+    def _fresh_situation(self) -> Situation:
+        st = self.state
+        geo = geometry(st)
+        return Situation.of(st, self.config, geo, focusable(st, geo, self.config))
 
     def config_dict(self) -> dict:
         """The configuration as a JSON-able dict, tagged ``"env": "VectorArena"``."""
@@ -257,31 +263,33 @@ class VectorArena:
 
     def step(self, actions: np.ndarray, agent_names: list[str] | None = None) -> StepBatch:
         """Advance every arena by one env step (8 game steps). See ``arena.protocol``."""
-        if self._geo is None:
+        if self._sit is None:
             raise RuntimeError("call reset() before step()")
         if self._ended.any():
             raise RuntimeError(
                 f"arenas {np.flatnonzero(self._ended).tolist()} have ended; call reset()"
             )
-        cfg, st = self.config, self.state
-        acts = validate(actions, self.num_agents, cfg.action_mode, agent_names)
-        cmd = decode(acts, cfg.action_mode, self.num_arenas)
+        cfg, st, sit = self.config, self.state, self._sit
+        cmd = decode(validate(actions, self.num_agents, cfg.action_mode, agent_names),
+                     cfg.action_mode, self.num_arenas)
         # Dead units' commands need no masking: every rule checks that the unit is alive.
         active = st.alive[:, :U].copy()
+        update_focus(st, sit.can_focus, cmd.focus)
+        sit.refocus(st)
+        paper = paper_subrewards(st, sit.geo, cfg, cmd.cast, sit.ready, sit.at_focus)  # r(s, a)
+        facing = self._act(cmd, sit)
+        events = self._resolve(facing)
+        phi, rewards = self._subrewards(paper, events, active)
+        return self._finish(events, active, phi, rewards)
 
-        geo = self._geo
-        update_focus(st, self._can_focus, cmd.focus)
-        # Shared by the reward, the casts and the movement: the situation the action is in.
-        at_focus = geo.at(st.focus)
-        # Free units and ready slots as the last observation saw them (focus choices, the only
-        # thing that changed since, do not affect them).
-        free = free_to_act(st) if self._free is None else self._free
-        ready = slot_ready(st, cfg, free) if self._ready is None else self._ready
-        paper = paper_subrewards(st, geo, cfg, cmd.cast, ready, at_focus)  # r(s, a)
-        started = start_casts(st, geo, cfg, cmd.cast, ready, at_focus)
+    def _act(self, cmd: Commands, sit: Situation) -> tuple[np.ndarray, np.ndarray]:
+        """Start the ordered casts, turn and move every unit through the physics; returns
+        the cosines and sines of the new headings."""
+        cfg, st = self.config, self.state
+        started = start_casts(st, cfg, cmd.cast, sit.ready, sit.at_focus)
         # Every cast lasts at least a game step, so a unit that starts one is busy now.
-        velocity, facing = movement(st, geo, cfg, cmd.move, cmd.rotate, cmd.chase, at_focus,
-                                    can_act=free & ~started)
+        velocity, facing = movement(st, cfg, cmd.move, cmd.rotate, cmd.chase, sit.at_focus,
+                                    can_act=sit.free & ~started)
         old = st.pos[:, :U].copy()
         new = self.physics.step(velocity)
         limit = cfg.half_size - cfg.unit_radius
@@ -297,30 +305,43 @@ class VectorArena:
         sx, sy = step[..., 0], step[..., 1]
         moved = np.sqrt(sx * sx + sy * sy)
         st.stuck = (commanded > 1e-6) & (moved < cfg.stuck_fraction * commanded)
+        return facing
 
+    def _resolve(self, facing: tuple[np.ndarray, np.ndarray]) -> StepEvents:
+        """Casts, heals, damage and deaths at the new positions; the new situation."""
+        st = self.state
         geo = geometry(st)
-        events = resolve(st, geo, cfg)
-        someone_died = self._apply_deaths(events)
+        events = resolve(st, geo, self.config)
+        self._someone_died = self._apply_deaths(events)
         st.t += 1
-        self._refresh_geometry(geo)
+        self._refresh_geometry(geo, facing)
+        self.last_events = events
+        return events
 
-        phi = subrewards(st, cfg, paper, events, self.subreward_names)
+    def _subrewards(self, paper: tuple, events: StepEvents, active: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """phi (N, K) of the step (zero for units that did not act) and w . phi (N,)."""
+        phi = subrewards(self.state, self.config, paper, events, self.subreward_names)
         phi = np.where(active[..., None], phi, 0.0).reshape(self.num_agents, -1)
         rewards = phi[:, 0] * self.weights[:, 0]  # w . phi; einsum costs more at these sizes
         for k in range(1, phi.shape[1]):
             rewards += phi[:, k] * self.weights[:, k]
-        ended = st.t >= cfg.max_steps
+        return phi, rewards
+
+    def _finish(self, events: StepEvents, active: np.ndarray, phi: np.ndarray,
+                rewards: np.ndarray) -> StepBatch:
+        """Terminations, truncations, the next observation and mask, and the auto-reset."""
+        st, n = self.state, self.num_agents
+        ended = st.t >= self.config.max_steps
         any_ended = bool(ended.any())
-        n = self.num_agents
         terminated = np.zeros(n, bool)
-        if someone_died:
+        if self._someone_died:
             terminated = (events.died[:, :U] & active).reshape(-1)
         truncated = np.zeros(n, bool)
         if any_ended:
             truncated = (np.repeat(ended, U) & active.reshape(-1)) & ~terminated
-        self.last_events = events
         info: dict = {"events": events}
-        obs, mask = self._observe_and_mask(facing)
+        obs, mask = observe(st, self._sit, self.config), action_mask(st, self._sit)
         final_obs = None
         episode_start = np.zeros(n, bool)
         if any_ended:
@@ -330,7 +351,7 @@ class VectorArena:
             info["final_state"] = st.copy()
             if self.autoreset:
                 self.reset_arenas(np.flatnonzero(ended))
-                obs, mask = self._observe_and_mask()
+                obs, mask = observe(st, self._sit, self.config), action_mask(st, self._sit)
                 episode_start = np.repeat(ended, U)
             else:
                 self._ended |= ended
@@ -339,15 +360,6 @@ class VectorArena:
             terminated=terminated, truncated=truncated, active=active.reshape(-1),
             episode_start=episode_start, action_mask=mask, final_obs=final_obs, info=info,
         )
-
-    def _observe_and_mask(self, facing: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """What ``observe`` and ``action_mask`` return, sharing the work they have in common
-        (``facing``: cosines and sines of the current headings, when the step has them)."""
-        st, cfg = self.state, self.config
-        self._free = free = free_to_act(st)
-        self._ready = ready = slot_ready(st, cfg, free)
-        obs = observe(st, self._geo, cfg, ready, self._geo.at(st.focus), facing)
-        return obs, action_mask(st, self._can_focus, cfg, ready)
 
     def _apply_deaths(self, events: StepEvents) -> bool:
         """Take the dead out of the physics and score them; return whether anyone died."""

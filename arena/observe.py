@@ -16,8 +16,9 @@ from __future__ import annotations
 import numpy as np
 
 from arena.config import ITEM_NAMES, ArenaConfig
-from arena.layout import NO_TARGET, E, Geometry, U, arena_base, slot_entities, slot_pairs
-from arena.rules import hp_max, slot_ready
+from arena.layout import NO_TARGET, E, U, arena_base, slot_entities, slot_pairs
+from arena.rules import hp_max
+from arena.situation import Situation
 from arena.state import ArenaState
 
 OBSERVATION_NAMES: tuple[str, ...] = (
@@ -90,17 +91,15 @@ _DISTANCES, _ANGLES = slice(2, 16, 2), slice(3, 16, 2)
 _FRIENDS_ALIVE, _ENEMIES_ALIVE = _IDX["FriendsAlive"], _IDX["EnemiesAlive"]
 
 
-def observe(state: ArenaState, geo: Geometry, config: ArenaConfig,
-            ready: np.ndarray | None = None, at_focus: tuple | None = None,
-            facing: tuple | None = None) -> np.ndarray:
+def observe(state: ArenaState, sit: Situation, config: ArenaConfig) -> np.ndarray:
     """Observations of every unit, (A * 6, 64) float32, rows ordered arena-major.
 
-    ``ready`` (``slot_ready``), ``at_focus`` (``geo.at(state.focus)``) and ``facing`` (the
-    cosines and sines of ``state.heading``) may be passed in when the caller already has
-    them for this state. Features are computed in float64, written into their columns in
+    ``sit`` is the :class:`Situation` of ``state``. Features are computed in float64, written
+    into their columns in
     one call each where possible: at training batch sizes the cost of a step is mostly the
     number of numpy calls."""
     a = state.pos.shape[0]
+    geo, ready, at_focus, facing = sit.geo, sit.ready, sit.at_focus, sit.facing
     # Built in float64 and cast once at the end: writes into float32 columns would each go
     # through numpy's buffered casting path, which costs more than the one cast.
     obs = np.empty((a, U, NUM_FEATURES))
@@ -115,23 +114,17 @@ def observe(state: ArenaState, geo: Geometry, config: ArenaConfig,
     np.multiply(seen_bearing, seen_alive * (1 / np.pi), out=obs[:, :, _ANGLES])
 
     np.multiply(state.hp[:, :U], 1 / config.unit_hp, out=obs[:, :, 0])
-    if ready is None:
-        ready = slot_ready(state, config)
     obs[:, :, _READY0] = ready[:, :, 0]
     obs[:, :, _READY12] = ready[:, :, 1:]
 
     focus = state.focus
     has = focus != NO_TARGET
     focus_is_unit = has & (focus < U)
-    if at_focus is None:
-        at_focus = geo.at(focus)
     obs[:, :, _IDX["HasFocus"]] = has
     np.multiply(at_focus[1], has * (1 / np.pi), out=obs[:, :, _IDX["FocusRelativeRotation"]])
     # How squarely the focused unit faces us: its facing against the direction to us.
     focused = np.maximum(focus, 0)  # the focused entity; NO_TARGET reads 0, masked by has
     f_unit = arena_base(a, U) + np.minimum(focused, U - 1)  # into (A, U)
-    if facing is None:
-        facing = np.cos(state.heading), np.sin(state.heading)
     f_cos, f_sin = facing[0].reshape(-1)[f_unit], facing[1].reshape(-1)[f_unit]
     facing_us = -(f_cos * at_focus[2] + f_sin * at_focus[3])
     np.multiply(facing_us, focus_is_unit, out=obs[:, :, _IDX["FocusFacingUs"]])

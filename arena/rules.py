@@ -91,12 +91,9 @@ def free_to_act(state: ArenaState) -> np.ndarray:
     return free
 
 
-def slot_ready(state: ArenaState, config: ArenaConfig, free: np.ndarray | None = None
-               ) -> np.ndarray:
+def slot_ready(state: ArenaState, config: ArenaConfig, free: np.ndarray) -> np.ndarray:
     """(A, U, 3) bool: the slot holds an item, is off cooldown and the unit is free to act
-    (``free``: ``free_to_act(state)``, passed in when the caller has it)."""
-    if free is None:
-        free = free_to_act(state)
+    (``free``: ``free_to_act(state)``)."""
     ready = state.cooldown_left <= 0
     ready &= slot_table(config).has_item[1:]
     ready &= free[:, :, None]
@@ -152,22 +149,16 @@ def _build_slot_table(config: ArenaConfig) -> SlotTable:
                      any_lifesteal=bool(arrays["lifesteal"].any()))
 
 
-def start_casts(state: ArenaState, geo: Geometry, config: ArenaConfig, slot_choice: np.ndarray,
-                ready: np.ndarray | None = None, at_focus: np.ndarray | None = None
-                ) -> np.ndarray:
+def start_casts(state: ArenaState, config: ArenaConfig, slot_choice: np.ndarray,
+                ready: np.ndarray, at_focus: tuple) -> np.ndarray:
     """Start the ordered casts (slot_choice 1..3, 0 none) that are possible; return (A, U) bool.
 
-    ``ready`` (``slot_ready``) and ``at_focus`` (``geo.at(state.focus)``) may be passed in
-    when the caller already has them for this state."""
+    ``ready`` is ``slot_ready`` and ``at_focus`` ``geo.at(state.focus)`` of this state."""
     tbl = slot_table(config)
     a = slot_choice.shape[0]
     ordered = slot_choice > 0
     if not ordered.any():
         return ordered
-    if ready is None:
-        ready = slot_ready(state, config)
-    if at_focus is None:
-        at_focus = geo.at(state.focus)
     slot = np.maximum(slot_choice - 1, 0)
     slot_index = unit_base(a, 3) + slot  # into the (A, U, 3) slot arrays
     go = ordered & ready.reshape(-1)[slot_index]
@@ -186,24 +177,19 @@ def start_casts(state: ArenaState, geo: Geometry, config: ArenaConfig, slot_choi
     return go
 
 
-def movement(state: ArenaState, geo: Geometry, config: ArenaConfig, move: np.ndarray,
-             rotate: np.ndarray, chase: np.ndarray, at_focus: np.ndarray | None = None,
-             can_act: np.ndarray | None = None
+def movement(state: ArenaState, config: ArenaConfig, move: np.ndarray, rotate: np.ndarray,
+             chase: np.ndarray, at_focus: tuple, can_act: np.ndarray
              ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
     """Turn units; return their velocities (A, U, 2) for this env step and the cosines and
     sines of their new headings (each (A, U), which the observation reuses).
 
     Chase-focus blends the commanded move/turn with going straight for the focus; it does
-    nothing without a focus. Busy and dead units stand still. ``at_focus`` and ``can_act``
-    (``free_to_act`` once this step's casts have started) may be passed in.
+    nothing without a focus. Busy and dead units stand still. ``at_focus`` is
+    ``geo.at(state.focus)``, ``can_act`` who is free to act once this step's casts started.
     """
     g = config.game_steps_per_step
     max_turn = config.turn_rate * g
-    if at_focus is None:
-        at_focus = geo.at(state.focus)
     d_focus, to_focus, dx_focus, dy_focus = at_focus
-    if can_act is None:
-        can_act = free_to_act(state)
     c = np.where(state.focus != NO_TARGET, chase, 0.0)
     own = 1 - c  # the share of the commanded move and turn
     turn = own * rotate * max_turn + c * np.minimum(np.maximum(to_focus, -max_turn), max_turn)
@@ -277,14 +263,40 @@ def drop_casts(state: ArenaState, units: np.ndarray) -> None:
     state.winddown_left[units] = 0.0
 
 
+@dataclass(frozen=True)
+class _Fired:
+    """The casts whose effect starts this step, from :func:`_advance_casts`."""
+
+    fired: np.ndarray  # (A, U) bool
+    aborted: np.ndarray  # (A, U) bool: target died or left range first
+    slot: np.ndarray  # (A, U) slot fired, -1 where none
+    target: np.ndarray  # (A, U) entity, NO_TARGET where none
+    choice: np.ndarray  # (A, U) slot + 1: index into the slot table (0 where none)
+    overshoot: np.ndarray  # (A, U) game steps of this env step left after the effect started
+
+
 def resolve(state: ArenaState, geo: Geometry, config: ArenaConfig) -> StepEvents:
     """Advance casts, buffs, cooldowns and HP by one env step, after movement."""
     g = float(config.game_steps_per_step)
-    a = state.hp.shape[0]
-    alive_u = state.alive[:, :U]  # a view: it follows the deaths below
-    full_hp = hp_max(config)
+    f = _advance_casts(state, geo, config, g)
+    heal_req, heal_target = _run_heal_buffs(state, config, f, g)
+    dealt, dmg_credit, died, kills, heal_credit = _apply_hp(state, config, f, heal_req,
+                                                             heal_target)
+    # Statues regenerate over the episode.
+    regen = config.statue_regen_per_episode / config.max_steps
+    state.hp[:, U:] = np.where(state.alive[:, U:],
+                               np.minimum(state.hp[:, U:] + regen, config.statue_hp), 0.0)
+    state.cooldown_left = np.maximum(state.cooldown_left - g, 0.0)
+    return StepEvents(
+        fired=f.fired, fired_slot=f.slot, fired_target=f.target, aborted=f.aborted,
+        damage_dealt=dmg_credit, hp_healed=heal_credit, kills=kills, died=died,
+        damage_taken=dealt,
+    )
 
-    # Casts in flight: abort when the target died or left range, else count down and fire.
+
+def _advance_casts(state: ArenaState, geo: Geometry, config: ArenaConfig, g: float) -> _Fired:
+    """Casts in flight: abort when the target died or left range, else count down and fire."""
+    a = state.hp.shape[0]
     tbl = slot_table(config)
     choice = state.cast_slot + 1  # index into the slot table; 0 where nothing is cast
     casting = state.cast_left > 0
@@ -294,62 +306,66 @@ def resolve(state: ArenaState, geo: Geometry, config: ArenaConfig) -> StepEvents
     keep &= d_target <= tbl.max_range[choice]  # ... and in range,
     if tbl.any_min_range:
         keep &= d_target >= tbl.min_range[choice]
-    keep &= alive_u  # and so is the caster
+    keep &= state.alive[:, :U]  # and so is the caster
     aborted = casting & ~keep
     casting &= keep
     state.cast_left = np.where(casting, state.cast_left - g, 0.0)
     fired = casting & (state.cast_left <= 0)
-    overshoot = np.where(fired, -state.cast_left, 0.0)  # game steps of this step after firing
+    overshoot = np.where(fired, -state.cast_left, 0.0)
     fired_slot = np.where(fired, state.cast_slot, -1)
     fired_target = np.where(fired, state.cast_target, NO_TARGET)
     fired_choice = fired_slot + 1
-    damage, heal_rate = tbl.damage[fired_choice], tbl.heal_rate[fired_choice]
-    heal_duration, winddown = tbl.duration[fired_choice], tbl.winddown[fired_choice]
+    winddown = tbl.winddown[fired_choice]
     state.winddown_left = np.where(fired, np.maximum(winddown - overshoot, 0.0),
                                    np.maximum(state.winddown_left - g, 0.0))
     done = fired | aborted
     state.cast_slot = np.where(done, -1, state.cast_slot)
     state.cast_target = np.where(done, NO_TARGET, state.cast_target)
+    return _Fired(fired, aborted, fired_slot, fired_target, fired_choice, overshoot)
 
-    # New heal buffs start running for the rest of this step; running ones tick on.
+
+def _run_heal_buffs(state: ArenaState, config: ArenaConfig, f: _Fired, g: float
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """New heal buffs start running for the rest of this step; running ones tick on.
+    Returns the HP each buff would restore this step and to whom."""
+    tbl = slot_table(config)
+    heal_rate, heal_duration = tbl.heal_rate[f.choice], tbl.duration[f.choice]
     new_buff = heal_rate > 0
-    state.buff_target = np.where(new_buff, fired_target, state.buff_target)
+    state.buff_target = np.where(new_buff, f.target, state.buff_target)
     state.buff_rate = np.where(new_buff, heal_rate, state.buff_rate)
-    ticks = np.where(new_buff, np.minimum(overshoot, heal_duration),
+    ticks = np.where(new_buff, np.minimum(f.overshoot, heal_duration),
                      np.minimum(state.buff_left, g))
     state.buff_left = np.where(new_buff, heal_duration, state.buff_left) - ticks
     heal_req = np.where(state.buff_target != NO_TARGET, ticks * state.buff_rate, 0.0)
     heal_target = state.buff_target
     state.buff_target = np.where(state.buff_left > 0, heal_target, NO_TARGET)
+    return heal_req, heal_target
 
-    # Damage first (against the HP at the start of the step), then heals on the survivors.
-    dealt, dmg_credit = _credit(damage, fired_target, state.hp)
+
+def _apply_hp(state: ArenaState, config: ArenaConfig, f: _Fired, heal_req: np.ndarray,
+              heal_target: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Damage first (against the HP at the start of the step), deaths, then heals on the
+    survivors and lifesteal. Returns (damage taken, damage credit, died, kills, heal credit)."""
+    tbl = slot_table(config)
+    full_hp = hp_max(config)
+    damage = tbl.damage[f.choice]
+    dealt, dmg_credit = _credit(damage, f.target, state.hp)
     state.hp -= dealt
     died = state.alive & (state.hp <= 0)
     if died.any():
         state.alive &= ~died
         state.hp = np.where(state.alive, state.hp, 0.0)
-        killed = (damage > 0) & (fired_target != NO_TARGET) & pick(died, fired_target)
+        killed = (damage > 0) & (f.target != NO_TARGET) & pick(died, f.target)
         kills = killed.astype(np.float64)
         drop_casts(state, died[:, :U])
     else:
-        kills = np.zeros(fired.shape)
+        kills = np.zeros(f.fired.shape)
     room = np.where(state.alive, full_hp - state.hp, 0.0)
     healed, heal_credit = _credit(heal_req, heal_target, room)
     state.hp += healed
     if tbl.any_lifesteal:
+        alive_u = state.alive[:, :U]
         room_u = np.where(alive_u, full_hp[:U] - state.hp[:, :U], 0.0)
-        steal = np.minimum(tbl.lifesteal[fired_choice], room_u)
+        steal = np.minimum(tbl.lifesteal[f.choice], room_u)
         state.hp[:, :U] += np.where(state.alive[:, :U], steal, 0.0)
-
-    # Statues regenerate over the episode.
-    regen = config.statue_regen_per_episode / config.max_steps
-    state.hp[:, U:] = np.where(state.alive[:, U:],
-                               np.minimum(state.hp[:, U:] + regen, config.statue_hp), 0.0)
-    state.cooldown_left = np.maximum(state.cooldown_left - g, 0.0)
-
-    return StepEvents(
-        fired=fired, fired_slot=fired_slot, fired_target=fired_target, aborted=aborted,
-        damage_dealt=dmg_credit, hp_healed=heal_credit, kills=kills, died=died,
-        damage_taken=dealt,
-    )
+    return dealt, dmg_credit, died, kills, heal_credit
