@@ -167,7 +167,8 @@ def support(k: int, config: AmortisedConfig) -> np.ndarray:
     """The points the posterior is evaluated on: a lattice (K <= 3) or uniform draws."""
     if k <= 3:
         return simplex_lattice(k, config.divisions or (200 if k == 2 else 60))
-    rng = np.random.default_rng(np.random.SeedSequence(config.seed, spawn_key=(7,)))
+    # A run-level stream, (tag,), with a tag irl.seeds.SeedTag leaves free.
+    rng = np.random.default_rng(np.random.SeedSequence(config.seed, spawn_key=(12,)))
     return rng.dirichlet(np.ones(k), size=config.samples)
 
 

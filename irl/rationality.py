@@ -32,6 +32,7 @@ class RandomActing(torch.nn.Module):
             raise ValueError(f"epsilon must lie in [0, 1], got {epsilon}")
         self.base = policy.module if isinstance(policy, ContextualPolicy) else policy
         self.register_buffer("epsilon", torch.tensor(float(epsilon), dtype=torch.float64))
+        # A run-level stream, (tag,), with a tag irl.seeds.SeedTag leaves free.
         seq = np.random.SeedSequence(int(seed), spawn_key=(11,))
         self.rng = np.random.default_rng(seq)
         self.generator = torch.Generator().manual_seed(int(seq.generate_state(1)[0]))

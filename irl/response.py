@@ -43,6 +43,7 @@ from arena.atomic import atomic_write
 from irl.compat import check_match, env_factory_from_config
 from irl.gradient import EnvFactory
 from irl.rationality import RandomActing
+from irl.seeds import SeedTag
 from irl.trajectories import (
     BotPolicy,
     PolicyLike,
@@ -54,7 +55,7 @@ from selfplay.checkpoint import ContextualPolicy
 
 FORMAT = "crlirl.response"
 VERSION = 1
-TAG_RESPONSE_EPISODE = 5  # seed tag of the design's episodes (the IRL uses 2, demos 3)
+TAG_RESPONSE_EPISODE = int(SeedTag.RESPONSE_EPISODE)  # the design's episodes
 
 
 @dataclass(frozen=True)
