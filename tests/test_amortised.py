@@ -212,8 +212,12 @@ def test_response_and_infer_cli_amortised(tmp_path: Path, capsys) -> None:
         env.observation_size, 2, env.action_nvec, seed=3), meta)  # fmt: skip
     assert infer_main([*args[:1], str(other), *args[2:], "--response", str(resp)]) == 2
     assert "policy sha256" in capsys.readouterr().err
-    assert infer_main([*args, "--response-episodes", "4", "--response-grid", "4"]) == 0
+    assert infer_main([*args, "--response-episodes", "4", "--response-grid", "4",
+                       "--greedy-level"]) == 0  # fmt: skip
     assert load_response(out / "response_model.npz", pol).episodes == 4
+    assert load_response(out / "response_model_greedy.npz", pol).info["deterministic"]
+    rows = json.loads((out / "recovered_weights.json").read_text())["users"]
+    assert all(abs(r["p_sampled"] + r["p_greedy"] - 1) < 1e-9 for r in rows)
 
 
 def test_rationality_levels_tell_greedy_from_sampling_players(model: ResponseModel) -> None:
