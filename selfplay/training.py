@@ -176,6 +176,8 @@ def policy_metadata(arena_config: ArenaConfig, ppo: PPOConfig, **extra: Any) -> 
         "observation_names": list(OBSERVATION_NAMES),
         "subreward_names": list(arena_config.subrewards),
         "arena_config": arena_config.to_dict(),
+        # What irl.response and irl.compat read: the env the policy plays, tagged by type.
+        "env_config": {"env": "VectorArena", **arena_config.to_dict()},
         "ppo_config": dataclasses.asdict(ppo),
         **extra,
     }

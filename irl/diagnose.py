@@ -1,0 +1,262 @@
+"""Can a policy's play tell reward weights apart? The identifiability diagnostic.
+
+    python -m irl.diagnose --policy P [--episodes N] [--grid G] [--experts 128] [--out DIR]
+
+A player's weights w can only be recovered from their episodes as far as the policy's
+returns move with w. This simulates the contextual policy (on home_0, the other five units
+played by ``selfplay.bots.HeuristicBot``) at a design of w (``G`` evenly spaced w_0 for
+K = 2, the simplex lattice for K > 2: the response model of :mod:`irl.response`) with ``N``
+episodes each, and reports at every design point:
+
+- m(w), the mean sub-reward return vector, with its standard error, and the per-episode
+  covariance S(w) (standard deviations and correlations);
+- the Fisher information about w of one episode's return vector, I(w) = J^T S^-1 J, with J
+  the derivative of m along the simplex (from a polynomial fit of m over the design, degree
+  ``--degree``): about w_0 for K = 2 (w_0 = w_dmg for the paper's pair), on the simplex's
+  tangent space for K > 2 (an orthonormal basis; its smallest eigenvalue is the direction
+  the returns say least about);
+- the standard-error floor 1 / sqrt(n I(w)) for ``n`` expert episodes (``--experts``,
+  default 128): the smallest error any unbiased estimator of w from n episodes' return
+  vectors can have near w, under a Gaussian model of the returns (Cramer-Rao).
+
+It prints a table and the mean floor, and with ``--out`` writes ``diagnose.json`` (every
+figure), ``diagnose.csv`` and ``diagnose.png`` (m(w) with error bars, the floor against w).
+The default, 21 x 256 episodes, takes about a minute on a 2-core CPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from arena.atomic import atomic_write_bytes, atomic_write_text
+from irl.compat import check_match, env_factory_from_config
+from irl.response import DesignConfig, build_response, poly_features
+from selfplay.bots import HeuristicBot
+from selfplay.checkpoint import ContextualPolicy
+from selfplay.training import policy_arena_config
+
+
+@dataclass(frozen=True)
+class Diagnosis:
+    """The diagnostic's figures at every design point g (K sub-rewards, T = K - 1)."""
+
+    names: tuple[str, ...]
+    design: np.ndarray  # (G, K) the weights simulated
+    mean: np.ndarray  # (G, K) m(w), the mean return vector
+    mean_se: np.ndarray  # (G, K) its standard error (sd / sqrt(episodes))
+    cov: np.ndarray  # (G, K, K) per-episode covariance S(w)
+    jacobian: np.ndarray  # (G, K, T) dm along the tangent basis (K = 2: d m / d w_0)
+    fisher: np.ndarray  # (G, T, T) information of one episode about w
+    min_eig: np.ndarray  # (G,) smallest eigenvalue of ``fisher`` (K = 2: I itself)
+    floor: np.ndarray  # (G,) 1 / sqrt(experts * min_eig)
+    experts: int
+    episodes: int
+    lengths: np.ndarray | None = None  # (G,) mean episode length, when known
+
+    def summary(self) -> dict[str, Any]:
+        f = self.floor
+        return {"mean_floor": float(np.mean(f)), "median_floor": float(np.median(f)),
+                "max_floor": float(np.max(f)), "min_floor": float(np.min(f)),
+                "experts": self.experts, "episodes_per_point": self.episodes,
+                "design_points": len(self.design), "subrewards": list(self.names)}
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"summary": self.summary()}
+        for key in ("design", "mean", "mean_se", "cov", "jacobian", "fisher", "min_eig",
+                    "floor"):
+            out[key] = np.asarray(getattr(self, key)).tolist()
+        return out
+
+
+def tangent_basis(k: int) -> np.ndarray:
+    """(K, K-1) orthonormal basis of the simplex's tangent space {v : sum(v) = 0}; for K = 2
+    the single column is (1, -1) / sqrt(2)."""
+    a = np.vstack([np.eye(k - 1), -np.ones((1, k - 1))])  # w = e_K + a x, x = w_0..w_{K-2}
+    q, _ = np.linalg.qr(a)
+    return q * np.sign(q[0, 0])
+
+
+def fit_jacobian(design: np.ndarray, mean: np.ndarray, degree: int) -> np.ndarray:
+    """(G, K, K-1): the derivative of m with respect to the free coordinates x = w_0..w_{K-2}
+    at every design point, from a least-squares polynomial of total ``degree`` in x."""
+    g, k = design.shape
+    feats = poly_features(design, degree)
+    coef, *_ = np.linalg.lstsq(feats, mean, rcond=None)  # (F, K)
+    jac = np.zeros((g, k, k - 1))
+    h = 1e-5  # central differences of the fitted polynomial (exact up to rounding)
+    for j in range(k - 1):
+        step = np.zeros_like(design)
+        step[:, j], step[:, -1] = h, -h
+        up, down = poly_features(design + step, degree), poly_features(design - step, degree)
+        jac[:, :, j] = (up - down) @ coef / (2 * h)
+    return jac
+
+
+def diagnose_returns(design: np.ndarray, returns: np.ndarray, names: Sequence[str],
+                     experts: int = 128, degree: int = 3) -> Diagnosis:
+    """The diagnostic from simulated returns (G, N, K) at ``design`` (G, K)."""
+    g, n, k = returns.shape
+    if k < 2:
+        raise ValueError("the diagnostic needs K >= 2 sub-rewards (w has no freedom at K = 1)")
+    mean = returns.mean(axis=1)
+    centred = returns - mean[:, None, :]
+    cov = np.einsum("gni,gnj->gij", centred, centred) / max(n - 1, 1)
+    se = np.sqrt(np.diagonal(cov, axis1=1, axis2=2) / n)
+    jac_x = fit_jacobian(design, mean, min(degree, g - 1))
+    # K = 2: about w_0 itself, the figure a user reads. K > 2: w = e_K + A x, and on the
+    # orthonormal tangent basis Q the free coordinates are x = Q[:-1] y.
+    jac = jac_x if k == 2 else jac_x @ tangent_basis(k)[:-1]
+    # A tiny ridge keeps the inverse defined where a sub-reward never varies (sd 0).
+    ridge = 1e-9 * np.maximum(np.trace(cov, axis1=1, axis2=2), 1e-12)[:, None, None]
+    s_inv = np.linalg.inv(cov + ridge * np.eye(k))
+    fisher = np.einsum("gkt,gkl,glu->gtu", jac, s_inv, jac)
+    min_eig = np.linalg.eigvalsh(fisher)[:, 0]
+    floor = 1.0 / np.sqrt(experts * np.maximum(min_eig, 1e-12))
+    return Diagnosis(tuple(names), design, mean, se, cov, jac, fisher, min_eig, floor,
+                     experts, n)
+
+
+def diagnose_policy(policy: ContextualPolicy, episodes: int = 256, grid: int = 21,
+                    experts: int = 128, degree: int = 3, seed: int = 0,
+                    deterministic: bool = False, progress: bool = True) -> Diagnosis:
+    """Simulate ``policy`` on its own arena against heuristic bots and diagnose it."""
+    arena = policy_arena_config(policy)
+    factory = env_factory_from_config({"env": "VectorArena", **arena.to_dict()})
+    check_match(policy, factory)
+    config = DesignConfig(episodes=episodes, grid=grid, degree=degree, seed=seed,
+                          deterministic=deterministic)
+    model = build_response(policy, factory, config, bot=HeuristicBot(), progress=progress)
+    names = tuple(model.subreward_names)
+    return diagnose_returns(model.design, model.returns[..., :len(names)], names, experts,
+                            degree)
+
+
+def format_table(d: Diagnosis) -> str:
+    k = len(d.names)
+    short = [n[:12] for n in d.names]
+    head = "  ".join(["w" if k > 2 else f"w_{short[0]}"] + [f"{s:>20}" for s in short]
+                     + [f"{'sd ' + s:>16}" for s in short] + ["  Fisher", f"floor@{d.experts}"])
+    lines = [head]
+    for i, w in enumerate(d.design):
+        wtxt = " ".join(f"{v:.2f}" for v in w) if k > 2 else f"{w[0]:>6.3f}"
+        cells = [f"{d.mean[i, j]:>11.2f} +- {d.mean_se[i, j]:<5.2f}" for j in range(k)]
+        sds = [f"{np.sqrt(d.cov[i, j, j]):>16.2f}" for j in range(k)]
+        lines.append("  ".join([wtxt, *cells, *sds, f"{d.min_eig[i]:>8.2f}",
+                                f"{d.floor[i]:>9.3f}"]))
+    return "\n".join(lines)
+
+
+def write_outputs(d: Diagnosis, out: Path, meta: dict[str, Any]) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    payload = {**d.to_dict(), "meta": meta}
+    atomic_write_text(out / "diagnose.json", json.dumps(payload, indent=1))
+    text = io.StringIO()
+    w = csv.writer(text)
+    w.writerow([f"w_{n}" for n in d.names] + [f"m_{n}" for n in d.names]
+               + [f"se_{n}" for n in d.names] + [f"sd_{n}" for n in d.names]
+               + ["fisher_min_eig", "se_floor"])
+    for i in range(len(d.design)):
+        sd = np.sqrt(np.diagonal(d.cov[i]))
+        w.writerow([*d.design[i], *d.mean[i], *d.mean_se[i], *sd, d.min_eig[i], d.floor[i]])
+    atomic_write_text(out / "diagnose.csv", text.getvalue())
+    paths = [out / "diagnose.json", out / "diagnose.csv"]
+    paths.append(plot(d, out / "diagnose.png", title=meta.get("policy", "")))
+    return paths
+
+
+def plot(d: Diagnosis, path: Path, title: str = "") -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    k = len(d.names)
+    fig, axes = plt.subplots(1, k + 1, figsize=(4.2 * (k + 1), 3.6))
+    x = d.design[:, 0]
+    for j, ax in enumerate(axes[:k]):
+        sd = np.sqrt(d.cov[:, j, j])
+        if k == 2:
+            ax.fill_between(x, d.mean[:, j] - sd, d.mean[:, j] + sd, alpha=0.2,
+                            label="+-1 sd of one episode")
+        ax.errorbar(x, d.mean[:, j], yerr=1.96 * d.mean_se[:, j], fmt="o-", ms=3,
+                    label="m(w), 95% interval")
+        ax.set_xlabel(f"w_{d.names[0]}")
+        ax.set_title(f"return of {d.names[j]}")
+        ax.legend(fontsize=7)
+    ax = axes[k]
+    ax.plot(x, d.floor, "o-", ms=3)
+    ax.axhline(np.mean(d.floor), ls="--", c="gray", label=f"mean {np.mean(d.floor):.3f}")
+    ax.set_xlabel(f"w_{d.names[0]}")
+    ax.set_title(f"standard-error floor, {d.experts} episodes")
+    ax.legend(fontsize=7)
+    fig.suptitle(title, fontsize=8)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+    return path
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m irl.diagnose", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--policy", required=True, help="contextual policy checkpoint (.pt)")
+    p.add_argument("--episodes", type=int, default=256, help="episodes per design point "
+                   "(default 256)")
+    p.add_argument("--grid", type=int, default=21, help="design points: evenly spaced w_0 "
+                   "for K = 2, lattice divisions + 1 for K > 2 (default 21)")
+    p.add_argument("--experts", type=int, default=128, help="expert episodes per player the "
+                   "standard-error floor is for (default 128, the paper's)")
+    p.add_argument("--degree", type=int, default=3, help="degree of the polynomial m(w) is "
+                   "differentiated from (default 3)")
+    p.add_argument("--seed", type=int, default=0, help="root seed of the episodes")
+    p.add_argument("--deterministic", action="store_true",
+                   help="the policy plays its most likely action (greedy players)")
+    p.add_argument("--out", help="folder for diagnose.json, diagnose.csv and diagnose.png")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    import torch
+
+    p = build_parser()
+    args = p.parse_args(argv)
+    for name in ("episodes", "grid", "experts"):
+        if getattr(args, name) < 2:
+            p.error(f"--{name} must be at least 2")
+    if args.degree < 1:
+        p.error("--degree must be at least 1")
+    torch.set_num_threads(1)  # small batches: one thread is faster on a shared CPU
+    try:
+        policy = ContextualPolicy.load(args.policy)
+        d = diagnose_policy(policy, args.episodes, args.grid, args.experts, args.degree,
+                            args.seed, args.deterministic, progress=not args.no_progress)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(format_table(d))
+    s = d.summary()
+    print(f"standard-error floor for {args.experts} episodes: mean {s['mean_floor']:.3f}, "
+          f"median {s['median_floor']:.3f}, range {s['min_floor']:.3f}-{s['max_floor']:.3f}")
+    if args.out:
+        meta = {"policy": str(args.policy), "seed": args.seed, "degree": args.degree,
+                "deterministic": args.deterministic, "bot": "heuristic"}
+        for path in write_outputs(d, Path(args.out), meta):
+            print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
