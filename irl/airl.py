@@ -53,7 +53,7 @@ from tqdm import tqdm
 from arena.atomic import atomic_write_bytes
 from arena.cli import positive_int, positive_number
 from arena.navigation import NavConfig, VectorNavigation
-from arena.protocol import StepBatch, check_simplex
+from arena.protocol import BatchedEnv, StepBatch, check_simplex
 from irl.seeds import SeedTag
 from irl.trajectories import Trajectories
 from selfplay.context import ContextSampler
@@ -212,7 +212,7 @@ class Transitions:
 
 
 class AIRLRewardEnv:
-    """A :class:`BatchedEnv` over a VectorNavigation whose reward is AIRL's f - log pi.
+    """A :class:`BatchedEnv` over another whose reward is AIRL's f - log pi.
 
     It exposes one sub-reward (the learned reward) and constant weights [1], so the
     non-contextual AIRL policy is a ContextualActorCritic with K = 1 and PPOTrainer runs
@@ -222,7 +222,7 @@ class AIRLRewardEnv:
 
     subreward_names = ("airl_reward",)
 
-    def __init__(self, env: VectorNavigation, discriminator: AIRLDiscriminator,
+    def __init__(self, env: BatchedEnv, discriminator: AIRLDiscriminator,
                  policy: ContextualActorCritic) -> None:
         self.env, self.discriminator, self.policy = env, discriminator, policy
         self.metadata = env.metadata
@@ -278,27 +278,14 @@ class AIRLRewardEnv:
         return Transitions(*cols)
 
 
-def nav_next_obs(obs: np.ndarray, actions: np.ndarray, config: NavConfig) -> np.ndarray:
-    """s' of recorded navigation steps from s and a (the task's deterministic dynamics), so
-    expert episodes stored as Trajectories give (s, a, s') triplets, the last step included."""
-    m = config.dims
-    nxt = np.array(obs, np.float64)
-    axis, sign = actions[..., 0] // 2, 1.0 - 2.0 * (actions[..., 0] % 2)
-    delta = sign * np.asarray(config.strides)[actions[..., 1]]
-    pos = nxt[..., :m]
-    np.put_along_axis(pos, axis[..., None], np.take_along_axis(pos, axis[..., None], -1)
-                      + delta[..., None], -1)  # fmt: skip
-    nxt[..., :m] = np.clip(pos, -1.0, 1.0)
-    return nxt.astype(np.float32)
-
-
-def expert_transitions(traj: Trajectories, config: NavConfig) -> list[Transitions]:
-    """One :class:`Transitions` per expert episode (its valid steps only)."""
+def expert_transitions(traj: Trajectories) -> list[Transitions]:
+    """One :class:`Transitions` per expert episode (its valid steps only); s' comes from the
+    recorded observations and each episode's ``final_obs``."""
     out = []
     for e in range(traj.num_episodes):
         n = int(traj.lengths[e])
-        obs, act = traj.obs[e, :n], traj.actions[e, :n]
-        out.append(Transitions(obs, act, nav_next_obs(obs, act, config), traj.subrewards[e, :n]))
+        out.append(Transitions(traj.obs[e, :n], traj.actions[e, :n], traj.next_obs(e),
+                               traj.subrewards[e, :n]))
     return out
 
 
@@ -316,11 +303,14 @@ class AIRLResult:
 
 
 class AIRL:
-    """One user's AIRL run on the navigation task (see the module docstring).
+    """One user's AIRL run (see the module docstring), on any batched env with fixed-length
+    episodes (the paper's: the navigation task).
 
     Args:
-        expert: the user's expert episodes (Trajectories from ``simulate``/``record_population``).
-        nav_config: the navigation task they were recorded on.
+        expert: the user's expert episodes (Trajectories from ``simulate``/``record_population``,
+            which keep each episode's final observation).
+        env: the task they were recorded on: a :class:`NavConfig`, or ``n -> BatchedEnv``
+            building ``n`` parallel copies of it.
         config: :class:`AIRLConfig`.
         seed: seeds the policy, h, the env and the expert batches.
         init_w: initial softmax weights (e.g. cRL+IRL's random start for the same user);
@@ -329,15 +319,24 @@ class AIRL:
             discriminator from (AIRL warmstart); ``init_w`` is then ignored.
     """
 
-    def __init__(self, expert: Trajectories, nav_config: NavConfig, config: AIRLConfig,
-                 seed: int = 0, init_w: np.ndarray | None = None,
+    def __init__(self, expert: Trajectories, env: NavConfig | Callable[[int], BatchedEnv],
+                 config: AIRLConfig, seed: int = 0, init_w: np.ndarray | None = None,
                  warmstart: str | os.PathLike | None = None) -> None:
-        self.config, self.nav_config = config, nav_config
-        k = nav_config.num_goals
+        self.config = config
+        if isinstance(env, NavConfig):
+            nav = env
+            env = lambda n: VectorNavigation(n, nav)  # noqa: E731
+        env = env(config.n_sim)
+        self.env_config = env.config_dict()
+        self.episode_length = int(self.env_config["max_steps"])
+        k = len(env.subreward_names)
         if len(expert.subreward_names) != k:
             raise ValueError(f"expert has {len(expert.subreward_names)} sub-rewards, task {k}")
-        self.expert = expert_transitions(expert, nav_config)
-        env = VectorNavigation(config.n_sim, nav_config, seed=seed)
+        if expert.observation_names and tuple(expert.observation_names) != tuple(
+                env.observation_names):  # fmt: skip
+            raise ValueError("expert episodes were recorded on another task: observation "
+                             "names differ")
+        self.expert = expert_transitions(expert)
         self.policy = ContextualActorCritic(env.observation_size, 1, env.action_nvec,
                                             config.policy_hidden, seed=seed)  # fmt: skip
         self.disc = AIRLDiscriminator(env.observation_size, k, config.gamma, config.h_hidden,
@@ -354,7 +353,7 @@ class AIRL:
             with torch.no_grad():
                 self.disc.psi.copy_(torch.as_tensor(nu - nu.mean(), dtype=torch.float32))
         self.env = AIRLRewardEnv(env, self.disc, self.policy)
-        self.ppo = PPOTrainer(self.env, self.policy, config.ppo_config(nav_config.max_steps),
+        self.ppo = PPOTrainer(self.env, self.policy, config.ppo_config(self.episode_length),
                               ContextSampler(1, seed=seed), seed=seed)  # fmt: skip
         self.disc_opt = torch.optim.AdamW(self.disc.parameters(), lr=config.disc_lr,
                                           betas=config.disc_betas, weight_decay=config.disc_reg)
@@ -394,7 +393,7 @@ class AIRL:
         """One AIRL iteration: simulate + PPO update, then the discriminator step(s)."""
         stats = self.ppo.train_update()
         self.env_steps += self.ppo.steps_per_update
-        self.sim.extend(self.env.drain().episodes(self.nav_config.max_steps))
+        self.sim.extend(self.env.drain().episodes(self.episode_length))
         loss, acc = zip(*[self.discriminator_step() for _ in range(self.config.disc_updates)],
                         strict=True)  # fmt: skip
         self.iteration += 1
@@ -425,7 +424,7 @@ class AIRL:
     def save(self, path: str | os.PathLike) -> Path:
         """Atomically write policy and discriminator (weights_only-loadable) for warmstart."""
         meta = {"iteration": self.iteration, "env_steps": self.env_steps,
-                "config": asdict(self.config), "nav_config": asdict(self.nav_config),
+                "config": asdict(self.config), "env_config": self.env_config,
                 "policy_architecture": self.policy.architecture(),
                 "weights": self.weights().tolist()}  # fmt: skip
         return save_checkpoint(path, self.policy, self.disc, meta)

@@ -60,6 +60,7 @@ import numpy as np
 from irl.intervals import credible_interval
 from irl.player_stats import QUANTILE_LEVELS, Features, PlayerStats, player_stats
 from irl.response import ResponseModel, poly_features, simplex_lattice
+from irl.seeds import SeedTag
 
 __all__ = ["AmortisedConfig", "AmortisedEstimator", "Features", "PlayerStats", "Posterior",
            "infer_returns", "player_stats"]
@@ -167,8 +168,8 @@ def support(k: int, config: AmortisedConfig) -> np.ndarray:
     """The points the posterior is evaluated on: a lattice (K <= 3) or uniform draws."""
     if k <= 3:
         return simplex_lattice(k, config.divisions or (200 if k == 2 else 60))
-    # A run-level stream, (tag,), with a tag irl.seeds.SeedTag leaves free.
-    rng = np.random.default_rng(np.random.SeedSequence(config.seed, spawn_key=(12,)))
+    seq = np.random.SeedSequence(config.seed, spawn_key=(SeedTag.SIMPLEX_GRID,))
+    rng = np.random.default_rng(seq)
     return rng.dirichlet(np.ones(k), size=config.samples)
 
 

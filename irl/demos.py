@@ -57,6 +57,7 @@ SCHEMA_VERSION = 1
 ARRAY_KINDS = {"obs": "f", "actions": "iu", "subrewards": "f", "lengths": "iu", "users": "iu",
                "weights": "f"}  # fmt: skip
 MEMBERS = (*ARRAY_KINDS, "metadata_json")
+OPTIONAL_MEMBERS = ("final_obs",)  # (E, D) float: s' after each episode's last valid step
 _META_KEYS = ("schema", "schema_version", "env_config", "observation_names", "subreward_names",
               "action_nvec", "user_ids", "user_names")  # fmt: skip
 
@@ -110,6 +111,8 @@ def save_demos(path: str | os.PathLike, traj: Trajectories,
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{path}: metadata is not JSON-able: {exc}") from exc
     arrays = {name: getattr(traj, name) for name in ARRAY_KINDS}
+    if traj.final_obs is not None:
+        arrays["final_obs"] = traj.final_obs
     # load_demos as the check: an unreadable file is never moved into place
     return atomic_write(path, lambda f: np.savez(f, metadata_json=np.array(meta_json), **arrays),
                         check=load_demos)
@@ -122,10 +125,11 @@ def _read(path: Path) -> dict[str, np.ndarray]:
             missing = [k for k in MEMBERS if k not in keys]
             if missing:
                 raise ValueError(f"{path}: missing member(s) {missing} (has {sorted(keys)})")
-            extra = sorted(keys - set(MEMBERS))
+            extra = sorted(keys - set(MEMBERS) - set(OPTIONAL_MEMBERS))
             if extra:
-                raise ValueError(f"{path}: unknown member(s) {extra}; expected {list(MEMBERS)}")
-            return {k: z[k] for k in MEMBERS}
+                raise ValueError(f"{path}: unknown member(s) {extra}; expected {list(MEMBERS)} "
+                                 f"and optionally {list(OPTIONAL_MEMBERS)}")
+            return {k: z[k] for k in (*MEMBERS, *OPTIONAL_MEMBERS) if k in keys}
     except FileNotFoundError:
         raise
     except ValueError as exc:
@@ -243,6 +247,10 @@ def _check_layout(path: Path, arrays: dict[str, np.ndarray], meta: dict[str, Any
                          f"observations of length {d}")  # fmt: skip
     if e == 0:
         raise ValueError(f"{path}: holds no episodes")
+    final = arrays.get("final_obs")
+    if final is not None and (final.dtype.kind != "f" or final.shape != (e, d)):
+        raise ValueError(f"{path}: final_obs has shape {final.shape} and dtype {final.dtype}, "
+                         f"expected floating ({e}, {d})")
 
 
 def _check_values(path: Path, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
@@ -252,8 +260,8 @@ def _check_values(path: Path, arrays: dict[str, np.ndarray], meta: dict[str, Any
     if lengths.min() < 1 or lengths.max() > t:
         raise ValueError(f"{path}: lengths must lie in [1, {t}] (T), got [{lengths.min()}, "
                          f"{lengths.max()}]")  # fmt: skip
-    for name in ("obs", "subrewards"):
-        if not np.all(np.isfinite(arrays[name])):
+    for name in ("obs", "subrewards", "final_obs"):
+        if name in arrays and not np.all(np.isfinite(arrays[name])):
             bad = np.argwhere(~np.isfinite(arrays[name]))[0].tolist()
             raise ValueError(f"{path}: {name} has a non-finite value at index {bad}")
     acts = arrays["actions"]

@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from irl.seeds import SeedTag
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.policy import ContextualActorCritic
 
@@ -33,7 +34,7 @@ class RandomActing(torch.nn.Module):
         self.base = policy.module if isinstance(policy, ContextualPolicy) else policy
         self.register_buffer("epsilon", torch.tensor(float(epsilon), dtype=torch.float64))
         # A run-level stream, (tag,), with a tag irl.seeds.SeedTag leaves free.
-        seq = np.random.SeedSequence(int(seed), spawn_key=(11,))
+        seq = np.random.SeedSequence(int(seed), spawn_key=(SeedTag.RANDOM_ACTIONS,))
         self.rng = np.random.default_rng(seq)
         self.generator = torch.Generator().manual_seed(int(seq.generate_state(1)[0]))
 

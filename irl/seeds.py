@@ -20,4 +20,6 @@ class SeedTag(IntEnum):
     REGRET_EPISODE = 4  # navigation: episodes that score the recovered weights
     RESPONSE_EPISODE = 5  # the episodes a response model is estimated from
     AIRL = 7  # the AIRL baseline's own generator (per run)
+    RANDOM_ACTIONS = 11  # epsilon-random players: which steps act at random, and how (per run)
+    SIMPLEX_GRID = 12  # amortised IRL: the random design points of a K > 3 posterior grid
     POPULATION_WEIGHTS = 2**31  # the true weights drawn for a simulated population (per run)

@@ -50,12 +50,16 @@ class Trajectories:
     subreward_names: tuple[str, ...]
     observation_names: tuple[str, ...]
     metadata: dict[str, Any] = field(default_factory=dict)
+    final_obs: np.ndarray | None = None  # (E, D) float32, the observation after each
+    # episode's last valid step (s' of its last transition); None where it was not recorded
 
     def __post_init__(self) -> None:
         conv = {"obs": np.float32, "actions": np.int64, "subrewards": np.float32,
                 "lengths": np.int64, "weights": np.float64, "users": np.int64}  # fmt: skip
         for name, dtype in conv.items():
             object.__setattr__(self, name, np.asarray(getattr(self, name), dtype=dtype))
+        if self.final_obs is not None:
+            object.__setattr__(self, "final_obs", np.asarray(self.final_obs, np.float32))
         object.__setattr__(self, "subreward_names", tuple(str(s) for s in self.subreward_names))
         object.__setattr__(
             self, "observation_names", tuple(str(s) for s in self.observation_names)
@@ -81,6 +85,15 @@ class Trajectories:
         phi = self.subrewards.astype(np.float64) * self.valid()[..., None]
         return phi.sum(axis=1)
 
+    def next_obs(self, episode: int) -> np.ndarray:
+        """(L, D) s' of every valid step of one episode: the next step's observation, and
+        ``final_obs`` after the last one (ValueError if it was not recorded)."""
+        if self.final_obs is None:
+            raise ValueError("these Trajectories have no final_obs (recorded before it was "
+                             "kept?): s' of the last step is unknown")
+        n = int(self.lengths[episode])
+        return np.concatenate([self.obs[episode, 1:n], self.final_obs[episode, None]])
+
     def user_ids(self) -> np.ndarray:
         """Sorted distinct user indices."""
         return np.unique(self.users)
@@ -91,6 +104,7 @@ class Trajectories:
         return dataclasses.replace(
             self, obs=self.obs[i], actions=self.actions[i], subrewards=self.subrewards[i],
             lengths=self.lengths[i], weights=self.weights[i], users=self.users[i],
+            final_obs=None if self.final_obs is None else self.final_obs[i],
         )  # fmt: skip
 
     def for_user(self, user: int) -> Trajectories:
@@ -129,6 +143,8 @@ class Trajectories:
             subreward_names=first.subreward_names,
             observation_names=first.observation_names,
             metadata=dict(first.metadata),
+            final_obs=None if any(p.final_obs is None for p in parts)
+            else np.concatenate([p.final_obs for p in parts]),
         )
 
 
@@ -148,6 +164,8 @@ def consistency_problems(tr: Trajectories) -> list[str]:
     for name, shape in want.items():
         if getattr(tr, name).shape[: len(shape)] != shape:
             out.append(f"{name} has shape {getattr(tr, name).shape}, expected {shape}(...)")
+    if tr.final_obs is not None and tr.final_obs.shape != (e, d):
+        out.append(f"final_obs has shape {tr.final_obs.shape}, expected {(e, d)}")
     if tr.observation_names and len(tr.observation_names) != d:
         out.append(f"{len(tr.observation_names)} observation names for D={d} features")
     if out:
@@ -305,11 +323,15 @@ class _EpisodeRecorder:
                         "subrewards": np.zeros((n_l, t_max, k), np.float32)}  # fmt: skip
             self.rec = {name: np.zeros((n_l, episodes, *a.shape[1:]), a.dtype)
                         for name, a in self.cur.items()}  # fmt: skip
+            self.last_next = np.zeros((n_l, d), np.float32)  # s' of the last active step
+            self.rec["final_obs"] = np.zeros((n_l, episodes, d), np.float32)
 
     def add(self, obs: np.ndarray, actions: np.ndarray, phi: np.ndarray, active: np.ndarray,
-            ended: np.ndarray) -> None:
+            ended: np.ndarray, next_obs: np.ndarray | None = None) -> None:
         if self.cur is not None:
+            assert next_obs is not None
             i = np.flatnonzero(active & (self.done < self.episodes))
+            self.last_next[i] = next_obs[i]
             t_max = self.cur["obs"].shape[1]
             if i.size and self.length[i].max() >= t_max:
                 raise ValueError(f"simulate: an episode is longer than the horizon {t_max}")
@@ -326,6 +348,7 @@ class _EpisodeRecorder:
                     for name, arr in self.cur.items():
                         self.rec[name][i, e] = arr[i]
                         arr[i] = 0
+                    self.rec["final_obs"][i, e] = self.last_next[i]
                 self.done[i] += 1
             self.ret[i], self.length[i] = 0.0, 0
 
@@ -355,8 +378,12 @@ def _rollout(env: BatchedEnv, policy: PolicyLike, weights: np.ndarray,
         if step.t > 100 * t_max * episodes:
             raise RuntimeError("simulate: episodes never ended (check the env's auto-reset)")
         b = step.batch
+        next_obs = None
+        if record:  # s' of this step: before any auto-reset
+            next_obs = (b.obs if b.final_obs is None else b.final_obs)[rows]
         out.add(step.obs[rows], step.actions[rows], np.asarray(b.subrewards, np.float64)[rows],
-                np.asarray(b.active, bool)[rows], np.asarray(b.episode_start, bool)[rows])
+                np.asarray(b.active, bool)[rows], np.asarray(b.episode_start, bool)[rows],
+                next_obs)
         if out.done.min() >= episodes:
             break
     return EpisodeReturns(out.returns, out.lengths, rollout.t), out.rec
@@ -414,5 +441,5 @@ def simulate(env: BatchedEnv, policy: PolicyLike, weights: np.ndarray, *,
         obs=flat["obs"], actions=flat["actions"], subrewards=flat["subrewards"],
         lengths=res.lengths.reshape(-1), weights=np.repeat(w, n, axis=0),
         users=np.repeat(u, n), subreward_names=tuple(env.subreward_names),
-        observation_names=observation_names(env), metadata=meta,
+        observation_names=observation_names(env), metadata=meta, final_obs=flat["final_obs"],
     )

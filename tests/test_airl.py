@@ -15,8 +15,8 @@ from irl.airl import (
     AIRLConfig,
     AIRLDiscriminator,
     AIRLRewardEnv,
+    expert_transitions,
     load_checkpoint,
-    nav_next_obs,
 )
 from irl.trajectories import Trajectories, simulate
 from selfplay.policy import ContextualActorCritic
@@ -78,8 +78,9 @@ def test_reward_wrapper_speaks_the_protocol() -> None:
         assert b.truncated.all() == (t == NAV.max_steps - 1)
     tr = env.drain()
     assert tr.obs.shape == (NAV.max_steps, 3, env.observation_size)
-    # s' from the dynamics helper matches the env's own next observations.
-    np.testing.assert_allclose(nav_next_obs(tr.obs, tr.actions, NAV), tr.next_obs, atol=1e-6)
+    # s' of every step is the next step's observation, the final one included.
+    np.testing.assert_array_equal(tr.next_obs[:-1], tr.obs[1:])
+    assert not np.array_equal(tr.next_obs[-1], env.reset(seed=1))
     with torch.no_grad():
         st = torch.as_tensor(tr.obs[0])
         w = torch.ones(3, 1)
@@ -125,3 +126,25 @@ def test_nav5d_preset_is_table_3() -> None:
         10000, 8, 3, 150, 0.2, 0.5, 0.01, 3e-4, 1e-3, 1e-3, 0.99, 0.95, 8, 40, 32, 0.01)
     p = c.ppo_config(150)
     assert p.rollout_steps == 150 and p.episodes_per_update == 1 and p.num_epochs == 3
+
+
+def test_expert_transitions_take_s_prime_from_the_recorded_final_observation() -> None:
+    env = VectorNavigation(4, NAV, seed=0)
+    traj = simulate(env, go_to_goal_0, np.array([1.0, 0.0]), seed=3)
+    assert traj.final_obs is not None and traj.final_obs.shape == (4, env.observation_size)
+    # Replaying the same seed by hand: the last step's s' is what the env returned as final_obs.
+    replay = VectorNavigation(4, NAV)
+    obs = replay.reset(seed=[s for s in np.random.SeedSequence(3).spawn(4)])
+    for _ in range(NAV.max_steps):
+        b = replay.step(go_to_goal_0(obs, None, None))
+        obs = b.obs
+    np.testing.assert_array_equal(traj.final_obs, b.final_obs)
+    tr = expert_transitions(traj)
+    np.testing.assert_array_equal(tr[0].next_obs[:-1], traj.obs[0, 1:NAV.max_steps])
+    np.testing.assert_array_equal(tr[0].next_obs[-1], traj.final_obs[0])
+    no_final = Trajectories(obs=traj.obs, actions=traj.actions, subrewards=traj.subrewards,
+                            lengths=traj.lengths, weights=traj.weights, users=traj.users,
+                            subreward_names=traj.subreward_names,
+                            observation_names=traj.observation_names)
+    with pytest.raises(ValueError, match="no final_obs"):
+        expert_transitions(no_final)

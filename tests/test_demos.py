@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from arena.navigation import NavConfig, VectorNavigation
-from irl.demos import MEMBERS, load_demos, save_demos, user_names
+from irl.demos import MEMBERS, OPTIONAL_MEMBERS, load_demos, save_demos, user_names
 from irl.trajectories import Trajectories, simulate
 from selfplay.policy import ContextualActorCritic
 
@@ -191,4 +191,18 @@ def test_failed_save_leaves_old_file_and_no_temp(tmp_path: Path, traj: Trajector
         save_demos(path, unjsonable)
     assert path.read_bytes() == before
     assert sorted(os.listdir(tmp_path)) == ["d.npz"]
-    assert set(_arrays(path)) == set(MEMBERS)
+    assert set(_arrays(path)) == {*MEMBERS, *OPTIONAL_MEMBERS}  # simulate keeps final_obs
+
+
+def test_final_obs_round_trips_and_old_files_without_it_still_load(traj: Trajectories,
+                                                                   tmp_path: Path) -> None:
+    assert traj.final_obs is not None
+    back = load_demos(save_demos(tmp_path / "with.npz", traj))
+    np.testing.assert_array_equal(back.final_obs, traj.final_obs)
+    old = Trajectories(**{**_fields(traj), "final_obs": None})
+    assert load_demos(save_demos(tmp_path / "without.npz", old)).final_obs is None
+    bad = dict(_arrays(tmp_path / "with.npz"))
+    bad["final_obs"] = bad["final_obs"][:, :1]
+    np.savez(tmp_path / "bad.npz", **bad)
+    with pytest.raises(ValueError, match="final_obs has shape"):
+        load_demos(tmp_path / "bad.npz")
