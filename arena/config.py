@@ -1,7 +1,7 @@
 """Configuration of the battle arena: the numbers of the Derk game as frozen dataclasses.
 
-Every number comes from ``shared/reference/derk-rules.md`` (facts gathered from Derk's
-public package) unless its comment says it is our choice. Times are in *game steps* at
+Every number is Derk's, as its public package and documentation give it, unless its
+docstring says it is our choice. Times are in *game steps* at
 60 Hz; one environment step is ``game_steps_per_step`` (8) game steps.
 """
 
@@ -67,7 +67,7 @@ class ItemSpec:
             raise ValueError(f"item {self.name}: need 0 <= min_range < max_range")
 
 
-# Close range is under 2 units; ranged is 1.5 to 15 units (derk-rules.md).
+# Close range is under 2 units; ranged is 1.5 to 15 units (Derk).
 ITEMS: dict[str, ItemSpec] = {
     "Talons": ItemSpec("Talons", 0, 20, 1, 30, 0, 0.0, 2.0, damage=30.0),
     "Cleavers": ItemSpec("Cleavers", 0, 40, 1, 60, 0, 0.0, 2.0, damage=60.0),
