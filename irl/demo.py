@@ -7,15 +7,20 @@
 2. simulate a population of players with known weights: the paper's two sub-populations
    (w_dmg ~ Beta(127.2, 31.8), attackers, and Beta(9.6, 17.8), healers), each player's
    episodes played by the contextual policy on unit home_0 against heuristic bots;
-3. infer every player's w = (w_dmg, w_heal) with population IRL (Table 2's Derk preset,
-   all players solved side by side in one batched rollout);
+3. infer every player's w = (w_dmg, w_heal): with ``--method amortised`` (the default when
+   the policy has response models: the shipped one ships them beside it) from the policy's
+   response models (:mod:`irl.amortised`, no further simulation, a 90% interval per
+   player); with ``--method gradient`` by the paper's population IRL (Table 2's Derk
+   preset, all players solved side by side in one batched rollout);
 4. print true and recovered weights, Pearson rho, MAE and the time per player; write the
-   Figure 3 plots, convergence plots and results CSV/JSON; and record one attacker-leaning
-   and one healer-leaning player's episode next to an episode of the policy at the
-   recovered weights, as rerun recordings to open with ``rerun FILE.rrd``.
+   Figure 3 plots (and, for gradient IRL, convergence plots) and results CSV/JSON; and
+   record one attacker-leaning and one healer-leaning player's episode next to an episode
+   of the policy at the recovered weights, as rerun recordings to open with ``rerun FILE.rrd``.
 
-The defaults are sized to finish in a few minutes on a 2-core laptop CPU; ``--full`` runs
-the paper's sizes (45 players, 128 episodes each, N_sim = 32).
+The defaults finish in a few minutes on a 2-core laptop CPU: amortised IRL at the paper's
+128 episodes per player; gradient IRL at 64 episodes and N_sim = 16 (``--full``: the paper's
+128 and 32). A policy without response models gets one simulated first (``--grid`` x
+``--design-episodes``, written to OUT/response.npz).
 """
 
 from __future__ import annotations
@@ -30,44 +35,45 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from arena import PAPER, VectorArena
+from arena import VectorArena
 from arena.atomic import atomic_write_text
 from irl.compat import check_match
 from irl.gradient import IRLConfig
 from irl.population import DERK_POPULATION
-from irl.recovery import run_experiment
-from irl.shipped import SHIPPED_POLICY
+from irl.recovery import run_amortised, run_experiment
+from irl.response import DesignConfig, build_response
+from irl.shipped import DEFAULT_POLICY, response_files
 from replays import play_episode, write_recording
 from selfplay.bots import HeuristicBot
 from selfplay.checkpoint import ContextualPolicy
-from selfplay.training import train_policy
+from selfplay.training import policy_arena_config, train_policy
 
 
 def load_or_train(args: argparse.Namespace, out: Path) -> tuple[ContextualPolicy, str]:
     if args.policy:
         return ContextualPolicy.load(args.policy), args.policy
-    if args.retrain or not SHIPPED_POLICY.exists():
-        why = "--retrain" if args.retrain else f"no shipped policy at {SHIPPED_POLICY}"
+    if args.retrain or not DEFAULT_POLICY.exists():
+        why = "--retrain" if args.retrain else f"no shipped policy at {DEFAULT_POLICY}"
         print(f"training a contextual policy ({why}); this takes about 20-30 minutes on a "
               "2-core CPU", file=sys.stderr)
         path = train_policy(out, seed=args.seed)
         return ContextualPolicy.load(path), str(path)
-    return ContextualPolicy.load(SHIPPED_POLICY), str(SHIPPED_POLICY)
+    return ContextualPolicy.load(DEFAULT_POLICY), str(DEFAULT_POLICY)
 
 
 def record_pairs(policy: ContextualPolicy, pop, weights: np.ndarray, out: Path,
                  seed: int) -> list[Path]:
     """One rerun file per chosen player: their episode beside the inferred policy's."""
-    bot = HeuristicBot()
+    bot, arena = HeuristicBot(), policy_arena_config(policy)
     paths = []
     true_d = pop.weights[:, 0]
     for tag, j in (("attacker", int(np.argmax(true_d))), ("healer", int(np.argmin(true_d)))):
         w_true, w_hat = pop.weights[j], weights[j]
         info = {"user": int(pop.user_ids[j]), "w_true": w_true.tolist(),
                 "w_recovered": w_hat.tolist()}
-        expert = play_episode({0: policy}, PAPER, seed=seed + j, weights=w_true, others=bot,
+        expert = play_episode({0: policy}, arena, seed=seed + j, weights=w_true, others=bot,
                               info={**info, "role": "player"})
-        inferred = play_episode({0: policy}, PAPER, seed=seed + j, weights=w_hat, others=bot,
+        inferred = play_episode({0: policy}, arena, seed=seed + j, weights=w_hat, others=bot,
                                 info={**info, "role": "policy at recovered w"})
         path = write_recording(out / f"replay_{tag}_user{pop.user_ids[j]}.rrd",
                                {"player": expert, "inferred": inferred},
@@ -77,14 +83,22 @@ def record_pairs(policy: ContextualPolicy, pop, weights: np.ndarray, out: Path,
     return paths
 
 
-def print_table(pop, weights: np.ndarray, summary: dict) -> None:
+def print_table(pop, weights: np.ndarray, summary: dict, first: str = "dmg") -> None:
+    """The players by true w of the first sub-reward (the paper's w_dmg), and the scores."""
     order = np.argsort(pop.weights[:, 0])
-    print(f"\n{'player':>6} {'group':>9} {'true w_dmg':>10} {'recovered':>9} {'error':>6}")
+    label = f"true w_{first}"[:16]
+    print(f"\n{'player':>6} {'group':>9} {label:>16} {'recovered':>9} {'error':>6}")
     for j in order:
         t, r = pop.weights[j, 0], weights[j, 0]
-        print(f"{pop.user_ids[j]:>6} {pop.labels[j]:>9} {t:>10.3f} {r:>9.3f} {r - t:>+6.3f}")
-    print(f"\nPearson rho(w_dmg) = {summary['rho_w_dmg']:.3f}   (paper: 0.90)")
-    print(f"MAE(w_dmg)         = {summary['mae_w_dmg']:.3f}   (paper: 0.08)")
+        print(f"{pop.user_ids[j]:>6} {pop.labels[j]:>9} {t:>16.3f} {r:>9.3f} {r - t:>+6.3f}")
+    # The population's w_0 is the paper's w_dmg whatever the first sub-reward is called.
+    print(f"\nPearson rho(w_{first}) = {summary['rho_w_dmg']:.3f}   (paper: 0.90)")
+    print(f"MAE(w_{first})         = {summary['mae_w_dmg']:.3f}   (paper: 0.08)")
+    if summary.get("method") == "amortised":
+        print(f"90% intervals cover {summary['coverage_w_dmg']:.0%} of the true weights, "
+              f"{summary['mean_width_w_dmg']:.2f} wide on average; IRL time per player "
+              f"{summary['seconds_per_user'] * 1e3:.2f} ms (paper: ~11 min on a P100)")
+        return
     print(f"IRL time per player = {summary['seconds_per_user']:.1f} s on this CPU "
           f"({summary['env_steps_per_user']:,.0f} env steps each; paper: ~11 min on a P100)")
 
@@ -98,8 +112,19 @@ def main(argv: list[str] | None = None) -> int:
                    help="train a fresh contextual policy first (20-30 min on 2 cores)")
     p.add_argument("--users-scale", type=float, default=1.0,
                    help="scale both sub-populations (default 1.0: 20 + 25 players)")
-    p.add_argument("--episodes", type=int, default=64,
-                   help="recorded episodes per player (default 64; paper 128)")
+    p.add_argument("--method", choices=("auto", "amortised", "gradient"), default="auto",
+                   help="amortised IRL from response models, or the paper's gradient IRL "
+                        "(default auto: amortised when the policy has response models "
+                        "beside it or --response is given, else gradient)")
+    p.add_argument("--response", nargs="+", default=None,
+                   help="response model files of the policy (python -m irl.response)")
+    p.add_argument("--grid", type=int, default=21,
+                   help="design points of a response model simulated here (default 21)")
+    p.add_argument("--design-episodes", type=int, default=256,
+                   help="episodes per design point of that model (default 256)")
+    p.add_argument("--episodes", type=int, default=None,
+                   help="recorded episodes per player (default: 128, the paper's, for "
+                        "amortised IRL; 64 for gradient IRL)")
     p.add_argument("--n-sim", type=int, default=16,
                    help="episodes simulated per player per IRL iteration (default 16; paper 32)")
     p.add_argument("--iterations", type=int, default=None,
@@ -112,40 +137,68 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.full:
         args.episodes, args.n_sim = 128, 32
-    if min(args.episodes, args.n_sim) < 1 or args.users_scale <= 0:
-        p.error("--episodes and --n-sim must be >= 1 and --users-scale > 0")
+    if min(args.episodes or 1, args.n_sim, args.grid - 1, args.design_episodes - 1) < 1 \
+            or args.users_scale <= 0:
+        p.error("--episodes and --n-sim must be >= 1, --grid and --design-episodes >= 2 "
+                "and --users-scale > 0")
     torch.set_num_threads(1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     try:
         policy, policy_path = load_or_train(args, out)
-        check_match(policy, lambda n: VectorArena(n, PAPER))
+        arena = policy_arena_config(policy)
+        check_match(policy, lambda n: VectorArena(n, arena))
+        if len(arena.subrewards) != 2:
+            raise ValueError(f"the Derk population weighs two sub-rewards; the policy has "
+                             f"{arena.subrewards}")
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    config = replace(IRLConfig.derk(), n_sim=args.n_sim, n_w=min(32, args.n_sim))
-    if args.iterations is not None:
-        config = replace(config, iterations=args.iterations)
     subpops = [sp.scaled(args.users_scale) for sp in DERK_POPULATION]
-    print(f"policy: {policy_path}\nplayers: "
-          + ", ".join(f"{sp.size} {sp.name}" for sp in subpops)
-          + f"; {args.episodes} episodes each; IRL: {config.iterations} iterations x "
-          f"{config.n_sim} simulated episodes per player")
-    summary, pop, result = run_experiment(
-        policy, out, PAPER, subpops, episodes=args.episodes, config=config, seed=args.seed,
-        progress=not args.no_progress, policy_path=policy_path)
-    weights = result.weights
-    print_table(pop, weights, summary)
+    players = ", ".join(f"{sp.size} {sp.name}" for sp in subpops)
+    responses = args.response or response_files(policy_path)
+    amortised = args.method == "amortised" or (args.method == "auto" and bool(responses))
+    if args.episodes is None:
+        args.episodes = 128 if amortised else 64
+    if amortised:
+        if not responses:
+            path = out / "response.npz"
+            print(f"simulating a response model ({args.grid} x {args.design_episodes} "
+                  f"episodes) into {path}", file=sys.stderr)
+            build_response(policy, lambda n: VectorArena(n, arena),
+                           DesignConfig(episodes=args.design_episodes, grid=args.grid),
+                           bot=HeuristicBot(), progress=not args.no_progress).save(path)
+            responses = [path]
+        print(f"policy: {policy_path}\nplayers: {players}; {args.episodes} episodes each; "
+              f"IRL: amortised, response models {[str(r) for r in responses]}")
+        summary, pop, post = run_amortised(policy, out, arena, subpops, args.episodes,
+                                           [Path(r) for r in responses], seed=args.seed,
+                                           policy_path=policy_path)
+        weights = post.mean
+    else:
+        config = replace(IRLConfig.derk(), n_sim=args.n_sim, n_w=min(32, args.n_sim))
+        if args.iterations is not None:
+            config = replace(config, iterations=args.iterations)
+        print(f"policy: {policy_path}\nplayers: {players}; {args.episodes} episodes each; "
+              f"IRL: gradient, {config.iterations} iterations x {config.n_sim} simulated "
+              "episodes per player")
+        summary, pop, result = run_experiment(
+            policy, out, arena, subpops, episodes=args.episodes, config=config,
+            seed=args.seed, progress=not args.no_progress, policy_path=policy_path)
+        weights = result.weights
+    print_table(pop, weights, summary, arena.subrewards[0])
     replays = [] if args.no_replays else record_pairs(policy, pop, weights, out, args.seed)
     total = time.perf_counter() - start
     print(f"\nwrote to {out}/: recovered_weights.csv, recovered_weights.json, summary.json, "
-          "population_histograms.png, cross_plot.png, convergence_user_*.png")
+          "population_histograms.png, cross_plot.png"
+          + ("" if summary.get("method") == "amortised" else ", convergence_user_*.png"))
     for path in replays:
         print(f"replay: {path}   view with: rerun {path}")
     print(f"total time: {total / 60:.1f} min")
     atomic_write_text(out / "demo.json", json.dumps({"total_seconds": total, **{
-        k: summary[k] for k in ("rho_w_dmg", "mae_w_dmg", "seconds_per_user", "users")}}))
+        k: summary[k] for k in ("rho_w_dmg", "mae_w_dmg", "seconds_per_user", "users")},
+        "method": summary.get("method", "gradient"), "policy": policy_path}))
     return 0
 
 

@@ -2,8 +2,9 @@
 
 The body of the paper's Derk experiment (Section 4.2), shared by ``irl.experiments.derk`` and
 the main job ``irl.demo``: simulate a population with a contextual policy, recover every
-player's w with gradient IRL, and write the weights, Pearson rho and MAE, and Figure 3's
-histograms and cross-plot.
+player's w with gradient IRL (:func:`run_experiment`) or amortised IRL from the policy's
+response models (:func:`run_amortised`), and write the weights, Pearson rho and MAE, and
+Figure 3's histograms and cross-plot.
 """
 
 from __future__ import annotations
@@ -12,8 +13,11 @@ import resource
 import time
 from pathlib import Path
 
+import numpy as np
+
 from arena.atomic import atomic_write_bytes
 from arena.core import VectorArena
+from irl.amortised import AmortisedEstimator
 from irl.demos import save_demos
 from irl.gradient import IRLConfig, solve_population
 from irl.metrics import mae, pearson, per_subreward
@@ -25,6 +29,7 @@ from irl.plots import (
     write_results,
 )
 from irl.population import simulate_population
+from irl.response import load_response
 from selfplay.bots import BOTS
 from selfplay.checkpoint import ContextualPolicy
 
@@ -77,3 +82,51 @@ def run_experiment(policy: ContextualPolicy, out: Path, arena_cfg, subpops, epis
                          pop.weights[j], title=f"user {j} ({pop.labels[j]})")
     atomic_write_bytes(out / "summary.json", to_json(summary).encode())
     return summary, pop, result
+
+
+def run_amortised(policy: ContextualPolicy, out: Path, arena_cfg, subpops, episodes: int,
+                  responses: list[Path], seed: int = 0, bot_name: str = "heuristic",
+                  policy_path: str | None = None) -> tuple[dict, object, object]:
+    """The same experiment with amortised IRL (:mod:`irl.amortised`): the population is
+    simulated as above, then every player's w is read off the policy's response models
+    (``responses``: files of ``python -m irl.response`` for this policy, e.g. sampling and
+    greedy) with no further simulation. Writes the recovered weights with their 90%
+    intervals, Figure 3's histograms and cross-plot. Returns (summary, population, posterior).
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    names = tuple(arena_cfg.subrewards)
+
+    def factory(n: int) -> VectorArena:
+        return VectorArena(n, arena_cfg)
+
+    t0 = time.perf_counter()
+    pop = simulate_population(policy, factory, len(names), subpops, episodes=episodes,
+                              seed=seed, bot=BOTS[bot_name](), lean=True)
+    t_pop = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    est = AmortisedEstimator([load_response(p, policy) for p in responses])
+    post = est(pop.returns, names)
+    t_irl = time.perf_counter() - t0
+    n_users = len(pop.user_ids)
+    true_d, rec_d = pop.weights[:, 0], post.mean[:, 0]
+    inside = (true_d >= post.lower[:, 0]) & (true_d <= post.upper[:, 0])
+    summary = {
+        "method": "amortised", "users": n_users, "episodes_per_user": episodes,
+        "rho_w_dmg": pearson(true_d, rec_d) if n_users > 1 else float("nan"),
+        "mae_w_dmg": mae(true_d, rec_d), "per_subreward": per_subreward(
+            pop.weights, post.mean, names),
+        "coverage_w_dmg": float(np.mean(inside)), "level": post.level,
+        "mean_width_w_dmg": float(np.mean(post.upper[:, 0] - post.lower[:, 0])),
+        "irl_seconds": t_irl, "seconds_per_user": t_irl / n_users, "env_steps_per_user": 0.0,
+        "population_seconds": t_pop, "responses": [str(p) for p in responses],
+        "levels": list(post.levels), "policy": policy_path, "bot": bot_name, "seed": seed,
+    }  # fmt: skip
+    extra = {"subpopulation": list(pop.labels),
+             **{f"lower_{n}": post.lower[:, i].tolist() for i, n in enumerate(names)},
+             **{f"upper_{n}": post.upper[:, i].tolist() for i, n in enumerate(names)}}
+    write_results(out, pop.user_ids, post.mean, names, pop.weights, extra=extra,
+                  summary=summary)
+    plot_population_histograms(out / "population_histograms.png", true_d, rec_d, pop.labels)
+    plot_cross(out / "cross_plot.png", true_d, rec_d, pop.labels)
+    atomic_write_bytes(out / "summary.json", to_json(summary).encode())
+    return summary, pop, post

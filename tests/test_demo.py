@@ -41,3 +41,23 @@ def test_shipped_policy_loads_for_the_paper_arena():
     assert card["command"].startswith("python -m selfplay.train")
     obs = np.zeros((4, 64), np.float32)
     assert policy(obs, np.tile([0.5, 0.5], (4, 1)), None).shape == (4, 5)
+
+
+def test_demo_amortised_simulates_a_response_model_when_none_is_given(tmp_path, capsys):
+    policy = ContextualActorCritic(64, 2, np.array([5, 5, 5, 4, 8]), seed=1)
+    arena = PAPER.replace(subrewards=("damage_to_units", "hp_healed"))
+    ckpt = save_policy(tmp_path / "p.pt", policy, {
+        "observation_names": list(OBSERVATION_NAMES),
+        "subreward_names": list(arena.subrewards), "arena_config": arena.to_dict()})
+    out = tmp_path / "demo"
+    code = main(["--policy", str(ckpt), "--out", str(out), "--users-scale", "0.1",
+                 "--episodes", "3", "--method", "amortised", "--grid", "5",
+                 "--design-episodes", "2", "--no-progress", "--no-replays"])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "Pearson rho(w_damage_to_units)" in printed and "90% intervals cover" in printed
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["method"] == "amortised" and summary["users"] == 4
+    assert (out / "response.npz").exists() and (out / "cross_plot.png").stat().st_size > 0
+    rows = json.loads((out / "recovered_weights.json").read_text())
+    assert "lower_damage_to_units" in json.dumps(rows)

@@ -32,10 +32,10 @@ from irl.compat import check_match
 from irl.gradient import IRLConfig
 from irl.population import DERK_POPULATION
 from irl.recovery import run_experiment
-from irl.shipped import SHIPPED_POLICY
+from irl.shipped import DEFAULT_POLICY
 from selfplay.bots import BOTS
 from selfplay.checkpoint import ContextualPolicy
-from selfplay.training import train_policy
+from selfplay.training import policy_arena_config, train_policy
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -46,8 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "in irl/data, or a freshly trained one with --retrain)")
     p.add_argument("--retrain", action="store_true", help="train the contextual policy with "
                    "python -m selfplay.train first (20-30 min on 2 cores)")
-    p.add_argument("--arena", choices=sorted(ARENA_PRESETS), default="paper",
-                   help="arena preset the policy was trained on (default: paper)")
+    p.add_argument("--arena", choices=sorted(ARENA_PRESETS), default=None,
+                   help="arena preset to play (default: the arena stored in the policy's "
+                        "checkpoint, e.g. its sub-rewards)")
     p.add_argument("--users-scale", type=float, default=1.0, help="multiply both "
                    "sub-population sizes (20 and 25) by this, e.g. 0.2 -> 4 + 5 users")
     p.add_argument("--episodes", type=int, default=128, help="expert episodes per user "
@@ -73,20 +74,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     torch.set_num_threads(max(1, args.threads))
     out = Path(args.out)
     if args.policy is None:
-        if args.retrain or not SHIPPED_POLICY.exists():
+        if args.retrain or not DEFAULT_POLICY.exists():
             args.policy = str(train_policy(out, seed=args.seed))
         else:
-            args.policy = str(SHIPPED_POLICY)
-    arena_cfg = ARENA_PRESETS[args.arena]
+            args.policy = str(DEFAULT_POLICY)
     try:
         policy = ContextualPolicy.load(args.policy)
+        arena_cfg = policy_arena_config(policy) if args.arena is None else \
+            ARENA_PRESETS[args.arena]
         check_match(policy, lambda n: VectorArena(n, arena_cfg))
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     names = tuple(arena_cfg.subrewards)
-    if names[:2] != ("dmg", "heal") or len(names) != 2:
-        print(f"error: the Derk population is defined on (dmg, heal), arena has {names}",
+    if len(names) != 2:
+        # The population's Beta draws are of w_0 (the paper's w_dmg), with w_1 = 1 - w_0.
+        print(f"error: the Derk population weighs two sub-rewards, arena has {names}",
               file=sys.stderr)
         return 2
 

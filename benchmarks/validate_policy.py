@@ -1,0 +1,138 @@
+"""How well a contextual policy lets IRL recover players' weights: floor and accuracy.
+
+    python benchmarks/validate_policy.py --policy P --out runs/val_P [--seeds 100]
+        [--populations derk spread greedy] [--episodes 128] [--grid 41] [--design-episodes 256]
+
+For one policy: its response models (irl.response: sampling, and with ``greedy`` in the
+populations also acting greedily) on a design of w against heuristic bots, the
+identifiability diagnostic of the sampling one (irl.diagnose: the mean standard-error floor
+for 128 episodes over w_0 in [0, 1]), then for every population and seed asked for, players
+simulated with known w and inferred by the amortised estimator (irl.amortised, both models
+when there are two): Pearson rho and MAE of w_0, 90% coverage and mean interval width.
+
+Populations: ``derk`` the paper's two sub-populations at its size (45 players), ``spread``
+40 players with w_0 ~ Beta(1, 1), ``greedy`` the paper's population acting greedily (the
+policy's most likely action). Seeds: 100 and 101 are validation seeds (choose variants
+there); 0-4 are the reported ones. Every population file and response model is cached in
+``--out``, so a rerun only computes what is missing. Writes
+``validation_<populations>_<seeds>.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from arena import VectorArena
+from arena.atomic import atomic_write, atomic_write_text
+from irl.amortised import AmortisedConfig, AmortisedEstimator
+from irl.diagnose import diagnose_returns
+from irl.metrics import mae, pearson
+from irl.population import DERK_POPULATION, SubPopulation, simulate_population
+from irl.response import DesignConfig, ResponseModel, build_response, load_response
+from selfplay.bots import HeuristicBot
+from selfplay.checkpoint import ContextualPolicy
+from selfplay.training import policy_arena_config
+
+SPREAD = (SubPopulation("spread", 40, "beta", (1.0, 1.0)),)
+POPULATIONS = {"derk": (DERK_POPULATION, False), "spread": (SPREAD, False),
+               "greedy": (DERK_POPULATION, True)}
+
+
+def response(policy: ContextualPolicy, factory, path: Path, grid: int, episodes: int,
+             greedy: bool) -> tuple[ResponseModel, float]:
+    if path.exists():
+        return load_response(path, policy), 0.0
+    t0 = time.perf_counter()
+    model = build_response(policy, factory, DesignConfig(episodes=episodes, grid=grid,
+                                                         deterministic=greedy),
+                           bot=HeuristicBot(), progress=False)
+    model.save(path)
+    return model, time.perf_counter() - t0
+
+
+def population(policy: ContextualPolicy, factory, k: int, name: str, seed: int,
+               episodes: int, cache: Path) -> tuple[np.ndarray, np.ndarray]:
+    path = cache / f"{name}_{episodes}_seed{seed}.npz"
+    if not path.exists():
+        subpops, greedy = POPULATIONS[name]
+        pop = simulate_population(policy, factory, k, subpops, episodes=episodes, seed=seed,
+                                  bot=HeuristicBot(), lean=True, deterministic=greedy)
+        atomic_write(path, lambda f, p=pop: np.savez(f, weights=p.weights, returns=p.returns))
+    with np.load(path, allow_pickle=False) as z:
+        return z["weights"], z["returns"]
+
+
+def score(est: AmortisedEstimator, weights: np.ndarray, returns: np.ndarray) -> dict:
+    post = est(returns)
+    t, r = weights[:, 0], post.mean[:, 0]
+    lo, hi = post.lower[:, 0], post.upper[:, 0]
+    return {"rho": pearson(t, r), "mae": mae(t, r),
+            "coverage": float(np.mean((t >= lo) & (t <= hi))),
+            "width": float(np.mean(hi - lo))}
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--policy", required=True)
+    p.add_argument("--out", required=True, help="cache and result folder")
+    p.add_argument("--seeds", type=int, nargs="+", default=[100])
+    p.add_argument("--populations", nargs="+", default=["derk"], choices=list(POPULATIONS))
+    p.add_argument("--episodes", type=int, default=128, help="episodes per player")
+    p.add_argument("--grid", type=int, default=21, help="design points of the response")
+    p.add_argument("--design-episodes", type=int, default=256)
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    policy = ContextualPolicy.load(args.policy)
+    arena = policy_arena_config(policy)
+    k = len(arena.subrewards)
+
+    def factory(n: int) -> VectorArena:
+        return VectorArena(n, arena)
+
+    tag = f"{args.grid}x{args.design_episodes}"
+    sampled, t_s = response(policy, factory, out / f"response_{tag}.npz", args.grid,
+                            args.design_episodes, greedy=False)
+    models, t_g = [sampled], 0.0
+    if "greedy" in args.populations:
+        greedy, t_g = response(policy, factory, out / f"response_greedy_{tag}.npz", args.grid,
+                               args.design_episodes, greedy=True)
+        models.append(greedy)
+    d = diagnose_returns(sampled.design, sampled.returns, sampled.subreward_names, 128)
+    result: dict = {"policy": args.policy, "subrewards": list(arena.subrewards),
+                    "response": tag, "response_seconds": [t_s, t_g],
+                    "diagnostic": d.summary(), "floor": d.floor.tolist(), "populations": {}}
+    print(f"{args.policy}: mean standard-error floor (128 episodes) "
+          f"{d.summary()['mean_floor']:.4f}, max {d.summary()['max_floor']:.3f}", flush=True)
+    est = AmortisedEstimator(models, AmortisedConfig())
+    for name in args.populations:
+        rows = []
+        for seed in args.seeds:
+            t0 = time.perf_counter()
+            w, r = population(policy, factory, k, name, seed, args.episodes, out)
+            row = {"seed": seed, **score(est, w, r), "seconds": time.perf_counter() - t0}
+            rows.append(row)
+            print(f"  {name} seed {seed}: rho {row['rho']:.4f} MAE {row['mae']:.4f} "
+                  f"coverage {row['coverage']:.2f} width {row['width']:.3f} "
+                  f"({row['seconds']:.0f} s)", flush=True)
+        agg = {key: (float(np.mean([x[key] for x in rows])),
+                     float(np.std([x[key] for x in rows], ddof=1)) if len(rows) > 1 else 0.0)
+               for key in ("rho", "mae", "coverage", "width")}
+        result["populations"][name] = {"seeds": rows, "mean_sd": agg}
+        print(f"  {name}: " + "  ".join(f"{key} {m:.4f} +- {s:.4f}"
+                                         for key, (m, s) in agg.items()), flush=True)
+    stem = "_".join(args.populations) + "_" + "_".join(map(str, args.seeds))
+    atomic_write_text(out / f"validation_{stem}.json", json.dumps(result, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
