@@ -8,13 +8,25 @@ any point leaves either the old file or the new one, never half a file.
 from __future__ import annotations
 
 import os
-import tempfile
+import secrets
 from collections.abc import Callable
 from pathlib import Path
 from typing import IO
 
-_UMASK = os.umask(0)
-os.umask(_UMASK)
+
+def create_temp(folder: Path, prefix: str, suffix: str) -> tuple[int, str]:
+    """A new file ``folder/prefix<random>suffix`` opened for writing, as ``(fd, path)``.
+
+    Unlike ``tempfile.mkstemp`` (mode 0600) it is created with mode 0666, so the process's
+    umask gives it the permissions any other new file would get, without reading the umask
+    (``os.umask`` can only be read by setting it, a race with threads creating files)."""
+    for _ in range(100):
+        name = os.path.join(folder, f"{prefix}{secrets.token_hex(4)}{suffix}")
+        try:
+            return os.open(name, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666), name
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no free temporary name {prefix}*{suffix} in {folder}")
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], None],
@@ -23,7 +35,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], None],
     raise to refuse the file), then move it into place. Returns ``path``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = create_temp(path.parent, f".{path.name}.", ".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
             write(f)
@@ -31,7 +43,6 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], None],
             os.fsync(f.fileno())
         if check is not None:
             check(Path(tmp))
-        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the usual permissions
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -96,7 +96,7 @@ class BackgroundWriter:
         if self._pid != os.getpid():
             self._reset()
         self._raise_errors()
-        path = Path(path)
+        path = Path(path).absolute()  # the writer process runs in another folder
         if self._proc is not None and self._proc.poll() is not None:
             self._proc = None  # it died (its jobs have failed): start a new one
         if not self._in_place and self._proc is None:

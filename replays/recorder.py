@@ -77,7 +77,7 @@ class EpisodeRecorder:
             raise ValueError(f"every: expected a positive integer, got {every}")
         self.background = bool(background)
         self.enabled = recording_enabled(enabled)
-        self.out_dir = Path(out_dir)
+        self.out_dir = Path(out_dir).absolute()  # files land where the caller meant
         self.slot, self.every, self.pattern = int(slot), int(every), pattern
         self.metadata = dict(metadata or {})
         self.application_id = application_id

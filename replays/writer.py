@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import contextlib
 import os
-import tempfile
 import uuid
 from collections.abc import Mapping
 from pathlib import Path
 
 import rerun as rr
 
+from arena.atomic import create_temp
 from replays import blueprint as bp
 from replays.buffer import EpisodeBuffer
 
@@ -29,8 +29,6 @@ _unswept = 0
 
 APPLICATION_ID = "crlirl_arena"
 _OFF = ("off", "0", "false", "no")
-_UMASK = os.umask(0o022)
-os.umask(_UMASK)
 
 
 def recording_enabled(enabled: bool = True) -> bool:
@@ -67,8 +65,7 @@ def write_recording(path: str | os.PathLike, episodes: EpisodeBuffer | Mapping[s
                                   [label or None for label in eps])
     path.parent.mkdir(parents=True, exist_ok=True)
     _remove_orphaned_parts(path.parent)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".part",
-                               dir=path.parent)
+    fd, tmp = create_temp(path.parent, f".{path.name}.{os.getpid()}.", ".part")
     os.close(fd)
     rec = rr.RecordingStream(application_id, recording_id=recording_id or uuid.uuid4().hex)
     done = False
@@ -79,7 +76,6 @@ def write_recording(path: str | os.PathLike, episodes: EpisodeBuffer | Mapping[s
         for label, buf in eps.items():
             bp.send_episode(rec, prefixes[label], buf, label)
         rec.disconnect()  # flushes, then finalises the file: footer and manifest
-        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp made it private
         os.replace(tmp, path)
         done = True
     finally:

@@ -311,3 +311,31 @@ def test_episode_buffer_round_trips_through_bytes():
     assert copy.events == buf.events and any(e[2].startswith("DEATH") for e in buf.events)
     with pytest.raises(ValueError, match="left over"):
         EpisodeBuffer.from_bytes(buf.to_bytes() + b"x")
+
+
+def test_relative_folders_resolve_where_the_caller_is(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    rec = EpisodeRecorder("rel")  # background writer: its process runs elsewhere
+    env = VectorArena(1, seed=0)
+    obs, mask = env.reset(), env.action_mask()
+    bot = HeuristicBot()
+    for _ in range(env.config.max_steps):
+        b = env.step(bot(obs, None, mask))
+        rec.after_step(env, b)
+        obs, mask = b.obs, b.action_mask
+    rec.wait()
+    assert rec.paths and all(p.is_absolute() and p.exists() for p in rec.paths)
+    assert rec.paths[0].parent == tmp_path / "rel"
+
+
+def test_files_get_the_permissions_of_the_umask(tmp_path):
+    from arena.atomic import atomic_write_text
+
+    old = os.umask(0o027)
+    try:
+        text = atomic_write_text(tmp_path / "a.txt", "x")
+        rrd = write_recording(tmp_path / "e.rrd", play_episode(HeuristicBot(), seed=0))
+    finally:
+        os.umask(old)
+    assert text.stat().st_mode & 0o777 == 0o640
+    assert rrd.stat().st_mode & 0o777 == 0o640
