@@ -297,10 +297,11 @@ def _learner_rows(env: BatchedEnv, learner_rows: np.ndarray | None) -> np.ndarra
     return rows
 
 
-def _row_keys(seqs: Sequence[np.random.SeedSequence], rows: np.ndarray, per_slot: int
-              ) -> np.ndarray:
-    """The action-noise key of each learner row, from its slot's seed and place in the slot."""
-    return np.array([int(seqs[r // per_slot].generate_state(4, np.uint64)[3]) for r in rows],
+def _row_keys(seqs: Sequence[np.random.SeedSequence], rows: np.ndarray, per_slot: int,
+              word: int = 3) -> np.ndarray:
+    """The action-noise key of each row, from its slot's seed and place in the slot (the
+    learner's from word 3 of the slot's state, the bots' from word 2)."""
+    return np.array([int(seqs[r // per_slot].generate_state(4, np.uint64)[word]) for r in rows],
                     dtype=np.uint64) + (rows % per_slot).astype(np.uint64)  # fmt: skip
 
 
@@ -367,6 +368,8 @@ def _rollout(env: BatchedEnv, policy: PolicyLike, weights: np.ndarray,
         raise ValueError(f"{others.size} rows are not learner rows: give a bot policy")
     seqs = slot_seeds(seed, env.num_slots)
     actor = SlotSeededActor(policy, _row_keys(seqs, rows, env.agents_per_slot), deterministic)
+    if others.size and hasattr(bot, "for_rows"):  # a bot with noise: key it per slot too
+        bot = bot.for_rows(_row_keys(seqs, others, env.agents_per_slot, word=2))
     rollout = Rollout(env, [(rows, actor), (others, bot)])
     rollout.reset(seqs)
     env.set_weights(w, rows)

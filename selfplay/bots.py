@@ -29,6 +29,7 @@ from arena.actions import (
     ROTATE_NONE,
     ROTATE_RIGHT,
 )
+from arena.navigation import splitmix64
 
 _ENEMY_DIST = np.array([OBSERVATION_NAMES.index(f"Enemy{i}Distance") for i in (1, 2, 3)])
 _ENEMY_ANGLE = _ENEMY_DIST + 1
@@ -75,7 +76,13 @@ class HeuristicBot:
 
 
 class RandomBot:
-    """Uniformly random actions (among the allowed ones when a mask is given), seeded."""
+    """Uniformly random actions (among the allowed ones when a mask is given), seeded.
+
+    Called directly it draws from its own generator, so a row's actions depend on the batch
+    it is in. A rollout that promises per-slot results (population IRL with shards) calls
+    :meth:`for_rows` with each row's key and gets a bot whose noise is a hash of (row key,
+    step, choice): a row then acts the same in any batch.
+    """
 
     def __init__(self, seed: int | None = 0) -> None:
         self.rng = np.random.default_rng(seed)
@@ -83,18 +90,37 @@ class RandomBot:
     def __call__(self, obs: np.ndarray, w: np.ndarray | None = None,
                  mask: np.ndarray | None = None) -> np.ndarray:
         n = len(obs)
-        if mask is None:
-            return self.rng.integers(0, ACTION_NVEC, size=(n, len(ACTION_NVEC)))
-        mask = np.asarray(mask, bool)
-        out = np.empty((n, len(ACTION_NVEC)), np.int64)
-        start = 0
-        for c, size in enumerate(ACTION_NVEC):
-            m = mask[:, start:start + size]
-            # Gumbel trick: argmax of uniform noise over the allowed choices.
-            noise = np.where(m, self.rng.random((n, size)), -1.0)
-            out[:, c] = np.argmax(noise, axis=1)
-            start += size
-        return out
+        return _gumbel_choice(self.rng.random((n, int(ACTION_NVEC.sum()))), mask)
+
+    def for_rows(self, keys: np.ndarray) -> KeyedRandomBot:
+        """The same bot for rows with these uint64 keys, one per row of every call."""
+        return KeyedRandomBot(keys)
+
+
+class KeyedRandomBot:
+    """Uniformly random allowed actions with noise hashed from (row key, step, choice)."""
+
+    def __init__(self, keys: np.ndarray) -> None:
+        self.keys = np.asarray(keys, np.uint64)
+        self.step = 0
+
+    def __call__(self, obs: np.ndarray, w: np.ndarray | None = None,
+                 mask: np.ndarray | None = None) -> np.ndarray:
+        c = int(ACTION_NVEC.sum())
+        counter = np.uint64(self.step) * np.uint64(c) + np.arange(c, dtype=np.uint64)
+        self.step += 1
+        with np.errstate(over="ignore"):
+            bits = splitmix64(self.keys[:, None] + splitmix64(counter)[None, :])
+        return _gumbel_choice(((bits >> np.uint64(11)).astype(np.float64) + 0.5) / (1 << 53),
+                              mask)
+
+
+def _gumbel_choice(noise: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
+    """Per component, the allowed choice with the largest uniform noise (a uniform pick)."""
+    if mask is not None:
+        noise = np.where(np.asarray(mask, bool), noise, -1.0)
+    parts = np.split(noise, MASK_OFFSETS[1:], axis=1)
+    return np.stack([p.argmax(axis=1) for p in parts], axis=1).astype(np.int64)
 
 
 class FrozenPolicy:

@@ -16,7 +16,7 @@ from irl.gradient import PRESETS, IRLConfig, irl_loss, shard, solve_population
 from irl.metrics import skl, skl_baseline
 from irl.population import DERK_POPULATION, record_population, sample_weights
 from irl.trajectories import simulate, simulate_returns
-from selfplay.bots import HeuristicBot
+from selfplay.bots import HeuristicBot, RandomBot
 from selfplay.checkpoint import ContextualPolicy, save_policy
 from selfplay.context import ContextSampler
 from selfplay.policy import ContextualActorCritic
@@ -265,3 +265,14 @@ def test_derk_experiment_smoke(tmp_path: Path, capsys) -> None:
     for name in ("population_histograms.png", "cross_plot.png", "recovered_weights.csv"):
         assert (out / name).exists(), name
     assert "rho_w_dmg" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("bot", [HeuristicBot(), RandomBot(seed=5)], ids=["heuristic", "random"])
+def test_a_players_episodes_do_not_depend_on_the_batch_for_every_bot(bot) -> None:
+    pol = ContextualActorCritic(64, 2, VectorArena(1).action_nvec, seed=0)
+    w = np.array([[0.9, 0.1], [0.2, 0.8], [0.5, 0.5]])
+    seeds = np.random.SeedSequence(4).spawn(3)
+    whole = simulate_returns(VectorArena(3), pol, w, bot=bot, seed=seeds)
+    alone = simulate_returns(VectorArena(1), pol, w[1:2], bot=bot, seed=seeds[1:2])
+    np.testing.assert_array_equal(alone.returns[0], whole.returns[1])
+    np.testing.assert_array_equal(alone.lengths[0], whole.lengths[1])
