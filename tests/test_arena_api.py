@@ -186,3 +186,31 @@ def test_parallel_env_act_plays_the_shipped_policy_without_glue():
         obs, rewards, terms, truncs, infos = env.step(actions)
         steps += 1
     assert steps == 150
+
+
+def test_pettingzoo_view_of_a_scripted_melee_matches_the_rules_by_hand():
+    """home_0 1.5 units in front of away_0 focuses it and orders one Talons strike. By the
+    rules: r_dmg = 0.1 - min d = 0.1 - 1.5/30 on the order (equation 10), -min d afterwards;
+    the strike lands 20 game steps later, in the third env step of 8 game steps, for 30 HP."""
+    env = arena.parallel_env(weights={"home_0": [1.0, 0.0]})
+    env.reset(seed=0)
+    pos = np.array([[0, 0], [-15, 5], [-15, 8], [1.5, 0], [15, -5], [15, -8]], float)
+    env.core.place(0, positions=pos, headings=np.array([0, 0, 0, np.pi, np.pi, np.pi]))
+    names = arena.OBSERVATION_NAMES
+    idle = np.array([2, 2, 0, 0, 0])  # no move, no turn, least chase, no cast, keep focus
+    expected_reward = [0.1 - 0.05, -0.05, -0.05, -0.05]
+    expected_hp = [1.0, 1.0, 0.7, 0.7]
+    for t in range(4):
+        actions = {a: idle.copy() for a in env.agents}
+        if t == 0:
+            actions["home_0"] = np.array([2, 2, 0, 1, 5])  # melee, focus enemy 1 (away_0)
+        obs, rewards, terms, truncs, infos = env.step(actions)
+        me = obs["home_0"]
+        assert rewards["home_0"] == pytest.approx(expected_reward[t], abs=1e-6)
+        np.testing.assert_allclose(infos["home_0"]["subrewards"], [expected_reward[t], 0.0],
+                                   atol=1e-6)
+        assert me[names.index("HasFocus")] == 1.0
+        assert me[names.index("Enemy1Distance")] == pytest.approx(1.5 / 30)
+        assert me[names.index("FocusHitpoints")] == pytest.approx(expected_hp[t])
+        assert obs["away_0"][names.index("Hitpoints")] == pytest.approx(expected_hp[t])
+        assert not any(terms.values()) and not any(truncs.values())

@@ -276,3 +276,22 @@ def test_a_players_episodes_do_not_depend_on_the_batch_for_every_bot(bot) -> Non
     alone = simulate_returns(VectorArena(1), pol, w[1:2], bot=bot, seed=seeds[1:2])
     np.testing.assert_array_equal(alone.returns[0], whole.returns[1])
     np.testing.assert_array_equal(alone.lengths[0], whole.lengths[1])
+
+
+def test_gradient_irl_tells_two_far_apart_arena_players_apart() -> None:
+    """The shipped policy plays a damage dealer (w_dmg 0.95) and a healer (0.05); gradient
+    IRL at a small seeded budget must put the dealer's w_dmg above the healer's, each on
+    its own side of 0.5."""
+    from irl.shipped import SHIPPED_POLICY
+    from selfplay.checkpoint import ContextualPolicy
+
+    policy = ContextualPolicy.load(SHIPPED_POLICY)
+    w = np.array([[0.95, 0.05], [0.05, 0.95]])
+    played = simulate_returns(VectorArena(2), policy, w, episodes=16, bot=HeuristicBot(),
+                              seed=1)
+    experts = {0: played.returns[0], 1: played.returns[1]}
+    cfg = IRLConfig.derk(iterations=8, n_sim=4, n_w=8, n_expert=16)
+    res = solve_population(experts, policy, lambda n: VectorArena(n), cfg, seed=2,
+                           bot=HeuristicBot(), progress=False)
+    dealer, healer = res.weights[res.for_user(0), 0], res.weights[res.for_user(1), 0]
+    assert dealer > 0.5 > healer
