@@ -8,7 +8,9 @@ import arena
 sb3 = pytest.importorskip("stable_baselines3")
 
 
-def test_sb3_ppo_trains_on_the_single_agent_view():
+def test_sb3_ppo_runs_on_the_single_agent_view():
+    """SB3's PPO learns from and acts in the view (an integration check, not a learning
+    one: 2,048 steps are far too few to improve on the arena's returns)."""
     env = arena.SingleAgentArena(weights=[1.0, 0.0])
     model = sb3.PPO("MlpPolicy", env, n_steps=256, batch_size=64, n_epochs=2, seed=0,
                     device="cpu", verbose=0)

@@ -31,8 +31,7 @@ def test_pipeline_end_to_end(tmp_path: Path, capsys) -> None:
     assert [r["K"] for r in s["skl_table"]] == [2, 3]
     for r in s["skl_table"]:
         assert r["irl_env_steps_per_user"] == 30 * 150  # I * N_sim * 150: IRL steps only
-        assert r["median_skl"] >= 0 and r["baseline_1_over_K"] > 0.3
-        assert r["normalised_regret_mean"] > 0
+        assert r["baseline_1_over_K"] > 0.3  # what recovery is measured against (below)
     a = s["airl_comparison"]
     assert a["airl"]["users"] == [0, 1] and a["warm"]["users"] == [1]
     assert a["pretrain_steps"] >= 20000 and "break-even" in a["note"]
@@ -50,6 +49,18 @@ def test_pipeline_end_to_end(tmp_path: Path, capsys) -> None:
     np.testing.assert_allclose([r["median_skl"] for r in s2["skl_table"]],
                                [r["median_skl"] for r in s["skl_table"]])  # fmt: skip
     assert "airl_comparison" not in s2
+
+
+def test_recovers_the_weights_at_a_small_budget(tmp_path: Path) -> None:
+    """K = 2 with enough pretraining (100k steps, ~20 s): the recovered weights are far closer
+    to the truth than the 1/K guess, and as good as the true ones by the regret."""
+    out = tmp_path / "nav"
+    assert main(["--out", str(out), "--quick", "--ks", "2", "--users", "4", "--episodes", "8",
+                 "--pretrain-steps", "100000", "--irl-iterations", "40", "--smooth", "5",
+                 "--regret-episodes", "4", "--airl-users", "0", "--no-progress"]) == 0
+    (row,) = json.loads((out / "summary.json").read_text())["skl_table"]
+    assert row["median_skl"] < 0.1 * row["baseline_1_over_K"]
+    assert 0.95 < row["normalised_regret_mean"] < 1.05
 
 
 def test_steps_to_reach_and_help(capsys) -> None:
