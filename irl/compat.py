@@ -3,6 +3,9 @@ simulation, so a mismatch is an error that names what differs, never a silent wr
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
+import json
 from typing import Any
 
 import numpy as np
@@ -29,11 +32,52 @@ def env_factory_from_config(env_config: dict[str, Any]) -> EnvFactory:
                      "VectorNavigation)")  # fmt: skip
 
 
+def policy_env_config(policy: ContextualPolicy) -> dict[str, Any] | None:
+    """The environment a policy was trained in, as ``config_dict()`` gives it (tagged with
+    ``"env"``), from whichever form its checkpoint stores; None when it stores none."""
+    meta = policy.metadata
+    if meta.get("env_config") is not None:
+        return dict(meta["env_config"])
+    if meta.get("arena_config") is not None:
+        return {"env": "VectorArena", **meta["arena_config"]}
+    if meta.get("nav_config") is not None:
+        return {"env": "VectorNavigation", **meta["nav_config"]}
+    return None
+
+
+def config_differences(expected: dict[str, Any], actual: dict[str, Any]) -> list[str]:
+    """``"field: expected vs actual"`` for every field where two environment configurations
+    differ (missing fields take the engine's defaults, so older files compare fairly)."""
+    a, b = _normalised(expected), _normalised(actual)
+    return [f"{k}: {a.get(k)!r} vs {b.get(k)!r}" for k in sorted(set(a) | set(b))
+            if a.get(k) != b.get(k)]
+
+
+def _normalised(config: dict[str, Any]) -> dict[str, Any]:
+    cfg = dict(config)
+    kind = cfg.pop("env", "VectorArena")
+    if kind == "VectorArena":
+        # A config the engine refuses is compared as stored, field by field.
+        with contextlib.suppress(TypeError, ValueError):
+            cfg = ArenaConfig.from_dict(cfg).to_dict()
+    elif kind == "VectorNavigation":
+        defaults = dataclasses.asdict(NavConfig())
+        cfg = {**defaults, **cfg}
+    return {"env": kind, **json.loads(json.dumps(cfg))}  # tuples and lists alike
+
+
 def check_match(policy: ContextualPolicy, env_factory: EnvFactory) -> None:
-    """Raise ValueError if the policy cannot act in the env (shapes or names differ)."""
+    """Raise ValueError if the policy cannot act in the env: shapes or names differ, or the
+    environment it was trained in differs from this one (every differing field is named)."""
     env = env_factory(1)
     arch = policy.module.architecture()
     problems = []
+    trained_in = policy_env_config(policy)
+    if trained_in is not None:
+        diff = config_differences(trained_in, env.config_dict())
+        if diff:
+            problems.append("the policy was trained in another environment (policy vs this "
+                            "one): " + ", ".join(diff))
     if arch["obs_size"] != env.observation_size:
         problems.append(f"policy takes {arch['obs_size']} observation features, the env "
                         f"has {env.observation_size}")  # fmt: skip
@@ -51,4 +95,4 @@ def check_match(policy: ContextualPolicy, env_factory: EnvFactory) -> None:
         problems.append(f"policy sub-rewards {policy.subreward_names} vs env "
                         f"{list(env.subreward_names)}")  # fmt: skip
     if problems:
-        raise ValueError("policy and demonstrations do not match: " + "; ".join(problems))
+        raise ValueError("policy and environment do not match: " + "; ".join(problems))

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from arena import VectorArena
+from arena.config import PRESETS as PRESETS_ARENA
 from arena.navigation import NavConfig, VectorNavigation
 from irl.demos import save_demos
 from irl.gradient import PRESETS, IRLConfig, irl_loss, shard, solve_population
@@ -295,3 +296,31 @@ def test_gradient_irl_tells_two_far_apart_arena_players_apart() -> None:
                            bot=HeuristicBot(), progress=False)
     dealer, healer = res.weights[res.for_user(0), 0], res.weights[res.for_user(1), 0]
     assert dealer > 0.5 > healer
+
+
+def test_infer_refuses_demonstrations_of_another_arena_naming_every_field(tmp_path: Path,
+                                                                         capsys) -> None:
+    from irl.infer import main
+    from irl.shipped import SHIPPED_POLICY
+    from selfplay.checkpoint import ContextualPolicy
+
+    other = PRESETS_ARENA["pistol"].replace(max_steps=60, move_speed=10.0)
+    played = simulate(VectorArena(1, other), ContextualPolicy.load(SHIPPED_POLICY),
+                      np.array([0.5, 0.5]), episodes=1, bot=HeuristicBot(), seed=0)
+    demos = save_demos(tmp_path / "pistol.npz", played)
+    assert main(["--policy", str(SHIPPED_POLICY), "--demos", str(demos), "--out",
+                 str(tmp_path / "out"), "--method", "gradient", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    for field in ("loadout", "max_steps", "move_speed"):
+        assert field in err, err
+    assert not (tmp_path / "out" / "recovered_weights.csv").exists()
+
+
+def test_derk_experiment_refuses_an_arena_the_policy_was_not_trained_in(tmp_path: Path,
+                                                                        capsys) -> None:
+    from irl.experiments.derk import main
+
+    assert main(["--out", str(tmp_path / "run"), "--arena", "pistol", "--users-scale",
+                 "0.05", "--episodes", "1", "--iterations", "1", "--n-sim", "1",
+                 "--no-progress"]) == 2
+    assert "loadout" in capsys.readouterr().err
