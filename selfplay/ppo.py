@@ -145,7 +145,9 @@ class PPOTrainer:
         )
         self.steps_per_update = c.rollout_steps * self.learner_rows.size
         self.num_updates = max(1, math.ceil(c.total_steps / self.steps_per_update))
-        self.update, self.global_step = 0, 0
+        # global_step counts learner rows x steps, the budget of total_steps (dead units'
+        # rows included); active_steps counts the transitions where a learner acted.
+        self.update, self.global_step, self.active_steps = 0, 0, 0
         k = len(env.subreward_names)
         self.rollout.reset(int(seed))
         self._weights = np.zeros((n, k))
@@ -334,11 +336,13 @@ class PPOTrainer:
         stats = self.optimise(buf, advantages, returns)
         self.update += 1
         self.global_step += self.steps_per_update
+        self.active_steps += int(stats["num_samples"])
         elapsed = time.perf_counter() - start
         eps = buf.episodes
         k = self._weights.shape[1]
         stats.update(
-            update=self.update, global_step=self.global_step, lr_actor=lr_actor,
+            update=self.update, global_step=self.global_step, active_steps=self.active_steps,
+            lr_actor=lr_actor,
             lr_critic=lr_critic, episodes=eps, num_episodes=len(eps),
             episode_return_mean=float(np.mean([e.episode_return for e in eps])) if eps else
             float("nan"),
@@ -385,6 +389,7 @@ class PPOTrainer:
             "critic_opt": self.critic_opt.state_dict(),
             "update": self.update,
             "global_step": self.global_step,
+            "active_steps": self.active_steps,
             "torch_rng": self.generator.get_state(),
             "sampler": self.sampler.state_dict(),
             "carry": to_torch_tree(self._carry()),
@@ -399,6 +404,7 @@ class PPOTrainer:
         self.actor_opt.load_state_dict(state["actor_opt"])
         self.critic_opt.load_state_dict(state["critic_opt"])
         self.update, self.global_step = int(state["update"]), int(state["global_step"])
+        self.active_steps = int(state.get("active_steps", 0))  # absent in older checkpoints
         self.generator.set_state(state["torch_rng"])
         self.sampler.load_state_dict(state["sampler"])
         if state.get("env") is not None and hasattr(self.env, "load_state_dict"):

@@ -220,6 +220,8 @@ def test_inactive_rows_excluded_and_opponent_rows() -> None:
     stats = tr.train_update()
     # rows 0, 2 act 20 steps; row 1 acts 4 of every 10 steps
     assert stats["num_samples"] == 20 + 20 + 8
+    # The step budget counts every learner row; active_steps only the transitions that acted.
+    assert stats["global_step"] == 3 * 20 and stats["active_steps"] == 48 == tr.active_steps
     lengths = sorted((e.row, e.length) for e in stats["episodes"])
     assert lengths == [(0, 10), (0, 10), (1, 4), (1, 4), (2, 10), (2, 10)]
     # Navigation allows every choice, so the opponent is told so with mask=None.
