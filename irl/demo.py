@@ -2,8 +2,10 @@
 
     python -m irl.demo [--out runs/demo]
 
-1. load the contextual policy shipped with the package (``irl/data/derk_policy.pt``, trained
-   by ``python -m selfplay.train``; ``--retrain`` trains a fresh one instead);
+1. load the contextual policy shipped with the package (``irl/data/derk_policy_v2.pt``,
+   trained by ``python -m selfplay.train`` on the Derk event pair (damage dealt to units, HP
+   healed); ``--retrain`` trains a fresh one instead, ``--policy`` takes any other, e.g.
+   the paper's pair ``irl/data/derk_policy.pt``);
 2. simulate a population of players with known weights: the paper's two sub-populations
    (w_dmg ~ Beta(127.2, 31.8), attackers, and Beta(9.6, 17.8), healers), each player's
    episodes played by the contextual policy on unit home_0 against heuristic bots;
@@ -54,7 +56,7 @@ def load_or_train(args: argparse.Namespace, out: Path) -> tuple[ContextualPolicy
         return ContextualPolicy.load(args.policy), args.policy
     if args.retrain or not DEFAULT_POLICY.exists():
         why = "--retrain" if args.retrain else f"no shipped policy at {DEFAULT_POLICY}"
-        print(f"training a contextual policy ({why}); this takes about 20-30 minutes on a "
+        print(f"training a contextual policy ({why}); this takes about 5-10 minutes on a "
               "2-core CPU", file=sys.stderr)
         path = train_policy(out, seed=args.seed)
         return ContextualPolicy.load(path), str(path)
@@ -109,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
     p.add_argument("--policy", default=None, help="use this checkpoint, not the shipped one")
     p.add_argument("--retrain", action="store_true",
-                   help="train a fresh contextual policy first (20-30 min on 2 cores)")
+                   help="train a fresh contextual policy first (5-10 min on 2 cores)")
     p.add_argument("--users-scale", type=float, default=1.0,
                    help="scale both sub-populations (default 1.0: 20 + 25 players)")
     p.add_argument("--method", choices=("auto", "amortised", "gradient"), default="auto",

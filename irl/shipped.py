@@ -11,7 +11,12 @@ PAPER_PAIR_POLICY = DATA / "derk_policy.pt"
 SHIPPED_POLICY = PAPER_PAIR_POLICY
 """The first shipped policy, which other tools and benchmarks measure against."""
 SHIPPED_CARD = SHIPPED_POLICY.with_suffix(".json")
-DEFAULT_POLICY = SHIPPED_POLICY
+SHIPPED_POLICY_V2 = DATA / "derk_policy_v2.pt"
+"""The second: the Derk event pair (damage_to_units, hp_healed), 2M steps, chosen for
+identifiability on validation seeds (issue 12); its card ``derk_policy_v2.json`` and its
+response models (sampling and greedy) lie beside it."""
+SHIPPED_CARD_V2 = SHIPPED_POLICY_V2.with_suffix(".json")
+DEFAULT_POLICY = SHIPPED_POLICY_V2
 """The default policy of the main job ``irl.demo`` and of ``irl.experiments.derk``."""
 
 

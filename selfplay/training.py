@@ -145,9 +145,11 @@ class TrainConfig:
         return dataclasses.replace(PRESETS[self.preset], **changes)
 
 
-# The settings the shipped policy and the README's figures come from (see the README).
+# The settings the shipped policy (irl/data/derk_policy_v2.pt) comes from, chosen for
+# identifiability on validation seeds (README, "Training a contextual policy"): the Derk
+# event pair, 2M learner steps. The first shipped policy was the paper's pair at 10M.
 RECOMMENDED: dict[str, Any] = {
-    "mode": "shared", "total_steps": 10_000_000,
+    "mode": "shared", "total_steps": 2_000_000, "subrewards": ("damage_to_units", "hp_healed"),
     "ppo": ("episodes_per_update=1", "norm_adv_per_context=true"),
 }
 

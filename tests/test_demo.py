@@ -6,7 +6,15 @@ import numpy as np
 
 from arena import OBSERVATION_NAMES, PAPER
 from irl.demo import main
-from irl.shipped import SHIPPED_CARD, SHIPPED_POLICY
+from irl.response import load_response
+from irl.shipped import (
+    DEFAULT_POLICY,
+    SHIPPED_CARD,
+    SHIPPED_CARD_V2,
+    SHIPPED_POLICY,
+    SHIPPED_POLICY_V2,
+    response_files,
+)
 from selfplay.checkpoint import save_policy
 from selfplay.policy import ContextualActorCritic
 from selfplay.train import load_arena_policy
@@ -61,3 +69,18 @@ def test_demo_amortised_simulates_a_response_model_when_none_is_given(tmp_path, 
     assert (out / "response.npz").exists() and (out / "cross_plot.png").stat().st_size > 0
     rows = json.loads((out / "recovered_weights.json").read_text())
     assert "lower_damage_to_units" in json.dumps(rows)
+
+
+def test_the_main_jobs_default_is_the_v2_policy_with_its_response_models():
+    """The default policy plays the arena its card names, and the response models shipped
+    beside it are of this very policy (their sha256 is checked), sampling then greedy."""
+    assert DEFAULT_POLICY == SHIPPED_POLICY_V2 != SHIPPED_POLICY
+    policy = load_arena_policy(SHIPPED_POLICY_V2)
+    card = json.loads(SHIPPED_CARD_V2.read_text())
+    assert policy.subreward_names == card["subrewards"] == ["damage_to_units", "hp_healed"]
+    assert card["command"].startswith("python -m selfplay.train") and card["train_time_s"] > 0
+    files = response_files(SHIPPED_POLICY_V2)
+    assert [f.name for f in files] == card["response_models"]
+    models = [load_response(f, policy) for f in files]
+    assert [bool(m.info["deterministic"]) for m in models] == [False, True]
+    assert policy.metadata["env_config"]["subrewards"] == card["subrewards"]

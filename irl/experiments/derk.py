@@ -45,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", help="contextual policy checkpoint (default: the one shipped "
                    "in irl/data, or a freshly trained one with --retrain)")
     p.add_argument("--retrain", action="store_true", help="train the contextual policy with "
-                   "python -m selfplay.train first (20-30 min on 2 cores)")
+                   "python -m selfplay.train first (5-10 min on 2 cores)")
     p.add_argument("--arena", choices=sorted(ARENA_PRESETS), default=None,
                    help="arena preset to play (default: the arena stored in the policy's "
                         "checkpoint, e.g. its sub-rewards)")
