@@ -16,7 +16,9 @@
 Interactions are env steps: one agent step in one navigation task. cRL+IRL counts only its
 IRL simulation steps (I * N_sim * 150 per user); pretraining is reported apart. AIRL counts
 its generator's env steps (N_sim * 150 per iteration). The recovered w of cRL+IRL is the
-trailing mean over ``--smooth`` iterations (the paper smooths over 50), AIRL's is its raw w.
+trailing mean over ``--smooth`` iterations (the paper smooths over 50), and AIRL's the same
+trailing mean of its iterates, so both are judged alike. Pretraining runs ``pretrain_envs``
+tasks in parallel (64 by default; Table 1 uses one), which changes how its env steps compare.
 """
 
 from __future__ import annotations
@@ -212,7 +214,9 @@ def run_airl(kres: dict[str, Any], exp: NavExperiment, out: Path, progress: bool
         warm[u] = a.train(exp.warm_iterations, progress=progress)
 
     def curve(rs: dict[int, Any]) -> dict[str, Any]:
-        c = np.stack([skl(w_true[u][None], rs[u].w_history) for u in rs], axis=1)
+        # The same trailing mean as cRL+IRL's recovered w, so both are judged alike.
+        c = np.stack([skl(w_true[u][None], smooth(rs[u].w_history, exp.smooth)) for u in rs],
+                     axis=1)
         return {"steps": next(iter(rs.values())).env_steps, "users": list(rs), **quantiles(c)}
 
     out_ = {"users": users, "warm_users": users[1:], "airl": curve(runs),
@@ -312,7 +316,8 @@ def write_outputs(out: Path, exp: NavExperiment, results: dict[int, dict[str, An
         nav_plots.write_csv(out / "skl_vs_interactions.csv", rows)
         pre = int(results[exp.airl_k]["pretrain_meta"]["total_steps"])
         a = cmp.get("airl", {})
-        note = (f"pretraining of the contextual policy: {pre:,} env steps; break-even "
+        note = (f"pretraining of the contextual policy: {pre:,} env steps over "
+                f"{exp.pretrain_envs} parallel tasks (Table 1: 1); break-even "
                 f"population: {a.get('break_even_users', float('nan')):.3g} users; AIRL on "
                 f"users {airl['users']}, warmstart on {airl['warm_users']}")
         nav_plots.plot_skl_vs_interactions(out / "fig2_right_skl_vs_interactions.png",
