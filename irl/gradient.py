@@ -70,7 +70,7 @@ class IRLConfig:
     clamp: bool = False
     """B.2: minimise max(0, L) (the nav preset) instead of L."""
     init: str = "random"
-    """random: nu ~ N(0, init_scale^2) per user (paper); "uniform": 0."""
+    """random: nu ~ N(0, init_scale^2) per user (paper); uniform: nu = 0."""
     init_scale: float = 1.0
     """Our choice: std of the random initial nu."""
     deterministic: bool = False

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from arena.cli import fields_help
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
 from irl.compat import check_match, env_factory_from_config
 from irl.demos import load_demos, user_names
@@ -86,6 +87,8 @@ def true_weights(demos: Trajectories) -> dict[int, np.ndarray]:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m irl.infer", description=__doc__,
+        epilog=fields_help(IRLConfig, "Gradient IRL's hyperparameters (IRLConfig; --preset "
+                                      "picks Table 2's values, the options above override):"),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )  # fmt: skip
     p.add_argument("--policy", required=True, help="contextual policy checkpoint "

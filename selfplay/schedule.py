@@ -26,7 +26,7 @@ class SelfPlayConfig:
     """How self-play is arranged. Defaults follow Section 4.2.2 of the paper."""
 
     mode: str = "frozen"
-    """frozen (the paper), "pool" of past snapshots, or "shared" (all learn)."""
+    """frozen (the paper), pool of past snapshots, or shared (all learn)."""
     refresh_every: int = 20
     """Updates between copies of the learner into the bots (paper: 20)."""
     pool_size: int = 5
