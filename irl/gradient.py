@@ -36,7 +36,7 @@ import torch
 from tqdm import tqdm
 
 from arena.cli import positive_int, positive_number
-from arena.protocol import BatchedEnv
+from arena.protocol import BatchedEnv, check_simplex
 from irl.seeds import SeedTag
 from irl.trajectories import (
     BotPolicy,
@@ -210,7 +210,8 @@ def solve_population(expert: Mapping[int, np.ndarray] | Sequence[np.ndarray] | T
                      seed: int = 0, user_ids: Sequence[int] | None = None,
                      bot: BotPolicy | None = None, learner_unit: int = 0,
                      shard_size: int | None = None, progress: bool = True,
-                     callback: Callable[[int, np.ndarray], None] | None = None) -> IRLResult:
+                     callback: Callable[[int, np.ndarray], None] | None = None,
+                     init_weights: Mapping[int, np.ndarray] | None = None) -> IRLResult:
     """Recover every user's w from their expert sub-reward returns (Algorithm 2, 5-8).
 
     Args:
@@ -226,6 +227,8 @@ def solve_population(expert: Mapping[int, np.ndarray] | Sequence[np.ndarray] | T
             result per user is the same for any value.
         progress: show a tqdm bar over iterations.
         callback: ``callback(iteration, w (U, K))`` after every iteration.
+        init_weights: {user id: w} to start from instead of ``config.init`` (e.g. the
+            amortised estimate, which gradient IRL then refines).
     """
     ids, data = _as_user_list(expert, user_ids)
     if shard_size is not None and shard_size < len(ids):
@@ -233,12 +236,13 @@ def solve_population(expert: Mapping[int, np.ndarray] | Sequence[np.ndarray] | T
             solve_population(dict(zip(ids[i:i + shard_size], data[i:i + shard_size],
                                       strict=True)),  # fmt: skip
                              policy, env_factory, config, seed, None, bot, learner_unit,
-                             None, progress, callback)
+                             None, progress, callback, init_weights)
             for i in range(0, len(ids), shard_size)
         ]
         return IRLResult.concat(parts)
+    nu0 = _initial_nu(ids, data[0].shape[1], config, seed, init_weights)
     return _solve_batch(ids, data, policy, env_factory, config, seed, bot, learner_unit,
-                        progress, callback)
+                        progress, callback, nu0)
 
 
 class _RecentReturns:
@@ -259,9 +263,18 @@ class _RecentReturns:
         return torch.as_tensor(self.ring[:, :self.filled].mean(axis=1))
 
 
-def _initial_nu(ids: Sequence[int], k: int, config: IRLConfig, seed: int) -> np.ndarray:
+def _initial_nu(ids: Sequence[int], k: int, config: IRLConfig, seed: int,
+                init_weights: Mapping[int, np.ndarray] | None = None) -> np.ndarray:
     nu0 = np.zeros((len(ids), k))
-    if config.init == "random":
+    if init_weights is not None:
+        missing = [u for u in ids if u not in init_weights]
+        if missing:
+            raise ValueError(f"init_weights: no starting w for users {missing[:10]}")
+        for j, u in enumerate(ids):
+            w = check_simplex(init_weights[u], k, f"init_weights[{u}]")
+            nu0[j] = np.log(np.maximum(w, 1e-6))  # softmax(nu0) = w, kept off -inf
+            nu0[j] -= nu0[j].mean()
+    elif config.init == "random":
         for j, u in enumerate(ids):
             rng = np.random.default_rng(user_seed(seed, u, SeedTag.IRL_INIT))
             nu0[j] = rng.normal(0.0, config.init_scale, k)
@@ -280,7 +293,8 @@ def _expert_means(data: Sequence[np.ndarray], rngs: Sequence[np.random.Generator
 def _solve_batch(ids: list[int], data: list[np.ndarray], policy: PolicyLike,
                  env_factory: EnvFactory, config: IRLConfig, seed: int,
                  bot: BotPolicy | None, learner_unit: int, progress: bool,
-                 callback: Callable[[int, np.ndarray], None] | None) -> IRLResult:
+                 callback: Callable[[int, np.ndarray], None] | None,
+                 nu0: np.ndarray) -> IRLResult:
     """Every user of ``ids`` side by side in one batched env (see :func:`solve_population`)."""
     start = time.perf_counter()
     c, n_users, k = config, len(ids), data[0].shape[1]
@@ -290,7 +304,7 @@ def _solve_batch(ids: list[int], data: list[np.ndarray], policy: PolicyLike,
     if len(env.subreward_names) != k:
         raise ValueError(f"env has {len(env.subreward_names)} sub-rewards, experts have {k}")
     rows = default_learner_rows(env, learner_unit)
-    nu = torch.tensor(_initial_nu(ids, k, c, seed), dtype=torch.float64, requires_grad=True)
+    nu = torch.tensor(nu0, dtype=torch.float64, requires_grad=True)
     expert_rngs = [np.random.default_rng(user_seed(seed, u, SeedTag.IRL_EXPERT_BATCH))
                    for u in ids]
     opt = torch.optim.Adam([nu], lr=c.lr)

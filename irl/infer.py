@@ -111,6 +111,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="amortised: episodes per design point when building the model")
     p.add_argument("--response-grid", type=int, default=DesignConfig().grid,
                    help="amortised: design points per axis when building the model")
+    p.add_argument("--refine", type=int, default=0, metavar="K", help="amortised: then run K "
+                   "gradient-IRL iterations (the --preset's other settings) from every "
+                   "player's posterior mean; w becomes the refined one, the intervals stay "
+                   "the amortised posterior's (default 0: no refinement)")
     p.add_argument("--level", type=float, default=0.9, help="amortised: credible level "
                    "of the intervals (default 0.9)")
     p.add_argument("--preset", choices=sorted(PRESETS),
@@ -208,13 +212,14 @@ def response_for(args: argparse.Namespace, policy: ContextualPolicy, demos: Traj
     return models
 
 
-def print_intervals(ids: Sequence[int], post: Posterior, sub: Sequence[str],
-                    names: dict[int, str], truth: dict[int, np.ndarray]) -> None:
+def print_intervals(ids: Sequence[int], point: np.ndarray, post: Posterior,
+                    sub: Sequence[str], names: dict[int, str], truth: dict[int, np.ndarray]
+                    ) -> None:
     head = ["user", "name", *[f"w_{n}" for n in sub], f"{post.level:.0%} interval"]
     head += [f"true_{n}" for n in sub] if truth else []
     print("  ".join(f"{h:>12}" for h in [*head, "episodes", "wide"]))
     for j, u in enumerate(ids):
-        cells = [str(u), names.get(u, str(u))[:12], *[f"{x:.3f}" for x in post.mean[j]],
+        cells = [str(u), names.get(u, str(u))[:12], *[f"{x:.3f}" for x in point[j]],
                  f"[{post.lower[j, 0]:.2f}, {post.upper[j, 0]:.2f}]"]  # fmt: skip
         if truth:
             cells += [f"{x:.3f}" for x in truth.get(u, np.full(len(sub), np.nan))]
@@ -240,25 +245,36 @@ def run_amortised(args: argparse.Namespace, policy: ContextualPolicy, demos: Tra
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    seconds = time.perf_counter() - t0
     out, sub = Path(args.out), tuple(demos.subreward_names)
+    point, extra = post.mean, {}
+    if args.refine > 0:
+        refined = solve_population(
+            demos, policy, factory, replace(config_from_args(args), iterations=args.refine),
+            seed=args.seed, user_ids=ids, bot=bot, learner_unit=args.learner_unit,
+            shard_size=args.shard_size, progress=not args.no_progress,
+            init_weights={u: post.mean[j] for j, u in enumerate(ids)})
+        point = refined.weights
+        extra |= {f"amortised_{n}": post.mean[:, k].tolist() for k, n in enumerate(sub)}
+        extra["env_steps"] = refined.env_steps.tolist()
+    seconds = time.perf_counter() - t0
     tw = np.stack([truth.get(u, np.full(len(sub), np.nan)) for u in ids])
-    extra: dict[str, Any] = {"name": [names.get(u, str(u)) for u in ids],
-                             "episodes": post.count.tolist(), "wide": post.wide.tolist()}
+    extra |= {"name": [names.get(u, str(u)) for u in ids],
+              "episodes": post.count.tolist(), "wide": post.wide.tolist()}
     if len(post.levels) > 1:
         extra |= {f"p_{lv}": post.rationality[:, i].tolist() for i, lv in enumerate(post.levels)}
     for k, n in enumerate(sub):
         extra |= {f"lower_{n}": post.lower[:, k].tolist(),
                   f"upper_{n}": post.upper[:, k].tolist(), f"sd_{n}": post.sd[:, k].tolist()}
-    write_results(out, ids, post.mean, sub, tw if truth else None, extra=extra,
+    write_results(out, ids, point, sub, tw if truth else None, extra=extra,
                   summary={"method": "amortised", "level": post.level, "seconds": seconds,
+                           "refine_iterations": args.refine,
                            "response": args.response or str(out / "response_model.npz"),
                            "levels": list(post.levels), "policy": args.policy,
                            "response_info": [m.info for m in models],
                            "demos": args.demos})  # fmt: skip
-    plot_intervals(out / "intervals.png", post.mean[:, 0], post.lower[:, 0], post.upper[:, 0],
+    plot_intervals(out / "intervals.png", point[:, 0], post.lower[:, 0], post.upper[:, 0],
                    tw[:, 0] if truth else None, name=f"w_{sub[0]}", level=post.level)
-    print_intervals(ids, post, sub, names, truth)
+    print_intervals(ids, point, post, sub, names, truth)
     print(f"{len(ids)} users in {seconds:.1f} s (amortised); results in {out}")
     return 0
 

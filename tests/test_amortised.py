@@ -218,6 +218,14 @@ def test_response_and_infer_cli_amortised(tmp_path: Path, capsys) -> None:
     assert load_response(out / "response_model_greedy.npz", pol).info["deterministic"]
     rows = json.loads((out / "recovered_weights.json").read_text())["users"]
     assert all(abs(r["p_sampled"] + r["p_greedy"] - 1) < 1e-9 for r in rows)
+    # --refine K: K gradient-IRL iterations from the amortised estimate.
+    assert infer_main([*args, "--method", "amortised", "--response", str(resp), "--refine", "3",
+                       "--preset", "nav5d", "--n-sim", "2"]) == 0  # fmt: skip
+    rows = json.loads((out / "recovered_weights.json").read_text())["users"]
+    for r in rows:
+        assert r["env_steps"] == 3 * 2 * NAV.max_steps  # K iterations of N_sim episodes
+        assert abs(r["w_hat_goal_0"] + r["w_hat_goal_1"] - 1) < 1e-9
+        assert r["w_hat_goal_0"] != r["amortised_goal_0"]  # it moved from the start
 
 
 def test_rationality_levels_tell_greedy_from_sampling_players(model: ResponseModel) -> None:
