@@ -250,11 +250,12 @@ def test_infer_cli_end_to_end_and_mismatch(tmp_path: Path, capsys) -> None:
 
 def test_derk_experiment_smoke(tmp_path: Path, capsys) -> None:
     from irl.experiments.derk import main
-    from selfplay.training import train_policy
+    from selfplay.training import RECOMMENDED, train_policy
 
     trained = train_policy(tmp_path / "t", mode="frozen", ppo=(), arenas=1, total_steps=600,
                            eval_episodes=1, eval_every=0, quiet=True)
-    assert ContextualPolicy.load(trained).subreward_names == ["dmg", "heal"]
+    # train_policy trains on the recommended sub-rewards (the shipped policy's: issue 12).
+    assert ContextualPolicy.load(trained).subreward_names == list(RECOMMENDED["subrewards"])
     pol = ContextualActorCritic(64, 2, VectorArena(1).action_nvec, seed=0)
     ckpt = save_policy(tmp_path / "derk.pt", pol, {"subreward_names": ["dmg", "heal"]})
     out = tmp_path / "run"
