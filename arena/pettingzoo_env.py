@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
+from gymnasium.utils import EzPickle
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
@@ -43,7 +44,7 @@ def parse_weights(weights: Any, agents: tuple[str, ...], k: int) -> dict[str, np
     return dict.fromkeys(agents, w)
 
 
-class ArenaParallelEnv(ParallelEnv):
+class ArenaParallelEnv(ParallelEnv, EzPickle):
     """A Derk-style 3v3 battle arena on pymunk physics (PettingZoo ``ParallelEnv``).
 
     Two teams of three units, each with a statue to defend, on a 40 x 40 field. A unit moves,
@@ -99,6 +100,13 @@ class ArenaParallelEnv(ParallelEnv):
         render_mode: ``None`` or ``"rgb_array"``.
         max_cycles: episode length in env steps (overrides ``config.max_steps``).
 
+    Copies: ``pickle`` and ``copy.deepcopy`` rebuild the env from its constructor arguments
+    (Gymnasium's ``EzPickle``, as PettingZoo's pistonball does; the pymunk spaces themselves
+    are not copied) and carry over the current weights, so a copy plays the same episode as
+    the original for the same ``reset(seed=...)``. The episode in progress is not copied:
+    reset the copy before stepping it. This is what SuperSuit's ``concat_vec_envs_v1`` and
+    process-based vector envs need.
+
     Version history:
         v0: first release.
     """
@@ -111,6 +119,8 @@ class ArenaParallelEnv(ParallelEnv):
     def __init__(self, config: ArenaConfig | None = None, weights: Any = None,
                  include_weights: bool = True, render_mode: str | None = None,
                  max_cycles: int | None = None, **overrides: Any) -> None:
+        EzPickle.__init__(self, config=config, weights=weights, include_weights=include_weights,
+                          render_mode=render_mode, max_cycles=max_cycles, **overrides)
         if max_cycles is not None:
             overrides["max_steps"] = int(max_cycles)
         self.config = make_config(config, overrides)
@@ -126,6 +136,19 @@ class ArenaParallelEnv(ParallelEnv):
         given = {} if weights is None else parse_weights(weights, AGENT_NAMES, self.k)
         self._weights = {**uniform, **given}  # agents not named keep uniform weights
         self._push_weights()
+
+    def __getstate__(self) -> dict[str, Any]:
+        # The constructor's arguments and the weights now in force (reset options may have
+        # changed them); never the engine, whose pymunk objects cannot be pickled.
+        return {**EzPickle.__getstate__(self), "weights_now": self._weights}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        state = dict(state)
+        weights = state.pop("weights_now", None)
+        EzPickle.__setstate__(self, state)
+        if weights is not None:
+            self._weights = {a: np.array(w, np.float64) for a, w in weights.items()}
+            self._push_weights()
 
     # ------------------------------------------------------------------ spaces
     @functools.cache  # noqa: B019 - PettingZoo wants the same object back

@@ -7,6 +7,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.utils import EzPickle
 
 from arena.actions import ACTION_NVEC, split_mask
 from arena.config import ArenaConfig
@@ -17,7 +18,7 @@ from arena.protocol import Policy, check_simplex
 from arena.render import render_arena
 
 
-class SingleAgentArena(gym.Env):
+class SingleAgentArena(gym.Env, EzPickle):
     """One unit of the battle arena as a Gymnasium env; the other five follow given policies.
 
     Observation space: ``Box(64 + K)`` float32, the unit's Derk features and its reward
@@ -37,6 +38,12 @@ class SingleAgentArena(gym.Env):
         config, render_mode, and keyword overrides of ``ArenaConfig`` fields as for the
         PettingZoo env. The action format is always the discrete one.
 
+    Copies: ``pickle`` and ``copy.deepcopy`` rebuild the env from its constructor arguments
+    (``EzPickle``; ``others`` must then be picklable, as the toolkit's bots and policies are)
+    and keep the weights now in force; a copy plays the same episodes for the same
+    ``reset(seed=...)``, and the episode in progress is not copied. So
+    ``gymnasium.vector.AsyncVectorEnv`` and SB3's ``SubprocVecEnv`` can run it in workers.
+
     Version history:
         v0: first release.
     """
@@ -48,6 +55,9 @@ class SingleAgentArena(gym.Env):
                  weights: Any = None, other_weights: Any = None,
                  config: ArenaConfig | None = None, render_mode: str | None = None,
                  **overrides: Any) -> None:
+        EzPickle.__init__(self, agent=agent, others=others, weights=weights,
+                          other_weights=other_weights, config=config, render_mode=render_mode,
+                          **overrides)
         if agent not in AGENT_NAMES:
             raise ValueError(f"agent: expected one of {AGENT_NAMES}, got {agent!r}")
         self.config = make_config(config, overrides)
@@ -76,6 +86,17 @@ class SingleAgentArena(gym.Env):
             np.concatenate([OBS_LOW, np.zeros(k, np.float32)]),
             np.concatenate([OBS_HIGH, np.ones(k, np.float32)]), dtype=np.float32)
         self.action_space = gym.spaces.MultiDiscrete(ACTION_NVEC)
+
+    def __getstate__(self) -> dict[str, Any]:
+        # Constructor arguments and current weights, never the engine's pymunk objects.
+        return {**EzPickle.__getstate__(self), "weights_now": self.core.weights.copy()}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        state = dict(state)
+        weights = state.pop("weights_now", None)
+        EzPickle.__setstate__(self, state)
+        if weights is not None:
+            self.core.set_weights(weights)
 
     def _full_obs(self, raw: np.ndarray) -> np.ndarray:
         return np.concatenate([raw, self.core.weights.astype(np.float32)], axis=1)
