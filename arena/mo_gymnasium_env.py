@@ -1,0 +1,221 @@
+"""Any Gymnasium environment with a vector reward (MO-Gymnasium) as a batched environment.
+
+MO-Gymnasium's convention: ``step`` returns a numpy reward *vector* whose space is
+``env.unwrapped.reward_space``. :class:`MOGymnasiumBatch` runs ``num_envs`` copies of such an
+env behind the toolkit's batched protocol (:class:`arena.protocol.BatchedEnv`): one row per
+copy, the reward vector as the sub-rewards phi, the scalar reward ``w . phi`` under each
+row's weights, Gymnasium's same-step auto-reset with ``final_obs``. So the rollout loop,
+``irl.trajectories.simulate`` and everything written against the protocol run on it::
+
+    from arena.mo_gymnasium_env import MOGymnasiumBatch
+
+    env = MOGymnasiumBatch("deep-sea-treasure-v0", num_envs=8)
+    obs = env.reset(seed=0)                                    # (8, 2) float32
+
+Supported: ``Discrete`` and ``MultiDiscrete`` actions (``action_nvec`` ``[n]`` or the
+``nvec``; a ``start`` offset is added back); ``Box``, ``Discrete`` (one-hot) and
+``MultiDiscrete`` observations, flattened to float32 and, for a Box with finite bounds,
+scaled to [-1, 1] unless ``scale_observations=False``. Not supported (ValueError naming it):
+continuous (Box) actions, which the toolkit's PPO does not sample, and Dict/Tuple spaces.
+Every action is always allowed (the mask is all True); rows never wait (``active`` is all
+True); a row's episode ends at the env's termination or its time limit (truncation).
+MO-Gymnasium is imported in this module only: ``pip install 'crlirl[mo]'``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from arena.protocol import AUTORESET_MODE, StepBatch, check_simplex
+
+
+@dataclass(frozen=True)
+class MOGymnasiumConfig:
+    """What :class:`MOGymnasiumBatch` was built from (``max_steps`` is the time limit)."""
+
+    env_id: str
+    max_steps: int
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    scale_observations: bool = True
+
+
+def _mo_gymnasium():
+    try:
+        import mo_gymnasium
+    except ImportError as e:
+        raise ImportError("arena.mo_gymnasium_env needs MO-Gymnasium: pip install 'crlirl[mo]' "
+                          "(or pip install 'mo-gymnasium>=1.3.2,<1.4')") from e
+    return mo_gymnasium
+
+
+def _action_nvec(space: spaces.Space) -> tuple[np.ndarray, np.ndarray]:
+    if isinstance(space, spaces.Discrete):
+        return np.array([space.n], np.int64), np.array([space.start], np.int64)
+    if isinstance(space, spaces.MultiDiscrete) and space.nvec.ndim == 1:
+        return space.nvec.astype(np.int64), np.asarray(space.start, np.int64)
+    raise ValueError(f"action space {space}: only Discrete and 1-D MultiDiscrete actions are "
+                     "supported (the toolkit's PPO samples categorical components, not Box)")
+
+
+def _observation_transform(space: spaces.Space, scale: bool):
+    """A function obs -> flat float32 vector, and its length."""
+    if isinstance(space, spaces.Box):
+        low = np.asarray(space.low, np.float64).reshape(-1)
+        high = np.asarray(space.high, np.float64).reshape(-1)
+        finite = np.isfinite(low) & np.isfinite(high) & (high > low)
+        mid = np.where(finite, (low + high) / 2, 0.0)
+        half = np.where(finite, (high - low) / 2, 1.0)
+        if not scale:
+            mid, half = np.zeros_like(mid), np.ones_like(half)
+        return (lambda o: ((np.asarray(o, np.float64).reshape(-1) - mid) / half)
+                .astype(np.float32)), low.size
+    if isinstance(space, spaces.Discrete | spaces.MultiDiscrete):
+        return (lambda o: spaces.flatten(space, o).astype(np.float32)), spaces.flatdim(space)
+    raise ValueError(f"observation space {space}: only Box, Discrete and MultiDiscrete "
+                     "observations are supported")
+
+
+class MOGymnasiumBatch:
+    """``num_envs`` copies of a vector-reward Gymnasium env behind the batched protocol.
+
+    Arguments:
+        env_id: an id for ``mo_gymnasium.make`` (e.g. ``"deep-sea-treasure-v0"``), or
+            ``env_fn``: a callable returning such an env (a vector reward and
+            ``unwrapped.reward_space``), for environments registered elsewhere.
+        num_envs: rows (slots), each its own copy and episode stream.
+        max_episode_steps: the time limit (default: the env's registered one, else 1000).
+        seed: seeds the first ``reset()`` when it is given none.
+        scale_observations: map Box observations with finite bounds to [-1, 1].
+        env_kwargs: passed to ``make`` / ``env_fn``.
+    """
+
+    def __init__(self, env_id: str | None = None, num_envs: int = 1, *, env_fn=None,
+                 max_episode_steps: int | None = None, seed: int | None = None,
+                 scale_observations: bool = True, **env_kwargs: Any) -> None:
+        if (env_id is None) == (env_fn is None):
+            raise ValueError("give exactly one of env_id (an MO-Gymnasium id) and env_fn")
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) \
+                or num_envs < 1:
+            raise ValueError(f"num_envs: expected a positive integer, got {num_envs!r}")
+        if env_fn is None:
+            make = _mo_gymnasium().make
+            kw = dict(env_kwargs)
+            if max_episode_steps is not None:
+                kw["max_episode_steps"] = int(max_episode_steps)
+            self.envs = [make(env_id, **kw) for _ in range(num_envs)]
+        else:
+            self.envs = [env_fn(**env_kwargs) for _ in range(num_envs)]
+            if max_episode_steps is not None:
+                self.envs = [gym.wrappers.TimeLimit(e, int(max_episode_steps))
+                             for e in self.envs]
+        first = self.envs[0]
+        spec = getattr(first, "spec", None)
+        limit = max_episode_steps or getattr(spec, "max_episode_steps", None)
+        name = env_id or getattr(spec, "id", None) or type(first.unwrapped).__name__
+        self.config = MOGymnasiumConfig(str(name), int(limit or 1000), dict(env_kwargs),
+                                        bool(scale_observations))
+        reward_space = getattr(first.unwrapped, "reward_space", None)
+        if not isinstance(reward_space, spaces.Box) or len(reward_space.shape) != 1:
+            raise ValueError(f"{name}: expected a vector reward with a 1-D Box "
+                             f"unwrapped.reward_space, got {reward_space!r}")
+        self.action_nvec, self._action_start = _action_nvec(first.action_space)
+        self._discrete = isinstance(first.action_space, spaces.Discrete)
+        self._flat, d = _observation_transform(first.observation_space, scale_observations)
+        k = int(reward_space.shape[0])
+        self.reward_space = reward_space
+        self.metadata = {"autoreset_mode": AUTORESET_MODE, "env_id": self.config.env_id}
+        self.num_agents = self.num_slots = int(num_envs)
+        self.agents_per_slot = 1
+        self.observation_size = int(d)
+        self.observation_names = tuple(f"obs_{i}" for i in range(d))
+        self.subreward_names = tuple(f"objective_{j}" for j in range(k))
+        self.weights = np.full((self.num_agents, k), 1.0 / k)
+        self._seed = seed
+        self._obs = np.zeros((self.num_agents, d), np.float32)
+        self._started = False
+
+    # --------------------------------------------------------------------- protocol
+    def config_dict(self) -> dict[str, Any]:
+        c = self.config
+        return {"env": type(self).__name__, "env_id": c.env_id, "max_steps": c.max_steps,
+                "env_kwargs": dict(c.env_kwargs), "scale_observations": c.scale_observations,
+                "num_envs": self.num_agents}
+
+    def reset(self, seed: int | list[np.random.SeedSequence] | None = None) -> np.ndarray:
+        """Reset every copy; copy ``j`` is seeded by child ``j`` of ``SeedSequence(seed)``
+        (or by ``seed[j]``), so a slot's episodes depend on its own seed only. Without a seed
+        the copies go on from their generators (the constructor's ``seed`` the first time)."""
+        if seed is None and not self._started and self._seed is not None:
+            seed = self._seed
+        seeds: list[int | None] = [None] * self.num_agents
+        if seed is not None:
+            if isinstance(seed, list | tuple):
+                if len(seed) != self.num_slots or not all(
+                        isinstance(s, np.random.SeedSequence) for s in seed):
+                    raise ValueError(f"seed: expected {self.num_slots} SeedSequences (one per "
+                                     f"slot), got {len(seed)} items")
+                seqs = list(seed)
+            else:
+                if isinstance(seed, bool) or int(seed) != seed:
+                    raise ValueError(f"seed: expected an int or a list, got {seed!r}")
+                seqs = np.random.SeedSequence(int(seed)).spawn(self.num_slots)
+            seeds = [int(s.generate_state(1, np.uint32)[0]) for s in seqs]
+        for i, (e, s) in enumerate(zip(self.envs, seeds, strict=True)):
+            obs, _ = e.reset(seed=s)
+            self._obs[i] = self._flat(obs)
+        self._started = True
+        return self._obs.copy()
+
+    def step(self, actions: np.ndarray) -> StepBatch:
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(actions)
+        n, na = self.num_agents, len(self.action_nvec)
+        if a.shape != (n, na) or a.dtype.kind not in "iu":
+            raise ValueError(f"actions: expected integers of shape ({n}, {na}), got "
+                             f"{a.shape} {a.dtype}")
+        if np.any(a < 0) or np.any(a >= self.action_nvec):
+            raise ValueError(f"actions: expected values in [0, {self.action_nvec.tolist()}), "
+                             f"got {a.min(axis=0).tolist()}..{a.max(axis=0).tolist()}")
+        k = len(self.subreward_names)
+        phi = np.zeros((n, k), np.float32)
+        term = np.zeros(n, bool)
+        trunc = np.zeros(n, bool)
+        final = None
+        start = np.zeros(n, bool)
+        for i, e in enumerate(self.envs):
+            act = a[i] + self._action_start
+            obs, r, terminated, truncated, _ = e.step(int(act[0]) if self._discrete else act)
+            phi[i] = np.asarray(r, np.float32).reshape(k)
+            term[i], trunc[i] = bool(terminated), bool(truncated)
+            flat = self._flat(obs)
+            if terminated or truncated:
+                if final is None:
+                    final = self._obs.copy()  # rows not reset: final_obs == obs
+                final[i] = flat
+                flat = self._flat(e.reset()[0])  # the copy's generator goes on
+                start[i] = True
+            self._obs[i] = flat
+        if final is not None:
+            final[~start] = self._obs[~start]
+        rewards = np.einsum("nk,nk->n", phi.astype(np.float64), self.weights).astype(np.float32)
+        return StepBatch(obs=self._obs.copy(), subrewards=phi, rewards=rewards,
+                         terminated=term, truncated=trunc, active=np.ones(n, bool),
+                         episode_start=start, action_mask=self.action_mask(), final_obs=final)
+
+    def set_weights(self, weights: np.ndarray, rows: np.ndarray | None = None) -> None:
+        w = check_simplex(weights, len(self.subreward_names))
+        idx = slice(None) if rows is None else np.asarray(rows, np.int64)
+        self.weights[idx] = w
+
+    def action_mask(self) -> np.ndarray:
+        return np.ones((self.num_agents, int(self.action_nvec.sum())), bool)
+
+    def close(self) -> None:
+        for e in self.envs:
+            e.close()

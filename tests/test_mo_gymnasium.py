@@ -1,0 +1,94 @@
+"""arena.mo_gymnasium_env: MO-Gymnasium environments behind the batched protocol."""
+
+import json
+
+import numpy as np
+import pytest
+
+from arena.protocol import BatchedEnv
+
+mo_gymnasium = pytest.importorskip("mo_gymnasium")
+from arena.mo_gymnasium_env import MOGymnasiumBatch  # noqa: E402
+
+UP, DOWN = 0, 1  # deep-sea-treasure: the submarine starts at (0, 0); the first treasure is
+# straight below it (0.7), and moving up from the surface goes nowhere
+
+
+def test_deep_sea_treasure_speaks_the_protocol():
+    env = MOGymnasiumBatch("deep-sea-treasure-v0", num_envs=3)
+    assert isinstance(env, BatchedEnv)
+    assert env.observation_size == 2 and env.observation_names == ("obs_0", "obs_1")
+    np.testing.assert_array_equal(env.action_nvec, [4])
+    assert env.subreward_names == ("objective_0", "objective_1")
+    assert env.config.max_steps == 100 and env.metadata["autoreset_mode"].value == "SameStep"
+    json.dumps(env.config_dict())
+    obs = env.reset(seed=0)
+    assert obs.shape == (3, 2) and obs.dtype == np.float32
+    np.testing.assert_array_equal(obs, -1.0)  # (0, 0) of a Box(0, 11) scaled to [-1, 1]
+    assert env.action_mask().shape == (3, 4) and env.action_mask().all()
+
+
+def test_steps_give_the_vector_reward_weighted_and_auto_reset_with_final_obs():
+    env = MOGymnasiumBatch("deep-sea-treasure-v0", num_envs=2)
+    env.reset(seed=0)
+    env.set_weights(np.array([[0.5, 0.5], [0.9, 0.1]]))
+    b = env.step(np.array([[DOWN], [UP]]))
+    np.testing.assert_allclose(b.subrewards, [[0.7, -1.0], [0.0, -1.0]])
+    np.testing.assert_allclose(b.rewards, [0.5 * 0.7 - 0.5, -0.1], rtol=1e-6)
+    np.testing.assert_array_equal(b.terminated, [True, False])
+    np.testing.assert_array_equal(b.episode_start, [True, False])
+    assert b.active.all() and not b.truncated.any()
+    np.testing.assert_allclose(b.final_obs[0], [1 / 5.5 - 1, -1.0])  # (1, 0): the treasure
+    np.testing.assert_array_equal(b.obs[0], [-1.0, -1.0])  # back at the start
+    np.testing.assert_array_equal(b.final_obs[1], b.obs[1])  # not reset: final == obs
+    with pytest.raises(ValueError, match="actions"):
+        env.step(np.array([[4], [0]]))
+
+
+def test_the_time_limit_truncates():
+    env = MOGymnasiumBatch("deep-sea-treasure-v0", num_envs=1, max_episode_steps=5)
+    assert env.config.max_steps == 5
+    env.reset(seed=0)
+    ends = [env.step(np.array([[UP]])) for _ in range(5)]
+    assert [bool(b.truncated[0]) for b in ends] == [False] * 4 + [True]
+    assert ends[-1].episode_start[0] and not ends[-1].terminated[0]
+
+
+def test_a_slot_plays_what_its_own_seed_gives():
+    """Continuous-state mountain car: the start depends on the seed, slot by slot."""
+    seqs = np.random.SeedSequence(5).spawn(3)
+    big = MOGymnasiumBatch("mo-mountaincar-v0", num_envs=3)
+    one = MOGymnasiumBatch("mo-mountaincar-v0", num_envs=1)
+    obs = big.reset(seed=5)
+    np.testing.assert_array_equal(one.reset(seed=[seqs[2]]), obs[2:])
+    assert len({tuple(o) for o in obs}) == 3
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        a = rng.integers(0, 3, size=(3, 1))
+        b, c = big.step(a), one.step(a[2:])
+        np.testing.assert_array_equal(b.obs[2:], c.obs)
+        np.testing.assert_array_equal(b.subrewards[2:], c.subrewards)
+
+
+def test_continuous_actions_are_refused_by_name():
+    with pytest.raises(ValueError, match="only Discrete and 1-D MultiDiscrete actions"):
+        MOGymnasiumBatch("mo-mountaincarcontinuous-v0", num_envs=1)
+
+
+def test_irl_simulate_runs_a_contextual_policy_on_deep_sea_treasure():
+    from irl.trajectories import simulate
+    from selfplay.policy import ContextualActorCritic
+
+    env = MOGymnasiumBatch("deep-sea-treasure-v0", num_envs=4, max_episode_steps=30)
+    policy = ContextualActorCritic(env.observation_size, 2, env.action_nvec, seed=0)
+    w = np.array([[1.0, 0.0], [0.7, 0.3], [0.3, 0.7], [0.0, 1.0]])
+    tr = simulate(env, policy, w, episodes=2, seed=0)
+    assert tr.obs.shape == (8, 30, 2) and tr.actions.shape == (8, 30, 1)
+    assert np.all((tr.lengths >= 1) & (tr.lengths <= 30))
+    np.testing.assert_array_equal(tr.weights, np.repeat(w, 2, axis=0))
+    # The second objective is the time penalty: -1 per step, so its return is -length.
+    np.testing.assert_allclose(tr.subrewards[..., 1].sum(axis=1), -tr.lengths)
+    assert tr.metadata["env_config"]["env_id"] == "deep-sea-treasure-v0"
+    again = simulate(env, policy, w, episodes=2, seed=0)
+    np.testing.assert_array_equal(again.actions, tr.actions)
+    np.testing.assert_array_equal(again.subrewards, tr.subrewards)
