@@ -92,3 +92,24 @@ def test_irl_simulate_runs_a_contextual_policy_on_deep_sea_treasure():
     again = simulate(env, policy, w, episodes=2, seed=0)
     np.testing.assert_array_equal(again.actions, tr.actions)
     np.testing.assert_array_equal(again.subrewards, tr.subrewards)
+
+
+def test_contextual_ppo_trains_on_deep_sea_treasure():
+    """The toolkit's contextual PPO, unchanged, on an environment nobody here wrote (an
+    integration check: two updates, far too few to learn the treasures)."""
+    from selfplay.context import ContextSampler
+    from selfplay.policy import ContextualActorCritic
+    from selfplay.ppo import PPOTrainer
+    from selfplay.ppo_config import PPOConfig
+
+    env = MOGymnasiumBatch("deep-sea-treasure-v0", num_envs=8, max_episode_steps=30)
+    pol = ContextualActorCritic(env.observation_size, 2, env.action_nvec, seed=0)
+    config = PPOConfig.nav5d(episode_length=30, episodes_per_update=2, num_epochs=2,
+                             total_steps=10**9)
+    trainer = PPOTrainer(env, pol, config, ContextSampler(2, seed=0), seed=0)
+    history = trainer.train(total_steps=2 * trainer.steps_per_update)
+    assert len(history) == 2
+    assert all(s["num_episodes"] >= 16 for s in history)  # episodes end and auto-reset
+    for key in ("approx_kl", "explained_variance", "policy_loss", "value_loss",
+                "episode_return_mean"):
+        assert all(np.isfinite(s[key]) for s in history), key
