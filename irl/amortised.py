@@ -249,6 +249,37 @@ def _tables(models: Sequence[ResponseModel], features: Features, config: Amortis
     return tables, smoothed
 
 
+def _policy_spread(model: ResponseModel, ensemble: list[ResponseModel], features: Features,
+                   config: AmortisedConfig) -> np.ndarray:
+    """(D, D) how far other, independently trained policies' feature expectations lie from
+    this policy's, ``mean_j mean_w (m_j(w) - m(w))(m_j(w) - m(w))^T``: the part of a real
+    player's returns that no w of this one policy explains (0 without an ensemble).
+
+    A player is not the policy: at best another policy trained the same way. The spread of
+    such policies around the one inferred with is added to every player's covariance, so the
+    intervals cover that misspecification too."""
+    dim = len(features.names)
+    if not ensemble:
+        return np.zeros((dim, dim))
+    for other in ensemble:
+        model.check(subreward_names=other.subreward_names, env_config=other.env_config,
+                    where="response models of the ensemble")  # fmt: skip
+        if other.design.shape[1] != model.design.shape[1]:
+            raise ValueError("ensemble response models must have the same K")
+        if other.policy_sha256 == model.policy_sha256:
+            raise ValueError("an ensemble member is the policy itself: give other policies")
+    w = support(model.design.shape[1], config)
+
+    def means(m: ResponseModel) -> np.ndarray:
+        fm = replace(m, returns=features(m.returns).astype(np.float64),
+                     subreward_names=features.names)
+        return choose_smoother(fm, config)[0].mean(w)
+
+    base = means(model)
+    d = np.stack([means(m) - base for m in ensemble])  # (J, M, D)
+    return np.einsum("jma,jmb->ab", d, d) / (d.shape[0] * d.shape[1])
+
+
 def _floored(own: np.ndarray, floor: np.ndarray) -> np.ndarray:
     """(P, D, D): ``own`` with every eigenvalue relative to ``floor`` raised to >= 1."""
     low = np.linalg.cholesky(floor)
@@ -359,7 +390,8 @@ class AmortisedEstimator:
     """
 
     def __init__(self, model: ResponseModel | Sequence[ResponseModel],
-                 config: AmortisedConfig = AmortisedConfig()) -> None:
+                 config: AmortisedConfig = AmortisedConfig(),
+                 ensemble: Sequence[ResponseModel] = ()) -> None:
         models = [model] if isinstance(model, ResponseModel) else list(model)
         if not models:
             raise ValueError("no response model given")
@@ -377,6 +409,8 @@ class AmortisedEstimator:
         self.features = Features.fit(models[0], config.features, config.levels)
         self.tables, smoothed = _tables(models, self.features, config)
         self.smoothed = smoothed[0]
+        self.policy_spread = _policy_spread(models[0], list(ensemble), self.features, config)
+        self.tables = replace(self.tables, model_err=self.tables.model_err + self.policy_spread)
 
     @property
     def num_subrewards(self) -> int:

@@ -111,6 +111,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="amortised: episodes per design point when building the model")
     p.add_argument("--response-grid", type=int, default=DesignConfig().grid,
                    help="amortised: design points per axis when building the model")
+    p.add_argument("--ensemble", nargs="+", default=[], metavar="FILE", help="amortised: "
+                   "response models of other policies trained the same way (other seeds); "
+                   "their spread around this policy's widens every interval, for players who "
+                   "are not exactly this policy")
     p.add_argument("--refine", type=int, default=0, metavar="K", help="amortised: then run K "
                    "gradient-IRL iterations (the --preset's other settings) from every "
                    "player's posterior mean; w becomes the refined one, the intervals stay "
@@ -234,7 +238,9 @@ def run_amortised(args: argparse.Namespace, policy: ContextualPolicy, demos: Tra
     t0 = time.perf_counter()
     try:
         models = response_for(args, policy, demos, factory, bot)
-        estimator = AmortisedEstimator(models, AmortisedConfig(level=args.level))
+        ensemble = [load_response(f, env_config=demos.metadata["env_config"])
+                    for f in args.ensemble]
+        estimator = AmortisedEstimator(models, AmortisedConfig(level=args.level), ensemble)
         known = set(int(u) for u in demos.user_ids())
         missing = [u for u in ids if u not in known]
         if missing:
@@ -267,7 +273,7 @@ def run_amortised(args: argparse.Namespace, policy: ContextualPolicy, demos: Tra
                   f"upper_{n}": post.upper[:, k].tolist(), f"sd_{n}": post.sd[:, k].tolist()}
     write_results(out, ids, point, sub, tw if truth else None, extra=extra,
                   summary={"method": "amortised", "level": post.level, "seconds": seconds,
-                           "refine_iterations": args.refine,
+                           "refine_iterations": args.refine, "ensemble": args.ensemble,
                            "response": args.response or str(out / "response_model.npz"),
                            "levels": list(post.levels), "policy": args.policy,
                            "response_info": [m.info for m in models],

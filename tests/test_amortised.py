@@ -265,3 +265,22 @@ def test_random_acting_level_shares_the_policy_hash() -> None:
     assert len(np.unique(actions[:, 0])) > 1  # uniformly random, not the policy's choice
     with pytest.raises(ValueError, match="epsilon"):
         DesignConfig(epsilon=0.2, deterministic=True)
+
+
+def test_a_policy_ensemble_widens_intervals_by_the_spread_of_other_policies(
+        model: ResponseModel) -> None:
+    """Players are at best another policy trained the same way: the spread of other
+    policies' responses around this one's joins every player's covariance. A noisier
+    walker (another "policy") widens the intervals; the policy itself is refused."""
+    other = build_response(Walker(noise=0.6, seed=1), nav_factory, DESIGN, progress=False)
+    other = replace(other, policy_sha256="0" * 64)  # a different policy's file
+    w, returns = draw_players(model, 20, 16, seed=4)
+    plain = AmortisedEstimator(model)(returns)
+    widened_est = AmortisedEstimator(model, ensemble=[other])
+    widened = widened_est(returns)
+    assert np.all(np.linalg.eigvalsh(widened_est.policy_spread) >= -1e-12)
+    assert np.trace(widened_est.policy_spread) > 0
+    assert np.all(widened.sd[:, 0] >= plain.sd[:, 0] - 1e-9)
+    assert widened.sd[:, 0].mean() > 1.2 * plain.sd[:, 0].mean()
+    with pytest.raises(ValueError, match="the policy itself"):
+        AmortisedEstimator(model, ensemble=[model])
