@@ -47,10 +47,8 @@ import numpy as np
 from arena.actions import CAST_HEAL, CAST_MELEE, HEAL_SLOT, MELEE_SLOT
 from arena.config import ALL_SUBREWARDS, ArenaConfig
 from arena.layout import (
-    FOCUS_IS_ENEMY,
     FOCUS_IS_ENEMY_UNIT,
     FOCUS_IS_FRIEND_UNIT,
-    FOCUS_IS_NOT_ENEMY,
     FOCUS_ROW,
     Geometry,
     U,
@@ -58,7 +56,7 @@ from arena.layout import (
     enemy_pairs,
     pick,
 )
-from arena.rules import StepEvents, free_to_act, hp_max, slot_ready, slot_table
+from arena.rules import StepEvents, castable, free_to_act, hp_max, slot_ready
 from arena.state import ArenaState
 
 # Per-step range of every sub-reward, for reward_space (HP amounts are bounded by max HP).
@@ -95,22 +93,6 @@ class SituationTerms(NamedTuple):
     heal: np.ndarray
     dmg_fixed: np.ndarray | None = None
     heal_fixed: np.ndarray | None = None
-
-
-def cast_starts(state: ArenaState, config: ArenaConfig, cast_choice: np.ndarray,
-                ready: np.ndarray, at_focus: np.ndarray) -> np.ndarray:
-    """(A, U) bool: the ordered cast starts this step, the test ``rules.start_casts`` applies
-    (slot ready, a target of the item's kind in range and within the cast arc), without
-    starting anything. tests/test_subrewards.py checks the two agree."""
-    tbl = slot_table(config)
-    slot = np.maximum(cast_choice - 1, 0)
-    go = (cast_choice > 0) & np.take_along_axis(ready, slot[..., None], axis=2)[..., 0]
-    kind = FOCUS_ROW + state.focus
-    go &= np.where(tbl.on_enemy[cast_choice], FOCUS_IS_ENEMY[kind], FOCUS_IS_NOT_ENEMY[kind])
-    go &= at_focus[0] <= tbl.max_range[cast_choice]
-    go &= at_focus[0] >= tbl.min_range[cast_choice]
-    go &= np.abs(at_focus[1]) <= config.cast_arc
-    return go
 
 
 def _wants_fixed(config: ArenaConfig) -> bool:
@@ -153,7 +135,7 @@ def paper_subrewards(state: ArenaState, geo: Geometry, config: ArenaConfig,
                       np.where(focus_mate & melee & edge, -5.0, 0.0))
     if not _wants_fixed(config):
         return SituationTerms(r_dmg, r_heal)
-    starts = cast_starts(state, config, cast_choice, usable, at_focus)
+    starts = castable(state, config, cast_choice, usable, at_focus)
     # A cast that starts is in range and in the arc already; ``close`` keeps the paper's
     # tighter angle (0.24 pi < the 45 degree arc) and, for heals, its 2.16-unit proximity.
     strike = focus_enemy & (cast_choice == CAST_MELEE) & starts & close

@@ -44,7 +44,7 @@ from arena.state import ArenaState
 # Re-exported: the layout is part of what the rules module describes.
 __all__ = [
     "E", "NO_TARGET", "OBS_ENTITIES", "TEAM_OF_ENTITY", "U", "ArenaState", "Geometry",
-    "SlotTable", "StepEvents", "drop_casts", "focusable", "free_to_act", "geometry",
+    "SlotTable", "StepEvents", "castable", "drop_casts", "focusable", "free_to_act", "geometry",
     "hp_max", "movement", "resolve", "slot_ready", "slot_table", "start_casts", "update_focus",
 ]
 
@@ -149,19 +149,21 @@ def _build_slot_table(config: ArenaConfig) -> SlotTable:
                      any_lifesteal=bool(arrays["lifesteal"].any()))
 
 
-def start_casts(state: ArenaState, config: ArenaConfig, slot_choice: np.ndarray,
-                ready: np.ndarray, at_focus: tuple) -> np.ndarray:
-    """Start the ordered casts (slot_choice 1..3, 0 none) that are possible; return (A, U) bool.
+def castable(state: ArenaState, config: ArenaConfig, slot_choice: np.ndarray,
+             ready: np.ndarray, at_focus: tuple) -> np.ndarray:
+    """(A, U) bool: the ordered cast (slot_choice 1..3, 0 none) can start now: the slot is
+    ready, the focus is a target of the item's kind, in range and within the cast arc.
 
-    ``ready`` is ``slot_ready`` and ``at_focus`` ``geo.at(state.focus)`` of this state."""
+    ``ready`` is ``slot_ready`` and ``at_focus`` ``geo.at(state.focus)`` of this state. The
+    one test of the rules for a cast; :func:`start_casts` and the sub-rewards that pay for a
+    started cast both use it."""
     tbl = slot_table(config)
     a = slot_choice.shape[0]
     ordered = slot_choice > 0
     if not ordered.any():
         return ordered
     slot = np.maximum(slot_choice - 1, 0)
-    slot_index = unit_base(a, 3) + slot  # into the (A, U, 3) slot arrays
-    go = ordered & ready.reshape(-1)[slot_index]
+    go = ordered & ready.reshape(-1)[unit_base(a, 3) + slot]
     focus = FOCUS_ROW + state.focus  # into the FOCUS_IS_* tables; no focus reads False
     go &= np.where(tbl.on_enemy[slot_choice], FOCUS_IS_ENEMY[focus], FOCUS_IS_NOT_ENEMY[focus])
     d_focus = at_focus[0]
@@ -169,7 +171,17 @@ def start_casts(state: ArenaState, config: ArenaConfig, slot_choice: np.ndarray,
     if tbl.any_min_range:  # distances are >= 0, so a zero minimum holds everywhere
         go &= d_focus >= tbl.min_range[slot_choice]
     go &= np.abs(at_focus[1]) <= config.cast_arc
+    return go
+
+
+def start_casts(state: ArenaState, config: ArenaConfig, slot_choice: np.ndarray,
+                ready: np.ndarray, at_focus: tuple) -> np.ndarray:
+    """Start the ordered casts that :func:`castable` allows; return them, (A, U) bool."""
+    go = castable(state, config, slot_choice, ready, at_focus)
     if go.any():
+        tbl = slot_table(config)
+        slot = np.maximum(slot_choice - 1, 0)
+        slot_index = unit_base(slot_choice.shape[0], 3) + slot  # into the (A, U, 3) slots
         state.cast_slot = np.where(go, slot, state.cast_slot)
         state.cast_target = np.where(go, state.focus, state.cast_target)
         state.cast_left = np.where(go, tbl.cast[slot_choice], state.cast_left)

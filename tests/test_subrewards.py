@@ -18,8 +18,8 @@ from arena.actions import (
 )
 from arena.config import ArenaConfig
 from arena.layout import U
-from arena.rewards import cast_starts, paper_subrewards, subreward_bounds
-from arena.rules import free_to_act, geometry, slot_ready, start_casts
+from arena.rewards import paper_subrewards, subreward_bounds
+from arena.rules import castable, free_to_act, geometry, slot_ready, start_casts
 
 FOCUS_MATE1 = FOCUS_OWN_STATUE + 1  # a5 = 2: the first teammate
 NAMES = ("dmg", "heal", "dmg_fixed", "heal_fixed")
@@ -210,9 +210,10 @@ def test_a_unit_alive_at_the_time_limit_is_charged_nothing():
 @pytest.mark.parametrize("loadout", [("Talons", None, "HealingGland"),
                                      ("Pistol", None, "HealingGland"),
                                      ("BloodClaws", None, "HealingGland")])
-def test_cast_starts_agrees_with_the_rules(loadout):
-    """``cast_starts`` predicts exactly the casts ``rules.start_casts`` starts, in random
-    situations of random play (every cast choice, every loadout's ranges)."""
+def test_castable_predicts_the_casts_the_rules_start(loadout):
+    """``castable`` (what the fixed sub-rewards pay for) predicts exactly the casts
+    ``rules.start_casts`` starts, in random situations of random play (every cast choice,
+    every loadout's ranges)."""
     cfg = ArenaConfig(loadout=loadout, subrewards=NAMES)
     env = VectorArena(16, cfg, seed=3)
     env.reset()
@@ -223,7 +224,7 @@ def test_cast_starts_agrees_with_the_rules(loadout):
         geo = geometry(st)
         choice = rng.integers(0, 4, size=(16, U))
         ready, at_focus = slot_ready(st, cfg, free_to_act(st)), geo.at(st.focus)
-        predicted = cast_starts(st, cfg, choice, ready, at_focus)
+        predicted = castable(st, cfg, choice, ready, at_focus)
         started = start_casts(st.copy(), cfg, choice, ready, at_focus)
         assert np.array_equal(predicted, started)
         checked += int(started.sum())
