@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from arena import VectorArena
+from arena import ArenaConfig, VectorArena
 from arena.atomic import atomic_write_text
 from irl.compat import check_match
 from irl.gradient import IRLConfig
@@ -105,7 +105,7 @@ def print_table(pop, weights: np.ndarray, summary: dict, first: str = "dmg") -> 
           f"({summary['env_steps_per_user']:,.0f} env steps each; paper: ~11 min on a P100)")
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m irl.demo", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
@@ -136,6 +136,51 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="seed of the population and the IRL")
     p.add_argument("--no-replays", action="store_true", help="skip the rerun recordings")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    return p
+
+
+def infer_amortised(args: argparse.Namespace, policy: ContextualPolicy, policy_path: str,
+                    arena: ArenaConfig, subpops: list, responses: list, out: Path
+                    ) -> tuple[dict, object, np.ndarray]:
+    """The population's posteriors from response models (simulated here if none exist)."""
+    if not responses:
+        path = out / "response.npz"
+        print(f"simulating a response model ({args.grid} x {args.design_episodes} "
+              f"episodes) into {path}", file=sys.stderr)
+        build_response(policy, lambda n: VectorArena(n, arena),
+                       DesignConfig(episodes=args.design_episodes, grid=args.grid),
+                       bot=HeuristicBot(), progress=not args.no_progress).save(path)
+        responses = [path]
+    print(f"policy: {policy_path}\nplayers: {_players(subpops)}; {args.episodes} episodes "
+          f"each; IRL: amortised, response models {[str(r) for r in responses]}")
+    summary, pop, post = run_amortised(policy, out, arena, subpops, args.episodes,
+                                       [Path(r) for r in responses], seed=args.seed,
+                                       policy_path=policy_path)
+    return summary, pop, post.mean
+
+
+def infer_gradient(args: argparse.Namespace, policy: ContextualPolicy, policy_path: str,
+                   arena: ArenaConfig, subpops: list, out: Path
+                   ) -> tuple[dict, object, np.ndarray]:
+    """The population's weights by the paper's gradient IRL at the main job's settings."""
+    config = replace(IRLConfig.derk(), n_sim=args.n_sim, n_w=min(32, args.n_sim))
+    if args.iterations is not None:
+        config = replace(config, iterations=args.iterations)
+    print(f"policy: {policy_path}\nplayers: {_players(subpops)}; {args.episodes} episodes "
+          f"each; IRL: gradient, {config.iterations} iterations x {config.n_sim} simulated "
+          "episodes per player")
+    summary, pop, result = run_experiment(
+        policy, out, arena, subpops, episodes=args.episodes, config=config,
+        seed=args.seed, progress=not args.no_progress, policy_path=policy_path)
+    return summary, pop, result.weights
+
+
+def _players(subpops: list) -> str:
+    return ", ".join(f"{sp.size} {sp.name}" for sp in subpops)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = build_parser()
     args = p.parse_args(argv)
     if args.full:
         args.episodes, args.n_sim = 128, 32
@@ -158,37 +203,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     subpops = [sp.scaled(args.users_scale) for sp in DERK_POPULATION]
-    players = ", ".join(f"{sp.size} {sp.name}" for sp in subpops)
     responses = args.response or response_files(policy_path)
     amortised = args.method == "amortised" or (args.method == "auto" and bool(responses))
     if args.episodes is None:
         args.episodes = 128 if amortised else 64
     if amortised:
-        if not responses:
-            path = out / "response.npz"
-            print(f"simulating a response model ({args.grid} x {args.design_episodes} "
-                  f"episodes) into {path}", file=sys.stderr)
-            build_response(policy, lambda n: VectorArena(n, arena),
-                           DesignConfig(episodes=args.design_episodes, grid=args.grid),
-                           bot=HeuristicBot(), progress=not args.no_progress).save(path)
-            responses = [path]
-        print(f"policy: {policy_path}\nplayers: {players}; {args.episodes} episodes each; "
-              f"IRL: amortised, response models {[str(r) for r in responses]}")
-        summary, pop, post = run_amortised(policy, out, arena, subpops, args.episodes,
-                                           [Path(r) for r in responses], seed=args.seed,
-                                           policy_path=policy_path)
-        weights = post.mean
+        summary, pop, weights = infer_amortised(args, policy, policy_path, arena, subpops,
+                                                list(responses), out)
     else:
-        config = replace(IRLConfig.derk(), n_sim=args.n_sim, n_w=min(32, args.n_sim))
-        if args.iterations is not None:
-            config = replace(config, iterations=args.iterations)
-        print(f"policy: {policy_path}\nplayers: {players}; {args.episodes} episodes each; "
-              f"IRL: gradient, {config.iterations} iterations x {config.n_sim} simulated "
-              "episodes per player")
-        summary, pop, result = run_experiment(
-            policy, out, arena, subpops, episodes=args.episodes, config=config,
-            seed=args.seed, progress=not args.no_progress, policy_path=policy_path)
-        weights = result.weights
+        summary, pop, weights = infer_gradient(args, policy, policy_path, arena, subpops, out)
     print_table(pop, weights, summary, arena.subrewards[0])
     replays = [] if args.no_replays else record_pairs(policy, pop, weights, out, args.seed)
     total = time.perf_counter() - start
