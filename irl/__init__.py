@@ -6,8 +6,7 @@ resolved on first use.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from arena.lazy import lazy_exports
 
 _EXPORTS = {
     "Trajectories": "irl.trajectories",
@@ -24,7 +23,4 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str) -> Any:
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'irl' has no attribute {name!r}")
+__getattr__ = lazy_exports(__name__, _EXPORTS)
