@@ -27,8 +27,8 @@ CSV_FIELDS = csv_fields(("dmg", "heal"))
 class Logger:
     """progress.csv (appended on resume, without the rows after the checkpoint) + TensorBoard."""
 
-    def __init__(self, out: Path, resume_update: int, fields: tuple[str, ...] = CSV_FIELDS
-                 ) -> None:
+    def __init__(self, out: Path, resume_update: int, fields: tuple[str, ...] = CSV_FIELDS,
+                 resume_step: int = 0) -> None:
         self.path, self.fields = out / "progress.csv", fields
         rows = []
         if resume_update and self.path.exists():
@@ -44,7 +44,10 @@ class Logger:
         try:
             from torch.utils.tensorboard import SummaryWriter
 
-            self.tb = SummaryWriter(str(out / "tb"))
+            # A resumed run drops the scalars logged after its checkpoint (by a run that
+            # died later), as progress.csv drops their rows.
+            purge = resume_step + 1 if resume_update else None
+            self.tb = SummaryWriter(str(out / "tb"), purge_step=purge)
         except ImportError:  # tensorboard is optional: the CSV has every figure
             self.tb = None
 

@@ -308,7 +308,7 @@ def train_loop(run: Run, on_update: UpdateHook | None = None) -> float:
     """PPO updates until the step budget, logging and checkpointing; returns the seconds."""
     trainer, opponent, args = run.trainer, run.opponent, run.config
     names = run.env.subreward_names
-    logger = Logger(run.out, trainer.update, csv_fields(names))
+    logger = Logger(run.out, trainer.update, csv_fields(names), trainer.global_step)
     bar = tqdm(total=trainer.num_updates, initial=trainer.update, desc="self-play", unit="upd",
                disable=args.quiet)
     while trainer.update < trainer.num_updates:

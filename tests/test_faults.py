@@ -52,6 +52,13 @@ def test_training_killed_mid_run_resumes_to_the_uninterrupted_result(tmp_path: P
     # At most the update in flight is lost: the checkpoint holds every logged update.
     subprocess.run([*TRAIN, "--out", str(killed), "--resume"], cwd=ROOT, check=True, timeout=600)
     assert _updates(killed) == list(range(1, 13))  # no update twice, none missing
+    # TensorBoard agrees: the killed run's scalars after its checkpoint are purged.
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(killed / "tb"))
+    events.Reload()
+    steps = [e.step for e in events.Scalars("sps")]
+    assert steps == sorted(set(steps)) and len(steps) == 12
     for a, b in zip(_params(straight / "policy.pt"), _params(killed / "policy.pt"), strict=True):
         assert torch.equal(a, b)
 
