@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from tqdm import tqdm
 
@@ -329,14 +330,22 @@ def train_loop(run: Run, on_update: UpdateHook | None = None) -> float:
     return time.perf_counter() - run.start
 
 
+EVAL_SPAWN_KEY = 2**30
+"""Spawn key of the final evaluation's seed, apart from every training arena's."""
+
+
 def finish_run(run: Run, train_time: float) -> dict:
     """Evaluate against heuristic bots, save ``policy.pt`` with its card and the report."""
     args, trainer = run.config, run.trainer
     arena = run.env.config
+    # Arenas the training never saw: its arenas are SeedSequence(seed)'s children.
+    eval_seed = int(np.random.SeedSequence(args.seed, spawn_key=(EVAL_SPAWN_KEY,))
+                    .generate_state(1)[0])
     rows = evaluate_contextual(run.policy.act, W_GRID, episodes=args.eval_episodes,
-                               seed=args.seed, config=arena)
+                               seed=eval_seed, config=arena)
     checks = contextual_checks(rows)
     meta = policy_metadata(arena, run.ppo, context=args.context, seed=args.seed,
+                           evaluation_seed=eval_seed,
                            mode=run.selfplay.mode,
                            global_step=trainer.global_step, updates=trainer.update,
                            train_time_s=round(train_time, 1), commit=run.commit,
