@@ -84,3 +84,17 @@ def test_the_main_jobs_default_is_the_v2_policy_with_its_response_models():
     models = [load_response(f, policy) for f in files]
     assert [bool(m.info["deterministic"]) for m in models] == [False, True]
     assert policy.metadata["env_config"]["subrewards"] == card["subrewards"]
+
+
+def test_the_default_policy_is_contextual():
+    """Damage and healing move in opposite directions between w = (1, 0) and (0, 1), over
+    seeded episodes against the heuristic bots (the card has the 64-episode table)."""
+    from irl.shipped import DEFAULT_POLICY
+    from selfplay.evaluate import evaluate_contextual
+    from selfplay.training import policy_arena_config
+
+    policy = load_arena_policy(DEFAULT_POLICY)
+    healer, attacker = evaluate_contextual(policy.act, (0.0, 1.0), episodes=16, seed=123,
+                                           config=policy_arena_config(policy))
+    assert attacker["damage"] > 1.5 * healer["damage"]
+    assert healer["healed"] > 2.0 * attacker["healed"]
