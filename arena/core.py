@@ -248,9 +248,7 @@ class VectorArena:
         return action_mask(self.state, self._fresh_situation())
 
     def _fresh_situation(self) -> Situation:
-        st = self.state
-        geo = geometry(st)
-        return Situation.of(st, self.config, geo, focusable(st, geo, self.config))
+        return Situation.of_state(self.state, self.config)
 
     def config_dict(self) -> dict:
         """The configuration as a JSON-able dict, tagged ``"env": "VectorArena"``."""
@@ -276,7 +274,7 @@ class VectorArena:
         active = st.alive[:, :U].copy()
         update_focus(st, sit.can_focus, cmd.focus)
         sit.refocus(st)
-        paper = paper_subrewards(st, sit.geo, cfg, cmd.cast, sit.ready, sit.at_focus)  # r(s, a)
+        paper = paper_subrewards(st, sit, cfg, cmd.cast)  # r(s, a)
         facing = self._act(cmd, sit)
         events = self._resolve(facing)
         phi, rewards = self._subrewards(paper, events, active)

@@ -50,13 +50,13 @@ from arena.layout import (
     FOCUS_IS_ENEMY_UNIT,
     FOCUS_IS_FRIEND_UNIT,
     FOCUS_ROW,
-    Geometry,
     U,
     enemy_entities,
     enemy_pairs,
     pick,
 )
-from arena.rules import StepEvents, castable, free_to_act, hp_max, slot_ready
+from arena.rules import StepEvents, castable, hp_max
+from arena.situation import Situation
 from arena.state import ArenaState
 
 # Per-step range of every sub-reward, for reward_space (HP amounts are bounded by max HP).
@@ -100,18 +100,15 @@ def _wants_fixed(config: ArenaConfig) -> bool:
 _AWAY = np.arange(U) >= 3
 
 
-def paper_subrewards(state: ArenaState, geo: Geometry, config: ArenaConfig,
-                     cast_choice: np.ndarray, ready: np.ndarray | None = None,
-                     at_focus: np.ndarray | None = None) -> SituationTerms:
+def paper_subrewards(state: ArenaState, sit: Situation, config: ArenaConfig,
+                     cast_choice: np.ndarray) -> SituationTerms:
     """r_dmg and r_heal, each (A, U), exactly as equations 10 and 11 define them, and their
     fixed readings when ``config.subrewards`` names them (see the module docstring).
 
-    ``ready`` (``slot_ready``) and ``at_focus`` (``geo.at(state.focus)``) may be passed in
-    when the caller already has them for this state."""
+    ``sit`` is the :class:`Situation` of ``state`` with this step's foci."""
     a = cast_choice.shape[0]
     focus = state.focus
-    if at_focus is None:
-        at_focus = geo.at(focus)
+    geo, at_focus = sit.geo, sit.at_focus
     d_f = np.minimum(at_focus[0] / config.focus_range, 1.0)
     rho_f = np.abs(at_focus[1] / np.pi)
     d_enemy = np.minimum(geo.dist.reshape(-1)[enemy_pairs(a)] / config.focus_range, 1.0)
@@ -120,7 +117,7 @@ def paper_subrewards(state: ArenaState, geo: Geometry, config: ArenaConfig,
     min_d = np.minimum(np.minimum(d_enemy[..., 0], d_enemy[..., 1]), d_enemy[..., 2])
     # "Using" an ability is an order the unit can carry out now (slot ready, not busy): a
     # press during a cooldown or wind-down does nothing, so it earns nothing either.
-    usable = slot_ready(state, config, free_to_act(state)) if ready is None else ready
+    usable = sit.ready
     melee = (cast_choice == CAST_MELEE) & usable[:, :, MELEE_SLOT]
     heal = (cast_choice == CAST_HEAL) & usable[:, :, HEAL_SLOT]
     near = d_f < 0.072

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from arena.config import ArenaConfig
-from arena.layout import Geometry
-from arena.rules import free_to_act, slot_ready
+from arena.layout import Geometry, geometry
+from arena.rules import focusable, free_to_act, slot_ready
 from arena.state import ArenaState
 
 
@@ -48,6 +48,12 @@ class Situation:
             facing = np.cos(state.heading), np.sin(state.heading)
         return cls(geo, can_focus, free, slot_ready(state, config, free), geo.at(state.focus),
                    facing)
+
+    @classmethod
+    def of_state(cls, state: ArenaState, config: ArenaConfig) -> Situation:
+        """The situation of ``state`` from scratch (e.g. after editing it by hand)."""
+        geo = geometry(state)
+        return cls.of(state, config, geo, focusable(state, geo, config))
 
     def refocus(self, state: ArenaState) -> None:
         """The units chose new foci: update where each unit's focus is."""

@@ -29,7 +29,7 @@ import torch
 from arena import PAPER, VectorArena
 from arena.atomic import atomic_write
 from irl.amortised import AmortisedConfig, AmortisedEstimator
-from irl.metrics import mae, pearson
+from irl.metrics import interval_scores
 from irl.population import DERK_POPULATION, SubPopulation, simulate_population
 from irl.rationality import RandomActing
 from irl.response import load_response
@@ -84,11 +84,8 @@ def evaluate_one(est: AmortisedEstimator, cache: Path, name: str, seed: int) -> 
     with np.load(cache_file(cache, name, seed), allow_pickle=False) as z:
         w_true, returns = z["weights"], z["returns"][:, :use_eps]
     post = est(returns)
-    t, r = w_true[:, 0], post.mean[:, 0]
-    lo, hi = post.lower[:, 0], post.upper[:, 0]
-    return {"rho": pearson(t, r), "mae": mae(t, r),
-            "coverage": float(np.mean((t >= lo) & (t <= hi))),
-            "width": float(np.mean(hi - lo)), "wide": float(np.mean(post.wide)),
+    scores = interval_scores(w_true[:, 0], post.mean[:, 0], post.lower[:, 0], post.upper[:, 0])
+    return {**scores, "wide": float(np.mean(post.wide)),
             **{f"p_{lv}": float(post.rationality[:, i].mean())
                for i, lv in enumerate(post.levels) if len(post.levels) > 1}}
 

@@ -27,7 +27,7 @@ import torch
 from arena import VectorArena
 from arena.atomic import atomic_write_text
 from irl.amortised import AmortisedConfig, AmortisedEstimator
-from irl.metrics import mae, pearson
+from irl.metrics import interval_scores
 from irl.population import DERK_POPULATION, simulate_population
 from irl.response import load_response
 from irl.shipped import SHIPPED_POLICY_V2, response_files
@@ -38,10 +38,7 @@ from selfplay.training import policy_arena_config
 
 def score(est: AmortisedEstimator, weights: np.ndarray, returns: np.ndarray) -> dict:
     post = est(returns)
-    t, r = weights[:, 0], post.mean[:, 0]
-    lo, hi = post.lower[:, 0], post.upper[:, 0]
-    return {"rho": pearson(t, r), "mae": mae(t, r),
-            "coverage": float(np.mean((t >= lo) & (t <= hi))), "width": float(np.mean(hi - lo))}
+    return interval_scores(weights[:, 0], post.mean[:, 0], post.lower[:, 0], post.upper[:, 0])
 
 
 def main() -> int:

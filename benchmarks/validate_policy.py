@@ -32,7 +32,7 @@ from arena import VectorArena
 from arena.atomic import atomic_write, atomic_write_text
 from irl.amortised import AmortisedConfig, AmortisedEstimator
 from irl.diagnose import diagnose_returns
-from irl.metrics import mae, pearson
+from irl.metrics import interval_scores
 from irl.population import DERK_POPULATION, SubPopulation, simulate_population
 from irl.response import DesignConfig, ResponseModel, build_response, load_response
 from selfplay.bots import HeuristicBot
@@ -70,11 +70,7 @@ def population(policy: ContextualPolicy, factory, k: int, name: str, seed: int,
 
 def score(est: AmortisedEstimator, weights: np.ndarray, returns: np.ndarray) -> dict:
     post = est(returns)
-    t, r = weights[:, 0], post.mean[:, 0]
-    lo, hi = post.lower[:, 0], post.upper[:, 0]
-    return {"rho": pearson(t, r), "mae": mae(t, r),
-            "coverage": float(np.mean((t >= lo) & (t <= hi))),
-            "width": float(np.mean(hi - lo))}
+    return interval_scores(weights[:, 0], post.mean[:, 0], post.lower[:, 0], post.upper[:, 0])
 
 
 def main() -> int:

@@ -97,3 +97,14 @@ def normalised_regret(r_hat: float, r_gen: float) -> float:
     if r_gen < 0:
         return r_gen / r_hat if r_hat < 0 else float("inf")
     return float("nan")
+
+
+def interval_scores(truth: np.ndarray, estimate: np.ndarray, lower: np.ndarray,
+                    upper: np.ndarray) -> dict[str, float]:
+    """Accuracy and calibration of one weight over players: Pearson rho and MAE of the point
+    estimates, the share of true values inside their intervals and the intervals' mean
+    width (all arrays (U,))."""
+    t, lo, hi = np.asarray(truth, float), np.asarray(lower, float), np.asarray(upper, float)
+    return {"rho": pearson(t, estimate) if len(t) > 1 else float("nan"),
+            "mae": mae(t, estimate), "coverage": float(np.mean((t >= lo) & (t <= hi))),
+            "width": float(np.mean(hi - lo))}

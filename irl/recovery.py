@@ -13,14 +13,12 @@ import resource
 import time
 from pathlib import Path
 
-import numpy as np
-
 from arena.atomic import atomic_write_bytes
 from arena.core import VectorArena
 from irl.amortised import AmortisedEstimator
 from irl.demos import save_demos
 from irl.gradient import IRLConfig, solve_population
-from irl.metrics import mae, pearson, per_subreward
+from irl.metrics import interval_scores, mae, pearson, per_subreward
 from irl.plots import (
     plot_convergence,
     plot_cross,
@@ -109,14 +107,13 @@ def run_amortised(policy: ContextualPolicy, out: Path, arena_cfg, subpops, episo
     t_irl = time.perf_counter() - t0
     n_users = len(pop.user_ids)
     true_d, rec_d = pop.weights[:, 0], post.mean[:, 0]
-    inside = (true_d >= post.lower[:, 0]) & (true_d <= post.upper[:, 0])
+    scores = interval_scores(true_d, rec_d, post.lower[:, 0], post.upper[:, 0])
     summary = {
         "method": "amortised", "users": n_users, "episodes_per_user": episodes,
-        "rho_w_dmg": pearson(true_d, rec_d) if n_users > 1 else float("nan"),
-        "mae_w_dmg": mae(true_d, rec_d), "per_subreward": per_subreward(
-            pop.weights, post.mean, names),
-        "coverage_w_dmg": float(np.mean(inside)), "level": post.level,
-        "mean_width_w_dmg": float(np.mean(post.upper[:, 0] - post.lower[:, 0])),
+        "rho_w_dmg": scores["rho"], "mae_w_dmg": scores["mae"],
+        "per_subreward": per_subreward(pop.weights, post.mean, names),
+        "coverage_w_dmg": scores["coverage"], "level": post.level,
+        "mean_width_w_dmg": scores["width"],
         "irl_seconds": t_irl, "seconds_per_user": t_irl / n_users, "env_steps_per_user": 0.0,
         "population_seconds": t_pop, "responses": [str(p) for p in responses],
         "levels": list(post.levels), "policy": policy_path, "bot": bot_name, "seed": seed,

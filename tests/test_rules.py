@@ -8,7 +8,7 @@ from arena.actions import CAST_HEAL as HEAL
 from arena.actions import CAST_MELEE as MELEE
 from arena.actions import FOCUS_ENEMY1, FOCUS_ENEMY_STATUE, FOCUS_OWN_STATUE
 from arena.rewards import paper_subrewards
-from arena.rules import geometry
+from arena.situation import Situation
 
 FOCUS_FRIEND1 = FOCUS_OWN_STATUE + 1  # a5 = 2: the first teammate
 
@@ -193,7 +193,7 @@ def paper_rewards(env, unit, cast_choice):
     st = env.state
     choice = np.zeros((1, 6), int)
     choice[0, unit] = cast_choice
-    terms = paper_subrewards(st, geometry(st), env.config, choice)
+    terms = paper_subrewards(st, Situation.of_state(st, env.config), env.config, choice)
     return terms.dmg[0, unit], terms.heal[0, unit]
 
 

@@ -20,6 +20,7 @@ from arena.config import ArenaConfig
 from arena.layout import U
 from arena.rewards import paper_subrewards, subreward_bounds
 from arena.rules import castable, free_to_act, geometry, slot_ready, start_casts
+from arena.situation import Situation
 
 FOCUS_MATE1 = FOCUS_OWN_STATUE + 1  # a5 = 2: the first teammate
 NAMES = ("dmg", "heal", "dmg_fixed", "heal_fixed")
@@ -41,7 +42,8 @@ def terms_of(env, cast_choice, unit=0):
     """(dmg, heal, dmg_fixed, heal_fixed) of ``unit`` ordering ``cast_choice`` now."""
     choice = np.zeros((1, U), int)
     choice[0, unit] = cast_choice
-    t = paper_subrewards(env.state, geometry(env.state), env.config, choice)
+    t = paper_subrewards(env.state, Situation.of_state(env.state, env.config), env.config,
+                         choice)
     return t.dmg[0, unit], t.heal[0, unit], t.dmg_fixed[0, unit], t.heal_fixed[0, unit]
 
 
