@@ -218,9 +218,10 @@ def test_response_and_infer_cli_amortised(tmp_path: Path, capsys) -> None:
     assert load_response(out / "response_model_greedy.npz", pol).info["deterministic"]
     rows = json.loads((out / "recovered_weights.json").read_text())["users"]
     assert all(abs(r["p_sampled"] + r["p_greedy"] - 1) < 1e-9 for r in rows)
-    # --refine K: K gradient-IRL iterations from the amortised estimate.
+    # --refine K: K gradient-IRL iterations from the amortised estimate. The unclamped loss
+    # (Derk preset): nav5d's max(0, L) may leave w still for 3 steps on some draws.
     assert infer_main([*args, "--method", "amortised", "--response", str(resp), "--refine", "3",
-                       "--preset", "nav5d", "--n-sim", "2"]) == 0  # fmt: skip
+                       "--preset", "derk", "--n-sim", "2"]) == 0  # fmt: skip
     rows = json.loads((out / "recovered_weights.json").read_text())["users"]
     for r in rows:
         assert r["env_steps"] == 3 * 2 * NAV.max_steps  # K iterations of N_sim episodes
