@@ -37,7 +37,13 @@ from irl.compat import check_match, env_factory_from_config
 from irl.demos import load_demos, user_names
 from irl.gradient import PRESETS, IRLConfig, IRLResult, solve_population
 from irl.plots import plot_convergence, plot_intervals, write_results
-from irl.response import DesignConfig, ResponseModel, build_response, load_response
+from irl.response import (
+    DesignConfig,
+    ResponseModel,
+    build_response,
+    load_response,
+    simulate_points,
+)
 from irl.trajectories import Trajectories
 from selfplay.bots import BOTS
 from selfplay.checkpoint import ContextualPolicy
@@ -145,7 +151,25 @@ def build_parser() -> argparse.ArgumentParser:
                    "the policy's batches are small, and more threads mostly wait on each "
                    "other, many times slower on a busy machine)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS", help="run on Ray "
+                   "(pip install 'crlirl[ray]'): gradient IRL's user shards, the response "
+                   "model's design points and the amortised per-player inference as Ray "
+                   "tasks, same results as without; ADDRESS is a cluster (auto, HOST:6379), "
+                   "none starts a local Ray (irl.distributed)")
+    p.add_argument("--ray-shards", type=int, help="with --ray: shards (default: one per "
+                   "CPU of the Ray cluster)")
     return p
+
+
+def solver(args: argparse.Namespace) -> Any:
+    """solve_population, or its Ray version (irl.distributed, imported only with --ray)."""
+    if not args.ray:
+        return solve_population
+    from functools import partial
+
+    from irl import distributed
+
+    return partial(distributed.solve_population, address=args.ray, num_shards=args.ray_shards)
 
 
 def config_from_args(args: argparse.Namespace) -> IRLConfig:
@@ -178,9 +202,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ids = args.users if args.users else [int(u) for u in demos.user_ids()]
     if chosen_method(args) == "amortised":
         return run_amortised(args, policy, demos, factory, bot, ids, names, truth)
-    result = solve_population(demos, policy, factory, config, seed=args.seed, user_ids=ids,
-                              bot=bot, learner_unit=args.learner_unit,
-                              shard_size=args.shard_size, progress=not args.no_progress)
+    result = solver(args)(demos, policy, factory, config, seed=args.seed, user_ids=ids,
+                          bot=bot, learner_unit=args.learner_unit,
+                          shard_size=args.shard_size, progress=not args.no_progress)
     out = Path(args.out)
     sub = result.subreward_names
     tw = np.stack([truth.get(int(u), np.full(len(sub), np.nan)) for u in result.user_ids])
@@ -209,7 +233,13 @@ def response_for(args: argparse.Namespace, policy: ContextualPolicy, demos: Traj
         config = DesignConfig(episodes=args.response_episodes, grid=args.response_grid,
                               seed=args.seed, learner_unit=args.learner_unit,
                               deterministic=greedy)  # fmt: skip
-        model = build_response(policy, factory, config, bot, progress=not args.no_progress)
+        simulate = None
+        if args.ray:
+            from irl.distributed import RaySimulator
+
+            simulate = RaySimulator(simulate_points, args.ray, args.ray_shards)
+        model = build_response(policy, factory, config, bot, progress=not args.no_progress,
+                               simulate=simulate)
         model.check(env_config=env_config, where="the response model just simulated")
         model.save(Path(args.out) / f"response_model{'_greedy' if greedy else ''}.npz")
         models.append(model)
@@ -247,14 +277,20 @@ def run_amortised(args: argparse.Namespace, policy: ContextualPolicy, demos: Tra
             raise ValueError(f"--users: no episodes for users {missing[:10]}")
         rets = demos.returns()
         stats = estimator.stats([rets[demos.users == u] for u in ids], demos.subreward_names)
-        post = estimator.infer(stats)
+        if args.ray:
+            from irl.distributed import infer_posteriors
+
+            post = infer_posteriors(estimator, stats, args.ray, args.ray_shards,
+                                    progress=not args.no_progress)
+        else:
+            post = estimator.infer(stats)
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     out, sub = Path(args.out), tuple(demos.subreward_names)
     point, extra = post.mean, {}
     if args.refine > 0:
-        refined = solve_population(
+        refined = solver(args)(
             demos, policy, factory, replace(config_from_args(args), iterations=args.refine),
             seed=args.seed, user_ids=ids, bot=bot, learner_unit=args.learner_unit,
             shard_size=args.shard_size, progress=not args.no_progress,

@@ -324,19 +324,16 @@ def load_response(path: str | Path, policy: PolicyLike | None = None,
     return model
 
 
-def build_response(policy: PolicyLike, env_factory: EnvFactory,
-                   config: DesignConfig = DesignConfig(), bot: BotPolicy | None = None,
-                   progress: bool = True) -> ResponseModel:
-    """Simulate ``config.episodes`` episodes at every design point and return the model.
-    Episodes are seeded one by one, so ``max_slots`` changes the speed, not the numbers."""
-    probe = env_factory(1)
-    names = tuple(probe.subreward_names)
-    design = design_points(len(names), config.grid)
-    if config.epsilon > 0:
-        policy = RandomActing(policy, config.epsilon, config.seed)
-    jobs = [(g, e) for g in range(len(design)) for e in range(config.episodes)]
-    returns = np.zeros((len(design), config.episodes, len(names)))
-    env_steps, t0 = 0, time.perf_counter()
+def simulate_points(policy: PolicyLike, env_factory: EnvFactory, design: np.ndarray,
+                    points: Sequence[int], config: DesignConfig, bot: BotPolicy | None = None,
+                    progress: bool = True) -> tuple[np.ndarray, int]:
+    """Returns ((len(points), episodes, K)) and env steps of the design rows ``points``.
+    Episode e of point g is seeded by (seed, g, tag, e) alone, so any split of the design
+    (``irl.distributed`` runs shards of it as Ray tasks) gives the same numbers."""
+    jobs = [(g, e) for g in points for e in range(config.episodes)]
+    row = {g: i for i, g in enumerate(points)}
+    returns = np.zeros((len(points), config.episodes, design.shape[1]))
+    env_steps = 0
     bar = tqdm(total=len(jobs), desc="response model episodes", unit="ep",
                disable=not progress)  # fmt: skip
     for start in range(0, len(jobs), config.max_slots):
@@ -349,10 +346,29 @@ def build_response(policy: PolicyLike, env_factory: EnvFactory,
                                episodes=1, bot=bot, seed=seeds,
                                deterministic=config.deterministic)  # fmt: skip
         for (g, e), r in zip(chunk, res.returns[:, 0], strict=True):
-            returns[g, e] = r
+            returns[row[g], e] = r
         env_steps += res.env_steps * len(chunk)
         bar.update(len(chunk))
     bar.close()
+    return returns, int(env_steps)
+
+
+def build_response(policy: PolicyLike, env_factory: EnvFactory,
+                   config: DesignConfig = DesignConfig(), bot: BotPolicy | None = None,
+                   progress: bool = True, simulate: Any = None) -> ResponseModel:
+    """Simulate ``config.episodes`` episodes at every design point and return the model.
+    Episodes are seeded one by one, so ``max_slots`` changes the speed, not the numbers.
+    ``simulate`` replaces :func:`simulate_points` (same arguments), e.g. with
+    ``irl.distributed.RaySimulator`` to run the design on Ray."""
+    probe = env_factory(1)
+    names = tuple(probe.subreward_names)
+    design = design_points(len(names), config.grid)
+    if config.epsilon > 0:
+        policy = RandomActing(policy, config.epsilon, config.seed)
+    t0 = time.perf_counter()
+    returns, env_steps = (simulate or simulate_points)(policy, env_factory, design,
+                                                       list(range(len(design))), config, bot,
+                                                       progress)
     info = {**asdict(config), "bot": None if bot is None else type(bot).__name__,
             "seconds": time.perf_counter() - t0, "env_steps": int(env_steps)}  # fmt: skip
     return ResponseModel(design, returns, names, policy_sha256(policy), env_config_dict(probe),
@@ -393,6 +409,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-slots", type=int, default=d.max_slots,
                    help="episodes per batched rollout (memory)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS", help="simulate "
+                   "the design points as Ray tasks (pip install 'crlirl[ray]'), the same "
+                   "numbers for --epsilon 0; ADDRESS is a cluster (auto, HOST:6379), none "
+                   "starts a local Ray (irl.distributed)")
     return p
 
 
@@ -417,8 +437,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     is_arena = env_cfg.get("env", "VectorArena") == "VectorArena"
+    simulate = None
+    if args.ray:
+        from irl.distributed import RaySimulator
+
+        simulate = RaySimulator(simulate_points, args.ray)
     model = build_response(policy, factory, config, BOTS[args.bot]() if is_arena else None,
-                           progress=not args.no_progress)  # fmt: skip
+                           progress=not args.no_progress, simulate=simulate)  # fmt: skip
     model.save(args.out)
     print(f"{len(model.design)} design points x {model.episodes} episodes in "
           f"{model.info['seconds']:.1f} s; wrote {args.out}")

@@ -23,8 +23,8 @@ ALLOWED = {
     "replays": {"arena", "replays"},
     "irl": {"arena", "selfplay", "irl"},
 }
-APPLICATIONS = ("arena.__main__", "selfplay.train", "replays.__main__", "irl.demo",
-                "irl.infer", "irl.experiments")
+APPLICATIONS = ("arena.__main__", "selfplay.train", "selfplay.rllib_train", "replays.__main__",
+                "irl.demo", "irl.infer", "irl.experiments")
 
 
 def module_name(path: Path) -> str:

@@ -1,0 +1,151 @@
+"""Ray: RLlib training of the contextual policy and its export, and inference on Ray tasks.
+
+Everything runs on a local Ray of 2 CPUs started once for the module. Training is one RLlib
+iteration of one episode (the point is that the pieces fit, not that it learns); inference
+on Ray must give exactly the numbers of the local run for the same seed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from arena import ArenaConfig
+from arena.navigation import NavConfig, VectorNavigation
+from arena.pettingzoo_env import AGENT_NAMES, parallel_env
+from irl.amortised import AmortisedEstimator, Posterior
+from irl.compat import check_match, env_factory_from_config
+from irl.gradient import IRLConfig, solve_population
+from irl.response import DesignConfig, build_response, simulate_points
+from irl.trajectories import env_config_dict
+from selfplay.checkpoint import ContextualPolicy
+from selfplay.context import ContextSampler
+from selfplay.policy import ContextualActorCritic
+from selfplay.ray_import import INSTALL, require_ray
+from selfplay.rllib_env import ContextualArenaEnv
+from selfplay.training import load_arena_policy, policy_arena_config
+
+ray = pytest.importorskip("ray", reason=f"the Ray extra is not installed ({INSTALL})")
+
+NAV = NavConfig(dims=2, num_goals=3, max_steps=20)
+# A factory Ray can ship: irl.compat's, built from the env's own config (a function of the
+# test module would be pickled by reference and not be importable on a worker).
+NAV_FACTORY = env_factory_from_config(env_config_dict(VectorNavigation(1, NAV)))
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    torch.set_num_threads(1)  # as the Ray tasks run: the same float arithmetic
+    started = not ray.is_initialized()
+    if started:
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    if started:
+        ray.shutdown()
+
+
+def test_missing_extra_names_the_install_command() -> None:
+    with pytest.raises(ImportError, match=r"pip install 'crlirl\[ray\]'"):
+        require_ray("a test", "ray.no_such_module_here")
+
+
+def test_contextual_env_draws_w_per_episode_and_scalarises() -> None:
+    config = ArenaConfig(subrewards=("damage_to_units", "hp_healed"))
+    env = ContextualArenaEnv(config, ContextSampler(2, alpha=1.0, seed=3))
+    obs, infos = env.reset(seed=0)
+    first = env.weights.copy()
+    for i, a in enumerate(AGENT_NAMES):
+        assert env.observation_space(a).contains(obs[a])
+        np.testing.assert_array_equal(obs[a]["observations"][-2:], first[i].astype(np.float32))
+        np.testing.assert_array_equal(infos[a]["weights"], first[i])
+    steps, ended_together = 0, False
+    while env.agents:
+        actions = {a: env.action_space(a).sample(infos[a]["action_mask"]) for a in env.agents}
+        obs, rewards, terms, truncs, infos = env.step(actions)
+        for a in rewards:
+            w = first[AGENT_NAMES.index(a)]
+            assert rewards[a] == pytest.approx(float(w @ infos[a]["subrewards"]))
+            mask = obs[a]["action_mask"]
+            assert mask.shape == (27,) and set(np.unique(mask)) <= {0.0, 1.0}
+        steps += 1
+        ended_together = not env.agents and all(truncs.values())
+    assert steps == config.max_steps and ended_together  # the episode ends for RLlib too
+    env.reset(seed=1)
+    assert not np.array_equal(env.weights, first)  # a fresh context every episode
+
+
+def test_rllib_trains_and_the_export_loads_and_acts(local_ray, tmp_path) -> None:
+    from selfplay.rllib_training import RLlibConfig, train_rllib
+
+    config = RLlibConfig(out=str(tmp_path / "run"), env_runners=1, iterations=1,
+                         train_batch=150, minibatch=150, epochs=1, eval_episodes=1,
+                         subrewards=("damage_to_units", "hp_healed"), quiet=True)
+    report = train_rllib(config, command="test")
+    assert report["env_steps"] >= 150
+    policy = ContextualPolicy.load(tmp_path / "run" / "policy.pt")
+    meta = policy.metadata
+    assert meta["trainer"] == "rllib" and meta["mode"] == "shared"
+    assert meta["subreward_names"] == ["damage_to_units", "hp_healed"]
+    assert meta["env_config"]["env"] == "VectorArena"
+    # What irl.infer, irl.diagnose and the replays do with a checkpoint:
+    arena_policy = load_arena_policy(tmp_path / "run" / "policy.pt")
+    arena_config = policy_arena_config(arena_policy)
+    check_match(arena_policy, env_factory_from_config(meta["env_config"]))
+    env = parallel_env(config=arena_config)
+    obs, infos = env.reset(seed=0)
+    steps = 0
+    while env.agents:
+        obs, _, _, _, infos = env.step(env.act(arena_policy, obs, infos))
+        steps += 1
+    assert steps == arena_config.max_steps
+    # The export is the learner's network, not a fresh initialisation.
+    fresh = ContextualActorCritic(64, 2, policy.module.action_nvec, seed=0)
+    assert any(not torch.equal(a, b) for a, b in zip(fresh.state_dict().values(),
+                                                     policy.module.state_dict().values(),
+                                                     strict=True))  # fmt: skip
+
+
+def _nav_policy() -> ContextualActorCritic:
+    env = NAV_FACTORY(1)
+    return ContextualActorCritic(env.observation_size, 3, env.action_nvec, seed=1).eval()
+
+
+def test_gradient_irl_on_ray_equals_local(local_ray) -> None:
+    from irl import distributed
+
+    rng = np.random.default_rng(0)
+    experts = {10 + 3 * u: rng.normal(-5, 1, size=(int(rng.integers(5, 30)), 3))
+               for u in range(5)}  # fmt: skip
+    cfg = IRLConfig.nav5d(iterations=8, n_sim=2, n_w=3, lr=0.1, clamp=False)
+    policy = _nav_policy()
+    local = solve_population(experts, policy, NAV_FACTORY, cfg, seed=7, progress=False)
+    remote = distributed.solve_population(experts, policy, NAV_FACTORY, cfg, seed=7,
+                                          num_shards=2, progress=False)
+    for name in ("user_ids", "weights", "nu", "w_history", "loss_history", "env_steps",
+                 "learner_steps"):
+        np.testing.assert_array_equal(getattr(remote, name), getattr(local, name), err_msg=name)
+
+
+def test_response_model_and_amortised_on_ray_equal_local(local_ray) -> None:
+    from irl import distributed
+
+    policy = _nav_policy()
+    design = DesignConfig(episodes=8, grid=5, degree=2, seed=3, max_slots=40)
+    local = build_response(policy, NAV_FACTORY, design, progress=False)
+    remote = build_response(policy, NAV_FACTORY, design, progress=False,
+                            simulate=distributed.RaySimulator(simulate_points, num_shards=3))
+    np.testing.assert_array_equal(remote.design, local.design)
+    np.testing.assert_array_equal(remote.returns, local.returns)
+    assert remote.policy_sha256 == local.policy_sha256
+    assert remote.info["env_steps"] == local.info["env_steps"]
+    est = AmortisedEstimator(local)
+    rng = np.random.default_rng(1)
+    players = [local.returns[rng.integers(0, len(local.design)), rng.integers(0, 8, 6)]
+               for _ in range(40)]
+    stats = est.stats(players)
+    whole = est.infer(stats)
+    sharded = distributed.infer_posteriors(est, stats, num_shards=3, progress=False)
+    for name in Posterior.ARRAYS:
+        np.testing.assert_array_equal(getattr(sharded, name), getattr(whole, name), err_msg=name)
+    assert sharded.levels == whole.levels
