@@ -143,8 +143,7 @@ class MOGymnasiumBatch:
     def config_dict(self) -> dict[str, Any]:
         c = self.config
         return {"env": type(self).__name__, "env_id": c.env_id, "max_steps": c.max_steps,
-                "env_kwargs": dict(c.env_kwargs), "scale_observations": c.scale_observations,
-                "num_envs": self.num_agents}
+                "env_kwargs": dict(c.env_kwargs), "scale_observations": c.scale_observations}
 
     def reset(self, seed: int | list[np.random.SeedSequence] | None = None) -> np.ndarray:
         """Reset every copy; copy ``j`` is seeded by child ``j`` of ``SeedSequence(seed)``

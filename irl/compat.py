@@ -28,8 +28,14 @@ def env_factory_from_config(env_config: dict[str, Any]) -> EnvFactory:
     if kind == "VectorNavigation":
         nav_cfg = NavConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()})
         return lambda n: VectorNavigation(n, nav_cfg)
-    raise ValueError(f"unknown environment {kind!r} in env_config (VectorArena or "
-                     "VectorNavigation)")  # fmt: skip
+    if kind == "MOGymnasiumBatch":
+        from arena.mo_gymnasium_env import MOGymnasiumBatch
+
+        return lambda n: MOGymnasiumBatch(
+            cfg["env_id"], n, max_episode_steps=cfg.get("max_steps"),
+            scale_observations=cfg.get("scale_observations", True), **cfg.get("env_kwargs", {}))
+    raise ValueError(f"unknown environment {kind!r} in env_config (VectorArena, "
+                     "VectorNavigation or MOGymnasiumBatch)")  # fmt: skip
 
 
 def policy_env_config(policy: ContextualPolicy) -> dict[str, Any] | None:

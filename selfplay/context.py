@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from arena.protocol import check_simplex
+from selfplay.weights import equally_spaced_weights, extrema_weights
 
 
 class ContextSampler:
@@ -125,8 +126,10 @@ def simplex_grid(k: int, steps: int = 10) -> np.ndarray:
     return np.array([[*c, steps - sum(c)] for c in heads], float) / steps
 
 
-CONTEXTS = ("one_hot", "dirichlet", "mix", "grid")
+CONTEXTS = ("one_hot", "dirichlet", "mix", "grid", "extrema", "equally_spaced")
 """The context distributions a training run may name (``TrainConfig.context``)."""
+EQUALLY_SPACED = (11, 32)
+"""Vectors of the ``equally_spaced`` context: 11 for K = 2 (w_0 in steps of 0.1), else 32."""
 
 
 def context_sampler(name: str, k: int, seed: int | np.random.Generator | None = None
@@ -140,6 +143,12 @@ def context_sampler(name: str, k: int, seed: int | np.random.Generator | None = 
         return ContextSampler(k, alpha=1.0, one_hot_share=0.5, seed=seed)
     if name == "grid":
         return ContextSampler(k, weights=simplex_grid(k), seed=seed)
+    # morl-baselines' weight sets (selfplay.weights), drawn uniformly among their vectors.
+    if name == "extrema":
+        return ContextSampler(k, weights=extrema_weights(k), seed=seed)
+    if name == "equally_spaced":
+        return ContextSampler(k, weights=equally_spaced_weights(k, EQUALLY_SPACED[k > 2]),
+                              seed=seed)  # fmt: skip
     raise ValueError(f"context: expected one of {list(CONTEXTS)}, got {name!r}")
 
 

@@ -3,6 +3,10 @@
     python -m selfplay.train --preset derk --out runs/derk --mode shared \\
         --total-steps 10000000 --ppo episodes_per_update=1 norm_adv_per_context=true
 
+``--env mo-gymnasium:ENV_ID`` trains on an MO-Gymnasium environment instead (its options:
+``python -m selfplay.train --env mo-gymnasium:deep-sea-treasure-v0 --help``; see
+:mod:`selfplay.mo_training`).
+
 ``--arena PRESET`` and ``--subrewards a,b`` choose the sub-rewards phi the policy learns (e.g.
 ``--subrewards damage_to_units,hp_healed``), ``--context`` how w is drawn each episode.
 
@@ -14,6 +18,8 @@ run writes. ``--record-every N`` records the learner every N updates into OUT/re
 from __future__ import annotations
 
 import argparse
+import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +27,7 @@ import numpy as np
 from arena import PAPER, ArenaConfig
 from arena.cli import add_dataclass_arguments, fields_help, from_namespace
 from replays import play_episode, write_recording
+from selfplay import mo_training
 from selfplay.bots import HeuristicBot
 from selfplay.policy import ContextualActorCritic
 from selfplay.ppo import PPOConfig
@@ -53,6 +60,8 @@ def parser() -> argparse.ArgumentParser:
         epilog=fields_help(PPOConfig, "PPOConfig fields for --ppo KEY=VALUE (the derk preset "
                                       "overrides some defaults; see selfplay.ppo.PRESETS):"),
         formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", default="derk", help="derk (the battle arena, the default) or "
+                   "mo-gymnasium:ENV_ID (then see --env mo-gymnasium:ENV_ID --help)")
     add_dataclass_arguments(p, TrainConfig, skip=("ppo",))
     p.add_argument("--ppo", nargs="*", default=[], metavar="KEY=VALUE",
                    help="override PPOConfig fields, e.g. --ppo episodes_per_update=1 "
@@ -60,7 +69,58 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def mo_parser() -> argparse.ArgumentParser:
+    """The options of ``--env mo-gymnasium:ENV_ID`` (fields of MOTrainConfig)."""
+    p = argparse.ArgumentParser(
+        prog="python -m selfplay.train --env mo-gymnasium:ENV_ID",
+        description=mo_training.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=fields_help(PPOConfig, "PPOConfig fields for --ppo KEY=VALUE (nav5d preset):"))
+    p.add_argument("--env", required=True, help="mo-gymnasium:ENV_ID, e.g. "
+                   "mo-gymnasium:deep-sea-treasure-v0 or mo-gymnasium:mo-mountaincar-v0")
+    add_dataclass_arguments(p, mo_training.MOTrainConfig, skip=("env_id", "ppo", "env_kwargs"))
+    p.add_argument("--ppo", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="override PPOConfig fields, e.g. --ppo num_epochs=10 gamma=0.99")
+    p.add_argument("--env-kwargs", default="{}", metavar="JSON", help="keyword arguments of "
+                   "the env's constructor as a JSON object, e.g. '{\"float_state\": true}'")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return p
+
+
+def mo_main(argv: list[str]) -> int:
+    p = mo_parser()
+    args = p.parse_args(argv)
+    env_id = args.env.removeprefix(mo_training.ENV_PREFIX)
+    try:
+        kwargs = json.loads(args.env_kwargs)
+        if not isinstance(kwargs, dict):
+            raise ValueError(f"--env-kwargs: expected a JSON object, got {args.env_kwargs!r}")
+        config = from_namespace(mo_training.MOTrainConfig, args, env_id=env_id,
+                                ppo=tuple(args.ppo), env_kwargs=kwargs)
+    except (ValueError, json.JSONDecodeError) as exc:
+        p.error(str(exc))
+    try:
+        mo_training.make_env(config, 1).close()  # an unknown id fails here, before training
+    except Exception as exc:  # gymnasium raises several types for a bad id or kwargs
+        p.error(f"--env {args.env}: {exc}")
+    pol = mo_training.train_mo_policy(config, progress=not args.no_progress)
+    print(f"wrote {Path(config.out) / 'policy.pt'} ({pol.metadata['seconds']:.0f} s); mean "
+          "returns by w (sampling):")
+    for row in pol.metadata["evaluation"]:
+        print("  w = " + ", ".join(f"{x:.2f}" for x in row["w"]) + ": " + ", ".join(
+            f"{n} {row[n]:.2f}" for n in pol.metadata["subreward_names"]))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    env = argparse.ArgumentParser(add_help=False)
+    env.add_argument("--env", default="derk")
+    known, _ = env.parse_known_args(argv)
+    if known.env.startswith(mo_training.ENV_PREFIX):
+        return mo_main(argv)
+    if known.env != "derk":
+        parser().error(f"--env: expected derk or {mo_training.ENV_PREFIX}ENV_ID, got "
+                       f"{known.env!r}")
     p = parser()
     args = p.parse_args(argv)
     try:

@@ -96,3 +96,20 @@ def test_archetype_returns_groups_by_context() -> None:
     )
     assert out["a"] == {"count": 2, "return": -2.0, "a": -2.0, "b": -4.0}
     assert out["b"]["count"] == 1 and out["mixed"]["return"] == -5.0
+
+
+@pytest.mark.parametrize("k", [2, 3])
+def test_morl_baselines_weight_sets_as_contexts(k: int) -> None:
+    """``extrema`` draws only the corners; ``equally_spaced`` only its fixed even set, all of
+    it in a long enough run (K = 2: w_0 in steps of 0.1)."""
+    from selfplay.context import EQUALLY_SPACED, context_sampler
+    from selfplay.weights import equally_spaced_weights
+
+    corners = context_sampler("extrema", k, seed=0).sample(200)
+    np.testing.assert_array_equal(np.sort(np.unique(corners, axis=0), axis=0),
+                                  np.sort(np.eye(k), axis=0))
+    spaced = context_sampler("equally_spaced", k, seed=0).sample(2000)
+    expected = equally_spaced_weights(k, EQUALLY_SPACED[k > 2])
+    assert {tuple(r) for r in spaced} == {tuple(r) for r in expected}
+    if k == 2:
+        np.testing.assert_allclose(np.sort(expected[:, 0]), np.linspace(0, 1, 11), atol=1e-12)

@@ -113,3 +113,67 @@ def test_contextual_ppo_trains_on_deep_sea_treasure():
     for key in ("approx_kl", "explained_variance", "policy_loss", "value_loss",
                 "episode_return_mean"):
         assert all(np.isfinite(s[key]) for s in history), key
+
+
+@pytest.mark.parametrize("env_id,k", [("deep-sea-treasure-v0", 2), ("mo-mountaincar-v0", 3)])
+def test_train_then_infer_end_to_end(tmp_path, capsys, env_id: str, k: int):
+    grid = "4" if k == 2 else "5"  # the fewest design points a cubic response model takes
+    """``selfplay.train --env mo-gymnasium:ID``, then the IRL experiment and ``irl.infer`` on
+    the policy's own checkpoint, at a tiny budget: every piece runs unchanged on an env
+    nobody here wrote, and a demos file of another env is refused."""
+    from irl.demos import save_demos
+    from irl.experiments.mo_gymnasium import main as experiment_main
+    from irl.infer import main as infer_main
+    from irl.population import record_population
+    from selfplay.checkpoint import ContextualPolicy
+    from selfplay.train import main as train_main
+
+    out = tmp_path / "run"
+    assert train_main(["--env", f"mo-gymnasium:{env_id}", "--out", str(out), "--total-steps",
+                       "600", "--num-envs", "4", "--max-episode-steps", "25",
+                       "--evaluate-episodes", "2", "--ppo", "num_epochs=1",
+                       "episodes_per_update=1", "--no-progress"]) == 0  # fmt: skip
+    pol = ContextualPolicy.load(out / "policy.pt")
+    assert pol.metadata["env_config"] == {"env": "MOGymnasiumBatch", "env_id": env_id,
+                                          "max_steps": 25, "env_kwargs": {},
+                                          "scale_observations": True}
+    assert len(pol.metadata["evaluation"]) == k + 1  # the corners and the centre
+    assert "mean returns by w" in capsys.readouterr().out
+    assert experiment_main(["--policy", str(out / "policy.pt"), "--out", str(tmp_path / "irl"),
+                            "--users", "3", "--episodes", "3", "--seeds", "0",
+                            "--gradient-seeds", "0", "--gradient-iterations", "2", "--grid", grid, "--response-episodes",
+                            "3", "--no-progress"]) == 0  # fmt: skip
+    res = json.loads((tmp_path / "irl" / "results.json").read_text())
+    assert res["env_id"] == env_id and res["gradient"]["seeds"] == 1
+    assert 0.0 <= res["amortised"]["coverage"][0] <= 1.0
+    assert np.isfinite(res["floor"]["median_floor"])
+    # irl.infer on demonstrations recorded in the same env, and refused for another one.
+    env = MOGymnasiumBatch(env_id, 1, max_episode_steps=25)
+    factory = lambda n: MOGymnasiumBatch(env_id, n, max_episode_steps=25)  # noqa: E731
+    pop = record_population(pol, factory, np.full((2, k), 1.0 / k), episodes=3, seed=0)
+    demos = save_demos(tmp_path / "demos.npz", pop.trajectories)
+    args = ["--policy", str(out / "policy.pt"), "--demos", str(demos), "--out",
+            str(tmp_path / "inferred"), "--response-episodes", "3", "--response-grid", grid,
+            "--no-progress"]  # fmt: skip
+    assert infer_main(args) == 0
+    rows = json.loads((tmp_path / "inferred" / "recovered_weights.json").read_text())["users"]
+    assert len(rows) == 2 and all(r["lower_objective_0"] <= r["upper_objective_0"]
+                                  for r in rows)  # fmt: skip
+    other = MOGymnasiumBatch(env_id, 1, max_episode_steps=40)
+    factory40 = lambda n: MOGymnasiumBatch(env_id, n, max_episode_steps=40)  # noqa: E731
+    pop40 = record_population(pol, factory40, np.full((1, k), 1.0 / k), episodes=2, seed=0)
+    demos40 = save_demos(tmp_path / "demos40.npz", pop40.trajectories)
+    assert infer_main([*args[:2], "--demos", str(demos40), *args[4:]]) == 2
+    assert "max_steps" in capsys.readouterr().err
+    env.close(), other.close()
+
+
+def test_an_unknown_env_id_is_refused_before_training(tmp_path, capsys):
+    from selfplay.train import main as train_main
+
+    with pytest.raises(SystemExit):
+        train_main(["--env", "mo-gymnasium:no-such-env-v0", "--out", str(tmp_path)])
+    assert "no-such-env-v0" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        train_main(["--env", "atari", "--out", str(tmp_path)])
+    assert "expected derk or mo-gymnasium:ENV_ID" in capsys.readouterr().err

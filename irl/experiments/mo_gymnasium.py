@@ -1,0 +1,190 @@
+"""Contextual RL + IRL on an MO-Gymnasium environment nobody here wrote.
+
+    python -m selfplay.train --env mo-gymnasium:deep-sea-treasure-v0 --out runs/mo_dst \\
+        --total-steps 300000 --ppo num_epochs=10
+    python -m irl.experiments.mo_gymnasium --policy runs/mo_dst/policy.pt --out runs/mo_dst/irl
+
+Given a contextual policy trained on the env (its checkpoint names the env), this simulates
+populations of users with known weights spread over the simplex (w ~ Dirichlet(1), played by
+the policy itself: the best case, where the model is exactly right), infers every user's w
+with amortised IRL (one response model of the policy, then no simulation per user) and with
+gradient IRL (the paper's Algorithm 2, Table 2's Derk settings) on the same episodes, and
+reports Pearson rho and MAE (mean over the K weights), the amortised 90% intervals' coverage
+and the identifiability floor of :mod:`irl.diagnose` (the smallest sd of w that any unbiased
+estimator from the user's mean returns can reach). Population seed 100 is a validation seed,
+printed apart; the reported figures are mean +- sd over ``--seeds``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from arena.atomic import atomic_write_text
+from irl.amortised import AmortisedEstimator
+from irl.compat import check_match, env_factory_from_config, policy_env_config
+from irl.diagnose import diagnose_returns
+from irl.gradient import IRLConfig, solve_population
+from irl.metrics import interval_scores
+from irl.population import SubPopulation, simulate_population
+from irl.response import DesignConfig, ResponseModel, build_response, load_response
+from selfplay.checkpoint import ContextualPolicy
+
+VALIDATION_SEED = 100
+
+
+def scores(truth: np.ndarray, estimate: np.ndarray, lower: np.ndarray | None = None,
+           upper: np.ndarray | None = None) -> dict[str, float]:
+    """rho, MAE (and coverage, width) of each weight, averaged over the K weights."""
+    k = truth.shape[1]
+    lo = estimate if lower is None else lower
+    hi = estimate if upper is None else upper
+    per = [interval_scores(truth[:, i], estimate[:, i], lo[:, i], hi[:, i]) for i in range(k)]
+    out = {key: float(np.mean([p[key] for p in per])) for key in ("rho", "mae")}
+    if lower is not None:
+        out |= {key: float(np.mean([p[key] for p in per])) for key in ("coverage", "width")}
+    return out
+
+
+def response_model(policy: ContextualPolicy, factory, path: Path, grid: int, episodes: int,
+                   progress: bool) -> ResponseModel:
+    """The policy's response model, loaded from ``path`` if it was built there for it."""
+    env_config = policy_env_config(policy)
+    if path.exists():
+        try:
+            return load_response(path, policy, env_config)
+        except ValueError as exc:
+            print(f"rebuilding the response model: {exc}")
+    model = build_response(policy, factory, DesignConfig(grid=grid, episodes=episodes),
+                           progress=progress)  # fmt: skip
+    model.save(path)
+    return model
+
+
+def run_seed(policy: ContextualPolicy, factory, model: ResponseModel, users: int,
+             episodes: int, seed: int, gradient: IRLConfig | None, progress: bool
+             ) -> dict[str, Any]:
+    k = model.design.shape[1]
+    names = tuple(model.subreward_names)
+    pop = simulate_population(policy, factory, k, (SubPopulation("spread", users, "dirichlet",
+                              (1.0,) * k),), episodes=episodes, seed=seed,
+                              lean=True)  # fmt: skip
+    t0 = time.perf_counter()
+    post = AmortisedEstimator(model)(pop.returns, names)
+    row: dict[str, Any] = {"seed": seed, "users": users, "episodes": episodes,
+                           "amortised": scores(pop.weights, post.mean, post.lower, post.upper)}
+    row["amortised"]["seconds"] = time.perf_counter() - t0
+    if gradient is not None:
+        res = solve_population(pop.expert_returns(), policy, factory, gradient,
+                               seed=seed, progress=progress)  # fmt: skip
+        row["gradient"] = {**scores(pop.weights, res.weights), "seconds": res.seconds,
+                           "env_steps_per_user": float(np.mean(res.env_steps))}
+    return row
+
+
+def summarise(rows: Sequence[dict[str, Any]], method: str) -> dict[str, Any]:
+    have = [r[method] for r in rows if method in r]
+    if not have:
+        return {}
+    return {key: (float(np.mean([h[key] for h in have])), float(np.std([h[key] for h in have])))
+            for key in have[0]} | {"seeds": len(have)}  # fmt: skip
+
+
+def fmt(summary: dict[str, Any], key: str, digits: int = 3) -> str:
+    if key not in summary:
+        return ""
+    m, s = summary[key]
+    return f"{m:.{digits}f} +- {s:.{digits}f}"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m irl.experiments.mo_gymnasium",
+                                description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--policy", required=True, help="contextual policy trained on an "
+                   "MO-Gymnasium env (python -m selfplay.train --env mo-gymnasium:ENV_ID)")
+    p.add_argument("--out", required=True, help="directory for response.npz, results.json")
+    p.add_argument("--users", type=int, default=40, help="users per population")
+    p.add_argument("--episodes", type=int, default=64, help="episodes per user")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4],
+                   help="population seeds reported (mean +- sd)")
+    p.add_argument("--gradient-seeds", type=int, nargs="*", default=None, help="seeds on "
+                   "which gradient IRL runs too (default: all of --seeds; it simulates "
+                   "40 x 32 episodes per user)")
+    p.add_argument("--gradient-iterations", type=int, default=IRLConfig.derk().iterations,
+                   help="gradient IRL's iterations I (Table 2: 40)")
+    p.add_argument("--grid", type=int, default=None, help="response-model design points per "
+                   "axis (default 21 for K = 2, 11 for K > 2)")
+    p.add_argument("--response-episodes", type=int, default=256,
+                   help="episodes per design point")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = build_parser()
+    args = p.parse_args(argv)
+    for name in ("users", "episodes", "response_episodes", "gradient_iterations"):
+        if getattr(args, name) < (2 if name == "users" else 1):
+            p.error(f"--{name.replace('_', '-')}: expected a positive count, got "
+                    f"{getattr(args, name)}")
+    policy = ContextualPolicy.load(args.policy)
+    env_config = policy_env_config(policy)
+    if env_config is None or env_config.get("env") != "MOGymnasiumBatch":
+        p.error(f"--policy {args.policy}: not trained on an MO-Gymnasium env (its env: "
+                f"{None if env_config is None else env_config.get('env')})")
+    factory = env_factory_from_config(env_config)
+    check_match(policy, factory)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    k = len(policy.subreward_names or ())
+    grid = args.grid or (21 if k == 2 else 11)
+    progress = not args.no_progress
+    t0 = time.perf_counter()
+    model = response_model(policy, factory, out / "response.npz", grid,
+                           args.response_episodes, progress)  # fmt: skip
+    model_seconds = model.info.get("seconds", time.perf_counter() - t0)
+    diag = diagnose_returns(model.design, model.returns[..., :k], model.subreward_names,
+                            experts=args.episodes).summary()
+    gradient_seeds = set(args.seeds if args.gradient_seeds is None else args.gradient_seeds)
+    config = IRLConfig.derk(iterations=args.gradient_iterations)
+
+    def run(seed: int) -> dict[str, Any]:
+        return run_seed(policy, factory, model, args.users, args.episodes, seed,
+                        config if seed in gradient_seeds else None, progress)
+
+    validation = run(VALIDATION_SEED)
+    rows = [run(s) for s in args.seeds]
+    result = {
+        "env_id": env_config["env_id"], "policy": args.policy,
+        "training_seconds": policy.metadata.get("seconds"),
+        "training_steps": policy.metadata.get("total_steps"),
+        "response_model_seconds": model_seconds, "floor": diag,
+        "amortised": summarise(rows, "amortised"), "gradient": summarise(rows, "gradient"),
+        "validation": validation, "rows": rows,
+    }  # fmt: skip
+    atomic_write_text(out / "results.json", json.dumps(result, indent=1))
+    a, g = result["amortised"], result["gradient"]
+    print(f"{result['env_id']}: K = {k}, {args.users} users x {args.episodes} episodes, "
+          f"seeds {args.seeds}; policy trained {result['training_steps']} steps in "
+          f"{(result['training_seconds'] or 0) / 60:.1f} min")
+    print(f"  identifiability floor (sd of w, {args.episodes} episodes): median "
+          f"{diag['median_floor']:.3f}, range {diag['min_floor']:.3f}-{diag['max_floor']:.3f}")
+    print(f"  amortised: rho {fmt(a, 'rho')}, MAE {fmt(a, 'mae')}, 90% coverage "
+          f"{fmt(a, 'coverage', 2)}, width {fmt(a, 'width', 2)}")
+    if g:
+        print(f"  gradient ({g['seeds']} seeds): rho {fmt(g, 'rho')}, MAE {fmt(g, 'mae')}, "
+              f"{fmt(g, 'seconds', 0)} s per population")
+    print(f"  validation seed {VALIDATION_SEED}: {json.dumps(validation['amortised'])}")
+    print(f"wrote {out / 'results.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,169 @@
+"""Contextual PPO on any MO-Gymnasium environment (a vector reward nobody here wrote).
+
+:class:`arena.mo_gymnasium_env.MOGymnasiumBatch` puts ``num_envs`` copies of the env behind
+the batched protocol, so the same :class:`selfplay.ppo.PPOTrainer` that trains the arena's
+policy trains one here: every row is a learner, each episode draws its own w from the
+context sampler, and the reward is ``w . phi`` with phi the env's reward vector. The
+checkpoint stores the env's configuration under ``env_config`` (``"env":
+"MOGymnasiumBatch"``), so :mod:`irl.infer`, :mod:`irl.response` and :mod:`irl.diagnose`
+rebuild the same env from it and refuse demonstrations of another one.
+
+    python -m selfplay.train --env mo-gymnasium:deep-sea-treasure-v0 --out runs/dst \\
+        --total-steps 300000
+
+Supported: Discrete / MultiDiscrete actions (PPO samples categoricals); Box, Discrete and
+MultiDiscrete observations. Continuous (Box) actions are refused by the adapter.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from arena.atomic import atomic_write_bytes
+from arena.cli import parse_overrides, positive_int
+from arena.mo_gymnasium_env import MOGymnasiumBatch
+from arena.rollout import Rollout
+from selfplay.checkpoint import ContextualPolicy, save_policy
+from selfplay.context import CONTEXTS, context_sampler
+from selfplay.policy import ContextualActorCritic
+from selfplay.ppo import PPOConfig, PPOTrainer
+from selfplay.weights import extrema_weights
+
+ENV_PREFIX = "mo-gymnasium:"
+"""``--env mo-gymnasium:ENV_ID`` names an MO-Gymnasium environment."""
+
+
+@dataclass(frozen=True)
+class MOTrainConfig:
+    """One contextual-PPO run on an MO-Gymnasium environment."""
+
+    env_id: str
+    """The MO-Gymnasium id, e.g. ``deep-sea-treasure-v0`` or ``mo-mountaincar-v0``."""
+    out: str
+    """Directory for ``policy.pt`` and ``progress.json`` (created)."""
+    total_steps: int = 300_000
+    """Learner transitions to train for (rows x steps)."""
+    num_envs: int = 16
+    """Copies of the env stepped side by side (one learner row each)."""
+    max_episode_steps: int | None = None
+    """Time limit per episode (default: the env's registered one)."""
+    context: str = "dirichlet"
+    """How w is drawn per episode: one of selfplay.context.CONTEXTS. Dirichlet(1) covers the
+    simplex's interior, which small envs need (their behaviour changes between corners)."""
+    seed: int = 0
+    """Seeds the envs, the contexts, the network and PPO's sampling."""
+    evaluate_episodes: int = 32
+    """Episodes per weight vector in the final evaluation (extrema and an even spread)."""
+    ppo: tuple[str, ...] = ()
+    """PPOConfig overrides as KEY=VALUE (on the nav5d preset, with episode_length set to
+    the env's time limit)."""
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Keyword arguments of the env's constructor."""
+
+    def __post_init__(self) -> None:
+        positive_int("MOTrainConfig", "total_steps", self.total_steps)
+        positive_int("MOTrainConfig", "num_envs", self.num_envs)
+        positive_int("MOTrainConfig", "evaluate_episodes", self.evaluate_episodes)
+        if self.max_episode_steps is not None:
+            positive_int("MOTrainConfig", "max_episode_steps", self.max_episode_steps)
+        if self.context not in CONTEXTS:
+            raise ValueError(f"MOTrainConfig.context: expected one of {list(CONTEXTS)}, got "
+                             f"{self.context!r}")
+        parse_overrides(PPOConfig, self.ppo, "--ppo")  # bad overrides fail before any work
+
+
+def make_env(config: MOTrainConfig, num_envs: int | None = None) -> MOGymnasiumBatch:
+    return MOGymnasiumBatch(config.env_id, config.num_envs if num_envs is None else num_envs,
+                            max_episode_steps=config.max_episode_steps, seed=config.seed,
+                            **config.env_kwargs)  # fmt: skip
+
+
+def ppo_config(config: MOTrainConfig, env: MOGymnasiumBatch) -> PPOConfig:
+    over = parse_overrides(PPOConfig, config.ppo, "--ppo")
+    over.setdefault("episode_length", env.config.max_steps)
+    return PPOConfig.nav5d(total_steps=config.total_steps, num_arenas=config.num_envs, **over)
+
+
+def evaluation_weights(k: int) -> np.ndarray:
+    """The corners of the simplex and its centre (K + 1 vectors)."""
+    return np.vstack([extrema_weights(k), np.full((1, k), 1.0 / k)])
+
+
+def evaluate(policy: ContextualActorCritic, env: MOGymnasiumBatch, weights: np.ndarray,
+             episodes: int, seed: int) -> list[dict[str, Any]]:
+    """Mean sub-reward returns of the policy (sampling) at each w: is it contextual?"""
+    rows = []
+    for i, w in enumerate(weights):
+        env.set_weights(np.broadcast_to(w, (env.num_agents, len(w))))
+        gen = torch.Generator().manual_seed(seed + i)
+
+        def act(obs: np.ndarray, w_rows: np.ndarray, mask: np.ndarray | None,
+                gen: torch.Generator = gen) -> np.ndarray:
+            with torch.no_grad():
+                return policy.act(obs, w_rows, mask, generator=gen)
+
+        roll = Rollout(env, [(np.arange(env.num_agents), act)])
+        roll.reset(seed + 1000 + i)
+        totals = np.zeros((env.num_agents, len(w)))
+        finished: list[np.ndarray] = []
+        while len(finished) < episodes:
+            batch = roll.step().batch
+            totals += batch.subrewards
+            for r in np.flatnonzero(batch.terminated | batch.truncated):
+                finished.append(totals[r].copy())
+                totals[r] = 0
+        mean = np.mean(finished[:episodes], axis=0)
+        rows.append({"w": w.tolist(), **{n: float(v) for n, v in
+                                         zip(env.subreward_names, mean, strict=True)}})
+    return rows
+
+
+def train_mo_policy(config: MOTrainConfig, progress: bool = True) -> ContextualPolicy:
+    """Train, evaluate and save ``OUT/policy.pt``; returns the trained policy."""
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    env = make_env(config)
+    ppo = ppo_config(config, env)
+    k = len(env.subreward_names)
+    torch.manual_seed(config.seed)
+    policy = ContextualActorCritic(env.observation_size, k, env.action_nvec,
+                                   hidden_sizes=ppo.hidden_sizes, seed=config.seed)
+    sampler = context_sampler(config.context, k, seed=config.seed)
+    trainer = PPOTrainer(env, policy, ppo, sampler, seed=config.seed)
+    curve: list[tuple[int, float]] = []
+    bar = tqdm(total=trainer.num_updates * trainer.steps_per_update, unit="step",
+               desc=f"contextual PPO on {config.env_id}", disable=not progress)
+    t0 = time.perf_counter()
+
+    def log(stats: dict[str, Any]) -> None:
+        curve.append((int(stats["global_step"]), float(stats["episode_return_mean"])))
+        bar.update(trainer.steps_per_update)
+        bar.set_postfix(ret=f"{curve[-1][1]:.2f}")
+
+    trainer.train(callback=log)
+    bar.close()
+    seconds = time.perf_counter() - t0
+    policy.eval()
+    evaluation = evaluate(policy, make_env(config), evaluation_weights(k),
+                          config.evaluate_episodes, config.seed)
+    meta = {
+        "env": config.env_id, "env_config": env.config_dict(),
+        "subreward_names": list(env.subreward_names),
+        "observation_names": list(env.observation_names),
+        "preset": ppo.preset, "ppo_config": dataclasses.asdict(ppo),
+        "train_config": {**dataclasses.asdict(config), "ppo": list(config.ppo)},
+        "total_steps": trainer.global_step, "seconds": seconds, "evaluation": evaluation,
+    }  # fmt: skip
+    save_policy(out / "policy.pt", policy, meta)
+    atomic_write_bytes(out / "progress.json", json.dumps(
+        {"curve": curve, "seconds": seconds, "evaluation": evaluation}, indent=1).encode())
+    return ContextualPolicy(policy, meta)
