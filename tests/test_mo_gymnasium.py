@@ -141,8 +141,9 @@ def test_train_then_infer_end_to_end(tmp_path, capsys, env_id: str, k: int):
     assert "mean returns by w" in capsys.readouterr().out
     assert experiment_main(["--policy", str(out / "policy.pt"), "--out", str(tmp_path / "irl"),
                             "--users", "3", "--episodes", "3", "--seeds", "0",
-                            "--gradient-seeds", "0", "--gradient-iterations", "2", "--grid", grid, "--response-episodes",
-                            "3", "--no-progress"]) == 0  # fmt: skip
+                            "--gradient-seeds", "0", "--gradient-iterations", "2",
+                            "--grid", grid, "--response-episodes", "3",
+                            "--no-progress"]) == 0  # fmt: skip
     res = json.loads((tmp_path / "irl" / "results.json").read_text())
     assert res["env_id"] == env_id and res["gradient"]["seeds"] == 1
     assert 0.0 <= res["amortised"]["coverage"][0] <= 1.0
