@@ -31,6 +31,7 @@ def test_pipeline_end_to_end(tmp_path: Path, capsys) -> None:
     assert [r["K"] for r in s["skl_table"]] == [2, 3]
     for r in s["skl_table"]:
         assert r["irl_env_steps_per_user"] == 30 * 150  # I * N_sim * 150: IRL steps only
+        assert r["amortised_model_env_steps"] > 0 and np.isfinite(r["amortised_median_skl"])
         assert r["baseline_1_over_K"] > 0.3  # what recovery is measured against (below)
     a = s["airl_comparison"]
     assert a["airl"]["users"] == [0, 1] and a["warm"]["users"] == [1]
@@ -61,6 +62,9 @@ def test_recovers_the_weights_at_a_small_budget(tmp_path: Path) -> None:
     (row,) = json.loads((out / "summary.json").read_text())["skl_table"]
     assert row["median_skl"] < 0.1 * row["baseline_1_over_K"]
     assert 0.95 < row["normalised_regret_mean"] < 1.05
+    # Amortised IRL from the same expert returns (a 21-point model of 16 episodes each).
+    assert row["amortised_median_skl"] < 0.1 * row["baseline_1_over_K"]
+    assert 0.0 <= row["amortised_coverage"] <= 1.0 and row["amortised_width"] > 0
 
 
 def test_steps_to_reach_and_help(capsys) -> None:

@@ -38,6 +38,7 @@ from arena.atomic import atomic_write_bytes
 from arena.navigation import NavConfig, VectorNavigation
 from irl.airl import AIRL, AIRLConfig
 from irl.experiments import nav_plots
+from irl.experiments.nav_amortised import amortised_k
 from irl.gradient import IRLConfig, solve_population, user_seed
 from irl.metrics import normalised_regret, regret, skl, skl_baseline
 from irl.plots import plot_convergence, smooth, to_json
@@ -70,6 +71,7 @@ class NavExperiment:
     airl_iterations: int = 2000  # AIRL iterations per user (Table 3: 10000)
     warm_iterations: int = 1000  # AIRL warmstart iterations per user
     warmstart_iteration: int = 2000  # the source run's checkpoint (Section 4.1.2: 2000)
+    response_episodes: int = 128  # amortised IRL: episodes per design point (0 skips it)
     seed: int = 0
 
     @classmethod
@@ -77,7 +79,7 @@ class NavExperiment:
         base = cls(ks=(2, 3, 4), users=4, episodes=32, pretrain_steps=100_000,
                    irl_iterations=300, irl_lr=0.05, smooth=20, regret_points=4,
                    regret_episodes=8, airl_users=2, airl_iterations=60, warm_iterations=40,
-                   warmstart_iteration=30)  # fmt: skip
+                   warmstart_iteration=30, response_episodes=16)  # fmt: skip
         return replace(base, **overrides)
 
 
@@ -183,6 +185,9 @@ def run_k(k: int, exp: NavExperiment, out: Path, progress: bool) -> dict[str, An
                               exp.regret_episodes, exp.seed)  # fmt: skip
     norm = np.array([[normalised_regret(r, g) for r, g in zip(row, r_gen, strict=True)]
                      for row in raw])  # fmt: skip
+    amortised = None if not exp.response_episodes else amortised_k(
+        policy, factory, pop.returns, w_true, tuple(factory(1).subreward_names),
+        exp.response_episodes, exp.seed, progress)
     plot_convergence(out / f"convergence_K{k}_user0.png", res.w_history[:, 0],
                      [f"w_{i}" for i in range(k)], w_true[0], window=exp.smooth,
                      title=f"K = {k}, user 0")  # fmt: skip
@@ -190,7 +195,8 @@ def run_k(k: int, exp: NavExperiment, out: Path, progress: bool) -> dict[str, An
             "irl": res, "population": pop, "policy": policy, "pretrain_meta": meta,
             "pretrain_seconds": t_pre, "irl_seconds": res.seconds,
             "regret_points": points, "regret_raw": raw, "regret_gen": r_gen,
-            "regret_norm": norm, "seconds": time.perf_counter() - t0}  # fmt: skip
+            "regret_norm": norm, "amortised": amortised,
+            "seconds": time.perf_counter() - t0}  # fmt: skip
 
 
 def run_airl(kres: dict[str, Any], exp: NavExperiment, out: Path, progress: bool
@@ -284,6 +290,15 @@ def write_outputs(out: Path, exp: NavExperiment, results: dict[int, dict[str, An
                       "irl_seconds": r["irl_seconds"],
                       "pretrain_steps": int(r["pretrain_meta"]["total_steps"]),
                       "pretrain_seconds": float(r["pretrain_meta"]["seconds"])})  # fmt: skip
+        if r["amortised"] is not None:
+            a = r["amortised"]
+            qa = np.quantile(a["skl"], [0.25, 0.5, 0.75])
+            table[-1].update(amortised_median_skl=qa[1], amortised_q25=qa[0],
+                             amortised_q75=qa[2], amortised_coverage=a["coverage"],
+                             amortised_width=a["width"],
+                             amortised_model_seconds=a["model_seconds"],
+                             amortised_model_env_steps=a["model_env_steps"],
+                             amortised_infer_seconds=a["infer_seconds"])  # fmt: skip
         for p, it in enumerate(r["regret_points"]):
             reg_rows.append({"K": k, "iteration": int(it), "raw_mean": r["regret_raw"][p].mean(),
                              "normalised_mean": r["regret_norm"][p].mean(),
@@ -361,6 +376,9 @@ def build_parser() -> argparse.ArgumentParser:
                    f"({d.warm_iterations})")
     p.add_argument("--warmstart-iteration", type=int, help="iteration of the first AIRL run "
                    f"whose checkpoint warm-starts the others ({d.warmstart_iteration})")
+    p.add_argument("--response-episodes", type=int, help="amortised IRL beside gradient IRL: "
+                   f"episodes per design point of each K's response model "
+                   f"({d.response_episodes}; 0 skips it)")
     p.add_argument("--seed", type=int, help="root seed (default 0)")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
@@ -373,7 +391,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     exp = NavExperiment.quick() if args.quick else NavExperiment()
     names = ("ks", "users", "episodes", "pretrain_steps", "irl_iterations", "irl_lr", "smooth",
              "regret_episodes", "airl_users", "airl_iterations", "warm_iterations",
-             "warmstart_iteration", "seed")  # fmt: skip
+             "warmstart_iteration", "response_episodes", "seed")  # fmt: skip
     over = {n: getattr(args, n) for n in names if getattr(args, n) is not None}
     if "ks" in over:
         over["ks"] = tuple(over["ks"])
@@ -392,10 +410,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         pre = int(results[exp.airl_k]["pretrain_meta"]["total_steps"])
         cmp = compare(results[exp.airl_k], airl, pre)
     summary = write_outputs(out, exp, results, airl, cmp, time.perf_counter() - start)
-    print(f"{'K':>3} {'median sKL':>11} {'1/K base':>9} {'norm. regret':>13}")
+    print(f"{'K':>3} {'median sKL':>11} {'1/K base':>9} {'norm. regret':>13} "
+          f"{'amortised sKL':>14} {'90% cov.':>9}")
     for row in summary["skl_table"]:
         print(f"{row['K']:>3} {row['median_skl']:>11.4f} {row['baseline_1_over_K']:>9.4f} "
-              f"{row['normalised_regret_mean']:>13.3f}")
+              f"{row['normalised_regret_mean']:>13.3f} "
+              f"{row.get('amortised_median_skl', float('nan')):>14.4f} "
+              f"{row.get('amortised_coverage', float('nan')):>9.2f}")
     for key, v in (summary.get("airl_comparison") or {}).items():
         if key in ("airl", "warm"):
             print(f"{key}: target median sKL {v['target_median_skl']:.4f}: cRL+IRL "
