@@ -23,3 +23,6 @@ class SeedTag(IntEnum):
     RANDOM_ACTIONS = 11  # epsilon-random players: which steps act at random, and how (per run)
     SIMPLEX_GRID = 12  # amortised IRL: the random design points of a K > 3 posterior grid
     POPULATION_WEIGHTS = 2**31  # the true weights drawn for a simulated population (per run)
+    # Per slot, appended to the slot's own spawn key: (..., tag, unit in the slot).
+    LEARNER_ACTION_NOISE = 13  # the simulated player's sampled actions
+    BOT_ACTION_NOISE = 14  # the bots' random draws on the slot's other units

@@ -30,6 +30,7 @@ import torch
 from arena.navigation import splitmix64
 from arena.protocol import BatchedEnv, Policy, check_simplex
 from arena.rollout import Rollout
+from irl.seeds import SeedTag
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.policy import ContextualActorCritic
 
@@ -298,11 +299,17 @@ def _learner_rows(env: BatchedEnv, learner_rows: np.ndarray | None) -> np.ndarra
 
 
 def _row_keys(seqs: Sequence[np.random.SeedSequence], rows: np.ndarray, per_slot: int,
-              word: int = 3) -> np.ndarray:
-    """The action-noise key of each row, from its slot's seed and place in the slot (the
-    learner's from word 3 of the slot's state, the bots' from word 2)."""
-    return np.array([int(seqs[r // per_slot].generate_state(4, np.uint64)[word]) for r in rows],
-                    dtype=np.uint64) + (rows % per_slot).astype(np.uint64)  # fmt: skip
+              tag: SeedTag = SeedTag.LEARNER_ACTION_NOISE) -> np.ndarray:
+    """The action-noise key of each row: a stream of its own, spawned from its slot's seed
+    with the key ``(*slot key, tag, unit in the slot)``, so it shares no bits with the
+    slot's episode (which the env draws from the slot's seed itself)."""
+    def key(row: int) -> int:
+        seq = seqs[row // per_slot]
+        child = np.random.SeedSequence(seq.entropy, spawn_key=(*seq.spawn_key, int(tag),
+                                                               row % per_slot))
+        return int(child.generate_state(1, np.uint64)[0])
+
+    return np.array([key(int(r)) for r in rows], dtype=np.uint64)
 
 
 class _EpisodeRecorder:
@@ -369,7 +376,8 @@ def _rollout(env: BatchedEnv, policy: PolicyLike, weights: np.ndarray,
     seqs = slot_seeds(seed, env.num_slots)
     actor = SlotSeededActor(policy, _row_keys(seqs, rows, env.agents_per_slot), deterministic)
     if others.size and hasattr(bot, "for_rows"):  # a bot with noise: key it per slot too
-        bot = bot.for_rows(_row_keys(seqs, others, env.agents_per_slot, word=2))
+        bot = bot.for_rows(_row_keys(seqs, others, env.agents_per_slot,
+                                          SeedTag.BOT_ACTION_NOISE))
     rollout = Rollout(env, [(rows, actor), (others, bot)])
     rollout.reset(seqs)
     env.set_weights(w, rows)
