@@ -2,6 +2,7 @@
 
     python benchmarks/validate_policy.py --policy P --out runs/val_P [--seeds 100]
         [--populations derk spread greedy] [--episodes 128] [--grid 41] [--design-episodes 256]
+        [--response FILE [FILE]] [--gradient-seeds 0 1 2]
 
 For one policy: its response models (irl.response: sampling, and with ``greedy`` in the
 populations also acting greedily) on a design of w against heuristic bots, the
@@ -15,7 +16,10 @@ Populations: ``derk`` the paper's two sub-populations at its size (45 players), 
 policy's most likely action). Seeds: 100 and 101 are validation seeds (choose variants
 there); 0-4 are the reported ones. Every population file and response model is cached in
 ``--out``, so a rerun only computes what is missing. Writes
-``validation_<populations>_<seeds>.json``.
+``validation_<populations>_<seeds>.json``. ``--response`` uses the given response models
+(e.g. the shipped ones: sampling first, then greedy) instead of building them;
+``--gradient-seeds`` also runs gradient IRL (Algorithm 2, Table 2's Derk settings) on the
+very same players' episodes of those seeds, for a side-by-side comparison.
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from arena import VectorArena
 from arena.atomic import atomic_write, atomic_write_text
 from irl.amortised import AmortisedConfig, AmortisedEstimator
 from irl.diagnose import diagnose_returns
+from irl.gradient import IRLConfig, solve_population
 from irl.metrics import interval_scores
 from irl.population import DERK_POPULATION, SubPopulation, simulate_population
 from irl.response import DesignConfig, ResponseModel, build_response, load_response
@@ -83,6 +88,10 @@ def main() -> int:
     p.add_argument("--episodes", type=int, default=128, help="episodes per player")
     p.add_argument("--grid", type=int, default=21, help="design points of the response")
     p.add_argument("--design-episodes", type=int, default=256)
+    p.add_argument("--response", nargs="+", help="response model files to use (sampling, "
+                   "then greedy) instead of building them")
+    p.add_argument("--gradient-seeds", type=int, nargs="*", default=[],
+                   help="seeds on which gradient IRL runs on the same players too")
     args = p.parse_args()
     torch.set_num_threads(1)
     out = Path(args.out)
@@ -95,10 +104,14 @@ def main() -> int:
         return VectorArena(n, arena)
 
     tag = f"{args.grid}x{args.design_episodes}"
-    sampled, t_s = response(policy, factory, out / f"response_{tag}.npz", args.grid,
-                            args.design_episodes, greedy=False)
-    models, t_g = [sampled], 0.0
-    if "greedy" in args.populations:
+    if args.response:
+        models = [load_response(f, policy) for f in args.response]
+        sampled, t_s, t_g, tag = models[0], 0.0, 0.0, ",".join(args.response)
+    else:
+        sampled, t_s = response(policy, factory, out / f"response_{tag}.npz", args.grid,
+                                args.design_episodes, greedy=False)
+        models, t_g = [sampled], 0.0
+    if "greedy" in args.populations and not args.response:
         greedy, t_g = response(policy, factory, out / f"response_greedy_{tag}.npz", args.grid,
                                args.design_episodes, greedy=True)
         models.append(greedy)
@@ -115,13 +128,25 @@ def main() -> int:
             t0 = time.perf_counter()
             w, r = population(policy, factory, k, name, seed, args.episodes, out)
             row = {"seed": seed, **score(est, w, r), "seconds": time.perf_counter() - t0}
+            if seed in args.gradient_seeds:
+                res = solve_population({u: r[u] for u in range(len(r))}, policy, factory,
+                                       IRLConfig.derk(), seed=seed, bot=HeuristicBot(),
+                                       progress=False)  # fmt: skip
+                g = interval_scores(w[:, 0], res.weights[:, 0], res.weights[:, 0],
+                                    res.weights[:, 0])  # fmt: skip
+                row |= {"gradient_rho": g["rho"], "gradient_mae": g["mae"],
+                        "gradient_seconds": res.seconds}
             rows.append(row)
             print(f"  {name} seed {seed}: rho {row['rho']:.4f} MAE {row['mae']:.4f} "
                   f"coverage {row['coverage']:.2f} width {row['width']:.3f} "
-                  f"({row['seconds']:.0f} s)", flush=True)
-        agg = {key: (float(np.mean([x[key] for x in rows])),
-                     float(np.std([x[key] for x in rows], ddof=1)) if len(rows) > 1 else 0.0)
-               for key in ("rho", "mae", "coverage", "width")}
+                  f"({row['seconds']:.0f} s)" + (f"; gradient IRL rho {row['gradient_rho']:.4f}"
+                  f" MAE {row['gradient_mae']:.4f} ({row['gradient_seconds']:.0f} s)"
+                  if "gradient_rho" in row else ""), flush=True)  # fmt: skip
+        agg = {key: (float(np.mean([x[key] for x in rows if key in x])),
+                     float(np.std([x[key] for x in rows if key in x], ddof=1))
+                     if sum(key in x for x in rows) > 1 else 0.0)
+               for key in ("rho", "mae", "coverage", "width", "gradient_rho", "gradient_mae")
+               if any(key in x for x in rows)}  # fmt: skip
         result["populations"][name] = {"seeds": rows, "mean_sd": agg}
         print(f"  {name}: " + "  ".join(f"{key} {m:.4f} +- {s:.4f}"
                                          for key, (m, s) in agg.items()), flush=True)

@@ -94,7 +94,8 @@ def test_nothing_imports_an_application() -> None:
 def _same_app(a: str, b: str) -> bool:
     """A package's own ``__init__`` or helper files of one application (irl.experiments)."""
     return a.startswith("irl.experiments") and b in ("irl.experiments",
-                                                     "irl.experiments.nav_plots")
+                                                     "irl.experiments.nav_plots",
+                                                     "irl.experiments.nav_amortised")
 
 
 def test_no_import_cycles_between_files() -> None:

@@ -120,8 +120,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gradient-iterations", type=int, default=IRLConfig.derk().iterations,
                    help="gradient IRL's iterations I (Table 2: 40)")
     p.add_argument("--grid", type=int, default=None, help="response-model design points per "
-                   "axis (default 21 for K = 2, 11 for K > 2)")
-    p.add_argument("--response-episodes", type=int, default=256,
+                   "axis (default 101 for K = 2, 21 for K > 2: a near-deterministic policy's "
+                   "returns change in steps, and a coarser design smears the steps, which left "
+                   "the 90%% intervals covering 0.68 of the validation population on "
+                   "deep-sea-treasure at 21 points, 0.83 at 101)")
+    p.add_argument("--response-episodes", type=int, default=128,
                    help="episodes per design point")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     return p
@@ -144,7 +147,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     k = len(policy.subreward_names or ())
-    grid = args.grid or (21 if k == 2 else 11)
+    grid = args.grid or (101 if k == 2 else 21)
     progress = not args.no_progress
     t0 = time.perf_counter()
     model = response_model(policy, factory, out / "response.npz", grid,
