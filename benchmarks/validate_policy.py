@@ -13,7 +13,8 @@ when there are two): Pearson rho and MAE of w_0, 90% coverage and mean interval 
 
 Populations: ``derk`` the paper's two sub-populations at its size (45 players), ``spread``
 40 players with w_0 ~ Beta(1, 1), ``greedy`` the paper's population acting greedily (the
-policy's most likely action). Seeds: 100 and 101 are validation seeds (choose variants
+policy's most likely action), ``random25`` the paper's population taking a uniformly random
+valid action 25% of the time. Seeds: 100 and 101 are validation seeds (choose variants
 there); 0-4 are the reported ones. Every population file and response model is cached in
 ``--out``, so a rerun only computes what is missing. Writes
 ``validation_<populations>_<seeds>.json``. ``--response`` uses the given response models
@@ -39,14 +40,17 @@ from irl.diagnose import diagnose_returns
 from irl.gradient import IRLConfig, solve_population
 from irl.metrics import interval_scores
 from irl.population import DERK_POPULATION, SubPopulation, simulate_population
+from irl.rationality import RandomActing
 from irl.response import DesignConfig, ResponseModel, build_response, load_response
 from selfplay.bots import HeuristicBot
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.training import policy_arena_config
 
 SPREAD = (SubPopulation("spread", 40, "beta", (1.0, 1.0)),)
-POPULATIONS = {"derk": (DERK_POPULATION, False), "spread": (SPREAD, False),
-               "greedy": (DERK_POPULATION, True)}
+# name: (sub-populations, acting greedily, rate of uniformly random actions)
+POPULATIONS = {"derk": (DERK_POPULATION, False, 0.0), "spread": (SPREAD, False, 0.0),
+               "greedy": (DERK_POPULATION, True, 0.0),
+               "random25": (DERK_POPULATION, False, 0.25)}
 
 
 def response(policy: ContextualPolicy, factory, path: Path, grid: int, episodes: int,
@@ -65,8 +69,10 @@ def population(policy: ContextualPolicy, factory, k: int, name: str, seed: int,
                episodes: int, cache: Path) -> tuple[np.ndarray, np.ndarray]:
     path = cache / f"{name}_{episodes}_seed{seed}.npz"
     if not path.exists():
-        subpops, greedy = POPULATIONS[name]
-        pop = simulate_population(policy, factory, k, subpops, episodes=episodes, seed=seed,
+        subpops, greedy, eps = POPULATIONS[name]
+        # Random-acting players: their own seeded generator per population.
+        player = RandomActing(policy, eps, seed=1000 + seed) if eps else policy
+        pop = simulate_population(player, factory, k, subpops, episodes=episodes, seed=seed,
                                   bot=HeuristicBot(), lean=True, deterministic=greedy)
         atomic_write(path, lambda f, p=pop: np.savez(f, weights=p.weights, returns=p.returns))
     with np.load(path, allow_pickle=False) as z:
