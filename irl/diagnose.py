@@ -3,8 +3,9 @@
     python -m irl.diagnose --policy P [--episodes N] [--grid G] [--experts 128] [--out DIR]
 
 A player's weights w can only be recovered from their episodes as far as the policy's
-returns move with w. This simulates the contextual policy (on home_0, the other five units
-played by ``selfplay.bots.HeuristicBot``) at a design of w (``G`` evenly spaced w_0 for
+returns move with w. This simulates the contextual policy in the env its checkpoint names (in the
+arena on home_0, the other five units played by ``selfplay.bots.HeuristicBot``; an
+MO-Gymnasium or navigation env alone) at a design of w (``G`` evenly spaced w_0 for
 K = 2, the simplex lattice for K > 2: the response model of :mod:`irl.response`) with ``N``
 episodes each, and reports at every design point:
 
@@ -39,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from arena.atomic import atomic_write_bytes, atomic_write_text
-from irl.compat import check_match, env_factory_from_config
+from irl.compat import check_match, env_factory_from_config, policy_env_config
 from irl.response import DesignConfig, build_response, poly_features
 from selfplay.bots import HeuristicBot
 from selfplay.checkpoint import ContextualPolicy
@@ -63,10 +64,21 @@ class Diagnosis:
     episodes: int
     lengths: np.ndarray | None = None  # (G,) mean episode length, when known
 
+    @property
+    def degenerate(self) -> np.ndarray:
+        """(G,) bool: some return never varies at this w (a singular S(w)). There the
+        Gaussian floor says nothing: a near-deterministic policy's m(w) is a staircase, w is
+        identified only up to its steps, and the fitted slope of a smoothed staircase over a
+        zero variance gives a floor of 0."""
+        sd = np.sqrt(np.maximum(np.diagonal(self.cov, axis1=1, axis2=2), 0.0))
+        scale = np.maximum(np.abs(self.mean).max(axis=0), 1e-12)
+        return np.any(sd < 1e-6 * scale, axis=1)
+
     def summary(self) -> dict[str, Any]:
         f = self.floor
         return {"mean_floor": float(np.mean(f)), "median_floor": float(np.median(f)),
                 "max_floor": float(np.max(f)), "min_floor": float(np.min(f)),
+                "degenerate_points": int(self.degenerate.sum()),
                 "experts": self.experts, "episodes_per_point": self.episodes,
                 "design_points": len(self.design), "subrewards": list(self.names)}
 
@@ -129,13 +141,18 @@ def diagnose_returns(design: np.ndarray, returns: np.ndarray, names: Sequence[st
 def diagnose_policy(policy: ContextualPolicy, episodes: int = 256, grid: int = 21,
                     experts: int = 128, degree: int = 3, seed: int = 0,
                     deterministic: bool = False, progress: bool = True) -> Diagnosis:
-    """Simulate ``policy`` on its own arena against heuristic bots and diagnose it."""
-    arena = policy_arena_config(policy)
-    factory = env_factory_from_config({"env": "VectorArena", **arena.to_dict()})
+    """Simulate ``policy`` in the env its checkpoint names (the arena: against heuristic
+    bots; an MO-Gymnasium or navigation env: alone) and diagnose it."""
+    env_config = policy_env_config(policy)
+    arena = env_config is None or env_config.get("env", "VectorArena") == "VectorArena"
+    if arena:
+        env_config = {"env": "VectorArena", **policy_arena_config(policy).to_dict()}
+    factory = env_factory_from_config(env_config)
     check_match(policy, factory)
     config = DesignConfig(episodes=episodes, grid=grid, degree=degree, seed=seed,
                           deterministic=deterministic)
-    model = build_response(policy, factory, config, bot=HeuristicBot(), progress=progress)
+    model = build_response(policy, factory, config, bot=HeuristicBot() if arena else None,
+                           progress=progress)  # fmt: skip
     names = tuple(model.subreward_names)
     return diagnose_returns(model.design, model.returns[..., :len(names)], names, experts,
                             degree)
@@ -248,11 +265,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     print(format_table(d))
     s = d.summary()
+    if s["degenerate_points"]:
+        print(f"warning: at {s['degenerate_points']} of {s['design_points']} design points "
+              "some return never varies; the floor is meaningless there (the policy is near "
+              "deterministic: w is identified only up to the steps of its returns)")
     print(f"standard-error floor for {args.experts} episodes: mean {s['mean_floor']:.3f}, "
           f"median {s['median_floor']:.3f}, range {s['min_floor']:.3f}-{s['max_floor']:.3f}")
     if args.out:
         meta = {"policy": str(args.policy), "seed": args.seed, "degree": args.degree,
-                "deterministic": args.deterministic, "bot": "heuristic"}
+                "deterministic": args.deterministic,
+                "env": (policy_env_config(policy) or {}).get("env", "VectorArena")}
         for path in write_outputs(d, Path(args.out), meta):
             print(f"wrote {path}")
     return 0

@@ -63,3 +63,29 @@ def test_the_command_line_writes_its_figures(tmp_path, capsys):
         "dmg", "heal"]
     assert len(data["floor"]) == 3 and (tmp_path / "diagnose.png").stat().st_size > 1000
     assert (tmp_path / "diagnose.csv").read_text().count("\n") == 4
+
+
+def test_a_return_that_never_varies_is_flagged_degenerate() -> None:
+    """Where S(w) is singular the Gaussian floor is meaningless (a staircase m(w)): flagged."""
+    design = np.column_stack([np.linspace(0, 1, 6), 1 - np.linspace(0, 1, 6)])
+    rng = np.random.default_rng(0)
+    returns = rng.normal(size=(6, 32, 2)) + design[:, None, :] * 5
+    returns[:3, :, 1] = 7.0  # the second return is constant at the first three points
+    d = diagnose_returns(design, returns, ("a", "b"), experts=16, degree=2)
+    np.testing.assert_array_equal(d.degenerate, [True, True, True, False, False, False])
+    assert d.summary()["degenerate_points"] == 3
+
+
+def test_diagnose_policy_runs_on_an_mo_gymnasium_env() -> None:
+    pytest.importorskip("mo_gymnasium")
+    from arena.mo_gymnasium_env import MOGymnasiumBatch
+    from irl.diagnose import diagnose_policy
+    from selfplay.checkpoint import ContextualPolicy
+    from selfplay.policy import ContextualActorCritic
+
+    env = MOGymnasiumBatch("deep-sea-treasure-v0", 1, max_episode_steps=20)
+    net = ContextualActorCritic(env.observation_size, 2, env.action_nvec, seed=0)
+    pol = ContextualPolicy(net, {"env_config": env.config_dict(),
+                                 "subreward_names": list(env.subreward_names)})
+    d = diagnose_policy(pol, episodes=4, grid=4, experts=8, progress=False)
+    assert d.design.shape == (4, 2) and np.all(np.isfinite(d.floor))
