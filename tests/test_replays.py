@@ -339,3 +339,29 @@ def test_files_get_the_permissions_of_the_umask(tmp_path):
         os.umask(old)
     assert text.stat().st_mode & 0o777 == 0o640
     assert rrd.stat().st_mode & 0o777 == 0o640
+
+
+def test_time_series_replay_of_any_batched_env(tmp_path):
+    """replays.series on the navigation task (an env with nothing to draw): every step's
+    sub-rewards, reward and actions land in the file, per episode label."""
+    from arena.navigation import NavConfig, VectorNavigation
+    from replays.series import play_series, write_series
+    from selfplay.policy import ContextualActorCritic
+
+    env = VectorNavigation(2, NavConfig(dims=2, num_goals=2))
+    net = ContextualActorCritic(env.observation_size, 2, env.action_nvec, seed=0)
+    eps = {f"w{i}": play_series(env, net.act, w, seed=i)
+           for i, w in enumerate(([1.0, 0.0], [0.2, 0.8]))}
+    for ep in eps.values():
+        np.testing.assert_allclose(ep.rewards, ep.subrewards @ ep.weights, rtol=1e-5,
+                                   atol=1e-6)
+    path = write_series(tmp_path / "nav.rrd", eps)
+    data = read(path)
+    for label, ep in eps.items():
+        got = np.array(column(data[f"/{label}/subrewards/{ep.subreward_names[1]}"],
+                              "Scalars:scalars")).ravel()
+        np.testing.assert_allclose(got, ep.subrewards[:, 1], rtol=1e-6)
+        assert column(data[f"/{label}/reward"], "step") == list(range(len(ep.rewards)))
+    assert not list(tmp_path.glob(".*.part"))
+    with pytest.raises(ValueError, match="expected 2 values"):
+        play_series(env, net.act, [1.0, 0.0, 0.0])
