@@ -17,7 +17,6 @@ Policies reach it as callables ``(obs, w, mask) -> actions``; the write is atomi
 from __future__ import annotations
 
 import os
-import uuid
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,10 +24,9 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from arena.atomic import create_temp
 from arena.protocol import BatchedEnv, Policy
 from arena.rollout import Rollout
-from replays.writer import APPLICATION_ID, recording_enabled, release_streams
+from replays.writer import recording_enabled, write_atomically
 
 
 @dataclass(frozen=True)
@@ -79,33 +77,23 @@ def write_series(path: str | os.PathLike, episodes: Mapping[str, SeriesEpisode],
     if not episodes:
         raise ValueError("write_series: no episodes to write")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = create_temp(path.parent, f".{path.name}.{os.getpid()}.", ".part")
-    os.close(fd)
-    rec = rr.RecordingStream(APPLICATION_ID, recording_id=uuid.uuid4().hex)
-    done = False
-    try:
+
+    def fill(rec: rr.RecordingStream, tmp: str) -> None:
         rec.save(tmp)
         rec.send_recording_name(name or path.stem)
         for label, ep in episodes.items():
-            steps = np.arange(len(ep.rewards))
-            index = [rr.TimeColumn("step", sequence=steps)]
-            for j, n in enumerate(ep.subreward_names):
-                rec.send_columns(f"{label}/subrewards/{n}", index,
-                                 rr.Scalars.columns(scalars=ep.subrewards[:, j]))
-                rec.log(f"{label}/weights/{n}", rr.Scalars(float(ep.weights[j])), static=True)
-            rec.send_columns(f"{label}/reward", index, rr.Scalars.columns(scalars=ep.rewards))
-            for j in range(ep.actions.shape[1] if ep.actions.ndim == 2 else 0):
-                rec.send_columns(f"{label}/actions/{j}", index,
-                                 rr.Scalars.columns(scalars=ep.actions[:, j].astype(float)))
-        rec.disconnect()
-        os.replace(tmp, path)
-        done = True
-    finally:
-        if not done:
-            rec.disconnect()
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-        del rec
-        release_streams(force=False)
-    return path
+            _send(rec, label, ep)
+
+    return write_atomically(path, fill)
+
+
+def _send(rec: rr.RecordingStream, label: str, ep: SeriesEpisode) -> None:
+    index = [rr.TimeColumn("step", sequence=np.arange(len(ep.rewards)))]
+    for j, n in enumerate(ep.subreward_names):
+        rec.send_columns(f"{label}/subrewards/{n}", index,
+                         rr.Scalars.columns(scalars=ep.subrewards[:, j]))
+        rec.log(f"{label}/weights/{n}", rr.Scalars(float(ep.weights[j])), static=True)
+    rec.send_columns(f"{label}/reward", index, rr.Scalars.columns(scalars=ep.rewards))
+    for j in range(ep.actions.shape[1] if ep.actions.ndim == 2 else 0):
+        rec.send_columns(f"{label}/actions/{j}", index,
+                         rr.Scalars.columns(scalars=ep.actions[:, j].astype(float)))

@@ -11,7 +11,7 @@ from __future__ import annotations
 import contextlib
 import os
 import uuid
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import rerun as rr
@@ -63,6 +63,23 @@ def write_recording(path: str | os.PathLike, episodes: EpisodeBuffer | Mapping[s
     config = next(iter(eps.values())).config
     blueprint = bp.make_blueprint(list(prefixes.values()), config,
                                   [label or None for label in eps])
+
+    def fill(rec: rr.RecordingStream, tmp: str) -> None:
+        bp.save_with_blueprint(rec, tmp, blueprint)
+        rec.send_recording_name(name or path.stem)
+        rec.log("/", bp.annotation_context(), static=True)
+        for label, buf in eps.items():
+            bp.send_episode(rec, prefixes[label], buf, label)
+
+    return write_atomically(path, fill, application_id, recording_id)
+
+
+def write_atomically(path: Path, fill: Callable[[rr.RecordingStream, str], None],
+                     application_id: str = APPLICATION_ID,
+                     recording_id: str | None = None) -> Path:
+    """Create a recording stream, let ``fill(rec, tmp)`` start its file sink on ``tmp`` (a
+    hidden temporary beside ``path``) and send everything, then rename it to ``path``; on
+    any error the temporary is removed and nothing appears under ``path``."""
     path.parent.mkdir(parents=True, exist_ok=True)
     _remove_orphaned_parts(path.parent)
     fd, tmp = create_temp(path.parent, f".{path.name}.{os.getpid()}.", ".part")
@@ -70,11 +87,7 @@ def write_recording(path: str | os.PathLike, episodes: EpisodeBuffer | Mapping[s
     rec = rr.RecordingStream(application_id, recording_id=recording_id or uuid.uuid4().hex)
     done = False
     try:
-        bp.save_with_blueprint(rec, tmp, blueprint)
-        rec.send_recording_name(name or path.stem)
-        rec.log("/", bp.annotation_context(), static=True)
-        for label, buf in eps.items():
-            bp.send_episode(rec, prefixes[label], buf, label)
+        fill(rec, tmp)
         rec.disconnect()  # flushes, then finalises the file: footer and manifest
         os.replace(tmp, path)
         done = True
