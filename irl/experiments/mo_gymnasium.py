@@ -178,7 +178,10 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"seeds {args.seeds}; policy trained {result['training_steps']} steps in "
           f"{(result['training_seconds'] or 0) / 60:.1f} min")
     print(f"  identifiability floor (sd of w, {args.episodes} episodes): median "
-          f"{diag['median_floor']:.3f}, range {diag['min_floor']:.3f}-{diag['max_floor']:.3f}")
+          f"{diag['median_floor']:.3f}, range {diag['min_floor']:.3f}-{diag['max_floor']:.3f}"
+          + (f"; meaningless at {diag['degenerate_points']} of {diag['design_points']} design "
+             "points, where a return never varies (a near-deterministic policy)"
+             if diag["degenerate_points"] else ""))
     print(f"  amortised: rho {fmt(a, 'rho')}, MAE {fmt(a, 'mae')}, 90% coverage "
           f"{fmt(a, 'coverage', 2)}, width {fmt(a, 'width', 2)}")
     if g:
