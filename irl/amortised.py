@@ -57,9 +57,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from irl.design import poly_features, simplex_lattice
 from irl.intervals import credible_interval
 from irl.player_stats import QUANTILE_LEVELS, Features, PlayerStats, player_stats
-from irl.response import ResponseModel, poly_features, simplex_lattice
+from irl.response import ResponseModel
 from irl.seeds import SeedTag
 
 __all__ = ["AmortisedConfig", "AmortisedEstimator", "Features", "PlayerStats", "Posterior",

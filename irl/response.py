@@ -32,7 +32,6 @@ import sys
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
-from itertools import combinations_with_replacement
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +40,7 @@ from tqdm import tqdm
 
 from arena.atomic import atomic_write
 from irl.compat import check_match, env_factory_from_config
+from irl.design import DesignConfig, design_points, poly_features
 from irl.gradient import EnvFactory
 from irl.rationality import RandomActing
 from irl.seeds import SeedTag
@@ -56,64 +56,6 @@ from selfplay.checkpoint import ContextualPolicy
 FORMAT = "crlirl.response"
 VERSION = 1
 TAG_RESPONSE_EPISODE = int(SeedTag.RESPONSE_EPISODE)  # the design's episodes
-
-
-@dataclass(frozen=True)
-class DesignConfig:
-    """How the response model is simulated and smoothed."""
-
-    episodes: int = 512
-    """Episodes simulated at every design point."""
-    grid: int = 41
-    """Design points per axis: ``grid`` evenly spaced w_0 for K = 2, the simplex lattice
-    with ``grid - 1`` divisions for K > 2."""
-    degree: int = 3
-    """Total degree of the polynomial regression of m(w) and S(w) on the design."""
-    seed: int = 0
-    """Root seed; episode e of design point g is seeded by (seed, g, 5, e) alone."""
-    learner_unit: int = 0
-    """Arena unit (0 = home_0) the policy plays; the other units are played by the bot."""
-    max_slots: int = 512
-    """Episodes played side by side in one batched rollout (bounds memory)."""
-    deterministic: bool = False
-    """Play the policy's most likely action instead of sampling."""
-    epsilon: float = 0.0
-    """Rate of uniformly random valid actions (:class:`irl.rationality.RandomActing`)."""
-
-    def __post_init__(self) -> None:
-        for name, least in (("episodes", 2), ("grid", 2), ("degree", 1), ("max_slots", 1)):
-            if int(getattr(self, name)) < least:
-                raise ValueError(f"DesignConfig.{name} must be >= {least}, got "
-                                 f"{getattr(self, name)}")  # fmt: skip
-        if not 0.0 <= self.epsilon <= 1.0 or (self.epsilon > 0 and self.deterministic):
-            raise ValueError("DesignConfig.epsilon must lie in [0, 1], and not with "
-                             "deterministic")  # fmt: skip
-
-
-def simplex_lattice(k: int, divisions: int) -> np.ndarray:
-    """Every w on the simplex with entries in {0, 1/d, ..., 1}, (C(d + k - 1, k - 1), k).
-    For K = 2 the points run from w_0 = 0 to 1."""
-    pts = []
-    for combo in combinations_with_replacement(range(k), divisions):
-        pts.append(np.bincount(combo, minlength=k))
-    w = np.asarray(pts, np.float64) / divisions
-    return w[np.lexsort(w.T[::-1])]  # sorted by w_0, then w_1, ...
-
-
-def design_points(k: int, grid: int) -> np.ndarray:
-    """The design of :class:`DesignConfig`: ``grid`` points for K = 2, the lattice beyond."""
-    return simplex_lattice(k, grid - 1)
-
-
-def poly_features(w: np.ndarray, degree: int) -> np.ndarray:
-    """Monomials of total degree <= ``degree`` in w_0..w_{K-2}; (M, F). The last weight is
-    1 minus the others, so it carries no information of its own."""
-    x = np.asarray(w, np.float64)[:, :-1]
-    cols = [np.ones(len(x))]
-    for d in range(1, degree + 1):
-        for combo in combinations_with_replacement(range(x.shape[1]), d):
-            cols.append(np.prod(x[:, list(combo)], axis=1))
-    return np.stack(cols, axis=1)
 
 
 def policy_sha256(policy: PolicyLike) -> str:
