@@ -24,6 +24,7 @@ MO-Gymnasium is imported in this module only: ``pip install 'crlirl[mo]'``.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -107,7 +108,11 @@ class MOGymnasiumBatch:
             kw = dict(env_kwargs)
             if max_episode_steps is not None:
                 kw["max_episode_steps"] = int(max_episode_steps)
-            self.envs = [make(env_id, **kw) for _ in range(num_envs)]
+            with warnings.catch_warnings():
+                # deep-sea-treasure and others declare float64 Box bounds of float32 spaces;
+                # gymnasium warns once per copy, which buries a user's output.
+                warnings.filterwarnings("ignore", message=".*precision lowered by casting")
+                self.envs = [make(env_id, **kw) for _ in range(num_envs)]
         else:
             self.envs = [env_fn(**env_kwargs) for _ in range(num_envs)]
             if max_episode_steps is not None:
