@@ -32,7 +32,12 @@ from arena.atomic import atomic_write_bytes
 from arena.cli import parse_overrides, positive_int
 from arena.mo_gymnasium_env import MOGymnasiumBatch
 from arena.rollout import Rollout
-from selfplay.checkpoint import ContextualPolicy, save_policy
+from selfplay.checkpoint import (
+    ContextualPolicy,
+    load_trainer_state,
+    save_policy,
+    save_trainer_state,
+)
 from selfplay.context import CONTEXTS, context_sampler
 from selfplay.policy import ContextualActorCritic
 from selfplay.ppo import PPOConfig, PPOTrainer
@@ -62,7 +67,12 @@ class MOTrainConfig:
     seed: int = 0
     """Seeds the envs, the contexts, the network and PPO's sampling."""
     evaluate_episodes: int = 32
-    """Episodes per weight vector in the final evaluation (extrema and an even spread)."""
+    """Episodes per weight vector in the final evaluation (the corners and the centre)."""
+    checkpoint_every: int = 10
+    """Updates between atomic checkpoints (OUT/checkpoint.pt)."""
+    resume: bool = False
+    """Continue from OUT/checkpoint.pt (at most ``checkpoint_every`` updates are lost; the
+    env's episodes restart, as MO-Gymnasium envs cannot be saved)."""
     ppo: tuple[str, ...] = ()
     """PPOConfig overrides as KEY=VALUE (on the nav5d preset, with episode_length set to
     the env's time limit)."""
@@ -73,6 +83,7 @@ class MOTrainConfig:
         positive_int("MOTrainConfig", "total_steps", self.total_steps)
         positive_int("MOTrainConfig", "num_envs", self.num_envs)
         positive_int("MOTrainConfig", "evaluate_episodes", self.evaluate_episodes)
+        positive_int("MOTrainConfig", "checkpoint_every", self.checkpoint_every)
         if self.max_episode_steps is not None:
             positive_int("MOTrainConfig", "max_episode_steps", self.max_episode_steps)
         if self.context not in CONTEXTS:
@@ -140,14 +151,24 @@ def train_mo_policy(config: MOTrainConfig, progress: bool = True) -> ContextualP
     sampler = context_sampler(config.context, k, seed=config.seed)
     trainer = PPOTrainer(env, policy, ppo, sampler, seed=config.seed)
     curve: list[tuple[int, float]] = []
+    ckpt, before = out / "checkpoint.pt", 0.0
+    if config.resume and ckpt.exists():
+        state = load_trainer_state(ckpt)
+        trainer.load_state_dict(state["trainer"])
+        curve, before = [tuple(c) for c in state["curve"].tolist()], float(state["seconds"])
     bar = tqdm(total=trainer.num_updates * trainer.steps_per_update, unit="step",
-               desc=f"contextual PPO on {config.env_id}", disable=not progress)
-    t0 = time.perf_counter()
+               initial=trainer.global_step, desc=f"contextual PPO on {config.env_id}",
+               disable=not progress)  # fmt: skip
+    t0 = time.perf_counter() - before
 
     def log(stats: dict[str, Any]) -> None:
         curve.append((int(stats["global_step"]), float(stats["episode_return_mean"])))
         bar.update(trainer.steps_per_update)
         bar.set_postfix(ret=f"{curve[-1][1]:.2f}")
+        if trainer.update % config.checkpoint_every == 0:
+            save_trainer_state(ckpt, {"trainer": trainer.state_dict(),
+                                      "curve": torch.tensor(curve, dtype=torch.float64),
+                                      "seconds": time.perf_counter() - t0})
 
     trainer.train(callback=log)
     bar.close()

@@ -178,3 +178,22 @@ def test_an_unknown_env_id_is_refused_before_training(tmp_path, capsys):
     with pytest.raises(SystemExit):
         train_main(["--env", "atari", "--out", str(tmp_path)])
     assert "expected derk or mo-gymnasium:ENV_ID" in capsys.readouterr().err
+
+
+def test_training_resumes_from_its_checkpoint(tmp_path):
+    """A run killed after its last checkpoint continues from it: the counters and the
+    learning curve go on where they stopped instead of starting over."""
+    from selfplay.checkpoint import ContextualPolicy, load_trainer_state
+    from selfplay.train import main as train_main
+
+    args = ["--env", "mo-gymnasium:deep-sea-treasure-v0", "--out", str(tmp_path),
+            "--num-envs", "2", "--max-episode-steps", "10", "--evaluate-episodes", "1",
+            "--checkpoint-every", "1", "--ppo", "num_epochs=1", "episodes_per_update=1",
+            "--no-progress"]  # fmt: skip
+    assert train_main([*args, "--total-steps", "40"]) == 0
+    first = load_trainer_state(tmp_path / "checkpoint.pt")
+    assert int(first["trainer"]["update"]) == 2 and len(first["curve"]) == 2
+    assert train_main([*args, "--total-steps", "80", "--resume"]) == 0
+    pol = ContextualPolicy.load(tmp_path / "policy.pt")
+    assert pol.metadata["total_steps"] == 80
+    assert len(load_trainer_state(tmp_path / "checkpoint.pt")["curve"]) == 4
