@@ -70,6 +70,8 @@ class MOTrainConfig:
     """Episodes per weight vector in the final evaluation (the corners and the centre)."""
     checkpoint_every: int = 10
     """Updates between atomic checkpoints (OUT/checkpoint.pt)."""
+    threads: int = 1
+    """Torch threads (1: more threads slow small MLPs on a busy machine)."""
     resume: bool = False
     """Continue from OUT/checkpoint.pt (at most ``checkpoint_every`` updates are lost; the
     env's episodes restart, as MO-Gymnasium envs cannot be saved)."""
@@ -84,6 +86,7 @@ class MOTrainConfig:
         positive_int("MOTrainConfig", "num_envs", self.num_envs)
         positive_int("MOTrainConfig", "evaluate_episodes", self.evaluate_episodes)
         positive_int("MOTrainConfig", "checkpoint_every", self.checkpoint_every)
+        positive_int("MOTrainConfig", "threads", self.threads)
         if self.max_episode_steps is not None:
             positive_int("MOTrainConfig", "max_episode_steps", self.max_episode_steps)
         if self.context not in CONTEXTS:
@@ -142,6 +145,7 @@ def train_mo_policy(config: MOTrainConfig, progress: bool = True) -> ContextualP
     """Train, evaluate and save ``OUT/policy.pt``; returns the trained policy."""
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(config.threads)
     env = make_env(config)
     ppo = ppo_config(config, env)
     k = len(env.subreward_names)

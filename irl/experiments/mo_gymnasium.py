@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from arena.atomic import atomic_write_text
 from irl.amortised import AmortisedEstimator
@@ -137,6 +138,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if getattr(args, name) < (2 if name == "users" else 1):
             p.error(f"--{name.replace('_', '-')}: expected a positive count, got "
                     f"{getattr(args, name)}")
+    torch.set_num_threads(1)  # small batches: more threads only wait on each other
     policy = ContextualPolicy.load(args.policy)
     env_config = policy_env_config(policy)
     if env_config is None or env_config.get("env") != "MOGymnasiumBatch":
