@@ -33,14 +33,18 @@ from arena import OBSERVATION_NAMES, ArenaConfig
 from arena.actions import ACTION_NVEC
 from arena.atomic import atomic_write_text
 from arena.cli import positive_int, positive_number, unit_interval
-from arena.config import PRESETS as ARENA_PRESETS
 from selfplay.checkpoint import save_policy
-from selfplay.context import CONTEXTS
 from selfplay.evaluate import W_GRID, contextual_checks, evaluate_contextual
 from selfplay.policy import ContextualActorCritic
 from selfplay.ppo import PPOConfig
 from selfplay.ray_import import require_ray
-from selfplay.training import EVAL_SPAWN_KEY, git_commit, policy_metadata
+from selfplay.training import (
+    EVAL_SPAWN_KEY,
+    check_arena_choice,
+    chosen_arena,
+    git_commit,
+    policy_metadata,
+)
 
 MODULE_ID = "shared"
 """The one RLModule every agent maps to (parameter sharing)."""
@@ -104,16 +108,8 @@ class RLlibConfig:
     """No per-iteration lines."""
 
     def __post_init__(self) -> None:
-        if self.arena not in ARENA_PRESETS:
-            raise ValueError(f"RLlibConfig.arena: expected one of {sorted(ARENA_PRESETS)}, "
-                             f"got {self.arena!r}")
-        if self.context not in CONTEXTS:
-            raise ValueError(f"RLlibConfig.context: expected one of {list(CONTEXTS)}, "
-                             f"got {self.context!r}")
-        if self.subrewards is not None:
-            object.__setattr__(self, "subrewards", tuple(self.subrewards))
+        check_arena_choice(self, "RLlibConfig")
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
-        self.arena_config()  # unknown sub-reward names fail here
         if isinstance(self.env_runners, bool) or not isinstance(self.env_runners, int) \
                 or self.env_runners < 0:
             raise ValueError(f"RLlibConfig.env_runners must be an integer >= 0, got "
@@ -138,13 +134,7 @@ class RLlibConfig:
                              f"{self.eval_episodes!r}")
 
     def arena_config(self) -> ArenaConfig:
-        base = ARENA_PRESETS[self.arena]
-        if self.subrewards is None:
-            return base
-        try:
-            return base.replace(subrewards=self.subrewards)
-        except ValueError as exc:
-            raise ValueError(f"RLlibConfig.subrewards: {exc}") from None
+        return chosen_arena(self.arena, self.subrewards, "RLlibConfig")
 
     def ppo_config(self, env_steps: int = 0) -> PPOConfig:
         """Our PPOConfig with the same settings, for the checkpoint's ``ppo_config`` (the

@@ -51,6 +51,31 @@ from selfplay.progress_log import Logger, csv_fields
 from selfplay.schedule import MODES, SelfPlayConfig, SelfPlayOpponent, learner_rows
 
 
+def chosen_arena(arena: str, subrewards: tuple[str, ...] | None, owner: str) -> ArenaConfig:
+    """The arena preset ``arena`` with ``subrewards`` (None: the preset's own)."""
+    base = ARENA_PRESETS[arena]
+    if subrewards is None:
+        return base
+    try:
+        return base.replace(subrewards=subrewards)
+    except ValueError as exc:
+        raise ValueError(f"{owner}.subrewards: {exc}") from None
+
+
+def check_arena_choice(config: Any, owner: str) -> None:
+    """Validate a frozen run config's ``arena``, ``context`` and ``subrewards`` (made a
+    tuple), so unknown names fail before any work, naming the known ones."""
+    if config.arena not in ARENA_PRESETS:
+        raise ValueError(f"{owner}.arena: expected one of {sorted(ARENA_PRESETS)}, "
+                         f"got {config.arena!r}")
+    if config.context not in CONTEXTS:
+        raise ValueError(f"{owner}.context: expected one of {list(CONTEXTS)}, "
+                         f"got {config.context!r}")
+    if config.subrewards is not None:
+        object.__setattr__(config, "subrewards", tuple(config.subrewards))
+    chosen_arena(config.arena, config.subrewards, owner)
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """One self-play training run."""
@@ -102,15 +127,7 @@ class TrainConfig:
         if self.preset not in PRESETS:
             raise ValueError(f"TrainConfig.preset: expected one of {sorted(PRESETS)}, "
                              f"got {self.preset!r}")
-        if self.arena not in ARENA_PRESETS:
-            raise ValueError(f"TrainConfig.arena: expected one of {sorted(ARENA_PRESETS)}, "
-                             f"got {self.arena!r}")
-        if self.context not in CONTEXTS:
-            raise ValueError(f"TrainConfig.context: expected one of {list(CONTEXTS)}, "
-                             f"got {self.context!r}")
-        if self.subrewards is not None:
-            object.__setattr__(self, "subrewards", tuple(self.subrewards))
-        self.arena_config()  # unknown sub-reward names fail here, naming the known ones
+        check_arena_choice(self, "TrainConfig")
         if self.mode not in MODES:
             raise ValueError(f"TrainConfig.mode: expected one of {list(MODES)}, got {self.mode!r}")
         for name in ("refresh_every", "checkpoint_every", "eval_episodes", "threads"):
@@ -123,13 +140,7 @@ class TrainConfig:
 
     def arena_config(self) -> ArenaConfig:
         """The arena the policy trains in: the preset with this run's sub-rewards."""
-        base = ARENA_PRESETS[self.arena]
-        if self.subrewards is None:
-            return base
-        try:
-            return base.replace(subrewards=self.subrewards)
-        except ValueError as exc:
-            raise ValueError(f"TrainConfig.subrewards: {exc}") from None
+        return chosen_arena(self.arena, self.subrewards, "TrainConfig")
 
     def ppo_config(self) -> PPOConfig:
         """The preset with this run's changes applied."""
