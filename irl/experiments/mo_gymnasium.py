@@ -55,11 +55,15 @@ def scores(truth: np.ndarray, estimate: np.ndarray, lower: np.ndarray | None = N
 
 def response_model(policy: ContextualPolicy, factory, path: Path, grid: int, episodes: int,
                    progress: bool) -> ResponseModel:
-    """The policy's response model, loaded from ``path`` if it was built there for it."""
+    """The policy's response model, loaded from ``path`` if it was built there for it with
+    the same design (another --grid or --response-episodes rebuilds it)."""
     env_config = policy_env_config(policy)
     if path.exists():
         try:
-            return load_response(path, policy, env_config)
+            model = load_response(path, policy, env_config)
+            if model.info.get("grid") == grid and model.episodes == episodes:
+                return model
+            print(f"rebuilding the response model: {path} has another design")
         except ValueError as exc:
             print(f"rebuilding the response model: {exc}")
     model = build_response(policy, factory, DesignConfig(grid=grid, episodes=episodes),
