@@ -28,7 +28,8 @@ def quantile_index(cdf: np.ndarray, targets: np.ndarray) -> np.ndarray:
 
 def credible_interval(marg: np.ndarray, vals: np.ndarray, level: float, kind: str = "hpd"
                       ) -> tuple[np.ndarray, np.ndarray]:
-    """Ends of each row's credible interval over the sorted values ``vals``. ``"hpd"``: the
+    """Ends of each row's credible interval over the sorted values ``vals`` ((V,) shared by
+    every row, or (P, V): each row's own, as for weighted samples). ``"hpd"``: the
     shortest of the intervals [Q(a), Q(a + level)], a in 0, (1 - level) / 10, ..., 1 - level
     (for a one-peaked posterior, the highest-density interval), so a weight at 0 or 1, which
     an equal-tailed interval always leaves out, is covered; ``"equal-tailed"``: a = half."""
@@ -38,7 +39,10 @@ def credible_interval(marg: np.ndarray, vals: np.ndarray, level: float, kind: st
         0.0, rest, 11)  # fmt: skip
     lo_i = quantile_index(cdf, np.maximum(starts, 1e-9))
     hi_i = quantile_index(cdf, np.minimum(starts + level, 1.0 - 1e-9))
-    lo, hi = vals[lo_i], vals[hi_i]
+    if vals.ndim == 1:
+        lo, hi = vals[lo_i], vals[hi_i]
+    else:
+        lo, hi = np.take_along_axis(vals, lo_i, axis=1), np.take_along_axis(vals, hi_i, axis=1)
     best = np.argmin(hi - lo, axis=1)[:, None]
     return (np.take_along_axis(lo, best, axis=1)[:, 0],
             np.take_along_axis(hi, best, axis=1)[:, 0])

@@ -41,14 +41,17 @@ def test_pipeline_end_to_end(tmp_path: Path, capsys) -> None:
     airl_rows = [x for x in lines if x.startswith("AIRL,")]
     assert len(airl_rows) == 5 and airl_rows[-1].split(",")[1] == str(4 * 8 * 150)
     assert len((out / "skl_per_user.csv").read_text().splitlines()) == 1 + 2 * 3
-    # A rerun reuses the cached policies (no new files in OUT/policies, same numbers).
-    cached = sorted(p.name for p in (out / "policies").iterdir())
-    assert len(cached) == 2
+    # A rerun reuses the cached policies and response models (no new files in
+    # OUT/policies, the files untouched, the same numbers).
+    stamps = {p.name: p.stat().st_mtime_ns for p in (out / "policies").iterdir()}
+    assert sorted(stamps) == ["nav5d_K2.response16.npz", "nav5d_K2_20000.pt",
+                              "nav5d_K3.response16.npz", "nav5d_K3_20000.pt"]
     assert main(["--out", str(out), *TINY, "--airl-users", "0"]) == 0
-    assert sorted(p.name for p in (out / "policies").iterdir()) == cached
+    assert {p.name: p.stat().st_mtime_ns for p in (out / "policies").iterdir()} == stamps
     s2 = json.loads((out / "summary.json").read_text())
-    np.testing.assert_allclose([r["median_skl"] for r in s2["skl_table"]],
-                               [r["median_skl"] for r in s["skl_table"]])  # fmt: skip
+    for key in ("median_skl", "amortised_median_skl"):
+        np.testing.assert_allclose([r[key] for r in s2["skl_table"]],
+                                   [r[key] for r in s["skl_table"]])  # fmt: skip
     assert "airl_comparison" not in s2
 
 

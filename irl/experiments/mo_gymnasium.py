@@ -34,7 +34,8 @@ from irl.diagnose import diagnose_returns
 from irl.gradient import IRLConfig, solve_population
 from irl.metrics import interval_scores
 from irl.population import SubPopulation, simulate_population
-from irl.response import DesignConfig, ResponseModel, build_response, load_response
+from irl.response import DesignConfig, ResponseModel
+from irl.response_cache import cached_response
 from selfplay.checkpoint import ContextualPolicy
 
 VALIDATION_SEED = 100
@@ -51,25 +52,6 @@ def scores(truth: np.ndarray, estimate: np.ndarray, lower: np.ndarray | None = N
     if lower is not None:
         out |= {key: float(np.mean([p[key] for p in per])) for key in ("coverage", "width")}
     return out
-
-
-def response_model(policy: ContextualPolicy, factory, path: Path, grid: int, episodes: int,
-                   progress: bool) -> ResponseModel:
-    """The policy's response model, loaded from ``path`` if it was built there for it with
-    the same design (another --grid or --response-episodes rebuilds it)."""
-    env_config = policy_env_config(policy)
-    if path.exists():
-        try:
-            model = load_response(path, policy, env_config)
-            if model.info.get("grid") == grid and model.episodes == episodes:
-                return model
-            print(f"rebuilding the response model: {path} has another design")
-        except ValueError as exc:
-            print(f"rebuilding the response model: {exc}")
-    model = build_response(policy, factory, DesignConfig(grid=grid, episodes=episodes),
-                           progress=progress)  # fmt: skip
-    model.save(path)
-    return model
 
 
 def run_seed(policy: ContextualPolicy, factory, model: ResponseModel, users: int,
@@ -156,8 +138,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     grid = args.grid or (101 if k == 2 else 21)
     progress = not args.no_progress
     t0 = time.perf_counter()
-    model = response_model(policy, factory, out / "response.npz", grid,
-                           args.response_episodes, progress)  # fmt: skip
+    model = cached_response(policy, factory, out / "response.npz",
+                            DesignConfig(grid=grid, episodes=args.response_episodes), progress)
     model_seconds = model.info.get("seconds", time.perf_counter() - t0)
     diag = diagnose_returns(model.design, model.returns[..., :k], model.subreward_names,
                             experts=args.episodes).summary()

@@ -19,6 +19,7 @@ from irl.amortised import AmortisedConfig, AmortisedEstimator
 from irl.gradient import EnvFactory
 from irl.metrics import skl
 from irl.response import DesignConfig, build_response
+from irl.response_cache import cached_response
 from irl.trajectories import PolicyLike
 
 RESPONSE_GRID = {2: 41, 3: 21, 4: 8, 5: 7, 6: 6}
@@ -36,20 +37,22 @@ def amortised_config(k: int) -> AmortisedConfig:
     """Mean returns as the features (the navigation returns are unimodal and precise; the
     quantile indicators that serve Derk's bimodal damage left K = 3 at a median sKL of 0.49
     on the validation population) and a support fine enough for the posterior. Chosen on
-    validation populations (seed 100 + K), never on the reported ones. K > 3 keeps the
-    Monte Carlo support of 4096 points, far coarser than these posteriors."""
+    validation populations (seed 100 + K), never on the reported ones. K > 3 refines
+    the Monte Carlo support of 4096 points around every user's peak (irl.refine)."""
     return AmortisedConfig(features="returns", divisions=SUPPORT_DIVISIONS.get(k), chunk=64)
 
 
 def amortised_k(policy: PolicyLike, factory: EnvFactory, returns: np.ndarray,
                 w_true: np.ndarray, names: tuple[str, ...], episodes: int, seed: int,
-                progress: bool) -> dict[str, Any]:
-    """Response model of ``policy``, then every user's posterior from ``returns`` (U, N, K)."""
+                progress: bool, cache: Path | None = None) -> dict[str, Any]:
+    """Response model of ``policy`` (reused from ``cache`` when it was built there with this
+    design), then every user's posterior from ``returns`` (U, N, K)."""
     k = w_true.shape[1]
+    design = DesignConfig(grid=response_grid(k), episodes=episodes, seed=seed)
     t0 = time.perf_counter()
-    model = build_response(policy, factory, DesignConfig(grid=response_grid(k),
-                           episodes=episodes, seed=seed), progress=progress)  # fmt: skip
-    t_model = time.perf_counter() - t0
+    model = (build_response(policy, factory, design, progress=progress) if cache is None
+             else cached_response(policy, factory, cache, design, progress))  # fmt: skip
+    t_model = float(model.info.get("seconds", time.perf_counter() - t0))
     t0 = time.perf_counter()
     post = AmortisedEstimator(model, amortised_config(k))(returns, names)
     t_infer = time.perf_counter() - t0
@@ -102,7 +105,9 @@ def main(argv: list[str] | None = None) -> int:
                               seed=w_seed)  # fmt: skip
         pop = record_population(policy, factory, w, args.episodes, seed=pop_seed, lean=True)
         res = amortised_k(policy, factory, pop.returns, w, tuple(factory(1).subreward_names),
-                          args.response_episodes, args.seed, progress=False)  # fmt: skip
+                          args.response_episodes, args.seed, progress=False,
+                          cache=path.with_name(f"nav{args.dims}d_K{k}.response"
+                                               f"{args.response_episodes}.npz"))
         q = np.quantile(res["skl"], [0.25, 0.5, 0.75])
         rows.append({"K": k, "median_skl": q[1], "q25": q[0], "q75": q[2],
                      "mae": float(np.abs(res["w_hat"] - w).mean()),

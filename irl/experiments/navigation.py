@@ -187,7 +187,8 @@ def run_k(k: int, exp: NavExperiment, out: Path, progress: bool) -> dict[str, An
                      for row in raw])  # fmt: skip
     amortised = None if not exp.response_episodes else amortised_k(
         policy, factory, pop.returns, w_true, tuple(factory(1).subreward_names),
-        exp.response_episodes, exp.seed, progress)
+        exp.response_episodes, exp.seed, progress,
+        cache=out / "policies" / f"nav{exp.dims}d_K{k}.response{exp.response_episodes}.npz")
     plot_convergence(out / f"convergence_K{k}_user0.png", res.w_history[:, 0],
                      [f"w_{i}" for i in range(k)], w_true[0], window=exp.smooth,
                      title=f"K = {k}, user 0")  # fmt: skip

@@ -1,0 +1,243 @@
+"""The surrogate of a response model on the amortised posterior's support, and its settings.
+
+:mod:`irl.amortised` compares every player's feature statistics with m(w) and S(w) of the
+policy's response model. This module fits the features' smoother (:func:`choose_smoother`),
+lays out the support the posterior is evaluated on (a lattice for K <= 3, seeded uniform
+draws beyond) and evaluates the response there once (:func:`build_tables`), so inference is
+matrix products with fixed tables. :func:`policy_spread` measures how far other policies'
+responses lie from this one's.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from irl.design import poly_features, simplex_lattice
+from irl.player_stats import QUANTILE_LEVELS, Features
+from irl.response import ResponseModel
+from irl.seeds import SeedTag
+
+
+@dataclass(frozen=True)
+class AmortisedConfig:
+    """Settings of the amortised posterior."""
+
+    features: str = "quantiles"
+    """What is matched: ``"quantiles"`` (indicators at the design's quantiles of every
+    sub-reward's return) or ``"returns"`` (the mean return vector)."""
+    levels: tuple[float, ...] = QUANTILE_LEVELS
+    """Quantile levels of the indicator features."""
+    smoother: str = "auto"
+    """m(w) between design points: ``"auto"`` (the lowest polynomial degree from 3 to
+    ``max_degree`` whose lack of fit is within chance, else straight lines between the
+    design points for K = 2), ``"poly"`` (the model's degree) or ``"linear"``."""
+    max_degree: int = 6
+    """Highest polynomial degree ``"auto"`` tries."""
+    interval: str = "hpd"
+    """Credible intervals: ``"hpd"`` (the shortest interval holding ``level``: the highest
+    posterior density one for a one-peaked posterior) or ``"equal-tailed"``."""
+    divisions: int | None = None
+    """Lattice divisions of the posterior's support for K <= 3 (default 200 for K = 2, a
+    step of 0.005, about a tenth of the narrowest posterior sd measured; 60 for K = 3)."""
+    samples: int = 4096
+    """Support points drawn uniformly on the simplex for K > 3."""
+    refine: bool = True
+    """K > 3: refine every player's posterior around its peak (:mod:`irl.refine`): the
+    uniform support alone is far coarser than a well-identified posterior."""
+    refine_samples: int = 1024
+    """K > 3: importance-sampling points per player and rationality level of the refinement."""
+    level: float = 0.9
+    """Credible level of the intervals."""
+    covariance: str = "sandwich"
+    """``"sandwich"`` (each player's own spread, floored by the model's) or ``"pooled"``."""
+    floor: str = "pooled"
+    """Floor of the sandwich: ``"pooled"`` (S averaged over the design) or ``"local"`` (S(w)
+    averaged over a first pass's posterior: a second pass, and no better calibrated on the
+    validation populations)."""
+    prior_episodes: float = 4.0
+    """nu0: episodes' worth of the model's covariance the player's own is shrunk towards."""
+    misfit: str = "scale"
+    """``"scale"``: flatten the likelihood of a player whose moments no w reproduces by their
+    misfit ratio (min distance / its degrees of freedom, at least 1); ``"none"``."""
+    model_error: bool = True
+    """Add the response model's estimation error of m(w) to every player's covariance."""
+    wide_width: float = 0.5
+    """A player is flagged ``wide`` when an interval is wider than this."""
+    chunk: int = 8192
+    """Players per batch: memory is about 6 x chunk x support points x 8 bytes."""
+    seed: int = 0
+    """Seed of the K > 3 support points."""
+
+    def __post_init__(self) -> None:
+        if self.features not in ("quantiles", "returns"):
+            raise ValueError(f"features must be 'quantiles' or 'returns', got {self.features!r}")
+        if self.smoother not in ("auto", "poly", "linear"):
+            raise ValueError(f"smoother must be 'auto', 'poly' or 'linear', got {self.smoother!r}")
+        if self.interval not in ("hpd", "equal-tailed"):
+            raise ValueError(f"interval must be 'hpd' or 'equal-tailed', got {self.interval!r}")
+        if self.misfit not in ("scale", "none"):
+            raise ValueError(f"misfit must be 'scale' or 'none', got {self.misfit!r}")
+        if self.covariance not in ("sandwich", "pooled"):
+            raise ValueError(f"covariance must be 'sandwich' or 'pooled', got {self.covariance!r}")
+        if self.floor not in ("local", "pooled"):
+            raise ValueError(f"floor must be 'local' or 'pooled', got {self.floor!r}")
+        if not 0 < self.level < 1:
+            raise ValueError(f"level must lie in (0, 1), got {self.level}")
+        if self.chunk < 1 or self.samples < 2 or self.prior_episodes < 0:
+            raise ValueError("chunk >= 1, samples >= 2 and prior_episodes >= 0 are required")
+        if self.refine_samples < 16:
+            raise ValueError(f"refine_samples must be >= 16, got {self.refine_samples}")
+
+
+def support(k: int, config: AmortisedConfig) -> np.ndarray:
+    """The points the posterior is evaluated on: a lattice (K <= 3) or uniform draws."""
+    if k <= 3:
+        return simplex_lattice(k, config.divisions or (200 if k == 2 else 60))
+    seq = np.random.SeedSequence(config.seed, spawn_key=(SeedTag.SIMPLEX_GRID,))
+    rng = np.random.default_rng(seq)
+    return rng.dirichlet(np.ones(k), size=config.samples)
+
+
+@dataclass(frozen=True)
+class Surface:
+    """A polynomial smoother's m(w) as coefficients: m(w) = poly_features(w, degree) @ coef."""
+
+    coef: np.ndarray  # (T, D)
+    degree: int
+
+    @staticmethod
+    def of(model: ResponseModel) -> Surface:
+        if model.smoother != "poly":
+            raise ValueError(f"a surface needs the polynomial smoother, not {model.smoother!r}")
+        x = poly_features(model.design, model.degree)
+        return Surface(np.linalg.pinv(x) @ model.design_means(), model.degree)
+
+    def mean(self, w: np.ndarray) -> np.ndarray:
+        """(P, N, D) m at every player's own points w (P, N, K). One matrix product per
+        player, all of one shape, so a player's values never depend on the batch."""
+        p, n, k = w.shape
+        f = poly_features(w.reshape(p * n, k), self.degree).reshape(p, n, -1)  # row-wise
+        return np.stack([f[i] @ self.coef for i in range(p)])
+
+
+@dataclass(frozen=True)
+class SupportTables:
+    """The response model's features evaluated once on the support."""
+
+    w: np.ndarray  # (M, K) support points
+    m: np.ndarray  # (M, D) m(w)
+    s: np.ndarray  # (M, D, D) S(w)
+    pooled: np.ndarray  # (D, D) S averaged over the design
+    model_err: np.ndarray  # (D, D) estimation error of m, averaged over the support
+    quad: np.ndarray  # (M, T) rows [m_a m_b (a <= b), m, 1] of the expanded quadratic form
+    order: list[np.ndarray]  # per weight: support indices sorted by that weight
+    bins: list[tuple[np.ndarray, np.ndarray]]  # per weight: its distinct values, where each
+    # starts in ``order`` (support points sharing a value form one bin of the marginal)
+    levels: int = 1  # rationality levels: the support is R consecutive copies of the w grid
+    surfaces: tuple[Surface, ...] = ()  # per level: the polynomial m(w), for the refinement
+
+
+def choose_smoother(fm: ResponseModel, config: AmortisedConfig) -> tuple[ResponseModel, float]:
+    """The smoother of the features' response, and the factor (chi2 / dof, at least 1) by
+    which its lack of fit inflates the model's estimation error."""
+    if config.smoother != "auto":
+        fm = replace(fm, smoother=config.smoother)
+        chi2, dof = fm.lack_of_fit()
+        return fm, max(1.0, chi2 / dof) if dof > 0 else 1.0
+    k, best = fm.design.shape[1], None
+    for degree in range(3, config.max_degree + 1):
+        if poly_features(fm.design[:1], degree).shape[1] >= len(fm.design):
+            break  # no degrees of freedom left to judge the fit by
+        cand = replace(fm, smoother="poly", degree=degree)
+        chi2, dof = cand.lack_of_fit()
+        if dof <= 0:
+            break
+        best = (cand, max(1.0, chi2 / dof))
+        if chi2 <= dof + 2.0 * np.sqrt(2.0 * dof):  # within two sd of chance
+            return best
+    if k == 2:
+        return replace(fm, smoother="linear"), 1.0
+    if best is None:
+        raise ValueError(f"{len(fm.design)} design points are too few for a cubic response")
+    return best
+
+
+def build_tables(models: Sequence[ResponseModel], features: Features, config: AmortisedConfig
+            ) -> tuple[SupportTables, list[ResponseModel]]:
+    """The support (every w once per rationality level) and each model's features there."""
+    w = support(models[0].design.shape[1], config)
+    dim = len(features.names)
+    ms, ss, pooled, err, smoothed = [], [], [], [], []
+    for model in models:
+        fm = replace(model, returns=features(model.returns).astype(np.float64),
+                     subreward_names=features.names)
+        fm, inflate = choose_smoother(fm, config)
+        smoothed.append(fm)
+        ms.append(fm.mean(w))
+        ss.append(fm.cov(w))
+        pooled.append(fm.pooled_cov())
+        err.append(inflate * fm.mean_error_cov(w).mean(axis=0) if config.model_error
+                   else np.zeros((dim, dim)))  # fmt: skip
+    pool = np.mean(pooled, axis=0)
+    # A small ridge, relative to each feature's own variance: indicators can be collinear.
+    ridge = np.diag(1e-3 * np.diag(pool) + 1e-12)
+    w_all = np.tile(w, (len(models), 1))
+    order = [np.argsort(w_all[:, k], kind="stable") for k in range(w.shape[1])]
+    bins = []
+    for k, o in enumerate(order):
+        # Lattice values repeat exactly; random (K > 3) support is binned to 1/200.
+        v = w_all[o, k] if w.shape[1] <= 3 else np.round(w_all[o, k] * 200) / 200
+        starts = np.flatnonzero(np.r_[True, np.diff(v) > 1e-12])
+        bins.append((v[starts], starts))
+    m = np.concatenate(ms)
+    ia, ib, _ = sym_pairs(dim)
+    quad = np.concatenate([m[:, ia] * m[:, ib], m, np.ones((len(m), 1))], axis=1)
+    surfaces = tuple(Surface.of(fm) for fm in smoothed) if all(
+        fm.smoother == "poly" for fm in smoothed) else ()  # fmt: skip
+    tables = SupportTables(w_all, m, np.concatenate(ss) + ridge, pool + ridge,
+                           np.mean(err, axis=0), quad, order, bins, len(models), surfaces)
+
+    return tables, smoothed
+
+
+def policy_spread(model: ResponseModel, ensemble: list[ResponseModel], features: Features,
+                   config: AmortisedConfig) -> np.ndarray:
+    """(D, D) how far other, independently trained policies' feature expectations lie from
+    this policy's, ``mean_j mean_w (m_j(w) - m(w))(m_j(w) - m(w))^T``: the part of a real
+    player's returns that no w of this one policy explains (0 without an ensemble).
+
+    A player is not the policy: at best another policy trained the same way. The spread of
+    such policies around the one inferred with is added to every player's covariance, so the
+    intervals cover that misspecification too."""
+    dim = len(features.names)
+    if not ensemble:
+        return np.zeros((dim, dim))
+    for other in ensemble:
+        model.check(subreward_names=other.subreward_names, env_config=other.env_config,
+                    where="response models of the ensemble")  # fmt: skip
+        if other.design.shape[1] != model.design.shape[1]:
+            raise ValueError("ensemble response models must have the same K")
+        if other.policy_sha256 == model.policy_sha256:
+            raise ValueError("an ensemble member is the policy itself: give other policies")
+    w = support(model.design.shape[1], config)
+
+    def means(m: ResponseModel) -> np.ndarray:
+        fm = replace(m, returns=features(m.returns).astype(np.float64),
+                     subreward_names=features.names)
+        return choose_smoother(fm, config)[0].mean(w)
+
+    base = means(model)
+    d = np.stack([means(m) - base for m in ensemble])  # (J, M, D)
+    return np.einsum("jma,jmb->ab", d, d) / (d.shape[0] * d.shape[1])
+
+
+
+def sym_pairs(dim: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Index pairs a <= b of a symmetric D x D matrix and their multiplicity (1 or 2)."""
+    ia, ib = np.triu_indices(dim)
+    return ia, ib, np.where(ia == ib, 1.0, 2.0)
+
+
