@@ -198,7 +198,8 @@ def _summary(w: np.ndarray | None, post: np.ndarray, t: SupportTables | None,
             order = np.argsort(w[:, :, j], axis=1, kind="stable")
             vals = np.take_along_axis(w[:, :, j], order, axis=1)
             marg = np.take_along_axis(post, order, axis=1)
-        lower[:, j], upper[:, j] = credible_interval(marg, vals, config.level, config.interval)
+        lower[:, j], upper[:, j] = credible_interval(marg, vals, config.level, config.interval,
+                                                     t.cell if shared else 0.0)
     return mean, np.sqrt(np.maximum(second - mean**2, 0.0)), lower, upper
 
 

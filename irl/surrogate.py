@@ -138,6 +138,7 @@ class SupportTables:
     # starts in ``order`` (support points sharing a value form one bin of the marginal)
     levels: int = 1  # rationality levels: the support is R consecutive copies of the w grid
     surfaces: tuple[Surface, ...] = ()  # per level: the polynomial m(w), for the refinement
+    cell: float = 0.0  # width of a marginal's bin: the lattice step, or 1/200 (K > 3)
 
 
 def choose_smoother(fm: ResponseModel, config: AmortisedConfig) -> tuple[ResponseModel, float]:
@@ -187,9 +188,11 @@ def build_tables(models: Sequence[ResponseModel], features: Features, config: Am
     w_all = np.tile(w, (len(models), 1))
     order = [np.argsort(w_all[:, k], kind="stable") for k in range(w.shape[1])]
     bins = []
+    # Lattice values repeat exactly; random (K > 3) support is binned to 1/200.
+    lattice = w.shape[1] <= 3
+    cell = 1.0 / (config.divisions or (200 if w.shape[1] == 2 else 60)) if lattice else 1 / 200
     for k, o in enumerate(order):
-        # Lattice values repeat exactly; random (K > 3) support is binned to 1/200.
-        v = w_all[o, k] if w.shape[1] <= 3 else np.round(w_all[o, k] * 200) / 200
+        v = w_all[o, k] if lattice else np.round(w_all[o, k] * 200) / 200
         starts = np.flatnonzero(np.r_[True, np.diff(v) > 1e-12])
         bins.append((v[starts], starts))
     m = np.concatenate(ms)
@@ -198,7 +201,7 @@ def build_tables(models: Sequence[ResponseModel], features: Features, config: Am
     surfaces = tuple(Surface.of(fm) for fm in smoothed) if all(
         fm.smoother == "poly" for fm in smoothed) else ()  # fmt: skip
     tables = SupportTables(w_all, m, np.concatenate(ss) + ridge, pool + ridge,
-                           np.mean(err, axis=0), quad, order, bins, len(models), surfaces)
+                           np.mean(err, axis=0), quad, order, bins, len(models), surfaces, cell)
 
     return tables, smoothed
 
