@@ -14,7 +14,10 @@ when there are two): Pearson rho and MAE of w_0, 90% coverage and mean interval 
 Populations: ``derk`` the paper's two sub-populations at its size (45 players), ``spread``
 40 players with w_0 ~ Beta(1, 1), ``greedy`` the paper's population acting greedily (the
 policy's most likely action), ``random25`` the paper's population taking a uniformly random
-valid action 25% of the time. Seeds: 100 and 101 are validation seeds (choose variants
+valid action 25% of the time, ``random15`` 15% of the time. With response models at two
+or more rates of random actions (``--response`` with ``irl.response --epsilon`` models)
+every player's rate is inferred too, and its median, the coverage of the true rate by the
+90% intervals and the mean probability of the greedy level are printed. Seeds: 100 and 101 are validation seeds (choose variants
 there); 0-4 are the reported ones. Every population file and response model is cached in
 ``--out``, so a rerun only computes what is missing. Writes
 ``validation_<populations>_<seeds>.json``. ``--response`` uses the given response models
@@ -50,7 +53,8 @@ SPREAD = (SubPopulation("spread", 40, "beta", (1.0, 1.0)),)
 # name: (sub-populations, acting greedily, rate of uniformly random actions)
 POPULATIONS = {"derk": (DERK_POPULATION, False, 0.0), "spread": (SPREAD, False, 0.0),
                "greedy": (DERK_POPULATION, True, 0.0),
-               "random25": (DERK_POPULATION, False, 0.25)}
+               "random25": (DERK_POPULATION, False, 0.25),
+               "random15": (DERK_POPULATION, False, 0.15)}
 
 
 def response(policy: ContextualPolicy, factory, path: Path, grid: int, episodes: int,
@@ -79,9 +83,18 @@ def population(policy: ContextualPolicy, factory, k: int, name: str, seed: int,
         return z["weights"], z["returns"]
 
 
-def score(est: AmortisedEstimator, weights: np.ndarray, returns: np.ndarray) -> dict:
+def score(est: AmortisedEstimator, weights: np.ndarray, returns: np.ndarray,
+          rate: float | None) -> dict:
+    """rho, MAE, coverage and width of w_0; with a rate axis, how well each player's rate
+    of random actions is recovered (``rate``: the truth, None for greedy players)."""
     post = est(returns)
-    return interval_scores(weights[:, 0], post.mean[:, 0], post.lower[:, 0], post.upper[:, 0])
+    out = interval_scores(weights[:, 0], post.mean[:, 0], post.lower[:, 0], post.upper[:, 0])
+    eps = post.epsilon()
+    if eps is not None:
+        out |= {"eps_median": float(np.median(eps[0])), "p_greedy": float(eps[3].mean())}
+        if rate is not None:
+            out["eps_coverage"] = float(np.mean((eps[1] <= rate) & (rate <= eps[2])))
+    return out
 
 
 def main() -> int:
@@ -133,7 +146,9 @@ def main() -> int:
         for seed in args.seeds:
             t0 = time.perf_counter()
             w, r = population(policy, factory, k, name, seed, args.episodes, out)
-            row = {"seed": seed, **score(est, w, r), "seconds": time.perf_counter() - t0}
+            _, greedy, rate = POPULATIONS[name]
+            row = {"seed": seed, **score(est, w, r, None if greedy else rate),
+                   "seconds": time.perf_counter() - t0}
             if seed in args.gradient_seeds:
                 res = solve_population({u: r[u] for u in range(len(r))}, policy, factory,
                                        IRLConfig.derk(), seed=seed, bot=HeuristicBot(),
@@ -145,13 +160,17 @@ def main() -> int:
             rows.append(row)
             print(f"  {name} seed {seed}: rho {row['rho']:.4f} MAE {row['mae']:.4f} "
                   f"coverage {row['coverage']:.2f} width {row['width']:.3f} "
+                  + (f"rate {row['eps_median']:.3f} (covered {row.get('eps_coverage', 0):.2f}, "
+                     f"p greedy {row['p_greedy']:.2f}) " if "eps_median" in row else "")
+                  +
                   f"({row['seconds']:.0f} s)" + (f"; gradient IRL rho {row['gradient_rho']:.4f}"
                   f" MAE {row['gradient_mae']:.4f} ({row['gradient_seconds']:.0f} s)"
                   if "gradient_rho" in row else ""), flush=True)  # fmt: skip
         agg = {key: (float(np.mean([x[key] for x in rows if key in x])),
                      float(np.std([x[key] for x in rows if key in x], ddof=1))
                      if sum(key in x for x in rows) > 1 else 0.0)
-               for key in ("rho", "mae", "coverage", "width", "gradient_rho", "gradient_mae")
+               for key in ("rho", "mae", "coverage", "width", "gradient_rho", "gradient_mae",
+                           "eps_median", "eps_coverage", "p_greedy")
                if any(key in x for x in rows)}  # fmt: skip
         result["populations"][name] = {"seeds": rows, "mean_sd": agg}
         print(f"  {name}: " + "  ".join(f"{key} {m:.4f} +- {s:.4f}"

@@ -63,7 +63,15 @@ from irl.intervals import credible_interval
 from irl.player_stats import Features, PlayerStats, player_stats
 from irl.refine import refine
 from irl.response import ResponseModel
-from irl.surrogate import AmortisedConfig, SupportTables, build_tables, policy_spread, sym_pairs
+from irl.surrogate import (
+    AmortisedConfig,
+    SupportTables,
+    build_tables,
+    level_epsilon,
+    level_name,
+    policy_spread,
+    sym_pairs,
+)
 
 __all__ = ["AmortisedConfig", "AmortisedEstimator", "Features", "PlayerStats", "Posterior",
            "infer_returns", "player_stats"]
@@ -96,6 +104,23 @@ class Posterior:
 
     def select(self, index: slice | np.ndarray) -> Posterior:
         return replace(self, **{f: getattr(self, f)[index] for f in self.ARRAYS})
+
+    def epsilon(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        """Each player's rate of random actions on the rate axis (levels ``"sampled"`` and
+        ``"random..."``): its posterior mean, the ends of its ``level`` credible interval
+        and the probability of the other levels (greedy), or None without such an axis."""
+        rates = [level_epsilon(name) for name in self.levels]
+        on = np.array([r is not None for r in rates])
+        if on.sum() < 2:
+            return None
+        vals = np.array([r for r in rates if r is not None])
+        order = np.argsort(vals, kind="stable")
+        vals = vals[order]
+        p_axis = self.rationality[:, on][:, order]
+        mass = p_axis.sum(axis=1)
+        cond = p_axis / np.maximum(mass, 1e-300)[:, None]
+        lo, hi = credible_interval(cond, vals, self.level, "hpd", cell=float(np.diff(vals).min()))
+        return cond @ vals, np.maximum(lo, vals[0]), np.minimum(hi, vals[-1]), 1.0 - mass
 
     @staticmethod
     def concat(parts: Sequence[Posterior]) -> Posterior:
@@ -211,21 +236,13 @@ def _chunk(t: SupportTables, stats: PlayerStats, config: AmortisedConfig) -> Pos
         w, wts, rationality = refine(t, stats.mean, prec, ll, config.misfit, config)
         mean, sd, lower, upper = _summary(w, wts, None, config)
     else:
-        post = _normalise(_flatten(ll, max(1, stats.mean.shape[1] - k + 1), config.misfit))
+        ll = _flatten(ll, max(1, stats.mean.shape[1] - k + 1), config.misfit)
+        post = _normalise(ll + np.repeat(t.log_prior, len(t.w) // t.levels)[None])
         mean, sd, lower, upper = _summary(None, post, t, config)
         rationality = post.reshape(p_count, t.levels, -1).sum(axis=2)
     wide = (upper - lower).max(axis=1) > config.wide_width
     return Posterior(mean, sd, lower, upper, wide, stats.count.copy(), rationality,
                      config.level)
-
-
-def level_name(model: ResponseModel) -> str:
-    """The rationality level a response model was simulated at: ``"greedy"``,
-    ``"sampled"``, or ``"random0.25"`` for a rate of random actions 0.25."""
-    if model.info.get("deterministic"):
-        return "greedy"
-    eps = float(model.info.get("epsilon", 0.0))
-    return f"random{eps:g}" if eps > 0 else "sampled"
 
 
 class AmortisedEstimator:
@@ -253,11 +270,12 @@ class AmortisedEstimator:
             if other.design.shape[1] != models[0].design.shape[1]:
                 raise ValueError("response models with different K cannot be combined")
         self.models, self.model, self.config = models, models[0], config
-        self.levels = tuple(level_name(m) for m in models)
-        if len(set(self.levels)) != len(self.levels):
-            raise ValueError(f"two response models of the same level: {self.levels}")
+        names = [level_name(m) for m in models]
+        if len(set(names)) != len(names):
+            raise ValueError(f"two response models of the same level: {names}")
         self.features = Features.fit(models[0], config.features, config.levels)
         self.tables, smoothed = build_tables(models, self.features, config)
+        self.levels = self.tables.names
         self.smoothed = smoothed[0]
         self.policy_spread = policy_spread(models[0], list(ensemble), self.features, config)
         self.tables = replace(self.tables, model_err=self.tables.model_err + self.policy_spread)

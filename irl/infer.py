@@ -109,7 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "when a gradient option --preset/--iterations/--lr/--n-sim/--init is given)")
     p.add_argument("--response", nargs="+", help="amortised: response model file(s) of this "
                    "policy and env (python -m irl.response; one per rationality level, e.g. "
-                   "a sampling and a --deterministic one); built and saved to OUT if not given")
+                   "a sampling and a --deterministic one; with two or more --epsilon rates "
+                   "each player's rate is read continuously between them and reported as "
+                   "epsilon with its interval); built and saved to OUT if not given")
     p.add_argument("--greedy-level", action="store_true", help="amortised, no --response: "
                    "also simulate the policy acting greedily and infer each player's "
                    "rationality level (sampling or greedy) jointly with w")
@@ -302,7 +304,13 @@ def run_amortised(args: argparse.Namespace, policy: ContextualPolicy, demos: Tra
     tw = np.stack([truth.get(u, np.full(len(sub), np.nan)) for u in ids])
     extra |= {"name": [names.get(u, str(u)) for u in ids],
               "episodes": post.count.tolist(), "wide": post.wide.tolist()}
-    if len(post.levels) > 1:
+    rate = post.epsilon()
+    if rate is not None:  # a rate of random actions per player, read on its axis
+        extra |= {"epsilon": rate[0].tolist(), "epsilon_lower": rate[1].tolist(),
+                  "epsilon_upper": rate[2].tolist()}
+        if "greedy" in post.levels:
+            extra["p_greedy"] = post.rationality[:, post.levels.index("greedy")].tolist()
+    elif len(post.levels) > 1:
         extra |= {f"p_{lv}": post.rationality[:, i].tolist() for i, lv in enumerate(post.levels)}
     for k, n in enumerate(sub):
         extra |= {f"lower_{n}": post.lower[:, k].tolist(),

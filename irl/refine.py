@@ -141,7 +141,8 @@ def _refine_rows(t: SupportTables, rbar: np.ndarray, prec: np.ndarray, ll_raw: n
     for r in range(levels):
         q_r = np.concatenate([q_sup[:, r], _quad(rbar, prec, t.surfaces[r].mean(w[:, m_sup:]))],
                              axis=1)  # fmt: skip
-        logw.append(np.where(inside, -0.5 * q_r / disp[:, None] - log_q, -np.inf))
+        logw.append(np.where(inside, -0.5 * q_r / disp[:, None] - log_q + t.log_prior[r],
+                             -np.inf))  # fmt: skip
     logw = np.stack(logw, axis=1)  # (P, R, N')
     wts = np.exp(logw - logw.max(axis=(1, 2), keepdims=True))
     wts /= wts.sum(axis=(1, 2), keepdims=True)

@@ -11,7 +11,7 @@ responses lie from this one's.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -47,6 +47,10 @@ class AmortisedConfig:
     refine: bool = True
     """K > 3: refine every player's posterior around its peak (:mod:`irl.refine`): the
     uniform support alone is far coarser than a well-identified posterior."""
+    epsilon_step: float = 0.025
+    """With response models at two or more rates of random actions (the sampling policy
+    counts as rate 0), the rate is read continuously between them on this grid
+    (:func:`epsilon_axis`); 0 keeps only the simulated rates."""
     refine_samples: int = 1024
     """K > 3: importance-sampling points per player and rationality level of the refinement."""
     level: float = 0.9
@@ -88,6 +92,8 @@ class AmortisedConfig:
             raise ValueError(f"level must lie in (0, 1), got {self.level}")
         if self.chunk < 1 or self.samples < 2 or self.prior_episodes < 0:
             raise ValueError("chunk >= 1, samples >= 2 and prior_episodes >= 0 are required")
+        if not 0.0 <= self.epsilon_step < 1.0:
+            raise ValueError(f"epsilon_step must lie in [0, 1), got {self.epsilon_step}")
         if self.refine_samples < 16:
             raise ValueError(f"refine_samples must be >= 16, got {self.refine_samples}")
 
@@ -139,6 +145,8 @@ class SupportTables:
     levels: int = 1  # rationality levels: the support is R consecutive copies of the w grid
     surfaces: tuple[Surface, ...] = ()  # per level: the polynomial m(w), for the refinement
     cell: float = 0.0  # width of a marginal's bin: the lattice step, or 1/200 (K > 3)
+    names: tuple[str, ...] = ("sampled",)  # rationality level of each copy of the w grid
+    log_prior: np.ndarray = field(default_factory=lambda: np.zeros(1))  # (R,) of the levels
 
 
 def choose_smoother(fm: ResponseModel, config: AmortisedConfig) -> tuple[ResponseModel, float]:
@@ -166,26 +174,96 @@ def choose_smoother(fm: ResponseModel, config: AmortisedConfig) -> tuple[Respons
     return best
 
 
+def level_name(model: ResponseModel) -> str:
+    """The rationality level a response model was simulated at: ``"greedy"``,
+    ``"sampled"``, or ``"random0.25"`` for a rate of random actions 0.25."""
+    if model.info.get("deterministic"):
+        return "greedy"
+    eps = float(model.info.get("epsilon", 0.0))
+    return epsilon_name(eps)
+
+
+def epsilon_name(eps: float) -> str:
+    return f"random{eps:g}" if eps > 0 else "sampled"
+
+
+def level_epsilon(name: str) -> float | None:
+    """The rate of random actions of a level: 0 for ``"sampled"``, None for ``"greedy"``."""
+    if name == "sampled":
+        return 0.0
+    return float(name[len("random"):]) if name.startswith("random") else None
+
+
+@dataclass(frozen=True)
+class _Level:
+    """One rationality level's response on the support."""
+
+    name: str
+    m: np.ndarray  # (M, D)
+    s: np.ndarray  # (M, D, D)
+    pooled: np.ndarray  # (D, D)
+    err: np.ndarray  # (D, D)
+    surface: Surface | None
+    prior: float  # prior probability of the level
+
+
+def _mix(a: _Level, b: _Level, t: float, name: str, prior: float) -> _Level:
+    """The level a fraction t of the way from a to b: means and covariances straight
+    between them, the means' estimation errors as those of a weighted average."""
+    surface = None
+    if a.surface is not None and b.surface is not None:
+        deg = max(a.surface.degree, b.surface.degree)
+        rows = max(len(a.surface.coef), len(b.surface.coef))
+        pad = [np.pad(x.coef, ((0, rows - len(x.coef)), (0, 0))) for x in (a.surface, b.surface)]
+        surface = Surface((1 - t) * pad[0] + t * pad[1], deg)
+    return _Level(name, (1 - t) * a.m + t * b.m, (1 - t) * a.s + t * b.s,
+                  (1 - t) * a.pooled + t * b.pooled, (1 - t) ** 2 * a.err + t**2 * b.err,
+                  surface, prior)  # fmt: skip
+
+
+def epsilon_axis(levels: list[_Level], step: float) -> list[_Level]:
+    """With two or more levels of random-action rates (``"sampled"`` is 0), every rate
+    between them on a grid of ``step``, read straight between the two simulated rates
+    around it: the rate becomes a continuous parameter of the player. Every simulated
+    model keeps the prior mass it had (1 / R); the axis spreads its share evenly over its
+    grid. Other levels (greedy) are kept as they are."""
+    axis = sorted((e, lv) for lv in levels if (e := level_epsilon(lv.name)) is not None)
+    if step <= 0 or len(axis) < 2:
+        return levels
+    eps = np.unique(np.concatenate([np.arange(a, b, step) for (a, _), (b, _) in
+                                    zip(axis[:-1], axis[1:], strict=True)] + [[axis[-1][0]]]))
+    eps = np.unique(np.round(np.concatenate([eps, [e for e, _ in axis]]), 10))
+    share = sum(lv.prior for _, lv in axis) / len(eps)
+    rates = np.array([e for e, _ in axis])
+    out = [lv for lv in levels if level_epsilon(lv.name) is None]
+    for e in eps:
+        i = min(int(np.searchsorted(rates, e, side="right")) - 1, len(axis) - 2)
+        t = (e - rates[i]) / (rates[i + 1] - rates[i])
+        out.append(_mix(axis[i][1], axis[i + 1][1], float(t), epsilon_name(float(e)), share))
+    return out
+
+
 def build_tables(models: Sequence[ResponseModel], features: Features, config: AmortisedConfig
-            ) -> tuple[SupportTables, list[ResponseModel]]:
+                 ) -> tuple[SupportTables, list[ResponseModel]]:
     """The support (every w once per rationality level) and each model's features there."""
     w = support(models[0].design.shape[1], config)
     dim = len(features.names)
-    ms, ss, pooled, err, smoothed = [], [], [], [], []
+    levels, smoothed = [], []
     for model in models:
         fm = replace(model, returns=features(model.returns).astype(np.float64),
                      subreward_names=features.names)
         fm, inflate = choose_smoother(fm, config)
         smoothed.append(fm)
-        ms.append(fm.mean(w))
-        ss.append(fm.cov(w))
-        pooled.append(fm.pooled_cov())
-        err.append(inflate * fm.mean_error_cov(w).mean(axis=0) if config.model_error
-                   else np.zeros((dim, dim)))  # fmt: skip
-    pool = np.mean(pooled, axis=0)
+        err = (inflate * fm.mean_error_cov(w).mean(axis=0) if config.model_error
+               else np.zeros((dim, dim)))  # fmt: skip
+        levels.append(_Level(level_name(model), fm.mean(w), fm.cov(w), fm.pooled_cov(), err,
+                             Surface.of(fm) if fm.smoother == "poly" else None,
+                             1.0 / len(models)))  # fmt: skip
+    levels = epsilon_axis(levels, config.epsilon_step)
+    pool = np.mean([lv.pooled for lv in levels], axis=0)
     # A small ridge, relative to each feature's own variance: indicators can be collinear.
     ridge = np.diag(1e-3 * np.diag(pool) + 1e-12)
-    w_all = np.tile(w, (len(models), 1))
+    w_all = np.tile(w, (len(levels), 1))
     order = [np.argsort(w_all[:, k], kind="stable") for k in range(w.shape[1])]
     bins = []
     # Lattice values repeat exactly; random (K > 3) support is binned to 1/200.
@@ -195,14 +273,16 @@ def build_tables(models: Sequence[ResponseModel], features: Features, config: Am
         v = w_all[o, k] if lattice else np.round(w_all[o, k] * 200) / 200
         starts = np.flatnonzero(np.r_[True, np.diff(v) > 1e-12])
         bins.append((v[starts], starts))
-    m = np.concatenate(ms)
+    m = np.concatenate([lv.m for lv in levels])
     ia, ib, _ = sym_pairs(dim)
     quad = np.concatenate([m[:, ia] * m[:, ib], m, np.ones((len(m), 1))], axis=1)
-    surfaces = tuple(Surface.of(fm) for fm in smoothed) if all(
-        fm.smoother == "poly" for fm in smoothed) else ()  # fmt: skip
-    tables = SupportTables(w_all, m, np.concatenate(ss) + ridge, pool + ridge,
-                           np.mean(err, axis=0), quad, order, bins, len(models), surfaces, cell)
-
+    surfaces = tuple(lv.surface for lv in levels) if all(
+        lv.surface is not None for lv in levels) else ()  # fmt: skip
+    tables = SupportTables(w_all, m, np.concatenate([lv.s for lv in levels]) + ridge,
+                           pool + ridge, np.mean([lv.err for lv in levels], axis=0), quad,
+                           order, bins, len(levels), surfaces, cell,
+                           tuple(lv.name for lv in levels),
+                           np.log([lv.prior for lv in levels]))  # fmt: skip
     return tables, smoothed
 
 

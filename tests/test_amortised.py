@@ -258,8 +258,12 @@ def test_random_acting_level_shares_the_policy_hash() -> None:
     base = build_response(pol, nav_factory, small, progress=False)
     noisy = build_response(pol, nav_factory, replace(small, epsilon=0.5), progress=False)
     assert noisy.policy_sha256 == base.policy_sha256 == policy_sha256(pol)
-    est = AmortisedEstimator([base, noisy])
+    est = AmortisedEstimator([base, noisy], AmortisedConfig(epsilon_step=0.0))
     assert est.levels == ("sampled", "random0.5")
+    # By default the rate between them is read continuously (irl.surrogate.epsilon_axis).
+    axis = AmortisedEstimator([base, noisy]).levels
+    assert axis[0] == "sampled" and axis[1] == "random0.025" and axis[-1] == "random0.5"
+    assert len(axis) == 21
     actions = RandomActing(pol, 1.0, seed=0)(np.zeros((64, env.observation_size)),
                                              np.full((64, 2), 0.5), None)  # fmt: skip
     assert actions.shape == (64, 3) and np.all((actions >= 0) & (actions < env.action_nvec))

@@ -1,0 +1,81 @@
+"""The rate of random actions as a continuous parameter of each player (irl.surrogate's
+epsilon axis, ``Posterior.epsilon``), on synthetic response models whose truth is known:
+at rate e the mean return is A w + e c (random actions cost both goals), noise N(0, I)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from irl.amortised import AmortisedConfig, AmortisedEstimator
+from irl.design import design_points
+from irl.response import ResponseModel
+
+GAIN = 30.0 * np.array([[1.0, 0.1], [0.1, 1.0]])
+COST = np.array([-25.0, -15.0])  # how the mean return moves per unit of random-action rate
+NAMES = ("r0", "r1")
+
+
+def at_rate(eps: float, seed: int, info: dict | None = None) -> ResponseModel:
+    rng = np.random.default_rng(seed)
+    design = design_points(2, 21)
+    mean = design @ GAIN.T + eps * COST
+    returns = mean[:, None, :] + rng.standard_normal((len(design), 256, 2))
+    return ResponseModel(design, returns, NAMES, "0" * 64, {},
+                         info=info if info is not None else {"epsilon": eps})
+
+
+def players(eps: float, count: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    w0 = rng.uniform(0.1, 0.9, count)
+    w = np.stack([w0, 1 - w0], 1)
+    return w, (w @ GAIN.T + eps * COST)[:, None, :] + rng.standard_normal((count, 64, 2))
+
+
+@pytest.fixture(scope="module")
+def estimator() -> AmortisedEstimator:
+    models = [at_rate(0.0, 0), at_rate(0.2, 1), at_rate(0.4, 2)]
+    return AmortisedEstimator(models, AmortisedConfig(features="returns"))
+
+
+def test_rates_between_the_simulated_ones_are_recovered(estimator) -> None:
+    assert estimator.levels[:3] == ("sampled", "random0.025", "random0.05")
+    assert len(estimator.levels) == 17  # 0, 0.025, ..., 0.4
+    for eps, seed in ((0.1, 3), (0.3, 4)):  # neither was simulated
+        w, returns = players(eps, 40, seed)
+        post = estimator(returns)
+        mean, lower, upper, other = post.epsilon()
+        assert abs(np.median(mean) - eps) < 0.02, (eps, np.median(mean))
+        inside = (lower <= eps) & (eps <= upper)
+        assert 0.8 <= inside.mean() <= 1.0, inside.mean()
+        np.testing.assert_allclose(other, 0.0, atol=1e-12)  # no greedy level given
+        assert np.abs(post.mean - w).mean() < 0.02
+
+
+def test_the_prior_keeps_each_simulated_model_s_share() -> None:
+    # "Greedy" here: every return 8 above the sampling policy's, which no rate gives.
+    greedy = at_rate(0.0, 5, info={"deterministic": True})
+    greedy = ResponseModel(greedy.design, greedy.returns + 8.0, NAMES, "0" * 64, {},
+                           info=greedy.info)  # fmt: skip
+    est = AmortisedEstimator([at_rate(0.0, 0), at_rate(0.4, 2), greedy],
+                             AmortisedConfig(features="returns"))
+    prior = np.exp(est.tables.log_prior)
+    names = list(est.levels)
+    np.testing.assert_allclose(prior.sum(), 1.0)
+    np.testing.assert_allclose(prior[names.index("greedy")], 1 / 3)  # as without the axis
+    _, calm = players(0.0, 10, 6)
+    _, noisy = players(0.3, 10, 8)
+    p_calm = est(calm + 8.0).epsilon()[3]
+    p_noisy = est(noisy).epsilon()[3]
+    assert np.all(p_calm > 0.99) and np.all(p_noisy < 0.01), (p_calm, p_noisy)
+
+
+def test_without_a_rate_axis_there_is_no_rate() -> None:
+    est = AmortisedEstimator([at_rate(0.0, 0)], AmortisedConfig(features="returns"))
+    _, returns = players(0.1, 3, 7)
+    assert est(returns).epsilon() is None
+
+
+def test_a_bad_rate_step_is_refused() -> None:
+    with pytest.raises(ValueError, match="epsilon_step must lie in"):
+        AmortisedConfig(epsilon_step=-0.1)
