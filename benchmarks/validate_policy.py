@@ -17,9 +17,10 @@ policy's most likely action), ``random25`` the paper's population taking a unifo
 valid action 25% of the time, ``random15`` 15% of the time. With response models at two
 or more rates of random actions (``--response`` with ``irl.response --epsilon`` models)
 every player's rate is inferred too, and its median, the coverage of the true rate by the
-90% intervals and the mean probability of the greedy level are printed. Seeds: 100 and 101 are validation seeds (choose variants
-there); 0-4 are the reported ones. Every population file and response model is cached in
-``--out``, so a rerun only computes what is missing. Writes
+90% intervals and the mean probability of the greedy level are printed. Seeds: 100 and
+101 are validation seeds (choose variants there); 0-4 are the reported ones. Every
+population file and response model is cached in ``--out``, so a rerun only computes what
+is missing. Writes
 ``validation_<populations>_<seeds>.json``. ``--response`` uses the given response models
 (e.g. the shipped ones: sampling first, then greedy) instead of building them;
 ``--gradient-seeds`` also runs gradient IRL (Algorithm 2, Table 2's Derk settings) on the
@@ -109,6 +110,11 @@ def main() -> int:
     p.add_argument("--design-episodes", type=int, default=256)
     p.add_argument("--response", nargs="+", help="response model files to use (sampling, "
                    "then greedy) instead of building them")
+    p.add_argument("--epsilon-step", type=float, default=AmortisedConfig().epsilon_step,
+                   help="grid of the continuous rate axis between --response models at "
+                   "several rates of random actions (0: only the simulated rates)")
+    p.add_argument("--epsilon-prior", choices=("spike", "uniform"),
+                   default=AmortisedConfig().epsilon_prior, help="prior over the rate axis")
     p.add_argument("--gradient-seeds", type=int, nargs="*", default=[],
                    help="seeds on which gradient IRL runs on the same players too")
     args = p.parse_args()
@@ -140,7 +146,8 @@ def main() -> int:
                     "diagnostic": d.summary(), "floor": d.floor.tolist(), "populations": {}}
     print(f"{args.policy}: mean standard-error floor (128 episodes) "
           f"{d.summary()['mean_floor']:.4f}, max {d.summary()['max_floor']:.3f}", flush=True)
-    est = AmortisedEstimator(models, AmortisedConfig())
+    est = AmortisedEstimator(models, AmortisedConfig(epsilon_step=args.epsilon_step,
+                                                     epsilon_prior=args.epsilon_prior))
     for name in args.populations:
         rows = []
         for seed in args.seeds:
@@ -175,7 +182,8 @@ def main() -> int:
         result["populations"][name] = {"seeds": rows, "mean_sd": agg}
         print(f"  {name}: " + "  ".join(f"{key} {m:.4f} +- {s:.4f}"
                                          for key, (m, s) in agg.items()), flush=True)
-    stem = "_".join(args.populations) + "_" + "_".join(map(str, args.seeds))
+    stem = "_".join(args.populations) + "_" + "_".join(map(str, args.seeds)) + (
+        f"_{len(models)}models_step{args.epsilon_step:g}_{args.epsilon_prior}")
     atomic_write_text(out / f"validation_{stem}.json", json.dumps(result, indent=1))
     return 0
 

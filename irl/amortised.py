@@ -40,9 +40,12 @@ mean feature vector rbar and sample covariance S_i:
   marginal (a weight at 0 or 1 is covered, which an equal-tailed interval never does), and
   ``wide`` where an interval is wider than ``wide_width`` (the policy cannot tell those w
   apart at this player's n).
-* rationality levels: response models of the policy sampling its actions and acting
-  greedily are inferred jointly (:class:`AmortisedEstimator`), with each level's posterior
-  probability per player.
+* rationality levels: response models of the policy sampling its actions, acting greedily
+  or taking a random action at a rate are inferred jointly (:class:`AmortisedEstimator`),
+  with each level's posterior probability per player. With two or more rates (sampling
+  counts as 0) the rate is a continuous parameter, read between the simulated rates on a
+  grid (:func:`irl.surrogate.epsilon_axis`), and :meth:`Posterior.epsilon` gives every
+  player's rate with its credible interval.
 
 All players are one numpy batch (``chunk`` players at a time, to bound memory). Every step
 acts row by row: matrix products of a player's row with fixed tables (each output element

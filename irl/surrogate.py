@@ -51,6 +51,9 @@ class AmortisedConfig:
     """With response models at two or more rates of random actions (the sampling policy
     counts as rate 0), the rate is read continuously between them on this grid
     (:func:`epsilon_axis`); 0 keeps only the simulated rates."""
+    epsilon_prior: str = "spike"
+    """Prior over the rate axis (:func:`epsilon_axis`): ``"spike"`` (rate 0 keeps its
+    model's share as a point mass) or ``"uniform"``."""
     refine_samples: int = 1024
     """K > 3: importance-sampling points per player and rationality level of the refinement."""
     level: float = 0.9
@@ -92,6 +95,9 @@ class AmortisedConfig:
             raise ValueError(f"level must lie in (0, 1), got {self.level}")
         if self.chunk < 1 or self.samples < 2 or self.prior_episodes < 0:
             raise ValueError("chunk >= 1, samples >= 2 and prior_episodes >= 0 are required")
+        if self.epsilon_prior not in ("spike", "uniform"):
+            raise ValueError(f"epsilon_prior must be 'spike' or 'uniform', got "
+                             f"{self.epsilon_prior!r}")  # fmt: skip
         if not 0.0 <= self.epsilon_step < 1.0:
             raise ValueError(f"epsilon_step must lie in [0, 1), got {self.epsilon_step}")
         if self.refine_samples < 16:
@@ -221,25 +227,32 @@ def _mix(a: _Level, b: _Level, t: float, name: str, prior: float) -> _Level:
                   surface, prior)  # fmt: skip
 
 
-def epsilon_axis(levels: list[_Level], step: float) -> list[_Level]:
+def epsilon_axis(levels: list[_Level], step: float, prior: str = "spike") -> list[_Level]:
     """With two or more levels of random-action rates (``"sampled"`` is 0), every rate
     between them on a grid of ``step``, read straight between the two simulated rates
-    around it: the rate becomes a continuous parameter of the player. Every simulated
-    model keeps the prior mass it had (1 / R); the axis spreads its share evenly over its
-    grid. Other levels (greedy) are kept as they are."""
+    around it: the rate becomes a continuous parameter of the player. The axis keeps the
+    prior mass its simulated models had (1 / R each), and so do other levels (greedy).
+    ``prior="spike"``: rate 0, the policy itself, keeps its model's share as a point mass
+    and the other models' shares are spread evenly over the rates above it (many players
+    play like the policy); ``"uniform"``: the whole share is spread evenly over the grid."""
     axis = sorted((e, lv) for lv in levels if (e := level_epsilon(lv.name)) is not None)
     if step <= 0 or len(axis) < 2:
         return levels
     eps = np.unique(np.concatenate([np.arange(a, b, step) for (a, _), (b, _) in
                                     zip(axis[:-1], axis[1:], strict=True)] + [[axis[-1][0]]]))
     eps = np.unique(np.round(np.concatenate([eps, [e for e, _ in axis]]), 10))
-    share = sum(lv.prior for _, lv in axis) / len(eps)
+    total = sum(lv.prior for _, lv in axis)
+    share = np.full(len(eps), total / len(eps))
+    if prior == "spike" and axis[0][0] == 0.0:
+        share[0] = axis[0][1].prior
+        share[1:] = (total - share[0]) / (len(eps) - 1)
     rates = np.array([e for e, _ in axis])
     out = [lv for lv in levels if level_epsilon(lv.name) is None]
-    for e in eps:
+    for e, mass in zip(eps, share, strict=True):
         i = min(int(np.searchsorted(rates, e, side="right")) - 1, len(axis) - 2)
         t = (e - rates[i]) / (rates[i + 1] - rates[i])
-        out.append(_mix(axis[i][1], axis[i + 1][1], float(t), epsilon_name(float(e)), share))
+        out.append(_mix(axis[i][1], axis[i + 1][1], float(t), epsilon_name(float(e)),
+                        float(mass)))  # fmt: skip
     return out
 
 
@@ -259,7 +272,7 @@ def build_tables(models: Sequence[ResponseModel], features: Features, config: Am
         levels.append(_Level(level_name(model), fm.mean(w), fm.cov(w), fm.pooled_cov(), err,
                              Surface.of(fm) if fm.smoother == "poly" else None,
                              1.0 / len(models)))  # fmt: skip
-    levels = epsilon_axis(levels, config.epsilon_step)
+    levels = epsilon_axis(levels, config.epsilon_step, config.epsilon_prior)
     pool = np.mean([lv.pooled for lv in levels], axis=0)
     # A small ridge, relative to each feature's own variance: indicators can be collinear.
     ridge = np.diag(1e-3 * np.diag(pool) + 1e-12)

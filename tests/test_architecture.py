@@ -95,7 +95,8 @@ def _same_app(a: str, b: str) -> bool:
     """A package's own ``__init__`` or helper files of one application (irl.experiments)."""
     return a.startswith("irl.experiments") and b in ("irl.experiments",
                                                      "irl.experiments.nav_plots",
-                                                     "irl.experiments.nav_amortised")
+                                                     "irl.experiments.nav_amortised",
+                                                     "irl.experiments.nav_airl")
 
 
 def test_no_import_cycles_between_files() -> None:

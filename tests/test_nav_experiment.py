@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from irl.experiments.navigation import build_parser, main, steps_to_reach
+from irl.experiments.nav_airl import steps_to_reach
+from irl.experiments.navigation import build_parser, main
 
 TINY = ["--quick", "--ks", "2", "3", "--users", "3", "--episodes", "8", "--pretrain-steps",
         "20000", "--irl-iterations", "30", "--smooth", "5", "--regret-episodes", "4",

@@ -79,3 +79,32 @@ def test_without_a_rate_axis_there_is_no_rate() -> None:
 def test_a_bad_rate_step_is_refused() -> None:
     with pytest.raises(ValueError, match="epsilon_step must lie in"):
         AmortisedConfig(epsilon_step=-0.1)
+
+
+def test_the_shipped_rate_models_of_v2_read_a_players_rate() -> None:
+    """The shipped v2 models at rates 0.1, 0.25 and 0.4 load against v2, and players whose
+    episodes are drawn from the 0.25 model's own (at its design points) are read near 0.25,
+    while players drawn from the sampling model's are read near 0."""
+    from irl.response import load_response
+    from irl.shipped import SHIPPED_POLICY_V2, response_files
+    from selfplay.checkpoint import ContextualPolicy
+
+    policy = ContextualPolicy.load(SHIPPED_POLICY_V2)
+    stem = SHIPPED_POLICY_V2.with_suffix("")
+    rates = [load_response(f"{stem}.random{e}.response.npz", policy) for e in (0.1, 0.25, 0.4)]
+    sampled = load_response(response_files(SHIPPED_POLICY_V2)[0], policy)
+    est = AmortisedEstimator([sampled, *rates])
+    rng = np.random.default_rng(0)
+
+    def draw(model: ResponseModel) -> np.ndarray:
+        g = rng.integers(2, len(model.design) - 2, 30)  # away from the ends of w_0
+        return model.returns[g[:, None], rng.integers(0, model.episodes, (30, 128))]
+
+    noisy, noisy_lo, noisy_hi, _ = est(draw(rates[1])).epsilon()
+    calm, calm_lo, _, _ = est(draw(sampled)).epsilon()
+    assert abs(np.median(noisy) - 0.25) < 0.08, np.median(noisy)
+    assert np.mean((noisy_lo <= 0.25) & (noisy_hi >= 0.25)) >= 0.8
+    # The policy's own players: rate 0 inside the interval for nearly all of them (the
+    # posterior mean is pulled up by the prior's mass on rates the data cannot rule out:
+    # in Derk the rate is weakly identified, and most intervals reach from 0 to ~0.3).
+    assert np.mean(calm_lo == 0.0) >= 0.8 and np.median(calm) < np.median(noisy) - 0.05
