@@ -52,8 +52,9 @@ class AmortisedConfig:
     counts as rate 0), the rate is read continuously between them on this grid
     (:func:`epsilon_axis`); 0 keeps only the simulated rates."""
     epsilon_prior: str = "spike"
-    """Prior over the rate axis (:func:`epsilon_axis`): ``"spike"`` (rate 0 keeps its
-    model's share as a point mass) or ``"uniform"``."""
+    """Prior over the rate axis (:func:`epsilon_axis`): ``"spike"`` (rate 0, the policy
+    itself, and the rates above it are two kinds of player, one share each) or
+    ``"uniform"`` (the axis is one kind, spread evenly)."""
     refine_samples: int = 1024
     """K > 3: importance-sampling points per player and rationality level of the refinement."""
     level: float = 0.9
@@ -230,24 +231,27 @@ def _mix(a: _Level, b: _Level, t: float, name: str, prior: float) -> _Level:
 def epsilon_axis(levels: list[_Level], step: float, prior: str = "spike") -> list[_Level]:
     """With two or more levels of random-action rates (``"sampled"`` is 0), every rate
     between them on a grid of ``step``, read straight between the two simulated rates
-    around it: the rate becomes a continuous parameter of the player. The axis keeps the
-    prior mass its simulated models had (1 / R each), and so do other levels (greedy).
-    ``prior="spike"``: rate 0, the policy itself, keeps its model's share as a point mass
-    and the other models' shares are spread evenly over the rates above it (many players
-    play like the policy); ``"uniform"``: the whole share is spread evenly over the grid."""
+    around it: the rate becomes a continuous parameter of the player.
+
+    The prior gives each kind of player one equal share, however many rates were simulated
+    (simulating one more rate must not move the prior): each level off the axis (greedy),
+    and on the axis, with ``prior="spike"``, rate 0 (the policy itself, as a point mass)
+    and the rates above it (spread evenly); with ``"uniform"`` the whole axis is one kind,
+    spread evenly over its grid. Without an axis every model has 1 / R, as before."""
     axis = sorted((e, lv) for lv in levels if (e := level_epsilon(lv.name)) is not None)
     if step <= 0 or len(axis) < 2:
         return levels
     eps = np.unique(np.concatenate([np.arange(a, b, step) for (a, _), (b, _) in
                                     zip(axis[:-1], axis[1:], strict=True)] + [[axis[-1][0]]]))
     eps = np.unique(np.round(np.concatenate([eps, [e for e, _ in axis]]), 10))
-    total = sum(lv.prior for _, lv in axis)
-    share = np.full(len(eps), total / len(eps))
-    if prior == "spike" and axis[0][0] == 0.0:
-        share[0] = axis[0][1].prior
-        share[1:] = (total - share[0]) / (len(eps) - 1)
+    others = [lv for lv in levels if level_epsilon(lv.name) is None]
+    spike = prior == "spike" and axis[0][0] == 0.0
+    kinds = len(others) + (2 if spike else 1)
+    share = np.full(len(eps), 1.0 / kinds / len(eps))
+    if spike:
+        share[0], share[1:] = 1.0 / kinds, 1.0 / kinds / (len(eps) - 1)
     rates = np.array([e for e, _ in axis])
-    out = [lv for lv in levels if level_epsilon(lv.name) is None]
+    out = [replace(lv, prior=1.0 / kinds) for lv in others]
     for e, mass in zip(eps, share, strict=True):
         i = min(int(np.searchsorted(rates, e, side="right")) - 1, len(axis) - 2)
         t = (e - rates[i]) / (rates[i + 1] - rates[i])

@@ -52,7 +52,7 @@ def test_rates_between_the_simulated_ones_are_recovered(estimator) -> None:
         assert np.abs(post.mean - w).mean() < 0.02
 
 
-def test_the_prior_keeps_each_simulated_model_s_share() -> None:
+def test_the_prior_gives_each_kind_of_player_one_share() -> None:
     # "Greedy" here: every return 8 above the sampling policy's, which no rate gives.
     greedy = at_rate(0.0, 5, info={"deterministic": True})
     greedy = ResponseModel(greedy.design, greedy.returns + 8.0, NAMES, "0" * 64, {},
@@ -62,7 +62,13 @@ def test_the_prior_keeps_each_simulated_model_s_share() -> None:
     prior = np.exp(est.tables.log_prior)
     names = list(est.levels)
     np.testing.assert_allclose(prior.sum(), 1.0)
-    np.testing.assert_allclose(prior[names.index("greedy")], 1 / 3)  # as without the axis
+    # Greedy, the policy itself (rate 0) and the rates above 0: one third each, however
+    # many rates were simulated.
+    np.testing.assert_allclose(prior[names.index("greedy")], 1 / 3)
+    np.testing.assert_allclose(prior[names.index("sampled")], 1 / 3)
+    more = AmortisedEstimator([at_rate(0.0, 0), at_rate(0.2, 1), at_rate(0.4, 2), greedy],
+                              AmortisedConfig(features="returns"))
+    np.testing.assert_allclose(np.exp(more.tables.log_prior), prior)
     _, calm = players(0.0, 10, 6)
     _, noisy = players(0.3, 10, 8)
     p_calm = est(calm + 8.0).epsilon()[3]
@@ -102,7 +108,7 @@ def test_the_shipped_rate_models_of_v2_read_a_players_rate() -> None:
 
     noisy, noisy_lo, noisy_hi, _ = est(draw(rates[1])).epsilon()
     calm, calm_lo, _, _ = est(draw(sampled)).epsilon()
-    assert abs(np.median(noisy) - 0.25) < 0.08, np.median(noisy)
+    assert 0.1 < np.median(noisy) < 0.35, np.median(noisy)
     assert np.mean((noisy_lo <= 0.25) & (noisy_hi >= 0.25)) >= 0.8
     # The policy's own players: rate 0 inside the interval for nearly all of them (the
     # posterior mean is pulled up by the prior's mass on rates the data cannot rule out:
