@@ -51,10 +51,12 @@ class AmortisedConfig:
     """With response models at two or more rates of random actions (the sampling policy
     counts as rate 0), the rate is read continuously between them on this grid
     (:func:`epsilon_axis`); 0 keeps only the simulated rates."""
-    epsilon_prior: str = "spike"
-    """Prior over the rate axis (:func:`epsilon_axis`): ``"spike"`` (rate 0, the policy
-    itself, and the rates above it are two kinds of player, one share each) or
-    ``"uniform"`` (the axis is one kind, spread evenly)."""
+    epsilon_prior: str = "uniform"
+    """Prior over the rate axis (:func:`epsilon_axis`): ``"uniform"`` (the axis is one kind
+    of player, spread evenly over its rates) or ``"spike"`` (rate 0, the policy itself, and
+    the rates above it are two kinds, one share each). Chosen on the validation populations
+    of ``benchmarks/validate_policy.py`` (seeds 100, 101): the lower MAE on greedy and
+    random-acting players, and every coverage in 0.90-0.97."""
     refine_samples: int = 1024
     """K > 3: importance-sampling points per player and rationality level of the refinement."""
     level: float = 0.9
@@ -228,7 +230,7 @@ def _mix(a: _Level, b: _Level, t: float, name: str, prior: float) -> _Level:
                   surface, prior)  # fmt: skip
 
 
-def epsilon_axis(levels: list[_Level], step: float, prior: str = "spike") -> list[_Level]:
+def epsilon_axis(levels: list[_Level], step: float, prior: str = "uniform") -> list[_Level]:
     """With two or more levels of random-action rates (``"sampled"`` is 0), every rate
     between them on a grid of ``step``, read straight between the two simulated rates
     around it: the rate becomes a continuous parameter of the player.

@@ -57,18 +57,18 @@ def test_the_prior_gives_each_kind_of_player_one_share() -> None:
     greedy = at_rate(0.0, 5, info={"deterministic": True})
     greedy = ResponseModel(greedy.design, greedy.returns + 8.0, NAMES, "0" * 64, {},
                            info=greedy.info)  # fmt: skip
-    est = AmortisedEstimator([at_rate(0.0, 0), at_rate(0.4, 2), greedy],
-                             AmortisedConfig(features="returns"))
-    prior = np.exp(est.tables.log_prior)
-    names = list(est.levels)
-    np.testing.assert_allclose(prior.sum(), 1.0)
-    # Greedy, the policy itself (rate 0) and the rates above 0: one third each, however
-    # many rates were simulated.
-    np.testing.assert_allclose(prior[names.index("greedy")], 1 / 3)
-    np.testing.assert_allclose(prior[names.index("sampled")], 1 / 3)
-    more = AmortisedEstimator([at_rate(0.0, 0), at_rate(0.2, 1), at_rate(0.4, 2), greedy],
-                              AmortisedConfig(features="returns"))
-    np.testing.assert_allclose(np.exp(more.tables.log_prior), prior)
+    for kind, expect in (("uniform", {"greedy": 1 / 2, "sampled": 1 / 2 / 17}),
+                         ("spike", {"greedy": 1 / 3, "sampled": 1 / 3})):
+        config = AmortisedConfig(features="returns", epsilon_prior=kind)
+        est = AmortisedEstimator([at_rate(0.0, 0), at_rate(0.4, 2), greedy], config)
+        prior = np.exp(est.tables.log_prior)
+        np.testing.assert_allclose(prior.sum(), 1.0)
+        for name, mass in expect.items():
+            np.testing.assert_allclose(prior[list(est.levels).index(name)], mass)
+        # However many rates were simulated, the prior stays the same.
+        more = AmortisedEstimator([at_rate(0.0, 0), at_rate(0.2, 1), at_rate(0.4, 2), greedy],
+                                  config)  # fmt: skip
+        np.testing.assert_allclose(np.exp(more.tables.log_prior), prior)
     _, calm = players(0.0, 10, 6)
     _, noisy = players(0.3, 10, 8)
     p_calm = est(calm + 8.0).epsilon()[3]
