@@ -218,6 +218,16 @@ def test_response_and_infer_cli_amortised(tmp_path: Path, capsys) -> None:
     assert load_response(out / "response_model_greedy.npz", pol).info["deterministic"]
     rows = json.loads((out / "recovered_weights.json").read_text())["users"]
     assert all(abs(r["p_sampled"] + r["p_greedy"] - 1) < 1e-9 for r in rows)
+    # Two rates of random actions: each player's rate is read between them, with its interval.
+    noisy = tmp_path / "pol.random0.5.response.npz"
+    assert response_main(["--policy", str(ckpt), "--out", str(noisy), "--episodes", "6",
+                          "--grid", "5", "--epsilon", "0.5", "--no-progress"]) == 0
+    assert infer_main([*args, "--response", str(resp), str(noisy)]) == 0
+    rows = json.loads((out / "recovered_weights.json").read_text())["users"]
+    for r in rows:
+        assert 0.0 <= r["epsilon_lower"] <= r["epsilon"] <= r["epsilon_upper"] <= 0.5
+        assert "p_sampled" not in r and "p_greedy" not in r
+    assert "epsilon_lower" in (out / "recovered_weights.csv").read_text().splitlines()[0]
     # --refine K: K gradient-IRL iterations from the amortised estimate. The unclamped loss
     # (Derk preset): nav5d's max(0, L) may leave w still for 3 steps on some draws.
     assert infer_main([*args, "--method", "amortised", "--response", str(resp), "--refine", "3",
