@@ -167,11 +167,23 @@ def _normalise(logp: np.ndarray) -> np.ndarray:
 
 
 def _log_likelihood_of(t: SupportTables, stats: PlayerStats, sigma: np.ndarray
-                       ) -> tuple[np.ndarray, np.ndarray]:
-    """The unflattened log likelihood on the support (P, M) and the players' precisions."""
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """The unflattened log likelihood's quadratic part on the support, -q / 2 (P, M), the
+    players' precisions (with the model error averaged over the support) and, where the
+    model error is read at each point (``t.err_at``), the log-determinants (P, M)."""
     n = stats.count.astype(np.float64)[:, None, None]
     prec = np.linalg.inv(sigma / n + t.model_err[None])
-    return _log_likelihood(t, stats.mean, prec), prec
+    if t.err_at is None:
+        return _log_likelihood(t, stats.mean, prec), prec, None
+    ll, logdet = np.empty((len(n), len(t.w))), np.empty((len(n), len(t.w)))
+    step = 8  # players at a time: memory 8 x M x D^2
+    for i in range(0, len(n), step):
+        v = (sigma[i:i + step] / n[i:i + step])[:, None] + t.err_at[None]
+        d = stats.mean[i:i + step, None, :] - t.m[None]
+        ll[i:i + step] = -0.5 * np.maximum(np.einsum("pma,pmab,pmb->pm", d, np.linalg.inv(v), d,
+                                                     optimize=False), 0.0)  # fmt: skip
+        logdet[i:i + step] = np.linalg.slogdet(v)[1]
+    return ll, prec, logdet
 
 
 def _flatten(ll: np.ndarray, dof: int, misfit: str) -> np.ndarray:
@@ -234,12 +246,14 @@ def _summary(w: np.ndarray | None, post: np.ndarray, t: SupportTables | None,
 def _chunk(t: SupportTables, stats: PlayerStats, config: AmortisedConfig) -> Posterior:
     p_count = len(stats.count)
     k = t.w.shape[1]
-    ll, prec = _log_likelihood_of(t, stats, _sigma(t, stats, config))
+    ll, prec, logdet = _log_likelihood_of(t, stats, _sigma(t, stats, config))
     if k > 3 and config.refine:
         w, wts, rationality = refine(t, stats.mean, prec, ll, config.misfit, config)
         mean, sd, lower, upper = _summary(w, wts, None, config)
     else:
         ll = _flatten(ll, max(1, stats.mean.shape[1] - k + 1), config.misfit)
+        if logdet is not None:  # a dispersion scales V, so it leaves log det V's shape
+            ll = ll - 0.5 * (logdet - logdet.min(axis=1, keepdims=True))
         post = _normalise(ll + np.repeat(t.log_prior, len(t.w) // t.levels)[None])
         mean, sd, lower, upper = _summary(None, post, t, config)
         rationality = post.reshape(p_count, t.levels, -1).sum(axis=2)
@@ -281,7 +295,9 @@ class AmortisedEstimator:
         self.levels = self.tables.names
         self.smoothed = smoothed[0]
         self.policy_spread = policy_spread(models[0], list(ensemble), self.features, config)
-        self.tables = replace(self.tables, model_err=self.tables.model_err + self.policy_spread)
+        err_at = self.tables.err_at
+        self.tables = replace(self.tables, model_err=self.tables.model_err + self.policy_spread,
+                              err_at=None if err_at is None else err_at + self.policy_spread)
 
     @property
     def num_subrewards(self) -> int:

@@ -74,6 +74,12 @@ class AmortisedConfig:
     misfit ratio (min distance / its degrees of freedom, at least 1); ``"none"``."""
     model_error: bool = True
     """Add the response model's estimation error of m(w) to every player's covariance."""
+    model_error_at: str = "mean"
+    """``"mean"``: that error averaged over the support, one covariance per player (a single
+    matrix product per player, what a million players need); ``"local"``: the error at each
+    w of a lattice (K <= 3), with the Gaussian's log-determinant (P x M x D^2 work: for
+    populations of hundreds with few features; the straight-line smoother's error is twice
+    as large at a design point as between two). Navigation uses ``"local"``."""
     wide_width: float = 0.5
     """A player is flagged ``wide`` when an interval is wider than this."""
     chunk: int = 8192
@@ -101,6 +107,9 @@ class AmortisedConfig:
         if self.epsilon_prior not in ("spike", "uniform"):
             raise ValueError(f"epsilon_prior must be 'spike' or 'uniform', got "
                              f"{self.epsilon_prior!r}")  # fmt: skip
+        if self.model_error_at not in ("mean", "local"):
+            raise ValueError(f"model_error_at must be 'mean' or 'local', got "
+                             f"{self.model_error_at!r}")  # fmt: skip
         if not 0.0 <= self.epsilon_step < 1.0:
             raise ValueError(f"epsilon_step must lie in [0, 1), got {self.epsilon_step}")
         if self.refine_samples < 16:
@@ -156,6 +165,7 @@ class SupportTables:
     cell: float = 0.0  # width of a marginal's bin: the lattice step, or 1/200 (K > 3)
     names: tuple[str, ...] = ("sampled",)  # rationality level of each copy of the w grid
     log_prior: np.ndarray = field(default_factory=lambda: np.zeros(1))  # (R,) of the levels
+    err_at: np.ndarray | None = None  # (M, D, D) model error at each point ("local")
 
 
 def choose_smoother(fm: ResponseModel, config: AmortisedConfig) -> tuple[ResponseModel, float]:
@@ -214,6 +224,7 @@ class _Level:
     err: np.ndarray  # (D, D)
     surface: Surface | None
     prior: float  # prior probability of the level
+    err_at: np.ndarray | None = None  # (M, D, D) the error at every support point
 
 
 def _mix(a: _Level, b: _Level, t: float, name: str, prior: float) -> _Level:
@@ -225,9 +236,11 @@ def _mix(a: _Level, b: _Level, t: float, name: str, prior: float) -> _Level:
         rows = max(len(a.surface.coef), len(b.surface.coef))
         pad = [np.pad(x.coef, ((0, rows - len(x.coef)), (0, 0))) for x in (a.surface, b.surface)]
         surface = Surface((1 - t) * pad[0] + t * pad[1], deg)
+    err_at = None if a.err_at is None or b.err_at is None else (
+        (1 - t) ** 2 * a.err_at + t**2 * b.err_at)  # fmt: skip
     return _Level(name, (1 - t) * a.m + t * b.m, (1 - t) * a.s + t * b.s,
                   (1 - t) * a.pooled + t * b.pooled, (1 - t) ** 2 * a.err + t**2 * b.err,
-                  surface, prior)  # fmt: skip
+                  surface, prior, err_at)  # fmt: skip
 
 
 def epsilon_axis(levels: list[_Level], step: float, prior: str = "uniform") -> list[_Level]:
@@ -266,6 +279,9 @@ def build_tables(models: Sequence[ResponseModel], features: Features, config: Am
                  ) -> tuple[SupportTables, list[ResponseModel]]:
     """The support (every w once per rationality level) and each model's features there."""
     w = support(models[0].design.shape[1], config)
+    if config.model_error_at == "local" and w.shape[1] > 3:
+        raise ValueError("model_error_at='local' needs a lattice support (K <= 3), got "
+                         f"K = {w.shape[1]}")  # fmt: skip
     dim = len(features.names)
     levels, smoothed = [], []
     for model in models:
@@ -273,11 +289,13 @@ def build_tables(models: Sequence[ResponseModel], features: Features, config: Am
                      subreward_names=features.names)
         fm, inflate = choose_smoother(fm, config)
         smoothed.append(fm)
-        err = (inflate * fm.mean_error_cov(w).mean(axis=0) if config.model_error
-               else np.zeros((dim, dim)))  # fmt: skip
-        levels.append(_Level(level_name(model), fm.mean(w), fm.cov(w), fm.pooled_cov(), err,
+        err_at = (inflate * fm.mean_error_cov(w) if config.model_error
+                  else np.zeros((len(w), dim, dim)))  # fmt: skip
+        levels.append(_Level(level_name(model), fm.mean(w), fm.cov(w), fm.pooled_cov(),
+                             err_at.mean(axis=0),
                              Surface.of(fm) if fm.smoother == "poly" else None,
-                             1.0 / len(models)))  # fmt: skip
+                             1.0 / len(models),
+                             err_at if config.model_error_at == "local" else None))
     levels = epsilon_axis(levels, config.epsilon_step, config.epsilon_prior)
     pool = np.mean([lv.pooled for lv in levels], axis=0)
     # A small ridge, relative to each feature's own variance: indicators can be collinear.
@@ -301,7 +319,9 @@ def build_tables(models: Sequence[ResponseModel], features: Features, config: Am
                            pool + ridge, np.mean([lv.err for lv in levels], axis=0), quad,
                            order, bins, len(levels), surfaces, cell,
                            tuple(lv.name for lv in levels),
-                           np.log([lv.prior for lv in levels]))  # fmt: skip
+                           np.log([lv.prior for lv in levels]),
+                           None if levels[0].err_at is None else
+                           np.concatenate([lv.err_at for lv in levels]))  # fmt: skip
     return tables, smoothed
 
 

@@ -88,3 +88,32 @@ def test_a_player_far_from_every_w_gets_a_valid_wide_posterior(sharp_model) -> N
 def test_bad_refinement_settings_are_refused() -> None:
     with pytest.raises(ValueError, match="refine_samples must be >= 16"):
         AmortisedConfig(refine_samples=4)
+
+
+def test_local_model_error_is_for_lattices_and_keeps_results_valid() -> None:
+    """``model_error_at="local"`` reads the response model's error at every lattice point
+    (K <= 3) and is refused on the K > 3 support; on K = 2 its posteriors stay valid."""
+    from irl.design import design_points
+
+    with pytest.raises(ValueError, match="needs a lattice support"):
+        AmortisedEstimator(linear_model(SHARP, seed=0),
+                           AmortisedConfig(features="returns", model_error_at="local"))
+    rng = np.random.default_rng(0)
+    design = design_points(2, 9)
+    gain = np.array([[20.0, 0.0], [0.0, 20.0]])
+    model = ResponseModel(design, (design @ gain.T)[:, None, :] + rng.standard_normal(
+        (len(design), 64, 2)), ("a", "b"), "0" * 64, {})  # fmt: skip
+    w0 = rng.uniform(0, 1, 200)
+    w = np.stack([w0, 1 - w0], 1)
+    returns = (w @ gain.T)[:, None, :] + rng.standard_normal((200, 64, 2))
+    local = AmortisedEstimator(model, AmortisedConfig(features="returns",
+                                                      model_error_at="local"))(returns)
+    mean = AmortisedEstimator(model, AmortisedConfig(features="returns"))(returns)
+    for post in (local, mean):
+        inside = (w >= post.lower) & (w <= post.upper)
+        assert 0.82 <= inside.mean() <= 0.99 and np.abs(post.mean - w).mean() < 0.02
+    # Between design points the straight-line smoother's error is smaller than at them:
+    # the local error's intervals differ from the averaged one's.
+    assert not np.allclose(local.upper - local.lower, mean.upper - mean.lower)
+    with pytest.raises(ValueError, match="model_error_at must be"):
+        AmortisedConfig(model_error_at="everywhere")

@@ -37,9 +37,12 @@ def amortised_config(k: int) -> AmortisedConfig:
     """Mean returns as the features (the navigation returns are unimodal and precise; the
     quantile indicators that serve Derk's bimodal damage left K = 3 at a median sKL of 0.49
     on the validation population) and a support fine enough for the posterior. Chosen on
-    validation populations (seed 100 + K), never on the reported ones. K > 3 refines
-    the Monte Carlo support of 4096 points around every user's peak (irl.refine)."""
-    return AmortisedConfig(features="returns", divisions=SUPPORT_DIVISIONS.get(k), chunk=64)
+    validation populations (seed 100 + K), never on the reported ones, and so was the
+    response model's error read at each w of the lattice (K <= 3): averaged over w, the
+    K = 2 intervals covered 0.84 of 120 validation users, read at each w 0.875. K > 3
+    refines the Monte Carlo support of 4096 points around every user's peak (irl.refine)."""
+    return AmortisedConfig(features="returns", divisions=SUPPORT_DIVISIONS.get(k), chunk=64,
+                           model_error_at="local" if k <= 3 else "mean")
 
 
 def amortised_k(policy: PolicyLike, factory: EnvFactory, returns: np.ndarray,
