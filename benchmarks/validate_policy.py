@@ -85,10 +85,11 @@ def population(policy: ContextualPolicy, factory, k: int, name: str, seed: int,
 
 
 def score(est: AmortisedEstimator, weights: np.ndarray, returns: np.ndarray,
-          rate: float | None) -> dict:
+          rate: float | None, population_prior: bool = False) -> dict:
     """rho, MAE, coverage and width of w_0; with a rate axis, how well each player's rate
     of random actions is recovered (``rate``: the truth, None for greedy players)."""
-    post = est(returns)
+    stats = est.stats(returns)
+    post = est.infer(stats, est.fit_level_prior(stats) if population_prior else None)
     out = interval_scores(weights[:, 0], post.mean[:, 0], post.lower[:, 0], post.upper[:, 0])
     eps = post.epsilon()
     if eps is not None:
@@ -115,6 +116,8 @@ def main() -> int:
                    "several rates of random actions (0: only the simulated rates)")
     p.add_argument("--epsilon-prior", choices=("spike", "uniform"),
                    default=AmortisedConfig().epsilon_prior, help="prior over the rate axis")
+    p.add_argument("--population-prior", action="store_true", help="fit the prior over the "
+                   "levels to each population (AmortisedEstimator.fit_level_prior)")
     p.add_argument("--gradient-seeds", type=int, nargs="*", default=[],
                    help="seeds on which gradient IRL runs on the same players too")
     args = p.parse_args()
@@ -154,7 +157,8 @@ def main() -> int:
             t0 = time.perf_counter()
             w, r = population(policy, factory, k, name, seed, args.episodes, out)
             _, greedy, rate = POPULATIONS[name]
-            row = {"seed": seed, **score(est, w, r, None if greedy else rate),
+            row = {"seed": seed, **score(est, w, r, None if greedy else rate,
+                                         args.population_prior),
                    "seconds": time.perf_counter() - t0}
             if seed in args.gradient_seeds:
                 res = solve_population({u: r[u] for u in range(len(r))}, policy, factory,
@@ -183,7 +187,8 @@ def main() -> int:
         print(f"  {name}: " + "  ".join(f"{key} {m:.4f} +- {s:.4f}"
                                          for key, (m, s) in agg.items()), flush=True)
     stem = "_".join(args.populations) + "_" + "_".join(map(str, args.seeds)) + (
-        f"_{len(models)}models_step{args.epsilon_step:g}_{args.epsilon_prior}")
+        f"_{len(models)}models_step{args.epsilon_step:g}_{args.epsilon_prior}"
+        + ("_population" if args.population_prior else ""))
     atomic_write_text(out / f"validation_{stem}.json", json.dumps(result, indent=1))
     return 0
 

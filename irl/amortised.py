@@ -243,23 +243,41 @@ def _summary(w: np.ndarray | None, post: np.ndarray, t: SupportTables | None,
     return mean, np.sqrt(np.maximum(second - mean**2, 0.0)), lower, upper
 
 
+def _support_log_likelihood(t: SupportTables, stats: PlayerStats, config: AmortisedConfig
+                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(P, R M) the log likelihood on the support, flattened by the misfit and with the
+    log-determinants where the model error is local; also the raw -q / 2 and precisions."""
+    k = t.w.shape[1]
+    raw, prec, logdet = _log_likelihood_of(t, stats, _sigma(t, stats, config))
+    ll = _flatten(raw, max(1, stats.mean.shape[1] - k + 1), config.misfit)
+    if logdet is not None:  # a dispersion scales V, so it leaves log det V's shape
+        ll = ll - 0.5 * (logdet - logdet.min(axis=1, keepdims=True))
+    return ll, raw, prec
+
+
 def _chunk(t: SupportTables, stats: PlayerStats, config: AmortisedConfig) -> Posterior:
     p_count = len(stats.count)
-    k = t.w.shape[1]
-    ll, prec, logdet = _log_likelihood_of(t, stats, _sigma(t, stats, config))
-    if k > 3 and config.refine:
-        w, wts, rationality = refine(t, stats.mean, prec, ll, config.misfit, config)
+    ll, raw, prec = _support_log_likelihood(t, stats, config)
+    if t.w.shape[1] > 3 and config.refine:
+        w, wts, rationality = refine(t, stats.mean, prec, raw, config.misfit, config)
         mean, sd, lower, upper = _summary(w, wts, None, config)
     else:
-        ll = _flatten(ll, max(1, stats.mean.shape[1] - k + 1), config.misfit)
-        if logdet is not None:  # a dispersion scales V, so it leaves log det V's shape
-            ll = ll - 0.5 * (logdet - logdet.min(axis=1, keepdims=True))
         post = _normalise(ll + np.repeat(t.log_prior, len(t.w) // t.levels)[None])
         mean, sd, lower, upper = _summary(None, post, t, config)
         rationality = post.reshape(p_count, t.levels, -1).sum(axis=2)
     wide = (upper - lower).max(axis=1) > config.wide_width
     return Posterior(mean, sd, lower, upper, wide, stats.count.copy(), rationality,
                      config.level)
+
+
+def _level_evidence(t: SupportTables, stats: PlayerStats, config: AmortisedConfig
+                    ) -> np.ndarray:
+    """(P, R) each player's log marginal likelihood of every level, w uniform on the
+    support (for K > 3 a Monte Carlo estimate on the uniform draws), up to a per-player
+    constant."""
+    ll = _support_log_likelihood(t, stats, config)[0].reshape(len(stats.count), t.levels, -1)
+    top = ll.max(axis=(1, 2), keepdims=True)
+    return np.log(np.exp(ll - top).mean(axis=2))
 
 
 class AmortisedEstimator:
@@ -311,8 +329,7 @@ class AmortisedEstimator:
             self.model.check(subreward_names=subreward_names, where="response model vs demos")
         return player_stats(returns, self.num_subrewards, self.features)
 
-    def infer(self, stats: PlayerStats) -> Posterior:
-        """Every player's posterior, ``config.chunk`` players at a time."""
+    def _check(self, stats: PlayerStats) -> None:
         dim = len(self.features.names)
         if stats.mean.ndim != 2 or stats.mean.shape[1] != dim:
             raise ValueError(f"player statistics have shape {stats.mean.shape}, expected "
@@ -321,9 +338,50 @@ class AmortisedEstimator:
             raise ValueError("player statistics contain NaN or infinite values")
         if np.any(stats.count < 1):
             raise ValueError("every player needs at least one episode")
+
+    def fit_level_prior(self, stats: PlayerStats, pseudo_players: float = 1.0,
+                        iterations: int = 1000, tol: float = 1e-10) -> np.ndarray:
+        """(R,) the population's prior over the rationality levels, fitted by EM to these
+        players (empirical Bayes: the mixture weights that make the population's level
+        evidence most likely, shrunk towards the kinds prior by ``pseudo_players``).
+
+        With levels that the players' returns tell apart only weakly (the rate of random
+        actions, in Derk) each player alone is pulled towards the middle of the prior; the
+        population as a whole is not. Pass the result to :meth:`infer`: with the same prior
+        every shard of the population gives the same numbers."""
+        self._check(stats)
         step = self.config.chunk
-        post = Posterior.concat([_chunk(self.tables, stats.select(slice(i, i + step)),
-                                        self.config)
+        ev = np.concatenate([_level_evidence(self.tables, stats.select(slice(i, i + step)),
+                                             self.config)
+                             for i in range(0, len(stats.count), step)])  # fmt: skip
+        base = np.exp(self.tables.log_prior)
+        prior = base.copy()
+        for _ in range(iterations):
+            resp = ev + np.log(np.maximum(prior, 1e-300))[None]
+            resp = np.exp(resp - resp.max(axis=1, keepdims=True))
+            resp /= resp.sum(axis=1, keepdims=True)
+            new = (resp.sum(axis=0) + pseudo_players * base) / (len(ev) + pseudo_players)
+            done = np.abs(new - prior).max() < tol
+            prior = new
+            if done:
+                break
+        return prior
+
+    def infer(self, stats: PlayerStats, level_prior: np.ndarray | None = None) -> Posterior:
+        """Every player's posterior, ``config.chunk`` players at a time; ``level_prior``
+        (R,) replaces the prior over the levels (e.g. :meth:`fit_level_prior`'s)."""
+        self._check(stats)
+        tables = self.tables
+        if level_prior is not None:
+            prior = np.asarray(level_prior, np.float64)
+            if prior.shape != (tables.levels,) or np.any(prior < 0) or not np.isclose(
+                    prior.sum(), 1.0):  # fmt: skip
+                raise ValueError(f"level_prior must be {tables.levels} non-negative numbers "
+                                 f"summing to 1 (one per level of {self.levels})")  # fmt: skip
+            with np.errstate(divide="ignore"):
+                tables = replace(tables, log_prior=np.log(prior))
+        step = self.config.chunk
+        post = Posterior.concat([_chunk(tables, stats.select(slice(i, i + step)), self.config)
                                  for i in range(0, len(stats.count), step)])  # fmt: skip
         return replace(post, levels=self.levels)
 

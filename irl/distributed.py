@@ -164,8 +164,9 @@ class RaySimulator:
 
 # ---- amortised per-player inference ------------------------------------------------------
 def infer_posteriors(estimator: Any, stats: Any, address: str | None = None,
-                     num_shards: int | None = None, progress: bool = True) -> Any:
-    """``estimator.infer(stats)`` (an :class:`irl.amortised.AmortisedEstimator` and its
+                     num_shards: int | None = None, progress: bool = True,
+                     level_prior: Any = None) -> Any:
+    """``estimator.infer(stats, level_prior)`` (an :class:`irl.amortised.AmortisedEstimator` and its
     :class:`irl.player_stats.PlayerStats`) over contiguous shards of players as Ray tasks,
     the estimator (its tables) put in the object store once; returns the same
     :class:`irl.amortised.Posterior`, players in the same order. (Typed loosely: irl.response
@@ -176,11 +177,11 @@ def infer_posteriors(estimator: Any, stats: Any, address: str | None = None,
     bounds = np.linspace(0, players, n + 1).astype(np.int64)
     est_ref = ray.put(estimator)
     task = _remote(ray, _infer_shard)
-    refs = [task.remote(est_ref, stats.select(slice(int(a), int(b))))
+    refs = [task.remote(est_ref, stats.select(slice(int(a), int(b))), level_prior)
             for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
     parts = _gather(ray, refs, f"amortised IRL on Ray, {players} players", progress)
     return replace(type(parts[0]).concat(parts), levels=estimator.levels)
 
 
-def _infer_shard(estimator: Any, stats: Any) -> Any:
-    return estimator.infer(stats)
+def _infer_shard(estimator: Any, stats: Any, level_prior: Any = None) -> Any:
+    return estimator.infer(stats, level_prior)

@@ -112,6 +112,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "a sampling and a --deterministic one; with two or more --epsilon rates "
                    "each player's rate is read continuously between them and reported as "
                    "epsilon with its interval); built and saved to OUT if not given")
+    p.add_argument("--population-prior", action="store_true", help="amortised, several "
+                   "levels: fit the prior over the rationality levels to these players "
+                   "(empirical Bayes; written as level_prior in the summary) instead of one "
+                   "share per kind of player")
     p.add_argument("--greedy-level", action="store_true", help="amortised, no --response: "
                    "also simulate the policy acting greedily and infer each player's "
                    "rationality level (sampling or greedy) jointly with w")
@@ -279,13 +283,14 @@ def run_amortised(args: argparse.Namespace, policy: ContextualPolicy, demos: Tra
             raise ValueError(f"--users: no episodes for users {missing[:10]}")
         rets = demos.returns()
         stats = estimator.stats([rets[demos.users == u] for u in ids], demos.subreward_names)
+        level_prior = estimator.fit_level_prior(stats) if args.population_prior else None
         if args.ray:
             from irl.distributed import infer_posteriors
 
             post = infer_posteriors(estimator, stats, args.ray, args.ray_shards,
-                                    progress=not args.no_progress)
+                                    progress=not args.no_progress, level_prior=level_prior)
         else:
-            post = estimator.infer(stats)
+            post = estimator.infer(stats, level_prior)
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -320,6 +325,8 @@ def run_amortised(args: argparse.Namespace, policy: ContextualPolicy, demos: Tra
                            "refine_iterations": args.refine, "ensemble": args.ensemble,
                            "response": args.response or str(out / "response_model.npz"),
                            "levels": list(post.levels), "policy": args.policy,
+                           "level_prior": None if level_prior is None else
+                           dict(zip(post.levels, level_prior.tolist(), strict=True)),
                            "response_info": [m.info for m in models],
                            "demos": args.demos})  # fmt: skip
     plot_intervals(out / "intervals.png", point[:, 0], post.lower[:, 0], post.upper[:, 0],

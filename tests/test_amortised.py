@@ -228,6 +228,10 @@ def test_response_and_infer_cli_amortised(tmp_path: Path, capsys) -> None:
         assert 0.0 <= r["epsilon_lower"] <= r["epsilon"] <= r["epsilon_upper"] <= 0.5
         assert "p_sampled" not in r and "p_greedy" not in r
     assert "epsilon_lower" in (out / "recovered_weights.csv").read_text().splitlines()[0]
+    assert infer_main([*args, "--response", str(resp), str(noisy), "--population-prior"]) == 0
+    summary = json.loads((out / "recovered_weights.json").read_text())["summary"]
+    assert abs(sum(summary["level_prior"].values()) - 1) < 1e-9
+    assert list(summary["level_prior"]) == summary["levels"]
     # --refine K: K gradient-IRL iterations from the amortised estimate. The unclamped loss
     # (Derk preset): nav5d's max(0, L) may leave w still for 3 steps on some draws.
     assert infer_main([*args, "--method", "amortised", "--response", str(resp), "--refine", "3",

@@ -114,3 +114,25 @@ def test_the_shipped_rate_models_of_v2_read_a_players_rate() -> None:
     # posterior mean is pulled up by the prior's mass on rates the data cannot rule out:
     # in Derk the rate is weakly identified, and most intervals reach from 0 to ~0.3).
     assert np.mean(calm_lo == 0.0) >= 0.8 and np.median(calm) < np.median(noisy) - 0.05
+
+
+def test_a_population_prior_over_the_levels_is_fitted_and_shared_by_shards(estimator) -> None:
+    """Empirical Bayes over the levels: a population acting at rate 0.3 moves the prior's
+    mass there; with that prior fixed, shards of the population give the same numbers."""
+    _, returns = players(0.3, 60, 9)
+    stats = estimator.stats(returns)
+    prior = estimator.fit_level_prior(stats)
+    rates = np.array([float(name[6:]) if name != "sampled" else 0.0
+                      for name in estimator.levels])  # fmt: skip
+    np.testing.assert_allclose(prior.sum(), 1.0)
+    assert prior[(rates >= 0.2) & (rates <= 0.4)].sum() > 0.8, prior
+    whole = estimator.infer(stats, prior)
+    parts = [estimator.infer(stats.select(slice(a, b)), prior) for a, b in ((0, 7), (7, 60))]
+    for name in ("mean", "lower", "upper", "rationality"):
+        np.testing.assert_array_equal(np.concatenate([getattr(p, name) for p in parts]),
+                                      getattr(whole, name))  # fmt: skip
+    # The fitted prior pulls every player's rate towards the population's.
+    assert abs(np.median(whole.epsilon()[0]) - 0.3) <= abs(
+        np.median(estimator.infer(stats).epsilon()[0]) - 0.3) + 1e-9  # fmt: skip
+    with pytest.raises(ValueError, match="level_prior must be 17 non-negative numbers"):
+        estimator.infer(stats, np.ones(3) / 3)
