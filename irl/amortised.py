@@ -277,7 +277,8 @@ def _level_evidence(t: SupportTables, stats: PlayerStats, config: AmortisedConfi
     constant."""
     ll = _support_log_likelihood(t, stats, config)[0].reshape(len(stats.count), t.levels, -1)
     top = ll.max(axis=(1, 2), keepdims=True)
-    return np.log(np.exp(ll - top).mean(axis=2))
+    with np.errstate(divide="ignore"):  # a level no point of which fits: log 0 = -inf
+        return np.log(np.exp(ll - top).mean(axis=2))
 
 
 class AmortisedEstimator:
