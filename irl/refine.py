@@ -156,11 +156,12 @@ def refine(t: SupportTables, rbar: np.ndarray, prec: np.ndarray, ll_raw: np.ndar
     ``rbar`` (P, D), precisions ``prec`` (P, D, D) and the unflattened log likelihood on
     the support ``ll_raw`` (P, R M)."""
     if not t.surfaces:
-        raise ValueError("the refinement needs polynomial smoothers (K > 2)")
+        raise ValueError("the refinement needs polynomial smoothers of every level (K > 2)")
     k = t.w.shape[1]
     dof = max(1, rbar.shape[1] - k + 1)
     draws = base_draws(k, config.refine_samples, t.levels, config.seed)
     parts = [_refine_rows(t, rbar[i:i + SUB_CHUNK], prec[i:i + SUB_CHUNK],
                           ll_raw[i:i + SUB_CHUNK], dof, misfit, draws)
              for i in range(0, len(rbar), SUB_CHUNK)]  # fmt: skip
-    return tuple(np.concatenate([part[j] for part in parts]) for j in range(3))  # type: ignore[return-value]
+    w, wts, levels = (np.concatenate([part[j] for part in parts]) for j in range(3))
+    return w, wts, levels

@@ -252,7 +252,7 @@ def epsilon_axis(levels: list[_Level], step: float, prior: str = "uniform") -> l
     (simulating one more rate must not move the prior): each level off the axis (greedy),
     and on the axis, with ``prior="spike"``, rate 0 (the policy itself, as a point mass)
     and the rates above it (spread evenly); with ``"uniform"`` the whole axis is one kind,
-    spread evenly over its grid. Without an axis every model has 1 / R, as before."""
+    spread evenly over its grid. Without an axis every model has 1 / R."""
     axis = sorted((e, lv) for lv in levels if (e := level_epsilon(lv.name)) is not None)
     if step <= 0 or len(axis) < 2:
         return levels
