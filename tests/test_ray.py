@@ -149,3 +149,9 @@ def test_response_model_and_amortised_on_ray_equal_local(local_ray) -> None:
     for name in Posterior.ARRAYS:
         np.testing.assert_array_equal(getattr(sharded, name), getattr(whole, name), err_msg=name)
     assert sharded.levels == whole.levels
+    # A fitted prior over the levels travels to the shards (one level here: it is 1).
+    prior = est.fit_level_prior(stats)
+    np.testing.assert_allclose(prior, [1.0])
+    again = distributed.infer_posteriors(est, stats, num_shards=2, progress=False,
+                                         level_prior=prior)  # fmt: skip
+    np.testing.assert_array_equal(again.mean, whole.mean)
