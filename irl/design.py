@@ -62,8 +62,10 @@ def poly_features(w: np.ndarray, degree: int) -> np.ndarray:
     """Monomials of total degree <= ``degree`` in w_0..w_{K-2}; (M, F). The last weight is
     1 minus the others, so it carries no information of its own."""
     x = np.asarray(w, np.float64)[:, :-1]
-    cols = [np.ones(len(x))]
+    cols = {(): np.ones(len(x))}
     for d in range(1, degree + 1):
         for combo in combinations_with_replacement(range(x.shape[1]), d):
-            cols.append(np.prod(x[:, list(combo)], axis=1))
-    return np.stack(cols, axis=1)
+            # Each monomial from the one a degree below: the same left-to-right products
+            # as multiplying its factors in order, without re-multiplying them.
+            cols[combo] = cols[combo[:-1]] * x[:, combo[-1]]
+    return np.stack(list(cols.values()), axis=1)
