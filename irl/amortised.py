@@ -72,6 +72,7 @@ from irl.surrogate import (
     build_tables,
     level_epsilon,
     level_name,
+    misfit_dispersion,
     policy_spread,
     sym_pairs,
 )
@@ -186,16 +187,6 @@ def _log_likelihood_of(t: SupportTables, stats: PlayerStats, sigma: np.ndarray
     return ll, prec, logdet
 
 
-def _flatten(ll: np.ndarray, dof: int, misfit: str) -> np.ndarray:
-    if misfit == "scale":
-        # Overidentified: D moments, K - 1 free weights. A player the policy cannot
-        # reproduce at any w (min distance far above its D - K + 1 degrees of freedom) gets
-        # a likelihood flattened by that ratio, as a quasi-likelihood with an estimated
-        # dispersion (floored at 1, so a player who fits is left as is).
-        return ll / np.maximum(1.0, -2.0 * ll.max(axis=1) / dof)[:, None]
-    return ll
-
-
 def _sigma(t: SupportTables, stats: PlayerStats, config: AmortisedConfig) -> np.ndarray:
     """(P, D, D) every player's per-episode covariance (``config.covariance``)."""
     p_count, dim = stats.mean.shape
@@ -249,7 +240,8 @@ def _support_log_likelihood(t: SupportTables, stats: PlayerStats, config: Amorti
     log-determinants where the model error is local; also the raw -q / 2 and precisions."""
     k = t.w.shape[1]
     raw, prec, logdet = _log_likelihood_of(t, stats, _sigma(t, stats, config))
-    ll = _flatten(raw, max(1, stats.mean.shape[1] - k + 1), config.misfit)
+    disp = misfit_dispersion(-2.0 * raw.max(axis=1), stats.mean.shape[1], k, config.misfit)
+    ll = raw / disp[:, None]
     if logdet is not None:  # a dispersion scales V, so it leaves log det V's shape
         ll = ll - 0.5 * (logdet - logdet.min(axis=1, keepdims=True))
     return ll, raw, prec

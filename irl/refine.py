@@ -31,7 +31,7 @@ from math import lgamma, log, pi
 import numpy as np
 
 from irl.seeds import SeedTag
-from irl.surrogate import AmortisedConfig, SupportTables, Surface
+from irl.surrogate import AmortisedConfig, SupportTables, Surface, misfit_dispersion
 
 DF = 5.0  # degrees of freedom of the Student-t proposals
 INFLATE = 1.5  # proposal scale over the Laplace sd
@@ -102,7 +102,7 @@ def base_draws(k: int, n: int, levels: int, seed: int) -> tuple[np.ndarray, np.n
 
 
 def _refine_rows(t: SupportTables, rbar: np.ndarray, prec: np.ndarray, ll_raw: np.ndarray,
-                 dof: int, misfit: str, draws: tuple[np.ndarray, np.ndarray]
+                 misfit: str, draws: tuple[np.ndarray, np.ndarray]
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     p = len(rbar)
     levels, m_sup = t.levels, len(t.w) // t.levels
@@ -115,7 +115,7 @@ def _refine_rows(t: SupportTables, rbar: np.ndarray, prec: np.ndarray, ll_raw: n
                          t.w[r * m_sup + np.argmin(q_sup[:, r], axis=1), :-1])
            for r in range(levels)]  # fmt: skip
     q_min = np.minimum(q_sup.min(axis=(1, 2)), np.min([o[2] for o in opt], axis=0))
-    disp = np.maximum(1.0, q_min / dof) if misfit == "scale" else np.ones(p)
+    disp = misfit_dispersion(q_min, rbar.shape[1], k, misfit)
     centres, chols = [], []
     for x_opt, hess, _ in opt:
         # Posterior precision of x: H / disp (the log likelihood is -q / (2 disp), and
@@ -157,11 +157,9 @@ def refine(t: SupportTables, rbar: np.ndarray, prec: np.ndarray, ll_raw: np.ndar
     the support ``ll_raw`` (P, R M)."""
     if not t.surfaces:
         raise ValueError("the refinement needs polynomial smoothers of every level (K > 2)")
-    k = t.w.shape[1]
-    dof = max(1, rbar.shape[1] - k + 1)
-    draws = base_draws(k, config.refine_samples, t.levels, config.seed)
+    draws = base_draws(t.w.shape[1], config.refine_samples, t.levels, config.seed)
     parts = [_refine_rows(t, rbar[i:i + SUB_CHUNK], prec[i:i + SUB_CHUNK],
-                          ll_raw[i:i + SUB_CHUNK], dof, misfit, draws)
+                          ll_raw[i:i + SUB_CHUNK], misfit, draws)
              for i in range(0, len(rbar), SUB_CHUNK)]  # fmt: skip
     w, wts, levels = (np.concatenate([part[j] for part in parts]) for j in range(3))
     return w, wts, levels

@@ -256,16 +256,16 @@ def epsilon_axis(levels: list[_Level], step: float, prior: str = "uniform") -> l
     axis = sorted((e, lv) for lv in levels if (e := level_epsilon(lv.name)) is not None)
     if step <= 0 or len(axis) < 2:
         return levels
-    eps = np.unique(np.concatenate([np.arange(a, b, step) for (a, _), (b, _) in
-                                    zip(axis[:-1], axis[1:], strict=True)] + [[axis[-1][0]]]))
-    eps = np.unique(np.round(np.concatenate([eps, [e for e, _ in axis]]), 10))
+    rates = np.array([e for e, _ in axis])
+    eps = np.unique(np.round(np.concatenate(
+        [np.arange(a, b, step) for a, b in zip(rates[:-1], rates[1:], strict=True)] + [rates]),
+        10))  # fmt: skip
     others = [lv for lv in levels if level_epsilon(lv.name) is None]
     spike = prior == "spike" and axis[0][0] == 0.0
     kinds = len(others) + (2 if spike else 1)
     share = np.full(len(eps), 1.0 / kinds / len(eps))
     if spike:
         share[0], share[1:] = 1.0 / kinds, 1.0 / kinds / (len(eps) - 1)
-    rates = np.array([e for e, _ in axis])
     out = [replace(lv, prior=1.0 / kinds) for lv in others]
     for e, mass in zip(eps, share, strict=True):
         i = min(int(np.searchsorted(rates, e, side="right")) - 1, len(axis) - 2)
@@ -355,6 +355,17 @@ def policy_spread(model: ResponseModel, ensemble: list[ResponseModel], features:
     d = np.stack([means(m) - base for m in ensemble])  # (J, M, D)
     return np.einsum("jma,jmb->ab", d, d) / (d.shape[0] * d.shape[1])
 
+
+
+def misfit_dispersion(q_min: np.ndarray, features: int, k: int, misfit: str) -> np.ndarray:
+    """(P,) the factor a player's log likelihood is flattened by. Overidentified: D moments
+    against K - 1 free weights. A player the policy cannot reproduce at any w (a minimum
+    distance ``q_min`` far above its D - K + 1 degrees of freedom) gets a likelihood
+    flattened by that ratio, as a quasi-likelihood with an estimated dispersion (floored at
+    1, so a player who fits is left as is). ``misfit="none"``: 1 for everyone."""
+    if misfit != "scale":
+        return np.ones_like(q_min)
+    return np.maximum(1.0, q_min / max(1, features - k + 1))
 
 
 def sym_pairs(dim: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
