@@ -14,7 +14,8 @@ when there are two): Pearson rho and MAE of w_0, 90% coverage and mean interval 
 Populations: ``derk`` the paper's two sub-populations at its size (45 players), ``spread``
 40 players with w_0 ~ Beta(1, 1), ``greedy`` the paper's population acting greedily (the
 policy's most likely action), ``random25`` the paper's population taking a uniformly random
-valid action 25% of the time, ``random15`` 15% of the time. With response models at two
+valid action 25% of the time, ``random15`` 15% of the time, ``mixed`` the ``derk`` and
+``random25`` players of a seed together (a population of two kinds). With response models at two
 or more rates of random actions (``--response`` with ``irl.response --epsilon`` models)
 every player's rate is inferred too, and its median, the coverage of the true rate by the
 90% intervals and the mean probability of the greedy level are printed. Seeds: 100 and
@@ -70,8 +71,15 @@ def response(policy: ContextualPolicy, factory, path: Path, grid: int, episodes:
     return model, time.perf_counter() - t0
 
 
+MIXED = ("derk", "random25")
+"""The ``mixed`` population: these two of one seed together (the policy's players first)."""
+
+
 def population(policy: ContextualPolicy, factory, k: int, name: str, seed: int,
                episodes: int, cache: Path) -> tuple[np.ndarray, np.ndarray]:
+    if name == "mixed":
+        parts = [population(policy, factory, k, n, seed, episodes, cache) for n in MIXED]
+        return tuple(np.concatenate(x) for x in zip(*parts, strict=True))  # type: ignore
     path = cache / f"{name}_{episodes}_seed{seed}.npz"
     if not path.exists():
         subpops, greedy, eps = POPULATIONS[name]
@@ -105,7 +113,8 @@ def main() -> int:
     p.add_argument("--policy", required=True)
     p.add_argument("--out", required=True, help="cache and result folder")
     p.add_argument("--seeds", type=int, nargs="+", default=[100])
-    p.add_argument("--populations", nargs="+", default=["derk"], choices=list(POPULATIONS))
+    p.add_argument("--populations", nargs="+", default=["derk"],
+                   choices=[*POPULATIONS, "mixed"])
     p.add_argument("--episodes", type=int, default=128, help="episodes per player")
     p.add_argument("--grid", type=int, default=21, help="design points of the response")
     p.add_argument("--design-episodes", type=int, default=256)
@@ -156,7 +165,7 @@ def main() -> int:
         for seed in args.seeds:
             t0 = time.perf_counter()
             w, r = population(policy, factory, k, name, seed, args.episodes, out)
-            _, greedy, rate = POPULATIONS[name]
+            _, greedy, rate = POPULATIONS.get(name, ((), False, None))
             row = {"seed": seed, **score(est, w, r, None if greedy else rate,
                                          args.population_prior),
                    "seconds": time.perf_counter() - t0}
@@ -171,8 +180,9 @@ def main() -> int:
             rows.append(row)
             print(f"  {name} seed {seed}: rho {row['rho']:.4f} MAE {row['mae']:.4f} "
                   f"coverage {row['coverage']:.2f} width {row['width']:.3f} "
-                  + (f"rate {row['eps_median']:.3f} (covered {row.get('eps_coverage', 0):.2f}, "
-                     f"p greedy {row['p_greedy']:.2f}) " if "eps_median" in row else "")
+                  + (f"rate {row['eps_median']:.3f} ("
+                     + (f"covered {row['eps_coverage']:.2f}, " if "eps_coverage" in row else "")
+                     + f"p greedy {row['p_greedy']:.2f}) " if "eps_median" in row else "")
                   +
                   f"({row['seconds']:.0f} s)" + (f"; gradient IRL rho {row['gradient_rho']:.4f}"
                   f" MAE {row['gradient_mae']:.4f} ({row['gradient_seconds']:.0f} s)"

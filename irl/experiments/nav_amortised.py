@@ -9,6 +9,7 @@ the sKL of the posterior mean against the true w, and the marginal 90% intervals
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -47,9 +48,11 @@ def amortised_config(k: int) -> AmortisedConfig:
 
 def amortised_k(policy: PolicyLike, factory: EnvFactory, returns: np.ndarray,
                 w_true: np.ndarray, names: tuple[str, ...], episodes: int, seed: int,
-                progress: bool, cache: Path | None = None) -> dict[str, Any]:
+                progress: bool, cache: Path | None = None,
+                config: AmortisedConfig | None = None) -> dict[str, Any]:
     """Response model of ``policy`` (reused from ``cache`` when it was built there with this
-    design), then every user's posterior from ``returns`` (U, N, K)."""
+    design), then every user's posterior from ``returns`` (U, N, K) (``config``: default
+    :func:`amortised_config`)."""
     k = w_true.shape[1]
     design = DesignConfig(grid=response_grid(k), episodes=episodes, seed=seed)
     t0 = time.perf_counter()
@@ -57,7 +60,7 @@ def amortised_k(policy: PolicyLike, factory: EnvFactory, returns: np.ndarray,
              else cached_response(policy, factory, cache, design, progress))  # fmt: skip
     t_model = float(model.info.get("seconds", time.perf_counter() - t0))
     t0 = time.perf_counter()
-    post = AmortisedEstimator(model, amortised_config(k))(returns, names)
+    post = AmortisedEstimator(model, config or amortised_config(k))(returns, names)
     t_infer = time.perf_counter() - t0
     inside = (w_true >= post.lower) & (w_true <= post.upper)
     return {"skl": skl(w_true, post.mean), "w_hat": post.mean,
@@ -89,7 +92,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--response-episodes", type=int, default=128)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--validation", action="store_true", help="the validation population "
-                   "(weights seed 100 + K, episodes seed 100) instead of the reported one")
+                   "(weights seed V + K, episodes seed V) instead of the reported one")
+    p.add_argument("--validation-seed", type=int, default=100, help="V (default 100)")
+    p.add_argument("--model-error-at", choices=("mean", "local"), help="override where "
+                   "the response model's error is read (default: local for K <= 3)")
     args = p.parse_args(argv)
     torch.set_num_threads(1)  # small batches: more threads only wait on each other
     out, rows = Path(args.out), []
@@ -103,14 +109,19 @@ def main(argv: list[str] | None = None) -> int:
         def factory(n: int, cfg: NavConfig = cfg) -> VectorNavigation:
             return VectorNavigation(n, cfg)
 
-        w_seed, pop_seed = (100 + k, 100) if args.validation else (args.seed + k, args.seed)
+        v = args.validation_seed
+        w_seed, pop_seed = (v + k, v) if args.validation else (args.seed + k, args.seed)
+        config = amortised_config(k)
+        if args.model_error_at:
+            config = replace(config, model_error_at=args.model_error_at)
         w, _ = sample_weights([SubPopulation("dir1", args.users, "dirichlet", (1.0,) * k)], k,
                               seed=w_seed)  # fmt: skip
         pop = record_population(policy, factory, w, args.episodes, seed=pop_seed, lean=True)
         res = amortised_k(policy, factory, pop.returns, w, tuple(factory(1).subreward_names),
                           args.response_episodes, args.seed, progress=False,
                           cache=path.with_name(f"nav{args.dims}d_K{k}.response"
-                                               f"{args.response_episodes}.npz"))
+                                               f"{args.response_episodes}.npz"),
+                          config=config)
         q = np.quantile(res["skl"], [0.25, 0.5, 0.75])
         rows.append({"K": k, "median_skl": q[1], "q25": q[0], "q75": q[2],
                      "mae": float(np.abs(res["w_hat"] - w).mean()),
@@ -119,7 +130,8 @@ def main(argv: list[str] | None = None) -> int:
                                                   "infer_seconds")}})  # fmt: skip
         print(f"K = {k}: median sKL {q[1]:.5f} ({q[0]:.5f}-{q[2]:.5f}), MAE {rows[-1]['mae']:.4f}, "
               f"90% coverage {res['coverage']:.2f}, width {res['width']:.4f}; model "
-              f"{res['model_seconds']:.0f} s", flush=True)
+              f"{res['model_seconds']:.0f} s, inference {1e3 * res['infer_seconds'] / len(w):.1f} "
+              "ms per user", flush=True)
     name = "amortised_validation.json" if args.validation else "amortised.json"
     atomic_write_text(out / name, json.dumps(rows, indent=1, default=float))
     return 0
