@@ -9,7 +9,7 @@ per (population, seed): the paper's Derk population at 128 episodes per player (
 episodes are the 64-episode population: episode k of user u is seeded by (seed, u, 3, k)
 alone), a population spread over [0, 1] (40 players, w_dmg ~ Beta(1, 1)), the paper's
 population acting greedily and the paper's population taking a uniformly random action 25%
-of the time (:class:`irl.rationality.RandomActing`), each at seeds 0, 1, 2 (reported) and
+of the time (:class:`irl.response.rationality.RandomActing`), each at seeds 0, 1, 2 (reported) and
 100 (validation: any tuning is chosen there, never on a reported seed), and two larger
 validation populations (seed 101: 160 players with w_dmg ~ Beta(1, 1), as the policy and
 acting greedily). ``evaluate`` infers every player with :mod:`irl.amortised` and prints rho,
@@ -31,8 +31,8 @@ from arena.atomic import atomic_write
 from irl.amortised import AmortisedConfig, AmortisedEstimator
 from irl.metrics import interval_scores
 from irl.population import DERK_POPULATION, SubPopulation, simulate_population
-from irl.rationality import RandomActing
 from irl.response import load_response
+from irl.response.rationality import RandomActing
 from irl.shipped import SHIPPED_POLICY
 from selfplay.bots import HeuristicBot
 from selfplay.checkpoint import ContextualPolicy

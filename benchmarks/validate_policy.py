@@ -45,8 +45,8 @@ from irl.diagnose import diagnose_returns
 from irl.gradient import IRLConfig, solve_population
 from irl.metrics import interval_scores
 from irl.population import DERK_POPULATION, SubPopulation, simulate_population
-from irl.rationality import RandomActing
 from irl.response import DesignConfig, ResponseModel, build_response, load_response
+from irl.response.rationality import RandomActing
 from selfplay.bots import HeuristicBot
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.training import policy_arena_config

@@ -13,8 +13,7 @@ import numpy as np
 from arena.config import ArenaConfig
 from arena.core import VectorArena
 from arena.navigation import NavConfig, VectorNavigation
-from irl.gradient import EnvFactory
-from irl.trajectories import observation_names
+from irl.trajectories import EnvFactory, observation_names
 from selfplay.checkpoint import ContextualPolicy
 
 

@@ -10,7 +10,7 @@ Everything here splits work that is already independent per user or per design p
   :func:`irl.response.build_response`): the design points are split and each shard runs
   :func:`irl.response.simulate_points`; every episode is seeded by (seed, point, episode)
   alone. (With ``epsilon`` > 0 the random actions come from one stream per run, whose draws
-  depend on the batching, as :mod:`irl.rationality` says: the distribution is the same, the
+  depend on the batching, as :mod:`irl.response.rationality` says: the distribution is the same, the
   numbers are not.)
 * the amortised per-player inference (:func:`infer_posteriors`): contiguous shards of
   players, each :meth:`irl.amortised.AmortisedEstimator.infer`, which acts row by row.
@@ -31,14 +31,13 @@ import numpy as np
 from tqdm import tqdm
 
 from irl.gradient import (
-    EnvFactory,
     IRLConfig,
     IRLResult,
     _as_user_list,
     shard,
 )
 from irl.gradient import solve_population as solve_local
-from irl.trajectories import BotPolicy, PolicyLike, Trajectories
+from irl.trajectories import BotPolicy, EnvFactory, PolicyLike, Trajectories
 from selfplay.ray_import import require_ray
 
 LOCAL = "local"
@@ -167,7 +166,7 @@ def infer_posteriors(estimator: Any, stats: Any, address: str | None = None,
                      num_shards: int | None = None, progress: bool = True,
                      level_prior: Any = None) -> Any:
     """``estimator.infer(stats, level_prior)`` (an :class:`irl.amortised.AmortisedEstimator` and its
-    :class:`irl.player_stats.PlayerStats`) over contiguous shards of players as Ray tasks,
+    :class:`irl.amortised.features.PlayerStats`) over contiguous shards of players as Ray tasks,
     the estimator (its tables) put in the object store once; returns the same
     :class:`irl.amortised.Posterior`, players in the same order. (Typed loosely: irl.response
     imports this module and irl.amortised imports irl.response, so no import back.)"""

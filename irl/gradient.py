@@ -36,19 +36,16 @@ import torch
 from tqdm import tqdm
 
 from arena.cli import positive_int, positive_number
-from arena.protocol import BatchedEnv, check_simplex
+from arena.protocol import check_simplex
 from irl.seeds import SeedTag
 from irl.trajectories import (
     BotPolicy,
+    EnvFactory,
     PolicyLike,
     Trajectories,
     default_learner_rows,
     simulate_returns,
 )
-
-EnvFactory = Callable[[int], BatchedEnv]
-"""``env_factory(num_slots) -> env`` with that many independent slots (arenas or tasks)."""
-
 
 
 @dataclass(frozen=True)

@@ -19,10 +19,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from irl.gradient import EnvFactory, user_seed
+from irl.gradient import user_seed
 from irl.seeds import SeedTag
 from irl.trajectories import (
     BotPolicy,
+    EnvFactory,
     PolicyLike,
     Trajectories,
     default_learner_rows,

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -36,6 +36,8 @@ from selfplay.policy import ContextualActorCritic
 
 BotPolicy = Policy
 PolicyLike = ContextualActorCritic | ContextualPolicy | Policy
+EnvFactory = Callable[[int], BatchedEnv]
+"""``env_factory(num_slots) -> env`` with that many independent slots (arenas or tasks)."""
 
 
 @dataclass(frozen=True)

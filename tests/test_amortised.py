@@ -19,7 +19,6 @@ from arena.navigation import NavConfig, VectorNavigation
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior, infer_returns
 from irl.demos import save_demos
 from irl.population import record_population
-from irl.rationality import RandomActing
 from irl.response import (
     DesignConfig,
     ResponseModel,
@@ -27,6 +26,7 @@ from irl.response import (
     load_response,
     policy_sha256,
 )
+from irl.response.rationality import RandomActing
 from irl.trajectories import env_config_dict
 from selfplay.checkpoint import save_policy
 from selfplay.policy import ContextualActorCritic
@@ -183,7 +183,7 @@ def test_coverage_on_players_drawn_from_the_model(model: ResponseModel, features
 # ---- the command lines ------------------------------------------------------------------
 def test_response_and_infer_cli_amortised(tmp_path: Path, capsys) -> None:
     from irl.infer import main as infer_main
-    from irl.response import main as response_main
+    from irl.response.__main__ import main as response_main
 
     env = nav_factory(1)
     pol = ContextualActorCritic(env.observation_size, 2, env.action_nvec, seed=2)
@@ -274,7 +274,7 @@ def test_random_acting_level_shares_the_policy_hash() -> None:
     assert noisy.policy_sha256 == base.policy_sha256 == policy_sha256(pol)
     est = AmortisedEstimator([base, noisy], AmortisedConfig(epsilon_step=0.0))
     assert est.levels == ("sampled", "random0.5")
-    # By default the rate between them is read continuously (irl.surrogate.epsilon_axis).
+    # By default the rate between them is read continuously (irl.amortised.surrogate.epsilon_axis).
     axis = AmortisedEstimator([base, noisy]).levels
     assert axis[0] == "sampled" and axis[1] == "random0.025" and axis[-1] == "random0.5"
     assert len(axis) == 21

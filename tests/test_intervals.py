@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from irl.intervals import credible_interval
+from irl.amortised.intervals import credible_interval
 
 VALS = np.linspace(0.0, 1.0, 101)  # a lattice of step 0.01
 

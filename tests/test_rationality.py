@@ -1,4 +1,4 @@
-"""The rate of random actions as a continuous parameter of each player (irl.surrogate's
+"""The rate of random actions as a continuous parameter of each player (irl.amortised.surrogate's
 epsilon axis, ``Posterior.epsilon``), on synthetic response models whose truth is known:
 at rate e the mean return is A w + e c (random actions cost both goals), noise N(0, I)."""
 
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from irl.amortised import AmortisedConfig, AmortisedEstimator
-from irl.design import design_points
 from irl.response import ResponseModel
+from irl.response.design import design_points
 
 GAIN = 30.0 * np.array([[1.0, 0.1], [0.1, 1.0]])
 COST = np.array([-25.0, -15.0])  # how the mean return moves per unit of random-action rate

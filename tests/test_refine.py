@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
-from irl.design import simplex_lattice
 from irl.response import ResponseModel
+from irl.response.design import simplex_lattice
 
 K = 4
 NAMES = tuple(f"r{i}" for i in range(K))
@@ -93,7 +93,7 @@ def test_bad_refinement_settings_are_refused() -> None:
 def test_local_model_error_is_for_lattices_and_keeps_results_valid() -> None:
     """``model_error_at="local"`` reads the response model's error at every lattice point
     (K <= 3) and is refused on the K > 3 support; on K = 2 its posteriors stay valid."""
-    from irl.design import design_points
+    from irl.response.design import design_points
 
     with pytest.raises(ValueError, match="needs a lattice support"):
         AmortisedEstimator(linear_model(SHARP, seed=0),

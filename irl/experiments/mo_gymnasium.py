@@ -35,7 +35,7 @@ from irl.gradient import IRLConfig, solve_population
 from irl.metrics import interval_scores
 from irl.population import SubPopulation, simulate_population
 from irl.response import DesignConfig, ResponseModel
-from irl.response_cache import cached_response
+from irl.response.cache import cached_response
 from selfplay.checkpoint import ContextualPolicy
 
 VALIDATION_SEED = 100

@@ -17,11 +17,10 @@ import numpy as np
 import torch
 
 from irl.amortised import AmortisedConfig, AmortisedEstimator
-from irl.gradient import EnvFactory
 from irl.metrics import skl
 from irl.response import DesignConfig, build_response
-from irl.response_cache import cached_response
-from irl.trajectories import PolicyLike
+from irl.response.cache import cached_response
+from irl.trajectories import EnvFactory, PolicyLike
 
 RESPONSE_GRID = {2: 41, 3: 21, 4: 8, 5: 7, 6: 6}
 """Design points per axis by K: 41 / 231 / 120 / 210 / 252 lattice points (5 beyond)."""
@@ -41,7 +40,8 @@ def amortised_config(k: int) -> AmortisedConfig:
     validation populations (seed 100 + K), never on the reported ones, and so was the
     response model's error read at each w of the lattice (K <= 3): averaged over w, the
     K = 2 intervals covered 0.84 of 120 validation users, read at each w 0.875. K > 3
-    refines the Monte Carlo support of 4096 points around every user's peak (irl.refine)."""
+    refines the Monte Carlo support of 4096 points around every user's peak
+    (irl.amortised.refine)."""
     return AmortisedConfig(features="returns", divisions=SUPPORT_DIVISIONS.get(k), chunk=64,
                            model_error_at="local" if k <= 3 else "mean")
 

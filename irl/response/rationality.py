@@ -5,7 +5,7 @@ replaces each step's action, with probability ``epsilon``, by a uniformly random
 action (every component drawn uniformly among the choices the action mask allows). It is
 how :mod:`irl.response` simulates a rationality level ``epsilon`` of the policy, and how a
 population of such players is simulated to check it. Its state dict is the policy's plus
-``epsilon``; :func:`irl.response.policy_sha256` hashes ``base`` alone, so response models of
+``epsilon``; :func:`irl.response.model.policy_sha256` hashes ``base`` alone, so response models of
 one policy at several rationality levels share its hash.
 
 Its draws come from its own two generators seeded once (not per episode, unlike the

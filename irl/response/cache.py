@@ -2,7 +2,7 @@
 
 Experiments rerun on cached policies; their response models take a minute each to simulate
 and nothing to load. :func:`cached_response` reuses a file only if it was built for this
-policy (sha256) and env, with the same design (every :class:`irl.design.DesignConfig`
+policy (sha256) and env, with the same design (every :class:`irl.response.DesignConfig`
 field but ``max_slots``, which changes the speed, not the numbers); anything else rebuilds
 it and says why.
 """
@@ -13,10 +13,10 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from irl.design import DesignConfig
-from irl.gradient import EnvFactory
-from irl.response import ResponseModel, build_response, load_response
-from irl.trajectories import PolicyLike, env_config_dict
+from irl.response.design import DesignConfig
+from irl.response.model import ResponseModel, load_response
+from irl.response.simulate import build_response
+from irl.trajectories import EnvFactory, PolicyLike, env_config_dict
 
 _SPEED_ONLY = ("max_slots",)
 

@@ -34,7 +34,7 @@ mean feature vector rbar and sample covariance S_i:
   lack of fit to the design means is within chance, else straight lines (K = 2).
 * posterior: a uniform prior on the simplex, evaluated exactly on a lattice (K <= 3; 201
   points of w_0 for K = 2), or on ``samples`` seeded uniform draws on the simplex for
-  K > 3, refined per player around its peak (:mod:`irl.refine`: Gauss-Newton, a Laplace
+  K > 3, refined per player around its peak (:mod:`irl.amortised.refine`: Gauss-Newton, a Laplace
   proposal, importance sampling with the uniform draws kept as one component). Reported:
   the posterior mean, sd, the shortest ``level`` credible interval of each weight's
   marginal (a weight at 0 or 1 is covered, which an equal-tailed interval never does), and
@@ -44,7 +44,7 @@ mean feature vector rbar and sample covariance S_i:
   or taking a random action at a rate are inferred jointly (:class:`AmortisedEstimator`),
   with each level's posterior probability per player. With two or more rates (sampling
   counts as 0) the rate is a continuous parameter, read between the simulated rates on a
-  grid (:func:`irl.surrogate.epsilon_axis`), and :meth:`Posterior.epsilon` gives every
+  grid (:func:`irl.amortised.surrogate.epsilon_axis`), and :meth:`Posterior.epsilon` gives every
   player's rate with its credible interval.
 
 All players are one numpy batch (``chunk`` players at a time, to bound memory). Every step
@@ -58,78 +58,30 @@ give identical numbers (tested, and checked on a million players by
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from irl.intervals import credible_interval
-from irl.player_stats import Features, PlayerStats, player_stats
-from irl.refine import refine
-from irl.response import ResponseModel
-from irl.surrogate import (
-    AmortisedConfig,
+from irl.amortised.config import AmortisedConfig
+from irl.amortised.features import Features, PlayerStats, player_stats
+from irl.amortised.intervals import credible_interval
+from irl.amortised.posterior import Posterior
+from irl.amortised.refine import refine
+from irl.amortised.surrogate import (
     SupportTables,
     build_tables,
-    level_epsilon,
     level_name,
     misfit_dispersion,
     policy_spread,
     sym_pairs,
 )
+from irl.response.model import ResponseModel
 
-__all__ = ["AmortisedConfig", "AmortisedEstimator", "Features", "PlayerStats", "Posterior",
-           "infer_returns", "player_stats"]
+if TYPE_CHECKING:
+    from irl.trajectories import Trajectories
 
-
-@dataclass(frozen=True)
-class Posterior:
-    """Every player's posterior over w."""
-
-    mean: np.ndarray
-    """(P, K) posterior mean of w."""
-    sd: np.ndarray
-    """(P, K) posterior standard deviation of each weight."""
-    lower: np.ndarray
-    """(P, K) lower end of each weight's credible interval."""
-    upper: np.ndarray
-    """(P, K) upper end."""
-    wide: np.ndarray
-    """(P,) bool: some interval is wider than ``AmortisedConfig.wide_width``."""
-    count: np.ndarray
-    """(P,) episodes each player had."""
-    rationality: np.ndarray
-    """(P, R) posterior probability of each rationality level (columns: ``levels``)."""
-    level: float
-    """Credible level of the intervals."""
-    levels: tuple[str, ...] = ("sampled",)
-    """Rationality level of each response model: how the policy chose its actions."""
-
-    ARRAYS = ("mean", "sd", "lower", "upper", "wide", "count", "rationality")
-
-    def select(self, index: slice | np.ndarray) -> Posterior:
-        return replace(self, **{f: getattr(self, f)[index] for f in self.ARRAYS})
-
-    def epsilon(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
-        """Each player's rate of random actions on the rate axis (levels ``"sampled"`` and
-        ``"random..."``): its posterior mean, the ends of its ``level`` credible interval
-        and the probability of the other levels (greedy), or None without such an axis."""
-        rates = [level_epsilon(name) for name in self.levels]
-        on = np.array([r is not None for r in rates])
-        if on.sum() < 2:
-            return None
-        vals = np.array([r for r in rates if r is not None])
-        order = np.argsort(vals, kind="stable")
-        vals = vals[order]
-        p_axis = self.rationality[:, on][:, order]
-        mass = p_axis.sum(axis=1)
-        cond = p_axis / np.maximum(mass, 1e-300)[:, None]
-        lo, hi = credible_interval(cond, vals, self.level, "hpd", cell=float(np.diff(vals).min()))
-        return cond @ vals, np.maximum(lo, vals[0]), np.minimum(hi, vals[-1]), 1.0 - mass
-
-    @staticmethod
-    def concat(parts: Sequence[Posterior]) -> Posterior:
-        return replace(parts[0], **{f: np.concatenate([getattr(p, f) for p in parts])
-                                    for f in Posterior.ARRAYS})  # fmt: skip
+__all__ = ["AmortisedEstimator", "infer_returns"]
 
 
 def _floored(own: np.ndarray, floor: np.ndarray) -> np.ndarray:
@@ -376,7 +328,26 @@ class AmortisedEstimator:
         step = self.config.chunk
         post = Posterior.concat([_chunk(tables, stats.select(slice(i, i + step)), self.config)
                                  for i in range(0, len(stats.count), step)])  # fmt: skip
-        return replace(post, levels=self.levels)
+        return replace(post, levels=self.levels, subreward_names=self.model.subreward_names)
+
+    def infer_demos(self, demos: Trajectories, users: Sequence[int] | None = None,
+                    population_prior: bool = False) -> Posterior:
+        """Every player's posterior from a demonstrations file's episodes (one row per user
+        id, in ``users`` order; default: every user of ``demos``), their sub-rewards checked
+        against the model's. ``population_prior`` fits the prior over the rationality
+        levels to these players first (:meth:`fit_level_prior`)."""
+        known = [int(u) for u in demos.user_ids()]
+        ids = known if users is None else [int(u) for u in users]
+        missing = sorted(set(ids) - set(known))
+        if missing:
+            raise ValueError(f"users {missing[:10]} have no episodes in the demonstrations "
+                             f"(users there: {known[:10]}{' ...' if len(known) > 10 else ''})")
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"users listed twice: {sorted({u for u in ids if ids.count(u) > 1})}")
+        returns = demos.returns()
+        stats = self.stats([returns[demos.users == u] for u in ids], demos.subreward_names)
+        prior = self.fit_level_prior(stats) if population_prior else None
+        return replace(self.infer(stats, prior), players=np.asarray(ids, np.int64))
 
     def __call__(self, returns: np.ndarray | Sequence[np.ndarray],
                  subreward_names: Sequence[str] | None = None) -> Posterior:

@@ -1,7 +1,7 @@
 """Credible intervals of many discrete posteriors at once, each row on its own.
 
 A row's result never depends on the other rows in the batch, so a population split into
-shards gives the same intervals bit for bit (:mod:`irl.amortised` relies on it).
+shards gives the same intervals bit for bit (:mod:`irl.amortised.estimator` relies on it).
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from irl.response import ResponseModel
+from irl.response.model import ResponseModel
 
 QUANTILE_LEVELS = (0.1, 0.25, 0.5, 0.75, 0.9)
 

@@ -1,67 +1,47 @@
-"""The response model of a contextual policy: what returns it gives at every w, simulated once.
+"""The response model of a contextual policy, and its file.
 
-    python -m irl.response --policy policy.pt --out policy.response.npz
-
-(the shipped Derk policy, 41 points x 512 episodes: 3.6 min on a shared 2-core CPU).
-
-The policy pi(a | s, w) is the same for every player, so its feature expectations
-m(w) = E_pi(w)[phi] and their per-episode covariance S(w) can be estimated once and shared
-by a whole population (:mod:`irl.amortised` infers every player's w from them without any
-further simulation). The policy plays ``episodes`` episodes at each point of a design of
-weight vectors: an evenly spaced grid of w_0 for K = 2, the simplex lattice with ``grid - 1``
-divisions (every vertex, edge and interior point on it; space-filling and reproducible) for
-K > 2. m(w) and S(w) between the design points come from a polynomial regression of total
-degree ``degree`` in (w_0, ..., w_{K-2}) fitted to the design means and covariances, or
-straight lines between the points (K = 2; :mod:`irl.amortised` picks by lack of fit); the
-estimation error of m(w) is the smoother's own, ``sum_g h_g(w)^2 S_g / N`` with h(w) its
-hat vector, so a player's likelihood can carry it.
+A :class:`ResponseModel` holds what a policy returned at every point of a design of w
+(simulated once by :func:`irl.response.build_response`) and reads m(w) = E_pi(w)[phi] and the
+per-episode covariance S(w) between the points: a polynomial regression of total degree
+``degree`` in (w_0, ..., w_{K-2}) fitted to the design means and covariances, or straight
+lines between the points (K = 2; :mod:`irl.amortised` picks by lack of fit). The estimation
+error of m(w) is the smoother's own, ``sum_g h_g(w)^2 S_g / N`` with h(w) its hat vector, so
+a player's likelihood can carry it.
 
 The file (``crlirl.response``, version 1) is an ``.npz`` read with ``allow_pickle=False``:
 the design, every simulated episode's return vector, and a JSON header naming the policy
 (sha256 of its state dict), the env configuration, the sub-reward names, the bot and the
 seed. It is written atomically and read back before it replaces anything; loading it against
-another policy or env raises ValueError naming what differs.
+another policy or env raises ValueError naming what differs. This module needs numpy only.
 """
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
-import sys
-import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from tqdm import tqdm
 
 from arena.atomic import atomic_write
-from irl.compat import check_match, env_factory_from_config
-from irl.design import DesignConfig, design_points, poly_features
-from irl.gradient import EnvFactory
-from irl.rationality import RandomActing
-from irl.seeds import SeedTag
-from irl.trajectories import (
-    BotPolicy,
-    PolicyLike,
-    default_learner_rows,
-    env_config_dict,
-    simulate_returns,
-)
-from selfplay.checkpoint import ContextualPolicy
+from irl.response.design import poly_features
+
+if TYPE_CHECKING:
+    from irl.trajectories import PolicyLike
+
+__all__ = ["FORMAT", "VERSION", "ResponseModel", "load_response", "policy_sha256"]
 
 FORMAT = "crlirl.response"
 VERSION = 1
-TAG_RESPONSE_EPISODE = int(SeedTag.RESPONSE_EPISODE)  # the design's episodes
 
 
 def policy_sha256(policy: PolicyLike) -> str:
     """sha256 over the policy's state dict (names, shapes, dtypes and bytes, sorted by name)."""
-    module = policy.module if isinstance(policy, ContextualPolicy) else policy
-    module = getattr(module, "base", module)  # irl.rationality.RandomActing: its policy
+    module = getattr(policy, "module", policy)  # a ContextualPolicy: its network
+    module = getattr(module, "base", module)  # irl.response.rationality.RandomActing: its policy
     if not hasattr(module, "state_dict"):
         raise ValueError(f"cannot hash a {type(policy).__name__}: a response model needs a "
                          "ContextualPolicy or ContextualActorCritic")  # fmt: skip
@@ -264,133 +244,3 @@ def load_response(path: str | Path, policy: PolicyLike | None = None,
         raise ValueError(f"{path}: invalid response model ({exc})") from exc
     model.check(policy, env_config, where=str(path))
     return model
-
-
-def simulate_points(policy: PolicyLike, env_factory: EnvFactory, design: np.ndarray,
-                    points: Sequence[int], config: DesignConfig, bot: BotPolicy | None = None,
-                    progress: bool = True) -> tuple[np.ndarray, int]:
-    """Returns ((len(points), episodes, K)) and env steps of the design rows ``points``.
-    Episode e of point g is seeded by (seed, g, tag, e) alone, so any split of the design
-    (``irl.distributed`` runs shards of it as Ray tasks) gives the same numbers."""
-    jobs = [(g, e) for g in points for e in range(config.episodes)]
-    row = {g: i for i, g in enumerate(points)}
-    returns = np.zeros((len(points), config.episodes, design.shape[1]))
-    env_steps = 0
-    bar = tqdm(total=len(jobs), desc="response model episodes", unit="ep",
-               disable=not progress)  # fmt: skip
-    for start in range(0, len(jobs), config.max_slots):
-        chunk = jobs[start:start + config.max_slots]
-        env = env_factory(len(chunk))
-        seeds = [np.random.SeedSequence(config.seed, spawn_key=(g, TAG_RESPONSE_EPISODE, e))
-                 for g, e in chunk]  # fmt: skip
-        res = simulate_returns(env, policy, design[[g for g, _ in chunk]],
-                               learner_rows=default_learner_rows(env, config.learner_unit),
-                               episodes=1, bot=bot, seed=seeds,
-                               deterministic=config.deterministic)  # fmt: skip
-        for (g, e), r in zip(chunk, res.returns[:, 0], strict=True):
-            returns[row[g], e] = r
-        env_steps += res.env_steps * len(chunk)
-        bar.update(len(chunk))
-    bar.close()
-    return returns, int(env_steps)
-
-
-def build_response(policy: PolicyLike, env_factory: EnvFactory,
-                   config: DesignConfig = DesignConfig(), bot: BotPolicy | None = None,
-                   progress: bool = True, simulate: Any = None) -> ResponseModel:
-    """Simulate ``config.episodes`` episodes at every design point and return the model.
-    Episodes are seeded one by one, so ``max_slots`` changes the speed, not the numbers.
-    ``simulate`` replaces :func:`simulate_points` (same arguments), e.g. with
-    ``irl.distributed.RaySimulator`` to run the design on Ray."""
-    probe = env_factory(1)
-    names = tuple(probe.subreward_names)
-    design = design_points(len(names), config.grid)
-    if config.epsilon > 0:
-        policy = RandomActing(policy, config.epsilon, config.seed)
-    t0 = time.perf_counter()
-    returns, env_steps = (simulate or simulate_points)(policy, env_factory, design,
-                                                       list(range(len(design))), config, bot,
-                                                       progress)
-    info = {**asdict(config), "bot": None if bot is None else type(bot).__name__,
-            "seconds": time.perf_counter() - t0, "env_steps": int(env_steps)}  # fmt: skip
-    return ResponseModel(design, returns, names, policy_sha256(policy), env_config_dict(probe),
-                         config.degree, "poly", info)  # fmt: skip
-
-
-def default_env_config(policy: ContextualPolicy) -> dict[str, Any]:
-    """The env a checkpoint names (``env_config`` metadata), else the paper's Derk arena."""
-    if isinstance(policy.metadata.get("env_config"), dict):
-        return dict(policy.metadata["env_config"])
-    from arena import PAPER, VectorArena
-
-    return env_config_dict(VectorArena(1, PAPER))
-
-
-def build_parser() -> argparse.ArgumentParser:
-    d = DesignConfig()
-    p = argparse.ArgumentParser(prog="python -m irl.response", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--policy", required=True, help="contextual policy checkpoint")
-    p.add_argument("--out", required=True, help="response model file to write (.npz)")
-    p.add_argument("--episodes", type=int, default=d.episodes,
-                   help=f"episodes per design point (default {d.episodes})")
-    p.add_argument("--grid", type=int, default=d.grid, help="design points per axis: grid "
-                   f"points of w_0 for K = 2, lattice divisions + 1 beyond (default {d.grid})")
-    p.add_argument("--degree", type=int, default=d.degree,
-                   help=f"polynomial degree of m(w) and S(w) (default {d.degree})")
-    p.add_argument("--seed", type=int, default=d.seed, help="root seed (default 0)")
-    p.add_argument("--learner-unit", type=int, default=0, help="arena unit the policy plays")
-    p.add_argument("--bot", default="heuristic", help="policy of the other units (arena only)")
-    p.add_argument("--deterministic", action="store_true", help="the policy acts greedily "
-                   "(its most likely action): a response model of greedy players, to infer "
-                   "jointly with the sampling one (irl.amortised, rationality levels)")
-    p.add_argument("--epsilon", type=float, default=0.0, help="the policy takes a uniformly "
-                   "random valid action at this rate: a response model of noisier players")
-    p.add_argument("--env-config", help="JSON env configuration (default: the checkpoint's "
-                   "env_config, else the paper's Derk arena)")
-    p.add_argument("--max-slots", type=int, default=d.max_slots,
-                   help="episodes per batched rollout (memory)")
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    p.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS", help="simulate "
-                   "the design points as Ray tasks (pip install 'crlirl[ray]'), the same "
-                   "numbers for --epsilon 0; ADDRESS is a cluster (auto, HOST:6379), none "
-                   "starts a local Ray (irl.distributed)")
-    return p
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    import torch
-
-    from selfplay.bots import BOTS
-
-    args = build_parser().parse_args(argv)
-    torch.set_num_threads(1)  # small batches: one thread is faster on a shared CPU
-    try:
-        policy = ContextualPolicy.load(args.policy)
-        env_cfg = json.loads(args.env_config) if args.env_config else default_env_config(policy)
-        factory = env_factory_from_config(env_cfg)
-        check_match(policy, factory)
-        config = DesignConfig(args.episodes, args.grid, args.degree, args.seed,
-                              args.learner_unit, args.max_slots, args.deterministic,
-                              args.epsilon)  # fmt: skip
-        if args.bot not in BOTS:
-            raise ValueError(f"unknown bot {args.bot!r} (one of {sorted(BOTS)})")
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    is_arena = env_cfg.get("env", "VectorArena") == "VectorArena"
-    simulate = None
-    if args.ray:
-        from irl.distributed import RaySimulator
-
-        simulate = RaySimulator(simulate_points, args.ray)
-    model = build_response(policy, factory, config, BOTS[args.bot]() if is_arena else None,
-                           progress=not args.no_progress, simulate=simulate)  # fmt: skip
-    model.save(args.out)
-    print(f"{len(model.design)} design points x {model.episodes} episodes in "
-          f"{model.info['seconds']:.1f} s; wrote {args.out}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

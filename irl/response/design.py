@@ -1,5 +1,6 @@
 """The design of a response model: which weight vectors are simulated, how many episodes
-each, and the polynomial features m(w) is regressed on (:mod:`irl.response` builds on it)."""
+each, and the polynomial features m(w) is regressed on (:mod:`irl.response.simulate` builds
+on it)."""
 
 from __future__ import annotations
 
@@ -31,7 +32,7 @@ class DesignConfig:
     deterministic: bool = False
     """Play the policy's most likely action instead of sampling."""
     epsilon: float = 0.0
-    """Rate of uniformly random valid actions (:class:`irl.rationality.RandomActing`)."""
+    """Rate of uniformly random valid actions (:class:`irl.response.rationality.RandomActing`)."""
 
     def __post_init__(self) -> None:
         for name, least in (("episodes", 2), ("grid", 2), ("degree", 1), ("max_slots", 1)):

@@ -7,8 +7,8 @@ on one or two support points. For every player and rationality level this module
 
 1. starts at the level's best support point and takes Gauss-Newton steps on the quadratic
    form q(w) = (rbar - m(w))' A (rbar - m(w)), with the level's polynomial m (a
-   :class:`irl.surrogate.Surface`) and its central-difference Jacobian J (steps are damped,
-   capped in length and kept only where q falls);
+   :class:`irl.amortised.surrogate.Surface`) and its central-difference Jacobian J (steps
+   are damped, capped in length and kept only where q falls);
 2. takes the Laplace covariance (J'AJ)^-1 at the optimum, times the misfit dispersion the
    likelihood is flattened by;
 3. draws ``refine_samples`` points from a Student-t around it (5 degrees of freedom, scale
@@ -30,8 +30,9 @@ from math import lgamma, log, pi
 
 import numpy as np
 
+from irl.amortised.config import AmortisedConfig
+from irl.amortised.surrogate import SupportTables, Surface, misfit_dispersion
 from irl.seeds import SeedTag
-from irl.surrogate import AmortisedConfig, SupportTables, Surface, misfit_dispersion
 
 DF = 5.0  # degrees of freedom of the Student-t proposals
 INFLATE = 1.5  # proposal scale over the Laplace sd

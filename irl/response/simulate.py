@@ -1,0 +1,99 @@
+"""Simulating a policy's response model: ``episodes`` episodes at every point of a design of w.
+
+The policy pi(a | s, w) is the same for every player, so its feature expectations
+m(w) = E_pi(w)[phi] and their per-episode covariance S(w) can be estimated once and shared
+by a whole population (:mod:`irl.amortised` infers every player's w from them without any
+further simulation). The design is an evenly spaced grid of w_0 for K = 2, the simplex
+lattice with ``grid - 1`` divisions (every vertex, edge and interior point on it;
+space-filling and reproducible) for K > 2 (:mod:`irl.response.design`). Every episode is
+seeded by (seed, design point, episode) alone, so any split of the design gives the same
+numbers. ``python -m irl.response`` is the command line.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import asdict
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from irl.response.design import DesignConfig, design_points
+from irl.response.model import ResponseModel, policy_sha256
+from irl.response.rationality import RandomActing
+from irl.seeds import SeedTag
+from irl.trajectories import (
+    BotPolicy,
+    EnvFactory,
+    PolicyLike,
+    default_learner_rows,
+    env_config_dict,
+    simulate_returns,
+)
+from selfplay.checkpoint import ContextualPolicy
+
+__all__ = ["build_response", "default_env_config", "simulate_points"]
+
+TAG_RESPONSE_EPISODE = int(SeedTag.RESPONSE_EPISODE)  # the design's episodes
+
+
+def simulate_points(policy: PolicyLike, env_factory: EnvFactory, design: np.ndarray,
+                    points: Sequence[int], config: DesignConfig, bot: BotPolicy | None = None,
+                    progress: bool = True) -> tuple[np.ndarray, int]:
+    """Returns ((len(points), episodes, K)) and env steps of the design rows ``points``.
+    Episode e of point g is seeded by (seed, g, tag, e) alone, so any split of the design
+    (``irl.distributed`` runs shards of it as Ray tasks) gives the same numbers."""
+    jobs = [(g, e) for g in points for e in range(config.episodes)]
+    row = {g: i for i, g in enumerate(points)}
+    returns = np.zeros((len(points), config.episodes, design.shape[1]))
+    env_steps = 0
+    bar = tqdm(total=len(jobs), desc="response model episodes", unit="ep",
+               disable=not progress)  # fmt: skip
+    for start in range(0, len(jobs), config.max_slots):
+        chunk = jobs[start:start + config.max_slots]
+        env = env_factory(len(chunk))
+        seeds = [np.random.SeedSequence(config.seed, spawn_key=(g, TAG_RESPONSE_EPISODE, e))
+                 for g, e in chunk]  # fmt: skip
+        res = simulate_returns(env, policy, design[[g for g, _ in chunk]],
+                               learner_rows=default_learner_rows(env, config.learner_unit),
+                               episodes=1, bot=bot, seed=seeds,
+                               deterministic=config.deterministic)  # fmt: skip
+        for (g, e), r in zip(chunk, res.returns[:, 0], strict=True):
+            returns[row[g], e] = r
+        env_steps += res.env_steps * len(chunk)
+        bar.update(len(chunk))
+    bar.close()
+    return returns, int(env_steps)
+
+
+def build_response(policy: PolicyLike, env_factory: EnvFactory,
+                   config: DesignConfig = DesignConfig(), bot: BotPolicy | None = None,
+                   progress: bool = True, simulate: Any = None) -> ResponseModel:
+    """Simulate ``config.episodes`` episodes at every design point and return the model.
+    Episodes are seeded one by one, so ``max_slots`` changes the speed, not the numbers.
+    ``simulate`` replaces :func:`simulate_points` (same arguments), e.g. with
+    ``irl.distributed.RaySimulator`` to run the design on Ray."""
+    probe = env_factory(1)
+    names = tuple(probe.subreward_names)
+    design = design_points(len(names), config.grid)
+    if config.epsilon > 0:
+        policy = RandomActing(policy, config.epsilon, config.seed)
+    t0 = time.perf_counter()
+    returns, env_steps = (simulate or simulate_points)(policy, env_factory, design,
+                                                       list(range(len(design))), config, bot,
+                                                       progress)
+    info = {**asdict(config), "bot": None if bot is None else type(bot).__name__,
+            "seconds": time.perf_counter() - t0, "env_steps": int(env_steps)}  # fmt: skip
+    return ResponseModel(design, returns, names, policy_sha256(policy), env_config_dict(probe),
+                         config.degree, "poly", info)  # fmt: skip
+
+
+def default_env_config(policy: ContextualPolicy) -> dict[str, Any]:
+    """The env a checkpoint names (``env_config`` metadata), else the paper's Derk arena."""
+    if isinstance(policy.metadata.get("env_config"), dict):
+        return dict(policy.metadata["env_config"])
+    from arena import PAPER, VectorArena
+
+    return env_config_dict(VectorArena(1, PAPER))
