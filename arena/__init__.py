@@ -2,11 +2,14 @@
 the m-D navigation task of Tanskanen et al.
 
 The batched core :class:`VectorArena` is the engine; ``parallel_env``, ``env`` and
-:class:`SingleAgentArena` are thin adapters over it.
+:class:`SingleAgentArena` are thin adapters over it. Every default is the default game
+(:data:`DEFAULT`, the shipped policy's sub-rewards ``damage_to_units, hp_healed``); the
+paper's literal ``dmg, heal`` is :data:`PAPER`, and ``parallel_env(policy=p)`` plays the
+arena a trained policy's checkpoint names.
 """
 
 from arena.actions import ACTION_COMPONENTS, ACTION_NVEC
-from arena.config import ALL_SUBREWARDS, ITEMS, PAPER, PRESETS, ArenaConfig, ItemSpec
+from arena.config import ALL_SUBREWARDS, DEFAULT, ITEMS, PAPER, PRESETS, ArenaConfig, ItemSpec
 from arena.core import VectorArena
 from arena.observe import OBSERVATION_NAMES
 from arena.pettingzoo_env import AGENT_NAMES, ArenaParallelEnv, env, parallel_env
@@ -25,7 +28,7 @@ def _register() -> None:
 _register()
 
 __all__ = [
-    "ACTION_COMPONENTS", "ACTION_NVEC", "AGENT_NAMES", "ALL_SUBREWARDS", "ITEMS",
+    "ACTION_COMPONENTS", "ACTION_NVEC", "AGENT_NAMES", "ALL_SUBREWARDS", "DEFAULT", "ITEMS",
     "OBSERVATION_NAMES", "PAPER", "PRESETS", "ArenaConfig", "ArenaParallelEnv", "BatchedEnv",
     "ItemSpec", "SingleAgentArena", "StepBatch", "VectorArena", "env", "parallel_env",
 ]

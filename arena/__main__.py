@@ -1,10 +1,11 @@
 """Play demo episodes of the battle arena and say what happened.
 
-    python -m arena --episodes 3 --out runs/arena_demo
+    crlirl-arena --episodes 3 --out runs/arena_demo
 
-Units act at random unless ``--policy chase`` (walk at the nearest enemy and strike when
-close, a few lines of numpy on the observation). Prints the score, damage and healing of
-each episode and the simulation speed, and writes an animated GIF of the first episode.
+Every unit chases by default (``--policy chase``: walk at the nearest enemy and strike when
+close, a few lines of numpy on the observation); ``--policy random`` makes them act at
+random. The arena is the default game. Prints the score, damage and healing of each episode
+and the simulation speed, and writes an animated GIF of the first episode.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from PIL import Image
 
 from arena import OBSERVATION_NAMES, VectorArena
 from arena.atomic import atomic_write
+from arena.cli import prog_name
 from arena.render import render_arena
 
 _ENEMY_D = [OBSERVATION_NAMES.index(f"Enemy{i}Distance") for i in (1, 2, 3)]
@@ -36,13 +38,14 @@ def chase_actions(obs: np.ndarray) -> np.ndarray:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m arena", description=__doc__,
+    p = argparse.ArgumentParser(prog=prog_name("arena", "crlirl-arena"), description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--episodes", type=int, default=3, help="episodes to play (default 3)")
     p.add_argument("--arenas", type=int, default=1, help="arenas stepped together (default 1)")
     p.add_argument("--seed", type=int, default=0, help="seed of the spawns and actions")
-    p.add_argument("--policy", choices=["random", "chase"], default="chase",
-                   help="how the units act (default chase)")
+    p.add_argument("--policy", choices=["chase", "random"], default="chase",
+                   help="how the units act: chase (the nearest enemy, striking when "
+                        "close; the default) or random")
     p.add_argument("--out", type=Path, default=Path("runs/arena_demo"),
                    help="folder for the GIF of the first episode")
     p.add_argument("--no-gif", action="store_true", help="do not write the GIF")

@@ -5,7 +5,8 @@ Configuration is declared once, as a dataclass whose every field has a docstring
 :func:`add_dataclass_arguments` turns the fields into ``--kebab-case`` options whose help is
 that text, and :func:`parse_overrides` turns ``KEY=VALUE`` strings into typed overrides, with
 the type taken from the field's annotation. :func:`positive_int` and friends are the one
-validation of numeric configuration values.
+validation of numeric configuration values, and :func:`prog_name` the one name every command
+line gives itself in its usage line.
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ import dataclasses
 import functools
 import inspect
 import math
+import os
+import sys
 import textwrap
 import types
 import typing
@@ -93,27 +96,44 @@ def parse_overrides(cls: type, items: Sequence[str], option: str = "--set") -> d
     return out
 
 
+def option(*aliases: str, **argparse_kwargs: Any) -> dict[str, Any]:
+    """Field metadata for :func:`add_dataclass_arguments`: more flags for the same option
+    (e.g. the name it had before, kept for a release) and argparse keywords (``nargs``,
+    ``choices``, ``const``, ``metavar``). With ``nargs`` a tuple field takes its items as
+    separate words (``--response a.npz b.npz``) instead of one comma-separated word::
+
+        response: tuple[str, ...] = field(default=(), metadata=option(nargs="+"))
+    """
+    return {"cli": {"aliases": aliases, **argparse_kwargs}}
+
+
 def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type,
                             skip: Sequence[str] = ()) -> None:
-    """One ``--field-name`` option per field of ``cls`` (help: the field's docstring)."""
+    """One ``--field-name`` option per field of ``cls`` (help: the field's docstring), with
+    the aliases and argparse keywords of the field's :func:`option` metadata."""
     hints, docs = _hints(cls), field_docs(cls)
     for f in dataclasses.fields(cls):
         if f.name in skip:
             continue
-        flag = "--" + f.name.replace("_", "-")
+        extra = dict(f.metadata.get("cli", {}))
+        flags = ["--" + f.name.replace("_", "-"), *extra.pop("aliases", ())]
         default = f.default if f.default is not dataclasses.MISSING else (
             f.default_factory() if f.default_factory is not dataclasses.MISSING else None)
         text = docs.get(f.name, "")
         base, _ = _base_type(hints[f.name])
         if base is bool and default is False:
-            parser.add_argument(flag, dest=f.name, action="store_true", help=text)
+            parser.add_argument(*flags, dest=f.name, action="store_true", help=text)
             continue
         required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
-        shown = "" if required or default is None else f" (default: {_show(default)})"
+        shown = "" if required or default in (None, ()) else f" (default: {_show(default)})"
+        hint = hints[f.name]
+        if "nargs" in extra and typing.get_origin(base) is tuple:
+            hint = typing.get_args(base)[0]  # each word is one item
         parser.add_argument(
-            flag, dest=f.name, default=default, required=required,
-            type=functools.partial(_typed, hint=hints[f.name], what=flag),
-            metavar=f.name.upper(), help=text + shown,
+            *flags, dest=f.name, default=default, required=required,
+            type=functools.partial(_typed, hint=hint, what=flags[0]),
+            **{"metavar": None if "choices" in extra else f.name.upper(), **extra},
+            help=text + shown,
         )
 
 
@@ -130,12 +150,14 @@ def _show(value: Any) -> str:
     return str(value)
 
 
-def fields_help(cls: type, title: str) -> str:
-    """A help epilog listing every field of ``cls`` with its type, default and docstring."""
+def fields_help(cls: type, title: str, values: Any = None) -> str:
+    """A help epilog listing every field of ``cls`` with its type, value and docstring: the
+    value in the instance ``values`` when given (e.g. a preset), else the field's default."""
     docs, hints = field_docs(cls), _hints(cls)
     lines = [title]
     for f in dataclasses.fields(cls):
-        default = "" if f.default is dataclasses.MISSING else f" = {_show(f.default)}"
+        value = f.default if values is None else getattr(values, f.name)
+        default = "" if value is dataclasses.MISSING else f" = {_show(value)}"
         kind = getattr(hints[f.name], "__name__", str(hints[f.name]))
         lines.append(f"  {f.name} ({kind}{default})")
         lines += textwrap.wrap(docs.get(f.name, ""), 88, initial_indent="      ",
@@ -146,8 +168,19 @@ def fields_help(cls: type, title: str) -> str:
 def from_namespace(cls: type, namespace: argparse.Namespace, **extra: Any) -> Any:
     """An instance of ``cls`` from the parsed options of :func:`add_dataclass_arguments`."""
     names = {f.name for f in dataclasses.fields(cls)}
-    values = {k: v for k, v in vars(namespace).items() if k in names}
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in vars(namespace).items()
+              if k in names}  # nargs options give lists; the fields are tuples
     return cls(**{**values, **extra})
+
+
+def prog_name(module: str, script: str) -> str:
+    """The name a command line is run under, for its usage line: ``script`` (the console
+    script, e.g. ``crlirl-train``) when ``sys.argv[0]`` is that script, else ``python -m
+    module`` (run as a module, or called from Python)."""
+    argv0 = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else ""
+    if argv0 in (script, f"{script}.exe", f"{script}-script.py"):
+        return script
+    return f"python -m {module}"
 
 
 # ---- the one validation of numeric configuration values --------------------------------

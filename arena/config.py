@@ -94,11 +94,17 @@ ALL_SUBREWARDS: tuple[str, ...] = (
     "damage_taken", "statue_damage_taken", "time_home_territory", "time_away_territory",
     "dmg_fixed", "heal_fixed",
 )
+DEFAULT_SUBREWARDS: tuple[str, ...] = ("damage_to_units", "hp_healed")
+"""The default game's phi: damage dealt to units and HP healed, the sub-rewards the shipped
+policy learned (the paper's literal pair can be gamed: arena.rewards)."""
+PAPER_SUBREWARDS: tuple[str, ...] = ("dmg", "heal")
+"""The paper's equations 10 and 11 read literally."""
 
 
 @dataclass(frozen=True)
 class ArenaConfig:
-    """All parameters of the battle arena. Defaults are Derk's numbers and the paper's set-up.
+    """All parameters of the battle arena. Defaults are Derk's numbers and the paper's set-up,
+    except the sub-rewards: the default game's (``DEFAULT_SUBREWARDS``), not the paper's.
 
     Times are in game steps at ``game_hz``; distances in world units."""
 
@@ -144,8 +150,9 @@ class ArenaConfig:
     """Points a team scores for destroying the other statue (Derk)."""
     unit_kill_points: float = 4.0
     """Points a team scores for killing an enemy unit (Derk)."""
-    subrewards: tuple[str, ...] = ("dmg", "heal")
-    """Which sub-rewards make up phi (and so the reward weights w), from ALL_SUBREWARDS."""
+    subrewards: tuple[str, ...] = DEFAULT_SUBREWARDS
+    """Which sub-rewards make up phi (and so the reward weights w), from ALL_SUBREWARDS; the
+    default game's damage_to_units, hp_healed (the paper's: dmg, heal, see PAPER)."""
     action_mode: str = "discrete"
     """discrete: the paper's MultiDiscrete([5, 5, 5, 4, 8]); hybrid: Derk's own action."""
     physics_substeps: int = 2
@@ -220,18 +227,27 @@ class ArenaConfig:
         return cls(**{**values, **tuples})
 
 
-PAPER = ArenaConfig()
-"""The paper's Derk set-up: Talons + HealingGland for everyone, sub-rewards (dmg, heal)."""
+DEFAULT = ArenaConfig()
+"""The default game, the one the shipped policy plays: the paper's set-up (Talons +
+HealingGland for everyone) with sub-rewards (damage_to_units, hp_healed)."""
+
+PAPER = ArenaConfig(subrewards=PAPER_SUBREWARDS)
+"""The paper's Derk set-up: DEFAULT with the paper's literal sub-rewards (dmg, heal)."""
 
 PRESETS: dict[str, ArenaConfig] = {
+    "default": DEFAULT,
+    "derk_events": DEFAULT,
     "paper": PAPER,
     "paper_fixed": ArenaConfig(subrewards=("dmg_fixed", "heal_fixed")),
-    "derk_events": ArenaConfig(subrewards=("damage_to_units", "hp_healed")),
     "pistol": ArenaConfig(loadout=PISTOL_LOADOUT),
     "events": ArenaConfig(subrewards=ALL_SUBREWARDS),
 }
+"""Named arenas: default (= derk_events) is the default game; paper the paper's literal pair;
+paper_fixed its ungameable reading; pistol the default game with Pistols; events every
+sub-reward."""
 
 __all__ = [
-    "ALL_SUBREWARDS", "ITEMS", "ITEM_NAMES", "ArenaConfig", "ItemSpec", "PAPER", "PRESETS",
-    "PAPER_LOADOUT", "PISTOL_LOADOUT", "SLOT_NAMES",
+    "ALL_SUBREWARDS", "DEFAULT", "DEFAULT_SUBREWARDS", "ITEMS", "ITEM_NAMES", "ArenaConfig",
+    "ItemSpec", "PAPER", "PAPER_LOADOUT", "PAPER_SUBREWARDS", "PISTOL_LOADOUT", "PRESETS",
+    "SLOT_NAMES",
 ]

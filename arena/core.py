@@ -12,7 +12,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 
 from arena.actions import ACTION_NVEC, Commands, action_mask, decode, validate
-from arena.config import PAPER, ArenaConfig
+from arena.config import DEFAULT, ArenaConfig
 from arena.observe import NUM_FEATURES, OBSERVATION_NAMES, observe
 from arena.physics import PhysicsWorld
 from arena.protocol import AUTORESET_MODE, StepBatch, check_simplex
@@ -54,7 +54,8 @@ class VectorArena:
 
     Args:
         num_arenas: arenas stepped together.
-        config: an :class:`ArenaConfig` (the paper's set-up by default).
+        config: an :class:`ArenaConfig` (the default game, ``arena.DEFAULT``, if None;
+            the paper's is ``arena.PAPER``).
         seed: seed of the arenas' generators; ``reset(seed)`` replaces it.
         weights: reward weights, (K,) for every row or (num_arenas * 6, K); uniform if None.
         autoreset: reset an arena inside ``step`` when its episode ends (the protocol's
@@ -68,7 +69,7 @@ class VectorArena:
             raise ValueError(f"num_arenas: expected a positive integer, got {num_arenas!r}")
         if config is not None and not isinstance(config, ArenaConfig):
             raise ValueError(f"config: expected an ArenaConfig, got {type(config).__name__}")
-        self.config = config or PAPER
+        self.config = config or DEFAULT
         self.metadata = {"autoreset_mode": AUTORESET_MODE if autoreset else AutoresetMode.DISABLED}
         self.num_arenas = self.num_slots = int(num_arenas)
         self.agents_per_slot = U

@@ -13,22 +13,25 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from arena.actions import ACTION_NVEC, split_mask
-from arena.config import PAPER, ArenaConfig
+from arena.config import ArenaConfig
 from arena.core import VectorArena
 from arena.observe import OBS_HIGH, OBS_LOW, OBSERVATION_NAMES
 from arena.protocol import Policy, check_simplex
 from arena.render import render_arena
 from arena.rewards import subreward_bounds
+from arena.trained import check_policy_subrewards, config_for
 
 AGENT_NAMES = ("home_0", "home_1", "home_2", "away_0", "away_1", "away_2")
 HYBRID_LOW = np.array([-1.0, -1.0, 0.0], np.float32)
 HYBRID_HIGH = np.array([1.0, 1.0, 1.0], np.float32)
 
 
-def make_config(config: ArenaConfig | None, overrides: dict[str, Any]) -> ArenaConfig:
-    """The config with keyword overrides applied; an unknown key raises ValueError."""
-    config = config or PAPER
-    return config.replace(**overrides) if overrides else config
+def make_config(config: ArenaConfig | None, overrides: dict[str, Any],
+                policy: Any = None) -> ArenaConfig:
+    """The config (the default game if None; the policy's arena with ``policy``) with keyword
+    overrides applied; an unknown key or a config the policy disagrees with raises ValueError
+    (see :func:`arena.trained.config_for`)."""
+    return config_for(config, overrides, policy)
 
 
 def parse_weights(weights: Any, agents: tuple[str, ...], k: int) -> dict[str, np.ndarray]:
@@ -67,10 +70,11 @@ class ArenaParallelEnv(ParallelEnv, EzPickle):
 
     Rewards: each step every agent gets the vector phi of the configured sub-rewards
     (``infos[agent]["subrewards"]``, its space is ``reward_space(agent)``, the MOMAland
-    convention) and the scalar reward ``w . phi``. The paper's ``dmg`` and ``heal``
-    (equations 10 and 11) are the default phi; ``ArenaConfig.subrewards`` selects others from
-    ``arena.ALL_SUBREWARDS`` (damage dealt to units and statue, HP healed, kills, deaths,
-    damage taken, statue damage taken, time in own and enemy territory).
+    convention) and the scalar reward ``w . phi``. The default phi is the shipped policy's:
+    ``damage_to_units`` and ``hp_healed`` (HP of damage dealt to enemy units and HP healed,
+    each step); ``ArenaConfig.subrewards`` selects others from ``arena.ALL_SUBREWARDS``: the
+    paper's ``dmg`` and ``heal`` (equations 10 and 11, ``arena.PAPER``), damage dealt to the
+    statue, kills, deaths, damage taken, statue damage taken, time in own and enemy territory.
 
     How equations 10 and 11 are read (``arena.rewards`` has the details):
 
@@ -91,9 +95,13 @@ class ArenaParallelEnv(ParallelEnv, EzPickle):
     Termination: a unit's death. Truncation: 150 steps (``max_cycles``) for everyone.
 
     Arguments:
-        config: ``ArenaConfig`` (the paper's set-up by default); keyword overrides of its
-            fields may also be passed directly, e.g. ``loadout=("Pistol", None,
-            "HealingGland")``.
+        config: ``ArenaConfig`` (the default game, ``arena.DEFAULT``, by default; the paper's
+            is ``arena.PAPER``); keyword overrides of its fields may also be passed directly,
+            e.g. ``loadout=("Pistol", None, "HealingGland")``.
+        policy: a trained policy (e.g. ``selfplay.training.load_arena_policy(path)``): the
+            env is the arena stored in its checkpoint (``metadata["arena_config"]``), so its
+            w means what the policy learned. With ``config`` too, the two must agree;
+            keyword overrides may change any field but the sub-rewards.
         weights: reward weights, one vector for all agents or ``{agent: vector}``; uniform by
             default. ``reset(options={"weights": ...})`` changes them per episode.
         include_weights: append the weights to the observation (the paper's 66 inputs).
@@ -118,12 +126,14 @@ class ArenaParallelEnv(ParallelEnv, EzPickle):
 
     def __init__(self, config: ArenaConfig | None = None, weights: Any = None,
                  include_weights: bool = True, render_mode: str | None = None,
-                 max_cycles: int | None = None, **overrides: Any) -> None:
-        EzPickle.__init__(self, config=config, weights=weights, include_weights=include_weights,
-                          render_mode=render_mode, max_cycles=max_cycles, **overrides)
+                 max_cycles: int | None = None, policy: Any = None, **overrides: Any) -> None:
         if max_cycles is not None:
             overrides["max_steps"] = int(max_cycles)
-        self.config = make_config(config, overrides)
+        self.config = make_config(config, overrides, policy)
+        # A copy is rebuilt from the arena itself, so it needs neither the policy (which
+        # need not pickle) nor the overrides already folded into the config.
+        EzPickle.__init__(self, config=self.config, weights=weights,
+                          include_weights=include_weights, render_mode=render_mode)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
@@ -201,10 +211,14 @@ class ArenaParallelEnv(ParallelEnv, EzPickle):
         features and w (the weights in the info when the observation has none), joins the
         per-component masks of ``infos[agent]["action_mask"]``, and calls ``policy`` once
         on the batch of live agents, e.g. ``env.step(env.act(load_arena_policy(p), obs,
-        infos))``. Discrete action mode only.
+        infos))``. Discrete action mode only. A policy that names the sub-rewards it was
+        trained on (``policy.subreward_names`` or ``policy.metadata["subreward_names"]``)
+        must have been trained on this env's, else ValueError names both; a plain callable
+        is not checked.
         """
         if self.config.action_mode != "discrete":
             raise ValueError("act: policies act in action_mode='discrete' only")
+        check_policy_subrewards(policy, self.config.subrewards, "act")
         agents = [a for a in self.agents if a in observations]
         if not agents:
             return {}
@@ -298,11 +312,13 @@ class ArenaParallelEnv(ParallelEnv, EzPickle):
 
 
 def parallel_env(**kwargs: Any) -> ArenaParallelEnv:
-    """The PettingZoo ParallelEnv of the battle arena (see :class:`ArenaParallelEnv`)."""
+    """The PettingZoo ParallelEnv of the battle arena (see :class:`ArenaParallelEnv`);
+    ``parallel_env(policy=p)`` is the arena the trained policy ``p`` plays."""
     return ArenaParallelEnv(**kwargs)
 
 
 def env(**kwargs: Any):
-    """The AEC view of the battle arena, converted from the parallel env by PettingZoo."""
+    """The AEC view of the battle arena, converted from the parallel env by PettingZoo (the
+    same arguments as :func:`parallel_env`, ``policy=`` included)."""
     return parallel_to_aec(parallel_env(**kwargs))
 

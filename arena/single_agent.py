@@ -16,6 +16,7 @@ from arena.observe import OBS_HIGH, OBS_LOW
 from arena.pettingzoo_env import AGENT_NAMES, make_config
 from arena.protocol import Policy, check_simplex
 from arena.render import render_arena
+from arena.trained import check_policy_subrewards
 
 
 class SingleAgentArena(gym.Env, EzPickle):
@@ -31,8 +32,12 @@ class SingleAgentArena(gym.Env, EzPickle):
         agent: which unit is controlled (``"home_0"`` by default).
         others: an :class:`arena.protocol.Policy` ``(obs (5, 64), w (5, K), mask) -> actions
             (5, 5)`` for the five other units at once (e.g. ``selfplay.HeuristicBot()`` or a
-            trained contextual policy). By default they act uniformly at random, drawn from
-            the env's seeded generator.
+            trained contextual policy, which must have been trained on this arena's
+            sub-rewards). By default they act uniformly at random, drawn from the env's
+            seeded generator.
+        policy: a trained policy whose arena this env plays (its checkpoint's
+            ``arena_config``), as for ``arena.parallel_env(policy=...)``; e.g. the one that
+            plays ``others``, or the one the controlled unit is compared with.
         weights: the controlled unit's reward weights (uniform by default); the others keep
             uniform weights unless ``other_weights`` (K,) is given.
         config, render_mode, and keyword overrides of ``ArenaConfig`` fields as for the
@@ -54,13 +59,14 @@ class SingleAgentArena(gym.Env, EzPickle):
                  others: Policy | None = None,
                  weights: Any = None, other_weights: Any = None,
                  config: ArenaConfig | None = None, render_mode: str | None = None,
-                 **overrides: Any) -> None:
-        EzPickle.__init__(self, agent=agent, others=others, weights=weights,
-                          other_weights=other_weights, config=config, render_mode=render_mode,
-                          **overrides)
+                 policy: Any = None, **overrides: Any) -> None:
         if agent not in AGENT_NAMES:
             raise ValueError(f"agent: expected one of {AGENT_NAMES}, got {agent!r}")
-        self.config = make_config(config, overrides)
+        self.config = make_config(config, overrides, policy)
+        # A copy is rebuilt from the arena itself (see ArenaParallelEnv).
+        EzPickle.__init__(self, agent=agent, others=others, weights=weights,
+                          other_weights=other_weights, config=self.config,
+                          render_mode=render_mode)
         if self.config.action_mode != "discrete":
             raise ValueError("SingleAgentArena supports action_mode='discrete' only")
         if render_mode not in (None, "rgb_array"):
@@ -72,6 +78,8 @@ class SingleAgentArena(gym.Env, EzPickle):
         if others is not None and not callable(others):
             raise ValueError(f"others: expected a policy (obs, w, mask) -> actions, got "
                              f"{type(others).__name__}")
+        check_policy_subrewards(others, self.config.subrewards, "others",
+                                "build the env from it (SingleAgentArena(policy=...))")
         self.others = others
         k = len(self.config.subrewards)
         self.k = k

@@ -6,6 +6,7 @@ Prints unit-steps per second (one unit advanced by one env step of 8 game steps)
 game with random actions at 1, 32 and 128 arenas, and, measured in the same run, of the bare
 physics with the same bodies (velocities set, space stepped, positions read, nothing else).
 Then the memory per arena: growth of a child process's resident set over a 128-arena run.
+All in the paper's set-up (``arena.PAPER``), as the README's figures.
 For comparison, Derk does about 41,000 unit-steps/s with 512 arenas on a GTX 1070.
 """
 
@@ -25,7 +26,9 @@ from arena.physics import PhysicsWorld
 
 
 def game_speed(num_arenas: int, steps: int, seed: int = 0) -> float:
-    env = VectorArena(num_arenas, seed=seed)
+    # The paper's set-up, as for the figures this prints in the README (its sub-rewards
+    # take the engine's shortest path).
+    env = VectorArena(num_arenas, PAPER, seed=seed)
     env.reset()
     rng = np.random.default_rng(seed)
     actions = rng.integers(0, env.action_nvec, size=(steps, env.num_agents, 5))
@@ -51,11 +54,11 @@ def bare_physics_speed(num_arenas: int, steps: int, seed: int = 0) -> float:
 def peak_memory_per_arena(num_arenas: int = 128, steps: int = 150) -> float:
     code = (
         "import numpy as np\n"
-        "from arena import VectorArena\n"
+        "from arena import PAPER, VectorArena\n"
         "def rss():\n"
         "    return int(open('/proc/self/statm').read().split()[1]) * 4096\n"
         "base = rss()\n"
-        f"env = VectorArena({num_arenas}, seed=0); env.reset()\n"
+        f"env = VectorArena({num_arenas}, PAPER, seed=0); env.reset()\n"
         "rng = np.random.default_rng(0)\n"
         f"for _ in range({steps}):\n"
         "    env.step(rng.integers(0, env.action_nvec, (env.num_agents, 5)))\n"

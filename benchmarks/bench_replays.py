@@ -15,7 +15,8 @@
    the same through the background writer, with the writer process's resident set too.
 3. Size of one 150-step recording.
 
-Prints figures, checks nothing.
+Prints figures, checks nothing. Every episode is of the paper's set-up (``arena.PAPER``), as
+for the README's figures: the sub-rewards recorded change a file's size.
 """
 
 from __future__ import annotations
@@ -31,14 +32,14 @@ from pathlib import Path
 
 import numpy as np
 
-from arena import VectorArena
+from arena import PAPER, VectorArena
 from replays import EpisodeRecorder
 from selfplay.bots import HeuristicBot, RandomBot
 
 
 def run_episode(num_arenas: int, seed: int, recorder: EpisodeRecorder | None) -> None:
     """Play one 150-step episode in every arena, optionally recording slot 0."""
-    env = VectorArena(num_arenas, seed=seed)
+    env = VectorArena(num_arenas, PAPER, seed=seed)
     home, away = HeuristicBot(), RandomBot(seed)
     rows = np.arange(env.num_agents)
     home_rows, away_rows = rows[rows % 6 < 3], rows[rows % 6 >= 3]
@@ -84,6 +85,7 @@ def overhead(num_arenas: int, episodes: int, blocks: int, out: Path) -> None:
 
 MEMORY_CHILD = """
 import json, os, sys, time
+from arena import PAPER
 from replays import play_episode, write_recording
 from replays.background import background_writer
 from replays.writer import release_streams
@@ -93,7 +95,8 @@ def rss(pid='self'):
     return int(open(f'/proc/{pid}/statm').read().split()[1]) * 4096 / 2**20
 
 n, out, mode = int(sys.argv[1]), sys.argv[2], sys.argv[3]
-bufs = [play_episode([HeuristicBot()] * 3 + [RandomBot(s)] * 3, seed=s) for s in range(4)]
+bufs = [play_episode([HeuristicBot()] * 3 + [RandomBot(s)] * 3, PAPER, seed=s)
+        for s in range(4)]
 writer = background_writer()
 marks = {}
 start = time.perf_counter()
@@ -137,7 +140,8 @@ def size(out: Path) -> None:
     from replays import play_episode, write_recording
 
     path = write_recording(out / "size.rrd",
-                           play_episode([HeuristicBot()] * 3 + [RandomBot(0)] * 3, seed=0))
+                           play_episode([HeuristicBot()] * 3 + [RandomBot(0)] * 3, PAPER,
+                                        seed=0))
     print(f"size: one 150-step recording is {os.path.getsize(path) / 1024:.0f} KiB")
 
 

@@ -1,8 +1,9 @@
-"""Copy a trained run's policy into the package as the shipped Derk policy, with its card.
+"""Copy a trained run's policy into the package as the paper-pair Derk policy, with its card.
 
     python benchmarks/ship_policy.py runs/derk
 
-Writes ``irl/data/derk_policy.pt`` and ``irl/data/derk_policy.json``: the exact command,
+Writes ``irl/data/derk_policy.pt`` and ``irl/data/derk_policy.json`` (``PAPER_PAIR_POLICY``,
+the first shipped policy; ``benchmarks/ship_v2.py`` ships the default one): the exact command,
 seed, commit, preset, step count, training time and contextual evaluation figures, all taken
 from the checkpoint's own metadata and the run's eval.json, so anyone can reproduce it.
 """
@@ -14,7 +15,7 @@ import sys
 from pathlib import Path
 
 from arena.atomic import atomic_write, atomic_write_text
-from irl.shipped import SHIPPED_CARD, SHIPPED_POLICY
+from irl.shipped import PAPER_PAIR_CARD, PAPER_PAIR_POLICY
 from selfplay.checkpoint import load_policy
 
 
@@ -29,9 +30,9 @@ def main() -> None:
     card["checks"] = report["checks"]
     card["reproduce"] = f"{meta['command']}  # then: python benchmarks/ship_policy.py RUN"
     src = (run / "policy.pt").read_bytes()
-    atomic_write(SHIPPED_POLICY, lambda f: f.write(src))
-    atomic_write_text(SHIPPED_CARD, json.dumps(card, indent=2) + "\n")
-    print(f"shipped {run / 'policy.pt'} -> {SHIPPED_POLICY}\n{json.dumps(card, indent=2)}")
+    atomic_write(PAPER_PAIR_POLICY, lambda f: f.write(src))
+    atomic_write_text(PAPER_PAIR_CARD, json.dumps(card, indent=2) + "\n")
+    print(f"shipped {run / 'policy.pt'} -> {PAPER_PAIR_POLICY}\n{json.dumps(card, indent=2)}")
 
 
 if __name__ == "__main__":

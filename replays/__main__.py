@@ -1,12 +1,15 @@
 """Command line: record arena episodes as rerun files.
 
-    python -m replays record --episodes 3 --out runs/replays
-    python -m replays record --policy runs/x/policy.pt --weights 0.8,0.2 --episodes 3
+    crlirl-replay record --episodes 3 --out runs/replays
+    crlirl-replay record --policy irl/data/derk_policy_v2.pt --weights 0.8,0.2 --episodes 3
 
 Without ``--policy`` the built-in bots play each other (``--bots heuristic,random``: home
-heuristic, away random). With ``--policy`` the checkpoint drives ``--units`` (unit 0 by
-default) on the weights ``--weights`` and the bots play the other units. ``irl`` is imported
-only here and only with ``--policy``: the package itself depends on ``arena`` and ``selfplay``.
+heuristic, away random) in the default game. With ``--policy`` the checkpoint drives
+``--units`` (unit 0 by default) on the weights ``--weights`` and the bots play the other
+units, in the arena stored in the checkpoint; ``--preset`` plays another arena, which must
+compute the sub-rewards the policy was trained on. The checkpoint is read (with
+:mod:`selfplay.checkpoint`) only here and only with ``--policy``: the package itself depends
+on ``arena`` only.
 """
 
 from __future__ import annotations
@@ -18,8 +21,10 @@ from typing import Any
 
 import numpy as np
 
-from arena import AGENT_NAMES, PRESETS
+from arena import AGENT_NAMES, PRESETS, ArenaConfig
+from arena.cli import prog_name
 from arena.protocol import check_simplex
+from arena.trained import policy_config
 from replays.recorder import record_episodes, recording_enabled
 from selfplay.bots import BOTS
 
@@ -63,20 +68,39 @@ def _bots(text: str, seed: int) -> tuple[Any, Any]:
     return make[names[0]](0), make[names[1]](1)
 
 
-def _load_policy(path: str, subrewards: tuple[str, ...], seed: int) -> tuple[Any, dict]:
-    """The checkpoint as a ``(obs, w, mask) -> actions`` callable with its own generator."""
-    import torch
-
+def _load_policy(path: str) -> Any:
     from selfplay.checkpoint import ContextualPolicy
 
     try:
-        policy = ContextualPolicy.load(path)
+        return ContextualPolicy.load(path)
     except (OSError, ValueError) as exc:
         raise SystemExit(f"--policy: {exc}") from exc
-    names = policy.subreward_names
-    if names is not None and list(names) != list(subrewards):
-        raise SystemExit(f"--policy: trained on sub-rewards {names}, the arena has "
-                         f"{list(subrewards)} (pick the matching --preset)")
+
+
+def _arena(preset: str | None, policy: Any) -> ArenaConfig:
+    """The arena to play: the preset (default: the default game), or the policy's own; a
+    preset given with a policy must compute the sub-rewards the policy was trained on."""
+    if policy is None:
+        return PRESETS[preset or "default"]
+    try:
+        trained = policy_config(policy)
+    except ValueError as exc:
+        raise SystemExit(f"--policy: {exc}") from exc
+    if preset is None:
+        return trained
+    config = PRESETS[preset]
+    if config.subrewards != trained.subrewards:
+        raise SystemExit(f"--preset {preset}: the arena computes sub-rewards "
+                         f"{list(config.subrewards)}, the policy was trained on "
+                         f"{list(trained.subrewards)} (leave --preset out to play the arena "
+                         f"stored in the checkpoint)")
+    return config
+
+
+def _acting(policy: Any, path: str, seed: int) -> tuple[Any, dict]:
+    """The checkpoint as a ``(obs, w, mask) -> actions`` callable with its own generator."""
+    import torch
+
     generator = torch.Generator().manual_seed(seed)
 
     def act(obs: np.ndarray, w: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
@@ -86,16 +110,26 @@ def _load_policy(path: str, subrewards: tuple[str, ...], seed: int) -> tuple[Any
     return act, {"checkpoint": str(path), **meta}
 
 
+class _DefaultsHelp(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows an option's default, except where it is None (the help says what None means)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if action.default is None:
+            return action.help
+        return super()._get_help_string(action)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m replays",
-                                 description="Record battle-arena episodes as rerun .rrd files "
-                                             "(one per episode) and print how to view them.")
-    sub = ap.add_subparsers(dest="command", required=True)
+    ap = argparse.ArgumentParser(prog=prog_name("replays", "crlirl-replay"),
+                                 description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="command", required=True, title="commands",
+                            metavar="COMMAND")
     rec = sub.add_parser(
-        "record", help="play and record episodes",
+        "record", help="play episodes and write one .rrd each (options below)",
         description="Play episodes and write one .rrd each. Open them with `rerun FILE.rrd` "
                     "(several files of one run open together with `rerun DIR/*.rrd`).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=_DefaultsHelp)
     rec.add_argument("--policy", metavar="CKPT",
                      help="contextual policy checkpoint (selfplay.checkpoint) to drive --units; "
                           "without it the bots play every unit")
@@ -110,25 +144,28 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--episodes", type=int, default=3, help="episodes to record")
     rec.add_argument("--seed", type=int, default=0,
                      help="seed of the first episode; episode i uses seed + i")
-    rec.add_argument("--preset", default="paper", choices=sorted(PRESETS),
-                     help="arena configuration (arena.PRESETS)")
+    rec.add_argument("--preset", default=None, choices=sorted(PRESETS),
+                     help="arena configuration (arena.PRESETS); default: the policy's own "
+                          "arena with --policy, else the default game")
     rec.add_argument("--out", default="runs/replays", metavar="DIR",
                      help="directory of the .rrd files (created if needed)")
     rec.add_argument("--name", default="episode",
                      help="file name prefix: NAME_0000_seedS.rrd")
+    ap.epilog = rec.format_help()
     return ap
 
 
 def record(args: argparse.Namespace) -> list[Path]:
     if args.episodes < 1:
         raise SystemExit(f"--episodes: expected a positive number, got {args.episodes}")
-    config = PRESETS[args.preset]
+    policy = _load_policy(args.policy) if args.policy else None
+    config = _arena(args.preset, policy)
     weights = _parse_weights(args.weights, len(config.subrewards))
     home_bot, away_bot = _bots(args.bots, args.seed)
     policies: list[Any] = [home_bot] * 3 + [away_bot] * 3
     metadata: dict[str, Any] = {"bots": args.bots, "preset": args.preset}
-    if args.policy:
-        act, meta = _load_policy(args.policy, tuple(config.subrewards), args.seed)
+    if policy is not None:
+        act, meta = _acting(policy, args.policy, args.seed)
         units = _parse_units(args.units)
         for u in units:
             policies[u] = act

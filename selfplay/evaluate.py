@@ -17,7 +17,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from arena import PAPER, ArenaConfig, VectorArena
+from arena import DEFAULT, ArenaConfig, VectorArena
 from arena.actions import HEAL_SLOT, MELEE_SLOT
 from arena.layout import U
 from arena.protocol import Policy
@@ -37,7 +37,7 @@ def first_weight_line(w_first: np.ndarray, k: int) -> np.ndarray:
 
 
 def evaluate_contextual(policy: Policy, w_dmg: Sequence[float] = W_GRID, episodes: int = 64,
-                        seed: int = 0, config: ArenaConfig = PAPER) -> list[dict]:
+                        seed: int = 0, config: ArenaConfig = DEFAULT) -> list[dict]:
     """One row per w_dmg: the learner's mean damage dealt, HP healed, casts, returns, wins."""
     grid = np.asarray(w_dmg, float)
     names = config.subrewards
@@ -76,7 +76,7 @@ def evaluate_contextual(policy: Policy, w_dmg: Sequence[float] = W_GRID, episode
 
 
 def win_rate(policy: Policy, w: Sequence[float] | None = None, episodes: int = 32,
-             seed: int = 0, config: ArenaConfig = PAPER) -> float:
+             seed: int = 0, config: ArenaConfig = DEFAULT) -> float:
     """Share of episodes a team of three policy units (weights ``w``; default one-hot on the
     first sub-reward, the paper's attacker) wins against three heuristic bots, by Derk's
     score (unit kill 4, statue kill 13)."""

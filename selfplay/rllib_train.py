@@ -1,7 +1,9 @@
 """Train the contextual policy with RLlib's PPO on Ray, then export it to our format.
 
-    python -m selfplay.rllib_train --env-runners 2 --iterations 20 --out runs/rllib \\
-        --subrewards damage_to_units,hp_healed
+    python -m selfplay.rllib_train --env-runners 2 --iterations 20 --out runs/rllib
+
+trains in the default game (sub-rewards damage_to_units,hp_healed; ``--arena paper`` for the
+paper's literal dmg,heal).
 
 The RLlib analogue of ``python -m selfplay.train --mode shared``: one network shared by all
 six units (parameter sharing), each unit drawing its w per episode (``--context``), the

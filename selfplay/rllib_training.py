@@ -68,11 +68,13 @@ class RLlibConfig:
     """Ray cluster to join (e.g. auto or HEAD_IP:6379); default: start a local Ray."""
     num_cpus: int | None = None
     """CPUs of the local Ray when no address is given (default: all of this machine's)."""
-    arena: str = "paper"
-    """Arena preset (arena.config.PRESETS): paper, paper_fixed, derk_events, pistol, events."""
+    arena: str = "default"
+    """Arena preset (arena.config.PRESETS): default (the shipped policy's game, sub-rewards
+    damage_to_units,hp_healed; derk_events is the same), paper (the paper's literal dmg,heal),
+    paper_fixed, pistol, events."""
     subrewards: tuple[str, ...] | None = None
     """Sub-rewards phi the policy learns and w weighs, names from arena.config.ALL_SUBREWARDS,
-    e.g. damage_to_units,hp_healed (default: the arena preset's)."""
+    e.g. dmg_fixed,heal_fixed (default: the arena preset's)."""
     context: str = "one_hot"
     """How each unit draws w every episode: one_hot, dirichlet, mix or grid (as
     selfplay.train --context)."""

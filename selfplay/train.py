@@ -1,18 +1,25 @@
 """Train a contextual policy for the battle arena by self-play (Algorithm 2, lines 1-4).
 
-    python -m selfplay.train --preset derk --out runs/derk --mode shared \\
-        --total-steps 10000000 --ppo episodes_per_update=1 norm_adv_per_context=true
+    crlirl-train --out runs/derk
+
+trains the recommended recipe, the shipped policy's (irl/data/derk_policy_v2.pt): the default
+game's sub-rewards damage_to_units,hp_healed, all six units learning one network (--mode
+shared), 2,000,000 learner steps, the derk PPO preset with episodes_per_update=1 and
+norm_adv_per_context=true. The paper's own run is
+
+    crlirl-train --out runs/paper --arena paper --mode frozen --total-steps 10000000 --ppo
+
+(--ppo alone drops the recipe's two PPO overrides; --ppo KEY=VALUE ... adds to them).
+``--arena PRESET`` and ``--subrewards a,b`` choose the sub-rewards phi the policy learns,
+``--context`` how w is drawn each episode.
 
 ``--env mo-gymnasium:ENV_ID`` trains on an MO-Gymnasium environment instead (its options:
-``python -m selfplay.train --env mo-gymnasium:deep-sea-treasure-v0 --help``; see
-:mod:`selfplay.mo_training`).
+``--env mo-gymnasium:deep-sea-treasure-v0 --help``; see :mod:`selfplay.mo_training`).
 
-``--arena PRESET`` and ``--subrewards a,b`` choose the sub-rewards phi the policy learns (e.g.
-``--subrewards damage_to_units,hp_healed``), ``--context`` how w is drawn each episode.
-
-Every option is a field of :class:`selfplay.training.TrainConfig`; see that module for what a
-run writes. ``--record-every N`` records the learner every N updates into OUT/replays with
-:mod:`replays` (this command line is the one place self-play meets the recorder).
+Every option is a field of :class:`selfplay.train_config.TrainConfig`; see
+:mod:`selfplay.training` for what a run writes. ``--record-every N`` records the learner every
+N updates into OUT/replays with :mod:`replays` (this command line is the one place self-play
+meets the recorder).
 """
 
 from __future__ import annotations
@@ -24,27 +31,28 @@ from pathlib import Path
 
 import numpy as np
 
-from arena import PAPER, ArenaConfig
-from arena.cli import add_dataclass_arguments, fields_help, from_namespace
+from arena import DEFAULT, ArenaConfig
+from arena.cli import add_dataclass_arguments, fields_help, from_namespace, prog_name
 from replays import play_episode, write_recording
 from selfplay import mo_training
 from selfplay.bots import HeuristicBot
 from selfplay.policy import ContextualActorCritic
 from selfplay.ppo import PPOConfig
+from selfplay.train_config import RECOMMENDED_PPO, ppo_from_cli
 from selfplay.training import RECOMMENDED, TrainConfig, load_arena_policy, to_args, train
 
 __all__ = ["RECOMMENDED", "load_arena_policy", "main", "parser", "recommended_args"]
 
 
 def recommended_args() -> list[str]:
-    """The recommended settings as command-line arguments."""
+    """The recommended settings as command-line arguments: none, they are the defaults."""
     return to_args(TrainConfig(out="_", **RECOMMENDED))[2:]
 
 
 def record_progress(policy: ContextualActorCritic, folder: Path, update: int, seed: int,
-                    config: ArenaConfig = PAPER) -> None:
-    """One rerun file: the learner (home_0) at each one-hot w (for the paper: the attacker
-    at (1, 0) beside the healer at (0, 1)), heuristic bots on the other units."""
+                    config: ArenaConfig = DEFAULT) -> None:
+    """One rerun file: the learner (home_0) at each one-hot w (for two sub-rewards: the
+    attacker at (1, 0) beside the healer at (0, 1)), heuristic bots on the other units."""
     names = config.subrewards
     episodes = {
         name: play_episode({0: policy.act}, config, seed=seed + update, weights=w,
@@ -54,27 +62,38 @@ def record_progress(policy: ContextualActorCritic, folder: Path, update: int, se
     write_recording(folder / f"update_{update:05d}.rrd", episodes, name=f"update {update}")
 
 
+PROG = ("selfplay.train", "crlirl-train")
+
+
 def parser() -> argparse.ArgumentParser:
+    defaults = TrainConfig(out="_").ppo_config()
     p = argparse.ArgumentParser(
-        prog="python -m selfplay.train", description=__doc__,
-        epilog=fields_help(PPOConfig, "PPOConfig fields for --ppo KEY=VALUE (the derk preset "
-                                      "overrides some defaults; see selfplay.ppo.PRESETS):"),
+        prog=prog_name(*PROG), description=__doc__,
+        epilog=fields_help(PPOConfig, "PPOConfig fields for --ppo KEY=VALUE, with the values a "
+                                      "run with the default options trains with (the derk "
+                                      "preset, --total-steps, and the recipe's --ppo items; "
+                                      "--preset nav5d starts from Table 1's navigation "
+                                      "column instead):", values=defaults),
         formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="derk", help="derk (the battle arena, the default) or "
                    "mo-gymnasium:ENV_ID (then see --env mo-gymnasium:ENV_ID --help)")
     add_dataclass_arguments(p, TrainConfig, skip=("ppo",))
-    p.add_argument("--ppo", nargs="*", default=[], metavar="KEY=VALUE",
-                   help="override PPOConfig fields, e.g. --ppo episodes_per_update=1 "
-                        "num_epochs=10 (see selfplay.ppo.PPOConfig)")
+    p.add_argument("--ppo", nargs="*", default=None, metavar="KEY=VALUE",
+                   help="override PPOConfig fields, applied after the recipe's "
+                        f"{' '.join(RECOMMENDED_PPO)} (a later KEY wins), e.g. --ppo "
+                        "num_epochs=10; --ppo with no items: none, the plain preset")
     return p
 
 
 def mo_parser() -> argparse.ArgumentParser:
     """The options of ``--env mo-gymnasium:ENV_ID`` (fields of MOTrainConfig)."""
     p = argparse.ArgumentParser(
-        prog="python -m selfplay.train --env mo-gymnasium:ENV_ID",
+        prog=f"{prog_name(*PROG)} --env mo-gymnasium:ENV_ID",
         description=mo_training.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog=fields_help(PPOConfig, "PPOConfig fields for --ppo KEY=VALUE (nav5d preset):"))
+        epilog=fields_help(PPOConfig, "PPOConfig fields for --ppo KEY=VALUE, with the nav5d "
+                                      "preset's values (--total-steps, --num-envs and the "
+                                      "env's time limit set total_steps, num_arenas and "
+                                      "episode_length):"))
     p.add_argument("--env", required=True, help="mo-gymnasium:ENV_ID, e.g. "
                    "mo-gymnasium:deep-sea-treasure-v0 or mo-gymnasium:mo-mountaincar-v0")
     add_dataclass_arguments(p, mo_training.MOTrainConfig, skip=("env_id", "ppo", "env_kwargs"))
@@ -124,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     p = parser()
     args = p.parse_args(argv)
     try:
-        config = from_namespace(TrainConfig, args, ppo=tuple(args.ppo))
+        config = from_namespace(TrainConfig, args, ppo=ppo_from_cli(args.ppo))
     except ValueError as exc:
         p.error(str(exc))
     hook = None

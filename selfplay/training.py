@@ -1,10 +1,12 @@
 """Self-play training of a contextual policy for the battle arena (Algorithm 2, lines 1-4).
 
 One policy pi(a | s, w) learns for every reward weighting w at once: each episode every
-learner gets a random one-hot w (Dirichlet with alpha -> 0), and is rewarded w . phi. With
-``mode="frozen"`` one unit per arena learns and the other five are a frozen copy of the
-learner, refreshed every 20 updates (Section 4.2.2); ``"pool"`` plays a pool of past
-snapshots, ``"shared"`` lets all six units learn with one shared network.
+learner gets a random one-hot w (Dirichlet with alpha -> 0), and is rewarded w . phi.
+:class:`TrainConfig` (in :mod:`selfplay.train_config`) defaults to the recommended recipe,
+the shipped policy's: ``mode="shared"`` lets all six units learn one network. With
+``mode="frozen"`` (the paper's) one unit per arena learns and the other five are a frozen
+copy of the learner, refreshed every 20 updates (Section 4.2.2); ``"pool"`` plays a pool of
+past snapshots.
 
 :func:`train` writes to ``config.out``: ``config.json``; ``progress.csv`` and TensorBoard
 scalars under ``tb/`` (episode sub-reward returns per context archetype, win rate against
@@ -32,136 +34,40 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from arena import OBSERVATION_NAMES, PAPER, ArenaConfig, VectorArena
+from arena import OBSERVATION_NAMES, ArenaConfig, VectorArena
 from arena.atomic import atomic_write_text
-from arena.cli import parse_overrides, positive_int
-from arena.config import PRESETS as ARENA_PRESETS
+from arena.trained import policy_config
 from selfplay.checkpoint import (
     ContextualPolicy,
     load_trainer_state,
     save_policy,
     save_trainer_state,
 )
-from selfplay.context import CONTEXTS, archetype_returns, context_sampler
+from selfplay.context import archetype_returns, context_sampler
 from selfplay.evaluate import W_GRID, contextual_checks, evaluate_contextual, format_table
 from selfplay.evaluate import win_rate as heuristic_win_rate
 from selfplay.policy import ContextualActorCritic
-from selfplay.ppo import PRESETS, PPOConfig, PPOTrainer
+from selfplay.ppo import PPOConfig, PPOTrainer
 from selfplay.progress_log import Logger, csv_fields
-from selfplay.schedule import MODES, SelfPlayConfig, SelfPlayOpponent, learner_rows
+from selfplay.schedule import SelfPlayConfig, SelfPlayOpponent, learner_rows
+from selfplay.train_config import (
+    PAPER_RECIPE,
+    RECOMMENDED,
+    RECOMMENDED_PPO,
+    TrainConfig,
+    check_arena_choice,
+    chosen_arena,
+    command_line,
+    to_args,
+)
 
+__all__ = [
+    "EVAL_SPAWN_KEY", "PAPER_RECIPE", "RECOMMENDED", "RECOMMENDED_PPO", "Run", "TrainConfig",
+    "UpdateHook", "build", "check_arena_choice", "chosen_arena", "command_line", "finish_run",
+    "git_commit", "load_arena_policy", "policy_arena_config", "policy_metadata",
+    "progress_row", "start_run", "to_args", "train", "train_loop", "train_policy",
+]
 
-def chosen_arena(arena: str, subrewards: tuple[str, ...] | None, owner: str) -> ArenaConfig:
-    """The arena preset ``arena`` with ``subrewards`` (None: the preset's own)."""
-    base = ARENA_PRESETS[arena]
-    if subrewards is None:
-        return base
-    try:
-        return base.replace(subrewards=subrewards)
-    except ValueError as exc:
-        raise ValueError(f"{owner}.subrewards: {exc}") from None
-
-
-def check_arena_choice(config: Any, owner: str) -> None:
-    """Validate a frozen run config's ``arena``, ``context`` and ``subrewards`` (made a
-    tuple), so unknown names fail before any work, naming the known ones."""
-    if config.arena not in ARENA_PRESETS:
-        raise ValueError(f"{owner}.arena: expected one of {sorted(ARENA_PRESETS)}, "
-                         f"got {config.arena!r}")
-    if config.context not in CONTEXTS:
-        raise ValueError(f"{owner}.context: expected one of {list(CONTEXTS)}, "
-                         f"got {config.context!r}")
-    if config.subrewards is not None:
-        object.__setattr__(config, "subrewards", tuple(config.subrewards))
-    chosen_arena(config.arena, config.subrewards, owner)
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """One self-play training run."""
-
-    out: str
-    """Run folder (created if missing)."""
-    preset: str = "derk"
-    """PPO hyperparameters of Table 1: derk or nav5d."""
-    arena: str = "paper"
-    """Arena preset (arena.config.PRESETS): paper, paper_fixed, derk_events, pistol, events."""
-    subrewards: tuple[str, ...] | None = None
-    """Sub-rewards phi the policy learns and w weighs, names from arena.config.ALL_SUBREWARDS,
-    e.g. damage_to_units,hp_healed (default: the arena preset's; the paper: dmg,heal)."""
-    context: str = "one_hot"
-    """How each episode draws w: one_hot (the paper's Dirichlet alpha -> 0), dirichlet
-    (Dirichlet(1), uniform on the simplex), mix (half one-hot, half Dirichlet(1)) or grid
-    (evenly spaced w: 11 points for K = 2, every 0.1 step of the simplex for K > 2)."""
-    total_steps: int | None = None
-    """Learner transitions to train for (default: the preset's N_total)."""
-    seed: int = 0
-    """Seed of everything: arenas, network initialisation, contexts, action sampling."""
-    resume: bool = False
-    """Continue from OUT/checkpoint.pt if it exists (bit-identical to an uninterrupted run)."""
-    mode: str = "frozen"
-    """frozen: one learner per arena against a frozen copy (the paper); pool: against past
-    snapshots; shared: all six units learn one network."""
-    refresh_every: int = 20
-    """Updates between copies of the learner into the frozen bots (paper: 20)."""
-    arenas: int | None = None
-    """Arenas stepped together (default: the preset's N_arenas)."""
-    hidden: tuple[int, ...] | None = None
-    """Hidden layer widths, e.g. 128,128 (default: the preset's)."""
-    ppo: tuple[str, ...] = ()
-    """PPOConfig fields to override as KEY=VALUE, e.g. episodes_per_update=1 num_epochs=10."""
-    checkpoint_every: int = 5
-    """Updates between atomic checkpoints."""
-    eval_every: int = 5
-    """Updates between win-rate checks against heuristic bots (0: never)."""
-    eval_episodes: int = 64
-    """Episodes per w_dmg in the final evaluation."""
-    record_every: int = 0
-    """Updates between rerun recordings of the learner into OUT/replays (0: off)."""
-    threads: int = 1
-    """Torch threads (1: more threads slow small MLPs on a busy machine)."""
-    quiet: bool = False
-    """No progress bar or table."""
-
-    def __post_init__(self) -> None:
-        if self.preset not in PRESETS:
-            raise ValueError(f"TrainConfig.preset: expected one of {sorted(PRESETS)}, "
-                             f"got {self.preset!r}")
-        check_arena_choice(self, "TrainConfig")
-        if self.mode not in MODES:
-            raise ValueError(f"TrainConfig.mode: expected one of {list(MODES)}, got {self.mode!r}")
-        for name in ("refresh_every", "checkpoint_every", "eval_episodes", "threads"):
-            positive_int("TrainConfig", name, getattr(self, name))
-        for name in ("total_steps", "arenas"):
-            if getattr(self, name) is not None:
-                positive_int("TrainConfig", name, getattr(self, name))
-        object.__setattr__(self, "ppo", tuple(self.ppo))
-        self.ppo_config()  # unknown or mistyped overrides fail here, before any work
-
-    def arena_config(self) -> ArenaConfig:
-        """The arena the policy trains in: the preset with this run's sub-rewards."""
-        return chosen_arena(self.arena, self.subrewards, "TrainConfig")
-
-    def ppo_config(self) -> PPOConfig:
-        """The preset with this run's changes applied."""
-        changes: dict[str, Any] = {"preset": self.preset}
-        if self.total_steps is not None:
-            changes["total_steps"] = self.total_steps
-        if self.arenas is not None:
-            changes["num_arenas"] = self.arenas
-        if self.hidden is not None:
-            changes["hidden_sizes"] = tuple(self.hidden)
-        changes.update(parse_overrides(PPOConfig, self.ppo, option="--ppo"))
-        return dataclasses.replace(PRESETS[self.preset], **changes)
-
-
-# The settings the shipped policy (irl/data/derk_policy_v2.pt) comes from, chosen for
-# identifiability on validation seeds (README, "Training a contextual policy"): the Derk
-# event pair, 2M learner steps. The first shipped policy was the paper's pair at 10M.
-RECOMMENDED: dict[str, Any] = {
-    "mode": "shared", "total_steps": 2_000_000, "subrewards": ("damage_to_units", "hp_healed"),
-    "ppo": ("episodes_per_update=1", "norm_adv_per_context=true"),
-}
 
 UpdateHook = Callable[[ContextualActorCritic, int], None]
 """Called as ``hook(policy, update)`` after every update (e.g. to record a replay)."""
@@ -183,17 +89,12 @@ def policy_metadata(arena_config: ArenaConfig, ppo: PPOConfig, **extra: Any) -> 
 
 def policy_arena_config(policy: ContextualPolicy) -> ArenaConfig:
     """The arena a policy was trained in, from its checkpoint (``arena_config``, with its
-    ``subreward_names``); the paper's for a file that stores neither."""
-    meta = policy.metadata
-    stored = meta.get("arena_config")
-    config = ArenaConfig.from_dict(stored) if stored else PAPER
-    names = meta.get("subreward_names")
-    if names is not None and tuple(names) != config.subrewards:
-        try:
-            config = config.replace(subrewards=tuple(names))
-        except ValueError:
-            raise ValueError(f"policy subreward_names {names} are not sub-rewards of the arena "
-                             f"(arena.config.ALL_SUBREWARDS)") from None
+    ``subreward_names``); the paper's for a file that stores neither (such files predate
+    both keys, and were all trained in it). :func:`arena.trained.policy_config` reads it."""
+    config = policy_config(policy)
+    if config is None:
+        raise ValueError(f"policy: expected a checkpoint's policy with a metadata dict, got "
+                         f"{type(policy).__name__}")
     return config
 
 
@@ -386,33 +287,10 @@ def train(args: TrainConfig, on_update: UpdateHook | None = None) -> dict:
     return finish_run(run, train_loop(run, on_update))
 
 
-def command_line(config: TrainConfig) -> str:
-    """The ``python -m selfplay.train`` command that runs ``config``."""
-    return " ".join(["python -m selfplay.train", *to_args(config)])
-
-
-def to_args(config: TrainConfig) -> list[str]:
-    """Command-line arguments of ``python -m selfplay.train`` for ``config``."""
-    out: list[str] = []
-    for f in dataclasses.fields(TrainConfig):
-        value = getattr(config, f.name)
-        if value == f.default:
-            continue
-        flag = "--" + f.name.replace("_", "-")
-        if isinstance(value, bool):
-            out.append(flag)
-        elif f.name == "ppo":
-            out += [flag, *value]
-        elif isinstance(value, tuple):
-            out += [flag, ",".join(str(v) for v in value)]
-        else:
-            out += [flag, str(value)]
-    return out
-
-
 def train_policy(out_dir: str | os.PathLike, seed: int = 0, **overrides: Any) -> Path:
-    """Train the Derk contextual policy with the recommended settings (``overrides`` replace
-    any of them) into ``out_dir/policy_training``; returns the path of ``policy.pt``."""
+    """Train the Derk contextual policy with the recommended settings (TrainConfig's
+    defaults; ``overrides`` replace any of them, e.g. ``**PAPER_RECIPE``) into
+    ``out_dir/policy_training``; returns the path of ``policy.pt``."""
     run = Path(out_dir) / "policy_training"
-    train(TrainConfig(out=str(run), seed=seed, **{**RECOMMENDED, **overrides}))
+    train(TrainConfig(out=str(run), seed=seed, **overrides))
     return run / "policy.pt"
