@@ -180,7 +180,9 @@ def _parse_meta(path: Path, raw: np.ndarray) -> dict[str, Any]:
     return meta
 
 
-def _check_expect(path: Path, meta: dict, expect: dict | None) -> None:
+def check_expected(path: str | os.PathLike, meta: dict, expect: dict | None) -> None:
+    """Raise ValueError naming ``path`` and every key of ``expect`` (metadata the policy or
+    env has) that ``meta`` (a demonstrations file's) differs in."""
     problems = []
     for key, want in (expect or {}).items():
         got = meta.get(key, meta.get("extra", {}).get(key))
@@ -209,7 +211,7 @@ def load_demos(path: str | os.PathLike, expect: dict[str, Any] | None = None) ->
     meta = _parse_meta(path, arrays.pop("metadata_json"))
     _check_layout(path, arrays, meta)
     _check_values(path, arrays, meta)
-    _check_expect(path, meta, expect)
+    check_expected(path, meta, expect)
     try:
         traj = Trajectories(**arrays, subreward_names=tuple(meta["subreward_names"]),
                             observation_names=tuple(meta["observation_names"]),

@@ -190,7 +190,7 @@ def test_response_and_infer_cli_amortised(tmp_path: Path, capsys) -> None:
     meta = {"observation_names": list(env.observation_names),
             "subreward_names": list(env.subreward_names), "env_config": env_config_dict(env)}
     ckpt = save_policy(tmp_path / "pol.pt", pol, meta)
-    resp = tmp_path / "pol.response.npz"
+    resp = tmp_path / "models" / "pol.response.npz"  # not beside the policy: given by hand
     assert response_main(["--policy", str(ckpt), "--out", str(resp), "--episodes", "6",
                           "--grid", "5", "--no-progress"]) == 0  # fmt: skip
     pop = record_population(pol, nav_factory, np.array([[0.2, 0.8], [0.7, 0.3]]), episodes=5,
@@ -219,7 +219,7 @@ def test_response_and_infer_cli_amortised(tmp_path: Path, capsys) -> None:
     rows = json.loads((out / "recovered_weights.json").read_text())["users"]
     assert all(abs(r["p_sampled"] + r["p_greedy"] - 1) < 1e-9 for r in rows)
     # Two rates of random actions: each player's rate is read between them, with its interval.
-    noisy = tmp_path / "pol.random0.5.response.npz"
+    noisy = tmp_path / "models" / "pol.random0.5.response.npz"
     assert response_main(["--policy", str(ckpt), "--out", str(noisy), "--episodes", "6",
                           "--grid", "5", "--epsilon", "0.5", "--no-progress"]) == 0
     assert infer_main([*args, "--response", str(resp), str(noisy)]) == 0
@@ -241,6 +241,14 @@ def test_response_and_infer_cli_amortised(tmp_path: Path, capsys) -> None:
         assert r["env_steps"] == 3 * 2 * NAV.max_steps  # K iterations of N_sim episodes
         assert abs(r["w_hat_goal_0"] + r["w_hat_goal_1"] - 1) < 1e-9
         assert r["w_hat_goal_0"] != r["amortised_goal_0"]  # it moved from the start
+    # A response model lying beside the policy (<stem>.response.npz, as the shipped ones do)
+    # is the default: used as it is, nothing simulated.
+    beside = tmp_path / "pol.response.npz"
+    beside.write_bytes(resp.read_bytes())
+    (out / "response_model.npz").unlink()
+    assert infer_main(args) == 0
+    summary = json.loads((out / "recovered_weights.json").read_text())["summary"]
+    assert summary["response"] == [str(beside)] and not (out / "response_model.npz").exists()
 
 
 def test_rationality_levels_tell_greedy_from_sampling_players(model: ResponseModel) -> None:

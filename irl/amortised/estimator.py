@@ -328,14 +328,15 @@ class AmortisedEstimator:
         step = self.config.chunk
         post = Posterior.concat([_chunk(tables, stats.select(slice(i, i + step)), self.config)
                                  for i in range(0, len(stats.count), step)])  # fmt: skip
-        return replace(post, levels=self.levels, subreward_names=self.model.subreward_names)
+        return replace(post, levels=self.levels, subreward_names=self.model.subreward_names,
+                       level_prior=None if level_prior is None else np.exp(tables.log_prior))
 
-    def infer_demos(self, demos: Trajectories, users: Sequence[int] | None = None,
-                    population_prior: bool = False) -> Posterior:
-        """Every player's posterior from a demonstrations file's episodes (one row per user
-        id, in ``users`` order; default: every user of ``demos``), their sub-rewards checked
-        against the model's. ``population_prior`` fits the prior over the rationality
-        levels to these players first (:meth:`fit_level_prior`)."""
+    def demo_stats(self, demos: Trajectories, users: Sequence[int] | None = None
+                   ) -> tuple[np.ndarray, PlayerStats]:
+        """(user ids, their feature statistics) of a demonstrations file's episodes, one row
+        per user in ``users`` order (default: every user of ``demos``); the demos'
+        sub-rewards are checked against the model's, and a user without episodes or listed
+        twice raises ValueError naming them."""
         known = [int(u) for u in demos.user_ids()]
         ids = known if users is None else [int(u) for u in users]
         missing = sorted(set(ids) - set(known))
@@ -346,8 +347,16 @@ class AmortisedEstimator:
             raise ValueError(f"users listed twice: {sorted({u for u in ids if ids.count(u) > 1})}")
         returns = demos.returns()
         stats = self.stats([returns[demos.users == u] for u in ids], demos.subreward_names)
+        return np.asarray(ids, np.int64), stats
+
+    def infer_demos(self, demos: Trajectories, users: Sequence[int] | None = None,
+                    population_prior: bool = False) -> Posterior:
+        """Every player's posterior from a demonstrations file's episodes (rows and checks
+        as :meth:`demo_stats`); ``population_prior`` fits the prior over the rationality
+        levels to these players first (:meth:`fit_level_prior`)."""
+        ids, stats = self.demo_stats(demos, users)
         prior = self.fit_level_prior(stats) if population_prior else None
-        return replace(self.infer(stats, prior), players=np.asarray(ids, np.int64))
+        return replace(self.infer(stats, prior), players=ids)
 
     def __call__(self, returns: np.ndarray | Sequence[np.ndarray],
                  subreward_names: Sequence[str] | None = None) -> Posterior:

@@ -1,0 +1,180 @@
+"""The options of ``python -m irl.infer``, declared once as a frozen dataclass.
+
+Every field is one command-line option (:func:`arena.cli.add_dataclass_arguments`; its
+docstring is the option's help). The estimators' own settings reach the command line whole:
+``--amortised KEY=VALUE`` sets any :class:`irl.amortised.AmortisedConfig` field, ``--design
+KEY=VALUE`` any :class:`irl.response.DesignConfig` field of a response model simulated here,
+``--irl KEY=VALUE`` any :class:`irl.gradient.IRLConfig` field. The older one-setting flags
+(``--level``, ``--response-episodes``, ``--response-grid``, ``--iterations``, ``--lr``,
+``--n-sim``, ``--init``) stay as shorthands for one release.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+from arena.cli import option, parse_overrides, positive_int
+from irl.amortised import AmortisedConfig
+from irl.gradient import PRESETS, IRLConfig
+from irl.response import DesignConfig
+from irl.shipped import DEFAULT_POLICY
+from selfplay.bots import BOTS
+
+__all__ = ["InferOptions"]
+
+_GRADIENT_SHORTHANDS = ("iterations", "lr", "n_sim", "init")
+
+
+@dataclass(frozen=True)
+class InferOptions:
+    """One run of ``python -m irl.infer``."""
+
+    demos: str
+    """Demonstrations file (.npz, format in irl/demos.py): the players' episodes."""
+    out: str
+    """Folder for the results (created)."""
+    policy: str = str(DEFAULT_POLICY)
+    """Contextual policy checkpoint (selfplay.checkpoint.save_policy) trained on the same game
+    as the demos; default: the shipped policy, irl/data/derk_policy_v2.pt."""
+    method: str | None = field(default=None, metadata=option(choices=("amortised", "gradient")))
+    """amortised (the default: posteriors from the response models, with intervals; more
+    accurate on every population measured) or gradient (the paper's population IRL,
+    simulating per player; chosen by default when --preset, --irl or a gradient shorthand
+    is given)."""
+    response: tuple[str, ...] = field(default=(), metadata=option(nargs="+", metavar="FILE"))
+    """Amortised: response model file(s) of this policy and env (python -m irl.response; one
+    per rationality level, e.g. a sampling and a --deterministic one; with two or more
+    --epsilon rates each player's rate is read continuously between them and reported as
+    epsilon with its interval). Default: the models shipped beside the policy
+    (<stem>.response.npz, <stem>.greedy.response.npz), else one simulated here and saved
+    to OUT."""
+    greedy_level: bool = False
+    """Amortised, no response model given or shipped: also simulate the policy acting
+    greedily and infer each player's rationality level (sampling or greedy) jointly with w."""
+    population_prior: bool = False
+    """Amortised, several levels: fit the prior over the rationality levels to these players
+    (empirical Bayes; written as level_prior in the summary) instead of one share per kind of
+    player."""
+    ensemble: tuple[str, ...] = field(default=(), metadata=option(nargs="+", metavar="FILE"))
+    """Amortised: response models of other policies trained the same way (other seeds); their
+    spread around this policy widens every interval, for players who are not exactly this
+    policy."""
+    refine: int = 0
+    """Amortised: then run this many gradient-IRL iterations (the --preset's other settings)
+    from every player's posterior mean; w becomes the refined one, the intervals stay the
+    amortised posterior's (0: no refinement)."""
+    amortised: tuple[str, ...] = field(default=(), metadata=option(nargs="*",
+                                                                   metavar="KEY=VALUE"))
+    """AmortisedConfig fields to override, e.g. --amortised level=0.8 covariance=pooled (the
+    fields are listed below)."""
+    level: float | None = None
+    """Amortised: credible level of the intervals (default 0.9); shorthand for --amortised
+    level=X."""
+    design: tuple[str, ...] = field(default=(), metadata=option(nargs="*", metavar="KEY=VALUE"))
+    """DesignConfig fields of a response model simulated here, e.g. --design episodes=256
+    grid=21 (default: DesignConfig's 512 episodes x 41 points; seed and learner unit are
+    --seed's and --learner-unit's)."""
+    response_episodes: int | None = None
+    """Amortised: episodes per design point of a response model simulated here; shorthand
+    for --design episodes=N."""
+    response_grid: int | None = None
+    """Amortised: design points per axis of a response model simulated here; shorthand for
+    --design grid=N."""
+    preset: str | None = field(default=None, metadata=option(choices=tuple(sorted(PRESETS))))
+    """Gradient: Table 2's hyperparameters to start from (default: derk)."""
+    irl: tuple[str, ...] = field(default=(), metadata=option(nargs="*", metavar="KEY=VALUE"))
+    """Gradient: IRLConfig fields to override after the preset, e.g. --irl iterations=80
+    average_last=10."""
+    iterations: int | None = None
+    """Gradient: IRL iterations I; shorthand for --irl iterations=N."""
+    lr: float | None = None
+    """Gradient: Adam learning rate on nu; shorthand for --irl lr=X."""
+    n_sim: int | None = None
+    """Gradient: episodes simulated per user per iteration; shorthand for --irl n_sim=N."""
+    init: str | None = field(default=None, metadata=option(choices=("random", "uniform")))
+    """Gradient: initial weights, random nu (the paper) or uniform w; shorthand for --irl
+    init=X."""
+    seed: int = 0
+    """Root seed; per-user seeds derive from (seed, user id), so any --users subset gives the
+    same per-user result."""
+    bot: str = field(default="heuristic", metadata=option(choices=tuple(sorted(BOTS))))
+    """Policy of the units the player does not control (arena only; the paper's IRL uses the
+    heuristic bot)."""
+    learner_unit: int = 0
+    """Arena unit (0-5) the player is simulated on (0 = home_0)."""
+    users: tuple[int, ...] = field(default=(), metadata=option(nargs="*", metavar="ID"))
+    """Solve only these user ids (a shard; default: every user of the demos)."""
+    shard_size: int | None = None
+    """Gradient: users per batched rollout (bounds memory)."""
+    plots: int = 20
+    """Gradient: convergence PNGs for the first N users (0: none)."""
+    smooth: int = 1
+    """Moving-average window of the convergence plots (the paper uses 50 for 1200
+    iterations)."""
+    threads: int = 1
+    """Torch CPU threads (1: the policy's batches are small, and more threads mostly wait on
+    each other, many times slower on a busy machine)."""
+    no_progress: bool = False
+    """Hide the progress bar."""
+    ray: str | None = field(default=None, metadata=option(nargs="?", const="local",
+                                                          metavar="ADDRESS"))
+    """Run on Ray (pip install 'crlirl[ray]'): gradient IRL's user shards, the response
+    model's design points and the amortised per-player inference as Ray tasks, the same
+    results as without; ADDRESS is a cluster (auto, HOST:6379), none starts a local Ray."""
+    ray_shards: int | None = None
+    """With --ray: shards (default: one per CPU of the Ray cluster)."""
+
+    def __post_init__(self) -> None:
+        for name in ("threads", "smooth"):
+            positive_int("InferOptions", name, getattr(self, name))
+        for name in ("shard_size", "ray_shards", "response_episodes", "response_grid"):
+            if getattr(self, name) is not None:
+                positive_int("InferOptions", name, getattr(self, name))
+        for name in ("refine", "plots", "learner_unit"):
+            if isinstance(getattr(self, name), bool) or getattr(self, name) < 0:
+                raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got "
+                                 f"{getattr(self, name)!r}")
+        if len(set(self.users)) != len(self.users):
+            twice = sorted({u for u in self.users if self.users.count(u) > 1})
+            raise ValueError(f"--users lists {twice} more than once")
+        # Every estimator setting is checked now, before any file is read.
+        self.amortised_config()
+        self.design_config()
+        self.irl_config()
+
+    def chosen_method(self) -> str:
+        """--method, else gradient when a gradient-IRL option was given, else amortised."""
+        if self.method:
+            return self.method
+        given = [self.preset, self.irl or None, *(getattr(self, n) for n in _GRADIENT_SHORTHANDS)]
+        return "gradient" if any(v is not None for v in given) else "amortised"
+
+    def amortised_config(self) -> AmortisedConfig:
+        changes: dict[str, Any] = {} if self.level is None else {"level": self.level}
+        changes |= parse_overrides(AmortisedConfig, self.amortised, option="--amortised")
+        return _built(AmortisedConfig, changes, "--amortised")
+
+    def design_config(self) -> DesignConfig:
+        changes: dict[str, Any] = {"seed": self.seed, "learner_unit": self.learner_unit}
+        changes |= {k: v for k, v in (("episodes", self.response_episodes),
+                                      ("grid", self.response_grid)) if v is not None}
+        changes |= parse_overrides(DesignConfig, self.design, option="--design")
+        return _built(DesignConfig, changes, "--design")
+
+    def irl_config(self) -> IRLConfig:
+        changes = {n: getattr(self, n) for n in _GRADIENT_SHORTHANDS
+                   if getattr(self, n) is not None}
+        changes |= parse_overrides(IRLConfig, self.irl, option="--irl")
+        try:
+            return dataclasses.replace(PRESETS[self.preset or "derk"], **changes)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"--irl: {exc}") from None
+
+
+def _built(cls: type, changes: dict[str, Any], option_name: str) -> Any:
+    try:
+        return cls(**changes)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{option_name}: {exc}") from None

@@ -1,0 +1,132 @@
+"""From demonstrations to every player's posterior over w, in one call.
+
+    import irl
+
+    posterior = irl.infer_weights("players.npz")          # the shipped policy and its models
+    posterior.to_csv("weights.csv")
+    posterior.to_dataframe()                               # with pandas installed
+
+:func:`infer_weights` loads the policy and the demonstrations, checks that they describe the
+same game, takes the policy's response models (given, shipped beside the policy as
+``<stem>.response.npz`` and ``<stem>.greedy.response.npz``, or simulated once) and returns
+the amortised :class:`irl.amortised.Posterior` of every player. ``python -m irl.infer`` runs
+the same steps from the command line; gradient IRL (the paper's Algorithm 2) is
+:func:`irl.gradient.solve_population`.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
+from irl.compat import check_match, env_factory_from_config
+from irl.demos import check_expected, load_demos
+from irl.response import DesignConfig, ResponseModel, load_response
+from irl.response.simulate import build_response
+from irl.shipped import DEFAULT_POLICY, response_files
+from irl.trajectories import BotPolicy, Trajectories
+from selfplay.bots import BOTS
+from selfplay.checkpoint import ContextualPolicy
+
+__all__ = ["infer_weights", "load_inputs", "response_models"]
+
+PathLike = str | os.PathLike
+
+
+def load_inputs(policy: PathLike | ContextualPolicy, demos: PathLike | Trajectories
+                ) -> tuple[ContextualPolicy, Trajectories]:
+    """The policy and the demonstrations, the demos validated against what the policy was
+    trained on (observation names, sub-reward names, env config); ValueError names every
+    difference."""
+    if not isinstance(policy, ContextualPolicy):
+        policy = ContextualPolicy.load(policy)
+    expect: dict[str, Any] = {key: policy.metadata[key] for key in
+                              ("observation_names", "subreward_names", "env_config")
+                              if policy.metadata.get(key) is not None}  # fmt: skip
+    if isinstance(demos, Trajectories):
+        if "env_config" not in demos.metadata:
+            raise ValueError("the demonstrations' metadata has no env_config: record them "
+                             "with irl.simulate or load them with irl.load_demos")
+        meta = {**demos.metadata, "subreward_names": list(demos.subreward_names),
+                "observation_names": list(demos.observation_names)}
+        check_expected("the demonstrations", meta, expect)
+    else:
+        demos = load_demos(demos, expect=expect)
+    check_match(policy, env_factory_from_config(demos.metadata["env_config"]))
+    return policy, demos
+
+
+def default_bot(env_config: dict[str, Any]) -> BotPolicy | None:
+    """The units the player does not control: heuristic bots in the arena, none elsewhere."""
+    return BOTS["heuristic"]() if env_config.get("env", "VectorArena") == "VectorArena" else None
+
+
+def response_models(policy: ContextualPolicy, env_config: dict[str, Any],
+                    response: Sequence[PathLike | ResponseModel] | None = None,
+                    policy_path: PathLike | None = None, design: DesignConfig | None = None,
+                    greedy_level: bool = False, bot: BotPolicy | None = None,
+                    progress: bool = True, simulate: Any = None,
+                    save_dir: PathLike | None = None) -> list[ResponseModel]:
+    """The response models to infer with, each checked against ``policy`` and ``env_config``:
+    ``response`` (files or models) if given; else those shipped beside ``policy_path``; else
+    simulated here with ``design`` (the sampling policy, and with ``greedy_level`` the greedy
+    one too), saved to ``save_dir`` when given."""
+    if response:
+        return [load_response(r, policy, env_config) if not isinstance(r, ResponseModel)
+                else _checked(r, policy, env_config) for r in response]  # fmt: skip
+    shipped = response_files(policy_path) if policy_path is not None else []
+    if shipped:
+        return [load_response(path, policy, env_config) for path in shipped]
+    factory = env_factory_from_config(env_config)
+    bot = default_bot(env_config) if bot is None else bot
+    models = []
+    for greedy in (False, True) if greedy_level else (False,):
+        config = DesignConfig(**{**(vars(design) if design else {}), "deterministic": greedy})
+        model = build_response(policy, factory, config, bot, progress=progress,
+                               simulate=simulate)
+        model.check(env_config=env_config, where="the response model just simulated")
+        if save_dir is not None:
+            model.save(Path(save_dir) / f"response_model{'_greedy' if greedy else ''}.npz")
+        models.append(model)
+    return models
+
+
+def _checked(model: ResponseModel, policy: ContextualPolicy, env_config: dict[str, Any]
+             ) -> ResponseModel:
+    model.check(policy, env_config, where="the response model given")
+    return model
+
+
+def infer_weights(demos: PathLike | Trajectories,
+                  policy: PathLike | ContextualPolicy = DEFAULT_POLICY,
+                  response: Sequence[PathLike | ResponseModel] | None = None,
+                  config: AmortisedConfig | None = None, users: Sequence[int] | None = None,
+                  population_prior: bool = False, design: DesignConfig | None = None,
+                  progress: bool = True) -> Posterior:
+    """Every player's posterior over w from their demonstrations (amortised IRL).
+
+    Args:
+        demos: a demonstrations file (:mod:`irl.demos`) or :class:`irl.Trajectories`.
+        policy: the contextual policy (a checkpoint path or a loaded policy) trained on the
+            demonstrations' game; default: the shipped v2 policy.
+        response: its response models, files or :class:`irl.response.ResponseModel`; default:
+            the ones shipped beside ``policy`` (sampling and greedy), else one simulated here
+            with ``design`` (a few minutes; save it with ``python -m irl.response`` to reuse).
+        config: the estimator's settings (:class:`irl.amortised.AmortisedConfig`).
+        users: the user ids to infer, in this order (default: every user of ``demos``).
+        population_prior: fit the prior over the rationality levels to these players.
+        design: how a missing response model is simulated (:class:`irl.response.DesignConfig`).
+        progress: show a progress bar while simulating.
+
+    Returns:
+        The :class:`irl.amortised.Posterior`, one row per user with ``players`` their ids.
+    """
+    policy_path = None if isinstance(policy, ContextualPolicy) else policy
+    policy, demos = load_inputs(policy, demos)
+    models = response_models(policy, demos.metadata["env_config"], response, policy_path,
+                             design=design, progress=progress)
+    estimator = AmortisedEstimator(models, config or AmortisedConfig())
+    return estimator.infer_demos(demos, users, population_prior)
