@@ -9,7 +9,8 @@ from irl.demo import main
 from irl.response import load_response
 from irl.shipped import (
     DEFAULT_POLICY,
-    SHIPPED_CARD,
+    PAPER_PAIR_CARD,
+    PAPER_PAIR_POLICY,
     SHIPPED_CARD_V2,
     SHIPPED_POLICY,
     SHIPPED_POLICY_V2,
@@ -41,11 +42,10 @@ def test_demo_runs_end_to_end(tmp_path, capsys):
     assert summary["users"] == 4 and summary["env_steps_per_user"] == 3 * 2 * 150
 
 
-def test_shipped_policy_loads_for_the_paper_arena():
-    if not SHIPPED_POLICY.exists():  # pragma: no cover - the package ships one
-        raise AssertionError(f"missing {SHIPPED_POLICY}")
-    policy = load_arena_policy(SHIPPED_POLICY)
-    card = json.loads(SHIPPED_CARD.read_text())
+def test_the_paper_pair_policy_loads_for_the_paper_arena():
+    policy = load_arena_policy(PAPER_PAIR_POLICY)
+    assert policy.subreward_names == ["dmg", "heal"]
+    card = json.loads(PAPER_PAIR_CARD.read_text())
     assert card["command"].startswith("python -m selfplay.train")
     obs = np.zeros((4, 64), np.float32)
     assert policy(obs, np.tile([0.5, 0.5], (4, 1)), None).shape == (4, 5)
@@ -74,7 +74,7 @@ def test_demo_amortised_simulates_a_response_model_when_none_is_given(tmp_path, 
 def test_the_main_jobs_default_is_the_v2_policy_with_its_response_models():
     """The default policy plays the arena its card names, and the response models shipped
     beside it are of this very policy (their sha256 is checked), sampling then greedy."""
-    assert DEFAULT_POLICY == SHIPPED_POLICY_V2 != SHIPPED_POLICY
+    assert DEFAULT_POLICY == SHIPPED_POLICY_V2 == SHIPPED_POLICY != PAPER_PAIR_POLICY
     policy = load_arena_policy(SHIPPED_POLICY_V2)
     card = json.loads(SHIPPED_CARD_V2.read_text())
     assert policy.subreward_names == card["subrewards"] == ["damage_to_units", "hp_healed"]

@@ -60,7 +60,7 @@ def test_the_command_line_writes_its_figures(tmp_path, capsys):
     assert "standard-error floor for 128 episodes" in printed
     data = json.loads((tmp_path / "diagnose.json").read_text())
     assert data["summary"]["design_points"] == 3 and data["summary"]["subrewards"] == [
-        "dmg", "heal"]
+        "damage_to_units", "hp_healed"]  # the shipped policy plays the default game
     assert len(data["floor"]) == 3 and (tmp_path / "diagnose.png").stat().st_size > 1000
     assert (tmp_path / "diagnose.csv").read_text().count("\n") == 4
 
