@@ -108,9 +108,10 @@ def option(*aliases: str, **argparse_kwargs: Any) -> dict[str, Any]:
 
 
 def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type,
-                            skip: Sequence[str] = ()) -> None:
+                            skip: Sequence[str] = (), defaults: Any = None) -> None:
     """One ``--field-name`` option per field of ``cls`` (help: the field's docstring), with
-    the aliases and argparse keywords of the field's :func:`option` metadata."""
+    the aliases and argparse keywords of the field's :func:`option` metadata. ``defaults``
+    (an instance of ``cls``, e.g. a named preset) gives the defaults instead of the class."""
     hints, docs = _hints(cls), field_docs(cls)
     for f in dataclasses.fields(cls):
         if f.name in skip:
@@ -119,12 +120,15 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type,
         flags = ["--" + f.name.replace("_", "-"), *extra.pop("aliases", ())]
         default = f.default if f.default is not dataclasses.MISSING else (
             f.default_factory() if f.default_factory is not dataclasses.MISSING else None)
+        if defaults is not None:
+            default = getattr(defaults, f.name)
         text = docs.get(f.name, "")
         base, _ = _base_type(hints[f.name])
         if base is bool and default is False:
             parser.add_argument(*flags, dest=f.name, action="store_true", help=text)
             continue
-        required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+        required = defaults is None and (f.default is dataclasses.MISSING
+                                         and f.default_factory is dataclasses.MISSING)
         shown = "" if required or default in (None, ()) else f" (default: {_show(default)})"
         hint = hints[f.name]
         if "nargs" in extra and typing.get_origin(base) is tuple:

@@ -22,7 +22,8 @@ episodes each, and reports at every design point:
 
 It prints a table and the mean floor, and with ``--out`` writes ``diagnose.json`` (every
 figure), ``diagnose.csv`` and ``diagnose.png`` (m(w) with error bars, the floor against w).
-The default, 21 x 256 episodes, takes about a minute on a 2-core CPU.
+The default design, 21 points x 256 episodes (``irl.response.QUICK_DESIGN``), takes about
+a minute on a 2-core CPU.
 """
 
 from __future__ import annotations
@@ -33,15 +34,16 @@ import io
 import json
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from arena.atomic import atomic_write_bytes, atomic_write_text
+from arena.cli import add_dataclass_arguments, from_namespace, prog_name
 from irl.compat import check_match, env_factory_from_config, policy_env_config
-from irl.response import DesignConfig, build_response, poly_features
+from irl.response import QUICK_DESIGN, DesignConfig, build_response, poly_features
 from selfplay.bots import HeuristicBot
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.training import policy_arena_config
@@ -138,24 +140,22 @@ def diagnose_returns(design: np.ndarray, returns: np.ndarray, names: Sequence[st
                      experts, n)
 
 
-def diagnose_policy(policy: ContextualPolicy, episodes: int = 256, grid: int = 21,
-                    experts: int = 128, degree: int = 3, seed: int = 0,
-                    deterministic: bool = False, progress: bool = True) -> Diagnosis:
-    """Simulate ``policy`` in the env its checkpoint names (the arena: against heuristic
-    bots; an MO-Gymnasium or navigation env: alone) and diagnose it."""
+def diagnose_policy(policy: ContextualPolicy, design: DesignConfig = QUICK_DESIGN,
+                    experts: int = 128, progress: bool = True) -> Diagnosis:
+    """Simulate ``policy`` at ``design`` in the env its checkpoint names (the arena: against
+    heuristic bots; an MO-Gymnasium or navigation env: alone) and diagnose it for players of
+    ``experts`` episodes."""
     env_config = policy_env_config(policy)
     arena = env_config is None or env_config.get("env", "VectorArena") == "VectorArena"
     if arena:
         env_config = {"env": "VectorArena", **policy_arena_config(policy).to_dict()}
     factory = env_factory_from_config(env_config)
     check_match(policy, factory)
-    config = DesignConfig(episodes=episodes, grid=grid, degree=degree, seed=seed,
-                          deterministic=deterministic)
-    model = build_response(policy, factory, config, bot=HeuristicBot() if arena else None,
+    model = build_response(policy, factory, design, bot=HeuristicBot() if arena else None,
                            progress=progress)  # fmt: skip
     names = tuple(model.subreward_names)
     return diagnose_returns(model.design, model.returns[..., :len(names)], names, experts,
-                            degree)
+                            design.degree)
 
 
 def format_table(d: Diagnosis) -> str:
@@ -225,23 +225,38 @@ def plot(d: Diagnosis, path: Path, title: str = "") -> Path:
     return path
 
 
+PROG = ("irl.diagnose", "crlirl-diagnose")
+DESIGN_FIELDS = ("episodes", "grid", "degree", "seed", "deterministic")
+"""The design options of the command line (the other DesignConfig fields keep their values:
+the policy plays unit 0, every episode is its own)."""
+
+
+@dataclass(frozen=True)
+class DiagnoseOptions:
+    """What ``python -m irl.diagnose`` diagnoses and where it writes, beside the design."""
+
+    policy: str
+    """Contextual policy checkpoint (.pt)."""
+    experts: int = 128
+    """Expert episodes per player the standard-error floor is for (the paper's 128)."""
+    out: str | None = None
+    """Folder for diagnose.json, diagnose.csv and diagnose.png (default: print only)."""
+    no_progress: bool = False
+    """Hide the progress bar."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.experts, bool) or self.experts < 2:
+            raise ValueError(f"--experts must be at least 2, got {self.experts!r}")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m irl.diagnose", description=__doc__,
+    p = argparse.ArgumentParser(prog=prog_name(*PROG), description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--policy", required=True, help="contextual policy checkpoint (.pt)")
-    p.add_argument("--episodes", type=int, default=256, help="episodes per design point "
-                   "(default 256)")
-    p.add_argument("--grid", type=int, default=21, help="design points: evenly spaced w_0 "
-                   "for K = 2, lattice divisions + 1 for K > 2 (default 21)")
-    p.add_argument("--experts", type=int, default=128, help="expert episodes per player the "
-                   "standard-error floor is for (default 128, the paper's)")
-    p.add_argument("--degree", type=int, default=3, help="degree of the polynomial m(w) is "
-                   "differentiated from (default 3)")
-    p.add_argument("--seed", type=int, default=0, help="root seed of the episodes")
-    p.add_argument("--deterministic", action="store_true",
-                   help="the policy plays its most likely action (greedy players)")
-    p.add_argument("--out", help="folder for diagnose.json, diagnose.csv and diagnose.png")
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    add_dataclass_arguments(p, DiagnoseOptions)
+    design = p.add_argument_group("the design (DesignConfig; default irl.response.QUICK_DESIGN)")
+    add_dataclass_arguments(design, DesignConfig, defaults=QUICK_DESIGN,
+                            skip=[f.name for f in fields(DesignConfig)
+                                  if f.name not in DESIGN_FIELDS])  # fmt: skip
     return p
 
 
@@ -250,16 +265,15 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     p = build_parser()
     args = p.parse_args(argv)
-    for name in ("episodes", "grid", "experts"):
-        if getattr(args, name) < 2:
-            p.error(f"--{name} must be at least 2")
-    if args.degree < 1:
-        p.error("--degree must be at least 1")
+    try:
+        opts = from_namespace(DiagnoseOptions, args)
+        design = replace(QUICK_DESIGN, **{k: getattr(args, k) for k in DESIGN_FIELDS})
+    except ValueError as exc:
+        p.error(str(exc))
     torch.set_num_threads(1)  # small batches: one thread is faster on a shared CPU
     try:
-        policy = ContextualPolicy.load(args.policy)
-        d = diagnose_policy(policy, args.episodes, args.grid, args.experts, args.degree,
-                            args.seed, args.deterministic, progress=not args.no_progress)
+        policy = ContextualPolicy.load(opts.policy)
+        d = diagnose_policy(policy, design, opts.experts, progress=not opts.no_progress)
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -269,13 +283,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"warning: at {s['degenerate_points']} of {s['design_points']} design points "
               "some return never varies; the floor is meaningless there (the policy is near "
               "deterministic: w is identified only up to the steps of its returns)")
-    print(f"standard-error floor for {args.experts} episodes: mean {s['mean_floor']:.3f}, "
+    print(f"standard-error floor for {opts.experts} episodes: mean {s['mean_floor']:.3f}, "
           f"median {s['median_floor']:.3f}, range {s['min_floor']:.3f}-{s['max_floor']:.3f}")
-    if args.out:
-        meta = {"policy": str(args.policy), "seed": args.seed, "degree": args.degree,
-                "deterministic": args.deterministic,
+    if opts.out:
+        meta = {"policy": str(opts.policy), "seed": design.seed, "degree": design.degree,
+                "deterministic": design.deterministic,
                 "env": (policy_env_config(policy) or {}).get("env", "VectorArena")}
-        for path in write_outputs(d, Path(args.out), meta):
+        for path in write_outputs(d, Path(opts.out), meta):
             print(f"wrote {path}")
     return 0
 

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from irl.diagnose import diagnose_returns, main, tangent_basis
+from irl.response import DesignConfig
 from irl.shipped import SHIPPED_POLICY
 from selfplay.context import simplex_grid
 
@@ -87,5 +88,5 @@ def test_diagnose_policy_runs_on_an_mo_gymnasium_env() -> None:
     net = ContextualActorCritic(env.observation_size, 2, env.action_nvec, seed=0)
     pol = ContextualPolicy(net, {"env_config": env.config_dict(),
                                  "subreward_names": list(env.subreward_names)})
-    d = diagnose_policy(pol, episodes=4, grid=4, experts=8, progress=False)
+    d = diagnose_policy(pol, DesignConfig(episodes=4, grid=4), experts=8, progress=False)
     assert d.design.shape == (4, 2) and np.all(np.isfinite(d.floor))

@@ -14,7 +14,13 @@ file (:mod:`~irl.response.cache`); the policy played less rationally
 from __future__ import annotations
 
 from arena.lazy import lazy_exports
-from irl.response.design import DesignConfig, design_points, poly_features, simplex_lattice
+from irl.response.design import (
+    QUICK_DESIGN,
+    DesignConfig,
+    design_points,
+    poly_features,
+    simplex_lattice,
+)
 from irl.response.model import ResponseModel, load_response, policy_sha256
 
 _LAZY = {
@@ -26,9 +32,9 @@ _LAZY = {
 }
 
 __all__ = [  # noqa: F822 (the lazy names resolve through __getattr__)
-    "DesignConfig", "RandomActing", "ResponseModel", "build_response", "cached_response",
-    "default_env_config", "design_points", "load_response", "poly_features", "policy_sha256",
-    "simplex_lattice", "simulate_points",
+    "QUICK_DESIGN", "DesignConfig", "RandomActing", "ResponseModel", "build_response",
+    "cached_response", "default_env_config", "design_points", "load_response", "poly_features",
+    "policy_sha256", "simplex_lattice", "simulate_points",
 ]
 
 __getattr__ = lazy_exports(__name__, _LAZY)

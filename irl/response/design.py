@@ -9,14 +9,15 @@ from itertools import combinations_with_replacement
 
 import numpy as np
 
-__all__ = ["DesignConfig", "design_points", "poly_features", "simplex_lattice"]
+__all__ = ["QUICK_DESIGN", "DesignConfig", "design_points", "poly_features", "simplex_lattice"]
 
 
 @dataclass(frozen=True)
 class DesignConfig:
-    """How the response model is simulated and smoothed."""
+    """How the response model is simulated and smoothed. The defaults are the design of the
+    response models shipped beside the default policy (41 points x 256 episodes)."""
 
-    episodes: int = 512
+    episodes: int = 256
     """Episodes simulated at every design point."""
     grid: int = 41
     """Design points per axis: ``grid`` evenly spaced w_0 for K = 2, the simplex lattice
@@ -42,6 +43,12 @@ class DesignConfig:
         if not 0.0 <= self.epsilon <= 1.0 or (self.epsilon > 0 and self.deterministic):
             raise ValueError("DesignConfig.epsilon must lie in [0, 1], and not with "
                              "deterministic")  # fmt: skip
+
+
+QUICK_DESIGN = DesignConfig(grid=21)
+"""21 points x 256 episodes: half the simulation of the default, for the identifiability
+diagnostic (``irl.diagnose``) and the models the demo simulates when none is shipped; the
+rate-of-random-action models shipped beside the default policy use it too."""
 
 
 def simplex_lattice(k: int, divisions: int) -> np.ndarray:
