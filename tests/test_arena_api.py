@@ -23,7 +23,8 @@ def test_observation_names_are_derks_64_plus_weights():
     assert OBSERVATION_NAMES[32] == "HasTalons" and OBSERVATION_NAMES[47] == "FocusHasTalons"
     env = arena.parallel_env()
     assert env.observation_space("home_0").shape == (66,)
-    assert env.observation_names[-2:] == ("w_dmg", "w_heal")
+    assert env.observation_names[-2:] == ("w_damage_to_units", "w_hp_healed")
+    assert arena.parallel_env(config=arena.PAPER).observation_names[-2:] == ("w_dmg", "w_heal")
     assert arena.parallel_env(include_weights=False).observation_space("home_0").shape == (64,)
 
 
@@ -192,7 +193,7 @@ def test_pettingzoo_view_of_a_scripted_melee_matches_the_rules_by_hand():
     """home_0 1.5 units in front of away_0 focuses it and orders one Talons strike. By the
     rules: r_dmg = 0.1 - min d = 0.1 - 1.5/30 on the order (equation 10), -min d afterwards;
     the strike lands 20 game steps later, in the third env step of 8 game steps, for 30 HP."""
-    env = arena.parallel_env(weights={"home_0": [1.0, 0.0]})
+    env = arena.parallel_env(config=arena.PAPER, weights={"home_0": [1.0, 0.0]})
     env.reset(seed=0)
     pos = np.array([[0, 0], [-15, 5], [-15, 8], [1.5, 0], [15, -5], [15, -8]], float)
     env.core.place(0, positions=pos, headings=np.array([0, 0, 0, np.pi, np.pi, np.pi]))

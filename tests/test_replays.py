@@ -96,7 +96,7 @@ def test_recording_holds_the_episode(tmp_path):
     assert labels[0][0].startswith("home_0 ")
     assert len(column(data[p["rewards/home_0"]], "Scalars:scalars")) == 150
     names = column(data[p["rewards/home_0"]], "SeriesLines:names", timed=False)
-    assert names == [reward_series(("dmg", "heal"))]
+    assert names == [reward_series(arena.DEFAULT.subrewards)]  # the default game's
     # Every death that happened is in the event log, at its step.
     assert died.any(), "pick a SEED in which somebody dies"
     texts = [row[0] for row in column(data[p["events"]], "TextLog:text")]

@@ -7,6 +7,7 @@ from conftest import idle, spread_positions
 from arena.actions import CAST_HEAL as HEAL
 from arena.actions import CAST_MELEE as MELEE
 from arena.actions import FOCUS_ENEMY1, FOCUS_ENEMY_STATUE, FOCUS_OWN_STATUE
+from arena.config import PAPER_SUBREWARDS
 from arena.rewards import paper_subrewards
 from arena.situation import Situation
 
@@ -269,7 +270,7 @@ def test_presses_while_busy_or_on_cooldown_earn_nothing(hybrid_arena):
 def test_reward_is_judged_where_the_action_was_taken(hybrid_arena):
     """A heal pressed facing a teammate at 2 units earns r_heal on that step, even though the
     unit's chase then moves it; and it really heals (the cast starts)."""
-    env = hybrid_arena()
+    env = hybrid_arena(subrewards=PAPER_SUBREWARDS)  # the paper's r_heal, equation 11
     setup(env, hp=[100, 50, 100, 100, 100, 100, 100, 100], u0=(0, 0), u1=(2.0, 0))
     a = idle()
     a[0] = [0.0, 0.0, 1.0, HEAL, FOCUS_FRIEND1]

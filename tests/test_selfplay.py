@@ -78,9 +78,11 @@ def test_random_bot_respects_the_mask():
 
 
 def run(tmp, steps, resume=False):
+    """The paper's self-play (one learner per arena against a frozen copy refreshed every
+    update, the derk preset's 4 episodes per update), so resuming must restore the copy."""
     argv = ["--out", str(tmp), "--arenas", "2", "--total-steps", str(steps), "--quiet",
             "--eval-episodes", "2", "--eval-every", "0", "--checkpoint-every", "1",
-            "--threads", "1", "--refresh-every", "1"]
+            "--threads", "1", "--mode", "frozen", "--refresh-every", "1", "--ppo"]
     assert main(argv + (["--resume"] if resume else [])) == 0
     return load_policy(tmp / "policy.pt")[0]
 
@@ -113,19 +115,19 @@ def test_the_trained_subrewards_are_a_choice_stored_in_the_checkpoint(tmp_path):
     out = tmp_path / "events"
     argv = ["--out", str(out), "--arenas", "2", "--total-steps", "1200", "--quiet",
             "--eval-episodes", "2", "--eval-every", "0", "--mode", "shared",
-            "--subrewards", "damage_to_units,hp_healed", "--context", "mix"]
+            "--subrewards", "dmg_fixed,heal_fixed", "--context", "mix"]
     assert main(argv) == 0
     policy = load_arena_policy(out / "policy.pt")  # checked against its own stored arena
-    assert policy.subreward_names == ["damage_to_units", "hp_healed"]
-    assert policy.metadata["arena_config"]["subrewards"] == ["damage_to_units", "hp_healed"]
+    assert policy.subreward_names == ["dmg_fixed", "heal_fixed"]
+    assert policy.metadata["arena_config"]["subrewards"] == ["dmg_fixed", "heal_fixed"]
     assert policy.metadata["context"] == "mix"
-    assert policy_arena_config(policy).subrewards == ("damage_to_units", "hp_healed")
+    assert policy_arena_config(policy).subrewards == ("dmg_fixed", "heal_fixed")
     header = (out / "progress.csv").read_text().splitlines()[0].split(",")
-    assert "damage_to_units_archetype_r_damage_to_units" in header
-    assert "hp_healed_archetype_r_damage_to_units" in header and "dmg_archetype_r_dmg" \
-        not in header
+    assert "dmg_fixed_archetype_r_dmg_fixed" in header
+    assert "heal_fixed_archetype_r_dmg_fixed" in header
+    assert not any(name.startswith("damage_to_units") for name in header)  # not the default
     rows = json.loads((out / "eval.json").read_text())["evaluation"]
-    assert {"r_damage_to_units", "r_hp_healed", "damage", "healed"} <= set(rows[0])
+    assert {"r_dmg_fixed", "r_heal_fixed", "damage", "healed"} <= set(rows[0])
     with pytest.raises(ValueError, match="subreward_names"):
         load_arena_policy(out / "policy.pt", PAPER)  # the paper's arena: names differ
 
