@@ -100,3 +100,22 @@ def config_for(config: ArenaConfig | None, overrides: dict[str, Any],
         check_policy_subrewards(policy, out.subrewards, "subrewards override",
                                 "keep the policy's sub-rewards")
     return out
+
+
+def arena_for(policies: list[Any], config: ArenaConfig | None = None) -> ArenaConfig:
+    """The arena for ``policies`` playing together: ``config``, which every policy that names
+    its sub-rewards must have been trained on; or, if None, the one arena the policies that
+    name theirs were trained in (the default game when none does). ValueError otherwise."""
+    if config is not None:
+        for policy in policies:
+            check_policy_subrewards(policy, config.subrewards, "policy")
+        return config
+    found: list[ArenaConfig] = []
+    for policy in policies:
+        trained = policy_config(policy)
+        if trained is not None and trained not in found:
+            found.append(trained)
+    if len(found) > 1:
+        raise ValueError(f"the policies were trained in different arenas (sub-rewards "
+                         f"{[list(c.subrewards) for c in found]}): pass the config to play")
+    return found[0] if found else DEFAULT

@@ -14,7 +14,8 @@ one episode is::
     {prefix}/arena/focus        unit -> focus target lines (LineStrips2D)
     {prefix}/hp                 HP of the 8 entities (Scalars, one series each)
     {prefix}/rewards/{unit}     one unit's sub-rewards, scalar reward and weights (Scalars:
-                                series "dmg", "heal", ..., "reward", "w_dmg", "w_heal", ...)
+                                series "damage_to_units", "hp_healed", ..., "reward",
+                                "w_damage_to_units", "w_hp_healed", ...)
     {prefix}/events             attacks, heals, kills, deaths (TextLog)
     {prefix}/info               seed, config and policy metadata (TextDocument)
 

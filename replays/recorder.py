@@ -33,6 +33,7 @@ from arena.protocol import Policy, StepBatch
 from arena.rollout import Rollout
 from arena.rules import StepEvents
 from arena.state import ArenaState
+from arena.trained import arena_for
 from replays import background
 from replays import blueprint as bp
 from replays.buffer import EpisodeBuffer
@@ -253,11 +254,16 @@ def play_episode(policy_by_unit: PolicyByUnit, config: ArenaConfig | None = None
     ``policy_by_unit``: one policy for all units, a list of 6, or ``{unit: policy}`` with
     ``others`` on the remaining units; policies are :class:`arena.protocol.Policy` callables.
     ``weights``: (K,) or (6, K) reward weights (uniform if None), handed to the policies.
+    ``config`` None: the arena the trained policies among them were trained in (their
+    checkpoints' ``arena_config``), else the default game; a policy trained on other
+    sub-rewards than ``config``'s is refused (ValueError naming both).
     Buffers from here go to :func:`write_recording`, alone or side by side.
     """
+    groups = policy_groups(policy_by_unit, others)
+    config = arena_for([pol for _, pol in groups], config)
     env = VectorArena(1, config, seed=seed, weights=weights, autoreset=False)
     buf = EpisodeBuffer(env.config, {"seed": seed, **(info or {})})
-    rollout = Rollout(env, policy_groups(policy_by_unit, others))
+    rollout = Rollout(env, groups)
     rollout.reset(seed)
     for step in rollout.play(steps=env.config.max_steps):
         b = step.batch
@@ -275,7 +281,8 @@ def record_episodes(policy_by_unit: PolicyByUnit, config: ArenaConfig | None = N
 
     E.g. ``record_episodes({0: learner}, seeds=range(3), weights=[0.8, 0.2],
     metadata={"policy": meta}, others=HeuristicBot())``: the learner on unit 0, heuristic
-    bots on the others.
+    bots on the others. ``config`` as for :func:`play_episode` (None: the trained policies'
+    own arena).
     Returns the paths written (none when disabled, and then nothing is played).
     """
     if not recording_enabled(enabled):

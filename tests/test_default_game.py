@@ -126,6 +126,16 @@ def test_act_refuses_a_policy_trained_on_other_subrewards_naming_both(paper_pair
     assert set(actions) == set(env.agents)
 
 
+def test_the_recorder_plays_the_arena_of_the_policies_it_is_given(paper_pair) -> None:
+    from replays import play_episode
+    from selfplay.bots import HeuristicBot
+
+    assert play_episode({0: paper_pair.act}, others=HeuristicBot(), seed=0).config == PAPER
+    assert play_episode(HeuristicBot(), seed=0).config == DEFAULT
+    with pytest.raises(ValueError, match=r"\['dmg', 'heal'\]"):
+        play_episode({0: paper_pair}, DEFAULT, others=HeuristicBot())
+
+
 # ---- the replay command line ----------------------------------------------------------------
 def test_the_replay_cli_records_the_shipped_policy_without_a_preset(tmp_path, capsys) -> None:
     from replays.__main__ import main
