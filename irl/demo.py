@@ -31,7 +31,7 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -39,11 +39,12 @@ import torch
 
 from arena import ArenaConfig, VectorArena
 from arena.atomic import atomic_write_text
+from arena.cli import add_dataclass_arguments, from_namespace, option, prog_name
 from irl.compat import check_match
 from irl.gradient import IRLConfig
 from irl.population import DERK_POPULATION
 from irl.recovery import run_amortised, run_experiment
-from irl.response import DesignConfig, build_response
+from irl.response import QUICK_DESIGN, DesignConfig, build_response
 from irl.shipped import DEFAULT_POLICY, response_files
 from replays import play_episode, write_recording
 from selfplay.bots import HeuristicBot
@@ -51,7 +52,7 @@ from selfplay.checkpoint import ContextualPolicy
 from selfplay.training import policy_arena_config, train_policy
 
 
-def load_or_train(args: argparse.Namespace, out: Path) -> tuple[ContextualPolicy, str]:
+def load_or_train(args: DemoOptions, out: Path) -> tuple[ContextualPolicy, str]:
     if args.policy:
         return ContextualPolicy.load(args.policy), args.policy
     if args.retrain or not DEFAULT_POLICY.exists():
@@ -105,41 +106,65 @@ def print_table(pop, weights: np.ndarray, summary: dict, first: str = "dmg") -> 
           f"({summary['env_steps_per_user']:,.0f} env steps each; paper: ~11 min on a P100)")
 
 
+PROG = ("irl.demo", "crlirl-demo")
+
+
+@dataclass(frozen=True)
+class DemoOptions:
+    """One run of the main job, ``python -m irl.demo``."""
+
+    out: str = "runs/demo"
+    """Output folder."""
+    policy: str | None = None
+    """Use this checkpoint, not the shipped one."""
+    retrain: bool = False
+    """Train a fresh contextual policy first (5-10 min on 2 cores)."""
+    users_scale: float = 1.0
+    """Scale both sub-populations (1.0: 20 + 25 players)."""
+    method: str = field(default="auto", metadata=option(
+        choices=("auto", "amortised", "gradient")))  # fmt: skip
+    """Amortised IRL from response models, or the paper's gradient IRL (auto: amortised
+    when the policy has response models beside it or --response is given, else gradient)."""
+    response: tuple[str, ...] = field(default=(), metadata=option(nargs="+", metavar="FILE"))
+    """Response model files of the policy (python -m irl.response)."""
+    grid: int = QUICK_DESIGN.grid
+    """Design points of a response model simulated here (irl.response.QUICK_DESIGN's)."""
+    design_episodes: int = QUICK_DESIGN.episodes
+    """Episodes per design point of that model (irl.response.QUICK_DESIGN's)."""
+    episodes: int | None = None
+    """Recorded episodes per player (default: 128, the paper's, for amortised IRL; 64 for
+    gradient IRL)."""
+    n_sim: int = 16
+    """Episodes simulated per player per IRL iteration (the paper: 32)."""
+    iterations: int | None = None
+    """IRL iterations (default: Table 2's 40)."""
+    full: bool = False
+    """The paper's sizes: 128 episodes per player, N_sim = 32."""
+    seed: int = 0
+    """Seed of the population and the IRL."""
+    no_replays: bool = False
+    """Skip the rerun recordings."""
+    no_progress: bool = False
+    """Hide progress bars."""
+
+    def __post_init__(self) -> None:
+        if self.full:
+            object.__setattr__(self, "episodes", 128)
+            object.__setattr__(self, "n_sim", 32)
+        if min(self.episodes or 1, self.n_sim, self.grid - 1, self.design_episodes - 1) < 1 \
+                or self.users_scale <= 0:
+            raise ValueError("--episodes and --n-sim must be >= 1, --grid and "
+                             "--design-episodes >= 2 and --users-scale > 0")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m irl.demo", description=__doc__,
+    p = argparse.ArgumentParser(prog=prog_name(*PROG), description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
-    p.add_argument("--policy", default=None, help="use this checkpoint, not the shipped one")
-    p.add_argument("--retrain", action="store_true",
-                   help="train a fresh contextual policy first (5-10 min on 2 cores)")
-    p.add_argument("--users-scale", type=float, default=1.0,
-                   help="scale both sub-populations (default 1.0: 20 + 25 players)")
-    p.add_argument("--method", choices=("auto", "amortised", "gradient"), default="auto",
-                   help="amortised IRL from response models, or the paper's gradient IRL "
-                        "(default auto: amortised when the policy has response models "
-                        "beside it or --response is given, else gradient)")
-    p.add_argument("--response", nargs="+", default=None,
-                   help="response model files of the policy (python -m irl.response)")
-    p.add_argument("--grid", type=int, default=21,
-                   help="design points of a response model simulated here (default 21)")
-    p.add_argument("--design-episodes", type=int, default=256,
-                   help="episodes per design point of that model (default 256)")
-    p.add_argument("--episodes", type=int, default=None,
-                   help="recorded episodes per player (default: 128, the paper's, for "
-                        "amortised IRL; 64 for gradient IRL)")
-    p.add_argument("--n-sim", type=int, default=16,
-                   help="episodes simulated per player per IRL iteration (default 16; paper 32)")
-    p.add_argument("--iterations", type=int, default=None,
-                   help="IRL iterations (default: Table 2's 40)")
-    p.add_argument("--full", action="store_true",
-                   help="the paper's sizes: 128 episodes per player, N_sim = 32")
-    p.add_argument("--seed", type=int, default=0, help="seed of the population and the IRL")
-    p.add_argument("--no-replays", action="store_true", help="skip the rerun recordings")
-    p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    add_dataclass_arguments(p, DemoOptions)
     return p
 
 
-def infer_amortised(args: argparse.Namespace, policy: ContextualPolicy, policy_path: str,
+def infer_amortised(args: DemoOptions, policy: ContextualPolicy, policy_path: str,
                     arena: ArenaConfig, subpops: list, responses: list, out: Path
                     ) -> tuple[dict, object, np.ndarray]:
     """The population's posteriors from response models (simulated here if none exist)."""
@@ -159,7 +184,7 @@ def infer_amortised(args: argparse.Namespace, policy: ContextualPolicy, policy_p
     return summary, pop, post.mean
 
 
-def infer_gradient(args: argparse.Namespace, policy: ContextualPolicy, policy_path: str,
+def infer_gradient(args: DemoOptions, policy: ContextualPolicy, policy_path: str,
                    arena: ArenaConfig, subpops: list, out: Path
                    ) -> tuple[dict, object, np.ndarray]:
     """The population's weights by the paper's gradient IRL at the main job's settings."""
@@ -181,13 +206,10 @@ def _players(subpops: list) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = build_parser()
-    args = p.parse_args(argv)
-    if args.full:
-        args.episodes, args.n_sim = 128, 32
-    if min(args.episodes or 1, args.n_sim, args.grid - 1, args.design_episodes - 1) < 1 \
-            or args.users_scale <= 0:
-        p.error("--episodes and --n-sim must be >= 1, --grid and --design-episodes >= 2 "
-                "and --users-scale > 0")
+    try:
+        args = from_namespace(DemoOptions, p.parse_args(argv))
+    except ValueError as exc:
+        p.error(str(exc))
     torch.set_num_threads(1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -206,7 +228,7 @@ def main(argv: list[str] | None = None) -> int:
     responses = args.response or response_files(policy_path)
     amortised = args.method == "amortised" or (args.method == "auto" and bool(responses))
     if args.episodes is None:
-        args.episodes = 128 if amortised else 64
+        args = replace(args, episodes=128 if amortised else 64)
     if amortised:
         summary, pop, weights = infer_amortised(args, policy, policy_path, arena, subpops,
                                                 list(responses), out)

@@ -21,11 +21,21 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import torch
 
+from arena.cli import (
+    add_dataclass_arguments,
+    fields_help,
+    from_namespace,
+    option,
+    parse_overrides,
+    positive_int,
+    positive_number,
+    prog_name,
+)
 from arena.config import PRESETS as ARENA_PRESETS
 from arena.core import VectorArena
 from irl.compat import check_match
@@ -37,49 +47,96 @@ from selfplay.bots import BOTS
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.training import policy_arena_config, train_policy
 
+PROG = ("irl.experiments.derk", "crlirl-derk")
+
+
+@dataclass(frozen=True)
+class DerkOptions:
+    """One run of ``python -m irl.experiments.derk``."""
+
+    out: str
+    """Output directory (created)."""
+    policy: str | None = None
+    """Contextual policy checkpoint (default: the one shipped in irl/data, or a freshly
+    trained one with --retrain)."""
+    retrain: bool = False
+    """Train the contextual policy with python -m selfplay.train first (5-10 min on 2 cores)."""
+    arena: str | None = field(default=None, metadata=option(choices=tuple(sorted(ARENA_PRESETS))))
+    """Arena preset to play (default: the arena stored in the policy's checkpoint, e.g. its
+    sub-rewards)."""
+    users_scale: float = 1.0
+    """Multiply both sub-population sizes (20 and 25) by this, e.g. 0.2 -> 4 + 5 users."""
+    episodes: int = 128
+    """Expert episodes per user (the paper: 128)."""
+    irl: tuple[str, ...] = field(default=(), metadata=option(nargs="*", metavar="KEY=VALUE"))
+    """IRLConfig fields to override after Table 2's Derk column, e.g. --irl average_last=10."""
+    iterations: int | None = None
+    """IRL iterations (default: Table 2's 40); shorthand for --irl iterations=N."""
+    n_sim: int | None = None
+    """Episodes simulated per user per iteration (default: Table 2's 32; N_w follows it
+    down); shorthand for --irl n_sim=N n_w=min(32, N)."""
+    seed: int = 0
+    """Seed of the population and the IRL."""
+    bot: str = field(default="heuristic", metadata=option(choices=tuple(sorted(BOTS))))
+    """Policy of the five other units (the paper: heuristic)."""
+    shard_size: int | None = None
+    """Users per batched rollout."""
+    save_demos: bool = False
+    """Also write the population's full episodes to OUT/demos.npz (about 6 MB per user at
+    128 episodes)."""
+    threads: int = 1
+    """Torch CPU threads (1: the policy's batches are small, and more threads mostly wait on
+    each other, many times slower on a busy machine)."""
+    no_progress: bool = False
+    """Hide progress bars."""
+
+    def __post_init__(self) -> None:
+        positive_int("DerkOptions", "episodes", self.episodes)
+        positive_int("DerkOptions", "threads", self.threads)
+        if self.shard_size is not None:
+            positive_int("DerkOptions", "shard_size", self.shard_size)
+        positive_number("DerkOptions", "users_scale", self.users_scale)
+        self.irl_config()  # a bad --irl item fails here, before any work
+
+    def irl_config(self) -> IRLConfig:
+        """Table 2's Derk column with this run's changes."""
+        config = IRLConfig.derk()
+        if self.iterations is not None:
+            config = replace(config, iterations=self.iterations)
+        if self.n_sim is not None:
+            config = replace(config, n_sim=self.n_sim, n_w=min(config.n_w, self.n_sim))
+        try:
+            return replace(config, **parse_overrides(IRLConfig, self.irl, option="--irl"))
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"--irl: {exc}") from None
+
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m irl.experiments.derk", description=__doc__,
+    p = argparse.ArgumentParser(prog=prog_name(*PROG), description=__doc__,
+                                epilog=fields_help(IRLConfig, "IRLConfig fields for --irl "
+                                                   "KEY=VALUE (Table 2's Derk column):",
+                                                   values=IRLConfig.derk()),
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", required=True, help="output directory (created)")
-    p.add_argument("--policy", help="contextual policy checkpoint (default: the one shipped "
-                   "in irl/data, or a freshly trained one with --retrain)")
-    p.add_argument("--retrain", action="store_true", help="train the contextual policy with "
-                   "python -m selfplay.train first (5-10 min on 2 cores)")
-    p.add_argument("--arena", choices=sorted(ARENA_PRESETS), default=None,
-                   help="arena preset to play (default: the arena stored in the policy's "
-                        "checkpoint, e.g. its sub-rewards)")
-    p.add_argument("--users-scale", type=float, default=1.0, help="multiply both "
-                   "sub-population sizes (20 and 25) by this, e.g. 0.2 -> 4 + 5 users")
-    p.add_argument("--episodes", type=int, default=128, help="expert episodes per user "
-                   "(paper: 128)")
-    p.add_argument("--iterations", type=int, help="IRL iterations (default: Table 2's 40)")
-    p.add_argument("--n-sim", type=int, help="episodes simulated per user per iteration "
-                   "(default: Table 2's 32)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the population and the IRL")
-    p.add_argument("--bot", choices=sorted(BOTS), default="heuristic",
-                   help="policy of the five other units (paper: heuristic)")
-    p.add_argument("--shard-size", type=int, help="users per batched rollout")
-    p.add_argument("--save-demos", action="store_true", help="also write the population's "
-                   "full episodes to OUT/demos.npz (about 6 MB per user at 128 episodes)")
-    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: "
-                   "the policy's batches are small, and more threads mostly wait on each "
-                   "other, many times slower on a busy machine)")
-    p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    add_dataclass_arguments(p, DerkOptions)
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    torch.set_num_threads(max(1, args.threads))
-    out = Path(args.out)
-    if args.policy is None:
-        if args.retrain or not DEFAULT_POLICY.exists():
-            args.policy = str(train_policy(out, seed=args.seed))
-        else:
-            args.policy = str(DEFAULT_POLICY)
+    p = build_parser()
     try:
-        policy = ContextualPolicy.load(args.policy)
+        args = from_namespace(DerkOptions, p.parse_args(argv))
+    except ValueError as exc:
+        p.error(str(exc))
+    torch.set_num_threads(args.threads)
+    out = Path(args.out)
+    policy_path = args.policy
+    if policy_path is None:
+        if args.retrain or not DEFAULT_POLICY.exists():
+            policy_path = str(train_policy(out, seed=args.seed))
+        else:
+            policy_path = str(DEFAULT_POLICY)
+    try:
+        policy = ContextualPolicy.load(policy_path)
         arena_cfg = policy_arena_config(policy) if args.arena is None else \
             ARENA_PRESETS[args.arena]
         check_match(policy, lambda n: VectorArena(n, arena_cfg))
@@ -94,15 +151,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
 
     subpops = [sp.scaled(args.users_scale) for sp in DERK_POPULATION]
-    config = IRLConfig.derk()
-    if args.iterations is not None:
-        config = replace(config, iterations=args.iterations)
-    if args.n_sim is not None:
-        config = replace(config, n_sim=args.n_sim, n_w=min(config.n_w, args.n_sim))
     summary, _, _ = run_experiment(
-        policy, out, arena_cfg, subpops, episodes=args.episodes, config=config, seed=args.seed,
-        bot_name=args.bot, shard_size=args.shard_size, progress=not args.no_progress,
-        save_all_demos=args.save_demos, policy_path=args.policy)
+        policy, out, arena_cfg, subpops, episodes=args.episodes, config=args.irl_config(),
+        seed=args.seed, bot_name=args.bot, shard_size=args.shard_size,
+        progress=not args.no_progress, save_all_demos=args.save_demos, policy_path=policy_path)
     print(f"{'users':>24}: {summary['users']} "
           f"({', '.join(f'{sp.name} {sp.size}' for sp in subpops)})")
     for key in ("rho_w_dmg", "mae_w_dmg", "seconds_per_user", "env_steps_per_user",

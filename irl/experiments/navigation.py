@@ -26,7 +26,7 @@ from __future__ import annotations
 import argparse
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +35,7 @@ import torch
 from tqdm import tqdm
 
 from arena.atomic import atomic_write_bytes
+from arena.cli import add_dataclass_arguments, from_namespace, option, prog_name
 from arena.navigation import NavConfig, VectorNavigation
 from irl.experiments import nav_plots
 from irl.experiments.nav_airl import compare, run_airl
@@ -55,24 +56,48 @@ from selfplay.ppo import PPOConfig, PPOTrainer
 class NavExperiment:
     """Budgets of one run; the defaults are the full experiment, :meth:`quick` the small one."""
 
-    ks: tuple[int, ...] = (2, 3, 4, 5, 6, 7, 8)  # numbers of goals K (Figure 2 middle)
-    dims: int = 5  # m
-    users: int = 20  # users per K (paper: 20)
-    episodes: int = 128  # expert episodes per user (paper: 128)
-    pretrain_steps: int = 600_000  # PPO env steps per K (Table 1: 2M; B.4.2: ~500K suffice)
-    pretrain_envs: int = 64  # parallel tasks of the PPO rollouts
-    irl_iterations: int = 1200  # I (Table 2)
-    irl_lr: float = 0.01  # alpha_IRL (Table 2)
-    smooth: int = 50  # trailing window (iterations) of cRL+IRL's recovered w
-    regret_points: int = 9  # IRL iterations at which Figure 7's regret is evaluated
-    regret_episodes: int = 32  # episodes per user and point (paper: 100)
-    airl_k: int = 3  # K of the AIRL comparison
-    airl_users: int = 3  # users (the first ones) AIRL is run on: it costs minutes each
-    airl_iterations: int = 2000  # AIRL iterations per user (Table 3: 10000)
-    warm_iterations: int = 1000  # AIRL warmstart iterations per user
-    warmstart_iteration: int = 2000  # the source run's checkpoint (Section 4.1.2: 2000)
-    response_episodes: int = 128  # amortised IRL: episodes per design point (0 skips it)
+    ks: tuple[int, ...] = field(default=(2, 3, 4, 5, 6, 7, 8), metadata=option(nargs="+"))
+    """Numbers of goals K, one experiment each (Figure 2, middle)."""
+    dims: int = 5
+    """m, the dimension of the navigation task."""
+    users: int = 20
+    """Users per K (the paper: 20)."""
+    episodes: int = 128
+    """Expert episodes per user (the paper: 128)."""
+    pretrain_steps: int = 600_000
+    """PPO env steps of the contextual policy per K (Table 1: 2M; Appendix B.4.2: about 500K
+    suffice)."""
+    pretrain_envs: int = 64
+    """Parallel tasks of the PPO rollouts (Table 1: 1)."""
+    irl_iterations: int = 1200
+    """IRL iterations I (Table 2)."""
+    irl_lr: float = 0.01
+    """IRL Adam learning rate alpha_IRL (Table 2)."""
+    smooth: int = 50
+    """Trailing window (iterations) of cRL+IRL's recovered w (as the paper's 50-step
+    smoothing)."""
+    regret_points: int = 9
+    """IRL iterations at which Figure 7's regret is evaluated."""
+    regret_episodes: int = 32
+    """Episodes per user for each regret evaluation (the paper: 100)."""
+    airl_k: int = 3
+    """K of the AIRL comparison."""
+    airl_users: int = 3
+    """Users (the first ones) AIRL is run on, minutes each; 0 skips AIRL. AIRL warmstart runs
+    on all but the first."""
+    airl_iterations: int = 2000
+    """AIRL iterations per user (Table 3: 10000)."""
+    warm_iterations: int = 1000
+    """AIRL warmstart iterations per user."""
+    warmstart_iteration: int = 2000
+    """Iteration of the first AIRL run whose checkpoint warm-starts the others (Section 4.1.2:
+    2000)."""
+    response_episodes: int = 128
+    """Amortised IRL beside gradient IRL: episodes per design point of each K's response model
+    (0 skips it)."""
     seed: int = 0
+    """Root seed."""
+
 
     @classmethod
     def quick(cls, **overrides: Any) -> NavExperiment:
@@ -272,54 +297,53 @@ def write_outputs(out: Path, exp: NavExperiment, results: dict[int, dict[str, An
     return summary
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m irl.experiments.navigation", description=__doc__,
+PROG = ("irl.experiments.navigation", "crlirl-navigation")
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How ``python -m irl.experiments.navigation`` runs, beside the budgets."""
+
+    out: str
+    """Output directory (created; pretrained policies are cached in OUT/policies and reused
+    by reruns)."""
+    quick: bool = False
+    """Small budgets for every step (K in 2..4, 4 users, 100K pretraining steps, 300 IRL
+    iterations, AIRL on 2 users for 60 iterations): the whole pipeline in a few minutes.
+    The budgets' defaults below become NavExperiment.quick()'s (see --quick --help)."""
+    threads: int = 1
+    """Torch CPU threads."""
+    no_progress: bool = False
+    """Hide progress bars."""
+
+
+def build_parser(quick: bool = False) -> argparse.ArgumentParser:
+    """The options: :class:`RunOptions`, and every :class:`NavExperiment` budget with the
+    full experiment's defaults (``quick``: :meth:`NavExperiment.quick`'s)."""
+    p = argparse.ArgumentParser(prog=prog_name(*PROG), description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    d = NavExperiment()
-    p.add_argument("--out", required=True, help="output directory (created; pretrained "
-                   "policies are cached in OUT/policies and reused by reruns)")
-    p.add_argument("--quick", action="store_true", help="small budgets for every step (K in "
-                   "2..4, 4 users, 100K pretraining steps, 300 IRL iterations, AIRL on 2 users "
-                   "for 60 iterations): the whole pipeline in a few minutes")
-    p.add_argument("--ks", type=int, nargs="+", help=f"numbers of goals K (default {d.ks})")
-    p.add_argument("--users", type=int, help=f"users per K (default {d.users})")
-    p.add_argument("--episodes", type=int, help=f"expert episodes per user ({d.episodes})")
-    p.add_argument("--pretrain-steps", type=int, help="PPO env steps per K (default "
-                   f"{d.pretrain_steps:,}; Table 1 uses 2M, Appendix B.4.2 says ~500K suffice)")
-    p.add_argument("--irl-iterations", type=int, help=f"IRL iterations I ({d.irl_iterations})")
-    p.add_argument("--irl-lr", type=float, help=f"IRL Adam learning rate ({d.irl_lr})")
-    p.add_argument("--smooth", type=int, help="trailing window (iterations) of cRL+IRL's "
-                   f"recovered w ({d.smooth}, as the paper's 50-step smoothing)")
-    p.add_argument("--regret-episodes", type=int, help="episodes per user for each regret "
-                   f"evaluation ({d.regret_episodes})")
-    p.add_argument("--airl-users", type=int, help="run AIRL on the first N users of K=3 "
-                   f"(default {d.airl_users}; 0 skips AIRL); AIRL warmstart on all but the first")
-    p.add_argument("--airl-iterations", type=int, help="AIRL iterations per user (default "
-                   f"{d.airl_iterations}; Table 3: 10000)")
-    p.add_argument("--warm-iterations", type=int, help="AIRL warmstart iterations per user "
-                   f"({d.warm_iterations})")
-    p.add_argument("--warmstart-iteration", type=int, help="iteration of the first AIRL run "
-                   f"whose checkpoint warm-starts the others ({d.warmstart_iteration})")
-    p.add_argument("--response-episodes", type=int, help="amortised IRL beside gradient IRL: "
-                   f"episodes per design point of each K's response model "
-                   f"({d.response_episodes}; 0 skips it)")
-    p.add_argument("--seed", type=int, help="root seed (default 0)")
-    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
-    p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    add_dataclass_arguments(p, RunOptions)
+    budgets = p.add_argument_group("budgets (NavExperiment" + (".quick()" if quick else "") + ")")
+    add_dataclass_arguments(budgets, NavExperiment,
+                            defaults=NavExperiment.quick() if quick else NavExperiment())
     return p
 
 
+def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, NavExperiment]:
+    first = argparse.ArgumentParser(add_help=False)
+    first.add_argument("--quick", action="store_true")
+    quick = first.parse_known_args(argv)[0].quick
+    p = build_parser(quick)
+    args = p.parse_args(argv)
+    try:
+        return from_namespace(RunOptions, args), from_namespace(NavExperiment, args)
+    except (TypeError, ValueError) as exc:
+        p.error(str(exc))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args, exp = parse_args(argv)
     torch.set_num_threads(max(1, args.threads))
-    exp = NavExperiment.quick() if args.quick else NavExperiment()
-    names = ("ks", "users", "episodes", "pretrain_steps", "irl_iterations", "irl_lr", "smooth",
-             "regret_episodes", "airl_users", "airl_iterations", "warm_iterations",
-             "warmstart_iteration", "response_episodes", "seed")  # fmt: skip
-    over = {n: getattr(args, n) for n in names if getattr(args, n) is not None}
-    if "ks" in over:
-        over["ks"] = tuple(over["ks"])
-    exp = replace(exp, **over)
     out, progress, start = Path(args.out), not args.no_progress, time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     results = {}
