@@ -122,7 +122,7 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type,
             f.default_factory() if f.default_factory is not dataclasses.MISSING else None)
         if defaults is not None:
             default = getattr(defaults, f.name)
-        text = docs.get(f.name, "")
+        text = docs.get(f.name, "").replace("%", "%%")  # argparse %-formats help
         base, _ = _base_type(hints[f.name])
         if base is bool and default is False:
             parser.add_argument(*flags, dest=f.name, action="store_true", help=text)

@@ -21,6 +21,7 @@ import argparse
 import json
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +29,7 @@ import numpy as np
 import torch
 
 from arena.atomic import atomic_write_text
+from arena.cli import add_dataclass_arguments, from_namespace, option, prog_name
 from irl.amortised import AmortisedEstimator
 from irl.compat import check_match, env_factory_from_config, policy_env_config
 from irl.diagnose import diagnose_returns
@@ -90,40 +92,59 @@ def fmt(summary: dict[str, Any], key: str, digits: int = 3) -> str:
     return f"{m:.{digits}f} +- {s:.{digits}f}"
 
 
+PROG = ("irl.experiments.mo_gymnasium", "crlirl-mo-gymnasium")
+
+
+@dataclass(frozen=True)
+class MOExperiment:
+    """One run of ``python -m irl.experiments.mo_gymnasium``."""
+
+    policy: str
+    """Contextual policy trained on an MO-Gymnasium env (python -m selfplay.train --env
+    mo-gymnasium:ENV_ID)."""
+    out: str
+    """Directory for response.npz, results.json."""
+    users: int = 40
+    """Users per population."""
+    episodes: int = 64
+    """Episodes per user."""
+    seeds: tuple[int, ...] = field(default=(0, 1, 2, 3, 4), metadata=option(nargs="+"))
+    """Population seeds reported (mean +- sd)."""
+    gradient_seeds: tuple[int, ...] | None = field(default=None, metadata=option(nargs="*"))
+    """Seeds on which gradient IRL runs too (default: all of --seeds; it simulates 40 x 32
+    episodes per user)."""
+    gradient_iterations: int = IRLConfig.derk().iterations
+    """Gradient IRL's iterations I (Table 2: 40)."""
+    grid: int | None = None
+    """Response-model design points per axis (default 101 for K = 2, 21 for K > 2: a
+    near-deterministic policy's returns change in steps, and a coarser design smears the
+    steps, which left the 90% intervals covering 0.68 of the validation population on
+    deep-sea-treasure at 21 points, 0.83 at 101)."""
+    response_episodes: int = 128
+    """Episodes per design point."""
+    no_progress: bool = False
+    """Hide the progress bars."""
+
+    def __post_init__(self) -> None:
+        for name in ("users", "episodes", "response_episodes", "gradient_iterations"):
+            if getattr(self, name) < (2 if name == "users" else 1):
+                raise ValueError(f"--{name.replace('_', '-')}: expected a positive count, "
+                                 f"got {getattr(self, name)}")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m irl.experiments.mo_gymnasium",
-                                description=__doc__,
+    p = argparse.ArgumentParser(prog=prog_name(*PROG), description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--policy", required=True, help="contextual policy trained on an "
-                   "MO-Gymnasium env (python -m selfplay.train --env mo-gymnasium:ENV_ID)")
-    p.add_argument("--out", required=True, help="directory for response.npz, results.json")
-    p.add_argument("--users", type=int, default=40, help="users per population")
-    p.add_argument("--episodes", type=int, default=64, help="episodes per user")
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4],
-                   help="population seeds reported (mean +- sd)")
-    p.add_argument("--gradient-seeds", type=int, nargs="*", default=None, help="seeds on "
-                   "which gradient IRL runs too (default: all of --seeds; it simulates "
-                   "40 x 32 episodes per user)")
-    p.add_argument("--gradient-iterations", type=int, default=IRLConfig.derk().iterations,
-                   help="gradient IRL's iterations I (Table 2: 40)")
-    p.add_argument("--grid", type=int, default=None, help="response-model design points per "
-                   "axis (default 101 for K = 2, 21 for K > 2: a near-deterministic policy's "
-                   "returns change in steps, and a coarser design smears the steps, which left "
-                   "the 90%% intervals covering 0.68 of the validation population on "
-                   "deep-sea-treasure at 21 points, 0.83 at 101)")
-    p.add_argument("--response-episodes", type=int, default=128,
-                   help="episodes per design point")
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    add_dataclass_arguments(p, MOExperiment)
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = build_parser()
-    args = p.parse_args(argv)
-    for name in ("users", "episodes", "response_episodes", "gradient_iterations"):
-        if getattr(args, name) < (2 if name == "users" else 1):
-            p.error(f"--{name.replace('_', '-')}: expected a positive count, got "
-                    f"{getattr(args, name)}")
+    try:
+        args = from_namespace(MOExperiment, p.parse_args(argv))
+    except ValueError as exc:
+        p.error(str(exc))
     torch.set_num_threads(1)  # small batches: more threads only wait on each other
     policy = ContextualPolicy.load(args.policy)
     env_config = policy_env_config(policy)
