@@ -5,11 +5,14 @@
 trains the recommended recipe, the shipped policy's (irl/data/derk_policy_v2.pt): the default
 game's sub-rewards damage_to_units,hp_healed, all six units learning one network (--mode
 shared), 2,000,000 learner steps, the derk PPO preset with episodes_per_update=1 and
-norm_adv_per_context=true. The paper's own run is
+norm_adv_per_context=true. The paper's own set-up (Table 1's derk column, frozen self-play)
+is
 
-    crlirl-train --out runs/paper --arena paper --mode frozen --total-steps 10000000 --ppo
+    crlirl-train --out runs/paper --arena paper --mode frozen --total-steps none --ppo
 
-(--ppo alone drops the recipe's two PPO overrides; --ppo KEY=VALUE ... adds to them).
+(--ppo alone drops the recipe's two PPO overrides; --ppo KEY=VALUE ... adds to them), and
+the first shipped policy, irl/data/derk_policy.pt, is the recipe on the paper's pair:
+``--arena paper --total-steps 10000000``.
 ``--arena PRESET`` and ``--subrewards a,b`` choose the sub-rewards phi the policy learns,
 ``--context`` how w is drawn each episode.
 

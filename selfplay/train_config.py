@@ -75,8 +75,8 @@ class TrainConfig:
     (Dirichlet(1), uniform on the simplex), mix (half one-hot, half Dirichlet(1)) or grid
     (evenly spaced w: 11 points for K = 2, every 0.1 step of the simplex for K > 2)."""
     total_steps: int | None = 2_000_000
-    """Learner transitions to train for (None: the preset's N_total; the paper trained
-    10,000,000)."""
+    """Learner transitions to train for (none: the preset's N_total, Table 1's 500,000 for
+    derk)."""
     seed: int = 0
     """Seed of everything: arenas, network initialisation, contexts, action sampling."""
     resume: bool = False
@@ -143,16 +143,17 @@ class TrainConfig:
 # The settings the shipped policy (irl/data/derk_policy_v2.pt) comes from, chosen for
 # identifiability on validation seeds (README, "Training a contextual policy"): the Derk
 # event pair, 2M learner steps. TrainConfig's defaults are these, so the plain command line
-# trains this recipe; the first shipped policy was the paper's pair at 10M (PAPER_RECIPE).
+# trains this recipe. The first shipped policy is this recipe on the paper's pair at 10M
+# (arena="paper", total_steps=10_000_000); PAPER_RECIPE is the paper's own set-up.
 RECOMMENDED: dict[str, Any] = {
     "arena": "default", "mode": "shared", "total_steps": 2_000_000,
     "subrewards": ("damage_to_units", "hp_healed"), "ppo": RECOMMENDED_PPO,
 }
 PAPER_RECIPE: dict[str, Any] = {
-    "arena": "paper", "mode": "frozen", "total_steps": 10_000_000, "ppo": (),
+    "arena": "paper", "mode": "frozen", "total_steps": None, "ppo": (),
 }
 """The paper's settings (Section 4.2.2, Table 1's derk column): the literal (dmg, heal), one
-learner per arena against a frozen copy, 10M learner steps, no PPO overrides."""
+learner per arena against a frozen copy, the preset's N_total, no PPO overrides."""
 
 
 def command_line(config: TrainConfig) -> str:

@@ -170,12 +170,14 @@ def test_train_defaults_are_the_recommended_recipe() -> None:
 
 
 def test_the_papers_run_is_reached_with_explicit_flags() -> None:
-    paper = _cli_config("--arena", "paper", "--mode", "frozen", "--total-steps", "10000000",
+    paper = _cli_config("--arena", "paper", "--mode", "frozen", "--total-steps", "none",
                         "--ppo")
     assert paper == TrainConfig(out="x", **PAPER_RECIPE)
-    assert paper.arena_config() == PAPER
-    assert paper.ppo_config() == dataclasses.replace(PPO_PRESETS["derk"],
-                                                     total_steps=10_000_000)
+    assert paper.arena_config() == PAPER and paper.mode == "frozen"
+    assert paper.ppo_config() == PPO_PRESETS["derk"]  # Table 1's derk column, as it is
+    first = _cli_config("--arena", "paper", "--total-steps", "10000000")  # derk_policy.pt's
+    assert first.arena_config() == PAPER and first.mode == "shared"
+    assert first.ppo_config().norm_adv_per_context and first.ppo_config().total_steps == 10**7
     tweaked = _cli_config("--ppo", "num_epochs=10")  # adds to the recipe, keeps it
     assert tweaked.ppo_config() == dataclasses.replace(TrainConfig(out="x").ppo_config(),
                                                        num_epochs=10)
