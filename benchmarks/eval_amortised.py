@@ -33,7 +33,7 @@ from irl.metrics import interval_scores
 from irl.population import DERK_POPULATION, SubPopulation, simulate_population
 from irl.response import load_response
 from irl.response.rationality import RandomActing
-from irl.shipped import SHIPPED_POLICY
+from irl.shipped import PAPER_PAIR_POLICY
 from selfplay.bots import HeuristicBot
 from selfplay.checkpoint import ContextualPolicy
 
@@ -63,7 +63,7 @@ def cache_file(cache: Path, name: str, seed: int) -> Path:
 
 
 def simulate(cache: Path, seeds: list[int]) -> None:
-    policy = ContextualPolicy.load(SHIPPED_POLICY)
+    policy = ContextualPolicy.load(PAPER_PAIR_POLICY)
     for name, (subpops, sim_eps, _, greedy, eps) in POPULATIONS.items():
         for seed in seeds:
             path = cache_file(cache, name, seed)
