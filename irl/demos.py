@@ -50,16 +50,25 @@ from typing import Any
 import numpy as np
 
 from arena.atomic import atomic_write
+from irl.lineup import lineup_problems
 from irl.trajectories import Trajectories, consistency_problems
 
 SCHEMA = "crlirl.demos"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 ARRAY_KINDS = {"obs": "f", "actions": "iu", "subrewards": "f", "lengths": "iu", "users": "iu",
                "weights": "f"}  # fmt: skip
+LINEUP_KINDS = {"matches": "iu", "units": "iu", "lineup": "U", "lineup_weights": "f"}
 MEMBERS = (*ARRAY_KINDS, "metadata_json")
 OPTIONAL_MEMBERS = ("final_obs",)  # (E, D) float: s' after each episode's last valid step
 _META_KEYS = ("schema", "schema_version", "env_config", "observation_names", "subreward_names",
               "action_nvec", "user_ids", "user_names")  # fmt: skip
+LINEUP_META_KEYS = ("unit_names", "unit_teams", "bots", "policies")
+
+
+def members(version: int) -> tuple[str, ...]:
+    """The members a file of schema ``version`` must hold."""
+    return (*MEMBERS, *LINEUP_KINDS) if version >= 2 else MEMBERS
 
 
 def _jsonable(x: Any) -> Any:
@@ -98,19 +107,28 @@ def save_demos(path: str | os.PathLike, traj: Trajectories,
         names = dict(zip(old_ids, names, strict=True))  # metadata of a loaded file
     ids = [int(u) for u in traj.user_ids()]
     names = names if isinstance(names, dict) else {}
+    version = SCHEMA_VERSION if traj.has_lineup else 1
+    lineup_meta = {key: meta.pop(key, None) for key in LINEUP_META_KEYS}
+    if version >= 2 and any(v is None for v in lineup_meta.values()):
+        missing = [k for k, v in lineup_meta.items() if v is None]
+        raise ValueError(f"{path}: episodes with a lineup need metadata {missing} "
+                         "(irl.lineup: the units' names and teams, the bots and policies)")
     header = {
-        "schema": SCHEMA, "schema_version": SCHEMA_VERSION, "env_config": env_config,
+        "schema": SCHEMA, "schema_version": version, "env_config": env_config,
         "observation_names": list(traj.observation_names),
         "subreward_names": list(traj.subreward_names), "action_nvec": nvec, "user_ids": ids,
         "user_names": [str(names.get(u, names.get(str(u), u))) for u in ids],
         "extra": {**meta.get("extra", {}),
                   **{k: v for k, v in meta.items() if k not in (*_META_KEYS, "extra")}},
+        **(lineup_meta if version >= 2 else {}),
     }  # fmt: skip
     try:
         meta_json = json.dumps(_jsonable(header), sort_keys=True, allow_nan=False)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{path}: metadata is not JSON-able: {exc}") from exc
     arrays = {name: getattr(traj, name) for name in ARRAY_KINDS}
+    if version >= 2:
+        arrays |= {name: getattr(traj, name) for name in LINEUP_KINDS}
     if traj.final_obs is not None:
         arrays["final_obs"] = traj.final_obs
     # load_demos as the check: an unreadable file is never moved into place
@@ -122,14 +140,15 @@ def _read(path: Path) -> dict[str, np.ndarray]:
     try:
         with np.load(path, allow_pickle=False) as z:
             keys = set(z.files)
-            missing = [k for k in MEMBERS if k not in keys]
+            want = members(2 if "lineup" in keys else 1)
+            missing = [k for k in want if k not in keys]
             if missing:
                 raise ValueError(f"{path}: missing member(s) {missing} (has {sorted(keys)})")
-            extra = sorted(keys - set(MEMBERS) - set(OPTIONAL_MEMBERS))
+            extra = sorted(keys - set(want) - set(OPTIONAL_MEMBERS))
             if extra:
-                raise ValueError(f"{path}: unknown member(s) {extra}; expected {list(MEMBERS)} "
+                raise ValueError(f"{path}: unknown member(s) {extra}; expected {list(want)} "
                                  f"and optionally {list(OPTIONAL_MEMBERS)}")
-            return {k: z[k] for k in (*MEMBERS, *OPTIONAL_MEMBERS) if k in keys}
+            return {k: z[k] for k in (*want, *OPTIONAL_MEMBERS) if k in keys}
     except FileNotFoundError:
         raise
     except ValueError as exc:
@@ -153,10 +172,12 @@ def _parse_meta(path: Path, raw: np.ndarray) -> dict[str, Any]:
         raise ValueError(f"{path}: metadata_json must be a JSON object")
     if meta.get("schema") != SCHEMA:
         raise ValueError(f"{path}: schema is {meta.get('schema')!r}, expected {SCHEMA!r}")
-    if meta.get("schema_version") != SCHEMA_VERSION:
-        raise ValueError(f"{path}: schema_version {meta.get('schema_version')!r} is not "
-                         f"supported (this reader knows version {SCHEMA_VERSION})")  # fmt: skip
-    missing = [k for k in _META_KEYS if k not in meta]
+    version = meta.get("schema_version")
+    if version not in READABLE_VERSIONS:
+        raise ValueError(f"{path}: schema_version {version!r} is not supported (this reader "
+                         f"knows versions {list(READABLE_VERSIONS)})")  # fmt: skip
+    missing = [k for k in (*_META_KEYS, *(LINEUP_META_KEYS if version >= 2 else ()))
+               if k not in meta]  # fmt: skip
     if missing:
         raise ValueError(f"{path}: metadata lacks the key(s) {missing}")
     if not isinstance(meta["env_config"], dict):
@@ -177,6 +198,17 @@ def _parse_meta(path: Path, raw: np.ndarray) -> dict[str, Any]:
                          f"{len(meta['user_ids'])} user_ids")  # fmt: skip
     if not meta["action_nvec"] or min(meta["action_nvec"]) < 1:
         raise ValueError(f"{path}: action_nvec must be positive sizes")
+    if version >= 2:
+        for key in ("unit_names", "unit_teams"):
+            v = meta[key]
+            if not isinstance(v, list) or not v or not all(isinstance(x, str) for x in v):
+                raise ValueError(f"{path}: {key} must be a non-empty list of strings")
+        if len(meta["unit_teams"]) != len(meta["unit_names"]):
+            raise ValueError(f"{path}: {len(meta['unit_teams'])} unit_teams for "
+                             f"{len(meta['unit_names'])} unit_names")  # fmt: skip
+        for key in ("bots", "policies"):
+            if not isinstance(meta[key], dict):
+                raise ValueError(f"{path}: {key} must be a JSON object")
     return meta
 
 
@@ -212,6 +244,8 @@ def load_demos(path: str | os.PathLike, expect: dict[str, Any] | None = None) ->
     _check_layout(path, arrays, meta)
     _check_values(path, arrays, meta)
     check_expected(path, meta, expect)
+    if meta["schema_version"] >= 2:
+        _check_lineup(path, arrays, meta)
     try:
         traj = Trajectories(**arrays, subreward_names=tuple(meta["subreward_names"]),
                             observation_names=tuple(meta["observation_names"]),
@@ -262,6 +296,14 @@ def _check_values(path: Path, arrays: dict[str, np.ndarray], meta: dict[str, Any
     if lengths.min() < 1 or lengths.max() > t:
         raise ValueError(f"{path}: lengths must lie in [1, {t}] (T), got [{lengths.min()}, "
                          f"{lengths.max()}]")  # fmt: skip
+    pad = np.arange(t)[None, :] >= lengths[:, None]
+    for name in ("obs", "actions", "subrewards"):
+        a = arrays[name]
+        bad = pad & np.any(a.reshape(*a.shape[:2], -1) != 0, axis=2)
+        if bad.any():
+            ep, step = np.argwhere(bad)[0].tolist()
+            raise ValueError(f"{path}: {name} holds data past the end of episode {ep} (step "
+                             f"{step}, length {lengths[ep]}): padding must be zeros")
     for name in ("obs", "subrewards", "final_obs"):
         if name in arrays and not np.all(np.isfinite(arrays[name])):
             bad = np.argwhere(~np.isfinite(arrays[name]))[0].tolist()
@@ -278,6 +320,23 @@ def _check_values(path: Path, arrays: dict[str, np.ndarray], meta: dict[str, Any
     if known.size and (not np.all(np.isfinite(known)) or np.any(known < 0)
                        or not np.allclose(known.sum(1), 1.0, atol=1e-6)):  # fmt: skip
         raise ValueError(f"{path}: weights rows must be on the simplex or all NaN (unknown)")
+
+
+def _check_lineup(path: Path, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
+    """Schema 2's lineup members: dtypes, shapes, tokens, weights and matches."""
+    e, k, u = len(arrays["lengths"]), len(meta["subreward_names"]), len(meta["unit_names"])
+    shapes = {"matches": (e,), "units": (e,), "lineup": (e, u), "lineup_weights": (e, u, k)}
+    for name, kinds in LINEUP_KINDS.items():
+        a = arrays[name]
+        if a.dtype.kind not in kinds or a.shape != shapes[name]:
+            want = {"iu": "integer", "U": "string", "f": "floating"}[kinds]
+            raise ValueError(f"{path}: {name} has dtype {a.dtype} and shape {a.shape}, "
+                             f"expected {want} {shapes[name]} (U={u} from unit_names)")
+    problems = lineup_problems(arrays["lineup"], arrays["lineup_weights"], arrays["units"],
+                               arrays["users"], arrays["matches"], meta["bots"],
+                               meta["policies"])  # fmt: skip
+    if problems:
+        raise ValueError(f"{path}: " + "; ".join(problems))
 
 
 def user_names(traj: Trajectories) -> dict[int, str]:

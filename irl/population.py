@@ -127,7 +127,8 @@ def record_population(policy: PolicyLike, env_factory: EnvFactory, weights: np.n
         else:
             tr = simulate(env, policy, cw, learner_rows=rows, episodes=1, bot=bot, seed=seqs,
                           users=ids[[j for j, _ in chunk]], deterministic=deterministic,
-                          metadata={"population_seed": int(seed)})  # fmt: skip
+                          metadata={"population_seed": int(seed)},
+                          first_match=start)  # fmt: skip
             parts.append(tr)
             rets.append(tr.returns())
     traj = None

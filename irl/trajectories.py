@@ -30,6 +30,7 @@ import torch
 from arena.navigation import splitmix64
 from arena.protocol import BatchedEnv, Policy, check_simplex
 from arena.rollout import Rollout
+from irl.lineup import simulated_lineup
 from irl.seeds import SeedTag
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.policy import ContextualActorCritic
@@ -55,6 +56,13 @@ class Trajectories:
     metadata: dict[str, Any] = field(default_factory=dict)
     final_obs: np.ndarray | None = None  # (E, D) float32, the observation after each
     # episode's last valid step (s' of its last transition); None where it was not recorded
+    # Who played with whom (irl.lineup; all four or none, None for data that does not say):
+    matches: np.ndarray | None = None  # (E,) int64, the match each episode was played in
+    units: np.ndarray | None = None  # (E,) int64, the recorded unit (index in unit_names)
+    lineup: np.ndarray | None = None  # (E, U) str, who played every unit of that match
+    lineup_weights: np.ndarray | None = None  # (E, U, K) float64, w of policy: units, else NaN
+
+    LINEUP = ("matches", "units", "lineup", "lineup_weights")
 
     def __post_init__(self) -> None:
         conv = {"obs": np.float32, "actions": np.int64, "subrewards": np.float32,
@@ -63,6 +71,9 @@ class Trajectories:
             object.__setattr__(self, name, np.asarray(getattr(self, name), dtype=dtype))
         if self.final_obs is not None:
             object.__setattr__(self, "final_obs", np.asarray(self.final_obs, np.float32))
+        for name, dtype in zip(self.LINEUP, (np.int64, np.int64, str, np.float64), strict=True):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, np.asarray(getattr(self, name), dtype=dtype))
         object.__setattr__(self, "subreward_names", tuple(str(s) for s in self.subreward_names))
         object.__setattr__(
             self, "observation_names", tuple(str(s) for s in self.observation_names)
@@ -101,14 +112,18 @@ class Trajectories:
         """Sorted distinct user indices."""
         return np.unique(self.users)
 
+    @property
+    def has_lineup(self) -> bool:
+        """Whether the episodes say who played every unit of their match."""
+        return self.lineup is not None
+
     def select(self, index: np.ndarray) -> Trajectories:
         """The episodes at ``index`` (indices or a boolean mask), same metadata."""
         i = np.asarray(index)
-        return dataclasses.replace(
-            self, obs=self.obs[i], actions=self.actions[i], subrewards=self.subrewards[i],
-            lengths=self.lengths[i], weights=self.weights[i], users=self.users[i],
-            final_obs=None if self.final_obs is None else self.final_obs[i],
-        )  # fmt: skip
+        per_episode = ("obs", "actions", "subrewards", "lengths", "weights", "users",
+                       "final_obs", *self.LINEUP)  # fmt: skip
+        return dataclasses.replace(self, **{
+            n: None if getattr(self, n) is None else getattr(self, n)[i] for n in per_episode})
 
     def for_user(self, user: int) -> Trajectories:
         """Episodes of one user (possibly none)."""
@@ -148,7 +163,16 @@ class Trajectories:
             metadata=dict(first.metadata),
             final_obs=None if any(p.final_obs is None for p in parts)
             else np.concatenate([p.final_obs for p in parts]),
+            **_concat_lineups(parts),
         )
+
+
+def _concat_lineups(parts: Sequence[Trajectories]) -> dict[str, np.ndarray | None]:
+    """The lineup fields of ``parts`` joined (None unless every part has them; the parts'
+    match ids must already be distinct, as one recording's are)."""
+    if not all(p.has_lineup for p in parts):
+        return dict.fromkeys(Trajectories.LINEUP)
+    return {n: np.concatenate([getattr(p, n) for p in parts]) for n in Trajectories.LINEUP}
 
 
 def consistency_problems(tr: Trajectories) -> list[str]:
@@ -171,6 +195,14 @@ def consistency_problems(tr: Trajectories) -> list[str]:
         out.append(f"final_obs has shape {tr.final_obs.shape}, expected {(e, d)}")
     if tr.observation_names and len(tr.observation_names) != d:
         out.append(f"{len(tr.observation_names)} observation names for D={d} features")
+    given = [n for n in tr.LINEUP if getattr(tr, n) is not None]
+    if given and len(given) != len(tr.LINEUP):
+        out.append(f"lineup fields {given} given without {sorted(set(tr.LINEUP) - set(given))}")
+    elif given:
+        u = tr.lineup.shape[1] if tr.lineup.ndim == 2 else -1
+        want = {"matches": (e,), "units": (e,), "lineup": (e, u), "lineup_weights": (e, u, k)}
+        out += [f"{n} has shape {getattr(tr, n).shape}, expected {shape}"
+                for n, shape in want.items() if getattr(tr, n).shape != shape]
     if out:
         return out
     if np.any(tr.lengths < 0) or np.any(tr.lengths > t):
@@ -418,7 +450,8 @@ def simulate(env: BatchedEnv, policy: PolicyLike, weights: np.ndarray, *,
              learner_rows: np.ndarray | None = None, episodes: int = 1,
              bot: BotPolicy | None = None, seed: int | Sequence[np.random.SeedSequence] = 0,
              users: np.ndarray | None = None, deterministic: bool = False,
-             horizon: int | None = None, metadata: dict | None = None) -> Trajectories:
+             horizon: int | None = None, metadata: dict | None = None,
+             first_match: int = 0) -> Trajectories:
     """Play a batched env: the contextual ``policy`` on ``learner_rows`` (row i under
     ``weights[i]``, (L, K) or (K,)), ``bot`` on every other row; return the learner rows'
     first ``episodes`` episodes each, ordered row by row (E = L * episodes).
@@ -430,6 +463,8 @@ def simulate(env: BatchedEnv, policy: PolicyLike, weights: np.ndarray, *,
         users: user index of each learner row (default 0..L-1).
         deterministic: take every component's most likely choice instead of sampling.
         horizon: padding length T (default ``env.config.max_steps``).
+        first_match: the match id of slot 0's first episode (:func:`irl.lineup.simulated_lineup`:
+            give each rollout of one recording its own range).
 
     The env is reset at the start. A unit's episode ends at its death (its ``lengths``
     entry counts active steps) even though the row waits for its arena to finish.
@@ -448,9 +483,12 @@ def simulate(env: BatchedEnv, policy: PolicyLike, weights: np.ndarray, *,
             "seed": seed if isinstance(seed, int) else "per-slot SeedSequences",
             "deterministic": deterministic,
             "action_nvec": np.asarray(env.action_nvec).tolist()}  # fmt: skip
+    rows = _learner_rows(env, learner_rows)
+    lineup, who = simulated_lineup(env, rows, u, bot, n, first_match)
+    meta.update(who)
     meta.update(metadata or {})
     flat = {name: a.reshape(n_l * n, *a.shape[2:]) for name, a in rec.items()}
-    return Trajectories(
+    return Trajectories(**lineup,
         obs=flat["obs"], actions=flat["actions"], subrewards=flat["subrewards"],
         lengths=res.lengths.reshape(-1), weights=np.repeat(w, n, axis=0),
         users=np.repeat(u, n), subreward_names=tuple(env.subreward_names),

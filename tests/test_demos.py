@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from arena.navigation import NavConfig, VectorNavigation
-from irl.demos import MEMBERS, OPTIONAL_MEMBERS, load_demos, save_demos, user_names
+from irl.demos import OPTIONAL_MEMBERS, load_demos, members, save_demos, user_names
 from irl.trajectories import Trajectories, simulate
 from selfplay.policy import ContextualActorCritic
 
@@ -191,7 +191,7 @@ def test_failed_save_leaves_old_file_and_no_temp(tmp_path: Path, traj: Trajector
         save_demos(path, unjsonable)
     assert path.read_bytes() == before
     assert sorted(os.listdir(tmp_path)) == ["d.npz"]
-    assert set(_arrays(path)) == {*MEMBERS, *OPTIONAL_MEMBERS}  # simulate keeps final_obs
+    assert set(_arrays(path)) == {*members(2), *OPTIONAL_MEMBERS}  # simulate keeps final_obs
 
 
 def test_final_obs_round_trips_and_old_files_without_it_still_load(traj: Trajectories,

@@ -22,15 +22,16 @@ import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from arena.atomic import atomic_write
 from irl.response.design import poly_features
 
-if TYPE_CHECKING:
-    from irl.trajectories import PolicyLike
+PolicyLike = Any
+"""A ContextualPolicy or ContextualActorCritic (irl.trajectories.PolicyLike); typed loosely
+here so that this module needs neither torch nor the rollout code."""
 
 __all__ = ["FORMAT", "VERSION", "ResponseModel", "load_response", "policy_sha256"]
 
