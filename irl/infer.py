@@ -37,7 +37,8 @@ from irl.compat import env_factory_from_config
 from irl.demos import user_names
 from irl.gradient import IRLConfig, IRLResult, solve_population
 from irl.infer_options import InferOptions
-from irl.players import load_inputs, response_models
+from irl.lineup import check_coplayers, unit_layout, world_of
+from irl.players import coplayer_notes, load_inputs, models_world, response_models
 from irl.plots import plot_convergence, plot_intervals, write_results
 from irl.response import DesignConfig, ResponseModel, load_response, simulate_points
 from irl.shipped import response_files
@@ -125,6 +126,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     ids = list(opts.users) if opts.users else [int(u) for u in demos.user_ids()]
     if opts.chosen_method() == "amortised":
         return run_amortised(opts, policy, demos, bot, ids, names, truth)
+    teams = unit_layout(factory(1))[1]
+    world = world_of(teams, opts.learner_unit, bot)
+    try:
+        notes = check_coplayers(demos, world, opts.ignore_coplayers,
+                                where="the gradient-IRL simulations")
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print_notes(notes)
     result = solver(opts)(demos, policy, factory, opts.irl_config(), seed=opts.seed,
                           user_ids=ids, bot=bot, learner_unit=opts.learner_unit,
                           shard_size=opts.shard_size, progress=not opts.no_progress)
@@ -135,7 +145,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                   extra={"name": [names.get(int(u), str(u)) for u in result.user_ids],
                          "env_steps": result.env_steps.tolist()},
                   summary={"config": result.config, "seconds": result.seconds,
-                           "policy": opts.policy, "demos": opts.demos})  # fmt: skip
+                           "policy": opts.policy, "demos": opts.demos,
+                           "coplayers": {"assumed": world.to_dict(),
+                                         "notes": list(notes)}})  # fmt: skip
     for j, u in enumerate(result.user_ids[:opts.plots]):
         plot_convergence(out / f"convergence_user_{int(u)}.png", result.w_history[:, j], sub,
                          truth.get(int(u)), window=opts.smooth,
@@ -176,6 +188,16 @@ def print_intervals(ids: Sequence[int], point: np.ndarray, post: Posterior,
         print("  ".join(f"{c:>12}" for c in cells))
 
 
+def print_notes(notes: Sequence[str]) -> None:
+    for note in notes:
+        print(f"note: {note}", file=sys.stderr)
+
+
+def _world_dict(models: Sequence[ResponseModel]) -> dict | None:
+    world = models_world(models)
+    return None if world is None else world.to_dict()
+
+
 def response_sources(opts: InferOptions) -> list[str]:
     """Where the response models come from, for the summary: the files given, those shipped
     beside the policy, or the ones simulated into OUT."""
@@ -195,6 +217,7 @@ def run_amortised(opts: InferOptions, policy: ContextualPolicy, demos: Trajector
     t0 = time.perf_counter()
     try:
         models = response_for(opts, policy, demos, bot)
+        notes = coplayer_notes(demos, models, opts.ignore_coplayers)
         ensemble = [load_response(f, env_config=demos.metadata["env_config"])
                     for f in opts.ensemble]
         estimator = AmortisedEstimator(models, opts.amortised_config(), ensemble)
@@ -211,6 +234,7 @@ def run_amortised(opts: InferOptions, policy: ContextualPolicy, demos: Trajector
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    print_notes(notes)
     out, sub = Path(opts.out), tuple(demos.subreward_names)
     point, extra = post.mean, {"name": [names.get(u, str(u)) for u in ids]}
     if opts.refine > 0:
@@ -236,6 +260,8 @@ def run_amortised(opts: InferOptions, policy: ContextualPolicy, demos: Trajector
                            "levels": list(post.levels), "policy": opts.policy,
                            "level_prior": level_prior,
                            "response_info": [m.info for m in models],
+                           "coplayers": {"assumed": _world_dict(models),
+                                         "notes": list(notes)},
                            "demos": opts.demos})  # fmt: skip
     plot_intervals(out / "intervals.png", point[:, 0], post.lower[:, 0], post.upper[:, 0],
                    tw[:, 0] if truth else None, name=f"w_{sub[0]}", level=post.level)

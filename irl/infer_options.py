@@ -104,6 +104,11 @@ class InferOptions:
     heuristic bot)."""
     learner_unit: int = 0
     """Arena unit (0-5) the player is simulated on (0 = home_0)."""
+    ignore_coplayers: bool = False
+    """Infer even when the demonstrations say the other units of the players' matches were
+    played by others than the model assumes (e.g. players, or another bot, where the model
+    simulated heuristic bots); the results then say so. Without it such demonstrations are
+    refused, naming both sides."""
     users: tuple[int, ...] = field(default=(), metadata=option(nargs="*", metavar="ID"))
     """Solve only these user ids (a shard; default: every user of the demos)."""
     shard_size: int | None = None

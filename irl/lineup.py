@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -32,7 +33,8 @@ import numpy as np
 from irl.response.model import policy_sha256
 from selfplay.bots import BOTS
 
-__all__ = ["UNKNOWN", "describe", "lineup_problems", "player_token", "unit_layout", "world"]
+__all__ = ["UNKNOWN", "World", "check_coplayers", "describe", "lineup_problems", "player_token",
+           "simulated_lineup", "stored_world", "unit_layout", "world", "world_of"]
 
 UNKNOWN = "unknown"
 _TOKEN = re.compile(r"^(player:-?\d+|bot:[A-Za-z0-9_.-]+|policy:[0-9a-f]{8,64}|unknown)$")
@@ -179,3 +181,89 @@ def simulated_lineup(env: Any, rows: np.ndarray, users: np.ndarray, bot: Any, ep
     elif token.startswith("policy:"):
         meta["policies"][token[7:]] = params
     return fields, meta
+
+
+# ---- the world a model assumes ------------------------------------------------------------
+@dataclass(frozen=True)
+class World:
+    """Who the units other than the player's are, seen from the player's unit: what a
+    response model, a gradient-IRL run or any simulation assumes, and what a demonstrations
+    file's lineup says. Player ids are replaced by ``player`` (a model knows kinds of
+    co-players, not their names)."""
+
+    cells: tuple[str, ...]
+    """``team:<token>`` or ``opponent:<token>`` per other unit, in unit order."""
+    bots: dict[str, Any] = field(default_factory=dict)
+    """Parameters of the bots the cells name."""
+
+    def summary(self) -> str:
+        """e.g. ``teammates 2 x bot:heuristic; opponents 3 x bot:heuristic``."""
+        parts = []
+        for side, label in (("team:", "teammates"), ("opponent:", "opponents")):
+            kinds = [c[len(side):] for c in self.cells if c.startswith(side)]
+            if kinds:
+                counts = {k: kinds.count(k) for k in dict.fromkeys(kinds)}
+                parts.append(f"{label} " + ", ".join(f"{n} x {k}" for k, n in counts.items()))
+        return "; ".join(parts) or "no other units"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"cells": list(self.cells), "bots": dict(self.bots)}
+
+
+def world_of(unit_teams: Sequence[str], learner_unit: int, bot: Any) -> World:
+    """The world of a simulation: the player on ``learner_unit`` of a slot whose units are
+    in ``unit_teams`` (:func:`unit_layout`), ``bot`` on every other unit."""
+    token, params = describe(bot) if bot is not None else (UNKNOWN, {})
+    row = np.full(len(unit_teams), token, dtype=f"<U{max(72, len(token))}")
+    row[learner_unit] = "player:0"
+    (cells,) = world(row[None], np.array([learner_unit]), unit_teams)
+    return World(cells, {token[4:]: params} if token.startswith("bot:") else {})
+
+
+def stored_world(info: dict[str, Any], env_config: dict[str, Any]) -> World | None:
+    """The world recorded in a response model's or a run's ``info`` (``world``), or, for a
+    file made before worlds were recorded, the one its ``bot`` and ``learner_unit`` imply
+    with that bot's default parameters; None if neither is known."""
+    if isinstance(info.get("world"), dict):
+        return World(tuple(info["world"]["cells"]), dict(info["world"].get("bots", {})))
+    if env_config.get("env", "VectorArena") != "VectorArena":
+        return World(())  # single-agent envs: nobody else plays
+    name = {cls.__name__: key for key, cls in BOTS.items()}.get(str(info.get("bot")))
+    if name is None:
+        return None
+    teams = tuple(n.split("_")[0] for n in ARENA_UNITS)
+    return world_of(teams, int(info.get("learner_unit", 0)), BOTS[name]())
+
+
+def check_coplayers(demos: Any, assumed: World | None, override: bool = False,
+                    where: str = "the model") -> list[str]:
+    """Compare the worlds of a demonstrations file's episodes with the one ``where``
+    assumes. A difference raises ValueError naming both sides, unless ``override``; returns
+    the notes to show the user (what could not be checked, what was overridden)."""
+    if assumed is None:
+        return [f"{where} does not record who played the other units; it was not checked "
+                "against the demonstrations"]
+    if not demos.has_lineup:
+        return [f"the demonstrations (schema version 1) do not say who played the other "
+                f"units; {where} assumes {assumed.summary()}"]
+    meta = demos.metadata
+    seen = world(demos.lineup, demos.units, meta["unit_teams"])
+    kinds = {w: seen.count(w) for w in dict.fromkeys(seen)}
+    notes, problems = [], []
+    for cells, count in kinds.items():
+        if any(c.endswith(":unknown") for c in cells):
+            notes.append(f"{count} episodes do not say who played some other units; {where} "
+                         f"assumes {assumed.summary()}")
+        elif cells != assumed.cells:
+            problems.append(f"{count} episodes with {World(cells).summary()}")
+    for name, params in meta["bots"].items():
+        if name in assumed.bots and assumed.bots[name] != params:
+            problems.append(f"bot:{name} with parameters {params} (assumed {assumed.bots[name]})")
+    if problems:
+        text = (f"the demonstrations' co-players differ from those {where} assumes "
+                f"({assumed.summary()}): " + "; ".join(problems))
+        if not override:
+            raise ValueError(text + ". Simulate a model of their world, or override the check "
+                             "(--ignore-coplayers; the results then say so)")
+        notes.append("overridden: " + text)
+    return notes

@@ -18,12 +18,14 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
 from irl.compat import check_match, env_factory_from_config
 from irl.demos import check_expected, load_demos
+from irl.lineup import World, check_coplayers, stored_world
 from irl.response import DesignConfig, ResponseModel, load_response
 from irl.response.simulate import build_response
 from irl.shipped import DEFAULT_POLICY, response_files
@@ -31,7 +33,7 @@ from irl.trajectories import BotPolicy, Trajectories
 from selfplay.bots import BOTS
 from selfplay.checkpoint import ContextualPolicy
 
-__all__ = ["infer_weights", "load_inputs", "response_models"]
+__all__ = ["coplayer_notes", "infer_weights", "load_inputs", "models_world", "response_models"]
 
 PathLike = str | os.PathLike
 
@@ -100,12 +102,32 @@ def _checked(model: ResponseModel, policy: ContextualPolicy, env_config: dict[st
     return model
 
 
+def models_world(models: Sequence[ResponseModel]) -> World | None:
+    """The world (who played the other units) the response models were simulated in; they
+    must agree on it."""
+    worlds = [stored_world(m.info, m.env_config) for m in models]
+    for other in worlds[1:]:
+        if other != worlds[0]:
+            raise ValueError("response models of different worlds cannot be combined: "
+                             f"{worlds[0] and worlds[0].summary()} against "
+                             f"{other and other.summary()}")
+    return worlds[0]
+
+
+def coplayer_notes(demos: Trajectories, models: Sequence[ResponseModel],
+                   ignore_coplayers: bool = False) -> tuple[str, ...]:
+    """Refuse demonstrations whose co-players differ from those the response models
+    assume (unless ``ignore_coplayers``); the notes say what was not checked or overridden."""
+    return tuple(check_coplayers(demos, models_world(models), ignore_coplayers,
+                                 where="the response model"))
+
+
 def infer_weights(demos: PathLike | Trajectories,
                   policy: PathLike | ContextualPolicy = DEFAULT_POLICY,
                   response: Sequence[PathLike | ResponseModel] | None = None,
                   config: AmortisedConfig | None = None, users: Sequence[int] | None = None,
                   population_prior: bool = False, design: DesignConfig | None = None,
-                  progress: bool = True) -> Posterior:
+                  ignore_coplayers: bool = False, progress: bool = True) -> Posterior:
     """Every player's posterior over w from their demonstrations (amortised IRL).
 
     Args:
@@ -119,14 +141,23 @@ def infer_weights(demos: PathLike | Trajectories,
         users: the user ids to infer, in this order (default: every user of ``demos``).
         population_prior: fit the prior over the rationality levels to these players.
         design: how a missing response model is simulated (:class:`irl.response.DesignConfig`).
+        ignore_coplayers: infer even when the demonstrations' co-players (who played the
+            other units, schema v2) differ from the response models' (heuristic bots for
+            the shipped ones); the Posterior's ``notes`` then say so.
         progress: show a progress bar while simulating.
 
     Returns:
-        The :class:`irl.amortised.Posterior`, one row per user with ``players`` their ids.
+        The :class:`irl.amortised.Posterior`, one row per user with ``players`` their ids;
+        its ``notes`` say what could not be checked (e.g. a version-1 file's co-players).
+
+    Raises:
+        ValueError: the policy, the demonstrations and the response models do not describe
+            the same game, or the same co-players (naming both sides).
     """
     policy_path = None if isinstance(policy, ContextualPolicy) else policy
     policy, demos = load_inputs(policy, demos)
     models = response_models(policy, demos.metadata["env_config"], response, policy_path,
                              design=design, progress=progress)
+    notes = coplayer_notes(demos, models, ignore_coplayers)
     estimator = AmortisedEstimator(models, config or AmortisedConfig())
-    return estimator.infer_demos(demos, users, population_prior)
+    return replace(estimator.infer_demos(demos, users, population_prior), notes=notes)

@@ -48,6 +48,9 @@ class Posterior:
     """Name of each weight (the sub-rewards phi); empty: ``w0``, ``w1``, ... in tables."""
     players: np.ndarray | None = None
     """(P,) each row's player (user) id, as the demonstrations name it; None: 0..P-1."""
+    notes: tuple[str, ...] = ()
+    """What the inference assumed and could not check, or was told to override (e.g. who
+    played the other units of the players' matches)."""
     level_prior: np.ndarray | None = None
     """(R,) the prior over the levels when it was fitted to the population (empirical Bayes,
     :meth:`irl.amortised.AmortisedEstimator.fit_level_prior`); None: one share per kind."""

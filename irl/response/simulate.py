@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from irl.lineup import unit_layout, world_of
 from irl.response.design import DesignConfig, design_points
 from irl.response.model import ResponseModel, policy_sha256
 from irl.response.rationality import RandomActing
@@ -84,8 +85,10 @@ def build_response(policy: PolicyLike, env_factory: EnvFactory,
     returns, env_steps = (simulate or simulate_points)(policy, env_factory, design,
                                                        list(range(len(design))), config, bot,
                                                        progress)
+    world = world_of(unit_layout(probe)[1], config.learner_unit, bot)
     info = {**asdict(config), "bot": None if bot is None else type(bot).__name__,
-            "seconds": time.perf_counter() - t0, "env_steps": int(env_steps)}  # fmt: skip
+            "world": world.to_dict(), "seconds": time.perf_counter() - t0,
+            "env_steps": int(env_steps)}  # fmt: skip
     return ResponseModel(design, returns, names, policy_sha256(policy), env_config_dict(probe),
                          config.degree, "poly", info)  # fmt: skip
 
