@@ -37,10 +37,16 @@ A studio exports its logs by building these arrays per episode (pad to the longe
 calling :func:`save_demos` on a :class:`~irl.trajectories.Trajectories`, or by writing the
 archive itself with ``numpy.savez``. :func:`load_demos` checks every rule above and raises a
 ValueError naming the file and the problem.
+
+Streamed recordings (:mod:`irl.record`) write ``<out>.parts/``, a folder of ``part_*.npz``
+files, each a valid demonstrations file of whole matches, until they are merged into
+``<out>``; :func:`load_demos` of such a folder reads every part (hidden temporary files of a
+write cut short are not parts), checks that they describe the same game and merges them.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import zipfile
@@ -64,6 +70,10 @@ OPTIONAL_MEMBERS = ("final_obs",)  # (E, D) float: s' after each episode's last 
 _META_KEYS = ("schema", "schema_version", "env_config", "observation_names", "subreward_names",
               "action_nvec", "user_ids", "user_names")  # fmt: skip
 LINEUP_META_KEYS = ("unit_names", "unit_teams", "bots", "policies")
+PARTS_SUFFIX = ".parts"  # <out>.parts/: the folder a streamed recording appends to
+PART_GLOB = "part_*.npz"  # its parts, each a demonstrations file of whole matches
+_SAME_IN_EVERY_PART = ("schema_version", "env_config", "observation_names", "subreward_names",
+                       "action_nvec", "unit_names", "unit_teams")
 
 
 def members(version: int) -> tuple[str, ...]:
@@ -136,8 +146,87 @@ def save_demos(path: str | os.PathLike, traj: Trajectories,
                         check=load_demos)
 
 
+MAX_ARRAY_BYTES = 64 * 2**30
+"""The most bytes one member may claim, whatever the machine's memory (64 GiB)."""
+_DEFLATE_MAX_RATIO = 1100  # deflate cannot expand data more than ~1032 times
+
+
+def _memory_bytes() -> int:
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, OSError, ValueError):  # not POSIX: the fixed cap alone
+        return MAX_ARRAY_BYTES
+
+
+def check_npz(path: Path, what: str = "demos archive") -> None:
+    """Refuse an archive from its zip directory and npy headers alone, before any array is
+    read: empty, not a zip, encrypted or oddly compressed members, and headers that claim
+    more bytes than the member holds, than :data:`MAX_ARRAY_BYTES` or than this machine's
+    memory (a header edited to claim (48, 10^9, 64) would otherwise be allocated first)."""
+    from numpy.lib import format as npy
+
+    size = path.stat().st_size
+    if size == 0:
+        raise ValueError(f"{path}: file is empty (0 bytes); expected a {what} (.npz)")
+    if not zipfile.is_zipfile(path):
+        with path.open("rb") as f:
+            starts_as_zip = f.read(4) == b"PK\x03\x04"
+        if starts_as_zip:  # a zip's directory is at its end: a cut-off copy has none
+            raise ValueError(f"{path}: truncated at byte {size} (a zip archive without its "
+                             f"directory); expected a whole {what}")
+        raise ValueError(f"{path}: not a zip archive ({size} bytes); expected a {what} (.npz "
+                         "written by numpy.savez)")
+    cap = min(MAX_ARRAY_BYTES, _memory_bytes())
+    total = 0
+    with zipfile.ZipFile(path) as zf:
+        infos = zf.infolist()
+        names = [i.filename for i in infos]
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise ValueError(f"{path}: members {twice} appear more than once; expected one "
+                             "each")
+        for info in infos:
+            name = info.filename
+            if info.flag_bits & 0x1:
+                raise ValueError(f"{path}: member {name} is encrypted; expected plain npy")
+            if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
+                raise ValueError(f"{path}: member {name} uses compression method "
+                                 f"{info.compress_type}; expected stored or deflated (numpy)")
+            stored = info.compress_type == zipfile.ZIP_STORED
+            if (stored and info.file_size != info.compress_size) or (
+                    info.file_size > _DEFLATE_MAX_RATIO * max(info.compress_size, 1)):
+                raise ValueError(f"{path}: member {name} claims {info.file_size} bytes from "
+                                 f"{info.compress_size} in the archive: corrupt")
+            if not name.endswith(".npy"):
+                continue  # np.load lists only .npy members; _read refuses unknown ones
+            with zf.open(info) as f:
+                version = npy.read_magic(f)
+                read = {(1, 0): npy.read_array_header_1_0,
+                        (2, 0): npy.read_array_header_2_0}.get(version)
+                if read is None:
+                    raise ValueError(f"{path}: member {name} has npy version {version}; "
+                                     "expected 1.0 or 2.0")
+                shape, _, dtype = read(f)
+                offset = f.tell()
+            if dtype.hasobject:
+                raise ValueError(f"{path}: member {name} holds pickled (object) data; "
+                                 "expected numeric or string arrays")
+            claimed = int(np.prod(shape, dtype=object)) * dtype.itemsize
+            held = info.file_size - offset
+            if claimed > held:
+                raise ValueError(f"{path}: member {name} claims shape {tuple(shape)} of "
+                                 f"{dtype} ({claimed:,} bytes) but holds {held:,}: truncated "
+                                 "or corrupt")
+            total += claimed
+            if total > cap:
+                raise ValueError(f"{path}: its arrays claim {total:,} bytes, more than the "
+                                 f"{cap:,} this reader allows (min of 64 GiB and this "
+                                 "machine's memory)")
+
+
 def _read(path: Path) -> dict[str, np.ndarray]:
     try:
+        check_npz(path)
         with np.load(path, allow_pickle=False) as z:
             keys = set(z.files)
             want = members(2 if "lineup" in keys else 1)
@@ -155,7 +244,8 @@ def _read(path: Path) -> dict[str, np.ndarray]:
         if str(exc).startswith(str(path)):
             raise
         raise ValueError(f"{path}: not a readable demos archive ({exc})") from exc
-    except (zipfile.BadZipFile, OSError, EOFError, KeyError, RuntimeError) as exc:
+    except (zipfile.BadZipFile, OSError, EOFError, KeyError, RuntimeError, MemoryError,
+            NotImplementedError) as exc:
         raise ValueError(f"{path}: not a readable demos archive, truncated or corrupt "
                          f"({type(exc).__name__}: {exc})") from exc  # fmt: skip
 
@@ -236,9 +326,13 @@ def load_demos(path: str | os.PathLike, expect: dict[str, Any] | None = None) ->
     ``observation_names``, ...) to what the caller's environment/policy has; any difference
     raises ValueError. Every other problem (truncated archive, missing member, wrong dtype,
     inconsistent shapes, out-of-range lengths or actions, NaN, bad JSON, unknown schema
-    version) also raises ValueError naming ``path`` and the problem.
+    version) also raises ValueError naming ``path`` and the problem. ``path`` may be the
+    ``<out>.parts/`` folder of a streamed recording (:func:`parts_folder`): its parts are
+    merged.
     """
     path = Path(path)
+    if path.is_dir():
+        return _load_parts(path, expect)
     arrays = _read(path)
     meta = _parse_meta(path, arrays.pop("metadata_json"))
     _check_layout(path, arrays, meta)
@@ -255,6 +349,48 @@ def load_demos(path: str | os.PathLike, expect: dict[str, Any] | None = None) ->
     problems = consistency_problems(traj)
     if problems:
         raise ValueError(f"{path}: " + "; ".join(problems))
+    return traj
+
+
+def parts_folder(path: str | os.PathLike) -> Path:
+    """Where a streamed recording to ``path`` keeps its parts: ``<path>.parts/``."""
+    path = Path(path)
+    return path.with_name(path.name + PARTS_SUFFIX)
+
+
+def _load_parts(folder: Path, expect: dict[str, Any] | None) -> Trajectories:
+    """Every part of a streamed recording, each validated, merged into one Trajectories."""
+    files = sorted(folder.glob(PART_GLOB))  # ".part_*.tmp" (a write cut short) never matches
+    if not files:
+        raise ValueError(f"{folder}: a folder without demonstration parts ({PART_GLOB})")
+    parts = [load_demos(f, expect) for f in files]
+    first = parts[0].metadata
+    names: dict[int, str] = {}
+    merged: dict[str, dict] = {"bots": {}, "policies": {}}
+    for f, part in zip(files, parts, strict=True):
+        meta = part.metadata
+        differ = [k for k in _SAME_IN_EVERY_PART if meta.get(k) != first.get(k)]
+        if differ:
+            raise ValueError(f"{f}: {differ} differ from {files[0].name}'s: the parts are not "
+                             "of one recording")
+        for i, n in zip(meta["user_ids"], meta["user_names"], strict=True):
+            if names.setdefault(i, n) != n:
+                raise ValueError(f"{f}: user {i} is named {n!r}, another part names it "
+                                 f"{names[i]!r}")
+        for key, table in merged.items():
+            for name, params in meta.get(key, {}).items():
+                if table.setdefault(name, params) != params:
+                    raise ValueError(f"{f}: {key}[{name!r}] differs between parts")
+    ids = sorted(names)
+    meta = {**first, "user_ids": ids, "user_names": [names[i] for i in ids]}
+    if first["schema_version"] >= 2:
+        meta |= merged
+    traj = dataclasses.replace(Trajectories.concat(parts), metadata=meta)
+    if traj.has_lineup:  # match ids must be distinct across parts too
+        problems = lineup_problems(traj.lineup, traj.lineup_weights, traj.units, traj.users,
+                                   traj.matches, meta["bots"], meta["policies"])
+        if problems:
+            raise ValueError(f"{folder}: " + "; ".join(problems))
     return traj
 
 
