@@ -17,7 +17,6 @@ from arena import OBSERVATION_NAMES, ArenaConfig, VectorArena
 from arena.rollout import Rollout
 from irl.demos import load_demos, parts_folder
 from irl.lineup import world
-from irl.trajectories import env_config_dict
 from irl.record import (
     BatchRecorder,
     RecordDemos,
@@ -26,6 +25,7 @@ from irl.record import (
     record_policy,
 )
 from irl.record.__main__ import main as record_main
+from irl.trajectories import env_config_dict
 from selfplay.bots import HeuristicBot, RandomBot
 from selfplay.policy import ContextualActorCritic
 
@@ -104,7 +104,7 @@ def test_aec_env_records_what_the_parallel_env_records(tmp_path: Path) -> None:
     aec = record_aec(arena.env(max_cycles=STEPS), tmp_path / "a.npz", **kwargs)
     for m in range(2):
         aec.reset(seed=m)
-        for agent in aec.agent_iter():
+        for _ in aec.agent_iter():
             obs, _, term, trunc, info = aec.last()
             mask = None if term or trunc else np.concatenate(info["action_mask"])[None] > 0
             aec.step(None if term or trunc else BOT(obs[None, :64], None, mask)[0])
@@ -288,7 +288,8 @@ def test_worked_example_pettingzoo_to_intervals(tmp_path: Path, monkeypatch, cap
     exec(compile(_doc_block(0), "irl.record example 1", "exec"), scope)
     post = scope["posterior"]
     assert post.players.tolist() == [0, 1]
-    assert post.lower[0, 0] <= 0.8 <= post.upper[0, 0] and post.lower[1, 0] <= 0.2 <= post.upper[1, 0]
+    assert post.lower[0, 0] <= 0.8 <= post.upper[0, 0]  # alice
+    assert post.lower[1, 0] <= 0.2 <= post.upper[1, 0]  # bob
     assert post.mean[0, 0] > post.mean[1, 0] + 0.3
     assert "w_hat_damage_to_units" in capsys.readouterr().out
 
@@ -299,5 +300,6 @@ def test_worked_example_mo_gymnasium_to_intervals(tmp_path: Path, monkeypatch) -
     scope: dict = {}
     exec(compile(_doc_block(1), "irl.record example 2", "exec"), scope)
     post = scope["posterior"]
-    assert post.lower[0, 0] <= 0.9 <= post.upper[0, 0] and post.lower[1, 0] <= 0.2 <= post.upper[1, 0]
+    assert post.lower[0, 0] <= 0.9 <= post.upper[0, 0]
+    assert post.lower[1, 0] <= 0.2 <= post.upper[1, 0]
     assert load_demos("dst.npz").metadata["user_names"] == ["alice", "bob"]
