@@ -23,6 +23,11 @@ The defaults finish in a few minutes on a 2-core laptop CPU: amortised IRL at th
 128 episodes per player; gradient IRL at 64 episodes and N_sim = 16 (``--full``: the paper's
 128 and 32). A policy without response models gets one simulated first (``--grid`` x
 ``--design-episodes``, written to OUT/response.npz).
+
+Everything goes to a staging folder beside OUT and is swapped in whole at the end
+(:class:`arena.outputs.ResultFolder`): a rerun replaces the earlier results whole. The
+default OUT, runs/demo, is the demo's own folder, replaced without asking; any other folder
+that already holds results needs ``--overwrite``.
 """
 
 from __future__ import annotations
@@ -40,6 +45,7 @@ import torch
 from arena import ArenaConfig, VectorArena
 from arena.atomic import atomic_write_text
 from arena.cli import add_dataclass_arguments, from_namespace, option, prog_name
+from arena.outputs import ResultFolder, check_inputs_outside, check_output_folder
 from irl.compat import check_match
 from irl.gradient import IRLConfig
 from irl.population import DERK_POPULATION
@@ -60,7 +66,7 @@ def load_or_train(args: DemoOptions, out: Path) -> tuple[ContextualPolicy, str]:
         print(f"training a contextual policy ({why}); this takes about 5-10 minutes on a "
               "2-core CPU", file=sys.stderr)
         path = train_policy(out, seed=args.seed)
-        return ContextualPolicy.load(path), str(path)
+        return ContextualPolicy.load(path), str(Path(args.out) / path.relative_to(out))
     return ContextualPolicy.load(DEFAULT_POLICY), str(DEFAULT_POLICY)
 
 
@@ -114,7 +120,9 @@ class DemoOptions:
     """One run of the main job, ``python -m irl.demo``."""
 
     out: str = "runs/demo"
-    """Output folder."""
+    """Output folder (replaced whole by each run; runs/demo, the default, without asking)."""
+    overwrite: bool = False
+    """Replace the results already in an --out other than the default runs/demo."""
     policy: str | None = None
     """Use this checkpoint, not the shipped one."""
     retrain: bool = False
@@ -155,6 +163,16 @@ class DemoOptions:
                 or self.users_scale <= 0:
             raise ValueError("--episodes and --n-sim must be >= 1, --grid and "
                              "--design-episodes >= 2 and --users-scale > 0")
+        if self.iterations is not None and self.iterations < 1:
+            raise ValueError(f"--iterations must be >= 1, got {self.iterations}")
+        from irl.infer_options import check_design
+
+        check_design(DesignConfig(episodes=self.design_episodes, grid=self.grid), 2, "--grid")
+
+    def replaces_out(self) -> bool:
+        """Whether results already in --out may be replaced: --overwrite, or the default
+        folder, the demo's own (so the main job reruns as it is)."""
+        return self.overwrite or self.out == DemoOptions.__dataclass_fields__["out"].default
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -171,7 +189,7 @@ def infer_amortised(args: DemoOptions, policy: ContextualPolicy, policy_path: st
     if not responses:
         path = out / "response.npz"
         print(f"simulating a response model ({args.grid} x {args.design_episodes} "
-              f"episodes) into {path}", file=sys.stderr)
+              f"episodes) into {Path(args.out) / path.name}", file=sys.stderr)
         build_response(policy, lambda n: VectorArena(n, arena),
                        DesignConfig(episodes=args.design_episodes, grid=args.grid),
                        bot=HeuristicBot(), progress=not args.no_progress).save(path)
@@ -204,6 +222,12 @@ def _players(subpops: list) -> str:
     return ", ".join(f"{sp.size} {sp.name}" for sp in subpops)
 
 
+OUTPUTS = ("recovered_weights.csv", "recovered_weights.json", "summary.json", "demo.json",
+           "population_histograms.png", "cross_plot.png", "convergence_user_*.png",
+           "replay_*.rrd", ".replay_*.part", "response.npz", "demos.npz", "policy_training")
+"""What the demo writes into --out (the names that mark an older run's folder)."""
+
+
 def main(argv: list[str] | None = None) -> int:
     p = build_parser()
     try:
@@ -211,19 +235,29 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         p.error(str(exc))
     torch.set_num_threads(1)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     try:
-        policy, policy_path = load_or_train(args, out)
-        arena = policy_arena_config(policy)
-        check_match(policy, lambda n: VectorArena(n, arena))
-        if len(arena.subrewards) != 2:
-            raise ValueError(f"the Derk population weighs two sub-rewards; the policy has "
-                             f"{arena.subrewards}")
+        check_inputs_outside(args.out, [args.policy, *args.response])
+        check_output_folder(args.out, overwrite=args.replaces_out(), known=OUTPUTS)
+        with ResultFolder(args.out, overwrite=args.replaces_out(), known=OUTPUTS,
+                          tool="irl.demo") as results:
+            run(args, results.path, start)
+            results.relocate("summary.json", "recovered_weights.json", "demo.json")
+            results.commit()
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    return 0
+
+
+def run(args: DemoOptions, out: Path, start: float) -> None:
+    """The main job, writing into ``out`` (the staging folder of --out)."""
+    policy, policy_path = load_or_train(args, out)
+    arena = policy_arena_config(policy)
+    check_match(policy, lambda n: VectorArena(n, arena))
+    if len(arena.subrewards) != 2:
+        raise ValueError(f"the Derk population weighs two sub-rewards; the policy has "
+                         f"{arena.subrewards}")
     subpops = [sp.scaled(args.users_scale) for sp in DERK_POPULATION]
     responses = args.response or response_files(policy_path)
     amortised = args.method == "amortised" or (args.method == "auto" and bool(responses))
@@ -237,16 +271,16 @@ def main(argv: list[str] | None = None) -> int:
     print_table(pop, weights, summary, arena.subrewards[0])
     replays = [] if args.no_replays else record_pairs(policy, pop, weights, out, args.seed)
     total = time.perf_counter() - start
-    print(f"\nwrote to {out}/: recovered_weights.csv, recovered_weights.json, summary.json, "
-          "population_histograms.png, cross_plot.png"
+    print(f"\nwrote to {args.out}/: recovered_weights.csv, recovered_weights.json, "
+          "summary.json, population_histograms.png, cross_plot.png"
           + ("" if summary.get("method") == "amortised" else ", convergence_user_*.png"))
     for path in replays:
-        print(f"replay: {path}   view with: rerun {path}")
+        shown = Path(args.out) / path.name
+        print(f"replay: {shown}   view with: rerun {shown}")
     print(f"total time: {total / 60:.1f} min")
     atomic_write_text(out / "demo.json", json.dumps({"total_seconds": total, **{
         k: summary[k] for k in ("rho_w_dmg", "mae_w_dmg", "seconds_per_user", "users")},
         "method": summary.get("method", "gradient"), "policy": policy_path}))
-    return 0
 
 
 if __name__ == "__main__":

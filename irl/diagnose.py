@@ -29,6 +29,7 @@ a minute on a 2-core CPU.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import io
 import json
@@ -42,6 +43,7 @@ import numpy as np
 
 from arena.atomic import atomic_write_bytes, atomic_write_text
 from arena.cli import add_dataclass_arguments, from_namespace, prog_name
+from arena.outputs import ResultFolder, check_output_folder
 from irl.compat import check_match, env_factory_from_config, policy_env_config
 from irl.response import QUICK_DESIGN, DesignConfig, build_response, poly_features
 from selfplay.bots import HeuristicBot
@@ -241,6 +243,8 @@ class DiagnoseOptions:
     """Expert episodes per player the standard-error floor is for (the paper's 128)."""
     out: str | None = None
     """Folder for diagnose.json, diagnose.csv and diagnose.png (default: print only)."""
+    overwrite: bool = False
+    """Replace the results already in --out, whole (without it such a folder is refused)."""
     no_progress: bool = False
     """Hide the progress bar."""
 
@@ -260,6 +264,21 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+OUTPUTS = ("diagnose.json", "diagnose.csv", "diagnose.png")
+"""What --out receives (the names that mark an older run's folder)."""
+
+
+def validate(opts: DiagnoseOptions, design: DesignConfig, policy: ContextualPolicy) -> None:
+    """Every check that needs the policy, before the simulation: the design against K and
+    --out's place (see :mod:`arena.outputs`)."""
+    from irl.infer_options import check_design
+
+    k = len(policy.subreward_names or policy_arena_config(policy).subrewards)
+    check_design(design, k, "--grid/--degree")
+    if opts.out:
+        check_output_folder(opts.out, overwrite=opts.overwrite, known=OUTPUTS)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     import torch
 
@@ -273,25 +292,37 @@ def main(argv: Sequence[str] | None = None) -> int:
     torch.set_num_threads(1)  # small batches: one thread is faster on a shared CPU
     try:
         policy = ContextualPolicy.load(opts.policy)
-        d = diagnose_policy(policy, design, opts.experts, progress=not opts.no_progress)
+        validate(opts, design, policy)
+        # --out is locked and staged before the simulation: a second run to it fails now.
+        with (ResultFolder(opts.out, overwrite=opts.overwrite, known=OUTPUTS,
+                           tool="irl.diagnose") if opts.out else contextlib.nullcontext()
+              ) as results:
+            d = diagnose_policy(policy, design, opts.experts, progress=not opts.no_progress)
+            report(d, opts.experts)
+            if results is not None:
+                meta = {"policy": str(opts.policy), "seed": design.seed,
+                        "degree": design.degree, "deterministic": design.deterministic,
+                        "env": (policy_env_config(policy) or {}).get("env", "VectorArena")}
+                paths = write_outputs(d, results.path, meta)
+                results.commit()
+                for path in paths:
+                    print(f"wrote {Path(opts.out) / path.name}")
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    return 0
+
+
+def report(d: Diagnosis, experts: int) -> None:
+    """The table, a warning for degenerate points and the mean floor, printed."""
     print(format_table(d))
     s = d.summary()
     if s["degenerate_points"]:
         print(f"warning: at {s['degenerate_points']} of {s['design_points']} design points "
               "some return never varies; the floor is meaningless there (the policy is near "
               "deterministic: w is identified only up to the steps of its returns)")
-    print(f"standard-error floor for {opts.experts} episodes: mean {s['mean_floor']:.3f}, "
+    print(f"standard-error floor for {experts} episodes: mean {s['mean_floor']:.3f}, "
           f"median {s['median_floor']:.3f}, range {s['min_floor']:.3f}-{s['max_floor']:.3f}")
-    if opts.out:
-        meta = {"policy": str(opts.policy), "seed": design.seed, "degree": design.degree,
-                "deterministic": design.deterministic,
-                "env": (policy_env_config(policy) or {}).get("env", "VectorArena")}
-        for path in write_outputs(d, Path(opts.out), meta):
-            print(f"wrote {path}")
-    return 0
 
 
 if __name__ == "__main__":

@@ -32,11 +32,12 @@ import numpy as np
 import torch
 
 from arena.cli import add_dataclass_arguments, fields_help, from_namespace, prog_name
+from arena.outputs import ResultFolder, check_inputs_outside, check_output_folder
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
 from irl.compat import env_factory_from_config
 from irl.demos import user_names
 from irl.gradient import IRLConfig, IRLResult, solve_population
-from irl.infer_options import InferOptions
+from irl.infer_options import INFER_OUTPUTS, InferOptions, check_design, check_unit
 from irl.lineup import check_coplayers, unit_layout, world_of
 from irl.players import coplayer_notes, load_inputs, models_world, response_models
 from irl.plots import plot_convergence, plot_intervals, write_results
@@ -111,34 +112,83 @@ def solver(opts: InferOptions) -> Any:
     return partial(distributed.solve_population, address=opts.ray, num_shards=opts.ray_shards)
 
 
+def validate(opts: InferOptions, policy: ContextualPolicy, demos: Trajectories,
+             bot: Any) -> tuple[list[int], list[str]]:
+    """Every check that needs the inputs, run before anything is simulated or written: the
+    learner unit against the env's units, the users asked for against those with episodes,
+    the design of a response model to simulate against K, the co-players a simulated model
+    would assume, the input files outside --out, and --out itself. Returns (the user ids to
+    infer, notes to print); raises ValueError naming what was wrong."""
+    env_config = demos.metadata["env_config"]
+    units, teams = unit_layout(env_factory_from_config(env_config)(1))
+    check_unit(opts.learner_unit, units)
+    have = [int(u) for u in demos.user_ids()]
+    listed = demos.metadata.get("user_ids")
+    notes = []
+    empty = sorted(set(listed) - set(have)) if isinstance(listed, list) else []
+    if empty:
+        notes.append(f"users {empty} are listed in {opts.demos}'s metadata but have no "
+                     "episodes: they are skipped")
+    missing = [u for u in opts.users if u not in have]
+    if missing:
+        raise ValueError(f"--users {missing}: no episodes of them in {opts.demos}; expected "
+                         f"ids of users with episodes ({_span(have)})")
+    amortised = opts.chosen_method() == "amortised"
+    for name in (*opts.response, *opts.ensemble):
+        if not Path(name).is_file():
+            raise FileNotFoundError(f"{name}: no response model here (build one with python -m "
+                                    "irl.response --policy P --out FILE)")
+    if amortised and not (opts.response or response_files(opts.policy)):
+        k = len(demos.subreward_names)
+        check_design(opts.design_config(), k,
+                     "--design (the response model simulated here)")
+        check_coplayers(demos, world_of(teams, opts.learner_unit, bot), opts.ignore_coplayers,
+                        where="the response model simulated here")
+    check_inputs_outside(opts.out, [opts.policy, opts.demos, *opts.response, *opts.ensemble])
+    check_output_folder(opts.out, overwrite=opts.overwrite, known=INFER_OUTPUTS)
+    return list(opts.users) or have, notes
+
+
+def _span(ids: Sequence[int]) -> str:
+    return ", ".join(map(str, ids[:8])) + (f", ... ({len(ids)} users)" if len(ids) > 8 else "")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     opts = parse_options(argv)
     torch.set_num_threads(opts.threads)
     try:
         policy, demos = load_inputs(opts.policy, opts.demos)
+        is_arena = demos.metadata["env_config"].get("env", "VectorArena") == "VectorArena"
+        bot = BOTS[opts.bot]() if is_arena else None
+        ids, notes = validate(opts, policy, demos, bot)
+        print_notes(notes)
+        run = run_amortised if opts.chosen_method() == "amortised" else run_gradient
+        # The whole result set goes to a staging folder beside OUT, swapped in at the end.
+        with ResultFolder(opts.out, overwrite=opts.overwrite, known=INFER_OUTPUTS,
+                          tool="irl.infer") as results:
+            done = run(opts, policy, demos, bot, ids, results.path, notes)
+            results.commit()
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    print(f"{done}; results in {opts.out}")
+    return 0
+
+
+def run_gradient(opts: InferOptions, policy: ContextualPolicy, demos: Trajectories, bot: Any,
+                 ids: list[int], out: Path, notes: Sequence[str]) -> str:
+    """``--method gradient``: the paper's population IRL, written to ``out``."""
     factory = env_factory_from_config(demos.metadata["env_config"])
-    is_arena = demos.metadata["env_config"].get("env", "VectorArena") == "VectorArena"
-    bot = BOTS[opts.bot]() if is_arena else None
     names, truth = user_names(demos), true_weights(demos)
-    ids = list(opts.users) if opts.users else [int(u) for u in demos.user_ids()]
-    if opts.chosen_method() == "amortised":
-        return run_amortised(opts, policy, demos, bot, ids, names, truth)
     teams = unit_layout(factory(1))[1]
     world = world_of(teams, opts.learner_unit, bot)
-    try:
-        notes = check_coplayers(demos, world, opts.ignore_coplayers,
+    coplayers = check_coplayers(demos, world, opts.ignore_coplayers,
                                 where="the gradient-IRL simulations")
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    print_notes(notes)
+    print_notes(coplayers)
+    notes = [*notes, *coplayers]
     result = solver(opts)(demos, policy, factory, opts.irl_config(), seed=opts.seed,
                           user_ids=ids, bot=bot, learner_unit=opts.learner_unit,
                           shard_size=opts.shard_size, progress=not opts.no_progress)
-    out = Path(opts.out)
     sub = result.subreward_names
     tw = np.stack([truth.get(int(u), np.full(len(sub), np.nan)) for u in result.user_ids])
     write_results(out, result.user_ids, result.weights, sub, tw if truth else None,
@@ -153,14 +203,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                          truth.get(int(u)), window=opts.smooth,
                          title=f"user {int(u)} ({names.get(int(u), u)})")  # fmt: skip
     print_table(result, names, truth)
-    print(f"{len(ids)} users in {result.seconds:.1f} s; results in {out}")
-    return 0
+    return f"{len(ids)} users in {result.seconds:.1f} s"
 
 
 def response_for(opts: InferOptions, policy: ContextualPolicy, demos: Trajectories,
-                 bot: Any) -> list[ResponseModel]:
+                 bot: Any, out: Path) -> list[ResponseModel]:
     """The response models given, those shipped beside the policy, or fresh ones saved to
-    OUT (each checked against the policy and the demos' env)."""
+    ``out`` (the staging folder of OUT; each checked against the policy and the demos' env)."""
     simulate = None
     if opts.ray:
         from irl.distributed import RaySimulator
@@ -170,7 +219,7 @@ def response_for(opts: InferOptions, policy: ContextualPolicy, demos: Trajectori
                            policy_path=opts.policy, design=opts.design_config(),
                            greedy_level=opts.greedy_level, bot=bot,
                            progress=not opts.no_progress, simulate=simulate,
-                           save_dir=opts.out)  # fmt: skip
+                           save_dir=out)  # fmt: skip
 
 
 def print_intervals(ids: Sequence[int], point: np.ndarray, post: Posterior,
@@ -211,31 +260,29 @@ def response_sources(opts: InferOptions) -> list[str]:
 
 
 def run_amortised(opts: InferOptions, policy: ContextualPolicy, demos: Trajectories,
-                  bot: Any, ids: list[int], names: dict[int, str],
-                  truth: dict[int, np.ndarray]) -> int:
-    """``--method amortised``: posteriors of every user from the response model."""
+                  bot: Any, ids: list[int], out: Path, notes: Sequence[str]) -> str:
+    """``--method amortised``: posteriors of every user from the response model, written to
+    ``out``."""
     t0 = time.perf_counter()
-    try:
-        models = response_for(opts, policy, demos, bot)
-        notes = coplayer_notes(demos, models, opts.ignore_coplayers)
-        ensemble = [load_response(f, env_config=demos.metadata["env_config"])
-                    for f in opts.ensemble]
-        estimator = AmortisedEstimator(models, opts.amortised_config(), ensemble)
-        if opts.ray:
-            from irl.distributed import infer_posteriors
+    names, truth = user_names(demos), true_weights(demos)
+    # The ensemble first: a bad file fails before a response model is simulated.
+    ensemble = [load_response(f, env_config=demos.metadata["env_config"])
+                for f in opts.ensemble]
+    models = response_for(opts, policy, demos, bot, out)
+    coplayers = coplayer_notes(demos, models, opts.ignore_coplayers)
+    estimator = AmortisedEstimator(models, opts.amortised_config(), ensemble)
+    if opts.ray:
+        from irl.distributed import infer_posteriors
 
-            players, stats = estimator.demo_stats(demos, ids)
-            prior = estimator.fit_level_prior(stats) if opts.population_prior else None
-            post = replace(infer_posteriors(estimator, stats, opts.ray, opts.ray_shards,
-                                            progress=not opts.no_progress, level_prior=prior),
-                           players=players)
-        else:
-            post = estimator.infer_demos(demos, ids, opts.population_prior)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    print_notes(notes)
-    out, sub = Path(opts.out), tuple(demos.subreward_names)
+        players, stats = estimator.demo_stats(demos, ids)
+        prior = estimator.fit_level_prior(stats) if opts.population_prior else None
+        post = replace(infer_posteriors(estimator, stats, opts.ray, opts.ray_shards,
+                                        progress=not opts.no_progress, level_prior=prior),
+                       players=players)
+    else:
+        post = estimator.infer_demos(demos, ids, opts.population_prior)
+    print_notes(coplayers)
+    sub = tuple(demos.subreward_names)
     point, extra = post.mean, {"name": [names.get(u, str(u)) for u in ids]}
     if opts.refine > 0:
         refined = solver(opts)(
@@ -261,13 +308,12 @@ def run_amortised(opts: InferOptions, policy: ContextualPolicy, demos: Trajector
                            "level_prior": level_prior,
                            "response_info": [m.info for m in models],
                            "coplayers": {"assumed": _world_dict(models),
-                                         "notes": list(notes)},
+                                         "notes": [*notes, *coplayers]},
                            "demos": opts.demos})  # fmt: skip
     plot_intervals(out / "intervals.png", point[:, 0], post.lower[:, 0], post.upper[:, 0],
                    tw[:, 0] if truth else None, name=f"w_{sub[0]}", level=post.level)
     print_intervals(ids, point, post, sub, names, truth)
-    print(f"{len(ids)} users in {seconds:.1f} s (amortised); results in {out}")
-    return 0
+    return f"{len(ids)} users in {seconds:.1f} s (amortised)"
 
 
 if __name__ == "__main__":

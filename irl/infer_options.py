@@ -12,6 +12,7 @@ KEY=VALUE`` any :class:`irl.response.DesignConfig` field of a response model sim
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -22,7 +23,33 @@ from irl.response import DesignConfig
 from irl.shipped import DEFAULT_POLICY
 from selfplay.bots import BOTS
 
-__all__ = ["InferOptions"]
+__all__ = ["INFER_OUTPUTS", "InferOptions", "check_design", "check_unit"]
+
+INFER_OUTPUTS = ("recovered_weights.csv", "recovered_weights.json", "intervals.png",
+                 "convergence_user_*.png", "response_model*.npz")
+"""The files ``irl.infer`` writes into --out (the names that mark an older run's folder)."""
+
+
+def check_design(design: DesignConfig, k: int, option: str = "--design") -> None:
+    """Raise ValueError unless ``design`` can be fitted for K = ``k`` sub-rewards: its
+    polynomial of total degree ``degree`` has at most as many terms as there are design
+    points (checked before anything is simulated)."""
+    points = math.comb(design.grid - 1 + k - 1, k - 1)  # the simplex lattice's size
+    terms = math.comb(design.degree + k - 1, k - 1)  # monomials of degree <= d in K-1 vars
+    if terms > points:
+        least = next(g for g in range(design.grid, design.grid + 10 * terms)
+                     if math.comb(g - 1 + k - 1, k - 1) >= terms)
+        raise ValueError(f"{option}: grid {design.grid} gives {points} design points for "
+                         f"K = {k} sub-rewards, but degree {design.degree} needs at least "
+                         f"{terms}; expected grid >= {least} or a lower degree")
+
+
+def check_unit(unit: int, units: tuple[str, ...], option: str = "--learner-unit") -> None:
+    """Raise ValueError unless ``unit`` indexes one of the env's ``units``."""
+    if isinstance(unit, bool) or not 0 <= unit < len(units):
+        span = "0" if len(units) == 1 else f"0-{len(units) - 1}"
+        raise ValueError(f"{option} {unit}: expected {span} (this env's units: "
+                         f"{', '.join(units)})")
 
 _GRADIENT_SHORTHANDS = ("iterations", "lr", "n_sim", "init")
 
@@ -104,6 +131,9 @@ class InferOptions:
     heuristic bot)."""
     learner_unit: int = 0
     """Arena unit (0-5) the player is simulated on (0 = home_0)."""
+    overwrite: bool = False
+    """Replace the results already in --out, whole (without it such a folder is refused;
+    a new or empty folder needs no flag)."""
     ignore_coplayers: bool = False
     """Infer even when the demonstrations say the other units of the players' matches were
     played by others than the model assumes (e.g. players, or another bot, where the model
@@ -143,7 +173,10 @@ class InferOptions:
                                  f"{getattr(self, name)!r}")
         if len(set(self.users)) != len(self.users):
             twice = sorted({u for u in self.users if self.users.count(u) > 1})
-            raise ValueError(f"--users lists {twice} more than once")
+            raise ValueError(f"--users lists {twice} more than once; expected each id once")
+        if self.refine and self.chosen_method() != "amortised":
+            raise ValueError("--refine refines the amortised posterior means; expected "
+                             "--method amortised with it")
         # Every estimator setting is checked now, before any file is read.
         self.amortised_config()
         self.design_config()

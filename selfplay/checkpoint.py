@@ -6,10 +6,17 @@ observation names, sub-reward names, training steps, ...). Loading uses
 ``torch.load(weights_only=True)`` only, so a checkpoint can never run code; writes go to a
 temporary file in the same directory and are moved into place with ``os.replace`` so a crash
 never leaves a half-written checkpoint under the real name.
+
+Every file also stores the sha256 of its tensors (``tensors_sha256``; for a policy the same
+digest as :func:`irl.response.policy_sha256`, which response models are keyed on), and every
+load recomputes it: a file whose bytes changed on disk is refused as corrupt, naming it,
+instead of loading weights that are silently different. Files written before the digest
+existed (the shipped ``irl/data/*.pt``) load without the check.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -39,17 +46,89 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
+def state_sha256(state: dict[str, torch.Tensor]) -> str:
+    """sha256 over a state dict: every tensor's name, shape, dtype and bytes, sorted by name
+    (the digest of :func:`irl.response.policy_sha256`, computed the same way)."""
+    h = hashlib.sha256()
+    for name, value in sorted(state.items()):
+        arr = value.detach().cpu().contiguous().numpy()
+        h.update(f"{name}|{arr.shape}|{arr.dtype}|".encode())
+        h.update(arr.tobytes())
+    return h.hexdigest()
+
+
+def tree_sha256(tree: Any) -> str:
+    """sha256 over a nested dict/list of tensors, arrays and plain values (a trainer state):
+    keys, types, shapes and bytes, in a fixed order."""
+    h = hashlib.sha256()
+
+    def walk(x: Any) -> None:
+        if isinstance(x, dict):
+            h.update(b"{")
+            for k in sorted(x, key=str):
+                h.update(f"{k!s}:".encode())
+                walk(x[k])
+            h.update(b"}")
+        elif isinstance(x, (list, tuple)):
+            h.update(b"[")
+            for v in x:
+                walk(v)
+            h.update(b"]")
+        elif isinstance(x, torch.Tensor):
+            arr = x.detach().cpu().contiguous()
+            h.update(f"T{tuple(arr.shape)}{arr.dtype}|".encode())
+            h.update(arr.reshape(-1).view(torch.uint8).numpy().tobytes() if arr.numel() else b"")
+        elif isinstance(x, np.ndarray):
+            h.update(f"A{x.shape}{x.dtype}|".encode())
+            h.update(np.ascontiguousarray(x).tobytes())
+        else:
+            h.update(f"{type(x).__name__}={x!r};".encode())
+
+    walk(tree)
+    return h.hexdigest()
+
+
 def _atomic_torch_save(path: Path, payload: Any) -> None:
     atomic_write(path, lambda f: torch.save(payload, f))
 
 
 def _safe_load(path: Path, what: str) -> Any:
     try:
+        size = path.stat().st_size
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such file; expected a {what}") from None
+    if size == 0:
+        raise ValueError(f"{path}: file is empty (0 bytes); expected a {what}")
+    with path.open("rb") as f:
+        head = f.read(4)
+    try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise
     except Exception as exc:  # truncated zip, random bytes, pickled code: all unreadable
-        raise ValueError(f"{path}: not a readable {what} ({exc})") from exc
+        if head == b"PK\x03\x04" and _zip_cut_short(path):
+            raise ValueError(f"{path}: truncated at byte {size} (a {what} whose end is "
+                             "missing); expected the whole file") from exc
+        raise ValueError(f"{path}: not a readable {what} ({type(exc).__name__}: "
+                         f"{str(exc).splitlines()[0] if str(exc) else 'no detail'})") from exc
+
+
+def _zip_cut_short(path: Path) -> bool:
+    """A file that starts as a zip (torch's format) but has no zip directory at its end."""
+    import zipfile
+
+    return not zipfile.is_zipfile(path)
+
+
+def _verify(path: Path, what: str, stored: Any, actual: str) -> None:
+    """Refuse a file whose tensors do not hash to the digest it stores (None: an older file
+    written without one, loaded unchecked)."""
+    if stored is None:
+        return
+    if stored != actual:
+        raise ValueError(f"{path}: corrupt {what}: its tensors hash to sha256 {actual[:12]}..., "
+                         f"the file records {str(stored)[:12]}...; expected an intact copy "
+                         "(re-download or re-train it)")
 
 
 def save_policy(path: str | os.PathLike, policy: ContextualActorCritic, metadata: dict) -> Path:
@@ -65,12 +144,11 @@ def save_policy(path: str | os.PathLike, policy: ContextualActorCritic, metadata
         meta_json = json.dumps(meta, sort_keys=True)
     except TypeError as exc:
         raise ValueError(f"{path}: metadata is not JSON-able: {exc}") from exc
-    payload = {
-        "format": FORMAT,
-        "state_dict": {k: v.detach().cpu().clone() for k, v in policy.state_dict().items()},
-        "metadata_json": meta_json,
-    }
-    _atomic_torch_save(path, payload)
+    state = {k: v.detach().cpu().clone() for k, v in policy.state_dict().items()}
+    payload = {"format": FORMAT, "state_dict": state, "metadata_json": meta_json,
+               "tensors_sha256": state_sha256(state)}
+    # Read back before it replaces anything: a file that does not load is never moved in.
+    atomic_write(path, lambda f: torch.save(payload, f), check=lambda p: load_policy(p))
     return path
 
 
@@ -111,6 +189,11 @@ def load_policy(
             raise ValueError(f"{path}: checkpoint is missing the key {key!r}")
     if payload["format"] != FORMAT:
         raise ValueError(f"{path}: unknown checkpoint format {payload['format']!r}")
+    state = payload["state_dict"]
+    if not isinstance(state, dict) or not all(torch.is_tensor(v) for v in state.values()):
+        raise ValueError(f"{path}: corrupt policy checkpoint: state_dict is not a dict of "
+                         "tensors")
+    _verify(path, "policy checkpoint", payload.get("tensors_sha256"), state_sha256(state))
     try:
         meta = json.loads(payload["metadata_json"])
     except (TypeError, json.JSONDecodeError) as exc:
@@ -131,7 +214,8 @@ def load_policy(
 def save_trainer_state(path: str | os.PathLike, state: dict[str, Any]) -> Path:
     """Atomically write ``PPOTrainer.state_dict()`` (for checkpoint-and-resume)."""
     path = Path(path)
-    _atomic_torch_save(path, {"format": TRAINER_FORMAT, "state": state})
+    _atomic_torch_save(path, {"format": TRAINER_FORMAT, "state": state,
+                              "tensors_sha256": tree_sha256(state)})
     return path
 
 
@@ -144,6 +228,8 @@ def load_trainer_state(path: str | os.PathLike) -> dict[str, Any]:
         raise ValueError(f"{path}: not a trainer checkpoint (format {TRAINER_FORMAT!r} missing)")
     if "state" not in payload:
         raise ValueError(f"{path}: trainer checkpoint is missing the key 'state'")
+    _verify(path, "trainer checkpoint", payload.get("tensors_sha256"),
+            tree_sha256(payload["state"]))
     return payload["state"]
 
 

@@ -16,9 +16,13 @@ import json
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 from arena.cli import add_dataclass_arguments, from_namespace, option, prog_name
+from arena.outputs import check_output_file
 from irl.compat import check_match, env_factory_from_config
+from irl.infer_options import check_design, check_unit
+from irl.lineup import unit_layout
 from irl.response.design import DesignConfig
 from irl.response.simulate import build_response, default_env_config, simulate_points
 from selfplay.bots import BOTS
@@ -48,6 +52,10 @@ class ResponseOptions:
     for --epsilon 0; ADDRESS is a cluster (auto, HOST:6379), none starts a local Ray
     (irl.distributed)."""
 
+    def __post_init__(self) -> None:
+        if not self.out:
+            raise ValueError("--out: expected a file name for the response model (.npz)")
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog_name(*PROG), description=__doc__,
@@ -55,6 +63,15 @@ def build_parser() -> argparse.ArgumentParser:
     add_dataclass_arguments(p, ResponseOptions)
     add_dataclass_arguments(p.add_argument_group("the design (DesignConfig)"), DesignConfig)
     return p
+
+
+def validate(opts: ResponseOptions, config: DesignConfig, factory: Any) -> None:
+    """Every check that needs the policy and its env, before the simulation: the learner
+    unit against the env's units, the design against K, and the output file's place."""
+    env = factory(1)
+    check_unit(config.learner_unit, unit_layout(env)[0])
+    check_design(config, len(env.subreward_names), "--grid/--degree")
+    check_output_file(opts.out)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -73,6 +90,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         env_cfg = json.loads(opts.env_config) if opts.env_config else default_env_config(policy)
         factory = env_factory_from_config(env_cfg)
         check_match(policy, factory)
+        validate(opts, config, factory)
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
