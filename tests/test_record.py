@@ -303,3 +303,18 @@ def test_worked_example_mo_gymnasium_to_intervals(tmp_path: Path, monkeypatch) -
     assert post.lower[0, 0] <= 0.9 <= post.upper[0, 0]
     assert post.lower[1, 0] <= 0.2 <= post.upper[1, 0]
     assert load_demos("dst.npz").metadata["user_names"] == ["alice", "bob"]
+
+
+def test_cli_co_policy_is_named_by_its_hash_and_weights(tmp_path: Path) -> None:
+    from irl.response.model import policy_sha256
+    from selfplay.checkpoint import ContextualPolicy
+
+    out = tmp_path / "co.npz"
+    assert record_main(["--weights", "0.6,0.4", "--episodes", "1", "--co-policy",
+                        str(irl.DEFAULT_POLICY), "--co-weights", "0.9,0.1", "--out", str(out),
+                        "--no-progress"]) == 0  # fmt: skip
+    d = load_demos(out)
+    sha = policy_sha256(ContextualPolicy.load(irl.DEFAULT_POLICY))
+    assert set(d.lineup[0, 1:]) == {f"policy:{sha}"} and sha in d.metadata["policies"]
+    np.testing.assert_allclose(d.lineup_weights[0, 1:], [[0.9, 0.1]] * 5)
+    assert np.isnan(d.lineup_weights[0, 0]).all()
