@@ -135,8 +135,9 @@ def world(lineup: np.ndarray, units: np.ndarray, unit_teams: Sequence[str],
           players_as: str = "player") -> list[tuple[str, ...]]:
     """Per episode, who the other units were as seen from the recorded unit: a tuple of
     (``"team"`` or ``"opponent"``) + ``":"`` + token, with every player id replaced by
-    ``players_as`` (a model of the world knows kinds of co-players, not their names), in
-    unit order. Two episodes of the same world give the same tuple."""
+    ``players_as`` (a model of the world knows kinds of co-players, not their names),
+    teammates first, each side sorted: two episodes of the same world give the same tuple,
+    whichever unit the player had."""
     teams = np.asarray(unit_teams)
     out = []
     for row, unit in zip(lineup, units, strict=True):
@@ -146,8 +147,8 @@ def world(lineup: np.ndarray, units: np.ndarray, unit_teams: Sequence[str],
             if j == unit:
                 continue
             kind = players_as if token.startswith("player:") else str(token)
-            cells.append(("team:" if teams[j] == own else "opponent:") + kind)
-        out.append(tuple(cells))
+            cells.append(("0team:" if teams[j] == own else "1opponent:") + kind)
+        out.append(tuple(c[1:] for c in sorted(cells)))
     return out
 
 

@@ -22,6 +22,9 @@ class SeedTag(IntEnum):
     AIRL = 7  # the AIRL baseline's own generator (per run)
     RANDOM_ACTIONS = 11  # epsilon-random players: which steps act at random, and how (per run)
     SIMPLEX_GRID = 12  # amortised IRL: the random design points of a K > 3 posterior grid
+    MATCH = 15  # a match of players (irl.matches): per match, (match, tag)
+    LINEUP = 16  # who is dealt into which match and unit (per run)
+    COPLAYER_WEIGHTS = 17  # a population response model's draws of co-players' w (per run)
     POPULATION_WEIGHTS = 2**31  # the true weights drawn for a simulated population (per run)
     # Per slot, appended to the slot's own spawn key: (..., tag, unit in the slot).
     LEARNER_ACTION_NOISE = 13  # the simulated player's sampled actions

@@ -1,0 +1,85 @@
+"""Players dealt into whole matches: every unit of every match is a player of the population.
+
+A studio's match log is not players against bots: each unit is a player, and a player's
+returns depend on who their teammates and opponents were. :func:`deal` makes the lineups of
+such a log (every player plays every round; ``"random"`` deals the units anew each round,
+``"teams"`` keeps every player with the same two teammates, as a party does, and deals the
+teams against each other), and :func:`play_matches` plays them with the contextual policy
+on every unit at its own player's w, recording every unit: a demonstrations file whose
+lineup (schema v2) says exactly who played with whom.
+
+Match m is seeded by (seed, m, :data:`irl.seeds.SeedTag.MATCH`) alone, so the recording does
+not depend on how the matches are batched.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from irl.seeds import SeedTag
+from irl.trajectories import EnvFactory, PolicyLike, Trajectories, simulate
+
+__all__ = ["LINEUPS", "deal", "play_matches"]
+
+LINEUPS = ("random", "teams")
+UNITS = 6  # units of an arena match, home_0..2 then away_0..2
+
+
+def deal(user_ids: np.ndarray, rounds: int, lineup: str = "random", seed: int = 0
+         ) -> np.ndarray:
+    """(rounds * P / 6, 6) the user id on every unit of every match: every player plays every
+    round (P a multiple of 6). ``"random"``: a fresh random permutation of the players over
+    the units each round; ``"teams"``: teams of three fixed once (consecutive ids of one
+    permutation), each round the teams paired at random and a player's unit within its team
+    shuffled."""
+    ids = np.asarray(user_ids, np.int64)
+    if lineup not in LINEUPS:
+        raise ValueError(f"lineup: expected one of {LINEUPS}, got {lineup!r}")
+    if len(ids) % UNITS or len(ids) == 0:
+        raise ValueError(f"{len(ids)} players cannot fill matches of {UNITS}: give a multiple "
+                         f"of {UNITS}")
+    if rounds < 1:
+        raise ValueError(f"rounds: expected >= 1, got {rounds}")
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(SeedTag.LINEUP,)))
+    teams = rng.permutation(ids).reshape(-1, 3)
+    out = []
+    for _ in range(rounds):
+        if lineup == "random":
+            out.append(rng.permutation(ids).reshape(-1, UNITS))
+            continue
+        order = rng.permutation(len(teams))
+        shuffled = np.stack([rng.permutation(t) for t in teams[order]])
+        out.append(shuffled.reshape(-1, UNITS))
+    return np.concatenate(out)
+
+
+def play_matches(policy: PolicyLike, env_factory: EnvFactory, lineups: np.ndarray,
+                 weights: dict[int, np.ndarray], seed: int = 0, max_matches: int = 128,
+                 deterministic: bool = False) -> Trajectories:
+    """Play every match of ``lineups`` (M, 6) with ``policy`` on every unit at its player's
+    ``weights[user]``, ``max_matches`` arenas at a time, and record every unit's episode
+    (E = 6 M, match ids 0..M-1 in ``lineups`` order)."""
+    lineups = np.asarray(lineups, np.int64)
+    if lineups.ndim != 2 or lineups.shape[1] != UNITS:
+        raise ValueError(f"lineups: expected (matches, {UNITS}) user ids, got {lineups.shape}")
+    missing = sorted(set(np.unique(lineups).tolist()) - set(weights))
+    if missing:
+        raise ValueError(f"no weights for users {missing[:10]}")
+    parts = []
+    for start in range(0, len(lineups), max_matches):
+        chunk = lineups[start:start + max_matches]
+        env = env_factory(len(chunk))
+        if env.agents_per_slot != UNITS:
+            raise ValueError(f"matches need an arena of {UNITS} units, the env has "
+                             f"{env.agents_per_slot} per slot")
+        rows = np.arange(env.num_agents)
+        users = chunk.reshape(-1)
+        w = np.stack([weights[int(u)] for u in users])
+        seqs = [np.random.SeedSequence(seed, spawn_key=(start + m, SeedTag.MATCH))
+                for m in range(len(chunk))]  # fmt: skip
+        parts.append(simulate(env, policy, w, learner_rows=rows, episodes=1, seed=seqs,
+                              users=users, deterministic=deterministic, first_match=start,
+                              metadata={"match_seed": int(seed)}))
+    traj = Trajectories.concat(parts)
+    traj.metadata["user_names"] = {int(u): f"user_{int(u)}" for u in np.unique(lineups)}
+    return traj
