@@ -29,8 +29,8 @@ from types import TracebackType
 
 from arena.atomic import atomic_write_text, create_temp
 
-__all__ = ["MARKER", "ResultFolder", "check_inputs_outside", "check_output_file",
-           "check_output_folder"]
+__all__ = ["MARKER", "ResultFolder", "check_inputs_outside", "check_output_dir",
+           "check_output_file", "check_output_folder"]
 
 MARKER = ".crlirl-results"
 """The hidden file that marks a folder as a result set written by :class:`ResultFolder`."""
@@ -65,6 +65,17 @@ def check_output_file(path: str | os.PathLike, option: str = "--out") -> Path:
         raise ValueError(f"{option} {p}: is a folder, expected a file name (e.g. "
                          f"{p / 'model.npz'})")
     _check_creatable(p.parent, option, p)
+    return p
+
+
+def check_output_dir(path: str | os.PathLike, option: str = "--out") -> Path:
+    """Raise ValueError unless files can be written into the folder ``path`` (not a file;
+    it or its parent creatable and writable): a folder a run keeps adding to (a training
+    run), with no result set to swap. Returns the Path."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{option} {p}: is a file, expected a folder")
+    _check_creatable(p, option, p)
     return p
 
 

@@ -15,6 +15,7 @@ on ``arena`` only.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -23,6 +24,7 @@ import numpy as np
 
 from arena import AGENT_NAMES, PRESETS, ArenaConfig
 from arena.cli import prog_name
+from arena.outputs import check_output_dir
 from arena.protocol import check_simplex
 from arena.trained import policy_config
 from replays.recorder import record_episodes, recording_enabled
@@ -155,9 +157,24 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def record(args: argparse.Namespace) -> list[Path]:
+def check_args(args: argparse.Namespace) -> None:
+    """The checks that need no file, before anything is read or played: counts, the file
+    name prefix and the output folder (:func:`arena.outputs.check_output_dir`)."""
     if args.episodes < 1:
         raise SystemExit(f"--episodes: expected a positive number, got {args.episodes}")
+    if args.seed < 0:
+        raise SystemExit(f"--seed: expected an integer >= 0, got {args.seed}")
+    if not args.name or os.sep in args.name or args.name.startswith("."):
+        raise SystemExit(f"--name: expected a plain file name prefix (no {os.sep!r}, not "
+                         f"hidden), got {args.name!r}")
+    try:
+        check_output_dir(args.out)
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from None
+
+
+def record(args: argparse.Namespace) -> list[Path]:
+    check_args(args)
     policy = _load_policy(args.policy) if args.policy else None
     config = _arena(args.preset, policy)
     weights = _parse_weights(args.weights, len(config.subrewards))
@@ -180,7 +197,15 @@ def record(args: argparse.Namespace) -> list[Path]:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    paths = record(args)
+    try:
+        paths = record(args)
+    except SystemExit as exc:
+        if not isinstance(exc.code, str):
+            raise
+        # One line naming the fault, and exit code 2 (a bare SystemExit(message) exits 1).
+        print(f"error: {exc.code}", file=sys.stderr)
+        exc.code = 2
+        raise
     for p in paths:
         print(p)
     if paths:

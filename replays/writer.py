@@ -1,15 +1,19 @@
 """Writing one recording: an episode (or several side by side) into one ``.rrd`` file.
 
-The file is written headless with rerun's columnar API into a hidden temporary beside its
-final name and renamed when complete, so a reader never sees half a file; the temporary
-carries the writer's pid, and the next write into the folder deletes those whose writer has
-died. Used in-process by :mod:`replays.recorder` and by the background writer process.
+The file is written headless with rerun's columnar API into an unnamed file in the target
+folder (Linux ``O_TMPFILE``: it has no name until complete, and a writer killed even by
+SIGKILL leaves nothing behind) and linked in under its final name when complete, so a reader
+never sees half a file. Where unnamed files are not available it goes to a hidden temporary
+``.NAME.PID.XXXX.part`` beside its final name instead, and the next write into the folder
+deletes those whose writer has died. Used in-process by :mod:`replays.recorder` and by the
+background writer process.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import secrets
 import uuid
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -82,23 +86,65 @@ def write_atomically(path: Path, fill: Callable[[rr.RecordingStream, str], None]
     any error the temporary is removed and nothing appears under ``path``."""
     path.parent.mkdir(parents=True, exist_ok=True)
     _remove_orphaned_parts(path.parent)
-    fd, tmp = create_temp(path.parent, f".{path.name}.{os.getpid()}.", ".part")
-    os.close(fd)
+    unnamed = _unnamed_file(path.parent)
+    if unnamed is None:
+        fd, tmp = create_temp(path.parent, f".{path.name}.{os.getpid()}.", ".part")
+        os.close(fd)
+    else:
+        tmp = f"/proc/self/fd/{unnamed}"  # rerun's sink reopens the unnamed file by this
     rec = rr.RecordingStream(application_id, recording_id=recording_id or uuid.uuid4().hex)
     done = False
     try:
         fill(rec, tmp)
         rec.disconnect()  # flushes, then finalises the file: footer and manifest
-        os.replace(tmp, path)
+        if unnamed is None:
+            os.replace(tmp, path)
+        else:
+            _link_into_place(tmp, path)
         done = True
     finally:
         if not done:
             rec.disconnect()
-            if os.path.exists(tmp):
+            if unnamed is None and os.path.exists(tmp):
                 os.unlink(tmp)
+        if unnamed is not None:
+            os.close(unnamed)  # an unnamed file not linked in is freed here
         del rec
         release_streams(force=False)
     return path
+
+
+def _unnamed_file(folder: Path) -> int | None:
+    """A file descriptor of a new unnamed file in ``folder`` (``O_TMPFILE``), or None where
+    the system or its file system has none (then a hidden named temporary is used)."""
+    flag = getattr(os, "O_TMPFILE", None)
+    if flag is None or not os.path.isdir("/proc/self/fd"):
+        return None
+    try:
+        return os.open(folder, flag | os.O_RDWR, 0o666)
+    except OSError:  # EOPNOTSUPP, EISDIR on old kernels, ...
+        return None
+
+
+def _link_into_place(source: str, path: Path) -> None:
+    """Give the finished unnamed file ``source`` (its /proc/self/fd link) the name ``path``,
+    replacing any file there: linked under a hidden ``.part`` name first (what the orphan
+    sweep knows, should this process die between the two calls), then renamed."""
+    folder = os.open(path.parent, os.O_RDONLY)
+    try:
+        for _ in range(100):
+            name = f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.part"
+            try:
+                # dst_dir_fd makes Python call linkat, which follows the /proc link.
+                os.link(source, name, dst_dir_fd=folder, follow_symlinks=True)
+                break
+            except FileExistsError:
+                continue
+        else:
+            raise FileExistsError(f"no free temporary name beside {path}")
+        os.replace(name, path.name, src_dir_fd=folder, dst_dir_fd=folder)
+    finally:
+        os.close(folder)
 
 
 _SWEPT_DIRS: set[Path] = set()

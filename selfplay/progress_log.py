@@ -44,10 +44,10 @@ class Logger:
         try:
             from torch.utils.tensorboard import SummaryWriter
 
-            # A resumed run drops the scalars logged after its checkpoint (by a run that
-            # died later), as progress.csv drops their rows.
-            purge = resume_step + 1 if resume_update else None
-            self.tb = SummaryWriter(str(out / "tb"), purge_step=purge)
+            # Every run drops the scalars logged after its starting point (by a run that
+            # died later: after the checkpoint it resumes from, or before any checkpoint
+            # existed), as progress.csv drops their rows, so no step appears twice.
+            self.tb = SummaryWriter(str(out / "tb"), purge_step=resume_step + 1)
         except ImportError:  # tensorboard is optional: the CSV has every figure
             self.tb = None
 

@@ -39,11 +39,12 @@ from selfplay.policy import ContextualActorCritic
 from selfplay.ppo import PPOConfig
 from selfplay.ray_import import require_ray
 from selfplay.training import (
-    EVAL_SPAWN_KEY,
     check_arena_choice,
     chosen_arena,
+    eval_seed,
     git_commit,
     policy_metadata,
+    seeded_act,
 )
 
 MODULE_ID = "shared"
@@ -266,15 +267,15 @@ def train_rllib(config: RLlibConfig, command: str | None = None) -> dict[str, An
         algo.stop()
     env_steps = int(rows[-1]["env_steps"]) if np.isfinite(rows[-1]["env_steps"]) else 0
     arena = config.arena_config()
-    eval_seed = int(np.random.SeedSequence(config.seed, spawn_key=(EVAL_SPAWN_KEY,))
-                    .generate_state(1)[0])
+    final_seed = eval_seed(config.seed)
     rows_eval, checks = [], {}
     if config.eval_episodes:
-        rows_eval = evaluate_contextual(policy.act, W_GRID, episodes=config.eval_episodes,
-                                        seed=eval_seed, config=arena)
+        rows_eval = evaluate_contextual(seeded_act(policy, final_seed), W_GRID,
+                                        episodes=config.eval_episodes, seed=final_seed,
+                                        config=arena)
         checks = contextual_checks(rows_eval)
     meta = policy_metadata(arena, config.ppo_config(env_steps), context=config.context,
-                           seed=config.seed, evaluation_seed=eval_seed, mode="shared",
+                           seed=config.seed, evaluation_seed=final_seed, mode="shared",
                            trainer="rllib", ray_version=ray.__version__,
                            env_runners=config.env_runners, env_steps=env_steps,
                            global_step=rows[-1]["agent_steps"], updates=config.iterations,

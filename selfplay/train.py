@@ -147,6 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         config = from_namespace(TrainConfig, args, ppo=ppo_from_cli(args.ppo))
+        config.check_output()
     except ValueError as exc:
         p.error(str(exc))
     hook = None

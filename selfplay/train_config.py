@@ -15,6 +15,7 @@ from typing import Any
 from arena import ArenaConfig
 from arena.cli import parse_overrides, positive_int
 from arena.config import PRESETS as ARENA_PRESETS
+from arena.outputs import check_output_dir
 from selfplay.context import CONTEXTS
 from selfplay.ppo_config import PRESETS, PPOConfig
 from selfplay.schedule import MODES
@@ -120,8 +121,23 @@ class TrainConfig:
         for name in ("total_steps", "arenas"):
             if getattr(self, name) is not None:
                 positive_int("TrainConfig", name, getattr(self, name))
+        for name in ("eval_every", "record_every", "seed"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"--{name.replace('_', '-')}: expected an integer >= 0"
+                                 f"{' (0: never)' if name != 'seed' else ''}, got {value!r}")
+        if self.hidden is not None:
+            object.__setattr__(self, "hidden", tuple(self.hidden))
+            if not self.hidden or any(isinstance(h, bool) or h < 1 for h in self.hidden):
+                raise ValueError(f"--hidden: expected positive layer widths, e.g. 128,128, "
+                                 f"got {self.hidden!r}")
         object.__setattr__(self, "ppo", tuple(self.ppo))
         self.ppo_config()  # unknown or mistyped overrides fail here, before any work
+
+    def check_output(self) -> None:
+        """Raise ValueError unless ``out`` can hold the run: not a file, its parent creatable
+        and writable (checked before anything is built or trained)."""
+        check_output_dir(self.out)
 
     def arena_config(self) -> ArenaConfig:
         """The arena the policy trains in: the preset with this run's sub-rewards."""

@@ -63,9 +63,10 @@ from selfplay.train_config import (
 
 __all__ = [
     "EVAL_SPAWN_KEY", "PAPER_RECIPE", "RECOMMENDED", "RECOMMENDED_PPO", "Run", "TrainConfig",
-    "UpdateHook", "build", "check_arena_choice", "chosen_arena", "command_line", "finish_run",
-    "git_commit", "load_arena_policy", "policy_arena_config", "policy_metadata",
-    "progress_row", "start_run", "to_args", "train", "train_loop", "train_policy",
+    "UpdateHook", "build", "check_arena_choice", "chosen_arena", "command_line", "eval_seed",
+    "finish_run", "git_commit", "load_arena_policy", "policy_arena_config", "policy_metadata",
+    "progress_row", "seeded_act", "start_run", "to_args", "train", "train_loop",
+    "train_policy",
 ]
 
 
@@ -166,6 +167,7 @@ class Run:
 
 def start_run(args: TrainConfig) -> Run:
     """Build the run, resume it from its checkpoint if asked, and write ``config.json``."""
+    args.check_output()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(args.threads)
@@ -211,10 +213,30 @@ def progress_row(run: Run, stats: dict[str, Any]) -> dict[str, Any]:
         row[k] = stats[k]
     every = run.config.eval_every
     if every and trainer.update % every == 0:
-        row["win_rate_vs_heuristic"] = heuristic_win_rate(run.policy.act, episodes=16,
-                                                          seed=trainer.update,
-                                                          config=run.env.config)
+        seed = eval_seed(run.config.seed, trainer.update)
+        row["win_rate_vs_heuristic"] = heuristic_win_rate(
+            seeded_act(run.policy, seed), episodes=16, seed=seed, config=run.env.config)
     return row
+
+
+def eval_seed(seed: int, update: int | None = None) -> int:
+    """The seed of an evaluation: of the check after ``update``, or of the final one (None).
+    Its own stream, SeedSequence(seed, spawn_key=(EVAL_SPAWN_KEY, ...)), apart from every
+    training arena's (SeedSequence(seed)'s children) and from how far training went, so two
+    runs of one command, or a resumed run and an uninterrupted one, log the same figures."""
+    key = (EVAL_SPAWN_KEY,) if update is None else (EVAL_SPAWN_KEY, int(update))
+    return int(np.random.SeedSequence(seed, spawn_key=key).generate_state(1)[0])
+
+
+def seeded_act(policy: ContextualActorCritic, seed: int) -> Callable[..., np.ndarray]:
+    """``policy.act`` sampling from its own generator seeded by ``seed`` (not torch's global
+    one, whose state no run controls)."""
+    generator = torch.Generator().manual_seed(int(seed))
+
+    def act(obs: np.ndarray, w: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+        return policy.act(obs, w, mask, generator=generator)
+
+    return act
 
 
 def train_loop(run: Run, on_update: UpdateHook | None = None) -> float:
@@ -251,13 +273,12 @@ def finish_run(run: Run, train_time: float) -> dict:
     args, trainer = run.config, run.trainer
     arena = run.env.config
     # Arenas the training never saw: its arenas are SeedSequence(seed)'s children.
-    eval_seed = int(np.random.SeedSequence(args.seed, spawn_key=(EVAL_SPAWN_KEY,))
-                    .generate_state(1)[0])
-    rows = evaluate_contextual(run.policy.act, W_GRID, episodes=args.eval_episodes,
-                               seed=eval_seed, config=arena)
+    final_seed = eval_seed(args.seed)
+    rows = evaluate_contextual(seeded_act(run.policy, final_seed), W_GRID,
+                               episodes=args.eval_episodes, seed=final_seed, config=arena)
     checks = contextual_checks(rows)
     meta = policy_metadata(arena, run.ppo, context=args.context, seed=args.seed,
-                           evaluation_seed=eval_seed,
+                           evaluation_seed=final_seed,
                            mode=run.selfplay.mode,
                            global_step=trainer.global_step, updates=trainer.update,
                            train_time_s=round(train_time, 1), commit=run.commit,

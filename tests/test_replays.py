@@ -25,6 +25,7 @@ from replays import (
 from replays.background import BackgroundWriter, RecordingError
 from replays.blueprint import UNIT_NAMES, paths, reward_series
 from replays.buffer import EpisodeBuffer
+from replays.writer import _unnamed_file
 from selfplay.bots import HeuristicBot, RandomBot
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -157,13 +158,21 @@ def test_a_killed_process_leaves_no_file_under_the_final_name(tmp_path):
     assert res.returncode == -signal.SIGKILL, res.stderr
     assert not final.exists()
     leftovers = os.listdir(tmp_path)
-    assert leftovers and all(n.startswith(".crash.rrd.") and n.endswith(".part")
-                             for n in leftovers)
-    # The next write into the folder removes what the dead writer left, not a live one's.
+    probe = _unnamed_file(tmp_path)
+    if probe is not None:  # unnamed files (O_TMPFILE): the killed writer left nothing
+        os.close(probe)
+        assert leftovers == []
+        dead = tmp_path / ".crash.rrd.999999999.dead00.part"  # as a writer without them would
+        dead.write_bytes(b"cut short")
+    else:
+        assert leftovers and all(n.startswith(".crash.rrd.") and n.endswith(".part")
+                                 for n in leftovers)
+    # The next write into the folder removes what a dead writer left, not a live one's.
     live = tmp_path / f".other.rrd.{os.getpid()}.abc123.part"
     live.write_bytes(b"in progress")
     write_recording(tmp_path / "next.rrd", play_episode(HeuristicBot(), seed=0))
     assert sorted(os.listdir(tmp_path)) == sorted(["next.rrd", live.name])
+    assert RrdReader(tmp_path / "next.rrd").recordings()  # linked in whole, readable
 
 
 def test_disabled_recording_writes_nothing(tmp_path, monkeypatch):
