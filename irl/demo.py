@@ -237,8 +237,8 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     start = time.perf_counter()
     try:
-        check_inputs_outside(args.out, [args.policy, *args.response])
         check_output_folder(args.out, overwrite=args.replaces_out(), known=OUTPUTS)
+        check_inputs_outside(args.out, [args.policy, *args.response])
         with ResultFolder(args.out, overwrite=args.replaces_out(), known=OUTPUTS,
                           tool="irl.demo") as results:
             run(args, results.path, start)

@@ -144,8 +144,8 @@ def validate(opts: InferOptions, policy: ContextualPolicy, demos: Trajectories,
                      "--design (the response model simulated here)")
         check_coplayers(demos, world_of(teams, opts.learner_unit, bot), opts.ignore_coplayers,
                         where="the response model simulated here")
-    check_inputs_outside(opts.out, [opts.policy, opts.demos, *opts.response, *opts.ensemble])
     check_output_folder(opts.out, overwrite=opts.overwrite, known=INFER_OUTPUTS)
+    check_inputs_outside(opts.out, [opts.policy, opts.demos, *opts.response, *opts.ensemble])
     return list(opts.users) or have, notes
 
 
