@@ -165,16 +165,17 @@ def check_npz(path: Path, what: str = "demos archive") -> None:
     memory (a header edited to claim (48, 10^9, 64) would otherwise be allocated first)."""
     from numpy.lib import format as npy
 
+    bad = f"not a readable {what}: "  # every message says so first, then why
     size = path.stat().st_size
     if size == 0:
-        raise ValueError(f"{path}: file is empty (0 bytes); expected a {what} (.npz)")
+        raise ValueError(f"{path}: {bad}file is empty (0 bytes); expected a {what} (.npz)")
     if not zipfile.is_zipfile(path):
         with path.open("rb") as f:
             starts_as_zip = f.read(4) == b"PK\x03\x04"
         if starts_as_zip:  # a zip's directory is at its end: a cut-off copy has none
-            raise ValueError(f"{path}: truncated at byte {size} (a zip archive without its "
+            raise ValueError(f"{path}: {bad}truncated at byte {size} (a zip archive without its "
                              f"directory); expected a whole {what}")
-        raise ValueError(f"{path}: not a zip archive ({size} bytes); expected a {what} (.npz "
+        raise ValueError(f"{path}: {bad}not a zip archive ({size} bytes); expected a {what} (.npz "
                          "written by numpy.savez)")
     cap = min(MAX_ARRAY_BYTES, _memory_bytes())
     total = 0
@@ -183,19 +184,19 @@ def check_npz(path: Path, what: str = "demos archive") -> None:
         names = [i.filename for i in infos]
         twice = sorted({n for n in names if names.count(n) > 1})
         if twice:
-            raise ValueError(f"{path}: members {twice} appear more than once; expected one "
+            raise ValueError(f"{path}: {bad}members {twice} appear more than once; expected one "
                              "each")
         for info in infos:
             name = info.filename
             if info.flag_bits & 0x1:
-                raise ValueError(f"{path}: member {name} is encrypted; expected plain npy")
+                raise ValueError(f"{path}: {bad}member {name} is encrypted; expected plain npy")
             if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
-                raise ValueError(f"{path}: member {name} uses compression method "
+                raise ValueError(f"{path}: {bad}member {name} uses compression method "
                                  f"{info.compress_type}; expected stored or deflated (numpy)")
             stored = info.compress_type == zipfile.ZIP_STORED
             if (stored and info.file_size != info.compress_size) or (
                     info.file_size > _DEFLATE_MAX_RATIO * max(info.compress_size, 1)):
-                raise ValueError(f"{path}: member {name} claims {info.file_size} bytes from "
+                raise ValueError(f"{path}: {bad}member {name} claims {info.file_size} bytes from "
                                  f"{info.compress_size} in the archive: corrupt")
             if not name.endswith(".npy"):
                 continue  # np.load lists only .npy members; _read refuses unknown ones
@@ -204,22 +205,22 @@ def check_npz(path: Path, what: str = "demos archive") -> None:
                 read = {(1, 0): npy.read_array_header_1_0,
                         (2, 0): npy.read_array_header_2_0}.get(version)
                 if read is None:
-                    raise ValueError(f"{path}: member {name} has npy version {version}; "
+                    raise ValueError(f"{path}: {bad}member {name} has npy version {version}; "
                                      "expected 1.0 or 2.0")
                 shape, _, dtype = read(f)
                 offset = f.tell()
             if dtype.hasobject:
-                raise ValueError(f"{path}: member {name} holds pickled (object) data; "
+                raise ValueError(f"{path}: {bad}member {name} holds pickled (object) data; "
                                  "expected numeric or string arrays")
             claimed = int(np.prod(shape, dtype=object)) * dtype.itemsize
             held = info.file_size - offset
             if claimed > held:
-                raise ValueError(f"{path}: member {name} claims shape {tuple(shape)} of "
+                raise ValueError(f"{path}: {bad}member {name} claims shape {tuple(shape)} of "
                                  f"{dtype} ({claimed:,} bytes) but holds {held:,}: truncated "
                                  "or corrupt")
             total += claimed
             if total > cap:
-                raise ValueError(f"{path}: its arrays claim {total:,} bytes, more than the "
+                raise ValueError(f"{path}: {bad}its arrays claim {total:,} bytes, more than the "
                                  f"{cap:,} this reader allows (min of 64 GiB and this "
                                  "machine's memory)")
 
