@@ -1,21 +1,30 @@
-"""Players among players: a response model whose other units are the population itself, and
+"""Players among players: response models whose other units are the population itself, and
 the fixed point that makes the population's estimates and its model of the world agree.
 
 In a match log every unit is a player, so the returns a player's w is read from depend on
 the other players' w. The default response models assume heuristic bots on the other five
-units, which misreads such players (measured: MAE four times the lab's). Here the policy
-plays every unit: at each design point of a response model the player's unit (drawn evenly
-over the six, as players sit anywhere in a log) plays at the design's w, and each of the
-five other units at a w drawn from the population's current posterior (a player drawn at
-random, then a w from that player's posterior, a Beta / Dirichlet with its mean and sd).
-The uncertainty about the co-players, the spread of the population and the lineups all land
-in the model's per-episode covariance S(w), and so in every player's interval.
+units, which misreads such players. Here the policy plays every unit: at each design point
+the player's unit (drawn evenly over the six, as players sit anywhere in a log) plays at
+the design's w, and the other units at w drawn from the population's posteriors (a player
+drawn at random, then a w from that player's posterior: a logistic normal with its mean
+and sd), so the co-players' uncertainty and the population's spread land in the model's
+per-episode covariance S(w) and in every player's interval.
 
-:func:`infer_matches` iterates: round 0 draws co-players from the uniform prior, each later
-round from the previous round's posteriors, until the population's estimates move less than
-``tol`` (mean absolute change of the posterior means) or ``rounds`` are spent. Every round
-simulates one response model of ``design`` (smaller than a shipped model, so the whole fixed
-point costs a few models), and the players' inference stays amortised.
+:func:`infer_matches`:
+
+1. round 0: co-players from the uniform prior (the mean field of nobody in particular);
+2. a log that names every teammate (K = 2): one response model per teammates' w_0 in
+   :data:`SLICES` (both teammates at it, the opponents drawn from round 0's posteriors);
+   every player is then compared with the mixture of slices that their own teammates'
+   current estimates imply (:func:`teammate_mix`, over the teammates' posterior draws and
+   every episode's lineup), and the estimates and mixtures are iterated to a fixed point
+   without any new simulation;
+3. otherwise: further mean-field rounds, co-players from the last round's posteriors.
+
+Every simulation uses the same episode seeds and the same random numbers behind the
+co-players' draws (common random numbers), so successive models differ by the estimates,
+not by noise. Cost: one quarter-size model and five slices of 21 x 64 episodes, about 1.5
+shipped models' simulation; the players' inference stays amortised.
 """
 
 from __future__ import annotations
@@ -39,6 +48,8 @@ __all__ = ["MATCH_WORLD", "MatchConfig", "MatchResult", "build_match_response",
 
 UNITS = 6
 TEAMS = ("home",) * 3 + ("away",) * 3
+TEAMMATES = np.array([[1, 2], [0, 2], [0, 1], [4, 5], [3, 5], [3, 4]])
+"""The two teammates of every unit of an arena match."""
 MATCH_WORLD = World(("team:player",) * 2 + ("opponent:player",) * 3)
 """Every other unit a player of the population (the world of a whole-match log)."""
 
@@ -47,15 +58,21 @@ MATCH_WORLD = World(("team:player",) * 2 + ("opponent:player",) * 3)
 class MatchConfig:
     """Settings of the population fixed point."""
 
-    design: DesignConfig = field(default_factory=lambda: DesignConfig(episodes=128, grid=21))
-    """The response model simulated each round (21 points x 128 episodes: about a quarter of
+    mean_field: DesignConfig = field(default_factory=lambda: DesignConfig(episodes=128,
+                                                                           grid=21))
+    """The mean-field response model of every round (21 points x 128 episodes, a quarter of
     a shipped model's episodes)."""
+    design: DesignConfig = field(default_factory=lambda: DesignConfig(episodes=64, grid=21))
+    """Each teammate slice (:data:`SLICES`: five slices of 21 points x 64 episodes)."""
     rounds: int = 3
-    """Most rounds of the fixed point (round 0 included)."""
-    tol: float = 0.01
+    """Most mean-field rounds (round 0 included) where teammates cannot be used."""
+    tol: float = 1e-3
     """Stop when the posterior means moved less than this on average."""
-    amortised: AmortisedConfig = field(default_factory=AmortisedConfig)
-    """The estimator's settings."""
+    amortised: AmortisedConfig = field(
+        default_factory=lambda: AmortisedConfig(features="returns"))
+    """The estimator's settings: the mean returns are matched (chosen on validation seed 100:
+    90% coverage 0.92 against 0.86 for the quantile features, with co-players from the true
+    weights)."""
     seed: int = 0
     """Seed of the co-players' draws and of the design's episodes."""
 
@@ -102,15 +119,19 @@ def coplayer_draws(post: Posterior | None, who: np.ndarray, z: np.ndarray, u: np
 
 def build_match_response(policy: PolicyLike, env_factory: EnvFactory, design: DesignConfig,
                          coplayers: Posterior | None, seed: int = 0, progress: bool = True,
-                         label: str = "") -> ResponseModel:
+                         label: str = "", teammates: np.ndarray | None = None
+                         ) -> ResponseModel:
     """A response model whose five other units are the policy at co-players' w drawn from
-    ``coplayers`` (:func:`coplayer_draws`), the player's unit drawn evenly over the six."""
+    ``coplayers`` (:func:`coplayer_draws`), the player's unit drawn evenly over the six;
+    with ``teammates`` (K,) the player's two teammates play at that w instead (a slice of
+    the response over the teammates' w, :func:`teammate_slices`)."""
     probe = env_factory(1)
     if probe.agents_per_slot != UNITS:
         raise ValueError(f"a match model needs the arena's {UNITS} units per slot")
     k = len(probe.subreward_names)
     grid = design_points(k, design.grid)
-    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(SeedTag.COPLAYER_WEIGHTS,)))
+    seq = np.random.SeedSequence(seed, spawn_key=(SeedTag.COPLAYER_WEIGHTS,))
+    rng = np.random.default_rng(seq)
     jobs = [(g, e) for g in range(len(grid)) for e in range(design.episodes)]
     focal = np.array([e % UNITS for _, e in jobs])
     n = len(jobs) * UNITS
@@ -126,6 +147,8 @@ def build_match_response(policy: PolicyLike, env_factory: EnvFactory, design: De
         idx = np.arange(start, min(start + per, len(jobs)))
         env = env_factory(len(idx))
         w = others[idx].copy()
+        if teammates is not None:
+            w[np.arange(len(idx))[:, None], TEAMMATES[focal[idx]]] = teammates
         w[np.arange(len(idx)), focal[idx]] = grid[[jobs[i][0] for i in idx]]
         seeds = [np.random.SeedSequence(design.seed, spawn_key=(
             jobs[i][0], int(SeedTag.RESPONSE_EPISODE), jobs[i][1])) for i in idx]  # fmt: skip
@@ -146,28 +169,49 @@ def build_match_response(policy: PolicyLike, env_factory: EnvFactory, design: De
 
 def infer_matches(demos: Trajectories, policy: PolicyLike, env_factory: EnvFactory,
                   config: MatchConfig = MatchConfig(), progress: bool = True) -> MatchResult:
-    """Every player's posterior with the population as the other units of their matches,
-    iterated to a fixed point (module docstring)."""
+    """Every player's posterior with the population as the other units of their matches
+    (module docstring): round 0 against co-players from the uniform prior; then, for K = 2
+    and a log that names every teammate, the response over the teammates' w
+    (:func:`teammate_slices`, opponents from round 0's posteriors) with every player's own
+    teammates' estimates, iterated to a fixed point without new simulation; otherwise
+    further mean-field rounds with co-players from the last posteriors."""
+    if not demos.has_lineup:
+        raise ValueError("the demonstrations do not say who played with whom (schema v2 "
+                         "lineups): a match model needs them")
     t0 = time.perf_counter()
-    post, models, moves, converged = None, [], [], False
-    for r in range(config.rounds):
-        # The same seed every round: the same episodes' noise and the same random numbers
-        # behind the co-players' draws, so a round differs from the last by the estimates.
-        model = build_match_response(policy, env_factory, config.design, post,
-                                     seed=config.seed, progress=progress,
-                                     label=f"round {r}")  # fmt: skip
-        new = AmortisedEstimator(model, config.amortised).infer_demos(demos)
-        models.append(model)
-        if post is not None:
+    model = build_match_response(policy, env_factory, config.mean_field, None, config.seed,
+                                 progress, label="round 0")  # fmt: skip
+    post = AmortisedEstimator(model, config.amortised).infer_demos(demos)
+    models, moves = [model], []
+    if len(demos.subreward_names) == 2 and _teammates_are_players(demos):
+        slices = teammate_slices(policy, env_factory, config.design, post, config.seed,
+                                 progress)  # fmt: skip
+        models += slices
+        post, moves = infer_with_teammates(demos, slices, post, config.amortised,
+                                           tol=config.tol, seed=config.seed)  # fmt: skip
+        how = f"teammates' estimates, {len(moves)} iterations"
+    else:
+        for r in range(1, config.rounds):
+            model = build_match_response(policy, env_factory, config.mean_field, post,
+                                         config.seed, progress, label=f"round {r}")
+            new = AmortisedEstimator(model, config.amortised).infer_demos(demos)
+            models.append(model)
             moves.append(float(np.abs(new.mean - post.mean).mean()))
-            converged = moves[-1] < config.tol
-        post = new
-        if converged:
-            break
-    note = (f"co-players: the population itself, {len(models)} rounds "
-            f"({'converged' if converged else 'not converged'}; moves {moves})")
+            post = new
+            if moves[-1] < config.tol:
+                break
+        how = f"mean field, {len(models)} rounds"
+    converged = bool(moves) and moves[-1] < config.tol
+    note = (f"co-players: the population itself ({how}; "
+            f"{'converged' if converged else 'not converged'}, last move "
+            f"{moves[-1] if moves else float('nan'):.4f})")
     post = replace(post, notes=(*post.notes, note))
     return MatchResult(post, tuple(models), tuple(moves), time.perf_counter() - t0, converged)
+
+
+def _teammates_are_players(demos: Trajectories) -> bool:
+    mates = demos.lineup[np.arange(demos.num_episodes)[:, None], TEAMMATES[demos.units]]
+    return bool(np.all(np.char.startswith(mates, "player:")))
 
 
 def summary(result: MatchResult) -> dict[str, Any]:
@@ -175,3 +219,88 @@ def summary(result: MatchResult) -> dict[str, Any]:
     return {"rounds": len(result.models), "moves": list(result.moves),
             "converged": result.converged, "seconds": result.seconds,
             "model_seconds": [m.info["seconds"] for m in result.models]}
+
+
+# ---- known teammates: a response over (own w, the teammates' mean w) ----------------------
+SLICES = (0.0, 0.25, 0.5, 0.75, 1.0)
+"""The teammates' w_0 at which the response is simulated (K = 2)."""
+
+
+def teammate_slices(policy: PolicyLike, env_factory: EnvFactory, design: DesignConfig,
+                    opponents: Posterior | None, seed: int = 0, progress: bool = True,
+                    slices: tuple[float, ...] = SLICES) -> list[ResponseModel]:
+    """One response model per teammates' w_0 in ``slices`` (both teammates at it; the
+    opponents drawn from ``opponents``), with the same episode seeds in every slice so the
+    slices differ by the teammates alone."""
+    return [build_match_response(policy, env_factory, design, opponents, seed, progress,
+                                 label=f"teammates at {t:g}", teammates=np.array([t, 1 - t]))
+            for t in slices]  # fmt: skip
+
+
+def teammate_mix(demos: Trajectories, post: Posterior, slices: tuple[float, ...] = SLICES,
+                 draws: int = 8, seed: int = 0) -> np.ndarray:
+    """(P, S) every player's share of each slice: over their episodes and ``draws`` draws of
+    their two teammates' w from the teammates' posteriors, the straight-line weights of the
+    teammates' mean w_0 between the slices around it. Players in ``post.players`` order."""
+    seq = np.random.SeedSequence(seed, spawn_key=(SeedTag.COPLAYER_WEIGHTS, 1))
+    rng = np.random.default_rng(seq)
+    index = {int(u): i for i, u in enumerate(post.players)}
+    mates = demos.lineup[np.arange(demos.num_episodes)[:, None], TEAMMATES[demos.units]]
+    mate_ids = np.char.replace(mates, "player:", "")
+    if not np.all(np.char.isdigit(np.char.lstrip(mate_ids, "-"))):
+        raise ValueError("teammates must all be players of the population (player:<id>)")
+    rows = np.vectorize(lambda u: index.get(int(u), -1))(mate_ids.astype(np.int64))
+    if np.any(rows < 0):
+        raise ValueError("some teammates are not among the players inferred")
+    n = demos.num_episodes * draws * 2
+    z, u = rng.standard_normal((n, 2)), rng.random((n, 2))
+    w0 = coplayer_draws(post, np.repeat(rows.reshape(-1), draws), z, u)[:, 0]
+    t = w0.reshape(demos.num_episodes, 2, draws).mean(axis=1)  # (E, draws)
+    grid = np.asarray(slices)
+    j = np.clip(np.searchsorted(grid, t, side="right") - 1, 0, len(grid) - 2)
+    frac = np.clip((t - grid[j]) / (grid[j + 1] - grid[j]), 0.0, 1.0)
+    share = np.zeros((demos.num_episodes, len(grid)))
+    np.add.at(share, (np.arange(len(t))[:, None], j), (1 - frac) / draws)
+    np.add.at(share, (np.arange(len(t))[:, None], j + 1), frac / draws)
+    out = np.zeros((len(post), len(grid)))
+    np.add.at(out, np.vectorize(index.__getitem__)(demos.users), share)
+    return out / out.sum(axis=1, keepdims=True)
+
+
+def mixed_model(slices: list[ResponseModel], share: np.ndarray) -> ResponseModel:
+    """The response of a player whose teammates fall in each slice with ``share`` (S,): at
+    every design point, each slice's first episodes in proportion (largest remainders), so
+    the mixture's spread includes the teammates' variation."""
+    n = slices[0].episodes
+    raw = share * n
+    count = np.floor(raw).astype(int)
+    count[np.argsort(count - raw)[: n - count.sum()]] += 1
+    returns = np.concatenate([m.returns[:, :c] for m, c in zip(slices, count, strict=True)],
+                             axis=1)  # fmt: skip
+    return replace(slices[0], returns=returns,
+                   info={**slices[0].info, "teammate_share": share.round(6).tolist()})
+
+
+def infer_with_teammates(demos: Trajectories, slices: list[ResponseModel], post: Posterior,
+                         config: AmortisedConfig, iterations: int = 10, tol: float = 1e-3,
+                         seed: int = 0) -> tuple[Posterior, list[float]]:
+    """Every player's posterior against the mixture of slices their teammates' current
+    estimates imply, iterated (no new simulation) until the estimates move less than
+    ``tol``. Players sharing a mixture share one estimator."""
+    moves = []
+    for _ in range(iterations):
+        share = teammate_mix(demos, post, seed=seed)
+        key = np.round(share * slices[0].episodes).astype(int)
+        parts, cache = [], {}
+        for i, u in enumerate(post.players):
+            k = tuple(key[i])
+            if k not in cache:
+                cache[k] = AmortisedEstimator(mixed_model(slices, share[i]), config)
+            parts.append(cache[k].infer_demos(demos, [int(u)]))
+        new = replace(Posterior.concat(parts), levels=parts[0].levels,
+                      subreward_names=parts[0].subreward_names)
+        moves.append(float(np.abs(new.mean - post.mean).mean()))
+        post = new
+        if moves[-1] < tol:
+            break
+    return post, moves
