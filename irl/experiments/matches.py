@@ -1,0 +1,156 @@
+"""Players among players: populations dealt into whole matches, inferred with the default
+(bots-only) model and with the population as the other units (:mod:`irl.match_model`).
+
+    python -m irl.experiments.matches --out runs/matches                 # seeds 0-4
+    python -m irl.experiments.matches --out runs/matches_val --seeds 100 101   # validation
+
+For every population (``derk``: the paper's two clusters, 16 + 20 players; ``spread``: 36
+players with w_dmg uniform on [0, 1]), lineup (``random``: the units dealt anew every match;
+``teams``: every player keeps the same two teammates) and seed, each player plays
+``--matches`` matches with the shipped policy on every unit at its player's w. Reported per
+row, mean +- sd over the seeds: Pearson rho, MAE, 90% coverage and width of w_dmg, and the
+wall time of the whole population's inference. The players are the very policy the IRL
+uses (the best case). ``results.json`` keeps every seed's figures and is rewritten after
+every run, so an interrupted experiment keeps what it finished.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from arena.atomic import atomic_write_text
+from arena.cli import add_dataclass_arguments, from_namespace, option, prog_name
+from arena.core import VectorArena
+from irl.amortised import Posterior
+from irl.match_model import MatchConfig, infer_matches
+from irl.matches import LINEUPS, deal, play_matches
+from irl.metrics import mae, pearson
+from irl.players import infer_weights
+from irl.population import DERK_POPULATION, SubPopulation, sample_weights
+from irl.shipped import DEFAULT_POLICY
+from selfplay.checkpoint import ContextualPolicy
+from selfplay.training import policy_arena_config
+
+PROG = ("irl.experiments.matches", "crlirl-matches")
+POPULATIONS = {
+    "derk": tuple(sp.scaled(0.8) for sp in DERK_POPULATION),  # 16 + 20: fills 6 matches
+    "spread": (SubPopulation("spread", 36, "beta", (1.0, 1.0)),),
+}
+
+
+@dataclass(frozen=True)
+class MatchesExperiment:
+    """One run of ``python -m irl.experiments.matches``."""
+
+    out: str
+    """Output directory (created): results.json, results.md."""
+    populations: tuple[str, ...] = field(default=("derk", "spread"), metadata=option(
+        nargs="+", choices=tuple(POPULATIONS)))  # fmt: skip
+    """Populations: derk (the paper's two clusters, 36 players) and spread (uniform)."""
+    lineups: tuple[str, ...] = field(default=LINEUPS, metadata=option(nargs="+",
+                                                                      choices=LINEUPS))
+    """random (units dealt anew every match) and teams (fixed teams of three)."""
+    seeds: tuple[int, ...] = field(default=(0, 1, 2, 3, 4), metadata=option(nargs="+"))
+    """Population seeds reported (choices were made on validation seeds 100 and 101)."""
+    matches: int = 64
+    """Matches every player plays (episodes per player)."""
+    threads: int = 1
+    """Torch CPU threads."""
+    no_progress: bool = False
+    """Hide progress bars."""
+
+
+def scores(post: Posterior, truth: np.ndarray) -> dict[str, float]:
+    t = truth[post.players, 0]
+    m, lo, hi = post.mean[:, 0], post.lower[:, 0], post.upper[:, 0]
+    return {"rho": pearson(t, m), "mae": mae(t, m),
+            "coverage": float(np.mean((lo <= t) & (t <= hi))),
+            "width": float(np.mean(hi - lo))}  # fmt: skip
+
+
+def run_one(policy: ContextualPolicy, population: str, lineup: str, seed: int,
+            matches: int, progress: bool) -> dict[str, Any]:
+    config = policy_arena_config(policy)
+
+    def factory(n: int) -> VectorArena:
+        return VectorArena(n, config)
+
+    w, _ = sample_weights(POPULATIONS[population], 2, seed)
+    ids = np.arange(len(w))
+    demos = play_matches(policy, factory, deal(ids, matches, lineup, seed),
+                         {int(u): w[u] for u in ids}, seed=seed)  # fmt: skip
+    t0 = time.perf_counter()
+    default = infer_weights(demos, policy, ignore_coplayers=True, progress=False)
+    t_default = time.perf_counter() - t0
+    result = infer_matches(demos, policy, factory, MatchConfig(seed=seed), progress=progress)
+    return {"population": population, "lineup": lineup, "seed": seed,
+            "default": {**scores(default, w), "seconds": t_default},
+            "match_model": {**scores(result.posterior, w), "seconds": result.seconds,
+                            "iterations": len(result.moves), "converged": result.converged,
+                            "simulated_episodes": int(sum(m.design.shape[0] * m.episodes
+                                                          for m in result.models))}}
+
+
+def table(rows: list[dict[str, Any]]) -> str:
+    """Mean +- sd over seeds, one line per population, lineup and model."""
+    lines = ["| population | lineup | model | seeds | rho | MAE | 90% coverage | width | s |",
+             "|---|---|---|---:|---:|---:|---:|---:|---:|"]
+    groups = dict.fromkeys((r["population"], r["lineup"]) for r in rows)
+    for pop, lineup in groups:
+        sel = [r for r in rows if (r["population"], r["lineup"]) == (pop, lineup)]
+        for model in ("default", "match_model"):
+            cells = []
+            for key, fmt in (("rho", ".3f"), ("mae", ".3f"), ("coverage", ".2f"),
+                             ("width", ".3f"), ("seconds", ".0f")):  # fmt: skip
+                v = np.array([r[model][key] for r in sel])
+                cells.append(f"{v.mean():{fmt}} +- {v.std():{fmt}}")
+            lines.append(f"| {pop} | {lineup} | {model.replace('_', ' ')} | {len(sel)} | "
+                         + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog_name(*PROG), description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_dataclass_arguments(p, MatchesExperiment)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = build_parser()
+    try:
+        args = from_namespace(MatchesExperiment, p.parse_args(argv))
+    except ValueError as exc:
+        p.error(str(exc))
+    torch.set_num_threads(args.threads)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    policy = ContextualPolicy.load(DEFAULT_POLICY)
+    rows: list[dict[str, Any]] = []
+    for pop in args.populations:
+        for lineup in args.lineups:
+            for seed in args.seeds:
+                rows.append(run_one(policy, pop, lineup, seed, args.matches,
+                                    not args.no_progress))
+                r = rows[-1]["match_model"]
+                print(f"{pop} {lineup} seed {seed}: MAE {r['mae']:.3f} coverage "
+                      f"{r['coverage']:.2f} ({r['seconds']:.0f} s)", flush=True)
+                atomic_write_text(out / "results.json", json.dumps(
+                    {"config": asdict(args), "rows": rows}, indent=1))  # fmt: skip
+    text = table(rows)
+    atomic_write_text(out / "results.md", text + "\n")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
