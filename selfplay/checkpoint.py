@@ -98,7 +98,7 @@ def _safe_load(path: Path, what: str) -> Any:
     except FileNotFoundError:
         raise FileNotFoundError(f"{path}: no such file; expected a {what}") from None
     if size == 0:
-        raise ValueError(f"{path}: file is empty (0 bytes); expected a {what}")
+        raise ValueError(f"{path}: not a readable {what}: file is empty (0 bytes)")
     with path.open("rb") as f:
         head = f.read(4)
     try:
@@ -107,8 +107,8 @@ def _safe_load(path: Path, what: str) -> Any:
         raise
     except Exception as exc:  # truncated zip, random bytes, pickled code: all unreadable
         if head == b"PK\x03\x04" and _zip_cut_short(path):
-            raise ValueError(f"{path}: truncated at byte {size} (a {what} whose end is "
-                             "missing); expected the whole file") from exc
+            raise ValueError(f"{path}: not a readable {what}: truncated at byte {size} (its "
+                             "end is missing); expected the whole file") from exc
         raise ValueError(f"{path}: not a readable {what} ({type(exc).__name__}: "
                          f"{str(exc).splitlines()[0] if str(exc) else 'no detail'})") from exc
 

@@ -110,11 +110,12 @@ def test_gradient_irl_refuses_a_corrupt_policy(tmp_path, capsys):
 def test_empty_and_truncated_checkpoints_say_so(arena_policy, tmp_path):
     empty = tmp_path / "empty.pt"
     empty.write_bytes(b"")
-    with pytest.raises(ValueError, match="empty.pt: file is empty"):
+    unreadable = "not a readable policy checkpoint"
+    with pytest.raises(ValueError, match=f"empty.pt: {unreadable}: file is empty"):
         load_policy(empty)
     cut = tmp_path / "cut.pt"
     cut.write_bytes(arena_policy.read_bytes()[:5000])
-    with pytest.raises(ValueError, match="cut.pt: truncated at byte 5000"):
+    with pytest.raises(ValueError, match=f"cut.pt: {unreadable}: truncated at byte 5000"):
         load_policy(cut)
     with pytest.raises(FileNotFoundError, match="no such file"):
         load_policy(tmp_path / "missing.pt")
