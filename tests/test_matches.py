@@ -1,0 +1,124 @@
+"""Players among players (irl/matches.py, irl/match_model.py): dealing players into whole
+matches, recording every unit, and inference whose other units are the population."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import irl
+from arena import VectorArena
+from irl.amortised import AmortisedConfig, Posterior
+from irl.lineup import world
+from irl.match_model import (
+    MATCH_WORLD,
+    SLICES,
+    MatchConfig,
+    build_match_response,
+    coplayer_draws,
+    infer_matches,
+    mixed_model,
+    teammate_mix,
+)
+from irl.matches import deal, play_matches
+from irl.response import DesignConfig
+from irl.shipped import DEFAULT_POLICY
+from selfplay.training import load_arena_policy, policy_arena_config
+
+TINY = DesignConfig(episodes=6, grid=5)
+
+
+@pytest.fixture(scope="module")
+def game():
+    policy = load_arena_policy(DEFAULT_POLICY)
+    config = policy_arena_config(policy)
+    return policy, (lambda n: VectorArena(n, config))
+
+
+def test_deal_gives_every_player_every_round_and_keeps_teams() -> None:
+    ids = np.arange(100, 112)
+    for lineup in ("random", "teams"):
+        m = deal(ids, 5, lineup, seed=3)
+        assert m.shape == (10, 6)
+        for r in range(5):
+            assert sorted(m[2 * r:2 * r + 2].reshape(-1)) == list(ids)
+    teams = deal(ids, 5, "teams", seed=3)
+    mates = {frozenset(row[:3]) for row in teams} | {frozenset(row[3:]) for row in teams}
+    assert len(mates) == 4  # the same four teams of three, every round
+    assert len({frozenset(r[:3]) for r in deal(ids, 5, "random", seed=3)}) > 4
+    np.testing.assert_array_equal(deal(ids, 5, "random", 3), deal(ids, 5, "random", 3))
+    with pytest.raises(ValueError, match="multiple of 6"):
+        deal(np.arange(7), 1)
+    with pytest.raises(ValueError, match="lineup"):
+        deal(ids, 1, "parties")
+
+
+def test_a_match_log_records_every_unit_as_a_player(game) -> None:
+    policy, factory = game
+    ids = np.arange(12)
+    w = {int(u): np.array([u / 11, 1 - u / 11]) for u in ids}
+    log = play_matches(policy, factory, deal(ids, 2, "random", seed=0), w, seed=0,
+                       max_matches=3)  # fmt: skip
+    assert log.num_episodes == 24 and set(log.matches.tolist()) == set(range(4))
+    seen = world(log.lineup, log.units, ("home",) * 3 + ("away",) * 3)
+    assert set(seen) == {MATCH_WORLD.cells}
+    for e in range(log.num_episodes):
+        np.testing.assert_array_equal(log.weights[e], w[int(log.users[e])])
+    # Batching does not change the matches.
+    again = play_matches(policy, factory, deal(ids, 2, "random", seed=0), w, seed=0,
+                         max_matches=4)  # fmt: skip
+    np.testing.assert_array_equal(again.subrewards, log.subrewards)
+    with pytest.raises(ValueError, match="no weights for users"):
+        play_matches(policy, factory, deal(ids, 1), {0: w[0]})
+
+
+def test_co_players_follow_the_posterior_and_move_smoothly() -> None:
+    rng = np.random.default_rng(0)
+    z, u = rng.standard_normal((20000, 2)), rng.random((20000, 2))
+    post = Posterior(mean=np.array([[0.8, 0.2], [0.3, 0.7]]), sd=np.full((2, 2), 0.05),
+                     lower=None, upper=None, wide=None, count=np.ones(2), rationality=None,
+                     level=0.9)  # fmt: skip
+    who = np.zeros(20000, int)
+    d = coplayer_draws(post, who, z, u)[:, 0]
+    assert abs(d.mean() - 0.8) < 0.01 and abs(d.std() - 0.05) < 0.01
+    shifted = replace(post, mean=post.mean + [[0.01, -0.01], [0.0, 0.0]])
+    moved = coplayer_draws(shifted, who, z, u)[:, 0]
+    assert np.abs(moved - d).max() < 0.05  # the same random numbers: a small shift
+    prior = coplayer_draws(None, who, z, u)[:, 0]
+    assert np.histogram(prior, bins=4, range=(0, 1))[0].min() > 4500  # uniform
+
+
+def test_the_match_model_simulates_the_population_world(game) -> None:
+    policy, factory = game
+    model = build_match_response(policy, factory, TINY, None, seed=1, progress=False)
+    assert model.design.shape == (5, 2) and model.returns.shape == (5, 6, 2)
+    assert model.info["world"]["cells"] == list(MATCH_WORLD.cells)
+    same = build_match_response(policy, factory, TINY, None, seed=1, progress=False)
+    np.testing.assert_array_equal(same.returns, model.returns)
+    mate = build_match_response(policy, factory, TINY, None, seed=1, progress=False,
+                                teammates=np.array([1.0, 0.0]))  # fmt: skip
+    assert not np.array_equal(mate.returns, model.returns)
+    # A mixture takes each slice's episodes in proportion.
+    mix = mixed_model([model, mate], np.array([0.5, 0.5]))
+    np.testing.assert_array_equal(mix.returns[:, :3], model.returns[:, :3])
+    np.testing.assert_array_equal(mix.returns[:, 3:], mate.returns[:, :3])
+
+
+def test_infer_matches_end_to_end(game) -> None:
+    policy, factory = game
+    ids = np.arange(12)
+    w = {int(u): np.array([0.9, 0.1]) if u % 2 else np.array([0.2, 0.8]) for u in ids}
+    log = play_matches(policy, factory, deal(ids, 6, "teams", seed=2), w, seed=2)
+    with pytest.raises(ValueError, match="co-players differ"):
+        irl.infer_weights(log)  # the shipped models assume heuristic bots
+    config = MatchConfig(mean_field=TINY, design=TINY, amortised=AmortisedConfig(
+        features="returns"))  # fmt: skip
+    result = infer_matches(log, policy, factory, config, progress=False)
+    post = result.posterior
+    assert list(post.players) == list(ids) and len(result.models) == 1 + len(SLICES)
+    assert "co-players: the population itself" in post.notes[-1]
+    share = teammate_mix(log, post)
+    np.testing.assert_allclose(share.sum(axis=1), 1.0)
+    assert np.all((post.lower <= post.mean) & (post.mean <= post.upper))
