@@ -23,8 +23,10 @@ ALLOWED = {
     "replays": {"arena", "replays"},
     "irl": {"arena", "selfplay", "irl"},
 }
+
 APPLICATIONS = ("arena.__main__", "selfplay.train", "selfplay.rllib_train", "replays.__main__",
-                "irl.demo", "irl.infer", "irl.experiments")
+                "irl.demo", "irl.infer", "irl.response.__main__", "irl.record.__main__",
+                "irl.experiments")
 
 
 def module_name(path: Path) -> str:
