@@ -15,7 +15,12 @@ names, environment config), and infers every player's w:
 * ``--method gradient``: the population IRL of :mod:`irl.gradient` (the paper's Algorithm
   2), with one convergence PNG per user (``--plots``).
 
-Both write ``recovered_weights.csv``/``.json`` to ``--out`` and print a table.
+Both write ``recovered_weights.csv``/``.json`` to ``--out`` and print a table. Every
+argument, input and the output location is checked before any simulation (:func:`validate`;
+a fault exits 2 with one line naming it). The result set is written to a staging folder
+beside ``--out`` and swapped in whole (:class:`arena.outputs.ResultFolder`): a folder that
+already holds results is refused unless ``--overwrite``, which replaces every file of the
+earlier set, and a second run to the same folder at the same time fails at once on its lock.
 """
 
 from __future__ import annotations
