@@ -210,3 +210,36 @@ def test_diagnose_and_demo_check_first_and_replace_whole(inputs, tmp_path, capsy
                           "--overwrite"]) == 0
     _refused(capsys, lambda: demo_main(["--out", str(inputs["demos"])]), "is a file")
     _refused(capsys, lambda: demo_main(["--grid", "3"]), "degree 3 needs at least 4")
+
+
+@pytest.mark.parametrize(("argv", "said"), [
+    (("--out", "FILE"), "is a file, expected a folder"),
+    (("--out", "/proc/crlirl/run"), "cannot write in /proc"),
+    (("--eval-every", "-1"), "--eval-every: expected an integer >= 0"),
+    (("--hidden", "0"), "--hidden: expected positive layer widths"),
+    (("--seed", "-3"), "--seed: expected an integer >= 0"),
+])
+def test_train_refuses_before_building_anything(inputs, tmp_path, capsys, argv, said):
+    from selfplay.train import main as train_main
+
+    argv = [str(inputs["demos"]) if a == "FILE" else a for a in argv]
+    if "--out" not in argv:
+        argv = ["--out", str(tmp_path / "run"), *argv]
+    _refused(capsys, lambda: train_main(argv), said)
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize(("argv", "said"), [
+    (("--out", "FILE"), "is a file, expected a folder"),
+    (("--seed", "-1"), "--seed: expected an integer >= 0"),
+    (("--name", "a/b"), "--name: expected a plain file name prefix"),
+    (("--episodes", "0"), "--episodes: expected a positive number"),
+])
+def test_replay_record_refuses_with_exit_2(inputs, tmp_path, capsys, argv, said):
+    from replays.__main__ import main as replay_main
+
+    argv = [str(inputs["demos"]) if a == "FILE" else a for a in argv]
+    if "--out" not in argv:
+        argv = ["--out", str(tmp_path / "rec"), *argv]
+    _refused(capsys, lambda: replay_main(["record", *argv]), said)
+    assert not (tmp_path / "rec").exists()
