@@ -1,15 +1,18 @@
 """Recover every player's reward weights from a studio's own demonstrations.
 
-    python -m irl.infer --policy policy.pt --demos players.npz --out results/
-        [--method amortised|gradient] [--response policy.response.npz ...]
+    python -m irl.infer --demos players.npz --out results/
+        [--policy policy.pt] [--method amortised|gradient] [--response FILE ...]
 
-reads a contextual policy checkpoint (:mod:`selfplay.checkpoint`) and a demonstrations file
-(:mod:`irl.demos`), checks that they describe the same game (observation names, sub-reward
-names, environment config), and infers every player's w:
+reads a contextual policy checkpoint (:mod:`selfplay.checkpoint`; default: the shipped one)
+and a demonstrations file (:mod:`irl.demos`), checks that they describe the same game
+(observation names, sub-reward names, environment config) and the same co-players (who
+played the other units, schema 2; ``--ignore-coplayers`` overrides), and infers every
+player's w (the Python API is :func:`irl.infer_weights`):
 
 * ``--method amortised`` (default): :mod:`irl.amortised`, every player's posterior from the
-  policy's response model (``--response FILE``, or simulated once here and saved to
-  ``--out``/response_model.npz), no per-player simulation; ``recovered_weights.csv``/``.json``
+  policy's response models (``--response FILE``, else those shipped beside the policy, else
+  one simulated here and saved to ``--out``/response_model.npz), no per-player simulation;
+  ``recovered_weights.csv``/``.json``
   gain each weight's credible interval, posterior sd and a ``wide`` flag, and
   ``intervals.png`` shows every player's interval against the truth where known;
 * ``--method gradient``: the population IRL of :mod:`irl.gradient` (the paper's Algorithm
@@ -143,7 +146,8 @@ def validate(opts: InferOptions, policy: ContextualPolicy, demos: Trajectories,
         if not Path(name).is_file():
             raise FileNotFoundError(f"{name}: no response model here (build one with python -m "
                                     "irl.response --policy P --out FILE)")
-    if amortised and not (opts.response or response_files(opts.policy)):
+    if amortised and not opts.response and (opts.design_given()
+                                            or not response_files(opts.policy)):
         k = len(demos.subreward_names)
         check_design(opts.design_config(), k,
                      "--design (the response model simulated here)")
@@ -220,8 +224,9 @@ def response_for(opts: InferOptions, policy: ContextualPolicy, demos: Trajectori
         from irl.distributed import RaySimulator
 
         simulate = RaySimulator(simulate_points, opts.ray, opts.ray_shards)
+    beside = None if opts.design_given() else opts.policy  # a design of one's own: simulate
     return response_models(policy, demos.metadata["env_config"], opts.response or None,
-                           policy_path=opts.policy, design=opts.design_config(),
+                           policy_path=beside, design=opts.design_config(),
                            greedy_level=opts.greedy_level, bot=bot,
                            progress=not opts.no_progress, simulate=simulate,
                            save_dir=out)  # fmt: skip
@@ -257,7 +262,7 @@ def response_sources(opts: InferOptions) -> list[str]:
     beside the policy, or the ones simulated into OUT."""
     if opts.response:
         return list(opts.response)
-    shipped = response_files(opts.policy)
+    shipped = [] if opts.design_given() else response_files(opts.policy)
     if shipped:
         return [str(p) for p in shipped]
     out = Path(opts.out)

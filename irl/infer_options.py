@@ -75,8 +75,8 @@ class InferOptions:
     per rationality level, e.g. a sampling and a --deterministic one; with two or more
     --epsilon rates each player's rate is read continuously between them and reported as
     epsilon with its interval). Default: the models shipped beside the policy
-    (<stem>.response.npz, <stem>.greedy.response.npz), else one simulated here and saved
-    to OUT."""
+    (<stem>.response.npz, <stem>.greedy.response.npz), else (or with --design, a
+    --response-* shorthand or --greedy-level) one simulated here and saved to OUT."""
     greedy_level: bool = False
     """Amortised, no response model given or shipped: also simulate the policy acting
     greedily and infer each player's rationality level (sampling or greedy) jointly with w."""
@@ -181,6 +181,14 @@ class InferOptions:
         self.amortised_config()
         self.design_config()
         self.irl_config()
+
+    def design_given(self) -> bool:
+        """Whether the user asked for a response model of their own design (--design, the
+        --response-* shorthands, --greedy-level): it is then simulated even where models lie
+        beside the policy."""
+        return not self.response and bool(self.design or self.response_episodes is not None
+                                           or self.response_grid is not None
+                                           or self.greedy_level)  # fmt: skip
 
     def chosen_method(self) -> str:
         """--method, else gradient when a gradient-IRL option was given, else amortised."""

@@ -197,7 +197,8 @@ def test_response_and_infer_cli_amortised(tmp_path: Path, capsys) -> None:
                             seed=0, user_ids=[4, 9])  # fmt: skip
     demos = save_demos(tmp_path / "demos.npz", pop.trajectories)
     out = tmp_path / "out"
-    args = ["--policy", str(ckpt), "--demos", str(demos), "--out", str(out), "--no-progress"]
+    args = ["--policy", str(ckpt), "--demos", str(demos), "--out", str(out), "--no-progress",
+            "--overwrite"]
     assert infer_main([*args, "--response", str(resp)]) == 0
     assert "90% interval" in capsys.readouterr().out
     rows = json.loads((out / "recovered_weights.json").read_text())["users"]
@@ -245,7 +246,7 @@ def test_response_and_infer_cli_amortised(tmp_path: Path, capsys) -> None:
     # is the default: used as it is, nothing simulated.
     beside = tmp_path / "pol.response.npz"
     beside.write_bytes(resp.read_bytes())
-    (out / "response_model.npz").unlink()
+    assert not (out / "response_model.npz").exists()  # the last run replaced the whole set
     assert infer_main(args) == 0
     summary = json.loads((out / "recovered_weights.json").read_text())["summary"]
     assert summary["response"] == [str(beside)] and not (out / "response_model.npz").exists()
