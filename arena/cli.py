@@ -177,6 +177,26 @@ def from_namespace(cls: type, namespace: argparse.Namespace, **extra: Any) -> An
     return cls(**{**values, **extra})
 
 
+def dataclass_parser(cls: type, prog: tuple[str, str], description: str | None,
+                     epilog: str | None = None) -> argparse.ArgumentParser:
+    """The command line of a frozen config dataclass: one option per field (help: its
+    docstring), the usage line under :func:`prog_name` ``(module, script)``."""
+    p = argparse.ArgumentParser(prog=prog_name(*prog), description=description, epilog=epilog,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_dataclass_arguments(p, cls)
+    return p
+
+
+def parse_dataclass(parser: argparse.ArgumentParser, cls: type,
+                    argv: Sequence[str] | None = None, **extra: Any) -> Any:
+    """``cls`` from the command line ``argv``; a value its ``__post_init__`` refuses exits 2
+    with the parser's usage and the message (as a malformed option does)."""
+    try:
+        return from_namespace(cls, parser.parse_args(argv), **extra)
+    except ValueError as exc:
+        parser.error(str(exc))
+
+
 def prog_name(module: str, script: str) -> str:
     """The name a command line is run under, for its usage line: ``script`` (the console
     script, e.g. ``crlirl-train``) when ``sys.argv[0]`` is that script, else ``python -m

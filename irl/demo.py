@@ -44,7 +44,7 @@ import torch
 
 from arena import ArenaConfig, VectorArena
 from arena.atomic import atomic_write_text
-from arena.cli import add_dataclass_arguments, from_namespace, option, prog_name
+from arena.cli import dataclass_parser, option, parse_dataclass
 from arena.outputs import ResultFolder, check_inputs_outside, check_output_folder
 from irl.compat import check_match
 from irl.gradient import IRLConfig
@@ -176,10 +176,7 @@ class DemoOptions:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=prog_name(*PROG), description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_dataclass_arguments(p, DemoOptions)
-    return p
+    return dataclass_parser(DemoOptions, PROG, __doc__)
 
 
 def infer_amortised(args: DemoOptions, policy: ContextualPolicy, policy_path: str,
@@ -229,11 +226,7 @@ OUTPUTS = ("recovered_weights.csv", "recovered_weights.json", "summary.json", "d
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = build_parser()
-    try:
-        args = from_namespace(DemoOptions, p.parse_args(argv))
-    except ValueError as exc:
-        p.error(str(exc))
+    args = parse_dataclass(build_parser(), DemoOptions, argv)
     torch.set_num_threads(1)
     start = time.perf_counter()
     try:

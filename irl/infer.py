@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from arena.cli import add_dataclass_arguments, fields_help, from_namespace, prog_name
+from arena.cli import dataclass_parser, fields_help, parse_dataclass
 from arena.outputs import ResultFolder, check_inputs_outside, check_output_folder
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
 from irl.compat import env_factory_from_config
@@ -94,19 +94,12 @@ def build_parser() -> argparse.ArgumentParser:
         fields_help(DesignConfig, "DesignConfig fields for --design KEY=VALUE:"),
         fields_help(IRLConfig, "IRLConfig fields for --irl KEY=VALUE (gradient IRL; "
                                "--preset picks Table 2's values first):")])
-    p = argparse.ArgumentParser(prog=prog_name(*PROG), description=__doc__, epilog=epilog,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_dataclass_arguments(p, InferOptions)
-    return p
+    return dataclass_parser(InferOptions, PROG, __doc__, epilog)
 
 
 def parse_options(argv: Sequence[str] | None = None) -> InferOptions:
     """The options of a command line; a bad value exits 2 naming the option."""
-    p = build_parser()
-    try:
-        return from_namespace(InferOptions, p.parse_args(argv))
-    except ValueError as exc:
-        p.error(str(exc))
+    return parse_dataclass(build_parser(), InferOptions, argv)
 
 
 def solver(opts: InferOptions) -> Any:

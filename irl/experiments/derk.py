@@ -27,14 +27,13 @@ from pathlib import Path
 import torch
 
 from arena.cli import (
-    add_dataclass_arguments,
+    dataclass_parser,
     fields_help,
-    from_namespace,
     option,
+    parse_dataclass,
     parse_overrides,
     positive_int,
     positive_number,
-    prog_name,
 )
 from arena.config import PRESETS as ARENA_PRESETS
 from arena.core import VectorArena
@@ -112,21 +111,13 @@ class DerkOptions:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=prog_name(*PROG), description=__doc__,
-                                epilog=fields_help(IRLConfig, "IRLConfig fields for --irl "
-                                                   "KEY=VALUE (Table 2's Derk column):",
-                                                   values=IRLConfig.derk()),
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_dataclass_arguments(p, DerkOptions)
-    return p
+    return dataclass_parser(DerkOptions, PROG, __doc__, epilog=fields_help(
+        IRLConfig, "IRLConfig fields for --irl KEY=VALUE (Table 2's Derk column):",
+        values=IRLConfig.derk()))  # fmt: skip
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = build_parser()
-    try:
-        args = from_namespace(DerkOptions, p.parse_args(argv))
-    except ValueError as exc:
-        p.error(str(exc))
+    args = parse_dataclass(build_parser(), DerkOptions, argv)
     torch.set_num_threads(args.threads)
     out = Path(args.out)
     policy_path = args.policy

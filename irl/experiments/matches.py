@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from arena.atomic import atomic_write_text
-from arena.cli import add_dataclass_arguments, from_namespace, option, prog_name
+from arena.cli import dataclass_parser, option, parse_dataclass
 from arena.core import VectorArena
 from irl.amortised import Posterior
 from irl.match_model import MatchConfig, infer_matches
@@ -119,18 +119,11 @@ def table(rows: list[dict[str, Any]]) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=prog_name(*PROG), description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_dataclass_arguments(p, MatchesExperiment)
-    return p
+    return dataclass_parser(MatchesExperiment, PROG, __doc__)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = build_parser()
-    try:
-        args = from_namespace(MatchesExperiment, p.parse_args(argv))
-    except ValueError as exc:
-        p.error(str(exc))
+    args = parse_dataclass(build_parser(), MatchesExperiment, argv)
     torch.set_num_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from arena.atomic import atomic_write_text
-from arena.cli import add_dataclass_arguments, from_namespace, option, prog_name
+from arena.cli import dataclass_parser, option, parse_dataclass
 from irl.amortised import AmortisedEstimator
 from irl.compat import check_match, env_factory_from_config, policy_env_config
 from irl.diagnose import diagnose_returns
@@ -133,18 +133,12 @@ class MOExperiment:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=prog_name(*PROG), description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_dataclass_arguments(p, MOExperiment)
-    return p
+    return dataclass_parser(MOExperiment, PROG, __doc__)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = build_parser()
-    try:
-        args = from_namespace(MOExperiment, p.parse_args(argv))
-    except ValueError as exc:
-        p.error(str(exc))
+    args = parse_dataclass(p, MOExperiment, argv)
     torch.set_num_threads(1)  # small batches: more threads only wait on each other
     policy = ContextualPolicy.load(args.policy)
     env_config = policy_env_config(policy)

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from arena.cli import add_dataclass_arguments, from_namespace, prog_name
+from arena.cli import dataclass_parser, parse_dataclass, prog_name
 from irl.compat import check_match, env_factory_from_config, policy_env_config
 from irl.demos import load_demos
 from irl.record.batched import record_policy
@@ -35,19 +35,12 @@ PROG = ("irl.record", "crlirl-record")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=prog_name(*PROG), description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_dataclass_arguments(p, RecordOptions)
-    return p
+    return dataclass_parser(RecordOptions, PROG, __doc__)
 
 
 def parse_options(argv: Sequence[str] | None = None) -> RecordOptions:
     """The options of a command line; a bad value exits 2 naming the option."""
-    p = build_parser()
-    try:
-        return from_namespace(RecordOptions, p.parse_args(argv))
-    except ValueError as exc:
-        p.error(str(exc))
+    return parse_dataclass(build_parser(), RecordOptions, argv)
 
 
 def _load(path: str, what: str) -> ContextualPolicy:
