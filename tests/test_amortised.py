@@ -108,7 +108,7 @@ def test_response_refuses_truncated_and_corrupted_files(model: ResponseModel,
                                                         tmp_path: Path) -> None:
     data = model.save(tmp_path / "resp.npz").read_bytes()
     (tmp_path / "short.npz").write_bytes(data[: len(data) // 2])
-    with pytest.raises(ValueError, match="truncated or corrupted"):
+    with pytest.raises(ValueError, match="not a readable response model: truncated at byte"):
         load_response(tmp_path / "short.npz")
     flipped = bytearray(data)
     flipped[len(data) // 2] ^= 0xFF

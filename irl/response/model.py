@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from arena.atomic import atomic_write
+from irl.npz import check_npz
 from irl.response.design import poly_features
 
 PolicyLike = Any
@@ -216,6 +217,7 @@ def load_response(path: str | Path, policy: PolicyLike | None = None,
     if not path.exists():
         raise FileNotFoundError(f"{path}: no response model here (build one with python -m "
                                 "irl.response --policy P --out FILE)")  # fmt: skip
+    check_npz(path, "response model")  # from the headers alone, before any allocation
     try:
         with np.load(path, allow_pickle=False) as z:
             missing = {"header_json", "design", "returns"} - set(z.files)
