@@ -48,7 +48,11 @@ from arena.cli import dataclass_parser, option, parse_dataclass
 from arena.outputs import ResultFolder, check_inputs_outside, check_output_folder
 from irl.compat import check_match
 from irl.gradient import IRLConfig
-from irl.population import DERK_POPULATION
+from irl.match_model import MatchConfig, infer_matches, summary
+from irl.matches import deal, play_matches
+from irl.metrics import mae, pearson
+from irl.players import infer_weights
+from irl.population import DERK_POPULATION, sample_weights
 from irl.recovery import run_amortised, run_experiment
 from irl.response import QUICK_DESIGN, DesignConfig, build_response
 from irl.shipped import DEFAULT_POLICY, response_files
@@ -154,6 +158,11 @@ class DemoOptions:
     """Skip the rerun recordings."""
     no_progress: bool = False
     """Hide progress bars."""
+    matches: bool = False
+    """A match log instead: the paper's two clusters at 16 + 20 players (36 fill six matches;
+    --users-scale scales them further) dealt into --episodes whole matches each (random
+    lineups, every unit a player), inferred with the population as the other units
+    (irl.match_model) beside the default model of heuristic bots."""
 
     def __post_init__(self) -> None:
         if self.full:
@@ -251,6 +260,8 @@ def run(args: DemoOptions, out: Path, start: float) -> None:
     if len(arena.subrewards) != 2:
         raise ValueError(f"the Derk population weighs two sub-rewards; the policy has "
                          f"{arena.subrewards}")
+    if args.matches:
+        return run_matches(args, policy, arena, out)
     subpops = [sp.scaled(args.users_scale) for sp in DERK_POPULATION]
     responses = args.response or response_files(policy_path)
     amortised = args.method == "amortised" or (args.method == "auto" and bool(responses))
@@ -274,6 +285,39 @@ def run(args: DemoOptions, out: Path, start: float) -> None:
     atomic_write_text(out / "demo.json", json.dumps({"total_seconds": total, **{
         k: summary[k] for k in ("rho_w_dmg", "mae_w_dmg", "seconds_per_user", "users")},
         "method": summary.get("method", "gradient"), "policy": policy_path}))
+
+
+def run_matches(args: DemoOptions, policy: ContextualPolicy, arena: ArenaConfig,
+                out: Path) -> None:
+    """``--matches``: the population in whole matches, the match model beside the default."""
+    def factory(n: int) -> VectorArena:
+        return VectorArena(n, arena)
+
+    subpops = [sp.scaled(0.8 * args.users_scale) for sp in DERK_POPULATION]
+    w, _ = sample_weights(subpops, 2, args.seed)
+    if len(w) % 6:
+        raise ValueError(f"--users-scale {args.users_scale} gives {len(w)} players; matches "
+                         "need a multiple of 6")
+    ids = np.arange(len(w))
+    rounds = args.episodes or 64
+    print(f"players: {_players(subpops)}, each in {rounds} matches (random lineups, every "
+          "unit a player)")
+    demos = play_matches(policy, factory, deal(ids, rounds, "random", args.seed),
+                         {int(u): w[u] for u in ids}, seed=args.seed)  # fmt: skip
+    default = infer_weights(demos, policy, ignore_coplayers=True, progress=False)
+    result = infer_matches(demos, policy, factory, MatchConfig(seed=args.seed),
+                           progress=not args.no_progress)  # fmt: skip
+    truth = w[result.posterior.players, 0]
+    for name, post in (("default model (heuristic bots)", default),
+                       ("the population as co-players", result.posterior)):
+        m, lo, hi = post.mean[:, 0], post.lower[:, 0], post.upper[:, 0]
+        print(f"{name:>32}: rho {pearson(truth, m):.3f}, MAE {mae(truth, m):.3f}, 90% "
+              f"intervals cover {np.mean((lo <= truth) & (truth <= hi)):.0%}, "
+              f"{np.mean(hi - lo):.2f} wide")
+    print(f"match model: {result.seconds:.0f} s, {result.posterior.notes[-1]}")
+    result.posterior.to_csv(out / "recovered_weights.csv")
+    atomic_write_text(out / "summary.json", json.dumps(
+        {"matches": rounds, "players": len(w), "seed": args.seed, **summary(result)}))
 
 
 if __name__ == "__main__":
