@@ -10,11 +10,21 @@ arena a trained policy's checkpoint names.
 
 from arena.actions import ACTION_COMPONENTS, ACTION_NVEC
 from arena.config import ALL_SUBREWARDS, DEFAULT, ITEMS, PAPER, PRESETS, ArenaConfig, ItemSpec
-from arena.core import VectorArena
+from arena.lazy import lazy_exports
 from arena.observe import OBSERVATION_NAMES
-from arena.pettingzoo_env import AGENT_NAMES, ArenaParallelEnv, env, parallel_env
 from arena.protocol import BatchedEnv, StepBatch
-from arena.single_agent import SingleAgentArena
+
+# The engine and its views import pymunk and the env APIs: resolved on first use, so that
+# what only needs the configuration or a file helper (e.g. irl.amortised) does not pay.
+_LAZY = {
+    "VectorArena": "arena.core",
+    "AGENT_NAMES": "arena.pettingzoo_env",
+    "ArenaParallelEnv": "arena.pettingzoo_env",
+    "env": "arena.pettingzoo_env",
+    "parallel_env": "arena.pettingzoo_env",
+    "SingleAgentArena": "arena.single_agent",
+}
+__getattr__ = lazy_exports(__name__, _LAZY)
 
 
 def _register() -> None:
@@ -27,7 +37,7 @@ def _register() -> None:
 
 _register()
 
-__all__ = [
+__all__ = [  # noqa: F822 (the lazy names resolve through __getattr__)
     "ACTION_COMPONENTS", "ACTION_NVEC", "AGENT_NAMES", "ALL_SUBREWARDS", "DEFAULT", "ITEMS",
     "OBSERVATION_NAMES", "PAPER", "PRESETS", "ArenaConfig", "ArenaParallelEnv", "BatchedEnv",
     "ItemSpec", "SingleAgentArena", "StepBatch", "VectorArena", "env", "parallel_env",

@@ -30,9 +30,9 @@ def test_every_name_irl_exports_resolves() -> None:
         irl.nothing  # noqa: B018
 
 
-def test_the_numpy_estimator_imports_without_torch_or_tqdm() -> None:
+def test_the_numpy_estimator_imports_without_torch_tqdm_or_physics() -> None:
     code = ("import sys, irl.amortised, irl.response; from irl.response import ResponseModel; "
-            "print(sorted(m for m in ('torch', 'tqdm') if m in sys.modules))")
+            "print(sorted(m for m in ('torch', 'tqdm', 'pymunk') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout  # fmt: skip
     assert out.strip() == "[]"
