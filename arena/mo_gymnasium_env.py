@@ -5,7 +5,7 @@ MO-Gymnasium's convention: ``step`` returns a numpy reward *vector* whose space 
 env behind the toolkit's batched protocol (:class:`arena.protocol.BatchedEnv`): one row per
 copy, the reward vector as the sub-rewards phi, the scalar reward ``w . phi`` under each
 row's weights, Gymnasium's same-step auto-reset with ``final_obs``. So the rollout loop,
-``irl.trajectories.simulate`` and everything written against the protocol run on it::
+``irl.rollouts.simulate`` and everything written against the protocol run on it::
 
     from arena.mo_gymnasium_env import MOGymnasiumBatch
 

@@ -23,7 +23,7 @@ from arena.lazy import lazy_exports
 
 _EXPORTS = {
     "Trajectories": "irl.trajectories",
-    "simulate": "irl.trajectories",
+    "simulate": "irl.rollouts",
     "save_demos": "irl.demos",
     "load_demos": "irl.demos",
     "infer_weights": "irl.players",

@@ -100,7 +100,7 @@ def save_demos(path: str | os.PathLike, traj: Trajectories,
     """Write ``traj`` to ``path`` atomically (temp file in the same directory + os.replace).
 
     ``traj.metadata`` supplies ``env_config`` and ``action_nvec`` (as written by
-    :func:`irl.trajectories.simulate`) unless given here; every other metadata key goes to
+    :func:`irl.rollouts.simulate`) unless given here; every other metadata key goes to
     ``extra``. ``user_names`` maps user id -> name (default: ``metadata["user_names"]`` if it
     is such a mapping or, for a loaded file, the list aligned with ``metadata["user_ids"]``;
     else the id as a string). The written file is loaded back and checked before it replaces

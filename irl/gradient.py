@@ -37,15 +37,9 @@ from tqdm import tqdm
 
 from arena.cli import positive_int, positive_number
 from arena.protocol import check_simplex
+from irl.rollouts import simulate_returns
 from irl.seeds import SeedTag
-from irl.trajectories import (
-    BotPolicy,
-    EnvFactory,
-    PolicyLike,
-    Trajectories,
-    default_learner_rows,
-    simulate_returns,
-)
+from irl.trajectories import BotPolicy, EnvFactory, PolicyLike, Trajectories, default_learner_rows
 
 
 @dataclass(frozen=True)

@@ -40,8 +40,9 @@ from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
 from irl.lineup import World
 from irl.response.design import DesignConfig, design_points
 from irl.response.model import ResponseModel, policy_sha256
+from irl.rollouts import simulate_returns
 from irl.seeds import SeedTag
-from irl.trajectories import EnvFactory, PolicyLike, Trajectories, env_config_dict, simulate_returns
+from irl.trajectories import EnvFactory, PolicyLike, Trajectories, env_config_dict
 
 __all__ = ["MATCH_WORLD", "MatchConfig", "MatchResult", "build_match_response",
            "coplayer_draws", "infer_matches"]

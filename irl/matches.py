@@ -16,8 +16,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from irl.rollouts import simulate
 from irl.seeds import SeedTag
-from irl.trajectories import EnvFactory, PolicyLike, Trajectories, simulate
+from irl.trajectories import EnvFactory, PolicyLike, Trajectories
 
 __all__ = ["LINEUPS", "deal", "play_matches"]
 

@@ -136,7 +136,7 @@ def _header(traj: Trajectories, names: dict[int, str]) -> dict[str, Any]:
     for key in ("env_config", "action_nvec"):
         if meta.get(key) is None:
             raise ValueError(f"export_minari: the demonstrations need metadata {key!r} (as "
-                             "irl.trajectories.simulate and irl.demos.load_demos give)")
+                             "irl.rollouts.simulate and irl.demos.load_demos give)")
     ids = [int(u) for u in traj.user_ids()]
     header = {"schema": SCHEMA, "schema_version": SCHEMA_VERSION,
               "env_config": meta["env_config"], "action_nvec": meta["action_nvec"],

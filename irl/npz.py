@@ -50,51 +50,56 @@ def check_npz(path: Path, what: str = "demos archive") -> None:
                          "written by numpy.savez)")
     cap = min(MAX_ARRAY_BYTES, _memory_bytes())
     total = 0
-    with zipfile.ZipFile(path) as zf:
-        infos = zf.infolist()
-        names = [i.filename for i in infos]
-        twice = sorted({n for n in names if names.count(n) > 1})
-        if twice:
-            raise ValueError(f"{path}: {bad}members {twice} appear more than once; expected one "
-                             "each")
-        for info in infos:
-            name = info.filename
-            if info.flag_bits & 0x1:
-                raise ValueError(f"{path}: {bad}member {name} is encrypted; expected plain npy")
-            if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
-                raise ValueError(f"{path}: {bad}member {name} uses compression method "
-                                 f"{info.compress_type}; expected stored or deflated (numpy)")
-            stored = info.compress_type == zipfile.ZIP_STORED
-            if (stored and info.file_size != info.compress_size) or (
-                    info.file_size > _DEFLATE_MAX_RATIO * max(info.compress_size, 1)):
-                raise ValueError(f"{path}: {bad}member {name} claims {info.file_size} bytes from "
-                                 f"{info.compress_size} in the archive: corrupt")
-            if not name.endswith(".npy"):
-                continue  # np.load lists only .npy members; _read refuses unknown ones
-            try:
-                with zf.open(info) as f:
-                    version = npy.read_magic(f)
-                    read = {(1, 0): npy.read_array_header_1_0,
-                            (2, 0): npy.read_array_header_2_0}.get(version)
-                    if read is None:
-                        raise ValueError(f"{path}: {bad}member {name} has npy version "
-                                         f"{version}; expected 1.0 or 2.0")
-                    shape, _, dtype = read(f)
-                    offset = f.tell()
-            except (zlib.error, zipfile.BadZipFile, EOFError, OSError) as exc:
-                raise ValueError(f"{path}: {bad}member {name} does not decompress "
-                                 f"({type(exc).__name__}: {exc}): corrupt") from None
-            if dtype.hasobject:
-                raise ValueError(f"{path}: {bad}member {name} holds pickled (object) data; "
-                                 "expected numeric or string arrays")
-            claimed = int(np.prod(shape, dtype=object)) * dtype.itemsize
-            held = info.file_size - offset
-            if claimed > held:
-                raise ValueError(f"{path}: {bad}member {name} claims shape {tuple(shape)} of "
-                                 f"{dtype} ({claimed:,} bytes) but holds {held:,}: truncated "
-                                 "or corrupt")
-            total += claimed
-            if total > cap:
-                raise ValueError(f"{path}: {bad}its arrays claim {total:,} bytes, more than the "
-                                 f"{cap:,} this reader allows (min of 64 GiB and this "
-                                 "machine's memory)")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            infos = zf.infolist()
+            names = [i.filename for i in infos]
+            twice = sorted({n for n in names if names.count(n) > 1})
+            if twice:
+                raise ValueError(f"{path}: {bad}members {twice} appear more than once; "
+                                 "expected one each")
+            for info in infos:
+                name = info.filename
+                if info.flag_bits & 0x1:
+                    raise ValueError(f"{path}: {bad}member {name} is encrypted; expected plain npy")
+                if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
+                    raise ValueError(f"{path}: {bad}member {name} uses compression method "
+                                     f"{info.compress_type}; expected stored or deflated (numpy)")
+                stored = info.compress_type == zipfile.ZIP_STORED
+                if (stored and info.file_size != info.compress_size) or (
+                        info.file_size > _DEFLATE_MAX_RATIO * max(info.compress_size, 1)):
+                    raise ValueError(f"{path}: {bad}member {name} claims {info.file_size} "
+                                     f"bytes from {info.compress_size} in the archive: corrupt")
+                if not name.endswith(".npy"):
+                    continue  # np.load lists only .npy members; _read refuses unknown ones
+                try:
+                    with zf.open(info) as f:
+                        version = npy.read_magic(f)
+                        read = {(1, 0): npy.read_array_header_1_0,
+                                (2, 0): npy.read_array_header_2_0}.get(version)
+                        if read is None:
+                            raise ValueError(f"{path}: {bad}member {name} has npy version "
+                                             f"{version}; expected 1.0 or 2.0")
+                        shape, _, dtype = read(f)
+                        offset = f.tell()
+                except (zlib.error, zipfile.BadZipFile, EOFError, OSError) as exc:
+                    raise ValueError(f"{path}: {bad}member {name} does not decompress "
+                                     f"({type(exc).__name__}: {exc}): corrupt") from None
+                if dtype.hasobject:
+                    raise ValueError(f"{path}: {bad}member {name} holds pickled (object) data; "
+                                     "expected numeric or string arrays")
+                claimed = int(np.prod(shape, dtype=object)) * dtype.itemsize
+                held = info.file_size - offset
+                if claimed > held:
+                    raise ValueError(f"{path}: {bad}member {name} claims shape {tuple(shape)} of "
+                                     f"{dtype} ({claimed:,} bytes) but holds {held:,}: truncated "
+                                     "or corrupt")
+                total += claimed
+                if total > cap:
+                    raise ValueError(f"{path}: {bad}its arrays claim {total:,} bytes, more "
+                                     f"than the {cap:,} this reader allows (min of 64 GiB and "
+                                     "this machine's memory)")
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, RuntimeError,
+            NotImplementedError) as exc:  # a damaged directory or member header
+        raise ValueError(f"{path}: {bad}its zip structure is corrupt "
+                         f"({type(exc).__name__}: {exc})") from None

@@ -20,16 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from irl.gradient import user_seed
+from irl.rollouts import simulate, simulate_returns
 from irl.seeds import SeedTag
-from irl.trajectories import (
-    BotPolicy,
-    EnvFactory,
-    PolicyLike,
-    Trajectories,
-    default_learner_rows,
-    simulate,
-    simulate_returns,
-)
+from irl.trajectories import BotPolicy, EnvFactory, PolicyLike, Trajectories, default_learner_rows
 
 
 @dataclass(frozen=True)

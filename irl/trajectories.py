@@ -1,37 +1,30 @@
-"""The toolkit's one trajectory type and the batched rollout that fills it.
+"""The toolkit's one trajectory type, and the env helpers every rollout shares.
 
 :class:`Trajectories` holds E episodes padded to a common horizon T: observations, actions,
 sub-reward vectors phi, the number of valid steps of each episode, the weights w the episode
-was played under (NaN for real players whose w is unknown) and the user it belongs to. IRL
-only ever needs the per-episode sums of phi (:meth:`Trajectories.returns`), so
-:func:`simulate_returns` plays the same rollout without storing observations.
+was played under (NaN for real players whose w is unknown), the user it belongs to and, in
+demonstrations of schema 2, who played every unit of its match (:mod:`irl.lineup`). IRL
+only ever needs the per-episode sums of phi (:meth:`Trajectories.returns`).
 
-Rollouts are *slot-seeded*: an env is a set of independent episode streams ("slots": an
-arena of :class:`arena.VectorArena`, a task of :class:`arena.navigation.VectorNavigation`),
-every slot gets its own ``np.random.SeedSequence`` and the policy's action noise of a learner
+The rollouts that fill it live in :mod:`irl.rollouts`. They are *slot-seeded*: an env is a
+set of independent episode streams ("slots": an arena of :class:`arena.VectorArena`, a task
+of :class:`arena.navigation.VectorNavigation`), every slot gets its own
+``np.random.SeedSequence`` (:func:`slot_seeds`) and the policy's action noise of a learner
 row is a counter-based hash of its slot seed and the step. A row's episode therefore depends
 only on its slot seed and its w, never on which other users share the batch, which is what
-lets the population IRL be split into shards that reproduce the whole-population run. The
-policy network is evaluated in float64 so that batch-size-dependent float32 rounding of the
-matmul cannot flip a sampled action.
+lets the population IRL be split into shards that reproduce the whole-population run.
 """
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import torch
 
-from arena.navigation import splitmix64
-from arena.protocol import BatchedEnv, Policy, check_simplex
-from arena.rollout import Rollout
-from irl.lineup import simulated_lineup
-from irl.seeds import SeedTag
+from arena.protocol import BatchedEnv, Policy
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.policy import ContextualActorCritic
 
@@ -256,241 +249,3 @@ def slot_seeds(seed: int | Sequence[np.random.SeedSequence], n: int
 def default_learner_rows(env: BatchedEnv, unit: int = 0) -> np.ndarray:
     """Agent ``unit`` of every slot (unit 0 = home_0 of every arena; every navigation task)."""
     return np.arange(env.num_slots, dtype=np.int64) * env.agents_per_slot + int(unit)
-
-
-# ---- the policy's side of a rollout ---------------------------------------------------------
-
-
-class SlotSeededActor:
-    """A :class:`arena.protocol.Policy` for the learner rows of a rollout: Gumbel-max over the
-    policy's float64 log-probabilities with noise hashed from (row key, step, choice), so a
-    row's actions depend on its own key alone; or the callable itself if it is no
-    :class:`ContextualActorCritic`. Each call is the next step."""
-
-    def __init__(self, policy: PolicyLike, keys: np.ndarray, deterministic: bool) -> None:
-        module = policy.module if isinstance(policy, ContextualPolicy) else policy
-        self.module: ContextualActorCritic | None = None
-        self.callable = policy
-        if isinstance(module, ContextualActorCritic):
-            self.module = copy.deepcopy(module).double().eval()
-        self.keys = keys
-        self.deterministic = deterministic
-        self.step = 0
-
-    def __call__(self, obs: np.ndarray, w: np.ndarray, mask: np.ndarray | None = None
-                 ) -> np.ndarray:
-        step, keys = self.step, self.keys
-        self.step += 1
-        if self.module is None:
-            return np.asarray(self.callable(obs, w, mask), dtype=np.int64)
-        with torch.no_grad():
-            logps = self.module.log_probs(
-                torch.as_tensor(obs, dtype=torch.float64), torch.as_tensor(w),
-                None if mask is None else torch.as_tensor(mask),
-            )
-        logp = torch.cat(logps, dim=-1).numpy()
-        if not self.deterministic:
-            c = logp.shape[1]
-            counter = np.uint64(step) * np.uint64(c) + np.arange(c, dtype=np.uint64)
-            with np.errstate(over="ignore"):
-                bits = splitmix64(keys[:, None] + splitmix64(counter)[None, :])
-            u = ((bits >> np.uint64(11)).astype(np.float64) + 0.5) * (1.0 / (1 << 53))
-            logp = logp - np.log(-np.log(u))
-        sizes = self.module.action_nvec
-        parts = np.split(logp, np.cumsum(sizes)[:-1], axis=1)
-        return np.stack([p.argmax(axis=1) for p in parts], axis=1).astype(np.int64)
-
-
-def policy_info(policy: PolicyLike) -> dict[str, Any]:
-    """What a results file should say about the policy that produced it."""
-    if isinstance(policy, ContextualPolicy):
-        keep = ("preset", "architecture", "subreward_names", "source", "total_steps")
-        return {"type": "ContextualPolicy", **{k: policy.metadata[k] for k in keep
-                                               if k in policy.metadata}}  # fmt: skip
-    if isinstance(policy, ContextualActorCritic):
-        return {"type": "ContextualActorCritic", "architecture": policy.architecture()}
-    return {"type": type(policy).__name__}
-
-
-# ---- the rollout ----------------------------------------------------------------------------
-@dataclass(frozen=True)
-class EpisodeReturns:
-    """Lean rollout result: per learner row, ``episodes`` sub-reward returns."""
-
-    returns: np.ndarray  # (L, n, K) float64
-    lengths: np.ndarray  # (L, n) int64, active steps of each episode
-    env_steps: int  # env.step calls made (each advances every slot once)
-
-
-def _learner_rows(env: BatchedEnv, learner_rows: np.ndarray | None) -> np.ndarray:
-    rows = default_learner_rows(env) if learner_rows is None else np.asarray(learner_rows)
-    rows = rows.astype(np.int64)
-    n_rows = env.num_agents
-    if rows.size == 0 or len(np.unique(rows)) != rows.size or rows.min() < 0 \
-            or rows.max() >= n_rows:  # fmt: skip
-        raise ValueError(f"learner_rows: expected distinct indices in [0, {n_rows}), got {rows}")
-    return rows
-
-
-def _row_keys(seqs: Sequence[np.random.SeedSequence], rows: np.ndarray, per_slot: int,
-              tag: SeedTag = SeedTag.LEARNER_ACTION_NOISE) -> np.ndarray:
-    """The action-noise key of each row: a stream of its own, spawned from its slot's seed
-    with the key ``(*slot key, tag, unit in the slot)``, so it shares no bits with the
-    slot's episode (which the env draws from the slot's seed itself)."""
-    def key(row: int) -> int:
-        seq = seqs[row // per_slot]
-        child = np.random.SeedSequence(seq.entropy, spawn_key=(*seq.spawn_key, int(tag),
-                                                               row % per_slot))
-        return int(child.generate_state(1, np.uint64)[0])
-
-    return np.array([key(int(r)) for r in rows], dtype=np.uint64)
-
-
-class _EpisodeRecorder:
-    """Per learner row: sums of phi and active steps of the running episode, kept for the
-    first ``episodes`` episodes; with ``record``, their observations, actions and phi too."""
-
-    def __init__(self, n_l: int, episodes: int, k: int, record: tuple[int, int, int] | None):
-        self.episodes = episodes
-        self.returns = np.zeros((n_l, episodes, k))
-        self.lengths = np.zeros((n_l, episodes), np.int64)
-        self.done = np.zeros(n_l, np.int64)
-        self.ret, self.length = np.zeros((n_l, k)), np.zeros(n_l, np.int64)
-        self.cur: dict[str, np.ndarray] | None = None
-        self.rec: dict[str, np.ndarray] | None = None
-        if record is not None:
-            t_max, d, n_act = record
-            self.cur = {"obs": np.zeros((n_l, t_max, d), np.float32),
-                        "actions": np.zeros((n_l, t_max, n_act), np.int64),
-                        "subrewards": np.zeros((n_l, t_max, k), np.float32)}  # fmt: skip
-            self.rec = {name: np.zeros((n_l, episodes, *a.shape[1:]), a.dtype)
-                        for name, a in self.cur.items()}  # fmt: skip
-            self.last_next = np.zeros((n_l, d), np.float32)  # s' of the last active step
-            self.rec["final_obs"] = np.zeros((n_l, episodes, d), np.float32)
-
-    def add(self, obs: np.ndarray, actions: np.ndarray, phi: np.ndarray, active: np.ndarray,
-            ended: np.ndarray, next_obs: np.ndarray | None = None) -> None:
-        if self.cur is not None:
-            assert next_obs is not None
-            i = np.flatnonzero(active & (self.done < self.episodes))
-            self.last_next[i] = next_obs[i]
-            t_max = self.cur["obs"].shape[1]
-            if i.size and self.length[i].max() >= t_max:
-                raise ValueError(f"simulate: an episode is longer than the horizon {t_max}")
-            self.cur["obs"][i, self.length[i]] = obs[i]
-            self.cur["actions"][i, self.length[i]] = actions[i]
-            self.cur["subrewards"][i, self.length[i]] = phi[i]
-        self.ret += phi
-        self.length += active
-        for i in np.flatnonzero(ended):
-            e = self.done[i]
-            if e < self.episodes:
-                self.returns[i, e], self.lengths[i, e] = self.ret[i], self.length[i]
-                if self.cur is not None and self.rec is not None:
-                    for name, arr in self.cur.items():
-                        self.rec[name][i, e] = arr[i]
-                        arr[i] = 0
-                    self.rec["final_obs"][i, e] = self.last_next[i]
-                self.done[i] += 1
-            self.ret[i], self.length[i] = 0.0, 0
-
-
-def _rollout(env: BatchedEnv, policy: PolicyLike, weights: np.ndarray,
-             learner_rows: np.ndarray | None, episodes: int, bot: BotPolicy | None,
-             seed: int | Sequence[np.random.SeedSequence], deterministic: bool,
-             record: bool, horizon: int | None) -> tuple[EpisodeReturns, dict | None]:
-    rows = _learner_rows(env, learner_rows)
-    n_rows, k = env.num_agents, len(env.subreward_names)
-    w = check_simplex(np.array(np.broadcast_to(np.asarray(weights, np.float64), (rows.size, k))), k)
-    if episodes < 1:
-        raise ValueError(f"episodes: expected >= 1, got {episodes}")
-    others = np.setdiff1d(np.arange(n_rows), rows)
-    if others.size and bot is None:
-        raise ValueError(f"{others.size} rows are not learner rows: give a bot policy")
-    seqs = slot_seeds(seed, env.num_slots)
-    actor = SlotSeededActor(policy, _row_keys(seqs, rows, env.agents_per_slot), deterministic)
-    if others.size and hasattr(bot, "for_rows"):  # a bot with noise: key it per slot too
-        bot = bot.for_rows(_row_keys(seqs, others, env.agents_per_slot,
-                                          SeedTag.BOT_ACTION_NOISE))
-    rollout = Rollout(env, [(rows, actor), (others, bot)])
-    rollout.reset(seqs)
-    env.set_weights(w, rows)
-    cfg_steps = getattr(getattr(env, "config", None), "max_steps", None)
-    t_max = int(horizon or cfg_steps or 1000)
-    shape = (t_max, env.observation_size, len(env.action_nvec)) if record else None
-    out = _EpisodeRecorder(rows.size, episodes, k, shape)
-    for step in rollout.play():
-        if step.t > 100 * t_max * episodes:
-            raise RuntimeError("simulate: episodes never ended (check the env's auto-reset)")
-        b = step.batch
-        next_obs = None
-        if record:  # s' of this step: before any auto-reset
-            next_obs = (b.obs if b.final_obs is None else b.final_obs)[rows]
-        out.add(step.obs[rows], step.actions[rows], np.asarray(b.subrewards, np.float64)[rows],
-                np.asarray(b.active, bool)[rows], np.asarray(b.episode_start, bool)[rows],
-                next_obs)
-        if out.done.min() >= episodes:
-            break
-    return EpisodeReturns(out.returns, out.lengths, rollout.t), out.rec
-
-
-def simulate_returns(env: BatchedEnv, policy: PolicyLike, weights: np.ndarray, *,
-                     learner_rows: np.ndarray | None = None, episodes: int = 1,
-                     bot: BotPolicy | None = None,
-                     seed: int | Sequence[np.random.SeedSequence] = 0,
-                     deterministic: bool = False) -> EpisodeReturns:
-    """Play ``episodes`` episodes on every learner row (row i under ``weights[i]``) and keep
-    only the per-episode sub-reward returns; the lean mode IRL uses. See :func:`simulate`."""
-    res, _ = _rollout(env, policy, weights, learner_rows, episodes, bot, seed, deterministic,
-                      record=False, horizon=None)  # fmt: skip
-    return res
-
-
-def simulate(env: BatchedEnv, policy: PolicyLike, weights: np.ndarray, *,
-             learner_rows: np.ndarray | None = None, episodes: int = 1,
-             bot: BotPolicy | None = None, seed: int | Sequence[np.random.SeedSequence] = 0,
-             users: np.ndarray | None = None, deterministic: bool = False,
-             horizon: int | None = None, metadata: dict | None = None,
-             first_match: int = 0) -> Trajectories:
-    """Play a batched env: the contextual ``policy`` on ``learner_rows`` (row i under
-    ``weights[i]``, (L, K) or (K,)), ``bot`` on every other row; return the learner rows'
-    first ``episodes`` episodes each, ordered row by row (E = L * episodes).
-
-    Args:
-        learner_rows: default agent 0 of every slot (home_0 of every arena, every task).
-        bot: ``(obs, w, mask) -> actions`` for the non-learner rows, e.g. ``HeuristicBot()``.
-        seed: an int (slots get ``SeedSequence(seed).spawn``) or one SeedSequence per slot.
-        users: user index of each learner row (default 0..L-1).
-        deterministic: take every component's most likely choice instead of sampling.
-        horizon: padding length T (default ``env.config.max_steps``).
-        first_match: the match id of slot 0's first episode (:func:`irl.lineup.simulated_lineup`:
-            give each rollout of one recording its own range).
-
-    The env is reset at the start. A unit's episode ends at its death (its ``lengths``
-    entry counts active steps) even though the row waits for its arena to finish.
-    """
-    res, rec = _rollout(env, policy, weights, learner_rows, episodes, bot, seed, deterministic,
-                        record=True, horizon=horizon)  # fmt: skip
-    assert rec is not None
-    n_l, n = res.lengths.shape
-    k = len(env.subreward_names)
-    w = np.broadcast_to(np.asarray(weights, np.float64), (n_l, k))
-    u = np.arange(n_l) if users is None else np.asarray(users, np.int64)
-    if u.shape != (n_l,):
-        raise ValueError(f"users: expected one index per learner row ({n_l}), got {u.shape}")
-    meta = {"env_config": env_config_dict(env), "policy": policy_info(policy),
-            "bot": None if bot is None else type(bot).__name__,
-            "seed": seed if isinstance(seed, int) else "per-slot SeedSequences",
-            "deterministic": deterministic,
-            "action_nvec": np.asarray(env.action_nvec).tolist()}  # fmt: skip
-    rows = _learner_rows(env, learner_rows)
-    lineup, who = simulated_lineup(env, rows, u, bot, n, first_match)
-    meta.update(who)
-    meta.update(metadata or {})
-    flat = {name: a.reshape(n_l * n, *a.shape[2:]) for name, a in rec.items()}
-    return Trajectories(**lineup,
-        obs=flat["obs"], actions=flat["actions"], subrewards=flat["subrewards"],
-        lengths=res.lengths.reshape(-1), weights=np.repeat(w, n, axis=0),
-        users=np.repeat(u, n), subreward_names=tuple(env.subreward_names),
-        observation_names=observation_names(env), metadata=meta, final_obs=flat["final_obs"],
-    )

@@ -18,7 +18,8 @@ from irl.airl import (
     expert_transitions,
     load_checkpoint,
 )
-from irl.trajectories import Trajectories, simulate
+from irl.rollouts import simulate
+from irl.trajectories import Trajectories
 from selfplay.policy import ContextualActorCritic
 
 NAV = NavConfig(dims=2, num_goals=2, max_steps=20)

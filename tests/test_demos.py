@@ -12,7 +12,8 @@ import pytest
 
 from arena.navigation import NavConfig, VectorNavigation
 from irl.demos import OPTIONAL_MEMBERS, load_demos, members, save_demos, user_names
-from irl.trajectories import Trajectories, simulate
+from irl.rollouts import simulate
+from irl.trajectories import Trajectories
 from selfplay.policy import ContextualActorCritic
 
 CFG = NavConfig(dims=2, num_goals=2, max_steps=6)

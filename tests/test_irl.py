@@ -16,7 +16,7 @@ from irl.demos import save_demos
 from irl.gradient import PRESETS, IRLConfig, irl_loss, shard, solve_population
 from irl.metrics import skl, skl_baseline
 from irl.population import DERK_POPULATION, record_population, sample_weights
-from irl.trajectories import simulate, simulate_returns
+from irl.rollouts import simulate, simulate_returns
 from selfplay.bots import HeuristicBot, RandomBot
 from selfplay.checkpoint import ContextualPolicy, save_policy
 from selfplay.context import ContextSampler

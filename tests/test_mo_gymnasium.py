@@ -76,7 +76,7 @@ def test_continuous_actions_are_refused_by_name():
 
 
 def test_irl_simulate_runs_a_contextual_policy_on_deep_sea_treasure():
-    from irl.trajectories import simulate
+    from irl.rollouts import simulate
     from selfplay.policy import ContextualActorCritic
 
     env = MOGymnasiumBatch("deep-sea-treasure-v0", num_envs=4, max_episode_steps=30)

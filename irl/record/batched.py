@@ -23,8 +23,9 @@ from arena.protocol import AUTORESET_MODE, BatchedEnv, StepBatch, check_simplex
 from arena.rollout import Rollout, RolloutStep
 from irl.lineup import unit_layout
 from irl.record.recorder import EpisodeBuffer, Game, Recorder
+from irl.rollouts import SlotSeededActor, _row_keys
 from irl.seeds import SeedTag
-from irl.trajectories import SlotSeededActor, _row_keys, env_config_dict
+from irl.trajectories import env_config_dict
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.policy import ContextualActorCritic
 

@@ -35,7 +35,8 @@ import numpy as np
 from arena.protocol import check_simplex
 from irl.lineup import UNKNOWN, describe
 from irl.record.stream import DemoStream
-from irl.trajectories import Trajectories, policy_info
+from irl.rollouts import policy_info
+from irl.trajectories import Trajectories
 
 __all__ = ["EpisodeBuffer", "Game", "Recorder"]
 

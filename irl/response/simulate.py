@@ -24,6 +24,7 @@ from irl.lineup import unit_layout, world_of
 from irl.response.design import DesignConfig, design_points
 from irl.response.model import ResponseModel, policy_sha256
 from irl.response.rationality import RandomActing
+from irl.rollouts import simulate_returns
 from irl.seeds import SeedTag
 from irl.trajectories import (
     BotPolicy,
@@ -31,7 +32,6 @@ from irl.trajectories import (
     PolicyLike,
     default_learner_rows,
     env_config_dict,
-    simulate_returns,
 )
 from selfplay.checkpoint import ContextualPolicy
 
