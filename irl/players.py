@@ -26,9 +26,9 @@ from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
 from irl.compat import check_match, env_factory_from_config
 from irl.demos import check_expected, load_demos
 from irl.lineup import World, check_coplayers, stored_world
-from irl.response import DesignConfig, ResponseModel, load_response
+from irl.response import DesignConfig, ResponseModel, load_response, policy_sha256
 from irl.response.simulate import build_response
-from irl.shipped import DEFAULT_POLICY, response_files
+from irl.shipped import DEFAULT_POLICY, PAPER_PAIR_POLICY, response_files
 from irl.trajectories import BotPolicy, Trajectories
 from selfplay.bots import BOTS
 from selfplay.checkpoint import ContextualPolicy
@@ -73,13 +73,14 @@ def response_models(policy: ContextualPolicy, env_config: dict[str, Any],
                     progress: bool = True, simulate: Any = None,
                     save_dir: PathLike | None = None) -> list[ResponseModel]:
     """The response models to infer with, each checked against ``policy`` and ``env_config``:
-    ``response`` (files or models) if given; else those shipped beside ``policy_path``; else
+    ``response`` (files or models) if given; else those shipped beside ``policy_path`` (or,
+    without a path, beside the package's policy that ``policy`` is: :func:`shipped_for`); else
     simulated here with ``design`` (the sampling policy, and with ``greedy_level`` the greedy
     one too), saved to ``save_dir`` when given."""
     if response:
         return [load_response(r, policy, env_config) if not isinstance(r, ResponseModel)
                 else _checked(r, policy, env_config) for r in response]  # fmt: skip
-    shipped = response_files(policy_path) if policy_path is not None else []
+    shipped = response_files(policy_path) if policy_path is not None else shipped_for(policy)
     if shipped:
         return [load_response(path, policy, env_config) for path in shipped]
     factory = env_factory_from_config(env_config)
@@ -94,6 +95,17 @@ def response_models(policy: ContextualPolicy, env_config: dict[str, Any],
             model.save(Path(save_dir) / f"response_model{'_greedy' if greedy else ''}.npz")
         models.append(model)
     return models
+
+
+def shipped_for(policy: ContextualPolicy) -> list[Path]:
+    """The response models shipped beside one of the package's own policies, if ``policy``
+    (a loaded object, whose file is not known) is that policy by its tensors' sha256."""
+    sha = policy_sha256(policy)
+    for path in (DEFAULT_POLICY, PAPER_PAIR_POLICY):
+        files = response_files(path)
+        if files and load_response(files[0]).policy_sha256 == sha:
+            return files
+    return []
 
 
 def _checked(model: ResponseModel, policy: ContextualPolicy, env_config: dict[str, Any]

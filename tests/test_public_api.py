@@ -77,6 +77,16 @@ def test_infer_weights_from_a_file_uses_the_shipped_models(v2_players, tmp_path:
     assert df.loc[7, "w_hat_damage_to_units"] == post.mean[2, 0]
 
 
+def test_a_loaded_shipped_policy_finds_its_models_by_its_hash(v2_players) -> None:
+    from selfplay.checkpoint import ContextualPolicy
+
+    path, _ = v2_players
+    by_file = irl.infer_weights(path)
+    by_object = irl.infer_weights(path, policy=ContextualPolicy.load(DEFAULT_POLICY))
+    np.testing.assert_array_equal(by_object.mean, by_file.mean)
+    assert by_object.levels == ("sampled", "greedy")  # the shipped pair, nothing simulated
+
+
 def test_infer_weights_in_memory_with_users_and_config(v2_players) -> None:
     path, _ = v2_players
     demos = irl.load_demos(path)
