@@ -47,6 +47,7 @@ from irl.demos import user_names
 from irl.gradient import IRLConfig, IRLResult, solve_population
 from irl.infer_options import INFER_OUTPUTS, InferOptions, check_design, check_unit
 from irl.lineup import check_coplayers, unit_layout, world_of
+from irl.match_model import MATCH_WORLD, MatchConfig, infer_matches, summary
 from irl.players import coplayer_notes, load_inputs, models_world, response_models
 from irl.plots import plot_convergence, plot_intervals, write_results
 from irl.response import DesignConfig, ResponseModel, load_response, simulate_points
@@ -139,8 +140,15 @@ def validate(opts: InferOptions, policy: ContextualPolicy, demos: Trajectories,
         if not Path(name).is_file():
             raise FileNotFoundError(f"{name}: no response model here (build one with python -m "
                                     "irl.response --policy P --out FILE)")
-    if amortised and not opts.response and (opts.design_given()
-                                            or not response_files(opts.policy)):
+    if opts.match_model:
+        if not demos.has_lineup:
+            raise ValueError(f"--match-model: {opts.demos} does not say who played with whom "
+                             "(schema 2 lineups); expected a match log")
+        check_coplayers(demos, MATCH_WORLD, where="the match model")
+        if opts.design_given():
+            check_design(opts.design_config(), len(demos.subreward_names), "--design")
+    elif amortised and not opts.response and (opts.design_given()
+                                              or not response_files(opts.policy)):
         k = len(demos.subreward_names)
         check_design(opts.design_config(), k,
                      "--design (the response model simulated here)")
@@ -164,7 +172,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         bot = BOTS[opts.bot]() if is_arena else None
         ids, notes = validate(opts, policy, demos, bot)
         print_notes(notes)
-        run = run_amortised if opts.chosen_method() == "amortised" else run_gradient
+        run = run_matches if opts.match_model else (
+            run_amortised if opts.chosen_method() == "amortised" else run_gradient)
         # The whole result set goes to a staging folder beside OUT, swapped in at the end.
         with ResultFolder(opts.out, overwrite=opts.overwrite, known=INFER_OUTPUTS,
                           tool="irl.infer") as results:
@@ -317,6 +326,37 @@ def run_amortised(opts: InferOptions, policy: ContextualPolicy, demos: Trajector
                    tw[:, 0] if truth else None, name=f"w_{sub[0]}", level=post.level)
     print_intervals(ids, point, post, sub, names, truth)
     return f"{len(ids)} users in {seconds:.1f} s (amortised)"
+
+
+def run_matches(opts: InferOptions, policy: ContextualPolicy, demos: Trajectories,
+                bot: Any, ids: list[int], out: Path, notes: Sequence[str]) -> str:
+    """``--match-model``: the population as the other units of every match, written to
+    ``out``. The fixed point infers every player; ``ids`` are the rows written."""
+    amortised = opts.amortised_config()
+    if not any(item.startswith("features=") for item in opts.amortised):
+        amortised = replace(amortised, features=MatchConfig().amortised.features)
+    config = MatchConfig(seed=opts.seed, amortised=amortised)
+    if opts.design_given():
+        config = replace(config, mean_field=opts.design_config(), design=opts.design_config())
+    result = infer_matches(demos, policy, env_factory_from_config(demos.metadata["env_config"]),
+                           config, progress=not opts.no_progress)  # fmt: skip
+    row = {int(u): j for j, u in enumerate(result.posterior.players)}
+    post = result.posterior.select(np.array([row[u] for u in ids]))
+    names, truth, sub = user_names(demos), true_weights(demos), tuple(demos.subreward_names)
+    tw = np.stack([truth.get(u, np.full(len(sub), np.nan)) for u in ids])
+    extra = {"name": [names.get(u, str(u)) for u in ids],
+             **{k: v.tolist() for k, v in post.columns().items()
+                if k != "user_id" and not k.startswith("w_hat_")}}  # fmt: skip
+    write_results(out, ids, post.mean, sub, tw if truth else None, extra=extra,
+                  summary={"method": "match_model", "level": post.level, **summary(result),
+                           "policy": opts.policy, "demos": opts.demos,
+                           "coplayers": {"assumed": MATCH_WORLD.to_dict(),
+                                         "notes": [*notes, *post.notes]}})  # fmt: skip
+    plot_intervals(out / "intervals.png", post.mean[:, 0], post.lower[:, 0], post.upper[:, 0],
+                   tw[:, 0] if truth else None, name=f"w_{sub[0]}", level=post.level)
+    print_intervals(ids, post.mean, post, sub, names, truth)
+    print_notes(post.notes)
+    return f"{len(ids)} users in {result.seconds:.1f} s (match model)"
 
 
 if __name__ == "__main__":

@@ -134,6 +134,11 @@ class InferOptions:
     overwrite: bool = False
     """Replace the results already in --out, whole (without it such a folder is refused;
     a new or empty folder needs no flag)."""
+    match_model: bool = False
+    """The demonstrations are a match log whose other units are all players of the
+    population (schema 2 lineups): infer with the population itself as the other units
+    (irl.match_model, a fixed point that simulates its own models, about 2-4 min) instead of
+    response models of bots; --design sets its designs, --amortised its estimator."""
     ignore_coplayers: bool = False
     """Infer even when the demonstrations say the other units of the players' matches were
     played by others than the model assumes (e.g. players, or another bot, where the model
@@ -162,6 +167,11 @@ class InferOptions:
     """With --ray: shards (default: one per CPU of the Ray cluster)."""
 
     def __post_init__(self) -> None:
+        if self.match_model and (self.response or self.ensemble or self.refine or self.ray
+                                 or self.method == "gradient"):
+            raise ValueError("--match-model simulates its own models and is amortised: it "
+                             "takes no --response, --ensemble, --refine, --ray or --method "
+                             "gradient")
         for name in ("threads", "smooth"):
             positive_int("InferOptions", name, getattr(self, name))
         for name in ("shard_size", "ray_shards", "response_episodes", "response_grid"):

@@ -3,6 +3,7 @@ matches, recording every unit, and inference whose other units are the populatio
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -11,6 +12,7 @@ import pytest
 import irl
 from arena import VectorArena
 from irl.amortised import AmortisedConfig, Posterior
+from irl.infer import main as infer_main
 from irl.lineup import world
 from irl.match_model import (
     MATCH_WORLD,
@@ -23,8 +25,10 @@ from irl.match_model import (
     teammate_mix,
 )
 from irl.matches import deal, play_matches
+from irl.population import record_population
 from irl.response import DesignConfig
 from irl.shipped import DEFAULT_POLICY
+from selfplay.bots import HeuristicBot
 from selfplay.training import load_arena_policy, policy_arena_config
 
 TINY = DesignConfig(episodes=6, grid=5)
@@ -122,3 +126,26 @@ def test_infer_matches_end_to_end(game) -> None:
     share = teammate_mix(log, post)
     np.testing.assert_allclose(share.sum(axis=1), 1.0)
     assert np.all((post.lower <= post.mean) & (post.mean <= post.upper))
+
+
+def test_infer_cli_match_model(game, tmp_path) -> None:
+    policy, factory = game
+    ids = np.arange(12)
+    w = {int(u): np.array([u / 11, 1 - u / 11]) for u in ids}
+    log = irl.save_demos(tmp_path / "log.npz", play_matches(
+        policy, factory, deal(ids, 3, "random", seed=4), w, seed=4))  # fmt: skip
+    args = ["--demos", str(log), "--match-model", "--design", "episodes=4", "grid=4",
+            "--no-progress"]
+    assert infer_main([*args, "--out", str(tmp_path / "m"), "--users", "3", "5"]) == 0
+    payload = json.loads((tmp_path / "m" / "recovered_weights.json").read_text())
+    assert [r["user_id"] for r in payload["users"]] == [3, 5]
+    assert payload["summary"]["method"] == "match_model" and payload["summary"]["rounds"] == 6
+    assert "co-players: the population itself" in payload["summary"]["coplayers"]["notes"][-1]
+    # A log of players against bots is no match log: refused before any simulation.
+    bots = irl.save_demos(tmp_path / "bots.npz", record_population(
+        policy, factory, np.array([[0.5, 0.5]]), 2, bot=HeuristicBot()).trajectories)
+    assert infer_main(["--demos", str(bots), "--match-model", "--out",
+                       str(tmp_path / "b")]) == 2
+    assert not (tmp_path / "b").exists()
+    with pytest.raises(SystemExit):
+        infer_main([*args, "--out", str(tmp_path / "c"), "--method", "gradient"])
