@@ -50,7 +50,7 @@ from irl.compat import check_match
 from irl.gradient import IRLConfig
 from irl.match_model import MatchConfig, infer_matches, summary
 from irl.matches import deal, play_matches
-from irl.metrics import mae, pearson
+from irl.metrics import interval_scores
 from irl.players import infer_weights
 from irl.population import DERK_POPULATION, sample_weights
 from irl.recovery import run_amortised, run_experiment
@@ -307,13 +307,12 @@ def run_matches(args: DemoOptions, policy: ContextualPolicy, arena: ArenaConfig,
     default = infer_weights(demos, policy, ignore_coplayers=True, progress=False)
     result = infer_matches(demos, policy, factory, MatchConfig(seed=args.seed),
                            progress=not args.no_progress)  # fmt: skip
-    truth = w[result.posterior.players, 0]
     for name, post in (("default model (heuristic bots)", default),
                        ("the population as co-players", result.posterior)):
-        m, lo, hi = post.mean[:, 0], post.lower[:, 0], post.upper[:, 0]
-        print(f"{name:>32}: rho {pearson(truth, m):.3f}, MAE {mae(truth, m):.3f}, 90% "
-              f"intervals cover {np.mean((lo <= truth) & (truth <= hi)):.0%}, "
-              f"{np.mean(hi - lo):.2f} wide")
+        sc = interval_scores(w[post.players, 0], post.mean[:, 0], post.lower[:, 0],
+                             post.upper[:, 0])
+        print(f"{name:>32}: rho {sc['rho']:.3f}, MAE {sc['mae']:.3f}, 90% intervals cover "
+              f"{sc['coverage']:.0%}, {sc['width']:.2f} wide")
     print(f"match model: {result.seconds:.0f} s, {result.posterior.notes[-1]}")
     result.posterior.to_csv(out / "recovered_weights.csv")
     atomic_write_text(out / "summary.json", json.dumps(

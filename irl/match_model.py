@@ -133,31 +133,31 @@ def build_match_response(policy: PolicyLike, env_factory: EnvFactory, design: De
     grid = design_points(k, design.grid)
     seq = np.random.SeedSequence(seed, spawn_key=(SeedTag.COPLAYER_WEIGHTS,))
     rng = np.random.default_rng(seq)
-    jobs = [(g, e) for g in range(len(grid)) for e in range(design.episodes)]
-    focal = np.array([e % UNITS for _, e in jobs])
-    n = len(jobs) * UNITS
+    # Job j is episode je[j] of design point jg[j]; the player's unit cycles over the six.
+    jg, je = np.divmod(np.arange(len(grid) * design.episodes), design.episodes)
+    focal = je % UNITS
+    n = len(jg) * UNITS
     who = rng.integers(0, 2**31, size=n) % (1 if coplayers is None else len(coplayers))
     z, u = rng.standard_normal((n, k)), rng.random((n, k))
-    others = coplayer_draws(coplayers, who, z, u).reshape(len(jobs), UNITS, k)
+    others = coplayer_draws(coplayers, who, z, u).reshape(len(jg), UNITS, k)
     returns = np.zeros((len(grid), design.episodes, k))
     t0, env_steps = time.perf_counter(), 0
-    bar = tqdm(total=len(jobs), desc=f"match model {label}".strip(), unit="ep",
+    bar = tqdm(total=len(jg), desc=f"match model {label}".strip(), unit="ep",
                disable=not progress)  # fmt: skip
     per = max(1, design.max_slots // UNITS)
-    for start in range(0, len(jobs), per):
-        idx = np.arange(start, min(start + per, len(jobs)))
+    for start in range(0, len(jg), per):
+        idx = np.arange(start, min(start + per, len(jg)))
         env = env_factory(len(idx))
         w = others[idx].copy()
         if teammates is not None:
             w[np.arange(len(idx))[:, None], TEAMMATES[focal[idx]]] = teammates
-        w[np.arange(len(idx)), focal[idx]] = grid[[jobs[i][0] for i in idx]]
+        w[np.arange(len(idx)), focal[idx]] = grid[jg[idx]]
         seeds = [np.random.SeedSequence(design.seed, spawn_key=(
-            jobs[i][0], int(SeedTag.RESPONSE_EPISODE), jobs[i][1])) for i in idx]  # fmt: skip
+            int(jg[i]), int(SeedTag.RESPONSE_EPISODE), int(je[i]))) for i in idx]  # fmt: skip
         res = simulate_returns(env, policy, w.reshape(-1, k), learner_rows=np.arange(
             env.num_agents), episodes=1, seed=seeds)  # fmt: skip
         got = res.returns[:, 0].reshape(len(idx), UNITS, k)[np.arange(len(idx)), focal[idx]]
-        for i, r in zip(idx, got, strict=True):
-            returns[jobs[i][0], jobs[i][1]] = r
+        returns[jg[idx], je[idx]] = got
         env_steps += res.env_steps * len(idx)
         bar.update(len(idx))
     bar.close()
@@ -245,14 +245,11 @@ def teammate_mix(demos: Trajectories, post: Posterior, slices: tuple[float, ...]
     teammates' mean w_0 between the slices around it. Players in ``post.players`` order."""
     seq = np.random.SeedSequence(seed, spawn_key=(SeedTag.COPLAYER_WEIGHTS, 1))
     rng = np.random.default_rng(seq)
-    index = {int(u): i for i, u in enumerate(post.players)}
     mates = demos.lineup[np.arange(demos.num_episodes)[:, None], TEAMMATES[demos.units]]
     mate_ids = np.char.replace(mates, "player:", "")
     if not np.all(np.char.isdigit(np.char.lstrip(mate_ids, "-"))):
         raise ValueError("teammates must all be players of the population (player:<id>)")
-    rows = np.vectorize(lambda u: index.get(int(u), -1))(mate_ids.astype(np.int64))
-    if np.any(rows < 0):
-        raise ValueError("some teammates are not among the players inferred")
+    rows = _rows_of(post.players, mate_ids.astype(np.int64), "teammates")
     n = demos.num_episodes * draws * 2
     z, u = rng.standard_normal((n, 2)), rng.random((n, 2))
     w0 = coplayer_draws(post, np.repeat(rows.reshape(-1), draws), z, u)[:, 0]
@@ -264,8 +261,17 @@ def teammate_mix(demos: Trajectories, post: Posterior, slices: tuple[float, ...]
     np.add.at(share, (np.arange(len(t))[:, None], j), (1 - frac) / draws)
     np.add.at(share, (np.arange(len(t))[:, None], j + 1), frac / draws)
     out = np.zeros((len(post), len(grid)))
-    np.add.at(out, np.vectorize(index.__getitem__)(demos.users), share)
+    np.add.at(out, _rows_of(post.players, demos.users, "players"), share)
     return out / out.sum(axis=1, keepdims=True)
+
+
+def _rows_of(players: np.ndarray, ids: np.ndarray, what: str) -> np.ndarray:
+    """The row of every id in ``players``; ValueError if one is not there."""
+    order = np.argsort(players, kind="stable")
+    pos = np.clip(np.searchsorted(players[order], ids), 0, len(order) - 1)
+    if not np.all(players[order][pos] == ids):
+        raise ValueError(f"some {what} are not among the players inferred")
+    return order[pos]
 
 
 def mixed_model(slices: list[ResponseModel], share: np.ndarray) -> ResponseModel:

@@ -33,7 +33,7 @@ from arena.core import VectorArena
 from irl.amortised import Posterior
 from irl.match_model import MatchConfig, infer_matches
 from irl.matches import LINEUPS, deal, play_matches
-from irl.metrics import mae, pearson
+from irl.metrics import interval_scores
 from irl.players import infer_weights
 from irl.population import DERK_POPULATION, SubPopulation, sample_weights
 from irl.shipped import DEFAULT_POLICY
@@ -70,11 +70,9 @@ class MatchesExperiment:
 
 
 def scores(post: Posterior, truth: np.ndarray) -> dict[str, float]:
-    t = truth[post.players, 0]
-    m, lo, hi = post.mean[:, 0], post.lower[:, 0], post.upper[:, 0]
-    return {"rho": pearson(t, m), "mae": mae(t, m),
-            "coverage": float(np.mean((lo <= t) & (t <= hi))),
-            "width": float(np.mean(hi - lo))}  # fmt: skip
+    """:func:`irl.metrics.interval_scores` of w_dmg, players in ``post.players`` order."""
+    return interval_scores(truth[post.players, 0], post.mean[:, 0], post.lower[:, 0],
+                           post.upper[:, 0])
 
 
 def run_one(policy: ContextualPolicy, population: str, lineup: str, seed: int,
