@@ -25,6 +25,8 @@ import typing
 from collections.abc import Sequence
 from typing import Any
 
+from arena.outputs import check_output_dir
+
 
 @functools.cache
 def field_docs(cls: type) -> dict[str, str]:
@@ -188,11 +190,17 @@ def dataclass_parser(cls: type, prog: tuple[str, str], description: str | None,
 
 
 def parse_dataclass(parser: argparse.ArgumentParser, cls: type,
-                    argv: Sequence[str] | None = None, **extra: Any) -> Any:
-    """``cls`` from the command line ``argv``; a value its ``__post_init__`` refuses exits 2
-    with the parser's usage and the message (as a malformed option does)."""
+                    argv: Sequence[str] | None = None, folders: Sequence[str] = (),
+                    **extra: Any) -> Any:
+    """``cls`` from the command line ``argv``; a value its ``__post_init__`` refuses, or a
+    field named in ``folders`` that is no folder files can be written into
+    (:func:`arena.outputs.check_output_dir`), exits 2 with the parser's usage and the
+    message (as a malformed option does), before any work."""
     try:
-        return from_namespace(cls, parser.parse_args(argv), **extra)
+        config = from_namespace(cls, parser.parse_args(argv), **extra)
+        for name in folders:
+            check_output_dir(getattr(config, name), "--" + name.replace("_", "-"))
+        return config
     except ValueError as exc:
         parser.error(str(exc))
 

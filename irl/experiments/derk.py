@@ -117,7 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = parse_dataclass(build_parser(), DerkOptions, argv)
+    args = parse_dataclass(build_parser(), DerkOptions, argv, folders=("out",))
     torch.set_num_threads(args.threads)
     out = Path(args.out)
     policy_path = args.policy

@@ -121,7 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = parse_dataclass(build_parser(), MatchesExperiment, argv)
+    args = parse_dataclass(build_parser(), MatchesExperiment, argv, folders=("out",))
     torch.set_num_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -138,7 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = build_parser()
-    args = parse_dataclass(p, MOExperiment, argv)
+    args = parse_dataclass(p, MOExperiment, argv, folders=("out",))
     torch.set_num_threads(1)  # small batches: more threads only wait on each other
     policy = ContextualPolicy.load(args.policy)
     env_config = policy_env_config(policy)

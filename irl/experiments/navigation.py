@@ -37,6 +37,7 @@ from tqdm import tqdm
 from arena.atomic import atomic_write_bytes
 from arena.cli import add_dataclass_arguments, from_namespace, option, prog_name
 from arena.navigation import NavConfig, VectorNavigation
+from arena.outputs import check_output_dir
 from irl.experiments import nav_plots
 from irl.experiments.nav_airl import compare, run_airl
 from irl.experiments.nav_amortised import amortised_k
@@ -336,6 +337,7 @@ def parse_args(argv: Sequence[str] | None) -> tuple[RunOptions, NavExperiment]:
     p = build_parser(quick)
     args = p.parse_args(argv)
     try:
+        check_output_dir(args.out)
         return from_namespace(RunOptions, args), from_namespace(NavExperiment, args)
     except (TypeError, ValueError) as exc:
         p.error(str(exc))
