@@ -47,7 +47,7 @@ from irl.demos import user_names
 from irl.gradient import IRLConfig, IRLResult, solve_population
 from irl.infer_options import INFER_OUTPUTS, InferOptions, check_design, check_unit
 from irl.lineup import check_coplayers, unit_layout, world_of
-from irl.match_model import MATCH_WORLD, MatchConfig, infer_matches, summary
+from irl.match_model import MatchConfig, check_match_log, infer_matches, summary
 from irl.players import coplayer_notes, load_inputs, models_world, response_models
 from irl.plots import plot_convergence, plot_intervals, write_results
 from irl.response import DesignConfig, ResponseModel, load_response, simulate_points
@@ -141,10 +141,10 @@ def validate(opts: InferOptions, policy: ContextualPolicy, demos: Trajectories,
             raise FileNotFoundError(f"{name}: no response model here (build one with python -m "
                                     "irl.response --policy P --out FILE)")
     if opts.match_model:
-        if not demos.has_lineup:
-            raise ValueError(f"--match-model: {opts.demos} does not say who played with whom "
-                             "(schema 2 lineups); expected a match log")
-        check_coplayers(demos, MATCH_WORLD, where="the match model")
+        try:
+            check_match_log(demos)
+        except ValueError as err:
+            raise ValueError(f"--match-model: {opts.demos}: {err}") from None
         if opts.design_given():
             check_design(opts.design_config(), len(demos.subreward_names), "--design")
     elif amortised and not opts.response and (opts.design_given()
@@ -350,7 +350,9 @@ def run_matches(opts: InferOptions, policy: ContextualPolicy, demos: Trajectorie
     write_results(out, ids, post.mean, sub, tw if truth else None, extra=extra,
                   summary={"method": "match_model", "level": post.level, **summary(result),
                            "policy": opts.policy, "demos": opts.demos,
-                           "coplayers": {"assumed": MATCH_WORLD.to_dict(),
+                           "coplayers": {"assumed": {key: result.models[0].info[key] for key in
+                                                     ("world", "world_classes", "bots")
+                                                     if key in result.models[0].info},
                                          "notes": [*notes, *post.notes]}})  # fmt: skip
     plot_intervals(out / "intervals.png", post.mean[:, 0], post.lower[:, 0], post.upper[:, 0],
                    tw[:, 0] if truth else None, name=f"w_{sub[0]}", level=post.level)

@@ -135,8 +135,9 @@ class InferOptions:
     """Replace the results already in --out, whole (without it such a folder is refused;
     a new or empty folder needs no flag)."""
     match_model: bool = False
-    """The demonstrations are a match log whose other units are all players of the
-    population (schema 2 lineups): infer with the population itself as the other units
+    """The demonstrations are a match log whose other units are players of the population
+    (schema 2 lineups; a mixed log may have one kind of bot in some seats): infer with the
+    population itself as the other units
     (irl.match_model, a fixed point that simulates its own models, about 2-4 min) instead of
     response models of bots; --design sets its designs, --amortised its estimator."""
     ignore_coplayers: bool = False

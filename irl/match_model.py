@@ -38,19 +38,25 @@ from tqdm import tqdm
 
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
 from irl.lineup import World
+from irl.match_worlds import (
+    TEAMMATES,
+    UNITS,
+    MixedWorlds,
+    coplayer_tokens,
+    infer_per_player,
+    largest_remainders,
+    world_mixture,
+)
 from irl.response.design import DesignConfig, design_points
 from irl.response.model import ResponseModel, policy_sha256
 from irl.rollouts import simulate_returns
 from irl.seeds import SeedTag
 from irl.trajectories import EnvFactory, PolicyLike, Trajectories, env_config_dict
 
-__all__ = ["MATCH_WORLD", "MatchConfig", "MatchResult", "build_match_response",
+__all__ = ["MATCH_WORLD", "MatchConfig", "MatchResult", "build_match_response", "check_match_log",
            "coplayer_draws", "infer_matches"]
 
-UNITS = 6
 TEAMS = ("home",) * 3 + ("away",) * 3
-TEAMMATES = np.array([[1, 2], [0, 2], [0, 1], [4, 5], [3, 5], [3, 4]])
-"""The two teammates of every unit of an arena match."""
 MATCH_WORLD = World(("team:player",) * 2 + ("opponent:player",) * 3)
 """Every other unit a player of the population (the world of a whole-match log)."""
 
@@ -120,12 +126,14 @@ def coplayer_draws(post: Posterior | None, who: np.ndarray, z: np.ndarray, u: np
 
 def build_match_response(policy: PolicyLike, env_factory: EnvFactory, design: DesignConfig,
                          coplayers: Posterior | None, seed: int = 0, progress: bool = True,
-                         label: str = "", teammates: np.ndarray | None = None
-                         ) -> ResponseModel:
+                         label: str = "", teammates: np.ndarray | None = None,
+                         worlds: MixedWorlds | None = None) -> ResponseModel:
     """A response model whose five other units are the policy at co-players' w drawn from
     ``coplayers`` (:func:`coplayer_draws`), the player's unit drawn evenly over the six;
     with ``teammates`` (K,) the player's two teammates play at that w instead (a slice of
-    the response over the teammates' w, :func:`teammate_slices`)."""
+    the response over the teammates' w, :func:`teammate_slices`). With ``worlds`` (a mixed
+    log's), episode e is played in world class ``e % C`` of :class:`MixedWorlds`: that many
+    teammates and opponents, at random seats, are the log's bot."""
     probe = env_factory(1)
     if probe.agents_per_slot != UNITS:
         raise ValueError(f"a match model needs the arena's {UNITS} units per slot")
@@ -140,6 +148,9 @@ def build_match_response(policy: PolicyLike, env_factory: EnvFactory, design: De
     who = rng.integers(0, 2**31, size=n) % (1 if coplayers is None else len(coplayers))
     z, u = rng.standard_normal((n, k)), rng.random((n, k))
     others = coplayer_draws(coplayers, who, z, u).reshape(len(jg), UNITS, k)
+    is_bot = np.zeros((len(jg), UNITS), bool)
+    if worlds is not None:
+        is_bot = worlds.bot_seats(je, focal, seed)
     returns = np.zeros((len(grid), design.episodes, k))
     t0, env_steps = time.perf_counter(), 0
     bar = tqdm(total=len(jg), desc=f"match model {label}".strip(), unit="ep",
@@ -154,14 +165,18 @@ def build_match_response(policy: PolicyLike, env_factory: EnvFactory, design: De
         w[np.arange(len(idx)), focal[idx]] = grid[jg[idx]]
         seeds = [np.random.SeedSequence(design.seed, spawn_key=(
             int(jg[i]), int(SeedTag.RESPONSE_EPISODE), int(je[i]))) for i in idx]  # fmt: skip
-        res = simulate_returns(env, policy, w.reshape(-1, k), learner_rows=np.arange(
-            env.num_agents), episodes=1, seed=seeds)  # fmt: skip
-        got = res.returns[:, 0].reshape(len(idx), UNITS, k)[np.arange(len(idx)), focal[idx]]
-        returns[jg[idx], je[idx]] = got
+        rows = np.flatnonzero(~is_bot[idx].reshape(-1))
+        res = simulate_returns(env, policy, w.reshape(-1, k)[rows], learner_rows=rows,
+                               episodes=1, seed=seeds,
+                               bot=None if worlds is None else worlds.bot)  # fmt: skip
+        focal_rows = np.searchsorted(rows, np.arange(len(idx)) * UNITS + focal[idx])
+        returns[jg[idx], je[idx]] = res.returns[focal_rows, 0]
         env_steps += res.env_steps * len(idx)
         bar.update(len(idx))
     bar.close()
-    info = {**asdict(design), "bot": None, "world": MATCH_WORLD.to_dict(),
+    where = ({"world": MATCH_WORLD.to_dict()} if worlds is None
+             else {"world_classes": worlds.describe(), "bots": worlds.bot_params})
+    info = {**asdict(design), "bot": None, **where,
             "coplayers": "uniform prior" if coplayers is None else "population posterior",
             "seconds": time.perf_counter() - t0, "env_steps": int(env_steps)}  # fmt: skip
     return ResponseModel(grid, returns, tuple(probe.subreward_names), policy_sha256(policy),
@@ -176,15 +191,22 @@ def infer_matches(demos: Trajectories, policy: PolicyLike, env_factory: EnvFacto
     (:func:`teammate_slices`, opponents from round 0's posteriors) with every player's own
     teammates' estimates, iterated to a fixed point without new simulation; otherwise
     further mean-field rounds with co-players from the last posteriors."""
-    if not demos.has_lineup:
-        raise ValueError("the demonstrations do not say who played with whom (schema v2 "
-                         "lineups): a match model needs them")
+    worlds = check_match_log(demos)
     t0 = time.perf_counter()
+
+    def infer(model: ResponseModel) -> Posterior:
+        if worlds is None:
+            return AmortisedEstimator(model, config.amortised).infer_demos(demos)
+        players = demos.user_ids().astype(np.int64)
+        return infer_per_player(demos, players, worlds.shares(demos, players),
+                                lambda share: world_mixture(model, worlds, share),
+                                config.amortised, model.episodes)  # fmt: skip
+
     model = build_match_response(policy, env_factory, config.mean_field, None, config.seed,
-                                 progress, label="round 0")  # fmt: skip
-    post = AmortisedEstimator(model, config.amortised).infer_demos(demos)
+                                 progress, label="round 0", worlds=worlds)  # fmt: skip
+    post = infer(model)
     models, moves = [model], []
-    if len(demos.subreward_names) == 2 and _teammates_are_players(demos):
+    if worlds is None and len(demos.subreward_names) == 2 and _teammates_are_players(demos):
         slices = teammate_slices(policy, env_factory, config.design, post, config.seed,
                                  progress)  # fmt: skip
         models += slices
@@ -194,20 +216,36 @@ def infer_matches(demos: Trajectories, policy: PolicyLike, env_factory: EnvFacto
     else:
         for r in range(1, config.rounds):
             model = build_match_response(policy, env_factory, config.mean_field, post,
-                                         config.seed, progress, label=f"round {r}")
-            new = AmortisedEstimator(model, config.amortised).infer_demos(demos)
+                                         config.seed, progress, label=f"round {r}",
+                                         worlds=worlds)  # fmt: skip
+            new = infer(model)
             models.append(model)
             moves.append(float(np.abs(new.mean - post.mean).mean()))
             post = new
             if moves[-1] < config.tol:
                 break
         how = f"mean field, {len(models)} rounds"
+        if worlds is not None:
+            how += f"; bots in {len(worlds.classes)} world classes: {worlds.describe()}"
     converged = bool(moves) and moves[-1] < config.tol
     note = (f"co-players: the population itself ({how}; "
             f"{'converged' if converged else 'not converged'}, last move "
             f"{moves[-1] if moves else float('nan'):.4f})")
     post = replace(post, notes=(*post.notes, note))
     return MatchResult(post, tuple(models), tuple(moves), time.perf_counter() - t0, converged)
+
+
+def check_match_log(demos: Trajectories) -> MixedWorlds | None:
+    """The log's worlds (None: every co-player a player); ValueError unless a match model can
+    infer it: schema-v2 lineups, some co-players players of the population, the others one
+    kind of bot (a mixed log, :class:`irl.match_worlds.MixedWorlds`)."""
+    if not demos.has_lineup:
+        raise ValueError("the demonstrations do not say who played with whom (schema v2 "
+                         "lineups): a match model needs them")
+    if not np.any(np.char.startswith(coplayer_tokens(demos), "player:")):
+        raise ValueError("no other unit of the log's matches is a player of the population: "
+                         "this is no match log (the response models of bots fit it)")
+    return MixedWorlds.of(demos)
 
 
 def _teammates_are_players(demos: Trajectories) -> bool:
@@ -278,10 +316,7 @@ def mixed_model(slices: list[ResponseModel], share: np.ndarray) -> ResponseModel
     """The response of a player whose teammates fall in each slice with ``share`` (S,): at
     every design point, each slice's first episodes in proportion (largest remainders), so
     the mixture's spread includes the teammates' variation."""
-    n = slices[0].episodes
-    raw = share * n
-    count = np.floor(raw).astype(int)
-    count[np.argsort(count - raw)[: n - count.sum()]] += 1
+    count = largest_remainders(share, slices[0].episodes)
     returns = np.concatenate([m.returns[:, :c] for m, c in zip(slices, count, strict=True)],
                              axis=1)  # fmt: skip
     return replace(slices[0], returns=returns,
@@ -297,15 +332,9 @@ def infer_with_teammates(demos: Trajectories, slices: list[ResponseModel], post:
     moves = []
     for _ in range(iterations):
         share = teammate_mix(demos, post, seed=seed)
-        key = np.round(share * slices[0].episodes).astype(int)
-        parts, cache = [], {}
-        for i, u in enumerate(post.players):
-            k = tuple(key[i])
-            if k not in cache:
-                cache[k] = AmortisedEstimator(mixed_model(slices, share[i]), config)
-            parts.append(cache[k].infer_demos(demos, [int(u)]))
-        new = replace(Posterior.concat(parts), levels=parts[0].levels,
-                      subreward_names=parts[0].subreward_names)
+        new = infer_per_player(demos, post.players, share,
+                               lambda s: mixed_model(slices, s), config,
+                               slices[0].episodes)  # fmt: skip
         moves.append(float(np.abs(new.mean - post.mean).mean()))
         post = new
         if moves[-1] < tol:

@@ -19,12 +19,14 @@ from irl.match_model import (
     SLICES,
     MatchConfig,
     build_match_response,
+    check_match_log,
     coplayer_draws,
     infer_matches,
     mixed_model,
     teammate_mix,
 )
-from irl.matches import deal, play_matches
+from irl.match_worlds import OTHERS, MixedWorlds, world_mixture
+from irl.matches import BOT, deal, play_matches
 from irl.population import record_population
 from irl.response import DesignConfig
 from irl.shipped import DEFAULT_POLICY
@@ -149,3 +151,80 @@ def test_infer_cli_match_model(game, tmp_path) -> None:
     assert not (tmp_path / "b").exists()
     with pytest.raises(SystemExit):
         infer_main([*args, "--out", str(tmp_path / "c"), "--method", "gradient"])
+
+
+# ---- mixed logs: some seats bots, the others players --------------------------------------
+def test_deal_with_bot_seats_fills_every_match_and_keeps_the_players_deal() -> None:
+    ids = np.arange(8)
+    table = deal(ids, 3, "random", seed=5, bots=2)
+    assert table.shape == (6, 6) and np.all((table == BOT).sum(axis=1) == 2)
+    for r in range(3):
+        assert sorted(table[2 * r:2 * r + 2][table[2 * r:2 * r + 2] != BOT]) == list(ids)
+    with pytest.raises(ValueError, match="only with random lineups"):
+        deal(np.arange(6), 2, "teams", bots=1)
+    with pytest.raises(ValueError, match="multiple of 4"):
+        deal(np.arange(6), 2, "random", bots=2)
+
+
+def test_a_mixed_log_names_its_bots_and_the_match_model_plays_their_worlds(game) -> None:
+    policy, factory = game
+    ids = np.arange(8)
+    w = {int(u): np.array([u / 7, 1 - u / 7]) for u in ids}
+    with pytest.raises(ValueError, match="give the bot"):
+        play_matches(policy, factory, deal(ids, 2, bots=2), w)
+    log = play_matches(policy, factory, deal(ids, 4, "random", seed=3, bots=2), w, seed=3,
+                       bot=HeuristicBot())  # fmt: skip
+    assert log.num_episodes == 4 * 8 and set(log.metadata["bots"]) == {"heuristic"}
+    assert np.all((log.lineup == "bot:heuristic").sum(axis=1) == 2)
+    worlds = MixedWorlds.of(log)
+    assert worlds is not None and worlds.bot_name == "heuristic"
+    # Two bots among the five other seats: 0, 1 or 2 of them teammates.
+    assert all(t + o == 2 for t, o in worlds.classes)
+    check_match_log(log)
+    # The simulated episodes put that many bots at a player's side and across.
+    episode = np.arange(30)
+    focal = episode % 6
+    seats = worlds.bot_seats(episode, focal, seed=0)
+    rel = np.take_along_axis(seats, OTHERS[focal], axis=1)
+    want = worlds.classes[episode % len(worlds.classes)]
+    np.testing.assert_array_equal(rel[:, :2].sum(axis=1), want[:, 0])
+    np.testing.assert_array_equal(rel[:, 2:].sum(axis=1), want[:, 1])
+    assert not np.any(seats[episode, focal])
+    np.testing.assert_array_equal(worlds.bot_seats(episode, focal, seed=0), seats)
+    share = worlds.shares(log, ids)
+    np.testing.assert_allclose(share.sum(axis=1), 1.0)
+    model = build_match_response(policy, factory, TINY, None, seed=1, progress=False,
+                                 worlds=worlds)  # fmt: skip
+    assert model.info["world_classes"] == worlds.describe()
+    plain = build_match_response(policy, factory, TINY, None, seed=1, progress=False)
+    assert not np.array_equal(model.returns, plain.returns)
+    # A player of one world only is compared with that world's episodes alone.
+    labels = np.arange(TINY.episodes) % len(worlds.classes)
+    first = np.flatnonzero(labels == 0)
+    only_first = world_mixture(model, worlds, np.eye(len(worlds.classes))[0])
+    np.testing.assert_array_equal(only_first.returns,
+                                  model.returns[:, first[np.arange(TINY.episodes) % len(first)]])
+    config = MatchConfig(mean_field=TINY, rounds=2, amortised=AmortisedConfig(
+        features="returns"))  # fmt: skip
+    result = infer_matches(log, policy, factory, config, progress=False)
+    assert list(result.posterior.players) == list(ids) and len(result.models) == 2
+    assert "world classes" in result.posterior.notes[-1]
+
+
+def test_logs_a_match_model_cannot_play_are_refused_by_name(game) -> None:
+    policy, factory = game
+    ids = np.arange(4)
+    w = {int(u): np.array([0.5, 0.5]) for u in ids}
+    log = play_matches(policy, factory, deal(ids, 2, "random", seed=1, bots=2), w, seed=1,
+                       bot=HeuristicBot())  # fmt: skip
+    other = log.lineup.copy()
+    first_bot = np.argmax(other == "bot:heuristic", axis=1)
+    other[np.arange(len(other)), first_bot] = "bot:random"
+    two_kinds = replace(log, lineup=other, metadata={**log.metadata, "bots": {
+        "heuristic": log.metadata["bots"]["heuristic"], "random": {}}})  # fmt: skip
+    with pytest.raises(ValueError, match="one kind of bot"):
+        check_match_log(two_kinds)
+    bots_only = record_population(policy, factory, np.array([[0.5, 0.5]]), 2,
+                                  bot=HeuristicBot()).trajectories  # fmt: skip
+    with pytest.raises(ValueError, match="no other unit"):
+        check_match_log(bots_only)
