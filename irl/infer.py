@@ -43,6 +43,13 @@ from arena.cli import dataclass_parser, fields_help, parse_dataclass
 from arena.outputs import ResultFolder, check_inputs_outside, check_output_folder
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
 from irl.compat import env_factory_from_config
+from irl.coplayers import (
+    coplayer_library,
+    kind_prior,
+    library_files,
+    library_note,
+    use_library,
+)
 from irl.demos import user_names
 from irl.gradient import IRLConfig, IRLResult, solve_population
 from irl.infer_options import INFER_OUTPUTS, InferOptions, check_design, check_unit
@@ -147,6 +154,8 @@ def validate(opts: InferOptions, policy: ContextualPolicy, demos: Trajectories,
             raise ValueError(f"--match-model: {opts.demos}: {err}") from None
         if opts.design_given():
             check_design(opts.design_config(), len(demos.subreward_names), "--design")
+    elif amortised and opts.coplayers == "library":
+        coplayer_library(policy, demos.metadata["env_config"], opts.policy)  # files there?
     elif amortised and not opts.response and (opts.design_given()
                                               or not response_files(opts.policy)):
         k = len(demos.subreward_names)
@@ -280,19 +289,28 @@ def run_amortised(opts: InferOptions, policy: ContextualPolicy, demos: Trajector
     # The ensemble first: a bad file fails before a response model is simulated.
     ensemble = [load_response(f, env_config=demos.metadata["env_config"])
                 for f in opts.ensemble]
-    models = response_for(opts, policy, demos, bot, out)
-    coplayers = coplayer_notes(demos, models, opts.ignore_coplayers)
+    library = use_library(opts.coplayers, demos, opts.policy,
+                          bool(opts.response) or opts.design_given())
+    if library:
+        models = coplayer_library(policy, demos.metadata["env_config"], opts.policy)
+        coplayers: tuple[str, ...] = ()
+    else:
+        models = response_for(opts, policy, demos, bot, out)
+        coplayers = coplayer_notes(demos, models, opts.ignore_coplayers)
     estimator = AmortisedEstimator(models, opts.amortised_config(), ensemble)
+    players, stats = estimator.demo_stats(demos, ids)
+    prior = (estimator.fit_level_prior(stats) if opts.population_prior
+             else kind_prior(estimator.levels) if library else None)  # fmt: skip
     if opts.ray:
         from irl.distributed import infer_posteriors
 
-        players, stats = estimator.demo_stats(demos, ids)
-        prior = estimator.fit_level_prior(stats) if opts.population_prior else None
-        post = replace(infer_posteriors(estimator, stats, opts.ray, opts.ray_shards,
-                                        progress=not opts.no_progress, level_prior=prior),
-                       players=players)
+        post = infer_posteriors(estimator, stats, opts.ray, opts.ray_shards,
+                                progress=not opts.no_progress, level_prior=prior)
     else:
-        post = estimator.infer_demos(demos, ids, opts.population_prior)
+        post = estimator.infer(stats, prior)
+    post = replace(post, players=players)
+    if library:
+        coplayers = (library_note(post),)
     print_notes(coplayers)
     sub = tuple(demos.subreward_names)
     point, extra = post.mean, {"name": [names.get(u, str(u)) for u in ids]}
@@ -315,11 +333,13 @@ def run_amortised(opts: InferOptions, policy: ContextualPolicy, demos: Trajector
     write_results(out, ids, point, sub, tw if truth else None, extra=extra,
                   summary={"method": "amortised", "level": post.level, "seconds": seconds,
                            "refine_iterations": opts.refine, "ensemble": list(opts.ensemble),
-                           "response": response_sources(opts),
+                           "response": [str(f) for fs in library_files(opts.policy).values()
+                                        for f in fs] if library else response_sources(opts),
                            "levels": list(post.levels), "policy": opts.policy,
                            "level_prior": level_prior,
                            "response_info": [m.info for m in models],
-                           "coplayers": {"assumed": _world_dict(models),
+                           "coplayers": {"assumed": "library" if library
+                                         else _world_dict(models),
                                          "notes": [*notes, *coplayers]},
                            "demos": opts.demos})  # fmt: skip
     plot_intervals(out / "intervals.png", point[:, 0], post.lower[:, 0], post.upper[:, 0],

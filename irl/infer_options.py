@@ -140,6 +140,13 @@ class InferOptions:
     population itself as the other units
     (irl.match_model, a fixed point that simulates its own models, about 2-4 min) instead of
     response models of bots; --design sets its designs, --amortised its estimator."""
+    coplayers: str = field(default="auto", metadata=option(
+        choices=("auto", "model", "library")))  # fmt: skip
+    """Amortised: who played the other units, where the demonstrations do not say (a
+    version-1 file, ``unknown`` in the lineup). auto: then infer it per player over the
+    co-player library beside the policy (irl.coplayers: heuristic bots, random bots, the
+    policy at population weights; its probability per player in the p_* columns); model:
+    assume the response models' co-players; library: always the library."""
     ignore_coplayers: bool = False
     """Infer even when the demonstrations say the other units of the players' matches were
     played by others than the model assumes (e.g. players, or another bot, where the model
@@ -185,6 +192,10 @@ class InferOptions:
         if len(set(self.users)) != len(self.users):
             twice = sorted({u for u in self.users if self.users.count(u) > 1})
             raise ValueError(f"--users lists {twice} more than once; expected each id once")
+        if self.coplayers == "library" and (self.response or self.match_model
+                                            or self.design_given()):
+            raise ValueError("--coplayers library infers with the library's own response "
+                             "models: expected no --response, --design or --match-model")
         if self.refine and self.chosen_method() != "amortised":
             raise ValueError("--refine refines the amortised posterior means; expected "
                              "--method amortised with it")

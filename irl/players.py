@@ -24,6 +24,7 @@ from typing import Any
 
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
 from irl.compat import check_match, env_factory_from_config
+from irl.coplayers import infer_unknown_coplayers, use_library
 from irl.demos import check_expected, load_demos
 from irl.lineup import World, check_coplayers, stored_world
 from irl.response import DesignConfig, ResponseModel, load_response, policy_sha256
@@ -139,7 +140,8 @@ def infer_weights(demos: PathLike | Trajectories,
                   response: Sequence[PathLike | ResponseModel] | None = None,
                   config: AmortisedConfig | None = None, users: Sequence[int] | None = None,
                   population_prior: bool = False, design: DesignConfig | None = None,
-                  ignore_coplayers: bool = False, progress: bool = True) -> Posterior:
+                  ignore_coplayers: bool = False, progress: bool = True,
+                  coplayers: str = "auto") -> Posterior:
     """Every player's posterior over w from their demonstrations (amortised IRL).
 
     Args:
@@ -157,6 +159,12 @@ def infer_weights(demos: PathLike | Trajectories,
             other units, schema v2) differ from the response models' (heuristic bots for
             the shipped ones); the Posterior's ``notes`` then say so.
         progress: show a progress bar while simulating.
+        coplayers: ``"auto"``: when the demonstrations do not say who played the other
+            units (a version-1 file, ``unknown`` in the lineup) and no ``response`` is given,
+            infer the co-players' kind per player over the library beside the policy
+            (:mod:`irl.coplayers`: heuristic bots, random bots, the policy at population
+            weights); ``"model"``: assume the response models' co-players; ``"library"``:
+            always the library.
 
     Returns:
         The :class:`irl.amortised.Posterior`, one row per user with ``players`` their ids;
@@ -168,6 +176,11 @@ def infer_weights(demos: PathLike | Trajectories,
     """
     policy_path = None if isinstance(policy, ContextualPolicy) else policy
     policy, demos = load_inputs(policy, demos)
+    library_beside = policy_path if policy_path is not None else (
+        DEFAULT_POLICY if shipped_for(policy) == response_files(DEFAULT_POLICY) else None)
+    if use_library(coplayers, demos, library_beside, bool(response) or design is not None):
+        return infer_unknown_coplayers(demos, policy, library_beside, config, users,
+                                       population_prior)
     models = response_models(policy, demos.metadata["env_config"], response, policy_path,
                              design=design, progress=progress)
     notes = coplayer_notes(demos, models, ignore_coplayers)

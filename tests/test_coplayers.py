@@ -72,7 +72,7 @@ def test_other_co_players_are_refused_naming_both_sides(demos: dict[str, Path], 
 def test_a_version_1_file_gets_a_note_naming_the_assumption(demos: dict[str, Path]) -> None:
     d = irl.load_demos(demos["heuristic"])
     v1 = replace(d, **dict.fromkeys(irl.Trajectories.LINEUP))
-    post = irl.infer_weights(v1)
+    post = irl.infer_weights(v1, coplayers="model")  # auto: the co-player library
     assert len(post.notes) == 1 and "schema version 1" in post.notes[0]
     assert "opponents 3 x bot:heuristic" in post.notes[0]
 

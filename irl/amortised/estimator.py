@@ -71,6 +71,7 @@ from irl.amortised.refine import refine
 from irl.amortised.surrogate import (
     SupportTables,
     build_tables,
+    fit_p_value,
     level_name,
     misfit_dispersion,
     policy_spread,
@@ -202,6 +203,7 @@ def _support_log_likelihood(t: SupportTables, stats: PlayerStats, config: Amorti
 def _chunk(t: SupportTables, stats: PlayerStats, config: AmortisedConfig) -> Posterior:
     p_count = len(stats.count)
     ll, raw, prec = _support_log_likelihood(t, stats, config)
+    fit_p = fit_p_value(-2.0 * raw.max(axis=1), stats.mean.shape[1], t.w.shape[1])
     if t.w.shape[1] > 3 and config.refine:
         w, wts, rationality = refine(t, stats.mean, prec, raw, config.misfit, config)
         mean, sd, lower, upper = _summary(w, wts, None, config)
@@ -211,7 +213,7 @@ def _chunk(t: SupportTables, stats: PlayerStats, config: AmortisedConfig) -> Pos
         rationality = post.reshape(p_count, t.levels, -1).sum(axis=2)
     wide = (upper - lower).max(axis=1) > config.wide_width
     return Posterior(mean, sd, lower, upper, wide, stats.count.copy(), rationality,
-                     config.level)
+                     config.level, fit_p=fit_p)
 
 
 def _level_evidence(t: SupportTables, stats: PlayerStats, config: AmortisedConfig

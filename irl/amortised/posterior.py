@@ -55,14 +55,27 @@ class Posterior:
     """(R,) the prior over the levels when it was fitted to the population (empirical Bayes,
     :meth:`irl.amortised.AmortisedEstimator.fit_level_prior`); None: one share per kind."""
 
+    fit_p: np.ndarray | None = None
+    """(P,) how well the model reproduces each player at all: the p-value of the best fitting
+    level and w (:func:`irl.amortised.surrogate.fit_p_value`); below ``misfit_alpha`` the
+    player is ``misfit`` (no level of the model fits them). None: not computed."""
+
     ARRAYS = ("mean", "sd", "lower", "upper", "wide", "count", "rationality")
+    misfit_alpha = 0.001
 
     def __len__(self) -> int:
         return len(self.count)
 
+    @property
+    def misfit(self) -> np.ndarray | None:
+        """(P,) bool: no level and no w of the model reproduces the player's returns."""
+        return None if self.fit_p is None else self.fit_p < self.misfit_alpha
+
     def select(self, index: slice | np.ndarray) -> Posterior:
         ids = None if self.players is None else self.players[index]
-        return replace(self, players=ids, **{f: getattr(self, f)[index] for f in self.ARRAYS})
+        fit = None if self.fit_p is None else self.fit_p[index]
+        return replace(self, players=ids, fit_p=fit,
+                       **{f: getattr(self, f)[index] for f in self.ARRAYS})
 
     def epsilon(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
         """Each player's rate of random actions on the rate axis (levels ``"sampled"`` and
@@ -85,8 +98,11 @@ class Posterior:
     def concat(parts: Sequence[Posterior]) -> Posterior:
         ids = None if any(p.players is None for p in parts) else np.concatenate(
             [p.players for p in parts])  # fmt: skip
-        return replace(parts[0], players=ids, **{f: np.concatenate([getattr(p, f) for p in parts])
-                                                 for f in Posterior.ARRAYS})  # fmt: skip
+        fit = None if any(p.fit_p is None for p in parts) else np.concatenate(
+            [p.fit_p for p in parts])  # fmt: skip
+        return replace(parts[0], players=ids, fit_p=fit,
+                       **{f: np.concatenate([getattr(p, f) for p in parts])
+                          for f in Posterior.ARRAYS})  # fmt: skip
 
     # ---- the table --------------------------------------------------------------------
     def names(self) -> tuple[str, ...]:
@@ -110,14 +126,17 @@ class Posterior:
     def columns(self) -> dict[str, np.ndarray]:
         """One entry per table column, in order: ``user_id``, then per weight ``w_hat_<name>``
         (posterior mean), ``lower_<name>``, ``upper_<name>``, ``sd_<name>``; ``episodes``,
-        ``wide`` and the rationality columns (:meth:`rate_columns`). The names are those of
-        ``python -m irl.infer``'s ``recovered_weights.csv``."""
+        ``wide``, ``fit_p`` and ``misfit`` (when computed) and the rationality columns
+        (:meth:`rate_columns`). The names are those of ``python -m irl.infer``'s
+        ``recovered_weights.csv``."""
         ids = np.arange(len(self)) if self.players is None else np.asarray(self.players)
         cols: dict[str, np.ndarray] = {"user_id": ids}
         for k, n in enumerate(self.names()):
             cols |= {f"w_hat_{n}": self.mean[:, k], f"lower_{n}": self.lower[:, k],
                      f"upper_{n}": self.upper[:, k], f"sd_{n}": self.sd[:, k]}
         cols |= {"episodes": self.count, "wide": self.wide}
+        if self.fit_p is not None:
+            cols |= {"fit_p": self.fit_p, "misfit": self.misfit}
         return cols | self.rate_columns()
 
     def to_dataframe(self) -> Any:

@@ -11,6 +11,7 @@ responses lie from this one's. The settings, :class:`irl.amortised.AmortisedConf
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
@@ -104,9 +105,12 @@ def level_name(model: ResponseModel) -> str:
     """The rationality level a response model was simulated at: ``"greedy"``,
     ``"sampled"``, or ``"random0.25"`` for a rate of random actions 0.25."""
     if model.info.get("deterministic"):
-        return "greedy"
-    eps = float(model.info.get("epsilon", 0.0))
-    return epsilon_name(eps)
+        base = "greedy"
+    else:
+        base = epsilon_name(float(model.info.get("epsilon", 0.0)))
+    # A model of a co-player library (irl.coplayers) names who played the other units too.
+    kind = model.info.get("coplayers_kind")
+    return f"{base}@{kind}" if kind else base
 
 
 def epsilon_name(eps: float) -> str:
@@ -114,7 +118,10 @@ def epsilon_name(eps: float) -> str:
 
 
 def level_epsilon(name: str) -> float | None:
-    """The rate of random actions of a level: 0 for ``"sampled"``, None for ``"greedy"``."""
+    """The rate of random actions of a level: 0 for ``"sampled"``, None for ``"greedy"`` and
+    for the levels of a co-player library (``"sampled@bot:random"``: no rate axis)."""
+    if "@" in name:
+        return None
     if name == "sampled":
         return 0.0
     return float(name[len("random"):]) if name.startswith("random") else None
@@ -273,6 +280,17 @@ def misfit_dispersion(q_min: np.ndarray, features: int, k: int, misfit: str) -> 
     if misfit != "scale":
         return np.ones_like(q_min)
     return np.maximum(1.0, q_min / max(1, features - k + 1))
+
+
+def fit_p_value(q_min: np.ndarray, features: int, k: int) -> np.ndarray:
+    """(P,) how likely a minimum distance at least ``q_min`` is for a player the model
+    reproduces: chi-squared on D - K + 1 degrees of freedom (Wilson-Hilferty's normal
+    approximation, within 0.01 of the exact tail at these degrees of freedom). Small: no
+    level and no w of the model explains the player's returns."""
+    dof = max(1, features - k + 1)
+    c = 2.0 / (9.0 * dof)
+    z = (np.cbrt(np.maximum(q_min, 0.0) / dof) - (1.0 - c)) / np.sqrt(c)
+    return 0.5 * np.vectorize(math.erfc, otypes=[float])(z / math.sqrt(2.0))
 
 
 def sym_pairs(dim: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -6,12 +6,13 @@
 
 For every population (``derk``: the paper's two clusters, 16 + 20 players; ``spread``: 36
 players with w_dmg uniform on [0, 1]), lineup (``random``: the units dealt anew every match;
-``teams``: every player keeps the same two teammates) and seed, each player plays
-``--matches`` matches with the shipped policy on every unit at its player's w. Reported per
-row, mean +- sd over the seeds: Pearson rho, MAE, 90% coverage and width of w_dmg, and the
-wall time of the whole population's inference. The players are the very policy the IRL
-uses (the best case). ``results.json`` keeps every seed's figures and is rewritten after
-every run, so an interrupted experiment keeps what it finished.
+``teams``: every player keeps the same two teammates; ``mixed``: random lineups with
+``--bot-seats`` seats of every match played by heuristic bots, a mixed log) and seed, each
+player plays ``--matches`` matches with the shipped policy on every unit at its player's w.
+Reported per row, mean +- sd over the seeds: Pearson rho, MAE, 90% coverage and width of
+w_dmg, and the wall time of the whole population's inference. The players are the very
+policy the IRL uses (the best case). ``results.json`` keeps every seed's figures and is
+rewritten after every run, so an interrupted experiment keeps what it finished.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from irl.metrics import interval_scores
 from irl.players import infer_weights
 from irl.population import DERK_POPULATION, SubPopulation, sample_weights
 from irl.shipped import DEFAULT_POLICY
+from selfplay.bots import HeuristicBot
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.training import policy_arena_config
 
@@ -56,9 +58,12 @@ class MatchesExperiment:
     populations: tuple[str, ...] = field(default=("derk", "spread"), metadata=option(
         nargs="+", choices=tuple(POPULATIONS)))  # fmt: skip
     """Populations: derk (the paper's two clusters, 36 players) and spread (uniform)."""
-    lineups: tuple[str, ...] = field(default=LINEUPS, metadata=option(nargs="+",
-                                                                      choices=LINEUPS))
-    """random (units dealt anew every match) and teams (fixed teams of three)."""
+    lineups: tuple[str, ...] = field(default=LINEUPS, metadata=option(
+        nargs="+", choices=(*LINEUPS, "mixed")))  # fmt: skip
+    """random (units dealt anew every match), teams (fixed teams of three) and mixed (random,
+    --bot-seats seats of every match heuristic bots)."""
+    bot_seats: int = 2
+    """Seats of every match played by heuristic bots in the mixed lineup."""
     seeds: tuple[int, ...] = field(default=(0, 1, 2, 3, 4), metadata=option(nargs="+"))
     """Population seeds reported (choices were made on validation seeds 100 and 101)."""
     matches: int = 64
@@ -76,7 +81,7 @@ def scores(post: Posterior, truth: np.ndarray) -> dict[str, float]:
 
 
 def run_one(policy: ContextualPolicy, population: str, lineup: str, seed: int,
-            matches: int, progress: bool) -> dict[str, Any]:
+            matches: int, progress: bool, bot_seats: int = 2) -> dict[str, Any]:
     config = policy_arena_config(policy)
 
     def factory(n: int) -> VectorArena:
@@ -84,8 +89,10 @@ def run_one(policy: ContextualPolicy, population: str, lineup: str, seed: int,
 
     w, _ = sample_weights(POPULATIONS[population], 2, seed)
     ids = np.arange(len(w))
-    demos = play_matches(policy, factory, deal(ids, matches, lineup, seed),
-                         {int(u): w[u] for u in ids}, seed=seed)  # fmt: skip
+    bots = bot_seats if lineup == "mixed" else 0
+    lineups = deal(ids, matches, "random" if bots else lineup, seed, bots=bots)
+    demos = play_matches(policy, factory, lineups, {int(u): w[u] for u in ids}, seed=seed,
+                         bot=HeuristicBot() if bots else None)  # fmt: skip
     t0 = time.perf_counter()
     default = infer_weights(demos, policy, ignore_coplayers=True, progress=False)
     t_default = time.perf_counter() - t0
@@ -125,13 +132,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     torch.set_num_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if "mixed" in args.lineups:
+        for pop in args.populations:
+            size = sum(sp.size for sp in POPULATIONS[pop])
+            if not 0 < args.bot_seats < 6 or size % (6 - args.bot_seats):
+                raise SystemExit(f"--bot-seats {args.bot_seats}: the {pop} population's {size} "
+                                 f"players must fill the {6 - args.bot_seats} other seats of "
+                                 "every match; expected 1-5 seats that divide it")
     policy = ContextualPolicy.load(DEFAULT_POLICY)
     rows: list[dict[str, Any]] = []
     for pop in args.populations:
         for lineup in args.lineups:
             for seed in args.seeds:
                 rows.append(run_one(policy, pop, lineup, seed, args.matches,
-                                    not args.no_progress))
+                                    not args.no_progress, args.bot_seats))
                 r = rows[-1]["match_model"]
                 print(f"{pop} {lineup} seed {seed}: MAE {r['mae']:.3f} coverage "
                       f"{r['coverage']:.2f} ({r['seconds']:.0f} s)", flush=True)
