@@ -139,6 +139,14 @@ class IRLResult:
         """Mean w over the last ``last`` iterations (smooths the oscillation of B.2)."""
         return self.w_history[-int(last):].mean(axis=0)
 
+    def select(self, user_ids: Sequence[int]) -> IRLResult:
+        """The rows of these users, in this order."""
+        pick = np.array([self.for_user(u) for u in user_ids], np.int64)
+        return replace(self, user_ids=self.user_ids[pick], weights=self.weights[pick],
+                       nu=self.nu[pick], w_history=self.w_history[:, pick],
+                       loss_history=self.loss_history[:, pick],
+                       env_steps=self.env_steps[pick], learner_steps=self.learner_steps[pick])
+
     def for_user(self, user_id: int) -> int:
         """Position of ``user_id`` in the arrays."""
         hits = np.flatnonzero(self.user_ids == int(user_id))
@@ -231,7 +239,7 @@ def solve_population(expert: Mapping[int, np.ndarray] | Sequence[np.ndarray] | T
             for i in range(0, len(ids), shard_size)
         ]
         return IRLResult.concat(parts)
-    nu0 = _initial_nu(ids, data[0].shape[1], config, seed, init_weights)
+    nu0 = initial_nu(ids, data[0].shape[1], config, seed, init_weights)
     return _solve_batch(ids, data, policy, env_factory, config, seed, bot, learner_unit,
                         progress, callback, nu0)
 
@@ -254,7 +262,7 @@ class _RecentReturns:
         return torch.as_tensor(self.ring[:, :self.filled].mean(axis=1))
 
 
-def _initial_nu(ids: Sequence[int], k: int, config: IRLConfig, seed: int,
+def initial_nu(ids: Sequence[int], k: int, config: IRLConfig, seed: int,
                 init_weights: Mapping[int, np.ndarray] | None = None) -> np.ndarray:
     nu0 = np.zeros((len(ids), k))
     if init_weights is not None:
@@ -281,13 +289,17 @@ def _expert_means(data: Sequence[np.ndarray], rngs: Sequence[np.random.Generator
     ]))  # fmt: skip
 
 
+Simulation = Callable[[int, np.ndarray], tuple[np.ndarray, np.ndarray, int]]
+"""``simulate(iteration, w (U, K))`` -> (returns (U, N_sim, K), active steps (U, N_sim), env
+steps of one slot): the N_sim episodes of every user at their current w."""
+
+
 def _solve_batch(ids: list[int], data: list[np.ndarray], policy: PolicyLike,
                  env_factory: EnvFactory, config: IRLConfig, seed: int,
                  bot: BotPolicy | None, learner_unit: int, progress: bool,
                  callback: Callable[[int, np.ndarray], None] | None,
                  nu0: np.ndarray) -> IRLResult:
     """Every user of ``ids`` side by side in one batched env (see :func:`solve_population`)."""
-    start = time.perf_counter()
     c, n_users, k = config, len(ids), data[0].shape[1]
     env = env_factory(n_users * c.n_sim)
     if env.num_slots != n_users * c.n_sim:
@@ -295,6 +307,28 @@ def _solve_batch(ids: list[int], data: list[np.ndarray], policy: PolicyLike,
     if len(env.subreward_names) != k:
         raise ValueError(f"env has {len(env.subreward_names)} sub-rewards, experts have {k}")
     rows = default_learner_rows(env, learner_unit)
+
+    def simulate(it: int, w_now: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+        seqs = [user_seed(seed, u, SeedTag.IRL_SIMULATION, it, i)
+                for u in ids for i in range(c.n_sim)]
+        sim = simulate_returns(env, policy, np.repeat(w_now, c.n_sim, axis=0),
+                               learner_rows=rows, episodes=1, bot=bot, seed=seqs,
+                               deterministic=c.deterministic)  # fmt: skip
+        return (sim.returns.reshape(n_users, c.n_sim, k),
+                sim.lengths.reshape(n_users, c.n_sim), sim.env_steps)
+
+    return descend(ids, data, config, seed, simulate, tuple(env.subreward_names), progress,
+                   callback, nu0)
+
+
+def descend(ids: list[int], data: list[np.ndarray], config: IRLConfig, seed: int,
+            simulate: Simulation, subreward_names: tuple[str, ...], progress: bool,
+            callback: Callable[[int, np.ndarray], None] | None, nu0: np.ndarray) -> IRLResult:
+    """Algorithm 2's loop, lines 5-8, for every user at once: simulate N_sim episodes per
+    user at the current w (no gradient through this), keep the last N_w, take U_IRL Adam
+    steps on the surrogate loss against N_expert of the user's episodes."""
+    start = time.perf_counter()
+    c, n_users, k = config, len(ids), data[0].shape[1]
     nu = torch.tensor(nu0, dtype=torch.float64, requires_grad=True)
     expert_rngs = [np.random.default_rng(user_seed(seed, u, SeedTag.IRL_EXPERT_BATCH))
                    for u in ids]
@@ -307,16 +341,10 @@ def _solve_batch(ids: list[int], data: list[np.ndarray], policy: PolicyLike,
     bar = tqdm(range(c.iterations), desc=f"IRL {n_users} users", disable=not progress,
                leave=False)  # fmt: skip
     for it in bar:
-        # Simulate N_sim episodes per user at the current w (no gradient through this).
-        w_now = torch.softmax(nu.detach(), -1).numpy()
-        seqs = [user_seed(seed, u, SeedTag.IRL_SIMULATION, it, i)
-                for u in ids for i in range(c.n_sim)]
-        sim = simulate_returns(env, policy, np.repeat(w_now, c.n_sim, axis=0),
-                               learner_rows=rows, episodes=1, bot=bot, seed=seqs,
-                               deterministic=c.deterministic)  # fmt: skip
-        env_steps += sim.env_steps * c.n_sim
-        learner_steps += sim.lengths.reshape(n_users, c.n_sim).sum(1)
-        recent.add(sim.returns.reshape(n_users, c.n_sim, k)[:, -c.n_w:])
+        returns, lengths, slot_steps = simulate(it, torch.softmax(nu.detach(), -1).numpy())
+        env_steps += slot_steps * c.n_sim
+        learner_steps += lengths.sum(1)
+        recent.add(returns[:, -c.n_w:])
         sim_mean = recent.mean()
         for _ in range(c.updates_per_iteration):
             exp_mean = _expert_means(data, expert_rngs, c.n_expert)
@@ -336,6 +364,6 @@ def _solve_batch(ids: list[int], data: list[np.ndarray], policy: PolicyLike,
         weights=w_history[-min(c.average_last, len(w_history)):].mean(axis=0),
         nu=nu.detach().numpy().copy(), w_history=w_history, loss_history=np.stack(loss_hist),
         env_steps=env_steps, learner_steps=learner_steps,
-        seconds=time.perf_counter() - start, subreward_names=tuple(env.subreward_names),
+        seconds=time.perf_counter() - start, subreward_names=subreward_names,
         config=asdict(c),
     )  # fmt: skip

@@ -54,6 +54,7 @@ from irl.demos import user_names
 from irl.gradient import IRLConfig, IRLResult, solve_population
 from irl.infer_options import INFER_OUTPUTS, InferOptions, check_design, check_unit
 from irl.lineup import check_coplayers, unit_layout, world_of
+from irl.match_gradient import solve_matches
 from irl.match_model import MatchConfig, check_match_log, infer_matches, summary
 from irl.players import coplayer_notes, load_inputs, models_world, response_models
 from irl.plots import plot_convergence, plot_intervals, write_results
@@ -181,8 +182,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         bot = BOTS[opts.bot]() if is_arena else None
         ids, notes = validate(opts, policy, demos, bot)
         print_notes(notes)
-        run = run_matches if opts.match_model else (
-            run_amortised if opts.chosen_method() == "amortised" else run_gradient)
+        amortised = opts.chosen_method() == "amortised"
+        run = (run_matches if opts.match_model and amortised
+               else run_amortised if amortised else run_gradient)  # fmt: skip
         # The whole result set goes to a staging folder beside OUT, swapped in at the end.
         with ResultFolder(opts.out, overwrite=opts.overwrite, known=INFER_OUTPUTS,
                           tool="irl.infer") as results:
@@ -200,15 +202,20 @@ def run_gradient(opts: InferOptions, policy: ContextualPolicy, demos: Trajectori
     """``--method gradient``: the paper's population IRL, written to ``out``."""
     factory = env_factory_from_config(demos.metadata["env_config"])
     names, truth = user_names(demos), true_weights(demos)
-    teams = unit_layout(factory(1))[1]
-    world = world_of(teams, opts.learner_unit, bot)
-    coplayers = check_coplayers(demos, world, opts.ignore_coplayers,
-                                where="the gradient-IRL simulations")
-    print_notes(coplayers)
-    notes = [*notes, *coplayers]
-    result = solver(opts)(demos, policy, factory, opts.irl_config(), seed=opts.seed,
-                          user_ids=ids, bot=bot, learner_unit=opts.learner_unit,
-                          shard_size=opts.shard_size, progress=not opts.no_progress)
+    if opts.match_model:
+        assumed: Any = "the population: every co-player at their current estimate"
+        notes = [*notes, f"co-players: {assumed} (irl.match_gradient)"]
+        result = solve_matches(demos, policy, factory, opts.irl_config(), seed=opts.seed,
+                               progress=not opts.no_progress).select(ids)
+    else:
+        world = world_of(unit_layout(factory(1))[1], opts.learner_unit, bot)
+        coplayers = check_coplayers(demos, world, opts.ignore_coplayers,
+                                    where="the gradient-IRL simulations")
+        print_notes(coplayers)
+        notes, assumed = [*notes, *coplayers], world.to_dict()
+        result = solver(opts)(demos, policy, factory, opts.irl_config(), seed=opts.seed,
+                              user_ids=ids, bot=bot, learner_unit=opts.learner_unit,
+                              shard_size=opts.shard_size, progress=not opts.no_progress)
     sub = result.subreward_names
     tw = np.stack([truth.get(int(u), np.full(len(sub), np.nan)) for u in result.user_ids])
     write_results(out, result.user_ids, result.weights, sub, tw if truth else None,
@@ -216,7 +223,7 @@ def run_gradient(opts: InferOptions, policy: ContextualPolicy, demos: Trajectori
                          "env_steps": result.env_steps.tolist()},
                   summary={"config": result.config, "seconds": result.seconds,
                            "policy": opts.policy, "demos": opts.demos,
-                           "coplayers": {"assumed": world.to_dict(),
+                           "coplayers": {"assumed": assumed,
                                          "notes": list(notes)}})  # fmt: skip
     for j, u in enumerate(result.user_ids[:opts.plots]):
         plot_convergence(out / f"convergence_user_{int(u)}.png", result.w_history[:, j], sub,

@@ -139,7 +139,9 @@ class InferOptions:
     (schema 2 lineups; a mixed log may have one kind of bot in some seats): infer with the
     population itself as the other units
     (irl.match_model, a fixed point that simulates its own models, about 2-4 min) instead of
-    response models of bots; --design sets its designs, --amortised its estimator."""
+    response models of bots; --design sets its designs, --amortised its estimator. With
+    --method gradient: Algorithm 2 with every co-player at their current estimate
+    (irl.match_gradient)."""
     coplayers: str = field(default="auto", metadata=option(
         choices=("auto", "model", "library")))  # fmt: skip
     """Amortised: who played the other units, where the demonstrations do not say (a
@@ -176,10 +178,10 @@ class InferOptions:
 
     def __post_init__(self) -> None:
         if self.match_model and (self.response or self.ensemble or self.refine or self.ray
-                                 or self.method == "gradient"):
-            raise ValueError("--match-model simulates its own models and is amortised: it "
-                             "takes no --response, --ensemble, --refine, --ray or --method "
-                             "gradient")
+                                 or self.shard_size):
+            raise ValueError("--match-model simulates the population itself (amortised, or "
+                             "gradient IRL with --method gradient): it takes no --response, "
+                             "--ensemble, --refine, --ray or --shard-size")
         for name in ("threads", "smooth"):
             positive_int("InferOptions", name, getattr(self, name))
         for name in ("shard_size", "ray_shards", "response_episodes", "response_grid"):

@@ -25,6 +25,7 @@ class SeedTag(IntEnum):
     MATCH = 15  # a match of players (irl.matches): per match, (match, tag)
     LINEUP = 16  # who is dealt into which match and unit (per run)
     COPLAYER_WEIGHTS = 17  # a population response model's draws of co-players' w (per run)
+    IRL_COPLAYERS = 18  # which logged lineup a match-log gradient-IRL episode replays
     POPULATION_WEIGHTS = 2**31  # the true weights drawn for a simulated population (per run)
     # Per slot, appended to the slot's own spawn key: (..., tag, unit in the slot).
     LEARNER_ACTION_NOISE = 13  # the simulated player's sampled actions

@@ -150,7 +150,7 @@ def test_infer_cli_match_model(game, tmp_path) -> None:
                        str(tmp_path / "b")]) == 2
     assert not (tmp_path / "b").exists()
     with pytest.raises(SystemExit):
-        infer_main([*args, "--out", str(tmp_path / "c"), "--method", "gradient"])
+        infer_main([*args, "--out", str(tmp_path / "c"), "--shard-size", "4"])
 
 
 # ---- mixed logs: some seats bots, the others players --------------------------------------
