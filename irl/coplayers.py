@@ -37,6 +37,7 @@ import numpy as np
 
 from arena.cli import dataclass_parser, parse_dataclass
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
+from irl.amortised.surrogate import group_prior
 from irl.response import DesignConfig, ResponseModel, load_response
 from irl.shipped import DEFAULT_POLICY, response_files
 from irl.trajectories import Trajectories
@@ -118,17 +119,14 @@ def use_library(mode: str, demos: Trajectories, policy_path: PathLike | None,
 
 
 def kind_prior(levels: Sequence[str]) -> np.ndarray:
-    """(R,) one equal share per co-player kind, split evenly between its rationality
-    levels: a kind with a greedy model beside its sampling one is not twice as likely."""
-    kinds = [name.partition("@")[2] for name in levels]
-    count = {k: kinds.count(k) for k in kinds}
-    return np.array([1.0 / len(count) / count[k] for k in kinds])
+    """(R,) one equal share per co-player kind, split between its rationality levels."""
+    return group_prior([name.partition("@")[2].partition("#")[0] for name in levels])
 
 
 def coplayer_probability(post: Posterior) -> dict[str, np.ndarray]:
     """(P,) per kind: each player's posterior probability that the other units were that
     kind (the levels of one kind summed over their rationality)."""
-    kinds = [name.partition("@")[2] for name in post.levels]
+    kinds = [name.partition("@")[2].partition("#")[0] for name in post.levels]
     if not all(kinds):
         raise ValueError(f"the posterior's levels {post.levels} are no co-player library's")
     return {k: post.rationality[:, [i for i, n in enumerate(kinds) if n == k]].sum(axis=1)

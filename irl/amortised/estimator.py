@@ -247,8 +247,11 @@ class AmortisedEstimator:
         for other in models[1:]:
             models[0].check(subreward_names=other.subreward_names, env_config=other.env_config,
                             where="response models of different levels")  # fmt: skip
-            if other.policy_sha256 != models[0].policy_sha256:
-                raise ValueError("response models of different policies cannot be combined")
+            if other.policy_sha256 != models[0].policy_sha256 and not (
+                    other.info.get("policy_name") and models[0].info.get("policy_name")):
+                raise ValueError("response models of different policies cannot be combined "
+                                 "as levels unless each names its policy (an ensemble: "
+                                 "irl.ensemble)")
             if other.design.shape[1] != models[0].design.shape[1]:
                 raise ValueError("response models with different K cannot be combined")
         self.models, self.model, self.config = models, models[0], config

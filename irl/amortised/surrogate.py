@@ -110,7 +110,18 @@ def level_name(model: ResponseModel) -> str:
         base = epsilon_name(float(model.info.get("epsilon", 0.0)))
     # A model of a co-player library (irl.coplayers) names who played the other units too.
     kind = model.info.get("coplayers_kind")
-    return f"{base}@{kind}" if kind else base
+    base = f"{base}@{kind}" if kind else base
+    # A model of an ensemble of policies (irl.ensemble) names its policy.
+    name = model.info.get("policy_name")
+    return f"{base}#{name}" if name else base
+
+
+def group_prior(groups: Sequence[str]) -> np.ndarray:
+    """(R,) one equal share per group of levels (a co-player kind, a policy of an ensemble),
+    split evenly between the group's levels: a group with a greedy model beside its sampling
+    one is not twice as likely as one without."""
+    count = {g: list(groups).count(g) for g in groups}
+    return np.array([1.0 / len(count) / count[g] for g in groups])
 
 
 def epsilon_name(eps: float) -> str:
@@ -119,8 +130,9 @@ def epsilon_name(eps: float) -> str:
 
 def level_epsilon(name: str) -> float | None:
     """The rate of random actions of a level: 0 for ``"sampled"``, None for ``"greedy"`` and
-    for the levels of a co-player library (``"sampled@bot:random"``: no rate axis)."""
-    if "@" in name:
+    for the levels of a co-player library (``"sampled@bot:random"``) or of an ensemble of
+    policies (``"sampled#seed1"``): no rate axis."""
+    if "@" in name or "#" in name:
         return None
     if name == "sampled":
         return 0.0
