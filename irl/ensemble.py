@@ -1,0 +1,91 @@
+"""An ensemble of independently trained contextual policies: which policy a player plays
+like becomes a level of the amortised posterior.
+
+Real players are not the policy the IRL uses; at best they are like another policy trained
+the same way. A response model of one policy reads their returns as if they were its own,
+and its intervals do not know the difference (90% coverage 0.58-0.77 for players of an
+independently trained policy). Here the response models of several policies, trained by
+one recipe from different seeds, are inferred jointly, each as its own level (its name
+gains ``#<policy>``) under one prior share per policy: a player's posterior over w is the
+mixture over the policies that explain them, so the spread between policies reaches the
+interval where the policies disagree, and nowhere else.
+
+The default policy ships with the response models of two independent policies
+(``irl/data/derk_policy_v2_seed1.*``, ``..._seed2.*``: v2's recipe, seeds 1 and 2);
+:func:`ensemble_models` returns them with the default policy's own.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from irl.amortised import Posterior
+from irl.amortised.surrogate import group_prior
+from irl.response import ResponseModel, load_response
+from irl.shipped import DATA, DEFAULT_POLICY, response_files
+
+__all__ = ["MEMBERS", "ensemble_models", "member_files", "policy_prior", "policy_probability",
+           "tag_policy"]
+
+MEMBERS = ("seed1", "seed2")
+"""The independent policies shipped beside the default one (v2's recipe, other seeds)."""
+OWN = "own"
+"""The level suffix of the policy the IRL uses."""
+PathLike = str | os.PathLike
+
+
+def tag_policy(model: ResponseModel, name: str) -> ResponseModel:
+    """``model`` as the level of policy ``name`` in an ensemble (its name gains ``#name``)."""
+    if not name or "#" in name or "@" in name:
+        raise ValueError(f"policy name {name!r}: expected a non-empty name without # or @")
+    return replace(model, info={**model.info, "policy_name": name})
+
+
+def member_files(members: Sequence[str] = MEMBERS) -> dict[str, Path]:
+    """The shipped sampling response model of every member."""
+    out = {}
+    for name in members:
+        path = DATA / f"{Path(DEFAULT_POLICY).stem}_{name}.response.npz"
+        if not path.exists():
+            raise FileNotFoundError(f"no response model of ensemble member {name} at {path}")
+        out[name] = path
+    return out
+
+
+def ensemble_models(own: Sequence[ResponseModel], members: dict[str, PathLike | ResponseModel],
+                    env_config: dict[str, Any] | None = None) -> list[ResponseModel]:
+    """The policy's own models (every rationality level) and one model per member, each
+    tagged by its policy; the members are checked against the game of ``own``."""
+    if not own:
+        raise ValueError("an ensemble needs the policy's own response models")
+    env = env_config if env_config is not None else own[0].env_config
+    out = [tag_policy(m, OWN) for m in own]
+    for name, m in members.items():
+        model = m if isinstance(m, ResponseModel) else load_response(m, env_config=env)
+        if model.policy_sha256 == own[0].policy_sha256:
+            raise ValueError(f"ensemble member {name} is the policy itself: give other policies")
+        out.append(tag_policy(model, name))
+    return out
+
+
+def policy_prior(levels: Sequence[str]) -> np.ndarray:
+    """(R,) one share per policy, split between its levels."""
+    return group_prior([name.rpartition("#")[2] if "#" in name else OWN for name in levels])
+
+
+def policy_probability(post: Posterior) -> dict[str, np.ndarray]:
+    """(P,) per policy: each player's posterior probability of playing like it."""
+    names = [name.rpartition("#")[2] if "#" in name else OWN for name in post.levels]
+    return {n: post.rationality[:, [i for i, m in enumerate(names) if m == n]].sum(axis=1)
+            for n in dict.fromkeys(names)}  # fmt: skip
+
+
+def default_own_models() -> list[ResponseModel]:
+    """The default policy's shipped models (sampling, greedy)."""
+    return [load_response(p) for p in response_files(DEFAULT_POLICY)]
