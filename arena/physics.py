@@ -36,6 +36,10 @@ class PhysicsWorld:
             buf = pb.Buffer()
             buf.set_float_buf(self._velocity[a])
             self._set_buffers.append(buf)
+        # Positions go in the same way when a clamp moves units (the static body's row
+        # stays at its own position, the origin): one batch call instead of six setters.
+        self._position = np.zeros((UNITS_PER_ARENA + 1, 2), dtype=np.float64)
+        self._position_buffer = pb.Buffer()
         self._get_buffer = pb.Buffer()
         self._dt = config.step_seconds / config.physics_substeps
         self._order_checked = False
@@ -94,5 +98,9 @@ class PhysicsWorld:
 
     def set_positions(self, arena: int, unit_positions: np.ndarray) -> None:
         """Move bodies (used only when a clamp had to pull a unit back inside the field)."""
-        for u, shape in enumerate(self.shapes[arena]):
-            shape.body.position = (float(unit_positions[u, 0]), float(unit_positions[u, 1]))
+        space = self.spaces[arena]
+        assert space is not None
+        self._position[:UNITS_PER_ARENA] = unit_positions
+        self._position[UNITS_PER_ARENA] = space.static_body.position
+        self._position_buffer.set_float_buf(self._position)
+        pb.set_space_bodies(space, pb.BodyFields.POSITION, self._position_buffer)

@@ -32,9 +32,11 @@ from arena.atomic import atomic_write_text
 from arena.cli import dataclass_parser, option, parse_dataclass
 from arena.core import VectorArena
 from irl.amortised import Posterior
+from irl.gradient import IRLConfig, solve_population
+from irl.match_gradient import solve_matches
 from irl.match_model import MatchConfig, infer_matches
 from irl.matches import LINEUPS, deal, play_matches
-from irl.metrics import interval_scores
+from irl.metrics import interval_scores, mae, pearson
 from irl.players import infer_weights
 from irl.population import DERK_POPULATION, SubPopulation, sample_weights
 from irl.shipped import DEFAULT_POLICY
@@ -64,6 +66,10 @@ class MatchesExperiment:
     --bot-seats seats of every match heuristic bots)."""
     bot_seats: int = 2
     """Seats of every match played by heuristic bots in the mixed lineup."""
+    gradient: bool = False
+    """Also gradient IRL (Algorithm 2 at :data:`GRADIENT`'s budget): against heuristic bots
+    (the paper's set-up) and with the co-players at their current estimates
+    (irl.match_gradient)."""
     seeds: tuple[int, ...] = field(default=(0, 1, 2, 3, 4), metadata=option(nargs="+"))
     """Population seeds reported (choices were made on validation seeds 100 and 101)."""
     matches: int = 64
@@ -80,8 +86,33 @@ def scores(post: Posterior, truth: np.ndarray) -> dict[str, float]:
                            post.upper[:, 0])
 
 
+GRADIENT = IRLConfig.derk(n_sim=8)
+"""Table 2's Derk column with 8 episodes simulated per user and iteration (the ring of the
+last 32 fills in four iterations): a quarter of the paper's simulation."""
+
+
+def gradient_rows(policy: ContextualPolicy, factory: Any, demos: Any, w: np.ndarray,
+                  seed: int, progress: bool) -> dict[str, Any]:
+    """Gradient IRL against heuristic bots and on the match log itself, scored on w_dmg."""
+    out = {}
+    for name, solve in (("gradient_bots", lambda: solve_population(
+            demos, policy, factory, GRADIENT, seed=seed, bot=HeuristicBot(),
+            progress=progress)),
+            ("gradient_matches", lambda: solve_matches(demos, policy, factory, GRADIENT,
+                                                       seed=seed, progress=progress))):
+        t0 = time.perf_counter()
+        res = solve()
+        est = res.weights[:, 0]
+        out[name] = {"rho": pearson(w[res.user_ids, 0], est),
+                     "mae": mae(w[res.user_ids, 0], est),
+                     "seconds": time.perf_counter() - t0,
+                     "env_steps": int(res.env_steps.sum())}  # fmt: skip
+    return out
+
+
 def run_one(policy: ContextualPolicy, population: str, lineup: str, seed: int,
-            matches: int, progress: bool, bot_seats: int = 2) -> dict[str, Any]:
+            matches: int, progress: bool, bot_seats: int = 2, gradient: bool = False
+            ) -> dict[str, Any]:
     config = policy_arena_config(policy)
 
     def factory(n: int) -> VectorArena:
@@ -97,7 +128,8 @@ def run_one(policy: ContextualPolicy, population: str, lineup: str, seed: int,
     default = infer_weights(demos, policy, ignore_coplayers=True, progress=False)
     t_default = time.perf_counter() - t0
     result = infer_matches(demos, policy, factory, MatchConfig(seed=seed), progress=progress)
-    return {"population": population, "lineup": lineup, "seed": seed,
+    extra = gradient_rows(policy, factory, demos, w, seed, progress) if gradient else {}
+    return {"population": population, "lineup": lineup, "seed": seed, **extra,
             "default": {**scores(default, w), "seconds": t_default},
             "match_model": {**scores(result.posterior, w), "seconds": result.seconds,
                             "iterations": len(result.moves), "converged": result.converged,
@@ -112,12 +144,14 @@ def table(rows: list[dict[str, Any]]) -> str:
     groups = dict.fromkeys((r["population"], r["lineup"]) for r in rows)
     for pop, lineup in groups:
         sel = [r for r in rows if (r["population"], r["lineup"]) == (pop, lineup)]
-        for model in ("default", "match_model"):
+        models = [m for m in ("default", "match_model", "gradient_bots", "gradient_matches")
+                  if m in sel[0]]
+        for model in models:
             cells = []
             for key, fmt in (("rho", ".3f"), ("mae", ".3f"), ("coverage", ".2f"),
                              ("width", ".3f"), ("seconds", ".0f")):  # fmt: skip
-                v = np.array([r[model][key] for r in sel])
-                cells.append(f"{v.mean():{fmt}} +- {v.std():{fmt}}")
+                v = np.array([r[model].get(key, np.nan) for r in sel])
+                cells.append("" if np.all(np.isnan(v)) else f"{v.mean():{fmt}} +- {v.std():{fmt}}")
             lines.append(f"| {pop} | {lineup} | {model.replace('_', ' ')} | {len(sel)} | "
                          + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -145,7 +179,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for lineup in args.lineups:
             for seed in args.seeds:
                 rows.append(run_one(policy, pop, lineup, seed, args.matches,
-                                    not args.no_progress, args.bot_seats))
+                                    not args.no_progress, args.bot_seats, args.gradient))
                 r = rows[-1]["match_model"]
                 print(f"{pop} {lineup} seed {seed}: MAE {r['mae']:.3f} coverage "
                       f"{r['coverage']:.2f} ({r['seconds']:.0f} s)", flush=True)
