@@ -5,7 +5,16 @@ microseconds per episode and buys two properties the toolkit relies on: an arena
 depends only on its own seed (never on its neighbours in the batch or on how many arenas run),
 and a reset carries no contact caches over from the previous episode, so the same seed gives
 the same episode bit for bit. Velocities go in and positions come out through
-``pymunk.batch`` buffers, so no Python loop touches individual bodies in the hot path.
+``pymunk.batch``'s body iterators, so no Python loop touches individual bodies in the hot
+path.
+
+The hot loop calls chipmunk through pymunk's own cffi module (``pymunk._chipmunk``, pinned
+with pymunk to 7.3.x): ``cpSpaceStep`` and the batch iterators with one prepared struct per
+arena, writing straight into numpy arrays. ``Space.step`` and ``pymunk.batch`` spend most
+of their time in Python bookkeeping this world never needs (deferred adds and removes,
+post-step callbacks, a new struct per call): stepping this way is the same C calls on the
+same data, so the same numbers (``tests/test_physics.py`` checks it against the public API),
+in about half the time.
 """
 
 from __future__ import annotations
@@ -13,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 import pymunk
 import pymunk.batch as pb
+from pymunk._chipmunk import ffi, lib
 
 from arena.config import ArenaConfig
 
@@ -31,16 +41,31 @@ class PhysicsWorld:
         self.shapes: list[list[pymunk.Circle]] = [[] for _ in range(num_arenas)]
         # One row per body that pymunk.batch iterates: the 6 units, then the static body.
         self._velocity = np.zeros((num_arenas, UNITS_PER_ARENA + 1, 2), dtype=np.float64)
-        self._set_buffers: list[pb.Buffer] = []
+        # A spare row: chipmunk's array grows (realloc) when a push fills it, and this
+        # memory is numpy's, so the 7 bodies' 14 floats must never fill it.
+        self._positions = np.zeros((num_arenas, UNITS_PER_ARENA + 2, 2), dtype=np.float64)
+        self._cp: list[object] = [None] * num_arenas  # each space's cpSpace pointer
+        self._set_buffers, self._get_buffers = [], []  # keep the arrays' cffi views alive
+        self._set_data, self._get_data = [], []
         for a in range(num_arenas):
-            buf = pb.Buffer()
-            buf.set_float_buf(self._velocity[a])
-            self._set_buffers.append(buf)
+            for array, buffers, data, field in (
+                    (self._velocity[a], self._set_buffers, self._set_data, pb.BodyFields.VELOCITY),
+                    (self._positions[a], self._get_buffers, self._get_data,
+                     pb.BodyFields.POSITION)):  # fmt: skip
+                buf = pb.Buffer()
+                buf.set_float_buf(array)
+                item = ffi.new("pmBatchedData *")
+                item.fields = field.value
+                item.floatArray = buf._float_arr
+                item.intArray = buf._int_arr
+                buffers.append(buf)
+                data.append(item)
+        self._set_fn = ffi.addressof(lib, "pmSpaceBodySetIteratorFuncBatched")
+        self._get_fn = ffi.addressof(lib, "pmSpaceBodyGetIteratorFuncBatched")
         # Positions go in the same way when a clamp moves units (the static body's row
         # stays at its own position, the origin): one batch call instead of six setters.
         self._position = np.zeros((UNITS_PER_ARENA + 1, 2), dtype=np.float64)
         self._position_buffer = pb.Buffer()
-        self._get_buffer = pb.Buffer()
         self._dt = config.step_seconds / config.physics_substeps
         self._order_checked = False
 
@@ -65,6 +90,7 @@ class PhysicsWorld:
         space.add(*[x for pair in zip(bodies, shapes, strict=True) for x in pair], *statues,
                   *walls)
         self.spaces[arena] = space
+        self._cp[arena] = space._space
         self.shapes[arena] = shapes
         if not self._order_checked:  # a property of pymunk.batch, not of an episode
             self._check_body_order(space, bodies)
@@ -84,17 +110,19 @@ class PhysicsWorld:
     def step(self, velocities: np.ndarray) -> np.ndarray:
         """Drive units at ``velocities`` (A, 6, 2) for one env step; return positions (A, 6, 2)."""
         self._velocity[:, :UNITS_PER_ARENA] = velocities
-        out = np.empty((self.num_arenas, UNITS_PER_ARENA, 2), dtype=np.float64)
-        get = self._get_buffer
-        n = UNITS_PER_ARENA * 2
-        for a, space in enumerate(self.spaces):
-            pb.set_space_bodies(space, pb.BodyFields.VELOCITY, self._set_buffers[a])
-            for _ in range(self.config.physics_substeps):
-                space.step(self._dt)
-            get.clear()
-            pb.get_space_bodies(space, pb.BodyFields.POSITION, get)
-            out[a] = np.frombuffer(get.float_buf(), dtype=np.float64, count=n).reshape(-1, 2)
-        return out
+        dt, substeps = self._dt, range(self.config.physics_substeps)
+        each, step, set_fn, get_fn = lib.cpSpaceEachBody, lib.cpSpaceStep, self._set_fn, \
+            self._get_fn
+        for cp, set_data, get_data in zip(self._cp, self._set_data, self._get_data,
+                                          strict=True):  # fmt: skip
+            # The iterators read and write from the array's start: num is their cursor.
+            set_data.floatArray.num = 0
+            each(cp, set_fn, set_data)
+            for _ in substeps:
+                step(cp, dt)
+            get_data.floatArray.num = 0
+            each(cp, get_fn, get_data)
+        return self._positions[:, :UNITS_PER_ARENA].copy()
 
     def set_positions(self, arena: int, unit_positions: np.ndarray) -> None:
         """Move bodies (used only when a clamp had to pull a unit back inside the field)."""

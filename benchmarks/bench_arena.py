@@ -3,8 +3,11 @@
     python benchmarks/bench_arena.py [--steps 300]
 
 Prints unit-steps per second (one unit advanced by one env step of 8 game steps) of the full
-game with random actions at 1, 32 and 128 arenas, and, measured in the same run, of the bare
-physics with the same bodies (velocities set, space stepped, positions read, nothing else).
+game with random actions at 1, 32 and 128 arenas and, measured in the same run, of two bare
+loops over the same bodies (velocities set, space stepped, positions read, nothing else):
+the arena's own physics (``PhysicsWorld.step``: chipmunk through pymunk's cffi module) and
+the same loop through pymunk's public API (``Space.step`` and ``pymunk.batch``, the arena's
+loop before it called chipmunk directly).
 Then the memory per arena: growth of a child process's resident set over a 128-arena run.
 All in the paper's set-up (``arena.PAPER``), as the README's figures.
 For comparison, Derk does about 41,000 unit-steps/s with 512 arenas on a GTX 1070.
@@ -19,6 +22,7 @@ import sys
 import time
 
 import numpy as np
+import pymunk.batch as pb
 
 from arena import VectorArena
 from arena.config import PAPER
@@ -51,6 +55,33 @@ def bare_physics_speed(num_arenas: int, steps: int, seed: int = 0) -> float:
     return steps * num_arenas * 6 / (time.perf_counter() - start)
 
 
+def public_api_speed(num_arenas: int, steps: int, seed: int = 0) -> float:
+    """The bare loop through the public pymunk API, one ``pymunk.batch`` call each way."""
+    world = PhysicsWorld(num_arenas, PAPER)
+    rng = np.random.default_rng(seed)
+    for a in range(num_arenas):
+        world.reset_arena(a, rng.uniform(-15, 15, size=(6, 2)))
+    velocities = rng.uniform(-8, 8, size=(steps, num_arenas, 6, 2))
+    rows = np.zeros((num_arenas, 7, 2))
+    sets = []
+    for a in range(num_arenas):
+        buf = pb.Buffer()
+        buf.set_float_buf(rows[a])
+        sets.append(buf)
+    get, dt = pb.Buffer(), PAPER.step_seconds / PAPER.physics_substeps
+    start = time.perf_counter()
+    for v in velocities:
+        rows[:, :6] = v
+        for a, space in enumerate(world.spaces):
+            pb.set_space_bodies(space, pb.BodyFields.VELOCITY, sets[a])
+            for _ in range(PAPER.physics_substeps):
+                space.step(dt)
+            get.clear()
+            pb.get_space_bodies(space, pb.BodyFields.POSITION, get)
+            np.frombuffer(get.float_buf(), dtype=np.float64, count=12)
+    return steps * num_arenas * 6 / (time.perf_counter() - start)
+
+
 def peak_memory_per_arena(num_arenas: int = 128, steps: int = 150) -> float:
     code = (
         "import numpy as np\n"
@@ -76,15 +107,18 @@ def main() -> None:
     args = p.parse_args()
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})  # one core
-    print(f"{'arenas':>6} {'game unit-steps/s':>18} {'bare pymunk':>12} {'game/bare':>9}")
+    print(f"{'arenas':>6} {'game unit-steps/s':>18} {'bare physics':>13} {'pymunk API':>11} "
+          f"{'game/physics':>12} {'game/API':>9}")
     for n in (1, 32, 128):
-        # Best of --repeats, game and bare interleaved: the machine is shared and noisy,
-        # and the fastest run is the one least disturbed by others.
-        game = bare = 0.0
+        # Best of --repeats, the three interleaved: the machine is shared and noisy, and the
+        # fastest run is the one least disturbed by others.
+        game = bare = api = 0.0
         for r in range(args.repeats):
             game = max(game, game_speed(n, args.steps, seed=r))
             bare = max(bare, bare_physics_speed(n, args.steps, seed=r))
-        print(f"{n:>6} {game:>18,.0f} {bare:>12,.0f} {game / bare:>9.1%}")
+            api = max(api, public_api_speed(n, args.steps, seed=r))
+        print(f"{n:>6} {game:>18,.0f} {bare:>13,.0f} {api:>11,.0f} {game / bare:>12.1%} "
+              f"{game / api:>9.1%}")
     print(f"memory: {peak_memory_per_arena() * 1024:.0f} KiB per arena (128 arenas, 150 steps)")
 
 
