@@ -7,7 +7,8 @@ game with random actions at 1, 32 and 128 arenas and, measured in the same run, 
 loops over the same bodies (velocities set, space stepped, positions read, nothing else):
 the arena's own physics (``PhysicsWorld.step``: chipmunk through pymunk's cffi module) and
 the same loop through pymunk's public API (``Space.step`` and ``pymunk.batch``, the arena's
-loop before it called chipmunk directly).
+loop before it called chipmunk directly), and of the game with that public-API physics: the
+before and after of the direct calls, side by side.
 Then the memory per arena: growth of a child process's resident set over a 128-arena run.
 All in the paper's set-up (``arena.PAPER``), as the README's figures.
 For comparison, Derk does about 41,000 unit-steps/s with 512 arenas on a GTX 1070.
@@ -24,15 +25,46 @@ import time
 import numpy as np
 import pymunk.batch as pb
 
+import arena.core as core
 from arena import VectorArena
-from arena.config import PAPER
-from arena.physics import PhysicsWorld
+from arena.config import PAPER, ArenaConfig
+from arena.physics import UNITS_PER_ARENA, PhysicsWorld
 
 
-def game_speed(num_arenas: int, steps: int, seed: int = 0) -> float:
+class PublicAPIPhysics(PhysicsWorld):
+    """The arena's physics stepped through pymunk's public API (``Space.step`` and
+    ``pymunk.batch``), as the engine did before it called chipmunk directly: the game
+    with it is the before of the game's before/after."""
+
+    def __init__(self, num_arenas: int, config: ArenaConfig) -> None:
+        super().__init__(num_arenas, config)
+        self._public_sets = []
+        for a in range(num_arenas):  # one buffer per arena over its velocity rows, made once
+            buf = pb.Buffer()
+            buf.set_float_buf(self._velocity[a])
+            self._public_sets.append(buf)
+        self._public_get = pb.Buffer()
+
+    def step(self, velocities: np.ndarray) -> np.ndarray:
+        self._velocity[:, :UNITS_PER_ARENA] = velocities
+        out = np.empty((self.num_arenas, UNITS_PER_ARENA, 2))
+        get = self._public_get
+        for a, space in enumerate(self.spaces):
+            pb.set_space_bodies(space, pb.BodyFields.VELOCITY, self._public_sets[a])
+            for _ in range(self.config.physics_substeps):
+                space.step(self._dt)
+            get.clear()
+            pb.get_space_bodies(space, pb.BodyFields.POSITION, get)
+            out[a] = np.frombuffer(get.float_buf(), dtype=np.float64, count=12).reshape(-1, 2)
+        return out
+
+
+def game_speed(num_arenas: int, steps: int, seed: int = 0, public_api: bool = False) -> float:
     # The paper's set-up, as for the figures this prints in the README (its sub-rewards
     # take the engine's shortest path).
+    core.PhysicsWorld = PublicAPIPhysics if public_api else PhysicsWorld  # type: ignore[misc]
     env = VectorArena(num_arenas, PAPER, seed=seed)
+    core.PhysicsWorld = PhysicsWorld  # type: ignore[misc]
     env.reset()
     rng = np.random.default_rng(seed)
     actions = rng.integers(0, env.action_nvec, size=(steps, env.num_agents, 5))
@@ -56,29 +88,15 @@ def bare_physics_speed(num_arenas: int, steps: int, seed: int = 0) -> float:
 
 
 def public_api_speed(num_arenas: int, steps: int, seed: int = 0) -> float:
-    """The bare loop through the public pymunk API, one ``pymunk.batch`` call each way."""
-    world = PhysicsWorld(num_arenas, PAPER)
+    """The bare loop through the public pymunk API (:class:`PublicAPIPhysics`)."""
+    world = PublicAPIPhysics(num_arenas, PAPER)
     rng = np.random.default_rng(seed)
     for a in range(num_arenas):
         world.reset_arena(a, rng.uniform(-15, 15, size=(6, 2)))
     velocities = rng.uniform(-8, 8, size=(steps, num_arenas, 6, 2))
-    rows = np.zeros((num_arenas, 7, 2))
-    sets = []
-    for a in range(num_arenas):
-        buf = pb.Buffer()
-        buf.set_float_buf(rows[a])
-        sets.append(buf)
-    get, dt = pb.Buffer(), PAPER.step_seconds / PAPER.physics_substeps
     start = time.perf_counter()
     for v in velocities:
-        rows[:, :6] = v
-        for a, space in enumerate(world.spaces):
-            pb.set_space_bodies(space, pb.BodyFields.VELOCITY, sets[a])
-            for _ in range(PAPER.physics_substeps):
-                space.step(dt)
-            get.clear()
-            pb.get_space_bodies(space, pb.BodyFields.POSITION, get)
-            np.frombuffer(get.float_buf(), dtype=np.float64, count=12)
+        world.step(v)
     return steps * num_arenas * 6 / (time.perf_counter() - start)
 
 
@@ -107,18 +125,19 @@ def main() -> None:
     args = p.parse_args()
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})  # one core
-    print(f"{'arenas':>6} {'game unit-steps/s':>18} {'bare physics':>13} {'pymunk API':>11} "
-          f"{'game/physics':>12} {'game/API':>9}")
+    print(f"{'arenas':>6} {'game unit-steps/s':>18} {'game, public API':>16} {'new/old':>7} "
+          f"{'bare physics':>13} {'pymunk API':>11} {'game/physics':>12} {'game/API':>9}")
     for n in (1, 32, 128):
-        # Best of --repeats, the three interleaved: the machine is shared and noisy, and the
+        # Best of --repeats, all four interleaved: the machine is shared and noisy, and the
         # fastest run is the one least disturbed by others.
-        game = bare = api = 0.0
+        game = before = bare = api = 0.0
         for r in range(args.repeats):
             game = max(game, game_speed(n, args.steps, seed=r))
+            before = max(before, game_speed(n, args.steps, seed=r, public_api=True))
             bare = max(bare, bare_physics_speed(n, args.steps, seed=r))
             api = max(api, public_api_speed(n, args.steps, seed=r))
-        print(f"{n:>6} {game:>18,.0f} {bare:>13,.0f} {api:>11,.0f} {game / bare:>12.1%} "
-              f"{game / api:>9.1%}")
+        print(f"{n:>6} {game:>18,.0f} {before:>16,.0f} {game / before:>7.2f} {bare:>13,.0f} "
+              f"{api:>11,.0f} {game / bare:>12.1%} {game / api:>9.1%}")
     print(f"memory: {peak_memory_per_arena() * 1024:.0f} KiB per arena (128 arenas, 150 steps)")
 
 
