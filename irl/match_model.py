@@ -82,6 +82,9 @@ class MatchConfig:
     weights)."""
     seed: int = 0
     """Seed of the co-players' draws and of the design's episodes."""
+    damping: float = 0.0
+    """Share of the last iteration's teammate mixture kept at each iteration
+    (:func:`infer_with_teammates`)."""
 
     def __post_init__(self) -> None:
         if self.rounds < 1 or not self.tol > 0:
@@ -211,7 +214,8 @@ def infer_matches(demos: Trajectories, policy: PolicyLike, env_factory: EnvFacto
                                  progress)  # fmt: skip
         models += slices
         post, moves = infer_with_teammates(demos, slices, post, config.amortised,
-                                           tol=config.tol, seed=config.seed)  # fmt: skip
+                                           tol=config.tol, seed=config.seed,
+                                           damping=config.damping)  # fmt: skip
         how = f"teammates' estimates, {len(moves)} iterations"
     else:
         for r in range(1, config.rounds):
@@ -325,13 +329,19 @@ def mixed_model(slices: list[ResponseModel], share: np.ndarray) -> ResponseModel
 
 def infer_with_teammates(demos: Trajectories, slices: list[ResponseModel], post: Posterior,
                          config: AmortisedConfig, iterations: int = 10, tol: float = 1e-3,
-                         seed: int = 0) -> tuple[Posterior, list[float]]:
+                         seed: int = 0, damping: float = 0.0) -> tuple[Posterior, list[float]]:
     """Every player's posterior against the mixture of slices their teammates' current
     estimates imply, iterated (no new simulation) until the estimates move less than
-    ``tol``. Players sharing a mixture share one estimator."""
-    moves = []
+    ``tol``. Players sharing a mixture share one estimator. ``damping`` keeps that share
+    of the last iteration's mixture (a fixed team's estimates can cycle: each player's
+    estimate moves their teammates', and theirs move it back)."""
+    if not 0.0 <= damping < 1.0:
+        raise ValueError(f"damping: expected a share in [0, 1), got {damping}")
+    moves: list[float] = []
+    share = None
     for _ in range(iterations):
-        share = teammate_mix(demos, post, seed=seed)
+        target = teammate_mix(demos, post, seed=seed)
+        share = target if share is None else (1.0 - damping) * target + damping * share
         new = infer_per_player(demos, post.players, share,
                                lambda s: mixed_model(slices, s), config,
                                slices[0].episodes)  # fmt: skip

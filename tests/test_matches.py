@@ -11,7 +11,7 @@ import pytest
 
 import irl
 from arena import VectorArena
-from irl.amortised import AmortisedConfig, Posterior
+from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
 from irl.infer import main as infer_main
 from irl.lineup import world
 from irl.match_model import (
@@ -22,6 +22,7 @@ from irl.match_model import (
     check_match_log,
     coplayer_draws,
     infer_matches,
+    infer_with_teammates,
     mixed_model,
     teammate_mix,
 )
@@ -128,6 +129,15 @@ def test_infer_matches_end_to_end(game) -> None:
     share = teammate_mix(log, post)
     np.testing.assert_allclose(share.sum(axis=1), 1.0)
     assert np.all((post.lower <= post.mean) & (post.mean <= post.upper))
+    # Damping keeps part of the last mixture; none at all is the undamped iteration.
+    first = AmortisedEstimator(result.models[0], config.amortised).infer_demos(log)
+    slices = list(result.models[1:])
+    plain, moves = infer_with_teammates(log, slices, first, config.amortised, seed=0)
+    np.testing.assert_array_equal(plain.mean, post.mean)
+    damped, _ = infer_with_teammates(log, slices, first, config.amortised, damping=0.5)
+    assert damped.mean.shape == post.mean.shape
+    with pytest.raises(ValueError, match="damping"):
+        infer_with_teammates(log, slices, first, config.amortised, damping=1.0)
 
 
 def test_infer_cli_match_model(game, tmp_path) -> None:
