@@ -61,8 +61,13 @@ def test_a_saved_policy_records_the_digest_its_response_models_are_keyed_on(aren
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
-def test_shipped_checkpoints_without_a_digest_still_load(path: Path):
-    assert "tensors_sha256" not in torch.load(path, weights_only=True)
+def test_shipped_checkpoints_load_and_a_digest_matches_where_there_is_one(path: Path):
+    payload = torch.load(path, weights_only=True)
+    policy = ContextualPolicy.load(path)
+    if path.name in ("derk_policy.pt", "derk_policy_v2.pt"):  # written before digests
+        assert "tensors_sha256" not in payload
+    else:
+        assert payload["tensors_sha256"] == policy_sha256(policy)
     load_policy(path)
 
 
