@@ -30,8 +30,8 @@ from irl.amortised.surrogate import group_prior
 from irl.response import ResponseModel, load_response
 from irl.shipped import DATA, DEFAULT_POLICY, response_files
 
-__all__ = ["MEMBERS", "ensemble_models", "member_files", "policy_prior", "policy_probability",
-           "tag_policy"]
+__all__ = ["MEMBERS", "default_own_models", "ensemble_models", "member_files", "policy_prior",
+           "policy_probability", "tag_policy"]
 
 MEMBERS = ("seed1", "seed2")
 """The independent policies shipped beside the default one (v2's recipe, other seeds)."""
