@@ -255,13 +255,15 @@ def print_intervals(ids: Sequence[int], point: np.ndarray, post: Posterior,
                     ) -> None:
     head = ["user", "name", *[f"w_{n}" for n in sub], f"{post.level:.0%} interval"]
     head += [f"true_{n}" for n in sub] if truth else []
-    print("  ".join(f"{h:>12}" for h in [*head, "episodes", "wide"]))
+    print("  ".join(f"{h:>12}" for h in [*head, "episodes", "flags"]))
     for j, u in enumerate(ids):
         cells = [str(u), names.get(u, str(u))[:12], *[f"{x:.3f}" for x in point[j]],
                  f"[{post.lower[j, 0]:.2f}, {post.upper[j, 0]:.2f}]"]  # fmt: skip
         if truth:
             cells += [f"{x:.3f}" for x in truth.get(u, np.full(len(sub), np.nan))]
-        cells += [str(int(post.count[j])), "wide" if post.wide[j] else ""]
+        flags = ["wide"] * bool(post.wide[j])
+        flags += ["misfit"] * bool(post.misfit is not None and post.misfit[j])
+        cells += [str(int(post.count[j])), ",".join(flags)]
         print("  ".join(f"{c:>12}" for c in cells))
 
 

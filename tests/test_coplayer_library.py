@@ -113,6 +113,12 @@ def test_the_command_line_writes_the_kinds_and_refuses_a_missing_library(
     payload = json.loads((tmp_path / "a" / "recovered_weights.json").read_text())
     assert payload["summary"]["coplayers"]["assumed"] == "library"
     assert all(r["p_sampled@bot:random"] > 0.5 for r in payload["users"])
+    assert not any(r["misfit"] for r in payload["users"])
+    # Assuming heuristic bots instead, the table flags the players no w reproduces.
+    assert infer_main([*args, "--coplayers", "model", "--out", str(tmp_path / "m")]) == 0
+    assumed = json.loads((tmp_path / "m" / "recovered_weights.json").read_text())
+    assert any(r["misfit"] for r in assumed["users"])
+    assert "misfit" in capsys.readouterr().out
     bare = tmp_path / "bare.pt"
     shutil.copy(DEFAULT_POLICY, bare)
     assert infer_main(["--demos", str(demos), "--policy", str(bare), "--coplayers", "library",
