@@ -17,20 +17,18 @@ width of w_dmg.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
-from arena.atomic import atomic_write_text
 from arena.cli import dataclass_parser, option, parse_dataclass
 from arena.core import VectorArena
 from irl.amortised import AmortisedConfig, AmortisedEstimator
 from irl.ensemble import default_own_models, ensemble_models, member_files, policy_prior
+from irl.experiments.tables import mean_sd_cells, save_rows, save_table
 from irl.metrics import interval_scores
 from irl.population import DERK_POPULATION, record_population, sample_weights
 from irl.response import load_response
@@ -102,9 +100,8 @@ def table(rows: list[dict[str, Any]]) -> str:
              "|---|---|---:|---:|---:|---:|---:|"]
     for who, name in dict.fromkeys((r["players"], r["estimator"]) for r in rows):
         sel = [r for r in rows if (r["players"], r["estimator"]) == (who, name)]
-        cells = [f"{np.mean([r[k] for r in sel]):{f}} +- {np.std([r[k] for r in sel]):{f}}"
-                 for k, f in (("rho", ".3f"), ("mae", ".3f"), ("coverage", ".2f"),
-                              ("width", ".3f"))]  # fmt: skip
+        cells = mean_sd_cells(sel, (("rho", ".3f"), ("mae", ".3f"), ("coverage", ".2f"),
+                                    ("width", ".3f")))  # fmt: skip
         lines.append(f"| {who} | {name} | {len(sel)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -122,11 +119,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     for seed in args.seeds:
         rows += run_one(players, seed, args.episodes, est)
         print(table([r for r in rows if r["seed"] == seed]), flush=True)
-        atomic_write_text(out / "results.json", json.dumps(
-            {"config": asdict(args), "rows": rows}, indent=1))  # fmt: skip
-    text = table(rows)
-    atomic_write_text(out / "results.md", text + "\n")
-    print(text)
+        save_rows(out, args, rows)
+    save_table(out, table(rows))
     return 0
 
 

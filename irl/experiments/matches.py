@@ -18,20 +18,19 @@ rewritten after every run, so an interrupted experiment keeps what it finished.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from arena.atomic import atomic_write_text
 from arena.cli import dataclass_parser, option, parse_dataclass
 from arena.core import VectorArena
 from irl.amortised import Posterior
+from irl.experiments.tables import mean_sd_cells, save_rows, save_table
 from irl.gradient import IRLConfig, solve_population
 from irl.match_gradient import solve_matches
 from irl.match_model import MatchConfig, infer_matches
@@ -147,11 +146,9 @@ def table(rows: list[dict[str, Any]]) -> str:
         models = [m for m in ("default", "match_model", "gradient_bots", "gradient_matches")
                   if m in sel[0]]
         for model in models:
-            cells = []
-            for key, fmt in (("rho", ".3f"), ("mae", ".3f"), ("coverage", ".2f"),
-                             ("width", ".3f"), ("seconds", ".0f")):  # fmt: skip
-                v = np.array([r[model].get(key, np.nan) for r in sel])
-                cells.append("" if np.all(np.isnan(v)) else f"{v.mean():{fmt}} +- {v.std():{fmt}}")
+            cells = mean_sd_cells([r[model] for r in sel], (
+                ("rho", ".3f"), ("mae", ".3f"), ("coverage", ".2f"), ("width", ".3f"),
+                ("seconds", ".0f")))  # fmt: skip
             lines.append(f"| {pop} | {lineup} | {model.replace('_', ' ')} | {len(sel)} | "
                          + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -183,11 +180,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 r = rows[-1]["match_model"]
                 print(f"{pop} {lineup} seed {seed}: MAE {r['mae']:.3f} coverage "
                       f"{r['coverage']:.2f} ({r['seconds']:.0f} s)", flush=True)
-                atomic_write_text(out / "results.json", json.dumps(
-                    {"config": asdict(args), "rows": rows}, indent=1))  # fmt: skip
-    text = table(rows)
-    atomic_write_text(out / "results.md", text + "\n")
-    print(text)
+                save_rows(out, args, rows)
+    save_table(out, table(rows))
     return 0
 
 

@@ -15,20 +15,19 @@ are the very policy the IRL uses (the best case).
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from arena.atomic import atomic_write_text
 from arena.cli import dataclass_parser, option, parse_dataclass
 from arena.core import VectorArena
 from irl.amortised import Posterior
 from irl.coplayers import coplayer_probability
+from irl.experiments.tables import mean_sd_cells, save_rows, save_table
 from irl.matches import deal, play_matches
 from irl.metrics import interval_scores
 from irl.players import infer_weights
@@ -114,10 +113,7 @@ def table(rows: list[dict[str, Any]]) -> str:
     for world in dict.fromkeys(r["world"] for r in rows):
         sel = [r for r in rows if r["world"] == world]
         for model in ("assume heuristic bots", "library"):
-            cells = []
-            for key, fmt in keys:
-                v = np.array([r[model].get(key, np.nan) for r in sel])
-                cells.append("" if np.all(np.isnan(v)) else f"{v.mean():{fmt}} +- {v.std():{fmt}}")
+            cells = mean_sd_cells([r[model] for r in sel], keys)
             lines.append(f"| {world} | {model} | {len(sel)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -136,11 +132,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             lib = rows[-1]["library"]
             print(f"{world} seed {seed}: library MAE {lib['mae']:.3f} coverage "
                   f"{lib['coverage']:.2f} p(true kind) {lib['p_true_kind']:.2f}", flush=True)
-            atomic_write_text(out / "results.json", json.dumps(
-                {"config": asdict(args), "rows": rows}, indent=1))  # fmt: skip
-    text = table(rows)
-    atomic_write_text(out / "results.md", text + "\n")
-    print(text)
+            save_rows(out, args, rows)
+    save_table(out, table(rows))
     return 0
 
 
