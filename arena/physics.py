@@ -111,8 +111,8 @@ class PhysicsWorld:
         """Drive units at ``velocities`` (A, 6, 2) for one env step; return positions (A, 6, 2)."""
         self._velocity[:, :UNITS_PER_ARENA] = velocities
         dt, substeps = self._dt, range(self.config.physics_substeps)
-        each, step, set_fn, get_fn = lib.cpSpaceEachBody, lib.cpSpaceStep, self._set_fn, \
-            self._get_fn
+        each, step = lib.cpSpaceEachBody, lib.cpSpaceStep  # looked up once, not per arena
+        set_fn, get_fn = self._set_fn, self._get_fn
         for cp, set_data, get_data in zip(self._cp, self._set_data, self._get_data,
                                           strict=True):  # fmt: skip
             # The iterators read and write from the array's start: num is their cursor.

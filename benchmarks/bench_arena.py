@@ -75,21 +75,11 @@ def game_speed(num_arenas: int, steps: int, seed: int = 0, public_api: bool = Fa
     return steps * env.num_agents / (time.perf_counter() - start)
 
 
-def bare_physics_speed(num_arenas: int, steps: int, seed: int = 0) -> float:
-    world = PhysicsWorld(num_arenas, PAPER)
-    rng = np.random.default_rng(seed)
-    for a in range(num_arenas):
-        world.reset_arena(a, rng.uniform(-15, 15, size=(6, 2)))
-    velocities = rng.uniform(-8, 8, size=(steps, num_arenas, 6, 2))
-    start = time.perf_counter()
-    for v in velocities:
-        world.step(v)
-    return steps * num_arenas * 6 / (time.perf_counter() - start)
-
-
-def public_api_speed(num_arenas: int, steps: int, seed: int = 0) -> float:
-    """The bare loop through the public pymunk API (:class:`PublicAPIPhysics`)."""
-    world = PublicAPIPhysics(num_arenas, PAPER)
+def bare_physics_speed(num_arenas: int, steps: int, seed: int = 0,
+                       world_class: type[PhysicsWorld] = PhysicsWorld) -> float:
+    """The bare loop: velocities set, spaces stepped, positions read, through the arena's
+    physics or (``PublicAPIPhysics``) pymunk's public API."""
+    world = world_class(num_arenas, PAPER)
     rng = np.random.default_rng(seed)
     for a in range(num_arenas):
         world.reset_arena(a, rng.uniform(-15, 15, size=(6, 2)))
@@ -135,7 +125,7 @@ def main() -> None:
             game = max(game, game_speed(n, args.steps, seed=r))
             before = max(before, game_speed(n, args.steps, seed=r, public_api=True))
             bare = max(bare, bare_physics_speed(n, args.steps, seed=r))
-            api = max(api, public_api_speed(n, args.steps, seed=r))
+            api = max(api, bare_physics_speed(n, args.steps, r, PublicAPIPhysics))
         print(f"{n:>6} {game:>18,.0f} {before:>16,.0f} {game / before:>7.2f} {bare:>13,.0f} "
               f"{api:>11,.0f} {game / bare:>12.1%} {game / api:>9.1%}")
     print(f"memory: {peak_memory_per_arena() * 1024:.0f} KiB per arena (128 arenas, 150 steps)")

@@ -37,10 +37,15 @@ import numpy as np
 
 from arena.cli import dataclass_parser, parse_dataclass
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
-from irl.amortised.surrogate import group_prior
+from irl.amortised.surrogate import group_prior, group_shares
+from irl.compat import env_factory_from_config
+from irl.match_model import build_match_response
 from irl.response import DesignConfig, ResponseModel, load_response
+from irl.response.simulate import build_response, default_env_config
 from irl.shipped import DEFAULT_POLICY, response_files
 from irl.trajectories import Trajectories
+from selfplay.bots import RandomBot
+from selfplay.checkpoint import ContextualPolicy
 
 __all__ = ["COPLAYER_MODES", "KINDS", "coplayer_library", "coplayer_probability",
            "infer_unknown_coplayers", "library_files", "library_note", "simulate_library",
@@ -118,19 +123,24 @@ def use_library(mode: str, demos: Trajectories, policy_path: PathLike | None,
             and set(library_files(policy_path)) == set(KINDS))
 
 
+def level_kind(name: str) -> str:
+    """The co-player kind of a level name (``"sampled@bot:random"`` -> ``"bot:random"``;
+    empty for a level of no library)."""
+    return name.partition("@")[2].partition("#")[0]
+
+
 def kind_prior(levels: Sequence[str]) -> np.ndarray:
     """(R,) one equal share per co-player kind, split between its rationality levels."""
-    return group_prior([name.partition("@")[2].partition("#")[0] for name in levels])
+    return group_prior([level_kind(name) for name in levels])
 
 
 def coplayer_probability(post: Posterior) -> dict[str, np.ndarray]:
     """(P,) per kind: each player's posterior probability that the other units were that
     kind (the levels of one kind summed over their rationality)."""
-    kinds = [name.partition("@")[2].partition("#")[0] for name in post.levels]
+    kinds = [level_kind(name) for name in post.levels]
     if not all(kinds):
         raise ValueError(f"the posterior's levels {post.levels} are no co-player library's")
-    return {k: post.rationality[:, [i for i, n in enumerate(kinds) if n == k]].sum(axis=1)
-            for k in dict.fromkeys(kinds)}  # fmt: skip
+    return group_shares(post.rationality, kinds)
 
 
 def infer_unknown_coplayers(demos: Trajectories, policy: Any, policy_path: PathLike,
@@ -168,12 +178,6 @@ def simulate_library(policy_path: PathLike, design: DesignConfig = LIBRARY_DESIG
     """Simulate and save the models of the kinds other than heuristic bots beside the
     policy: random bots (:func:`irl.response.simulate.build_response`) and the population
     at uniform w (:func:`irl.match_model.build_match_response`), each written atomically."""
-    from irl.compat import env_factory_from_config
-    from irl.match_model import build_match_response
-    from irl.response.simulate import build_response, default_env_config
-    from selfplay.bots import RandomBot
-    from selfplay.checkpoint import ContextualPolicy
-
     policy = ContextualPolicy.load(policy_path)
     factory = env_factory_from_config(default_env_config(policy))
     if factory(1).agents_per_slot != 6:

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from irl.amortised import Posterior
-from irl.amortised.surrogate import group_prior
+from irl.amortised.surrogate import group_prior, group_shares
 from irl.response import ResponseModel, load_response
 from irl.shipped import DATA, DEFAULT_POLICY, response_files
 
@@ -74,16 +74,20 @@ def ensemble_models(own: Sequence[ResponseModel], members: dict[str, PathLike | 
     return out
 
 
+def level_policy(name: str) -> str:
+    """The policy of a level name (``"sampled#seed1"`` -> ``"seed1"``; :data:`OWN` without
+    one)."""
+    return name.rpartition("#")[2] if "#" in name else OWN
+
+
 def policy_prior(levels: Sequence[str]) -> np.ndarray:
     """(R,) one share per policy, split between its levels."""
-    return group_prior([name.rpartition("#")[2] if "#" in name else OWN for name in levels])
+    return group_prior([level_policy(name) for name in levels])
 
 
 def policy_probability(post: Posterior) -> dict[str, np.ndarray]:
     """(P,) per policy: each player's posterior probability of playing like it."""
-    names = [name.rpartition("#")[2] if "#" in name else OWN for name in post.levels]
-    return {n: post.rationality[:, [i for i, m in enumerate(names) if m == n]].sum(axis=1)
-            for n in dict.fromkeys(names)}  # fmt: skip
+    return group_shares(post.rationality, [level_policy(name) for name in post.levels])
 
 
 def default_own_models() -> list[ResponseModel]:

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
+from irl.lineup import describe
 from irl.response.model import ResponseModel
 from irl.seeds import SeedTag
 from irl.trajectories import BotPolicy, Trajectories
@@ -66,11 +67,10 @@ class MixedWorlds:
                              "co-players use the co-player library (irl.coplayers)")
         name = kinds[0][4:]
         params = dict(demos.metadata.get("bots", {}).get(name, {}))
-        from irl.lineup import describe  # the parameters a default bot records
-
-        if params != describe(BOTS[name]())[1]:
+        default = describe(BOTS[name]())[1]  # the parameters a default bot records
+        if params != default:
             raise ValueError(f"bot:{name} in the log has parameters {params}; the match model "
-                             f"plays the default one ({describe(BOTS[name]())[1]})")
+                             f"plays the default one ({default})")
         counts = np.stack([(~player[:, :2]).sum(axis=1), (~player[:, 2:]).sum(axis=1)], axis=1)
         classes, episode_class = np.unique(counts, axis=0, return_inverse=True)
         return cls(name, params, classes, episode_class.reshape(-1))

@@ -98,7 +98,8 @@ def _same_app(a: str, b: str) -> bool:
     return a.startswith("irl.experiments") and b in ("irl.experiments",
                                                      "irl.experiments.nav_plots",
                                                      "irl.experiments.nav_amortised",
-                                                     "irl.experiments.nav_airl")
+                                                     "irl.experiments.nav_airl",
+                                                     "irl.experiments.tables")
 
 
 def test_no_import_cycles_between_files() -> None:

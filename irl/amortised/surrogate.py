@@ -124,6 +124,14 @@ def group_prior(groups: Sequence[str]) -> np.ndarray:
     return np.array([1.0 / len(count) / count[g] for g in groups])
 
 
+def group_shares(rationality: np.ndarray, groups: Sequence[str]) -> dict[str, np.ndarray]:
+    """(P,) per group, in order of first appearance: each player's posterior probability of
+    the group's levels together (``rationality`` (P, R), one group name per level)."""
+    names = list(groups)
+    return {g: rationality[:, [i for i, n in enumerate(names) if n == g]].sum(axis=1)
+            for g in dict.fromkeys(names)}  # fmt: skip
+
+
 def epsilon_name(eps: float) -> str:
     return f"random{eps:g}" if eps > 0 else "sampled"
 
