@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from arena.cli import dataclass_parser, parse_dataclass
+from arena.outputs import check_output_file
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
 from irl.amortised.surrogate import group_prior, group_shares
 from irl.compat import env_factory_from_config
@@ -183,6 +184,8 @@ def simulate_library(policy_path: PathLike, design: DesignConfig = LIBRARY_DESIG
     if factory(1).agents_per_slot != 6:
         raise ValueError(f"{policy_path}: a co-player library needs the arena's six units")
     p = Path(policy_path)
+    for part in SUFFIX.values():  # every file's place, before any simulation
+        check_output_file(p.with_name(f"{p.stem}.{part}.response.npz"), "--policy's folder")
     out = []
     for kind, part in SUFFIX.items():
         if kind == "bot:random":
@@ -220,11 +223,15 @@ class LibraryOptions:
 def main(argv: Sequence[str] | None = None) -> int:
     import torch
 
-    opts = parse_dataclass(dataclass_parser(LibraryOptions, PROG, __doc__), LibraryOptions,
-                           argv)  # fmt: skip
+    parser = dataclass_parser(LibraryOptions, PROG, __doc__)
+    opts = parse_dataclass(parser, LibraryOptions, argv)
     torch.set_num_threads(1)  # small batches: one thread is faster on a shared CPU
     design = replace(LIBRARY_DESIGN, episodes=opts.episodes, grid=opts.grid, seed=opts.seed)
-    for path in simulate_library(opts.policy, design, progress=not opts.no_progress):
+    try:
+        paths = simulate_library(opts.policy, design, progress=not opts.no_progress)
+    except ValueError as exc:  # the policy's game or the files' place, before simulating
+        parser.error(str(exc))
+    for path in paths:
         print(f"wrote {path}")
     return 0
 

@@ -23,6 +23,7 @@ from irl.coplayers import (
     unknown_coplayers,
     use_library,
 )
+from irl.coplayers import main as library_main
 from irl.infer import main as infer_main
 from irl.population import record_population
 from irl.response import DesignConfig
@@ -125,3 +126,15 @@ def test_the_command_line_writes_the_kinds_and_refuses_a_missing_library(
                        "--out", str(tmp_path / "b")]) == 2
     assert "python -m irl.coplayers" in capsys.readouterr().err
     assert not (tmp_path / "b").exists()
+
+
+def test_the_library_command_refuses_a_place_it_cannot_write_before_simulating(tmp_path: Path
+                                                                                ) -> None:
+    policy = tmp_path / "p.pt"
+    shutil.copy(DEFAULT_POLICY, policy)
+    (tmp_path / "p.vs-random.response.npz").mkdir()  # a folder where a file must go
+    with pytest.raises(SystemExit) as err:
+        library_main(["--policy", str(policy), "--episodes", "2", "--grid", "2",
+                      "--no-progress"])
+    assert err.value.code == 2
+    assert not (tmp_path / "p.vs-population.response.npz").exists()
