@@ -1,19 +1,29 @@
-"""Agent steps per second of contextual PPO with v2's recipe, before and after the arena's
-direct chipmunk calls, side by side in one process.
+"""Agent steps per second of contextual PPO, this checkout against an older commit, or the
+arena's physics against pymunk's public API, side by side in interleaved runs.
 
-    python benchmarks/bench_training.py [--steps 150000] [--repeats 2]
+    python benchmarks/bench_training.py [--against REF] [--steps 150000] [--repeats 2]
+        [--threads 1 2] [-- TRAIN-ARGS ...]
 
-Trains ``crlirl-train``'s recommended recipe (``TrainConfig()``'s defaults) for ``--steps``
-learner steps into a temporary folder, alternately with the arena's physics
-(:mod:`arena.physics`) and with the same physics stepped through pymunk's public API
-(``bench_arena.PublicAPIPhysics``, the engine's loop before), and prints the best agent
-steps/s of each and their ratio. Only the physics differs: the runs are bit-identical.
+``--against REF`` (e.g. ``dbdbcd1``, the trainer before the learner's one-pass scoring)
+checks REF out into a temporary git worktree and alternates ``python -m selfplay.train``
+runs there and here, with the same arguments (``crlirl-train``'s recommended recipe unless
+TRAIN-ARGS change it) and every ``--threads`` count asked for. Each run trains ``--steps``
+learner steps into a temporary folder; the best agent steps/s of each side (wall time,
+set-up included) and their ratios to REF at the same thread count are printed, then the
+last episode return of each, which differs only by float rounding between sides.
+
+Without ``--against``, the recipe is trained in this process alternately with the arena's
+physics (:mod:`arena.physics`) and with the same physics stepped through pymunk's public API
+(``bench_arena.PublicAPIPhysics``, the engine's loop before); only the physics differs, and
+those runs are bit-identical.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -21,45 +31,106 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from bench_arena import PublicAPIPhysics  # noqa: E402
-
-import arena.core as core  # noqa: E402
-from arena.physics import PhysicsWorld  # noqa: E402
-from selfplay.train import main as train_main  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
 
 
-def steps_per_second(steps: int, public_api: bool) -> tuple[float, str]:
-    core.PhysicsWorld = PublicAPIPhysics if public_api else PhysicsWorld  # type: ignore[misc]
-    try:
-        with tempfile.TemporaryDirectory() as tmp:
-            start = time.perf_counter()
-            train_main(["--out", tmp, "--total-steps", str(steps), "--quiet",
-                        "--eval-every", "0"])
-            wall = time.perf_counter() - start
-            with open(Path(tmp) / "progress.csv") as f:
-                rows = list(csv.DictReader(f))
-            return int(rows[-1]["global_step"]) / wall, rows[-1]["episode_return"]
-    finally:
-        core.PhysicsWorld = PhysicsWorld  # type: ignore[misc]
+def _read_progress(folder: str) -> tuple[int, str]:
+    with open(Path(folder) / "progress.csv") as f:
+        rows = list(csv.DictReader(f))
+    return int(rows[-1]["global_step"]), rows[-1]["episode_return"]
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--steps", type=int, default=150_000, help="learner steps per run")
-    p.add_argument("--repeats", type=int, default=2, help="runs of each (best kept)")
-    args = p.parse_args()
+def train_command(steps: int, threads: int, extra: list[str], out: str) -> list[str]:
+    return [sys.executable, "-m", "selfplay.train", "--out", out, "--total-steps", str(steps),
+            "--quiet", "--eval-every", "0", "--threads", str(threads), *extra]
+
+
+def run_in(checkout: Path, steps: int, threads: int, extra: list[str]) -> tuple[float, str]:
+    """Train in a subprocess whose imports come from ``checkout`` (its folder is first on
+    sys.path for ``python -m``); returns agent steps/s and the last episode return."""
+    with tempfile.TemporaryDirectory() as tmp:
+        env = {**os.environ, "PYTHONPATH": str(checkout)}
+        start = time.perf_counter()
+        subprocess.run(train_command(steps, threads, extra, tmp), cwd=checkout, env=env,
+                       check=True, stdout=subprocess.DEVNULL)
+        wall = time.perf_counter() - start
+        step, ret = _read_progress(tmp)
+        return step / wall, ret
+
+
+def against(ref: str, steps: int, repeats: int, threads: list[int], extra: list[str]) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        old = Path(tmp) / "ref"
+        subprocess.run(["git", "worktree", "add", "--detach", str(old), ref], cwd=ROOT,
+                       check=True, capture_output=True)
+        try:
+            sides = {f"{ref} (reference)": old, "this checkout": ROOT}
+            best = {(s, t): 0.0 for s in sides for t in threads}
+            last: dict[tuple[str, int], str] = {}
+            for _ in range(repeats):
+                for t in threads:
+                    for side, checkout in sides.items():
+                        sps, ret = run_in(checkout, steps, t, extra)
+                        best[side, t] = max(best[side, t], sps)
+                        last[side, t] = ret
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(old)], cwd=ROOT,
+                           check=False, capture_output=True)
+    ref_side = f"{ref} (reference)"
+    for (side, t), sps in best.items():
+        print(f"{side:>24}, {t} thread(s): {sps:,.0f} agent steps/s "
+              f"({sps / best[ref_side, threads[0]]:.2f}x {ref} at {threads[0]} thread(s)); "
+              f"last episode return {last[side, t]}")
+
+
+def physics(steps: int, repeats: int) -> None:
+    from bench_arena import PublicAPIPhysics
+
+    import arena.core as core
+    from arena.physics import PhysicsWorld
+    from selfplay.train import main as train_main
+
+    def steps_per_second(public_api: bool) -> tuple[float, str]:
+        core.PhysicsWorld = PublicAPIPhysics if public_api else PhysicsWorld  # type: ignore[misc]
+        try:
+            with tempfile.TemporaryDirectory() as tmp:
+                start = time.perf_counter()
+                train_main(train_command(steps, 1, [], tmp)[3:])
+                wall = time.perf_counter() - start
+                step, ret = _read_progress(tmp)
+                return step / wall, ret
+        finally:
+            core.PhysicsWorld = PhysicsWorld  # type: ignore[misc]
+
     best = {"public API physics": 0.0, "direct physics": 0.0}
     last = {}
-    for _ in range(args.repeats):
+    for _ in range(repeats):
         for name in best:
-            sps, ret = steps_per_second(args.steps, name == "public API physics")
+            sps, ret = steps_per_second(name == "public API physics")
             best[name] = max(best[name], sps)
             last[name] = ret
     for name, sps in best.items():
         print(f"{name:>20}: {sps:,.0f} agent steps/s (wall, set-up included); last "
               f"episode return {last[name]}")
     print(f"ratio direct / public API: {best['direct physics'] / best['public API physics']:.2f}")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--against", metavar="REF", help="git commit or branch to compare with")
+    p.add_argument("--steps", type=int, default=150_000, help="learner steps per run")
+    p.add_argument("--repeats", type=int, default=2, help="runs of each (best kept)")
+    p.add_argument("--threads", type=int, nargs="+", default=[1],
+                   help="torch thread counts to run each side at (with --against)")
+    p.add_argument("train_args", nargs="*", help="after --: more selfplay.train arguments")
+    args = p.parse_args()
+    if args.against is None:
+        if args.train_args or args.threads != [1]:
+            p.error("--threads and TRAIN-ARGS need --against")
+        physics(args.steps, args.repeats)
+    else:
+        against(args.against, args.steps, args.repeats, args.threads, args.train_args)
 
 
 if __name__ == "__main__":

@@ -9,14 +9,41 @@ whose log-probabilities and entropies add up (CleanRL's MultiDiscrete PPO).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
 from torch import nn
 
 MASKED_LOGIT = -1e8  # logit given to disallowed choices: probability exactly 0 in float32
+
+
+class ChoiceGrid(NamedTuple):
+    """An action mask laid out on the (components, widest) grid of
+    :meth:`ContextualActorCritic.score_grid`, for N rows (or broadcast over any N)."""
+
+    keep: torch.Tensor | None
+    """(N, C, 1) float: 0 for a fully masked component (scored uniform), else 1; None: 1."""
+    bias: torch.Tensor
+    """(N, C, W) or (C, W) float: -inf on the padding and masked choices, else 0."""
+    blocked: torch.Tensor
+    """(N, C, W) or (C, W) bool: the padding and the masked choices."""
+
+    def rows(self, index: slice | torch.Tensor) -> ChoiceGrid:
+        """The grid of some rows (a broadcast grid is everyone's)."""
+        if self.keep is None:
+            return self
+        take = rows_of(index)
+        return ChoiceGrid(take(self.keep), take(self.bias), take(self.blocked))
+
+
+def rows_of(index: slice | torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
+    """``x -> x[index]`` along the first axis: a view for a slice, ``index_select`` for an
+    index tensor (3-5x faster than advanced indexing on CPU)."""
+    if isinstance(index, slice):
+        return lambda x: x[index]
+    return lambda x: x.index_select(0, index)
 
 
 def _mlp(sizes: Sequence[int], out_gain: float, generator: torch.Generator | None) -> nn.Module:
@@ -68,6 +95,14 @@ class ContextualActorCritic(nn.Module):
         n_in = self.obs_size + self.num_subrewards
         self.actor = _mlp([n_in, *hidden, sum(nvec)], 0.01, gen)
         self.critic = _mlp([n_in, *hidden, 1], 1.0, gen)
+        # score()'s layout: component i's choices at row i of a (components, widest) grid,
+        # read from the logits with one extra column standing for the padding.
+        width, total, cols = max(nvec), sum(nvec), []
+        for offset, size in zip(np.cumsum([0, *nvec[:-1]]), nvec, strict=True):
+            cols += [int(offset) + j if j < size else total for j in range(width)]
+        self.register_buffer("_grid", torch.tensor(cols), persistent=False)
+        self.register_buffer("_padding", torch.tensor(cols).view(len(nvec), width) == total,
+                             persistent=False)
 
     def architecture(self) -> dict[str, Any]:
         """Constructor arguments (JSON-able), used by :mod:`selfplay.checkpoint`."""
@@ -122,6 +157,79 @@ class ContextualActorCritic(nn.Module):
             p = lp.exp()
             entropy = entropy - torch.where(p > 0, p * lp, torch.zeros_like(p)).sum(-1)
         return action, logprob, entropy, self.get_value(obs, w)
+
+    def choice_grid(self, mask: torch.Tensor | None) -> ChoiceGrid:
+        """The action mask (N, sum nvec) as :meth:`score_grid` reads it; None: all allowed."""
+        padding = self._padding
+        if mask is None:
+            return ChoiceGrid(None, torch.zeros(padding.shape).masked_fill(padding, -math.inf),
+                              padding)
+        allowed = torch.cat([mask.to(torch.bool), mask.new_zeros(mask.shape[0], 1,
+                                                                 dtype=torch.bool)], -1)
+        # blocked: the masked choices and the padding (the extra column is False)
+        blocked = ~allowed.index_select(1, self._grid).view(-1, *padding.shape)
+        fully = blocked.all(-1, keepdim=True)
+        blocked = torch.where(fully, padding, blocked)
+        return ChoiceGrid((~fully).float(), torch.zeros(blocked.shape).masked_fill(
+            blocked, -math.inf), blocked)
+
+    def score(
+        self,
+        obs: torch.Tensor,
+        w: torch.Tensor,
+        action: torch.Tensor,
+        mask: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The learner's forward: (log-prob (N,), entropy (N,), value (N,)) of given actions,
+        equal to ``get_action_and_value(obs, w, action, mask)[1:]`` up to float rounding.
+        A learner that scores one batch many times builds :meth:`choice_grid` once and calls
+        :meth:`score_grid`."""
+        return self.score_grid(obs, w, action, self.choice_grid(mask))
+
+    def score_grid(
+        self, obs: torch.Tensor, w: torch.Tensor, action: torch.Tensor, choices: ChoiceGrid
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """:meth:`score` with the mask read beforehand."""
+        x = self._inputs(obs, w)
+        logp = self._grid_log_probs(x, choices)
+        chosen = logp.gather(-1, action.long().unsqueeze(-1)).squeeze(-1).sum(-1)
+        finite = logp.masked_fill(choices.blocked, 0.0)  # exp(0) * 0 = 0: no nan, no grad
+        entropy = -(finite.exp() * finite).sum((-1, -2))
+        return chosen, entropy, self.critic(x).squeeze(-1)
+
+    @torch.no_grad()
+    def sample_grid(
+        self, obs: torch.Tensor, w: torch.Tensor, choices: ChoiceGrid,
+        generator: torch.Generator | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The rollout's forward: sampled actions (N, A) int64, their log-probs and V(s, w),
+        every component drawn at once by Gumbel-max on the grid (the same distribution as
+        :meth:`get_action_and_value`'s draws, from a different stream of random numbers)."""
+        x = self._inputs(obs, w)
+        logp = self._grid_log_probs(x, choices)
+        u = torch.rand(logp.shape, generator=generator)
+        action = (logp - (-u.log()).log()).argmax(-1)
+        chosen = logp.gather(-1, action.unsqueeze(-1)).squeeze(-1).sum(-1)
+        return action, chosen, self.critic(x).squeeze(-1)
+
+    def _grid_log_probs(self, x: torch.Tensor, choices: ChoiceGrid) -> torch.Tensor:
+        """(N, components, widest) log-probabilities, -inf off the choices. All components go
+        through one log-softmax: the actor's head writes the grid directly (its weight rows
+        gathered, zero rows for the padding), and the padding and masked choices get -inf
+        (-1e8 would send every exp() down libm's slow underflow path, which costs more than
+        the softmax itself). A fully masked component is uniform, as in :meth:`log_probs`."""
+        *body, head = self.actor
+        h = x
+        for layer in body:
+            h = layer(h)
+        weight = torch.cat([head.weight, head.weight.new_zeros(1, head.weight.shape[1])])
+        bias = torch.cat([head.bias, head.bias.new_zeros(1)])
+        grid = nn.functional.linear(h, weight.index_select(0, self._grid),
+                                    bias.index_select(0, self._grid))
+        grid = grid.view(-1, *self._padding.shape)
+        if choices.keep is not None:
+            grid = grid * choices.keep
+        return torch.log_softmax(grid + choices.bias, dim=-1)
 
     @torch.no_grad()
     def act(

@@ -13,6 +13,15 @@ Differences from plain CleanRL, all needed by the protocol or the paper:
     so there is nothing to bootstrap from; with gamma = 0.91 this touches only the last steps);
   * the value loss is ``value_coef * MSE`` as in equation 9 (no extra 1/2).
 
+Speed on a CPU, where a small MLP's learner is bound by per-op overhead and slow kernels, not
+by its matrix products: the rollout draws every action component at once
+(:meth:`ContextualActorCritic.sample_grid`) and the learner scores them in one log-softmax
+(:meth:`~ContextualActorCritic.score_grid`), both with -inf masks (exp() of -1e8 takes libm's
+slow underflow path); the masks are laid out once per update, each epoch gathers its shuffled
+batch once with ``index_select`` (3-5x faster than advanced indexing) and slices
+minibatches from it; Adam is fused; per-context normalisation is three passes, not a loop.
+``torch.compile`` was measured and rejected: 119 s to compile this loss on this CPU.
+
 Reproducibility: all randomness goes through the trainer's ``torch.Generator`` (action
 sampling, minibatch shuffling), the sampler's ``np.random.Generator`` and the env's seed, so the
 same seed gives the same run on CPU for the same ``torch.get_num_threads()``.
@@ -23,7 +32,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from typing import Any
 
 import numpy as np
@@ -35,59 +44,24 @@ from arena.rollout import Rollout
 from selfplay.checkpoint import to_numpy_tree, to_torch_tree
 from selfplay.context import ContextSampler, EpisodeRecord
 from selfplay.policy import ContextualActorCritic
+from selfplay.ppo_batch import Batch, RolloutBuffer, normalise_per_context
 from selfplay.ppo_config import PRESETS, PPOConfig
 
 __all__ = ["PRESETS", "PPOConfig", "PPOTrainer"]
 
 
-def _normalise_per_context(adv: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-    """Advantages normalised to mean 0, std 1 within each archetype (argmax of w)."""
-    group = w.argmax(dim=-1)
-    out = torch.empty_like(adv)
-    for g in group.unique():
-        sel = group == g
-        a = adv[sel]
-        out[sel] = (a - a.mean()) / (a.std() + 1e-8) if a.numel() > 1 else a * 0
-    return out
+def _adam(params: Any, lr: float, eps: float) -> torch.optim.Adam:
+    """Adam, fused into one kernel where this torch has the CPU kernel (2.4+): 3x faster
+    per step than the per-parameter loop on our small networks."""
+    params = list(params)
+    try:
+        return torch.optim.Adam(params, lr=lr, eps=eps, fused=True)
+    except RuntimeError:
+        return torch.optim.Adam(params, lr=lr, eps=eps)
 
 
-@dataclass
-class _Rollout:
-    obs: torch.Tensor  # (T, L, D)
-    w: torch.Tensor  # (T, L, K)
-    mask: torch.Tensor | None  # (T, L, M) or None when every choice was allowed
-    actions: torch.Tensor  # (T, L, A)
-    logprobs: torch.Tensor  # (T, L)
-    values: torch.Tensor  # (T, L)
-    rewards: torch.Tensor  # (T, L)
-    dones: torch.Tensor  # (T, L) bool: episode ended after this step
-    active: torch.Tensor  # (T, L) bool: the transition is real
-    episodes: list[EpisodeRecord] = field(default_factory=list)
-
-
-@dataclass(frozen=True)
-class _Batch:
-    """The rollout's real transitions, flattened over (time, row)."""
-
-    obs: torch.Tensor
-    w: torch.Tensor
-    actions: torch.Tensor
-    mask: torch.Tensor | None
-    logprobs: torch.Tensor
-    values: torch.Tensor
-    advantages: torch.Tensor
-    returns: torch.Tensor
-
-    @staticmethod
-    def of_active(buf: _Rollout, advantages: torch.Tensor, returns: torch.Tensor) -> _Batch:
-        keep = buf.active.reshape(-1).nonzero().squeeze(-1)  # only real transitions
-
-        def flat(x: torch.Tensor) -> torch.Tensor:
-            return x.reshape(-1, *x.shape[2:])[keep]
-
-        return _Batch(flat(buf.obs), flat(buf.w), flat(buf.actions),
-                      None if buf.mask is None else flat(buf.mask), flat(buf.logprobs),
-                      flat(buf.values), flat(advantages), flat(returns))
+_LOSS_FIGURES = ("policy_loss", "value_loss", "entropy", "old_approx_kl", "approx_kl",
+                 "clipfrac")
 
 
 class PPOTrainer:
@@ -139,10 +113,8 @@ class PPOTrainer:
         self.rollout = Rollout(env, [(self.opponent_rows, opponent)], caller_rows=self.learner_rows)
         self.generator = torch.Generator().manual_seed(int(seed))
         c = config
-        self.actor_opt = torch.optim.Adam(policy.actor.parameters(), lr=c.actor_lr, eps=c.adam_eps)
-        self.critic_opt = torch.optim.Adam(
-            policy.critic.parameters(), lr=c.critic_lr, eps=c.adam_eps
-        )
+        self.actor_opt = _adam(policy.actor.parameters(), c.actor_lr, c.adam_eps)
+        self.critic_opt = _adam(policy.critic.parameters(), c.critic_lr, c.adam_eps)
         self.steps_per_update = c.rollout_steps * self.learner_rows.size
         self.num_updates = max(1, math.ceil(c.total_steps / self.steps_per_update))
         # global_step counts learner rows x steps, the budget of total_steps (dead units'
@@ -168,18 +140,16 @@ class PPOTrainer:
         obs = torch.as_tensor(ro.obs[rows])
         w = torch.as_tensor(self._weights[rows], dtype=torch.float32)
         m = ro.masked(rows)
-        mask = None if m is None else torch.as_tensor(m)
-        with torch.no_grad():
-            act, logp, _, value = self.policy.get_action_and_value(
-                obs, w, mask=mask, generator=self.generator)
+        choices = self.policy.choice_grid(None if m is None else torch.as_tensor(m))
+        act, logp, value = self.policy.sample_grid(obs, w, choices, self.generator)
         return act.numpy(), logp, value
 
-    def collect_rollout(self) -> _Rollout:
+    def collect_rollout(self) -> RolloutBuffer:
         """Run ``rollout_steps`` steps, recording learner transitions and finished episodes."""
         t_len, rows, ro = self.config.rollout_steps, self.learner_rows, self.rollout
         n_l, d = rows.size, self.env.observation_size
         k, m = self._weights.shape[1], ro.mask.shape[1]
-        buf = _Rollout(
+        buf = RolloutBuffer(
             obs=torch.zeros(t_len, n_l, d), w=torch.zeros(t_len, n_l, k),
             mask=torch.ones(t_len, n_l, m, dtype=torch.bool),
             actions=torch.zeros(t_len, n_l, len(self.env.action_nvec), dtype=torch.long),
@@ -220,7 +190,7 @@ class PPOTrainer:
         return buf
 
     # ---- advantages ----------------------------------------------------------------------
-    def compute_gae(self, buf: _Rollout) -> tuple[torch.Tensor, torch.Tensor]:
+    def compute_gae(self, buf: RolloutBuffer) -> tuple[torch.Tensor, torch.Tensor]:
         """GAE(lambda) advantages and returns; inactive steps and episode ends cut the trace."""
         c, rows = self.config, self.learner_rows
         with torch.no_grad():
@@ -251,22 +221,21 @@ class PPOTrainer:
                 group["lr"] = frac * lr
         return frac * c.actor_lr, frac * c.critic_lr
 
-    def optimise(self, buf: _Rollout, advantages: torch.Tensor, returns: torch.Tensor) -> dict:
+    def optimise(self, buf: RolloutBuffer, advantages: torch.Tensor, returns: torch.Tensor) -> dict:
         """N_epoch epochs of clipped-surrogate updates over shuffled minibatches."""
         c = self.config
-        batch = _Batch.of_active(buf, advantages, returns)
+        batch = Batch.of_active(buf, advantages, returns, self.policy)
         n = batch.obs.shape[0]
         if n == 0:  # every learner row was inactive for the whole rollout
             return {"num_samples": 0, "epochs": 0, "explained_variance": float("nan")}
         num_mb = max(1, n // min(c.batch_size, n))
-        names = ("policy_loss", "value_loss", "entropy", "old_approx_kl", "approx_kl", "clipfrac")
-        logs: dict[str, list[float]] = {k: [] for k in names}
+        logs: dict[str, list[float]] = {k: [] for k in _LOSS_FIGURES}
         epochs_run = 0
         for _ in range(c.num_epochs):
             epochs_run += 1
             perm = torch.randperm(n, generator=self.generator)
-            for mb in torch.tensor_split(perm, num_mb):
-                loss = self._minibatch_loss(batch, mb, logs)
+            for mb in batch.minibatches(perm, num_mb):
+                loss = self._minibatch_loss(mb, logs)
                 self._gradient_step(loss)
             if c.target_kl is not None and logs["approx_kl"][-1] > c.target_kl:
                 break
@@ -278,36 +247,32 @@ class PPOTrainer:
                    num_minibatches=num_mb)  # fmt: skip
         return out
 
-    def _minibatch_loss(self, b: _Batch, mb: torch.Tensor, logs: dict[str, list[float]]
-                        ) -> torch.Tensor:
+    def _minibatch_loss(self, b: Batch, logs: dict[str, list[float]]) -> torch.Tensor:
         """Equation 9 on one minibatch: clipped surrogate, value MSE, entropy bonus."""
         c = self.config
-        _, logp, entropy, value = self.policy.get_action_and_value(
-            b.obs[mb], b.w[mb], b.actions[mb], None if b.mask is None else b.mask[mb]
-        )
-        logratio = logp - b.logprobs[mb]
+        logp, entropy, value = self.policy.score_grid(b.obs, b.w, b.actions, b.choices)
+        logratio = logp - b.logprobs
         ratio = logratio.exp()
-        with torch.no_grad():
-            logs["old_approx_kl"].append(float((-logratio).mean()))
-            logs["approx_kl"].append(float(((ratio - 1) - logratio).mean()))
-            logs["clipfrac"].append(float(((ratio - 1).abs() > c.clip_coef).float().mean()))
-        adv = b.advantages[mb]
+        adv = b.advantages
         if c.norm_adv and c.norm_adv_per_context:
-            adv = _normalise_per_context(adv, b.w[mb])
+            adv = normalise_per_context(adv, b.w)
         elif c.norm_adv and adv.numel() > 1:
             adv = (adv - adv.mean()) / (adv.std() + 1e-8)
         pg_loss = torch.max(
             -adv * ratio, -adv * ratio.clamp(1 - c.clip_coef, 1 + c.clip_coef)
         ).mean()
-        v_err = (value - b.returns[mb]) ** 2
+        v_err = (value - b.returns) ** 2
         if c.clip_value_loss:
-            v_clip = b.values[mb] + (value - b.values[mb]).clamp(-c.clip_coef, c.clip_coef)
-            v_err = torch.max(v_err, (v_clip - b.returns[mb]) ** 2)
+            v_clip = b.values + (value - b.values).clamp(-c.clip_coef, c.clip_coef)
+            v_err = torch.max(v_err, (v_clip - b.returns) ** 2)
         v_loss = v_err.mean()
         ent = entropy.mean()
-        logs["policy_loss"].append(pg_loss.item())
-        logs["value_loss"].append(v_loss.item())
-        logs["entropy"].append(ent.item())
+        with torch.no_grad():  # one conversion to floats per minibatch, not six
+            figures = torch.stack([
+                pg_loss, v_loss, ent, (-logratio).mean(), ((ratio - 1) - logratio).mean(),
+                ((ratio - 1).abs() > c.clip_coef).float().mean()]).tolist()  # fmt: skip
+        for name, value_ in zip(_LOSS_FIGURES, figures, strict=True):
+            logs[name].append(value_)
         return pg_loss - c.entropy_coef * ent + c.value_coef * v_loss
 
     def _gradient_step(self, loss: torch.Tensor) -> None:

@@ -104,6 +104,57 @@ def test_policy_init_and_shapes() -> None:
         pol.get_value(torch.zeros(7, 11), w)
 
 
+@pytest.mark.parametrize("masked", [False, True])
+def test_learner_score_equals_per_component_scoring(masked: bool) -> None:
+    """score() (one log-softmax over a padded grid, -inf masking) gives the log-probability,
+    entropy, value and gradients of get_action_and_value's per-component path, a fully
+    masked component included (uniform in both)."""
+    pol = ContextualActorCritic(6, 2, [5, 3, 4], hidden_sizes=(16,), seed=0)
+    g = torch.Generator().manual_seed(1)
+    obs, w = torch.randn(300, 6, generator=g), torch.rand(300, 2, generator=g)
+    mask = (torch.rand(300, 12, generator=g) > 0.4) if masked else None
+    if masked:
+        mask[:, 5] = True  # every row keeps a choice of the second component ...
+        mask[:20, 5:8] = False  # ... except 20 rows, where it is fully masked
+    act, *_ = pol.get_action_and_value(obs, w, mask=mask, generator=g)
+    reference = pol.get_action_and_value(obs, w, act, mask)[1:]
+    scored = pol.score(obs, w, act, mask)
+    grads = []
+    for logp, ent, value in (reference, scored):
+        pol.zero_grad()
+        (logp.sum() + ent.sum() + value.sum()).backward(retain_graph=True)
+        grads.append([p.grad.clone() for p in pol.parameters()])
+    for ref, new in zip(reference, scored, strict=True):
+        torch.testing.assert_close(new, ref, rtol=1e-5, atol=1e-5)
+    for ref, new in zip(*grads, strict=True):
+        assert torch.isfinite(new).all()
+        torch.testing.assert_close(new, ref, rtol=1e-4, atol=1e-4)
+    if masked:  # the fully masked component is uniform over its three choices
+        torch.testing.assert_close(scored[1][:20] - reference[1][:20], torch.zeros(20))
+
+
+def test_per_context_normalisation_and_minibatches() -> None:
+    from selfplay.ppo_batch import Batch, normalise_per_context
+
+    g = torch.Generator().manual_seed(0)
+    adv = torch.randn(101, generator=g) * 5 + 3
+    group = torch.tensor([0] * 60 + [2] * 40 + [1])[torch.randperm(101, generator=g)]
+    w = torch.eye(3)[group] * 0.7 + 0.1  # archetype = argmax; group 1 has one sample
+    out = normalise_per_context(adv, w)
+    for k in range(3):
+        a = adv[group == k]
+        expect = (a - a.mean()) / (a.std() + 1e-8) if a.numel() > 1 else torch.zeros(1)
+        torch.testing.assert_close(out[group == k], expect)
+    pol = ContextualActorCritic(4, 3, [2, 3], hidden_sizes=(8,), seed=0)
+    n = 101
+    mask = torch.rand(n, 5, generator=g) > 0.3
+    batch = Batch(torch.randn(n, 4), w, torch.zeros(n, 2, dtype=torch.long), torch.randn(n),
+                   torch.randn(n), adv, torch.randn(n), pol.choice_grid(mask))
+    perm = torch.randperm(n, generator=g)
+    for mb, idx in zip(batch.minibatches(perm, 4), torch.tensor_split(perm, 4), strict=True):
+        assert torch.equal(mb.obs, batch.obs[idx]) and torch.equal(mb.returns, batch.returns[idx])
+        assert torch.equal(mb.choices.blocked, batch.choices.blocked[idx])
+
 # ---- learning -------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def trained() -> tuple[ContextualActorCritic, list[dict], VectorNavigation]:
@@ -357,3 +408,26 @@ def test_corrupt_and_mismatched_checkpoints_raise(tmp_path) -> None:
         load_policy(tmp_path / "noarch.pt")
     with pytest.raises(ValueError, match="JSON-able"):
         save_policy(tmp_path / "bad.pt", pol, {"x": object()})
+
+
+def test_rollout_sampler_draws_the_policy_distribution() -> None:
+    """sample_grid (Gumbel-max on the grid) draws each component from pi's categorical,
+    never a masked choice, and reports the log-probability score() gives the draw."""
+    pol = ContextualActorCritic(6, 2, [5, 3, 4], hidden_sizes=(16,), seed=0)
+    g = torch.Generator().manual_seed(0)
+    n = 20000
+    obs, w = torch.randn(2, 6, generator=g), torch.rand(2, 2, generator=g)
+    mask = torch.rand(2, 12, generator=g) > 0.4
+    mask[:, [0, 5, 8]] = True
+    mask[1, 5:8] = False  # row 1's second component fully masked: uniform
+    rep = (obs.repeat(n, 1), w.repeat(n, 1), mask.repeat(n, 1))
+    act, logp, value = pol.sample_grid(*rep[:2], pol.choice_grid(rep[2]), g)
+    torch.testing.assert_close(logp, pol.score(*rep[:2], act, rep[2])[0])
+    torch.testing.assert_close(value, pol.get_value(*rep[:2]))
+    probs = [lp.exp() for lp in pol.log_probs(obs, w, mask)]
+    probs[1][1] = torch.full((3,), 1 / 3)
+    for c, p in enumerate(probs):
+        for r in range(2):
+            freq = torch.bincount(act[r::2, c], minlength=p.shape[1]).float() / n
+            assert torch.all(freq[p[r] < 1e-12] == 0)  # masked choices are never drawn
+            assert (freq - p[r]).abs().max() < 0.015  # 4 sd of a frequency from 20,000 draws
