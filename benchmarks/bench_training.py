@@ -8,9 +8,11 @@ arena's physics against pymunk's public API, side by side in interleaved runs.
 checks REF out into a temporary git worktree and alternates ``python -m selfplay.train``
 runs there and here, with the same arguments (``crlirl-train``'s recommended recipe unless
 TRAIN-ARGS change it) and every ``--threads`` count asked for. Each run trains ``--steps``
-learner steps into a temporary folder; the best agent steps/s of each side (wall time,
-set-up included) and their ratios to REF at the same thread count are printed, then the
-last episode return of each, which differs only by float rounding between sides.
+learner steps into a temporary folder; the best agent steps/s of each side's training loop
+(progress.csv's clock: set-up and the final evaluation report left out, as they do not grow
+with the run) and their ratios to REF at one thread are printed, with the last episode
+return of each run (the sides differ in float rounding and, since the one-pass learner, in
+the stream of action noise).
 
 Without ``--against``, the recipe is trained in this process alternately with the arena's
 physics (:mod:`arena.physics`) and with the same physics stepped through pymunk's public API
@@ -26,7 +28,6 @@ import os
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -34,10 +35,12 @@ sys.path.insert(0, str(Path(__file__).parent))
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _read_progress(folder: str) -> tuple[int, str]:
+def _read_progress(folder: str) -> tuple[float, str]:
+    """Agent steps/s of the training loop (progress.csv's clock, which leaves out the set-up
+    and the final evaluation report) and the last episode return."""
     with open(Path(folder) / "progress.csv") as f:
         rows = list(csv.DictReader(f))
-    return int(rows[-1]["global_step"]), rows[-1]["episode_return"]
+    return int(rows[-1]["global_step"]) / float(rows[-1]["time_s"]), rows[-1]["episode_return"]
 
 
 def train_command(steps: int, threads: int, extra: list[str], out: str) -> list[str]:
@@ -50,12 +53,9 @@ def run_in(checkout: Path, steps: int, threads: int, extra: list[str]) -> tuple[
     sys.path for ``python -m``); returns agent steps/s and the last episode return."""
     with tempfile.TemporaryDirectory() as tmp:
         env = {**os.environ, "PYTHONPATH": str(checkout)}
-        start = time.perf_counter()
         subprocess.run(train_command(steps, threads, extra, tmp), cwd=checkout, env=env,
                        check=True, stdout=subprocess.DEVNULL)
-        wall = time.perf_counter() - start
-        step, ret = _read_progress(tmp)
-        return step / wall, ret
+        return _read_progress(tmp)
 
 
 def against(ref: str, steps: int, repeats: int, threads: list[int], extra: list[str]) -> None:
@@ -94,11 +94,8 @@ def physics(steps: int, repeats: int) -> None:
         core.PhysicsWorld = PublicAPIPhysics if public_api else PhysicsWorld  # type: ignore[misc]
         try:
             with tempfile.TemporaryDirectory() as tmp:
-                start = time.perf_counter()
                 train_main(train_command(steps, 1, [], tmp)[3:])
-                wall = time.perf_counter() - start
-                step, ret = _read_progress(tmp)
-                return step / wall, ret
+                return _read_progress(tmp)
         finally:
             core.PhysicsWorld = PhysicsWorld  # type: ignore[misc]
 
@@ -110,7 +107,7 @@ def physics(steps: int, repeats: int) -> None:
             best[name] = max(best[name], sps)
             last[name] = ret
     for name, sps in best.items():
-        print(f"{name:>20}: {sps:,.0f} agent steps/s (wall, set-up included); last "
+        print(f"{name:>20}: {sps:,.0f} agent steps/s (training loop); last "
               f"episode return {last[name]}")
     print(f"ratio direct / public API: {best['direct physics'] / best['public API physics']:.2f}")
 

@@ -205,12 +205,17 @@ class ContextualActorCritic(nn.Module):
         """The rollout's forward: sampled actions (N, A) int64, their log-probs and V(s, w),
         every component drawn at once by Gumbel-max on the grid (the same distribution as
         :meth:`get_action_and_value`'s draws, from a different stream of random numbers)."""
-        x = self._inputs(obs, w)
-        logp = self._grid_log_probs(x, choices)
+        logp = self.grid_log_probs(obs, w, choices)
         u = torch.rand(logp.shape, generator=generator)
         action = (logp - (-u.log()).log()).argmax(-1)
         chosen = logp.gather(-1, action.unsqueeze(-1)).squeeze(-1).sum(-1)
-        return action, chosen, self.critic(x).squeeze(-1)
+        return action, chosen, self.get_value(obs, w)
+
+    def grid_log_probs(self, obs: torch.Tensor, w: torch.Tensor, choices: ChoiceGrid
+                       ) -> torch.Tensor:
+        """:meth:`log_probs` on the (N, components, widest) grid: -inf off the choices,
+        component i's choice j at ``[:, i, j]``."""
+        return self._grid_log_probs(self._inputs(obs, w), choices)
 
     def _grid_log_probs(self, x: torch.Tensor, choices: ChoiceGrid) -> torch.Tensor:
         """(N, components, widest) log-probabilities, -inf off the choices. All components go

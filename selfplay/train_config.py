@@ -104,8 +104,10 @@ class TrainConfig:
     """Episodes per w_dmg in the final evaluation."""
     record_every: int = 0
     """Updates between rerun recordings of the learner into OUT/replays (0: off)."""
-    threads: int = 1
-    """Torch threads (1: more threads slow small MLPs on a busy machine)."""
+    threads: int = 2
+    """Torch threads (2: a 2-core machine's cores, 1.16x one thread's agent steps/s here;
+    1 where the cores are busy with other work). A run is reproducible at its own thread
+    count: the float rounding depends on it."""
     quiet: bool = False
     """No progress bar or table."""
 

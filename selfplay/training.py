@@ -303,9 +303,14 @@ def finish_run(run: Run, train_time: float) -> dict:
 
 
 def train(args: TrainConfig, on_update: UpdateHook | None = None) -> dict:
-    """Train, checkpoint, evaluate and save the policy; returns the evaluation report."""
-    run = start_run(args)
-    return finish_run(run, train_loop(run, on_update))
+    """Train, checkpoint, evaluate and save the policy; returns the evaluation report. Torch
+    runs ``args.threads`` threads meanwhile, and the caller's count again after."""
+    before = torch.get_num_threads()
+    try:
+        run = start_run(args)
+        return finish_run(run, train_loop(run, on_update))
+    finally:
+        torch.set_num_threads(before)
 
 
 def train_policy(out_dir: str | os.PathLike, seed: int = 0, **overrides: Any) -> Path:
