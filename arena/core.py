@@ -295,8 +295,8 @@ class VectorArena:
         outside = np.abs(new) > limit  # pushed past the walls' inner face by a contact
         if outside.any():
             new = np.minimum(np.maximum(new, -limit), limit)  # np.clip is slower
-            for i in np.flatnonzero(outside.any(axis=(1, 2))):
-                self.physics.set_positions(int(i), new[i])
+            moved = np.flatnonzero(outside.any(axis=(1, 2)))
+            self.physics.set_positions(moved, new[moved])
         st.pos[:, :U] = new
         vx, vy = velocity[..., 0], velocity[..., 1]
         commanded = np.sqrt(vx * vx + vy * vy) * cfg.step_seconds

@@ -63,9 +63,19 @@ class PhysicsWorld:
         self._set_fn = ffi.addressof(lib, "pmSpaceBodySetIteratorFuncBatched")
         self._get_fn = ffi.addressof(lib, "pmSpaceBodyGetIteratorFuncBatched")
         # Positions go in the same way when a clamp moves units (the static body's row
-        # stays at its own position, the origin): one batch call instead of six setters.
-        self._position = np.zeros((UNITS_PER_ARENA + 1, 2), dtype=np.float64)
-        self._position_buffer = pb.Buffer()
+        # stays at its own position, the origin, where every space puts it): one prepared
+        # batch call per arena instead of six setters or pymunk.batch's Python wrapper.
+        self._position = np.zeros((num_arenas, UNITS_PER_ARENA + 1, 2), dtype=np.float64)
+        self._pos_buffers, self._pos_data = [], []
+        for a in range(num_arenas):
+            buf = pb.Buffer()
+            buf.set_float_buf(self._position[a])
+            item = ffi.new("pmBatchedData *")
+            item.fields = pb.BodyFields.POSITION.value
+            item.floatArray = buf._float_arr
+            item.intArray = buf._int_arr
+            self._pos_buffers.append(buf)
+            self._pos_data.append(item)
         self._dt = config.step_seconds / config.physics_substeps
         self._order_checked = False
 
@@ -124,11 +134,12 @@ class PhysicsWorld:
             each(cp, get_fn, get_data)
         return self._positions[:, :UNITS_PER_ARENA].copy()
 
-    def set_positions(self, arena: int, unit_positions: np.ndarray) -> None:
-        """Move bodies (used only when a clamp had to pull a unit back inside the field)."""
-        space = self.spaces[arena]
-        assert space is not None
-        self._position[:UNITS_PER_ARENA] = unit_positions
-        self._position[UNITS_PER_ARENA] = space.static_body.position
-        self._position_buffer.set_float_buf(self._position)
-        pb.set_space_bodies(space, pb.BodyFields.POSITION, self._position_buffer)
+    def set_positions(self, arenas: np.ndarray, unit_positions: np.ndarray) -> None:
+        """Move the units of ``arenas`` to ``unit_positions`` (len(arenas), 6, 2); used only
+        when a clamp had to pull a unit back inside the field."""
+        each, set_fn = lib.cpSpaceEachBody, self._set_fn
+        for a, pos in zip(np.asarray(arenas).tolist(), unit_positions, strict=True):
+            self._position[a, :UNITS_PER_ARENA] = pos
+            data = self._pos_data[a]
+            data.floatArray.num = 0  # the iterator reads from the array's start
+            each(self._cp[a], set_fn, data)

@@ -40,9 +40,15 @@ def test_direct_stepping_equals_the_public_pymunk_api() -> None:
         v = rng.uniform(-9, 9, size=(5, 6, 2))
         got, want = direct.step(v), _public_step(public, v)
         np.testing.assert_array_equal(got, want)
-        if t == 20:  # a clamp and a dead unit on both sides
+        if t == 20:  # a clamp of two arenas and a dead unit on both sides
+            clamped = np.clip(got[[1, 3]], -5, 5)
+            direct.set_positions(np.array([1, 3]), clamped)
+            for a, pos in zip((1, 3), clamped, strict=True):  # pymunk.batch's own call
+                rows = np.vstack([pos, public.spaces[a].static_body.position])
+                buf = pb.Buffer()
+                buf.set_float_buf(rows)
+                pb.set_space_bodies(public.spaces[a], pb.BodyFields.POSITION, buf)
             for world in (direct, public):
-                world.set_positions(1, np.clip(got[1], -5, 5))
                 world.remove_unit(2, 4)
     # The positions returned are a copy: stepping again does not change them.
     before = direct.step(np.zeros((5, 6, 2)))
