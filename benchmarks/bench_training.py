@@ -32,6 +32,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 
+from bench_arena import PublicAPIPhysics  # noqa: E402
+
+import arena.core as core  # noqa: E402
+from arena.physics import PhysicsWorld  # noqa: E402
+from selfplay.train import main as train_main  # noqa: E402
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -84,12 +90,6 @@ def against(ref: str, steps: int, repeats: int, threads: list[int], extra: list[
 
 
 def physics(steps: int, repeats: int) -> None:
-    from bench_arena import PublicAPIPhysics
-
-    import arena.core as core
-    from arena.physics import PhysicsWorld
-    from selfplay.train import main as train_main
-
     def steps_per_second(public_api: bool) -> tuple[float, str]:
         core.PhysicsWorld = PublicAPIPhysics if public_api else PhysicsWorld  # type: ignore[misc]
         try:

@@ -46,6 +46,15 @@ def rows_of(index: slice | torch.Tensor) -> Callable[[torch.Tensor], torch.Tenso
     return lambda x: x.index_select(0, index)
 
 
+def _chosen_and_entropy(logp: torch.Tensor, action: torch.Tensor, choices: ChoiceGrid
+                        ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Log-probability of ``action`` (N, A) and the entropy, summed over the components of
+    grid log-probabilities (N, C, W)."""
+    chosen = logp.gather(-1, action.long().unsqueeze(-1)).squeeze(-1).sum(-1)
+    finite = logp.masked_fill(choices.blocked, 0.0)  # exp(0) * 0 = 0: no nan, no gradient
+    return chosen, -(finite.exp() * finite).sum((-1, -2))
+
+
 def _mlp(sizes: Sequence[int], out_gain: float, generator: torch.Generator | None) -> nn.Module:
     """Tanh MLP with orthogonal init: gain sqrt(2) on hidden layers, ``out_gain`` on the head."""
     layers: list[nn.Module] = []
@@ -95,7 +104,7 @@ class ContextualActorCritic(nn.Module):
         n_in = self.obs_size + self.num_subrewards
         self.actor = _mlp([n_in, *hidden, sum(nvec)], 0.01, gen)
         self.critic = _mlp([n_in, *hidden, 1], 1.0, gen)
-        # score()'s layout: component i's choices at row i of a (components, widest) grid,
+        # score_grid()'s layout: component i's choices at row i of a (components, widest) grid,
         # read from the logits with one extra column standing for the padding.
         width, total, cols = max(nvec), sum(nvec), []
         for offset, size in zip(np.cumsum([0, *nvec[:-1]]), nvec, strict=True):
@@ -143,23 +152,23 @@ class ContextualActorCritic(nn.Module):
         generator: torch.Generator | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Sample (or score a given) action: returns (action (N, A) int64, log-prob (N,),
-        entropy (N,), value (N,)). A fully masked component falls back to uniform."""
-        logps = self.log_probs(obs, w, mask)
+        entropy (N,), value (N,)). A fully masked component falls back to uniform.
+
+        The draw is Gumbel-max on every component at once, on :meth:`score_grid`'s grid:
+        the same distribution as the per-component :meth:`log_probs` that :meth:`act` and
+        IRL's float64 rollouts draw from (those stay as they were, so their episodes stay
+        bit for bit), from a different stream of random numbers."""
+        x = self._inputs(obs, w)
+        choices = self.choice_grid(mask)
+        logp = self._grid_log_probs(x, choices)
         if action is None:
-            action = torch.cat(
-                [torch.multinomial(lp.exp(), 1, generator=generator) for lp in logps], dim=-1
-            )
-        action = action.long()
-        logprob = torch.zeros(action.shape[0], dtype=logps[0].dtype, device=action.device)
-        entropy = torch.zeros_like(logprob)
-        for i, lp in enumerate(logps):
-            logprob = logprob + lp.gather(-1, action[:, i : i + 1]).squeeze(-1)
-            p = lp.exp()
-            entropy = entropy - torch.where(p > 0, p * lp, torch.zeros_like(p)).sum(-1)
-        return action, logprob, entropy, self.get_value(obs, w)
+            u = torch.rand(logp.shape, generator=generator)
+            action = (logp.detach() - (-u.log()).log()).argmax(-1)
+        chosen, entropy = _chosen_and_entropy(logp, action, choices)
+        return action.long(), chosen, entropy, self.critic(x).squeeze(-1)
 
     def choice_grid(self, mask: torch.Tensor | None) -> ChoiceGrid:
-        """The action mask (N, sum nvec) as :meth:`score_grid` reads it; None: all allowed."""
+        """The action mask (N, sum nvec) as the grid's methods read it; None: all allowed."""
         padding = self._padding
         if mask is None:
             return ChoiceGrid(None, torch.zeros(padding.shape).masked_fill(padding, -math.inf),
@@ -173,49 +182,15 @@ class ContextualActorCritic(nn.Module):
         return ChoiceGrid((~fully).float(), torch.zeros(blocked.shape).masked_fill(
             blocked, -math.inf), blocked)
 
-    def score(
-        self,
-        obs: torch.Tensor,
-        w: torch.Tensor,
-        action: torch.Tensor,
-        mask: torch.Tensor | None = None,
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The learner's forward: (log-prob (N,), entropy (N,), value (N,)) of given actions,
-        equal to ``get_action_and_value(obs, w, action, mask)[1:]`` up to float rounding.
-        A learner that scores one batch many times builds :meth:`choice_grid` once and calls
-        :meth:`score_grid`."""
-        return self.score_grid(obs, w, action, self.choice_grid(mask))
-
     def score_grid(
         self, obs: torch.Tensor, w: torch.Tensor, action: torch.Tensor, choices: ChoiceGrid
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """:meth:`score` with the mask read beforehand."""
+        """The learner's forward: (log-prob (N,), entropy (N,), value (N,)) of given actions,
+        ``get_action_and_value(obs, w, action, mask)[1:]`` with the mask laid out beforehand
+        by :meth:`choice_grid` (a learner scores one batch many times)."""
         x = self._inputs(obs, w)
-        logp = self._grid_log_probs(x, choices)
-        chosen = logp.gather(-1, action.long().unsqueeze(-1)).squeeze(-1).sum(-1)
-        finite = logp.masked_fill(choices.blocked, 0.0)  # exp(0) * 0 = 0: no nan, no grad
-        entropy = -(finite.exp() * finite).sum((-1, -2))
+        chosen, entropy = _chosen_and_entropy(self._grid_log_probs(x, choices), action, choices)
         return chosen, entropy, self.critic(x).squeeze(-1)
-
-    @torch.no_grad()
-    def sample_grid(
-        self, obs: torch.Tensor, w: torch.Tensor, choices: ChoiceGrid,
-        generator: torch.Generator | None = None,
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The rollout's forward: sampled actions (N, A) int64, their log-probs and V(s, w),
-        every component drawn at once by Gumbel-max on the grid (the same distribution as
-        :meth:`get_action_and_value`'s draws, from a different stream of random numbers)."""
-        logp = self.grid_log_probs(obs, w, choices)
-        u = torch.rand(logp.shape, generator=generator)
-        action = (logp - (-u.log()).log()).argmax(-1)
-        chosen = logp.gather(-1, action.unsqueeze(-1)).squeeze(-1).sum(-1)
-        return action, chosen, self.get_value(obs, w)
-
-    def grid_log_probs(self, obs: torch.Tensor, w: torch.Tensor, choices: ChoiceGrid
-                       ) -> torch.Tensor:
-        """:meth:`log_probs` on the (N, components, widest) grid: -inf off the choices,
-        component i's choice j at ``[:, i, j]``."""
-        return self._grid_log_probs(self._inputs(obs, w), choices)
 
     def _grid_log_probs(self, x: torch.Tensor, choices: ChoiceGrid) -> torch.Tensor:
         """(N, components, widest) log-probabilities, -inf off the choices. All components go

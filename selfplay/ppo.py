@@ -15,11 +15,12 @@ Differences from plain CleanRL, all needed by the protocol or the paper:
 
 Speed on a CPU, where a small MLP's learner is bound by per-op overhead and slow kernels, not
 by its matrix products: the rollout draws every action component at once
-(:meth:`ContextualActorCritic.sample_grid`) and the learner scores them in one log-softmax
-(:meth:`~ContextualActorCritic.score_grid`), both with -inf masks (exp() of -1e8 takes libm's
-slow underflow path); the masks are laid out once per update, each epoch gathers its shuffled
-batch once with ``index_select`` (3-5x faster than advanced indexing) and slices
-minibatches from it; Adam is fused; per-context normalisation is three passes, not a loop.
+(:meth:`ContextualActorCritic.get_action_and_value`) and the learner scores them in one
+log-softmax (:meth:`~ContextualActorCritic.score_grid`), both with -inf masks (exp() of
+-1e8 takes libm's slow underflow path); the masks are laid out once per update, each epoch
+gathers its shuffled batch once with ``index_select`` (3-5x faster than advanced indexing)
+and slices minibatches from it; Adam is fused; per-context normalisation is three passes,
+not a loop.
 ``torch.compile`` was measured and rejected: 119 s to compile this loss on this CPU.
 
 Reproducibility: all randomness goes through the trainer's ``torch.Generator`` (action
@@ -140,8 +141,10 @@ class PPOTrainer:
         obs = torch.as_tensor(ro.obs[rows])
         w = torch.as_tensor(self._weights[rows], dtype=torch.float32)
         m = ro.masked(rows)
-        choices = self.policy.choice_grid(None if m is None else torch.as_tensor(m))
-        act, logp, value = self.policy.sample_grid(obs, w, choices, self.generator)
+        mask = None if m is None else torch.as_tensor(m)
+        with torch.no_grad():
+            act, logp, _, value = self.policy.get_action_and_value(
+                obs, w, mask=mask, generator=self.generator)
         return act.numpy(), logp, value
 
     def collect_rollout(self) -> RolloutBuffer:

@@ -104,11 +104,20 @@ def test_policy_init_and_shapes() -> None:
         pol.get_value(torch.zeros(7, 11), w)
 
 
+def _per_component(pol: ContextualActorCritic, obs: torch.Tensor, w: torch.Tensor,
+                   act: torch.Tensor, mask: torch.Tensor | None) -> tuple[torch.Tensor, ...]:
+    """The reference: log-prob, entropy and value from log_probs, one component at a time."""
+    logps = pol.log_probs(obs, w, mask)
+    logp = sum(lp.gather(-1, act[:, i:i + 1]).squeeze(-1) for i, lp in enumerate(logps))
+    ent = -sum(torch.where(lp.exp() > 0, lp.exp() * lp, 0.0).sum(-1) for lp in logps)
+    return logp, ent, pol.get_value(obs, w)
+
+
 @pytest.mark.parametrize("masked", [False, True])
 def test_learner_score_equals_per_component_scoring(masked: bool) -> None:
-    """score() (one log-softmax over a padded grid, -inf masking) gives the log-probability,
-    entropy, value and gradients of get_action_and_value's per-component path, a fully
-    masked component included (uniform in both)."""
+    """get_action_and_value and score_grid (one log-softmax over a padded grid, -inf masking)
+    give the log-probability, entropy, value and gradients of log_probs' per-component path,
+    a fully masked component included (uniform in both)."""
     pol = ContextualActorCritic(6, 2, [5, 3, 4], hidden_sizes=(16,), seed=0)
     g = torch.Generator().manual_seed(1)
     obs, w = torch.randn(300, 6, generator=g), torch.rand(300, 2, generator=g)
@@ -117,8 +126,9 @@ def test_learner_score_equals_per_component_scoring(masked: bool) -> None:
         mask[:, 5] = True  # every row keeps a choice of the second component ...
         mask[:20, 5:8] = False  # ... except 20 rows, where it is fully masked
     act, *_ = pol.get_action_and_value(obs, w, mask=mask, generator=g)
-    reference = pol.get_action_and_value(obs, w, act, mask)[1:]
-    scored = pol.score(obs, w, act, mask)
+    reference = _per_component(pol, obs, w, act, mask)
+    scored = pol.score_grid(obs, w, act, pol.choice_grid(mask))
+    torch.testing.assert_close(pol.get_action_and_value(obs, w, act, mask)[1:], scored)
     grads = []
     for logp, ent, value in (reference, scored):
         pol.zero_grad()
@@ -411,8 +421,8 @@ def test_corrupt_and_mismatched_checkpoints_raise(tmp_path) -> None:
 
 
 def test_rollout_sampler_draws_the_policy_distribution() -> None:
-    """sample_grid (Gumbel-max on the grid) draws each component from pi's categorical,
-    never a masked choice, and reports the log-probability score() gives the draw."""
+    """get_action_and_value's draws (Gumbel-max on the grid) follow pi's categorical in each
+    component, never take a masked choice, and come with their log-probability and value."""
     pol = ContextualActorCritic(6, 2, [5, 3, 4], hidden_sizes=(16,), seed=0)
     g = torch.Generator().manual_seed(0)
     n = 20000
@@ -421,8 +431,8 @@ def test_rollout_sampler_draws_the_policy_distribution() -> None:
     mask[:, [0, 5, 8]] = True
     mask[1, 5:8] = False  # row 1's second component fully masked: uniform
     rep = (obs.repeat(n, 1), w.repeat(n, 1), mask.repeat(n, 1))
-    act, logp, value = pol.sample_grid(*rep[:2], pol.choice_grid(rep[2]), g)
-    torch.testing.assert_close(logp, pol.score(*rep[:2], act, rep[2])[0])
+    act, logp, _, value = pol.get_action_and_value(*rep[:2], mask=rep[2], generator=g)
+    torch.testing.assert_close(logp, _per_component(pol, *rep[:2], act, rep[2])[0])
     torch.testing.assert_close(value, pol.get_value(*rep[:2]))
     probs = [lp.exp() for lp in pol.log_probs(obs, w, mask)]
     probs[1][1] = torch.full((3,), 1 / 3)
