@@ -23,46 +23,18 @@ import sys
 import time
 
 import numpy as np
-import pymunk.batch as pb
 
 import arena.core as core
 from arena import VectorArena
-from arena.config import PAPER, ArenaConfig
-from arena.physics import UNITS_PER_ARENA, PhysicsWorld
-
-
-class PublicAPIPhysics(PhysicsWorld):
-    """The arena's physics stepped through pymunk's public API (``Space.step`` and
-    ``pymunk.batch``), as the engine did before it called chipmunk directly: the game
-    with it is the before of the game's before/after."""
-
-    def __init__(self, num_arenas: int, config: ArenaConfig) -> None:
-        super().__init__(num_arenas, config)
-        self._public_sets = []
-        for a in range(num_arenas):  # one buffer per arena over its velocity rows, made once
-            buf = pb.Buffer()
-            buf.set_float_buf(self._velocity[a])
-            self._public_sets.append(buf)
-        self._public_get = pb.Buffer()
-
-    def step(self, velocities: np.ndarray) -> np.ndarray:
-        self._velocity[:, :UNITS_PER_ARENA] = velocities
-        out = np.empty((self.num_arenas, UNITS_PER_ARENA, 2))
-        get = self._public_get
-        for a, space in enumerate(self.spaces):
-            pb.set_space_bodies(space, pb.BodyFields.VELOCITY, self._public_sets[a])
-            for _ in range(self.config.physics_substeps):
-                space.step(self._dt)
-            get.clear()
-            pb.get_space_bodies(space, pb.BodyFields.POSITION, get)
-            out[a] = np.frombuffer(get.float_buf(), dtype=np.float64, count=12).reshape(-1, 2)
-        return out
+from arena.config import PAPER
+from arena.physics import PhysicsWorld
+from arena.physics_reference import PublicPymunkWorld
 
 
 def game_speed(num_arenas: int, steps: int, seed: int = 0, public_api: bool = False) -> float:
     # The paper's set-up, as for the figures this prints in the README (its sub-rewards
     # take the engine's shortest path).
-    core.PhysicsWorld = PublicAPIPhysics if public_api else PhysicsWorld  # type: ignore[misc]
+    core.PhysicsWorld = PublicPymunkWorld if public_api else PhysicsWorld  # type: ignore[misc]
     env = VectorArena(num_arenas, PAPER, seed=seed)
     core.PhysicsWorld = PhysicsWorld  # type: ignore[misc]
     env.reset()
@@ -78,7 +50,7 @@ def game_speed(num_arenas: int, steps: int, seed: int = 0, public_api: bool = Fa
 def bare_physics_speed(num_arenas: int, steps: int, seed: int = 0,
                        world_class: type[PhysicsWorld] = PhysicsWorld) -> float:
     """The bare loop: velocities set, spaces stepped, positions read, through the arena's
-    physics or (``PublicAPIPhysics``) pymunk's public API."""
+    physics or (``PublicPymunkWorld``) pymunk's public API."""
     world = world_class(num_arenas, PAPER)
     rng = np.random.default_rng(seed)
     for a in range(num_arenas):
@@ -125,7 +97,7 @@ def main() -> None:
             game = max(game, game_speed(n, args.steps, seed=r))
             before = max(before, game_speed(n, args.steps, seed=r, public_api=True))
             bare = max(bare, bare_physics_speed(n, args.steps, seed=r))
-            api = max(api, bare_physics_speed(n, args.steps, r, PublicAPIPhysics))
+            api = max(api, bare_physics_speed(n, args.steps, r, PublicPymunkWorld))
         print(f"{n:>6} {game:>18,.0f} {before:>16,.0f} {game / before:>7.2f} {bare:>13,.0f} "
               f"{api:>11,.0f} {game / bare:>12.1%} {game / api:>9.1%}")
     print(f"memory: {peak_memory_per_arena() * 1024:.0f} KiB per arena (128 arenas, 150 steps)")

@@ -15,9 +15,9 @@ return of each run (the sides differ in float rounding and, since the one-pass l
 the stream of action noise).
 
 Without ``--against``, the recipe is trained in this process alternately with the arena's
-physics (:mod:`arena.physics`) and with the same physics stepped through pymunk's public API
-(``bench_arena.PublicAPIPhysics``, the engine's loop before); only the physics differs, and
-those runs are bit-identical.
+physics (:mod:`arena.physics`) and with the same physics built and stepped through pymunk's
+public API (:class:`arena.physics_reference.PublicPymunkWorld`, the engine's loop before);
+only the physics differs, and those runs are bit-identical.
 """
 
 from __future__ import annotations
@@ -30,13 +30,10 @@ import sys
 import tempfile
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-from bench_arena import PublicAPIPhysics  # noqa: E402
-
-import arena.core as core  # noqa: E402
-from arena.physics import PhysicsWorld  # noqa: E402
-from selfplay.train import main as train_main  # noqa: E402
+import arena.core as core
+from arena.physics import PhysicsWorld
+from arena.physics_reference import PublicPymunkWorld
+from selfplay.train import main as train_main
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -91,7 +88,7 @@ def against(ref: str, steps: int, repeats: int, threads: list[int], extra: list[
 
 def physics(steps: int, repeats: int) -> None:
     def steps_per_second(public_api: bool) -> tuple[float, str]:
-        core.PhysicsWorld = PublicAPIPhysics if public_api else PhysicsWorld  # type: ignore[misc]
+        core.PhysicsWorld = PublicPymunkWorld if public_api else PhysicsWorld  # type: ignore[misc]
         try:
             with tempfile.TemporaryDirectory() as tmp:
                 train_main(train_command(steps, 1, [], tmp)[3:])
