@@ -17,24 +17,45 @@ from irl.trajectories import EnvFactory, observation_names
 from selfplay.checkpoint import ContextualPolicy
 
 
-def env_factory_from_config(env_config: dict[str, Any]) -> EnvFactory:
-    """``n -> env`` for the environment a demos file or checkpoint names."""
-    cfg = dict(env_config)
-    kind = cfg.pop("env", "VectorArena")
-    if kind == "VectorArena":
-        arena_cfg = ArenaConfig.from_dict(cfg)
-        return lambda n: VectorArena(n, arena_cfg)
-    if kind == "VectorNavigation":
-        nav_cfg = NavConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()})
-        return lambda n: VectorNavigation(n, nav_cfg)
-    if kind == "MOGymnasiumBatch":
+@dataclasses.dataclass(frozen=True)
+class EnvFromConfig:
+    """``n -> env`` for an ``env_config`` dict, checked when made: a plain object, not a
+    closure, so that it pickles into worker processes (:mod:`irl.response.simulate`)."""
+
+    env_config: dict[str, Any]
+    parsed: Any = dataclasses.field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        cfg = dict(self.env_config)
+        kind = cfg.pop("env", "VectorArena")
+        if kind == "VectorArena":
+            parsed: Any = ArenaConfig.from_dict(cfg)
+        elif kind == "VectorNavigation":
+            parsed = NavConfig(**{k: tuple(v) if isinstance(v, list) else v
+                                  for k, v in cfg.items()})  # fmt: skip
+        elif kind == "MOGymnasiumBatch":
+            parsed = cfg
+        else:
+            raise ValueError(f"unknown environment {kind!r} in env_config (VectorArena, "
+                             "VectorNavigation or MOGymnasiumBatch)")  # fmt: skip
+        object.__setattr__(self, "parsed", parsed)
+
+    def __call__(self, n: int) -> Any:
+        if isinstance(self.parsed, ArenaConfig):
+            return VectorArena(n, self.parsed)
+        if isinstance(self.parsed, NavConfig):
+            return VectorNavigation(n, self.parsed)
         from arena.mo_gymnasium_env import MOGymnasiumBatch
 
-        return lambda n: MOGymnasiumBatch(
-            cfg["env_id"], n, max_episode_steps=cfg.get("max_steps"),
-            scale_observations=cfg.get("scale_observations", True), **cfg.get("env_kwargs", {}))
-    raise ValueError(f"unknown environment {kind!r} in env_config (VectorArena, "
-                     "VectorNavigation or MOGymnasiumBatch)")  # fmt: skip
+        cfg = self.parsed
+        return MOGymnasiumBatch(cfg["env_id"], n, max_episode_steps=cfg.get("max_steps"),
+                                scale_observations=cfg.get("scale_observations", True),
+                                **cfg.get("env_kwargs", {}))  # fmt: skip
+
+
+def env_factory_from_config(env_config: dict[str, Any]) -> EnvFactory:
+    """``n -> env`` for the environment a demos file or checkpoint names."""
+    return EnvFromConfig(dict(env_config))
 
 
 def policy_env_config(policy: ContextualPolicy) -> dict[str, Any] | None:

@@ -46,7 +46,7 @@ from arena import ArenaConfig, VectorArena
 from arena.atomic import atomic_write_text
 from arena.cli import dataclass_parser, option, parse_dataclass
 from arena.outputs import ResultFolder, check_inputs_outside, check_output_folder
-from irl.compat import check_match
+from irl.compat import check_match, env_factory_from_config
 from irl.gradient import IRLConfig
 from irl.match_model import MatchConfig, infer_matches, summary
 from irl.matches import deal, play_matches
@@ -196,7 +196,8 @@ def infer_amortised(args: DemoOptions, policy: ContextualPolicy, policy_path: st
         path = out / "response.npz"
         print(f"simulating a response model ({args.grid} x {args.design_episodes} "
               f"episodes) into {Path(args.out) / path.name}", file=sys.stderr)
-        build_response(policy, lambda n: VectorArena(n, arena),
+        factory = env_factory_from_config({"env": "VectorArena", **arena.to_dict()})
+        build_response(policy, factory,  # a plain object, so both cores can simulate
                        DesignConfig(episodes=args.design_episodes, grid=args.grid),
                        bot=HeuristicBot(), progress=not args.no_progress).save(path)
         responses = [path]

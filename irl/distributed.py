@@ -9,9 +9,7 @@ Everything here splits work that is already independent per user or per design p
 * the response model's simulation (:class:`RaySimulator`, passed to
   :func:`irl.response.build_response`): the design points are split and each shard runs
   :func:`irl.response.simulate_points`; every episode is seeded by (seed, point, episode)
-  alone. (With ``epsilon`` > 0 the random actions come from one stream per run, whose draws
-  depend on the batching, as :mod:`irl.response.rationality` says: the distribution is the same, the
-  numbers are not.)
+  alone, random actions (``epsilon`` > 0) included.
 * the amortised per-player inference (:func:`infer_posteriors`): contiguous shards of
   players, each :meth:`irl.amortised.AmortisedEstimator.infer`, which acts row by row.
 
@@ -154,8 +152,9 @@ class RaySimulator:
         policy_ref, factory_ref = ray.put(policy), ray.put(env_factory)
         design_ref, bot_ref = ray.put(design), ray.put(bot)
         task = _remote(ray, self.simulate)
-        refs = [task.remote(policy_ref, factory_ref, design_ref, [int(g) for g in p], config,
-                            bot_ref, False) for p in parts]  # fmt: skip
+        one_process = replace(config, workers=1)  # a task is one CPU of Ray's
+        refs = [task.remote(policy_ref, factory_ref, design_ref, [int(g) for g in p],
+                            one_process, bot_ref, False) for p in parts]  # fmt: skip
         results = _gather(ray, refs, f"response model on Ray, {len(points)} points", progress)
         returns = np.concatenate([r for r, _ in results], axis=0)
         return returns, int(sum(s for _, s in results))

@@ -38,18 +38,41 @@ from selfplay.policy import ContextualActorCritic
 # ---- the policy's side of a rollout ---------------------------------------------------------
 
 
+# The swap decision of an epsilon-random row draws from the row's key at counters above every
+# Gumbel counter (step * choices + j stays far below 2**63).
+_SWAP_COUNTER = np.uint64(1 << 63)
+
+
+def _uniforms(keys: np.ndarray, counters: np.ndarray) -> np.ndarray:
+    """(rows, counters) uniforms in (0, 1), hashed from (row key, counter) alone."""
+    with np.errstate(over="ignore"):
+        bits = splitmix64(keys[:, None] + splitmix64(counters)[None, :])
+    return ((bits >> np.uint64(11)).astype(np.float64) + 0.5) * (1.0 / (1 << 53))
+
+
 class SlotSeededActor:
     """A :class:`arena.protocol.Policy` for the learner rows of a rollout: Gumbel-max over the
     policy's float64 log-probabilities with noise hashed from (row key, step, choice), so a
     row's actions depend on its own key alone; or the callable itself if it is no
-    :class:`ContextualActorCritic`. Each call is the next step."""
+    :class:`ContextualActorCritic`. Each call is the next step.
+
+    An :class:`irl.response.rationality.RandomActing` policy is keyed the same way: a row
+    acts at random on a step when a uniform hashed from (row key, 2**63 + step) falls below
+    epsilon, and then takes the allowed choice of every component with the largest Gumbel
+    noise (uniform among the allowed), so rate-of-random-action models and players do not
+    depend on how their episodes are batched either."""
 
     def __init__(self, policy: PolicyLike, keys: np.ndarray, deterministic: bool) -> None:
-        module = policy.module if isinstance(policy, ContextualPolicy) else policy
+        # A RandomActing (irl.response.rationality, which builds on this module) carries
+        # its policy as ``base`` and its rate as ``epsilon``.
+        epsilon = getattr(policy, "epsilon", None) if hasattr(policy, "base") else None
+        module = policy.base if epsilon is not None else policy
+        module = module.module if isinstance(module, ContextualPolicy) else module
         self.module: ContextualActorCritic | None = None
         self.callable = policy
         if isinstance(module, ContextualActorCritic):
             self.module = copy.deepcopy(module).double().eval()
+        self.epsilon = 0.0 if epsilon is None or self.module is None else float(epsilon)
         self.keys = keys
         self.deterministic = deterministic
         self.step = 0
@@ -66,15 +89,20 @@ class SlotSeededActor:
                 None if mask is None else torch.as_tensor(mask),
             )
         logp = torch.cat(logps, dim=-1).numpy()
-        if not self.deterministic:
-            c = logp.shape[1]
+        c = logp.shape[1]
+        noise = None
+        if not self.deterministic or self.epsilon > 0:
             counter = np.uint64(step) * np.uint64(c) + np.arange(c, dtype=np.uint64)
-            with np.errstate(over="ignore"):
-                bits = splitmix64(keys[:, None] + splitmix64(counter)[None, :])
-            u = ((bits >> np.uint64(11)).astype(np.float64) + 0.5) * (1.0 / (1 << 53))
-            logp = logp - np.log(-np.log(u))
+            noise = -np.log(-np.log(_uniforms(keys, counter)))
+        score = logp if self.deterministic else logp + noise
+        if self.epsilon > 0:
+            swap = _uniforms(keys, np.array([_SWAP_COUNTER + np.uint64(step)]))[:, 0] \
+                < self.epsilon  # fmt: skip
+            if swap.any():
+                allowed = True if mask is None else np.asarray(mask, bool)[swap]
+                score[swap] = np.where(allowed, noise[swap], -np.inf)
         sizes = self.module.action_nvec
-        parts = np.split(logp, np.cumsum(sizes)[:-1], axis=1)
+        parts = np.split(score, np.cumsum(sizes)[:-1], axis=1)
         return np.stack([p.argmax(axis=1) for p in parts], axis=1).astype(np.int64)
 
 

@@ -27,6 +27,7 @@ from irl.response import (
     policy_sha256,
 )
 from irl.response.rationality import RandomActing
+from irl.rollouts import SlotSeededActor
 from irl.trajectories import env_config_dict
 from selfplay.checkpoint import save_policy
 from selfplay.policy import ContextualActorCritic
@@ -293,6 +294,39 @@ def test_random_acting_level_shares_the_policy_hash() -> None:
     assert len(np.unique(actions[:, 0])) > 1  # uniformly random, not the policy's choice
     with pytest.raises(ValueError, match="epsilon"):
         DesignConfig(epsilon=0.2, deterministic=True)
+
+
+def test_random_acting_in_a_rollout_is_keyed_per_episode() -> None:
+    """A rate model's episodes depend on their seeds alone: any split of the design gives
+    the same numbers, and the random steps come at the rate asked, uniform over the mask."""
+    env = nav_factory(1)
+    pol = ContextualActorCritic(env.observation_size, 2, env.action_nvec, seed=4)
+    with torch.no_grad():  # a policy sure of its first choices: random steps stand out
+        starts = np.cumsum([0, *env.action_nvec[:-1]])
+        pol.actor[-1].bias[torch.as_tensor(starts)] += 20.0
+    cfg = DesignConfig(episodes=6, grid=4, degree=1, epsilon=0.3, workers=1)
+    whole = build_response(pol, nav_factory, cfg, progress=False)
+    split = build_response(pol, nav_factory, replace(cfg, max_slots=5), progress=False)
+    np.testing.assert_array_equal(whole.returns, split.returns)
+    assert not np.array_equal(whole.returns, build_response(
+        pol, nav_factory, replace(cfg, epsilon=0.0), progress=False).returns)  # fmt: skip
+
+    keys = np.arange(1, 4001, dtype=np.uint64) * np.uint64(0x9E3779B97F4A7C15)
+    obs, w = np.zeros((4000, env.observation_size)), np.full((4000, 2), 0.5)
+    greedy = SlotSeededActor(pol, keys, deterministic=True)(obs, w)
+    mask = np.ones((4000, sum(env.action_nvec)), bool)
+    mask[:, 1] = False  # the second choice of the first component is never allowed
+    for eps in (0.0, 0.25, 1.0):
+        acts = SlotSeededActor(RandomActing(pol, eps), keys, deterministic=True)(obs, w, mask)
+        off = (acts != greedy).any(axis=1)
+        # A random step repeats the greedy action by chance (1/n per component), so the
+        # share of steps off the greedy action is below eps but near it.
+        assert (off.mean() == 0.0) if eps == 0 else (0.6 * eps < off.mean() <= eps), off.mean()
+        assert not np.any(acts[:, 0] == 1)
+        if eps == 1.0:  # uniform over the allowed choices of the first component
+            counts = np.bincount(acts[:, 0], minlength=env.action_nvec[0])
+            allowed = np.delete(counts, 1)
+            assert allowed.min() > 0.8 * allowed.mean(), counts
 
 
 def test_a_policy_ensemble_widens_intervals_by_the_spread_of_other_policies(

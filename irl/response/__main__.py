@@ -48,8 +48,8 @@ class ResponseOptions:
     """Hide the progress bar."""
     ray: str | None = field(default=None, metadata=option(nargs="?", const="local",
                                                           metavar="ADDRESS"))
-    """Simulate the design points as Ray tasks (pip install 'crlirl[ray]'), the same numbers
-    for --epsilon 0; ADDRESS is a cluster (auto, HOST:6379), none starts a local Ray
+    """Simulate the design points as Ray tasks (pip install 'crlirl[ray]'), the same
+    numbers; ADDRESS is a cluster (auto, HOST:6379), none starts a local Ray
     (irl.distributed)."""
 
     def __post_init__(self) -> None:

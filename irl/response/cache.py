@@ -3,8 +3,8 @@
 Experiments rerun on cached policies; their response models take a minute each to simulate
 and nothing to load. :func:`cached_response` reuses a file only if it was built for this
 policy (sha256) and env, with the same design (every :class:`irl.response.DesignConfig`
-field but ``max_slots``, which changes the speed, not the numbers); anything else rebuilds
-it and says why.
+field but ``max_slots`` and ``workers``, which change the speed, not the numbers); anything
+else rebuilds it and says why.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from irl.response.model import ResponseModel, load_response
 from irl.response.simulate import build_response
 from irl.trajectories import EnvFactory, PolicyLike, env_config_dict
 
-_SPEED_ONLY = ("max_slots",)
+_SPEED_ONLY = ("max_slots", "workers")
 
 
 def _design_of(config: DesignConfig) -> dict[str, Any]:

@@ -30,13 +30,18 @@ class DesignConfig:
     """Arena unit (0 = home_0) the policy plays; the other units are played by the bot."""
     max_slots: int = 512
     """Episodes played side by side in one batched rollout (bounds memory)."""
+    workers: int = 0
+    """Processes simulating batches side by side (0: one per usable CPU). One process plays
+    a design of at most ``max_slots`` episodes, or a policy, env or bot that cannot be
+    pickled; the numbers are the same either way."""
     deterministic: bool = False
     """Play the policy's most likely action instead of sampling."""
     epsilon: float = 0.0
     """Rate of uniformly random valid actions (:class:`irl.response.rationality.RandomActing`)."""
 
     def __post_init__(self) -> None:
-        for name, least in (("episodes", 2), ("grid", 2), ("degree", 1), ("max_slots", 1)):
+        for name, least in (("episodes", 2), ("grid", 2), ("degree", 1), ("max_slots", 1),
+                            ("workers", 0)):  # fmt: skip
             if int(getattr(self, name)) < least:
                 raise ValueError(f"DesignConfig.{name} must be >= {least}, got "
                                  f"{getattr(self, name)}")  # fmt: skip

@@ -8,9 +8,14 @@ population of such players is simulated to check it. Its state dict is the polic
 ``epsilon``; :func:`irl.response.model.policy_sha256` hashes ``base`` alone, so response models of
 one policy at several rationality levels share its hash.
 
-Its draws come from its own two generators seeded once (not per episode, unlike the
-policy's hashed Gumbel noise in :mod:`irl.trajectories`), so the numbers depend on how the
-episodes are batched; their distribution does not.
+In a rollout (:mod:`irl.rollouts`: response models, simulated populations, IRL's
+simulations) it is keyed per episode like the policy itself: which steps act at random, and
+how, is hashed from each row's own key (:class:`irl.rollouts.SlotSeededActor`), so the
+numbers do not depend on how the episodes are batched or sharded. Called on its own, as a
+plain policy, its draws come from two generators seeded once, so they depend on the
+batching; their distribution does not. (Rate models made before the keyed draws, such as
+the ``random*`` models shipped beside v2, drew that way inside rollouts too: the same
+distribution, other numbers.)
 """
 
 from __future__ import annotations

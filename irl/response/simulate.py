@@ -24,6 +24,7 @@ from irl.lineup import unit_layout, world_of
 from irl.response.design import DesignConfig, design_points
 from irl.response.model import ResponseModel, policy_sha256
 from irl.response.rationality import RandomActing
+from irl.response.workers import map_in_processes, picklable, usable_cpus
 from irl.rollouts import simulate_returns
 from irl.seeds import SeedTag
 from irl.trajectories import (
@@ -40,31 +41,57 @@ __all__ = ["build_response", "default_env_config", "simulate_points"]
 TAG_RESPONSE_EPISODE = int(SeedTag.RESPONSE_EPISODE)  # the design's episodes
 
 
+def _chunks(points: Sequence[int], config: DesignConfig) -> list[list[tuple[int, int]]]:
+    """The design's (point, episode) jobs in batches of at most ``max_slots``."""
+    jobs = [(g, e) for g in points for e in range(config.episodes)]
+    return [jobs[i:i + config.max_slots] for i in range(0, len(jobs), config.max_slots)]
+
+
+def _simulate_chunk(policy: PolicyLike, env_factory: EnvFactory, bot: BotPolicy | None,
+                    design: np.ndarray, config: DesignConfig, chunk: list[tuple[int, int]]
+                    ) -> tuple[np.ndarray, int]:
+    """Returns (len(chunk), K) and the env steps of one batched rollout of ``chunk``."""
+    env = env_factory(len(chunk))
+    seeds = [np.random.SeedSequence(config.seed, spawn_key=(g, TAG_RESPONSE_EPISODE, e))
+             for g, e in chunk]  # fmt: skip
+    res = simulate_returns(env, policy, design[[g for g, _ in chunk]],
+                           learner_rows=default_learner_rows(env, config.learner_unit),
+                           episodes=1, bot=bot, seed=seeds,
+                           deterministic=config.deterministic)  # fmt: skip
+    return res.returns[:, 0], res.env_steps * len(chunk)
+
+
 def simulate_points(policy: PolicyLike, env_factory: EnvFactory, design: np.ndarray,
                     points: Sequence[int], config: DesignConfig, bot: BotPolicy | None = None,
                     progress: bool = True) -> tuple[np.ndarray, int]:
     """Returns ((len(points), episodes, K)) and env steps of the design rows ``points``.
     Episode e of point g is seeded by (seed, g, tag, e) alone, so any split of the design
-    (``irl.distributed`` runs shards of it as Ray tasks) gives the same numbers."""
-    jobs = [(g, e) for g in points for e in range(config.episodes)]
+    gives the same numbers: batches of ``max_slots`` episodes, played by ``workers``
+    processes side by side (``irl.distributed`` runs shards of the design as Ray tasks)."""
+    chunks = _chunks(points, config)
     row = {g: i for i, g in enumerate(points)}
     returns = np.zeros((len(points), config.episodes, design.shape[1]))
-    env_steps = 0
-    bar = tqdm(total=len(jobs), desc="response model episodes", unit="ep",
+    workers = min(config.workers or usable_cpus(), len(chunks))
+    if workers > 1 and not picklable(policy, env_factory, bot):
+        workers = 1
+    bar = tqdm(total=sum(map(len, chunks)), desc="response model episodes", unit="ep",
                disable=not progress)  # fmt: skip
-    for start in range(0, len(jobs), config.max_slots):
-        chunk = jobs[start:start + config.max_slots]
-        env = env_factory(len(chunk))
-        seeds = [np.random.SeedSequence(config.seed, spawn_key=(g, TAG_RESPONSE_EPISODE, e))
-                 for g, e in chunk]  # fmt: skip
-        res = simulate_returns(env, policy, design[[g for g, _ in chunk]],
-                               learner_rows=default_learner_rows(env, config.learner_unit),
-                               episodes=1, bot=bot, seed=seeds,
-                               deterministic=config.deterministic)  # fmt: skip
-        for (g, e), r in zip(chunk, res.returns[:, 0], strict=True):
+    env_steps = 0
+
+    def keep(chunk: list[tuple[int, int]], result: tuple[np.ndarray, int]) -> None:
+        nonlocal env_steps
+        for (g, e), r in zip(chunk, result[0], strict=True):
             returns[row[g], e] = r
-        env_steps += res.env_steps * len(chunk)
+        env_steps += result[1]
         bar.update(len(chunk))
+
+    if workers == 1:
+        for chunk in chunks:
+            keep(chunk, _simulate_chunk(policy, env_factory, bot, design, config, chunk))
+    else:  # every batch is seeded by its own episodes: who plays it changes nothing
+        map_in_processes(_simulate_chunk, (policy, env_factory, bot, design, config),
+                         [(chunk,) for chunk in chunks], workers,
+                         lambda i, result: keep(chunks[i], result))  # fmt: skip
     bar.close()
     return returns, int(env_steps)
 
@@ -73,7 +100,8 @@ def build_response(policy: PolicyLike, env_factory: EnvFactory,
                    config: DesignConfig = DesignConfig(), bot: BotPolicy | None = None,
                    progress: bool = True, simulate: Any = None) -> ResponseModel:
     """Simulate ``config.episodes`` episodes at every design point and return the model.
-    Episodes are seeded one by one, so ``max_slots`` changes the speed, not the numbers.
+    Episodes are seeded one by one, so ``max_slots`` and ``workers`` change the speed, not
+    the numbers.
     ``simulate`` replaces :func:`simulate_points` (same arguments), e.g. with
     ``irl.distributed.RaySimulator`` to run the design on Ray."""
     probe = env_factory(1)

@@ -1,0 +1,133 @@
+"""Worker processes that simulate batches of a response model's episodes beside this one.
+
+:func:`map_in_processes` makes a list of calls of one function: this process takes calls
+from the list while ``workers - 1`` helper processes take the others, one call at a time,
+so a slow start or a slow call never leaves a core idle. ``python -m irl.response.workers``
+is one helper: it reads the function and the arguments every call shares from stdin, then
+one call after another until stdin closes, writing each result to stdout.
+
+Helpers are fresh interpreters started with ``python -m``, not ``multiprocessing``
+children: a spawned child re-imports the caller's main script, which runs a script without
+an ``if __name__ == "__main__"`` guard all over again, and a forked child of a process
+whose torch has started its threads can hang. Both ends of the pipes are this library in
+processes it started, so the pickles are its own.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import pickle
+import subprocess
+import sys
+import tempfile
+import threading
+import warnings
+from collections import deque
+from collections.abc import Callable, Sequence
+from typing import Any
+
+__all__ = ["map_in_processes", "usable_cpus"]
+
+
+def usable_cpus() -> int:
+    """CPUs this process may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def picklable(*objects: Any) -> bool:
+    """Whether ``objects`` can travel to a worker (a lambda, for one, cannot)."""
+    try:
+        pickle.dumps(objects)
+    except (pickle.PicklingError, AttributeError, TypeError):
+        return False
+    return True
+
+
+def map_in_processes(fn: Callable[..., Any], shared: tuple, calls: Sequence[tuple],
+                     workers: int, done: Callable[[int, Any], None]) -> None:
+    """``done(i, fn(*shared, *calls[i]))`` for every call, this process and ``workers - 1``
+    helpers making them. ``fn`` must be importable by name (a module-level function).
+    ``done`` runs in this process, one result at a time, in the order they finish. A helper
+    that fails hands its call back to this process and a warning shows its error output."""
+    pending = deque(range(len(calls)))
+    lock = threading.Lock()
+
+    def take() -> int | None:
+        with lock:
+            return pending.popleft() if pending else None
+
+    def helper(log: Any) -> None:
+        env = {**os.environ, "OMP_NUM_THREADS": "1"}  # one core per helper
+        root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
+        # Its stderr goes to a file, not a pipe, which could fill up and block it.
+        proc = subprocess.Popen([sys.executable, "-m", "irl.response.workers"],
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log,
+                                env=env)  # fmt: skip
+        assert proc.stdin is not None and proc.stdout is not None
+        i = None
+        try:
+            pickle.dump((fn, shared), proc.stdin)
+            while (i := take()) is not None:
+                pickle.dump(calls[i], proc.stdin)
+                proc.stdin.flush()
+                result = pickle.load(proc.stdout)  # this library's own helper's pickle
+                with lock:
+                    done(i, result)
+                i = None
+        except Exception as exc:  # noqa: BLE001 - the call goes back; the error is shown
+            if i is not None:
+                with lock:
+                    pending.appendleft(i)
+            proc.kill()
+            failure = repr(exc)
+        else:
+            failure = None
+        finally:
+            with contextlib.suppress(OSError):
+                proc.stdin.close()
+            proc.wait()
+            proc.stdout.close()
+        if failure is not None or proc.returncode != 0:
+            log.seek(0)
+            tail = log.read().decode(errors="replace")[-2000:]
+            warnings.warn(f"a simulation helper process failed ({failure or proc.returncode});"
+                          f" this process makes its calls:\n{tail}", RuntimeWarning,
+                          stacklevel=1)  # a helper thread: no caller's line to point at  # fmt: skip
+
+    with contextlib.ExitStack() as stack:
+        threads = [threading.Thread(target=helper, args=(stack.enter_context(
+            tempfile.TemporaryFile()),), daemon=True) for _ in range(workers - 1)]  # fmt: skip
+        for thread in threads:
+            thread.start()
+        while (i := take()) is not None:
+            result = fn(*shared, *calls[i])
+            with lock:
+                done(i, result)
+        for thread in threads:
+            thread.join()
+        while (i := take()) is not None:  # calls a failed helper handed back late
+            result = fn(*shared, *calls[i])
+            done(i, result)
+
+
+def _serve() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    stdin, out = sys.stdin.buffer, sys.stdout.buffer
+    fn, shared = pickle.load(stdin)  # from the process that started this one
+    while True:
+        try:
+            call = pickle.load(stdin)
+        except EOFError:
+            return
+        pickle.dump(fn(*shared, *call), out)
+        out.flush()
+
+
+if __name__ == "__main__":
+    _serve()

@@ -1,0 +1,48 @@
+"""Response models simulated by several processes (irl.response.workers): the same numbers
+as one process, and a helper that fails hands its work back instead of losing it."""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from arena.navigation import NavConfig, VectorNavigation
+from irl.compat import env_factory_from_config
+from irl.response import DesignConfig, build_response
+from irl.response.workers import map_in_processes
+from irl.trajectories import env_config_dict
+from selfplay.policy import ContextualActorCritic
+
+NAV = NavConfig(dims=2, num_goals=2, max_steps=20)
+
+
+def test_workers_give_the_numbers_of_one_process() -> None:
+    factory = env_factory_from_config(env_config_dict(VectorNavigation(1, NAV)))
+    env = factory(1)
+    pol = ContextualActorCritic(env.observation_size, 2, env.action_nvec, seed=4)
+    cfg = DesignConfig(episodes=10, grid=5, degree=1, max_slots=8, epsilon=0.2)  # 7 batches
+    one = build_response(pol, factory, replace(cfg, workers=1), progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a helper that failed would only warn
+        two = build_response(pol, factory, replace(cfg, workers=3), progress=False)
+    np.testing.assert_array_equal(one.returns, two.returns)
+    assert one.info["env_steps"] == two.info["env_steps"]
+
+
+def scaled(factor: float, x: float) -> float:
+    """A function this test module holds: helpers cannot import it, so each one fails. It
+    takes a while, so the helper's thread has taken a call before the helper fails."""
+    time.sleep(0.05)
+    return factor * x
+
+
+def test_a_failing_helper_hands_its_calls_back() -> None:
+    got: dict[int, float] = {}
+    with pytest.warns(RuntimeWarning, match="helper process failed"):
+        map_in_processes(scaled, (2.0,), [(float(i),) for i in range(12)], 2,
+                         lambda i, r: got.__setitem__(i, r))  # fmt: skip
+    assert got == {i: 2.0 * i for i in range(12)}
