@@ -7,6 +7,7 @@ implements the :class:`arena.protocol.BatchedEnv` interface that trainers and IR
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 
 import numpy as np
 from gymnasium.vector import AutoresetMode
@@ -134,10 +135,13 @@ class VectorArena:
 
     def reset_arenas(self, arenas: np.ndarray) -> None:
         """Start a new episode in the given arenas (their generators continue)."""
+        self._start_episodes(np.asarray(arenas, dtype=np.int64))
+
+    def _start_episodes(self, idx: np.ndarray) -> tuple[ArenaState, Situation] | None:
+        """:meth:`reset_arenas`; returns :meth:`_refresh_arenas`'s part."""
         if self._rngs is None:
             raise RuntimeError("call reset() before reset_arenas()")
         cfg, st = self.config, self.state
-        idx = np.asarray(arenas, dtype=np.int64)
         units = np.stack([self._spawn(self._rngs[i]) for i in idx]) if idx.size else None
         st.pos[idx, :U] = units
         st.pos[idx, U:] = [[-cfg.statue_offset] * 2, [cfg.statue_offset] * 2]
@@ -152,7 +156,46 @@ class VectorArena:
         for k, i in enumerate(idx):
             self.physics.reset_arena(int(i), units[k])
         self._ended[idx] = False
-        self._refresh_geometry()
+        return self._refresh_arenas(idx)
+
+    def _refresh_arenas(self, idx: np.ndarray) -> tuple[ArenaState, Situation] | None:
+        """The situation of the arenas ``idx`` after they changed, the others' kept; returns
+        their state and situation alone (None when ``idx`` is every arena)."""
+        if self._sit is None or idx.size == self.num_arenas:
+            self._refresh_geometry()
+            return None
+        st, cfg = self.state, self.config
+        part = st.take(idx)
+        geo = geometry(part)
+        can_focus = focusable(part, geo, cfg)
+        update_focus(part, can_focus, None)
+        st.focus[idx] = part.focus
+        sit = Situation.of(part, cfg, geo, can_focus)
+        self._sit.put(idx, sit)
+        return part, sit
+
+    def _rows_of(self, arenas: np.ndarray) -> np.ndarray:
+        return (arenas[:, None] * U + np.arange(U)).reshape(-1)
+
+    def reset_slots(self, slots: np.ndarray, seeds: Sequence[np.random.SeedSequence]
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """A new episode in arenas ``slots`` only, arena ``slots[i]`` seeded by ``seeds[i]``
+        as ``reset`` seeds it (the same episode bit for bit); returns the observations
+        (len(slots) * 6, 64) and action masks of their rows, arena by arena."""
+        idx = np.asarray(slots, np.int64).reshape(-1)
+        if self._rngs is None:
+            raise RuntimeError("call reset() before reset_slots()")
+        if idx.size and (idx.min() < 0 or idx.max() >= self.num_arenas):
+            raise ValueError(f"slots: expected indices in [0, {self.num_arenas}), got {idx}")
+        if len(seeds) != idx.size or not all(isinstance(q, np.random.SeedSequence)
+                                             for q in seeds):  # fmt: skip
+            raise ValueError(f"seeds: expected {idx.size} SeedSequences, one per slot")
+        for i, q in zip(idx.tolist(), seeds, strict=True):
+            self._rngs[i] = np.random.default_rng(q)
+        part = self._start_episodes(idx)
+        if part is None:
+            return observe(self.state, self._sit, self.config), action_mask(self.state, self._sit)
+        return observe(*part, self.config), action_mask(*part)
 
     def place(self, arena: int, positions: np.ndarray | None = None,
               headings: np.ndarray | None = None, hp: np.ndarray | None = None) -> None:
@@ -349,8 +392,13 @@ class VectorArena:
             final_obs = obs.copy()
             info["final_state"] = st.copy()
             if self.autoreset:
-                self.reset_arenas(np.flatnonzero(ended))
-                obs, mask = observe(st, self._sit, self.config), action_mask(st, self._sit)
+                idx = np.flatnonzero(ended)
+                part = self._start_episodes(idx)
+                if part is None:
+                    obs, mask = observe(st, self._sit, self.config), action_mask(st, self._sit)
+                else:  # only the arenas that reset see anything new
+                    rows = self._rows_of(idx)
+                    obs[rows], mask[rows] = observe(*part, self.config), action_mask(*part)
                 episode_start = np.repeat(ended, U)
             else:
                 self._ended |= ended

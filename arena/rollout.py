@@ -92,6 +92,19 @@ class Rollout:
         self.obs = np.asarray(obs, np.float32)
         self._set_mask(mask)
 
+    def restart_slots(self, slots: np.ndarray, seeds: Sequence[np.random.SeedSequence]
+                      ) -> None:
+        """A new episode in ``slots`` only (the env's ``reset_slots``), the other slots
+        playing on; their rows' observations and masks are replaced."""
+        if self.obs is None or self.mask is None:
+            raise RuntimeError("Rollout.restart_slots before reset() or attach()")
+        obs, mask = self.env.reset_slots(slots, seeds)  # type: ignore[attr-defined]
+        per = self.env.agents_per_slot
+        rows = (np.asarray(slots, np.int64)[:, None] * per + np.arange(per)).reshape(-1)
+        self.obs[rows] = obs
+        self.mask[rows] = mask
+        self._all_allowed = bool(self.mask.all())
+
     def _set_mask(self, mask: np.ndarray) -> None:
         self.mask = np.asarray(mask, bool)
         self._all_allowed = bool(self.mask.all())

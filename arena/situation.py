@@ -55,6 +55,16 @@ class Situation:
         geo = geometry(state)
         return cls.of(state, config, geo, focusable(state, geo, config))
 
+    def put(self, arenas: np.ndarray, part: Situation) -> None:
+        """Write ``part``, the situation of the arenas ``arenas`` alone, into this one. Every
+        quantity is per arena, so it is what recomputing the whole batch would give."""
+        self.geo.rel[:, arenas] = part.geo.rel
+        for name in ("can_focus", "free", "ready"):
+            getattr(self, name)[arenas] = getattr(part, name)
+        for mine, theirs in zip((*self.at_focus, *self.facing), (*part.at_focus, *part.facing),
+                                strict=True):  # fmt: skip
+            mine[arenas] = theirs
+
     def refocus(self, state: ArenaState) -> None:
         """The units chose new foci: update where each unit's focus is."""
         self.at_focus = self.geo.at(state.focus)

@@ -46,3 +46,7 @@ class ArenaState:
 
     def copy(self) -> ArenaState:
         return ArenaState(**{k: v.copy() for k, v in self.__dict__.items()})
+
+    def take(self, arenas: np.ndarray) -> ArenaState:
+        """A copy of the arenas ``arenas`` only (in that order)."""
+        return ArenaState(**{k: v[arenas] for k, v in self.__dict__.items()})

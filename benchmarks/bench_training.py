@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import os
 import subprocess
 import sys
 import tempfile
@@ -35,7 +34,8 @@ from arena.physics import PhysicsWorld
 from arena.physics_reference import PublicPymunkWorld
 from selfplay.train import main as train_main
 
-ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).parent))
+from reference_checkout import ROOT, env_for, reference_checkout  # noqa: E402
 
 
 def _read_progress(folder: str) -> tuple[float, str]:
@@ -55,30 +55,22 @@ def run_in(checkout: Path, steps: int, threads: int, extra: list[str]) -> tuple[
     """Train in a subprocess whose imports come from ``checkout`` (its folder is first on
     sys.path for ``python -m``); returns agent steps/s and the last episode return."""
     with tempfile.TemporaryDirectory() as tmp:
-        env = {**os.environ, "PYTHONPATH": str(checkout)}
-        subprocess.run(train_command(steps, threads, extra, tmp), cwd=checkout, env=env,
-                       check=True, stdout=subprocess.DEVNULL)
+        subprocess.run(train_command(steps, threads, extra, tmp), cwd=checkout,
+                       env=env_for(checkout), check=True, stdout=subprocess.DEVNULL)
         return _read_progress(tmp)
 
 
 def against(ref: str, steps: int, repeats: int, threads: list[int], extra: list[str]) -> None:
-    with tempfile.TemporaryDirectory() as tmp:
-        old = Path(tmp) / "ref"
-        subprocess.run(["git", "worktree", "add", "--detach", str(old), ref], cwd=ROOT,
-                       check=True, capture_output=True)
-        try:
-            sides = {f"{ref} (reference)": old, "this checkout": ROOT}
-            best = {(s, t): 0.0 for s in sides for t in threads}
-            last: dict[tuple[str, int], str] = {}
-            for _ in range(repeats):
-                for t in threads:
-                    for side, checkout in sides.items():
-                        sps, ret = run_in(checkout, steps, t, extra)
-                        best[side, t] = max(best[side, t], sps)
-                        last[side, t] = ret
-        finally:
-            subprocess.run(["git", "worktree", "remove", "--force", str(old)], cwd=ROOT,
-                           check=False, capture_output=True)
+    with reference_checkout(ref) as old:
+        sides = {f"{ref} (reference)": old, "this checkout": ROOT}
+        best = {(s, t): 0.0 for s in sides for t in threads}
+        last: dict[tuple[str, int], str] = {}
+        for _ in range(repeats):
+            for t in threads:
+                for side, checkout in sides.items():
+                    sps, ret = run_in(checkout, steps, t, extra)
+                    best[side, t] = max(best[side, t], sps)
+                    last[side, t] = ret
     ref_side = f"{ref} (reference)"
     for (side, t), sps in best.items():
         print(f"{side:>24}, {t} thread(s): {sps:,.0f} agent steps/s "

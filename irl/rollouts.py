@@ -44,9 +44,10 @@ _SWAP_COUNTER = np.uint64(1 << 63)
 
 
 def _uniforms(keys: np.ndarray, counters: np.ndarray) -> np.ndarray:
-    """(rows, counters) uniforms in (0, 1), hashed from (row key, counter) alone."""
+    """(rows, m) uniforms in (0, 1), hashed from (row key, counter) alone; ``counters`` is
+    (rows, m) or (m,)."""
     with np.errstate(over="ignore"):
-        bits = splitmix64(keys[:, None] + splitmix64(counters)[None, :])
+        bits = splitmix64(keys[:, None] + splitmix64(counters))
     return ((bits >> np.uint64(11)).astype(np.float64) + 0.5) * (1.0 / (1 << 53))
 
 
@@ -60,7 +61,10 @@ class SlotSeededActor:
     acts at random on a step when a uniform hashed from (row key, 2**63 + step) falls below
     epsilon, and then takes the allowed choice of every component with the largest Gumbel
     noise (uniform among the allowed), so rate-of-random-action models and players do not
-    depend on how their episodes are batched either."""
+    depend on how their episodes are batched either.
+
+    Every row counts its own steps, so :meth:`restart` can start a new episode on some rows
+    (with new keys) while the others play on."""
 
     def __init__(self, policy: PolicyLike, keys: np.ndarray, deterministic: bool) -> None:
         # A RandomActing (irl.response.rationality, which builds on this module) carries
@@ -73,14 +77,19 @@ class SlotSeededActor:
         if isinstance(module, ContextualActorCritic):
             self.module = copy.deepcopy(module).double().eval()
         self.epsilon = 0.0 if epsilon is None or self.module is None else float(epsilon)
-        self.keys = keys
+        self.keys = np.array(keys, np.uint64)
+        self.steps = np.zeros(len(self.keys), np.uint64)
         self.deterministic = deterministic
-        self.step = 0
+
+    def restart(self, rows: np.ndarray, keys: np.ndarray) -> None:
+        """Rows ``rows`` (of this actor's) start an episode: new keys, step 0."""
+        self.keys[rows] = keys
+        self.steps[rows] = 0
 
     def __call__(self, obs: np.ndarray, w: np.ndarray, mask: np.ndarray | None = None
                  ) -> np.ndarray:
-        step, keys = self.step, self.keys
-        self.step += 1
+        steps, keys = self.steps, self.keys
+        self.steps = steps + np.uint64(1)
         if self.module is None:
             return np.asarray(self.callable(obs, w, mask), dtype=np.int64)
         with torch.no_grad():
@@ -92,12 +101,11 @@ class SlotSeededActor:
         c = logp.shape[1]
         noise = None
         if not self.deterministic or self.epsilon > 0:
-            counter = np.uint64(step) * np.uint64(c) + np.arange(c, dtype=np.uint64)
+            counter = steps[:, None] * np.uint64(c) + np.arange(c, dtype=np.uint64)
             noise = -np.log(-np.log(_uniforms(keys, counter)))
         score = logp if self.deterministic else logp + noise
         if self.epsilon > 0:
-            swap = _uniforms(keys, np.array([_SWAP_COUNTER + np.uint64(step)]))[:, 0] \
-                < self.epsilon  # fmt: skip
+            swap = _uniforms(keys, (_SWAP_COUNTER + steps)[:, None])[:, 0] < self.epsilon
             if swap.any():
                 allowed = True if mask is None else np.asarray(mask, bool)[swap]
                 score[swap] = np.where(allowed, noise[swap], -np.inf)
@@ -137,7 +145,7 @@ def _learner_rows(env: BatchedEnv, learner_rows: np.ndarray | None) -> np.ndarra
     return rows
 
 
-def _row_keys(seqs: Sequence[np.random.SeedSequence], rows: np.ndarray, per_slot: int,
+def row_keys(seqs: Sequence[np.random.SeedSequence], rows: np.ndarray, per_slot: int,
               tag: SeedTag = SeedTag.LEARNER_ACTION_NOISE) -> np.ndarray:
     """The action-noise key of each row: a stream of its own, spawned from its slot's seed
     with the key ``(*slot key, tag, unit in the slot)``, so it shares no bits with the
@@ -213,9 +221,9 @@ def _rollout(env: BatchedEnv, policy: PolicyLike, weights: np.ndarray,
     if others.size and bot is None:
         raise ValueError(f"{others.size} rows are not learner rows: give a bot policy")
     seqs = slot_seeds(seed, env.num_slots)
-    actor = SlotSeededActor(policy, _row_keys(seqs, rows, env.agents_per_slot), deterministic)
+    actor = SlotSeededActor(policy, row_keys(seqs, rows, env.agents_per_slot), deterministic)
     if others.size and hasattr(bot, "for_rows"):  # a bot with noise: key it per slot too
-        bot = bot.for_rows(_row_keys(seqs, others, env.agents_per_slot,
+        bot = bot.for_rows(row_keys(seqs, others, env.agents_per_slot,
                                           SeedTag.BOT_ACTION_NOISE))
     rollout = Rollout(env, [(rows, actor), (others, bot)])
     rollout.reset(seqs)

@@ -23,7 +23,7 @@ from arena.protocol import AUTORESET_MODE, BatchedEnv, StepBatch, check_simplex
 from arena.rollout import Rollout, RolloutStep
 from irl.lineup import unit_layout
 from irl.record.recorder import EpisodeBuffer, Game, Recorder
-from irl.rollouts import SlotSeededActor, _row_keys
+from irl.rollouts import SlotSeededActor, row_keys
 from irl.seeds import SeedTag
 from irl.trajectories import env_config_dict
 from selfplay.checkpoint import ContextualPolicy
@@ -198,9 +198,9 @@ def _play(rec: BatchRecorder, env: BatchedEnv, policy: Any, others: Any, w: np.n
             for s in range(n)]  # fmt: skip
     rows = (np.arange(n)[:, None] * per + units[None]).reshape(-1)
     rest = np.setdiff1d(np.arange(env.num_agents), rows)
-    groups = [(rows, SlotSeededActor(policy, _row_keys(seqs, rows, per), deterministic))]
+    groups = [(rows, SlotSeededActor(policy, row_keys(seqs, rows, per), deterministic))]
     if rest.size:
-        keys = _row_keys(seqs, rest, per, SeedTag.BOT_ACTION_NOISE)
+        keys = row_keys(seqs, rest, per, SeedTag.BOT_ACTION_NOISE)
         if isinstance(others, ContextualPolicy | ContextualActorCritic):
             groups.append((rest, SlotSeededActor(others, keys, False)))
         else:

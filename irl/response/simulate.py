@@ -13,13 +13,14 @@ numbers. ``python -m irl.response`` is the command line.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict
 from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
+from irl.episode_queue import can_queue, simulate_jobs
 from irl.lineup import unit_layout, world_of
 from irl.response.design import DesignConfig, design_points
 from irl.response.model import ResponseModel, policy_sha256
@@ -41,57 +42,79 @@ __all__ = ["build_response", "default_env_config", "simulate_points"]
 TAG_RESPONSE_EPISODE = int(SeedTag.RESPONSE_EPISODE)  # the design's episodes
 
 
-def _chunks(points: Sequence[int], config: DesignConfig) -> list[list[tuple[int, int]]]:
-    """The design's (point, episode) jobs in batches of at most ``max_slots``."""
-    jobs = [(g, e) for g in points for e in range(config.episodes)]
-    return [jobs[i:i + config.max_slots] for i in range(0, len(jobs), config.max_slots)]
+def _jobs(points: Sequence[int], config: DesignConfig) -> list[tuple[int, int]]:
+    return [(g, e) for g in points for e in range(config.episodes)]
+
+
+def _seeds(jobs: Sequence[tuple[int, int]], config: DesignConfig
+           ) -> list[np.random.SeedSequence]:
+    return [np.random.SeedSequence(config.seed, spawn_key=(g, TAG_RESPONSE_EPISODE, e))
+            for g, e in jobs]  # fmt: skip
+
+
+def _simulate_queue(policy: PolicyLike, env_factory: EnvFactory, bot: BotPolicy | None,
+                    design: np.ndarray, config: DesignConfig, jobs: list[tuple[int, int]],
+                    tick: Callable[[int], None] | None = None) -> tuple[np.ndarray, int]:
+    """Returns (len(jobs), K) and the slot-steps of ``jobs`` played through one queue."""
+    env = env_factory(min(config.max_slots, len(jobs)))
+    res = simulate_jobs(env, policy, design[[g for g, _ in jobs]], _seeds(jobs, config),
+                        learner_unit=config.learner_unit, bot=bot,
+                        deterministic=config.deterministic, tick=tick)  # fmt: skip
+    return res.returns[:, 0], res.env_steps * env.num_slots
 
 
 def _simulate_chunk(policy: PolicyLike, env_factory: EnvFactory, bot: BotPolicy | None,
-                    design: np.ndarray, config: DesignConfig, chunk: list[tuple[int, int]]
-                    ) -> tuple[np.ndarray, int]:
-    """Returns (len(chunk), K) and the env steps of one batched rollout of ``chunk``."""
-    env = env_factory(len(chunk))
-    seeds = [np.random.SeedSequence(config.seed, spawn_key=(g, TAG_RESPONSE_EPISODE, e))
-             for g, e in chunk]  # fmt: skip
-    res = simulate_returns(env, policy, design[[g for g, _ in chunk]],
+                    design: np.ndarray, config: DesignConfig, jobs: list[tuple[int, int]],
+                    tick: Callable[[int], None] | None = None) -> tuple[np.ndarray, int]:
+    """Returns (len(jobs), K) and the slot-steps of ``jobs`` played as one batch."""
+    env = env_factory(len(jobs))
+    res = simulate_returns(env, policy, design[[g for g, _ in jobs]],
                            learner_rows=default_learner_rows(env, config.learner_unit),
-                           episodes=1, bot=bot, seed=seeds,
+                           episodes=1, bot=bot, seed=_seeds(jobs, config),
                            deterministic=config.deterministic)  # fmt: skip
-    return res.returns[:, 0], res.env_steps * len(chunk)
+    if tick is not None:
+        tick(len(jobs))
+    return res.returns[:, 0], res.env_steps * len(jobs)
 
 
 def simulate_points(policy: PolicyLike, env_factory: EnvFactory, design: np.ndarray,
                     points: Sequence[int], config: DesignConfig, bot: BotPolicy | None = None,
                     progress: bool = True) -> tuple[np.ndarray, int]:
-    """Returns ((len(points), episodes, K)) and env steps of the design rows ``points``.
+    """Returns ((len(points), episodes, K)) and slot-steps of the design rows ``points``.
     Episode e of point g is seeded by (seed, g, tag, e) alone, so any split of the design
-    gives the same numbers: batches of ``max_slots`` episodes, played by ``workers``
-    processes side by side (``irl.distributed`` runs shards of the design as Ray tasks)."""
-    chunks = _chunks(points, config)
+    gives the same numbers (``irl.distributed`` runs shards of it as Ray tasks).
+
+    In an env that restarts single slots (the arena), every process plays its share of the
+    episodes through one queue of ``max_slots`` slots (:mod:`irl.episode_queue`: a slot
+    starts the next episode the step its learner's ends); elsewhere batches of ``max_slots``
+    episodes are dealt out. ``workers`` processes play side by side."""
+    jobs = _jobs(points, config)
     row = {g: i for i, g in enumerate(points)}
     returns = np.zeros((len(points), config.episodes, design.shape[1]))
-    workers = min(config.workers or usable_cpus(), len(chunks))
+    workers = max(1, min(config.workers or usable_cpus(), -(-len(jobs) // config.max_slots)))
     if workers > 1 and not picklable(policy, env_factory, bot):
         workers = 1
-    bar = tqdm(total=sum(map(len, chunks)), desc="response model episodes", unit="ep",
+    if can_queue(env_factory(1), bot):
+        fn, parts = _simulate_queue, [jobs[w::workers] for w in range(workers)]
+    else:
+        fn = _simulate_chunk
+        parts = [jobs[i:i + config.max_slots] for i in range(0, len(jobs), config.max_slots)]
+    bar = tqdm(total=len(jobs), desc="response model episodes", unit="ep",
                disable=not progress)  # fmt: skip
     env_steps = 0
 
-    def keep(chunk: list[tuple[int, int]], result: tuple[np.ndarray, int]) -> None:
+    def keep(i: int, result: tuple[np.ndarray, int]) -> None:
         nonlocal env_steps
-        for (g, e), r in zip(chunk, result[0], strict=True):
+        for (g, e), r in zip(parts[i], result[0], strict=True):
             returns[row[g], e] = r
         env_steps += result[1]
-        bar.update(len(chunk))
 
+    shared = (policy, env_factory, bot, design, config)
     if workers == 1:
-        for chunk in chunks:
-            keep(chunk, _simulate_chunk(policy, env_factory, bot, design, config, chunk))
-    else:  # every batch is seeded by its own episodes: who plays it changes nothing
-        map_in_processes(_simulate_chunk, (policy, env_factory, bot, design, config),
-                         [(chunk,) for chunk in chunks], workers,
-                         lambda i, result: keep(chunks[i], result))  # fmt: skip
+        for i, part in enumerate(parts):
+            keep(i, fn(*shared, part, tick=bar.update))
+    else:  # every episode is seeded by itself: who plays it changes nothing
+        map_in_processes(fn, shared, [(part,) for part in parts], workers, keep, bar.update)
     bar.close()
     return returns, int(env_steps)
 

@@ -47,11 +47,15 @@ def picklable(*objects: Any) -> bool:
 
 
 def map_in_processes(fn: Callable[..., Any], shared: tuple, calls: Sequence[tuple],
-                     workers: int, done: Callable[[int, Any], None]) -> None:
+                     workers: int, done: Callable[[int, Any], None],
+                     tick: Callable[[int], None] | None = None) -> None:
     """``done(i, fn(*shared, *calls[i]))`` for every call, this process and ``workers - 1``
     helpers making them. ``fn`` must be importable by name (a module-level function).
     ``done`` runs in this process, one result at a time, in the order they finish. A helper
-    that fails hands its call back to this process and a warning shows its error output."""
+    that fails hands its call back to this process and a warning shows its error output.
+
+    With ``tick``, ``fn`` is called with ``tick=`` a function of a count (work done so far,
+    for a progress bar): helpers stream their counts back, and ``tick`` runs here."""
     pending = deque(range(len(calls)))
     lock = threading.Lock()
 
@@ -68,20 +72,27 @@ def map_in_processes(fn: Callable[..., Any], shared: tuple, calls: Sequence[tupl
                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log,
                                 env=env)  # fmt: skip
         assert proc.stdin is not None and proc.stdout is not None
-        i = None
+        i, ticked = None, 0
         try:
-            pickle.dump((fn, shared), proc.stdin)
+            pickle.dump((fn, shared, tick is not None), proc.stdin)
             while (i := take()) is not None:
                 pickle.dump(calls[i], proc.stdin)
                 proc.stdin.flush()
-                result = pickle.load(proc.stdout)  # this library's own helper's pickle
-                with lock:
-                    done(i, result)
-                i = None
+                while True:
+                    kind, value = pickle.load(proc.stdout)  # this library's own helper's
+                    with lock:
+                        if kind == "done":
+                            done(i, value)
+                            break
+                        ticked += value
+                        tick(value)  # type: ignore[misc]
+                i, ticked = None, 0
         except Exception as exc:  # noqa: BLE001 - the call goes back; the error is shown
             if i is not None:
                 with lock:
                     pending.appendleft(i)
+                    if ticked:
+                        tick(-ticked)  # type: ignore[misc]  # the call starts over here
             proc.kill()
             failure = repr(exc)
         else:
@@ -96,21 +107,26 @@ def map_in_processes(fn: Callable[..., Any], shared: tuple, calls: Sequence[tupl
             tail = log.read().decode(errors="replace")[-2000:]
             warnings.warn(f"a simulation helper process failed ({failure or proc.returncode});"
                           f" this process makes its calls:\n{tail}", RuntimeWarning,
-                          stacklevel=1)  # a helper thread: no caller's line to point at  # fmt: skip
+                          stacklevel=1)  # fmt: skip
 
     with contextlib.ExitStack() as stack:
         threads = [threading.Thread(target=helper, args=(stack.enter_context(
             tempfile.TemporaryFile()),), daemon=True) for _ in range(workers - 1)]  # fmt: skip
         for thread in threads:
             thread.start()
+        def local_tick(n: int) -> None:
+            with lock:
+                tick(n)  # type: ignore[misc]
+
+        extra = {} if tick is None else {"tick": local_tick}
         while (i := take()) is not None:
-            result = fn(*shared, *calls[i])
+            result = fn(*shared, *calls[i], **extra)
             with lock:
                 done(i, result)
         for thread in threads:
             thread.join()
         while (i := take()) is not None:  # calls a failed helper handed back late
-            result = fn(*shared, *calls[i])
+            result = fn(*shared, *calls[i], **extra)
             done(i, result)
 
 
@@ -119,14 +135,19 @@ def _serve() -> None:
 
     torch.set_num_threads(1)
     stdin, out = sys.stdin.buffer, sys.stdout.buffer
-    fn, shared = pickle.load(stdin)  # from the process that started this one
+    fn, shared, ticks = pickle.load(stdin)  # from the process that started this one
+
+    def send(kind: str, value: Any) -> None:
+        pickle.dump((kind, value), out)
+        out.flush()
+
+    extra = {"tick": lambda n: send("tick", n)} if ticks else {}
     while True:
         try:
             call = pickle.load(stdin)
         except EOFError:
             return
-        pickle.dump(fn(*shared, *call), out)
-        out.flush()
+        send("done", fn(*shared, *call, **extra))
 
 
 if __name__ == "__main__":
