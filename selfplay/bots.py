@@ -98,19 +98,25 @@ class RandomBot:
 
 
 class KeyedRandomBot:
-    """Uniformly random allowed actions with noise hashed from (row key, step, choice)."""
+    """Uniformly random allowed actions with noise hashed from (row key, step, choice).
+    Every row counts its own steps, so :meth:`restart` starts some rows afresh."""
 
     def __init__(self, keys: np.ndarray) -> None:
-        self.keys = np.asarray(keys, np.uint64)
-        self.step = 0
+        self.keys = np.array(keys, np.uint64)
+        self.steps = np.zeros(len(self.keys), np.uint64)
+
+    def restart(self, rows: np.ndarray, keys: np.ndarray) -> None:
+        """Rows ``rows`` (of this bot's) start an episode: new keys, step 0."""
+        self.keys[rows] = keys
+        self.steps[rows] = 0
 
     def __call__(self, obs: np.ndarray, w: np.ndarray | None = None,
                  mask: np.ndarray | None = None) -> np.ndarray:
         c = int(ACTION_NVEC.sum())
-        counter = np.uint64(self.step) * np.uint64(c) + np.arange(c, dtype=np.uint64)
-        self.step += 1
+        counter = self.steps[:, None] * np.uint64(c) + np.arange(c, dtype=np.uint64)
+        self.steps = self.steps + np.uint64(1)
         with np.errstate(over="ignore"):
-            bits = splitmix64(self.keys[:, None] + splitmix64(counter)[None, :])
+            bits = splitmix64(self.keys[:, None] + splitmix64(counter))
         return _gumbel_choice(((bits >> np.uint64(11)).astype(np.float64) + 0.5) / (1 << 53),
                               mask)
 
