@@ -28,6 +28,14 @@ class PublicPymunkWorld(PhysicsWorld):
         self.spaces: list[pymunk.Space | None] = [None] * num_arenas
         self.bodies: list[list[pymunk.Body]] = [[] for _ in range(num_arenas)]
         self.unit_shapes: list[list[pymunk.Circle]] = [[] for _ in range(num_arenas)]
+        # The engine's loop before the direct calls: a buffer per arena over its velocity
+        # rows, made once, and one buffer the positions come back in.
+        self._public_sets = []
+        for a in range(num_arenas):
+            buf = pb.Buffer()
+            buf.set_float_buf(self._velocity[a])
+            self._public_sets.append(buf)
+        self._public_get = pb.Buffer()
 
     def reset_arena(self, arena: int, unit_positions: np.ndarray) -> None:
         cfg = self.config
@@ -50,20 +58,17 @@ class PublicPymunkWorld(PhysicsWorld):
         self.unit_shapes[arena][unit].filter = _GHOST
 
     def step(self, velocities: np.ndarray) -> np.ndarray:
+        self._velocity[:, :UNITS_PER_ARENA] = velocities
         out = np.empty((self.num_arenas, UNITS_PER_ARENA, 2))
+        get = self._public_get
         for a, space in enumerate(self.spaces):
             assert space is not None, "reset_arena() every arena before step()"
-            rows = np.zeros((UNITS_PER_ARENA + 1, 2))
-            rows[:UNITS_PER_ARENA] = velocities[a]
-            buf = pb.Buffer()
-            buf.set_float_buf(rows)
-            pb.set_space_bodies(space, pb.BodyFields.VELOCITY, buf)
+            pb.set_space_bodies(space, pb.BodyFields.VELOCITY, self._public_sets[a])
             for _ in range(self.config.physics_substeps):
                 space.step(self._dt)
-            get = pb.Buffer()
+            get.clear()
             pb.get_space_bodies(space, pb.BodyFields.POSITION, get)
-            flat = np.frombuffer(get.float_buf(), dtype=np.float64)
-            out[a] = flat[:UNITS_PER_ARENA * 2].reshape(-1, 2)
+            out[a] = np.frombuffer(get.float_buf(), dtype=np.float64, count=12).reshape(-1, 2)
         return out
 
     def set_positions(self, arenas: np.ndarray, unit_positions: np.ndarray) -> None:

@@ -4,7 +4,7 @@
 
 The policy plays ``--episodes`` episodes at each point of a design of weight vectors
 (:mod:`irl.response.simulate`; the defaults, 41 points x 256 episodes, are the design of the
-models shipped beside the default policy: about 2 min on a 2-core CPU). The file format is
+models shipped beside the default policy: 15-20 s on a 2-core CPU). The file format is
 :mod:`irl.response.model`'s. Every design option is a field of
 :class:`irl.response.DesignConfig`; the others are fields of :class:`ResponseOptions`.
 """
