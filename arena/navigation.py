@@ -138,6 +138,15 @@ def splitmix64(x: np.ndarray) -> np.ndarray:
         return z ^ (z >> np.uint64(31))
 
 
+def hashed_uniforms(keys: np.ndarray, counters: np.ndarray) -> np.ndarray:
+    """Uniforms in (0, 1), one per (row key, counter): ``keys`` (R,) uint64 and ``counters``
+    (R, M) or (M,) uint64 give (R, M), each a hash of its own key and counter alone (the
+    keyed action noise of IRL's rollouts and bots)."""
+    with np.errstate(over="ignore"):
+        bits = splitmix64(keys[:, None] + splitmix64(counters))
+    return ((bits >> np.uint64(11)).astype(np.float64) + 0.5) * (1.0 / (1 << 53))
+
+
 SeedLike = int | np.random.SeedSequence | Sequence[np.random.SeedSequence] | None
 
 

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from arena.navigation import splitmix64
+from arena.navigation import hashed_uniforms
 from arena.protocol import BatchedEnv, check_simplex
 from arena.rollout import Rollout
 from irl.lineup import simulated_lineup
@@ -41,14 +41,6 @@ from selfplay.policy import ContextualActorCritic
 # The swap decision of an epsilon-random row draws from the row's key at counters above every
 # Gumbel counter (step * choices + j stays far below 2**63).
 _SWAP_COUNTER = np.uint64(1 << 63)
-
-
-def _uniforms(keys: np.ndarray, counters: np.ndarray) -> np.ndarray:
-    """(rows, m) uniforms in (0, 1), hashed from (row key, counter) alone; ``counters`` is
-    (rows, m) or (m,)."""
-    with np.errstate(over="ignore"):
-        bits = splitmix64(keys[:, None] + splitmix64(counters))
-    return ((bits >> np.uint64(11)).astype(np.float64) + 0.5) * (1.0 / (1 << 53))
 
 
 class SlotSeededActor:
@@ -102,10 +94,10 @@ class SlotSeededActor:
         noise = None
         if not self.deterministic or self.epsilon > 0:
             counter = steps[:, None] * np.uint64(c) + np.arange(c, dtype=np.uint64)
-            noise = -np.log(-np.log(_uniforms(keys, counter)))
+            noise = -np.log(-np.log(hashed_uniforms(keys, counter)))
         score = logp if self.deterministic else logp + noise
         if self.epsilon > 0:
-            swap = _uniforms(keys, (_SWAP_COUNTER + steps)[:, None])[:, 0] < self.epsilon
+            swap = hashed_uniforms(keys, (_SWAP_COUNTER + steps)[:, None])[:, 0] < self.epsilon
             if swap.any():
                 allowed = True if mask is None else np.asarray(mask, bool)[swap]
                 score[swap] = np.where(allowed, noise[swap], -np.inf)
@@ -146,7 +138,7 @@ def _learner_rows(env: BatchedEnv, learner_rows: np.ndarray | None) -> np.ndarra
 
 
 def row_keys(seqs: Sequence[np.random.SeedSequence], rows: np.ndarray, per_slot: int,
-              tag: SeedTag = SeedTag.LEARNER_ACTION_NOISE) -> np.ndarray:
+             tag: SeedTag = SeedTag.LEARNER_ACTION_NOISE) -> np.ndarray:
     """The action-noise key of each row: a stream of its own, spawned from its slot's seed
     with the key ``(*slot key, tag, unit in the slot)``, so it shares no bits with the
     slot's episode (which the env draws from the slot's seed itself)."""
@@ -224,7 +216,7 @@ def _rollout(env: BatchedEnv, policy: PolicyLike, weights: np.ndarray,
     actor = SlotSeededActor(policy, row_keys(seqs, rows, env.agents_per_slot), deterministic)
     if others.size and hasattr(bot, "for_rows"):  # a bot with noise: key it per slot too
         bot = bot.for_rows(row_keys(seqs, others, env.agents_per_slot,
-                                          SeedTag.BOT_ACTION_NOISE))
+                                    SeedTag.BOT_ACTION_NOISE))
     rollout = Rollout(env, [(rows, actor), (others, bot)])
     rollout.reset(seqs)
     env.set_weights(w, rows)

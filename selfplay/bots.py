@@ -29,7 +29,7 @@ from arena.actions import (
     ROTATE_NONE,
     ROTATE_RIGHT,
 )
-from arena.navigation import splitmix64
+from arena.navigation import hashed_uniforms
 
 _ENEMY_DIST = np.array([OBSERVATION_NAMES.index(f"Enemy{i}Distance") for i in (1, 2, 3)])
 _ENEMY_ANGLE = _ENEMY_DIST + 1
@@ -115,10 +115,7 @@ class KeyedRandomBot:
         c = int(ACTION_NVEC.sum())
         counter = self.steps[:, None] * np.uint64(c) + np.arange(c, dtype=np.uint64)
         self.steps = self.steps + np.uint64(1)
-        with np.errstate(over="ignore"):
-            bits = splitmix64(self.keys[:, None] + splitmix64(counter))
-        return _gumbel_choice(((bits >> np.uint64(11)).astype(np.float64) + 0.5) / (1 << 53),
-                              mask)
+        return _gumbel_choice(hashed_uniforms(self.keys, counter), mask)
 
 
 def _gumbel_choice(noise: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
