@@ -3,6 +3,7 @@ as one process, and a helper that fails hands its work back instead of losing it
 
 from __future__ import annotations
 
+import os
 import time
 import warnings
 from dataclasses import replace
@@ -31,6 +32,17 @@ def test_workers_give_the_numbers_of_one_process() -> None:
         two = build_response(pol, factory, replace(cfg, workers=3), progress=False)
     np.testing.assert_array_equal(one.returns, two.returns)
     assert one.info["env_steps"] == two.info["env_steps"]
+
+
+def test_what_a_helper_prints_does_not_break_its_results() -> None:
+    """Output on a helper's stdout, even from a child process it starts, goes elsewhere: the
+    calls take a while, so the helper makes some of them."""
+    got: dict[int, object] = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a broken stream would only warn
+        map_in_processes(os.system, (), [("echo printed; sleep 0.3",)] * 6, 2,
+                         lambda i, r: got.__setitem__(i, r))  # fmt: skip
+    assert got == {i: 0 for i in range(6)}
 
 
 def scaled(factor: float, x: float) -> float:

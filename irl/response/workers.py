@@ -134,7 +134,12 @@ def _serve() -> None:
     import torch
 
     torch.set_num_threads(1)
-    stdin, out = sys.stdin.buffer, sys.stdout.buffer
+    # The results travel on a copy of stdout; stdout itself (Python's and the C library's)
+    # goes to stderr, so that nothing a call prints can break the stream.
+    out = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)
+    sys.stdout = sys.stderr
+    stdin = sys.stdin.buffer
     fn, shared, ticks = pickle.load(stdin)  # from the process that started this one
 
     def send(kind: str, value: Any) -> None:
