@@ -43,11 +43,12 @@ def test_pipeline_end_to_end(tmp_path: Path, capsys) -> None:
     assert len(airl_rows) == 5 and airl_rows[-1].split(",")[1] == str(4 * 8 * 150)
     assert len((out / "skl_per_user.csv").read_text().splitlines()) == 1 + 2 * 3
     # A rerun reuses the cached policies and response models (no new files in
-    # OUT/policies, the files untouched, the same numbers).
+    # OUT/policies, the files untouched, the same numbers), here in one process where the
+    # first run had one per CPU.
     stamps = {p.name: p.stat().st_mtime_ns for p in (out / "policies").iterdir()}
     assert sorted(stamps) == ["nav5d_K2.response16.npz", "nav5d_K2_20000.pt",
                               "nav5d_K3.response16.npz", "nav5d_K3_20000.pt"]
-    assert main(["--out", str(out), *TINY, "--airl-users", "0"]) == 0
+    assert main(["--out", str(out), *TINY, "--airl-users", "0", "--workers", "1"]) == 0
     assert {p.name: p.stat().st_mtime_ns for p in (out / "policies").iterdir()} == stamps
     s2 = json.loads((out / "summary.json").read_text())
     for key in ("median_skl", "amortised_median_skl"):

@@ -4,9 +4,12 @@ as one process, and a helper that fails hands its work back instead of losing it
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import time
 import warnings
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -43,6 +46,17 @@ def test_what_a_helper_prints_does_not_break_its_results() -> None:
         map_in_processes(os.system, (), [("echo printed; sleep 0.3",)] * 6, 2,
                          lambda i, r: got.__setitem__(i, r))  # fmt: skip
     assert got == {i: 0 for i in range(6)}
+
+
+def test_a_function_of_a_main_module_reaches_the_helpers() -> None:
+    """``python -m NAME``: what NAME defines pickles as ``__main__.X``; helpers find it."""
+    here = Path(__file__).parent
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(here), str(here.parent)])}
+    run = subprocess.run([sys.executable, "-W", "error::RuntimeWarning", "-m", "workers_main"],
+                         cwd=here, env=env, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip() == str([i * i for i in range(8)])
+    assert "helper process failed" not in run.stderr
 
 
 def scaled(factor: float, x: float) -> float:

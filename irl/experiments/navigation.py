@@ -19,6 +19,8 @@ its generator's env steps (N_sim * 150 per iteration). The recovered w of cRL+IR
 trailing mean over ``--smooth`` iterations (the paper smooths over 50), and AIRL's the same
 trailing mean of its iterates, so both are judged alike. Pretraining runs ``pretrain_envs``
 tasks in parallel (64 by default; Table 1 uses one), which changes how its env steps compare.
+The K's run side by side in one process per usable CPU (``--workers``), K = ``airl_k`` with
+AIRL after it.
 """
 
 from __future__ import annotations
@@ -45,6 +47,7 @@ from irl.gradient import IRLConfig, solve_population, user_seed
 from irl.metrics import normalised_regret, regret, skl, skl_baseline
 from irl.plots import plot_convergence, smooth, to_json
 from irl.population import SubPopulation, record_population, sample_weights
+from irl.response.workers import map_in_processes, usable_cpus
 from irl.rollouts import simulate_returns
 from irl.seeds import SeedTag
 from selfplay.checkpoint import load_policy, save_policy
@@ -215,6 +218,18 @@ def run_k(k: int, exp: NavExperiment, out: Path, progress: bool) -> dict[str, An
             "seconds": time.perf_counter() - t0}  # fmt: skip
 
 
+def run_k_and_airl(exp: NavExperiment, out: Path, progress: bool, threads: int, k: int
+                   ) -> tuple[dict[str, Any], dict[str, Any] | None, dict[str, Any] | None]:
+    """:func:`run_k`, then for K = ``airl_k`` AIRL and its comparison with cRL+IRL, on
+    ``threads`` torch threads in whichever process runs it."""
+    torch.set_num_threads(max(1, threads))
+    result = run_k(k, exp, out, progress)
+    if k != exp.airl_k or exp.airl_users <= 0:
+        return result, None, None
+    airl = run_airl(result, exp, nav_config(k, exp.dims), out, progress)
+    return result, airl, compare(result, airl, int(result["pretrain_meta"]["total_steps"]))
+
+
 def write_outputs(out: Path, exp: NavExperiment, results: dict[int, dict[str, Any]],
                   airl: dict[str, Any] | None, cmp: dict[str, Any] | None,
                   wall: float) -> dict[str, Any]:
@@ -313,7 +328,11 @@ class RunOptions:
     iterations, AIRL on 2 users for 60 iterations): the whole pipeline in a few minutes.
     The budgets' defaults below become NavExperiment.quick()'s (see --quick --help)."""
     threads: int = 1
-    """Torch CPU threads."""
+    """Torch CPU threads of each process."""
+    workers: int = 0
+    """Processes running the K's side by side (0: one per usable CPU over ``threads``).
+    Every K is seeded by itself, so the numbers are the same with any count, but for the
+    last digits of numpy's matrix products (a helper runs numpy's BLAS on one thread)."""
     no_progress: bool = False
     """Hide progress bars."""
 
@@ -348,18 +367,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     torch.set_num_threads(max(1, args.threads))
     out, progress, start = Path(args.out), not args.no_progress, time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
-    results = {}
-    for k in tqdm(exp.ks, desc="K", disable=not progress):
-        results[k] = run_k(k, exp, out, progress)
+    results: dict[int, dict[str, Any]] = {}
+    airl = cmp = None
+    # AIRL needs its K's population: that K goes first, with AIRL after it in one call.
+    ks = sorted(exp.ks, key=lambda k: k != exp.airl_k)
+    bar = tqdm(total=len(ks), desc="K", disable=not progress)
+
+    def done(i: int, result: tuple) -> None:
+        nonlocal airl, cmp
+        k = ks[i]
+        results[k], k_airl, k_cmp = result
+        if k_airl is not None:
+            airl, cmp = k_airl, k_cmp
+        bar.update(1)
         print(f"K = {k}: median sKL {np.median(results[k]['skl']):.4f}, "
               f"normalised regret {results[k]['regret_norm'][-1].mean():.3f}, "
               f"{results[k]['seconds']:.0f} s", flush=True)
-    airl = cmp = None
-    if exp.airl_users > 0 and exp.airl_k in results:
-        airl = run_airl(results[exp.airl_k], exp, nav_config(exp.airl_k, exp.dims), out,
-                        progress)
-        pre = int(results[exp.airl_k]["pretrain_meta"]["total_steps"])
-        cmp = compare(results[exp.airl_k], airl, pre)
+
+    workers = min(args.workers or max(1, usable_cpus() // max(1, args.threads)), len(ks))
+    if workers == 1:
+        for i, k in enumerate(ks):
+            done(i, run_k_and_airl(exp, out, progress, args.threads, k))
+    else:  # bars of the other processes would interleave: only the K bar shows
+        map_in_processes(run_k_and_airl, (exp, out, False, args.threads), [(k,) for k in ks],
+                         workers, done)  # fmt: skip
+    bar.close()
     summary = write_outputs(out, exp, results, airl, cmp, time.perf_counter() - start)
     print(f"{'K':>3} {'median sKL':>11} {'1/K base':>9} {'norm. regret':>13} "
           f"{'amortised sKL':>14} {'90% cov.':>9}")

@@ -16,6 +16,7 @@ processes it started, so the pickles are its own.
 from __future__ import annotations
 
 import contextlib
+import importlib
 import os
 import pickle
 import subprocess
@@ -30,8 +31,14 @@ from typing import Any
 __all__ = ["map_in_processes", "usable_cpus"]
 
 
+_HELPER_VARIABLE = "CRLIRL_HELPER"  # set in a helper's environment
+
+
 def usable_cpus() -> int:
-    """CPUs this process may run on."""
+    """CPUs this process may run on; 1 inside a helper, which has its one already, so its
+    calls start no helpers of their own."""
+    if os.environ.get(_HELPER_VARIABLE):
+        return 1
     if hasattr(os, "sched_getaffinity"):
         return len(os.sched_getaffinity(0))
     return os.cpu_count() or 1
@@ -64,7 +71,7 @@ def map_in_processes(fn: Callable[..., Any], shared: tuple, calls: Sequence[tupl
             return pending.popleft() if pending else None
 
     def helper(log: Any) -> None:
-        env = {**os.environ, "OMP_NUM_THREADS": "1"}  # one core per helper
+        env = {**os.environ, "OMP_NUM_THREADS": "1", _HELPER_VARIABLE: "1"}  # one core each
         root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
         env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
         # Its stderr goes to a file, not a pipe, which could fill up and block it.
@@ -74,6 +81,10 @@ def map_in_processes(fn: Callable[..., Any], shared: tuple, calls: Sequence[tupl
         assert proc.stdin is not None and proc.stdout is not None
         i, ticked = None, 0
         try:
+            # What this process runs as __main__ (``python -m NAME``): a function or class
+            # defined there pickles as ``__main__.X``, which the helper finds under NAME.
+            main = getattr(sys.modules["__main__"], "__spec__", None)
+            pickle.dump(getattr(main, "name", None), proc.stdin)
             pickle.dump((fn, shared, tick is not None), proc.stdin)
             while (i := take()) is not None:
                 pickle.dump(calls[i], proc.stdin)
@@ -140,7 +151,10 @@ def _serve() -> None:
     os.dup2(2, 1)
     sys.stdout = sys.stderr
     stdin = sys.stdin.buffer
-    fn, shared, ticks = pickle.load(stdin)  # from the process that started this one
+    main = pickle.load(stdin)  # from the process that started this one, as all below
+    if main and main != __spec__.name:
+        sys.modules["__main__"] = importlib.import_module(main)
+    fn, shared, ticks = pickle.load(stdin)
 
     def send(kind: str, value: Any) -> None:
         pickle.dump((kind, value), out)
