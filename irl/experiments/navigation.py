@@ -47,7 +47,7 @@ from irl.gradient import IRLConfig, solve_population, user_seed
 from irl.metrics import normalised_regret, regret, skl, skl_baseline
 from irl.plots import plot_convergence, smooth, to_json
 from irl.population import SubPopulation, record_population, sample_weights
-from irl.response.workers import map_in_processes, usable_cpus
+from irl.processes import map_in_processes, usable_cpus
 from irl.rollouts import simulate_returns
 from irl.seeds import SeedTag
 from selfplay.checkpoint import load_policy, save_policy

@@ -22,10 +22,10 @@ from tqdm import tqdm
 
 from irl.episode_queue import can_queue, simulate_jobs
 from irl.lineup import unit_layout, world_of
+from irl.processes import map_in_processes, picklable, usable_cpus
 from irl.response.design import DesignConfig, design_points
 from irl.response.model import ResponseModel, policy_sha256
 from irl.response.rationality import RandomActing
-from irl.response.workers import map_in_processes, picklable, usable_cpus
 from irl.rollouts import simulate_returns
 from irl.seeds import SeedTag
 from irl.trajectories import (

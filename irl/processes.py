@@ -1,8 +1,11 @@
-"""Worker processes that simulate batches of a response model's episodes beside this one.
+"""Helper processes that make calls side by side with this one, on every core.
+
+Response models play their episodes this way (:mod:`irl.response.simulate`), and the
+navigation experiment its K's.
 
 :func:`map_in_processes` makes a list of calls of one function: this process takes calls
 from the list while ``workers - 1`` helper processes take the others, one call at a time,
-so a slow start or a slow call never leaves a core idle. ``python -m irl.response.workers``
+so a slow start or a slow call never leaves a core idle. ``python -m irl.processes``
 is one helper: it reads the function and the arguments every call shares from stdin, then
 one call after another until stdin closes, writing each result to stdout.
 
@@ -72,10 +75,10 @@ def map_in_processes(fn: Callable[..., Any], shared: tuple, calls: Sequence[tupl
 
     def helper(log: Any) -> None:
         env = {**os.environ, "OMP_NUM_THREADS": "1", _HELPER_VARIABLE: "1"}  # one core each
-        root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the checkout
         env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
         # Its stderr goes to a file, not a pipe, which could fill up and block it.
-        proc = subprocess.Popen([sys.executable, "-m", "irl.response.workers"],
+        proc = subprocess.Popen([sys.executable, "-m", "irl.processes"],
                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log,
                                 env=env)  # fmt: skip
         assert proc.stdin is not None and proc.stdout is not None
@@ -116,7 +119,7 @@ def map_in_processes(fn: Callable[..., Any], shared: tuple, calls: Sequence[tupl
         if failure is not None or proc.returncode != 0:
             log.seek(0)
             tail = log.read().decode(errors="replace")[-2000:]
-            warnings.warn(f"a simulation helper process failed ({failure or proc.returncode});"
+            warnings.warn(f"a helper process failed ({failure or proc.returncode});"
                           f" this process makes its calls:\n{tail}", RuntimeWarning,
                           stacklevel=1)  # fmt: skip
 

@@ -1,5 +1,5 @@
-"""Response models simulated by several processes (irl.response.workers): the same numbers
-as one process, and a helper that fails hands its work back instead of losing it."""
+"""Calls made by helper processes (irl.processes), response models among them: the same
+numbers as one process, and a helper that fails hands its work back instead of losing it."""
 
 from __future__ import annotations
 
@@ -16,8 +16,8 @@ import pytest
 
 from arena.navigation import NavConfig, VectorNavigation
 from irl.compat import env_factory_from_config
+from irl.processes import map_in_processes
 from irl.response import DesignConfig, build_response
-from irl.response.workers import map_in_processes
 from irl.trajectories import env_config_dict
 from selfplay.policy import ContextualActorCritic
 
@@ -52,7 +52,7 @@ def test_a_function_of_a_main_module_reaches_the_helpers() -> None:
     """``python -m NAME``: what NAME defines pickles as ``__main__.X``; helpers find it."""
     here = Path(__file__).parent
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(here), str(here.parent)])}
-    run = subprocess.run([sys.executable, "-W", "error::RuntimeWarning", "-m", "workers_main"],
+    run = subprocess.run([sys.executable, "-W", "error::RuntimeWarning", "-m", "processes_main"],
                          cwd=here, env=env, capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr
     assert run.stdout.strip() == str([i * i for i in range(8)])

@@ -1,9 +1,9 @@
-"""Run as ``python -m workers_main`` by tests/test_response_workers.py: helper processes make
+"""Run as ``python -m processes_main`` by tests/test_response_workers.py: helper processes make
 calls of a function defined in the ``__main__`` module of the process that starts them."""
 
 import time
 
-from irl.response.workers import map_in_processes
+from irl.processes import map_in_processes
 
 
 def slow_square(x: int) -> int:
