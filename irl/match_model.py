@@ -30,6 +30,7 @@ shipped models' simulation; the players' inference stays amortised.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
@@ -47,11 +48,12 @@ from irl.match_worlds import (
     largest_remainders,
     world_mixture,
 )
+from irl.processes import map_in_processes, picklable, usable_cpus
 from irl.response.design import DesignConfig, design_points
 from irl.response.model import ResponseModel, policy_sha256
 from irl.rollouts import simulate_returns
 from irl.seeds import SeedTag
-from irl.trajectories import EnvFactory, PolicyLike, Trajectories, env_config_dict
+from irl.trajectories import BotPolicy, EnvFactory, PolicyLike, Trajectories, env_config_dict
 
 __all__ = ["MATCH_WORLD", "MatchConfig", "MatchResult", "build_match_response", "check_match_log",
            "coplayer_draws", "infer_matches"]
@@ -127,6 +129,27 @@ def coplayer_draws(post: Posterior | None, who: np.ndarray, z: np.ndarray, u: np
     return full / full.sum(axis=1, keepdims=True)
 
 
+def _play_matches(policy: PolicyLike, env_factory: EnvFactory, bot: BotPolicy | None,
+                  seed: int, jg: np.ndarray, je: np.ndarray, w: np.ndarray, is_bot: np.ndarray,
+                  focal: np.ndarray, tick: Callable[[int], None] | None = None
+                  ) -> tuple[np.ndarray, int]:
+    """One batch of a match model: match i is episode ``je[i]`` of design point ``jg[i]``,
+    its units at ``w[i]`` (6, K) but the bot seats ``is_bot[i]``; returns the returns of
+    each match's unit ``focal[i]`` (n, K) and the slot-steps played."""
+    env = env_factory(len(jg))
+    k = w.shape[-1]
+    seeds = [np.random.SeedSequence(seed, spawn_key=(int(g), int(SeedTag.RESPONSE_EPISODE),
+                                                     int(e)))
+             for g, e in zip(jg, je, strict=True)]  # fmt: skip
+    rows = np.flatnonzero(~is_bot.reshape(-1))
+    res = simulate_returns(env, policy, w.reshape(-1, k)[rows], learner_rows=rows, episodes=1,
+                           seed=seeds, bot=bot)  # fmt: skip
+    focal_rows = np.searchsorted(rows, np.arange(len(jg)) * UNITS + focal)
+    if tick is not None:
+        tick(len(jg))
+    return res.returns[focal_rows, 0], res.env_steps * len(jg)
+
+
 def build_match_response(policy: PolicyLike, env_factory: EnvFactory, design: DesignConfig,
                          coplayers: Posterior | None, seed: int = 0, progress: bool = True,
                          label: str = "", teammates: np.ndarray | None = None,
@@ -159,23 +182,28 @@ def build_match_response(policy: PolicyLike, env_factory: EnvFactory, design: De
     bar = tqdm(total=len(jg), desc=f"match model {label}".strip(), unit="ep",
                disable=not progress)  # fmt: skip
     per = max(1, design.max_slots // UNITS)
+    calls = []
     for start in range(0, len(jg), per):
         idx = np.arange(start, min(start + per, len(jg)))
-        env = env_factory(len(idx))
         w = others[idx].copy()
         if teammates is not None:
             w[np.arange(len(idx))[:, None], TEAMMATES[focal[idx]]] = teammates
         w[np.arange(len(idx)), focal[idx]] = grid[jg[idx]]
-        seeds = [np.random.SeedSequence(design.seed, spawn_key=(
-            int(jg[i]), int(SeedTag.RESPONSE_EPISODE), int(je[i]))) for i in idx]  # fmt: skip
-        rows = np.flatnonzero(~is_bot[idx].reshape(-1))
-        res = simulate_returns(env, policy, w.reshape(-1, k)[rows], learner_rows=rows,
-                               episodes=1, seed=seeds,
-                               bot=None if worlds is None else worlds.bot)  # fmt: skip
-        focal_rows = np.searchsorted(rows, np.arange(len(idx)) * UNITS + focal[idx])
-        returns[jg[idx], je[idx]] = res.returns[focal_rows, 0]
-        env_steps += res.env_steps * len(idx)
-        bar.update(len(idx))
+        calls.append((jg[idx], je[idx], w, is_bot[idx], focal[idx]))
+    bot = None if worlds is None else worlds.bot
+
+    def keep(i: int, result: tuple[np.ndarray, int]) -> None:
+        nonlocal env_steps
+        returns[calls[i][0], calls[i][1]] = result[0]
+        env_steps += result[1]
+
+    shared = (policy, env_factory, bot, design.seed)
+    workers = min(design.workers or usable_cpus(), len(calls))
+    if workers > 1 and picklable(*shared):  # every match is seeded by itself
+        map_in_processes(_play_matches, shared, calls, workers, keep, bar.update)
+    else:
+        for i, call in enumerate(calls):
+            keep(i, _play_matches(*shared, *call, tick=bar.update))
     bar.close()
     where = ({"world": MATCH_WORLD.to_dict()} if worlds is None
              else {"world_classes": worlds.describe(), "bots": worlds.bot_params})

@@ -12,6 +12,7 @@ import pytest
 import irl
 from arena import VectorArena
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
+from irl.compat import env_factory_from_config
 from irl.infer import main as infer_main
 from irl.lineup import world
 from irl.match_model import (
@@ -107,6 +108,12 @@ def test_the_match_model_simulates_the_population_world(game) -> None:
     mate = build_match_response(policy, factory, TINY, None, seed=1, progress=False,
                                 teammates=np.array([1.0, 0.0]))  # fmt: skip
     assert not np.array_equal(mate.returns, model.returns)
+    # Batches of 2 matches over two processes: every match is seeded by itself.
+    plain = env_factory_from_config({"env": "VectorArena",
+                                     **policy_arena_config(policy).to_dict()})
+    split = build_match_response(policy, plain, replace(TINY, max_slots=12, workers=2), None,
+                                 seed=1, progress=False)  # fmt: skip
+    np.testing.assert_array_equal(split.returns, model.returns)
     # A mixture takes each slice's episodes in proportion.
     mix = mixed_model([model, mate], np.array([0.5, 0.5]))
     np.testing.assert_array_equal(mix.returns[:, :3], model.returns[:, :3])

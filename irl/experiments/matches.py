@@ -28,8 +28,8 @@ import numpy as np
 import torch
 
 from arena.cli import dataclass_parser, option, parse_dataclass
-from arena.core import VectorArena
 from irl.amortised import Posterior
+from irl.compat import env_factory_from_config
 from irl.experiments.tables import mean_sd_cells, save_rows, save_table
 from irl.gradient import IRLConfig, solve_population
 from irl.match_gradient import solve_matches
@@ -112,10 +112,9 @@ def gradient_rows(policy: ContextualPolicy, factory: Any, demos: Any, w: np.ndar
 def run_one(policy: ContextualPolicy, population: str, lineup: str, seed: int,
             matches: int, progress: bool, bot_seats: int = 2, gradient: bool = False
             ) -> dict[str, Any]:
-    config = policy_arena_config(policy)
-
-    def factory(n: int) -> VectorArena:
-        return VectorArena(n, config)
+    # A plain object, not a closure: the match model's matches then run on every core.
+    factory = env_factory_from_config({"env": "VectorArena",
+                                       **policy_arena_config(policy).to_dict()})
 
     w, _ = sample_weights(POPULATIONS[population], 2, seed)
     ids = np.arange(len(w))
