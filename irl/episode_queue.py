@@ -25,7 +25,7 @@ from arena.protocol import BatchedEnv
 from arena.rollout import Rollout
 from irl.rollouts import EpisodeReturns, SlotSeededActor, row_keys
 from irl.seeds import SeedTag
-from irl.trajectories import BotPolicy, PolicyLike, default_learner_rows
+from irl.trajectories import BotPolicy, PolicyLike
 
 __all__ = ["can_queue", "simulate_jobs"]
 
@@ -42,46 +42,60 @@ def can_queue(env: BatchedEnv, bot: BotPolicy | None) -> bool:
 
 def simulate_jobs(env: BatchedEnv, policy: PolicyLike, weights: np.ndarray,
                   seeds: Sequence[np.random.SeedSequence], *, learner_unit: int = 0,
+                  learner_units: Sequence[int] | None = None, focal: np.ndarray | None = None,
                   bot: BotPolicy | None = None, deterministic: bool = False,
                   tick: Callable[[int], None] | None = None) -> EpisodeReturns:
-    """Play job j (weights ``weights[j]``, seeded by ``seeds[j]``) as one episode of the
-    learner on unit ``learner_unit`` of a slot, every other row played by ``bot``; return
-    each job's returns (J, 1, K) and active steps (J, 1). ``env`` needs
+    """Play job j (seeded by ``seeds[j]``) as one episode of a slot: the policy plays unit
+    ``learner_unit`` at ``weights[j]`` (J, K), or every unit of ``learner_units`` at
+    ``weights[j]`` (J, P, K); ``bot`` plays the other rows. The job is the episode of its
+    ``focal[j]``-th learner unit (default the first): it ends when that unit's episode ends,
+    and its returns (J, 1, K) and active steps (J, 1) are that unit's. ``env`` needs
     :func:`can_queue`; a slot beyond the number of jobs plays nothing of use. ``tick(n)``
     hears of every n jobs done (a progress bar)."""
     weights = np.asarray(weights, np.float64)
-    n_jobs, per = len(seeds), env.agents_per_slot
-    if weights.shape != (n_jobs, len(env.subreward_names)):
-        raise ValueError(f"weights: expected ({n_jobs}, {len(env.subreward_names)}), got "
-                         f"{weights.shape}")  # fmt: skip
+    n_jobs, per, k = len(seeds), env.agents_per_slot, len(env.subreward_names)
+    units = np.asarray([learner_unit] if learner_units is None else learner_units, np.int64)
+    n_units = len(units)
+    if weights.ndim == 2 and n_units == 1:
+        weights = weights[:, None]
+    if weights.shape != (n_jobs, n_units, k):
+        raise ValueError(f"weights: expected ({n_jobs}, {k}) or ({n_jobs}, {n_units}, {k}), "
+                         f"got {weights.shape}")  # fmt: skip
+    if n_units == 0 or len(np.unique(units)) != n_units or units.min() < 0 \
+            or units.max() >= per:  # fmt: skip
+        raise ValueError(f"learner_units: expected distinct units in [0, {per}), got {units}")
+    focal = np.zeros(n_jobs, np.int64) if focal is None else np.asarray(focal, np.int64)
+    if focal.shape != (n_jobs,) or focal.min(initial=0) < 0 or focal.max(initial=0) >= n_units:
+        raise ValueError(f"focal: expected {n_jobs} indices into the {n_units} learner units")
     if not can_queue(env, bot):
         raise ValueError("simulate_jobs: the env cannot restart single slots (reset_slots), "
                          "or the bot's rows cannot restart")  # fmt: skip
-    rows = default_learner_rows(env, learner_unit)
-    others = np.setdiff1d(np.arange(env.num_agents), rows)
+    slots = env.num_slots
+    rows = np.arange(slots)[:, None] * per + units[None, :]  # (S, P): the learner rows
+    flat = rows.reshape(-1)  # the actor's rows, slot by slot
+    others = np.setdiff1d(np.arange(env.num_agents), flat)
     if others.size and bot is None:
         raise ValueError(f"{others.size} rows are not learner rows: give a bot policy")
-    slots = env.num_slots
     # Slots past the last job replay the last job's seed: their episodes are never kept.
     job_of = np.minimum(np.arange(slots), n_jobs - 1)
     slot_seeds = [seeds[j] for j in job_of]
-    actor = SlotSeededActor(policy, row_keys(slot_seeds, rows, per), deterministic)
+    actor = SlotSeededActor(policy, row_keys(slot_seeds, flat, per), deterministic)
     keyed_bot = others.size and hasattr(bot, "for_rows")
     if keyed_bot:
         bot = bot.for_rows(row_keys(slot_seeds, others, per, SeedTag.BOT_ACTION_NOISE))
-    rollout = Rollout(env, [(rows, actor), (others, bot)])
+    rollout = Rollout(env, [(flat, actor), (others, bot)])
     rollout.reset(slot_seeds)
-    env.set_weights(weights[job_of], rows)
+    env.set_weights(weights[job_of].reshape(-1, k), flat)
+    counted = rows[np.arange(slots), focal[job_of]]  # (S,) the row each slot's job is about
     job_of[n_jobs:] = -1
-    k = len(env.subreward_names)
     returns, lengths = np.zeros((n_jobs, k)), np.zeros(n_jobs, np.int64)
     ret, length = np.zeros((slots, k)), np.zeros(slots, np.int64)
     next_job, left = min(slots, n_jobs), n_jobs
     while left:
         b = rollout.step().batch
-        ret += np.asarray(b.subrewards, np.float64)[rows]
-        length += np.asarray(b.active, bool)[rows]
-        ended = np.flatnonzero((np.asarray(b.terminated) | np.asarray(b.truncated))[rows]
+        ret += np.asarray(b.subrewards, np.float64)[counted]
+        length += np.asarray(b.active, bool)[counted]
+        ended = np.flatnonzero((np.asarray(b.terminated) | np.asarray(b.truncated))[counted]
                                & (job_of >= 0))  # fmt: skip
         if not ended.size:
             continue
@@ -99,11 +113,13 @@ def simulate_jobs(env: BatchedEnv, policy: PolicyLike, weights: np.ndarray,
             for s, q in zip(refill.tolist(), new, strict=True):
                 slot_seeds[s] = q
             rollout.restart_slots(refill, new)
-            env.set_weights(weights[jobs], rows[refill])
-            actor.restart(refill, row_keys(slot_seeds, rows[refill], per))
+            env.set_weights(weights[jobs].reshape(-1, k), rows[refill].reshape(-1))
+            mine = (refill[:, None] * n_units + np.arange(n_units)).reshape(-1)
+            actor.restart(mine, row_keys(slot_seeds, flat[mine], per))
+            counted[refill] = rows[refill, focal[jobs]]
             if keyed_bot:
-                mine = np.flatnonzero(np.isin(others // per, refill))
-                bot.restart(mine, row_keys(slot_seeds, others[mine], per,
-                                           SeedTag.BOT_ACTION_NOISE))  # fmt: skip
+                theirs = np.flatnonzero(np.isin(others // per, refill))
+                bot.restart(theirs, row_keys(slot_seeds, others[theirs], per,
+                                             SeedTag.BOT_ACTION_NOISE))  # fmt: skip
             ret[refill], length[refill] = 0.0, 0
     return EpisodeReturns(returns[:, None], lengths[:, None], rollout.t)

@@ -38,6 +38,7 @@ import numpy as np
 from tqdm import tqdm
 
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
+from irl.episode_queue import can_queue, simulate_jobs
 from irl.lineup import World
 from irl.match_worlds import (
     TEAMMATES,
@@ -138,16 +139,32 @@ def _play_matches(policy: PolicyLike, env_factory: EnvFactory, bot: BotPolicy | 
     each match's unit ``focal[i]`` (n, K) and the slot-steps played."""
     env = env_factory(len(jg))
     k = w.shape[-1]
-    seeds = [np.random.SeedSequence(seed, spawn_key=(int(g), int(SeedTag.RESPONSE_EPISODE),
-                                                     int(e)))
-             for g, e in zip(jg, je, strict=True)]  # fmt: skip
     rows = np.flatnonzero(~is_bot.reshape(-1))
     res = simulate_returns(env, policy, w.reshape(-1, k)[rows], learner_rows=rows, episodes=1,
-                           seed=seeds, bot=bot)  # fmt: skip
+                           seed=_match_seeds(seed, jg, je), bot=bot)  # fmt: skip
     focal_rows = np.searchsorted(rows, np.arange(len(jg)) * UNITS + focal)
     if tick is not None:
         tick(len(jg))
     return res.returns[focal_rows, 0], res.env_steps * len(jg)
+
+
+def _queue_matches(policy: PolicyLike, env_factory: EnvFactory, bot: BotPolicy | None,
+                   seed: int, arenas: int, jg: np.ndarray, je: np.ndarray, w: np.ndarray,
+                   is_bot: np.ndarray, focal: np.ndarray,
+                   tick: Callable[[int], None] | None = None) -> tuple[np.ndarray, int]:
+    """:func:`_play_matches` for matches without bots, through a queue of ``arenas`` arenas
+    (:mod:`irl.episode_queue`): the next match starts the step the player's unit is done."""
+    env = env_factory(min(arenas, len(jg)))
+    res = simulate_jobs(env, policy, w, _match_seeds(seed, jg, je), learner_units=range(UNITS),
+                        focal=focal, tick=tick)  # fmt: skip
+    return res.returns[:, 0], res.env_steps * env.num_slots
+
+
+def _match_seeds(seed: int, jg: np.ndarray, je: np.ndarray) -> list[np.random.SeedSequence]:
+    """Match (point g, episode e) is seeded as the response models' episodes are."""
+    return [np.random.SeedSequence(seed, spawn_key=(int(g), int(SeedTag.RESPONSE_EPISODE),
+                                                    int(e)))
+            for g, e in zip(jg, je, strict=True)]  # fmt: skip
 
 
 def build_match_response(policy: PolicyLike, env_factory: EnvFactory, design: DesignConfig,
@@ -181,29 +198,34 @@ def build_match_response(policy: PolicyLike, env_factory: EnvFactory, design: De
     t0, env_steps = time.perf_counter(), 0
     bar = tqdm(total=len(jg), desc=f"match model {label}".strip(), unit="ep",
                disable=not progress)  # fmt: skip
-    per = max(1, design.max_slots // UNITS)
-    calls = []
-    for start in range(0, len(jg), per):
-        idx = np.arange(start, min(start + per, len(jg)))
-        w = others[idx].copy()
-        if teammates is not None:
-            w[np.arange(len(idx))[:, None], TEAMMATES[focal[idx]]] = teammates
-        w[np.arange(len(idx)), focal[idx]] = grid[jg[idx]]
-        calls.append((jg[idx], je[idx], w, is_bot[idx], focal[idx]))
+    per = max(1, design.max_slots // UNITS)  # arenas side by side
+    w = others.copy()  # every match's six units' w
+    jobs = np.arange(len(jg))
+    if teammates is not None:
+        w[jobs[:, None], TEAMMATES[focal]] = teammates
+    w[jobs, focal] = grid[jg]
     bot = None if worlds is None else worlds.bot
+    shared = (policy, env_factory, bot, design.seed)
+    workers = min(design.workers or usable_cpus(), -(-len(jg) // per))
+    if workers > 1 and not picklable(*shared):
+        workers = 1
+    if worlds is None and can_queue(probe, None):  # a match ends for us when the player's does
+        fn, shared = _queue_matches, (*shared, per)
+        parts = [jobs[i::workers] for i in range(workers)]
+    else:
+        fn, parts = _play_matches, [jobs[i:i + per] for i in range(0, len(jg), per)]
+    calls = [(jg[i], je[i], w[i], is_bot[i], focal[i]) for i in parts]
 
     def keep(i: int, result: tuple[np.ndarray, int]) -> None:
         nonlocal env_steps
         returns[calls[i][0], calls[i][1]] = result[0]
         env_steps += result[1]
 
-    shared = (policy, env_factory, bot, design.seed)
-    workers = min(design.workers or usable_cpus(), len(calls))
-    if workers > 1 and picklable(*shared):  # every match is seeded by itself
-        map_in_processes(_play_matches, shared, calls, workers, keep, bar.update)
+    if workers > 1:  # every match is seeded by itself: who plays it changes nothing
+        map_in_processes(fn, shared, calls, workers, keep, bar.update)
     else:
         for i, call in enumerate(calls):
-            keep(i, _play_matches(*shared, *call, tick=bar.update))
+            keep(i, fn(*shared, *call, tick=bar.update))
     bar.close()
     where = ({"world": MATCH_WORLD.to_dict()} if worlds is None
              else {"world_classes": worlds.describe(), "bots": worlds.bot_params})

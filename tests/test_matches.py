@@ -19,6 +19,8 @@ from irl.match_model import (
     MATCH_WORLD,
     SLICES,
     MatchConfig,
+    _play_matches,
+    _queue_matches,
     build_match_response,
     check_match_log,
     coplayer_draws,
@@ -118,6 +120,22 @@ def test_the_match_model_simulates_the_population_world(game) -> None:
     mix = mixed_model([model, mate], np.array([0.5, 0.5]))
     np.testing.assert_array_equal(mix.returns[:, :3], model.returns[:, :3])
     np.testing.assert_array_equal(mix.returns[:, 3:], mate.returns[:, :3])
+
+
+def test_queued_matches_equal_batches_of_their_own(game) -> None:
+    """The match model plays through a queue of arenas (the next match starts the step the
+    player's unit is done): each match's player returns are those of a fixed batch."""
+    policy, factory = game
+    rng = np.random.default_rng(5)
+    n = 14
+    jg, je, focal = np.arange(n) % 3, np.arange(n), np.arange(n) % 6
+    w0 = rng.uniform(0, 1, (n, 6))
+    w = np.stack([w0, 1 - w0], axis=-1)
+    no_bots = np.zeros((n, 6), bool)
+    fixed, _ = _play_matches(policy, factory, None, 3, jg, je, w, no_bots, focal)
+    queued, steps = _queue_matches(policy, factory, None, 3, 4, jg, je, w, no_bots, focal)
+    np.testing.assert_array_equal(queued, fixed)
+    assert steps < n * 150  # slot-steps: arenas were refilled as players' units fell
 
 
 def test_infer_matches_end_to_end(game) -> None:
