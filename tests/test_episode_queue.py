@@ -56,6 +56,12 @@ def test_more_slots_than_jobs_and_bad_input(policy) -> None:
         simulate_jobs(VectorArena(2, PAPER), policy, weights[:2], seeds, bot=HeuristicBot())
     with pytest.raises(ValueError, match="bot"):
         simulate_jobs(VectorArena(2, PAPER), policy, weights, seeds)
+    six = np.full((3, 6, 2), 0.5)
+    with pytest.raises(ValueError, match="learner_units"):
+        simulate_jobs(VectorArena(2, PAPER), policy, six, seeds, learner_units=[0] * 6)
+    with pytest.raises(ValueError, match="focal"):
+        simulate_jobs(VectorArena(2, PAPER), policy, six, seeds, learner_units=range(6),
+                      focal=np.array([0, 1, 6]))  # fmt: skip
     arena = VectorArena(2, PAPER)
     with pytest.raises(RuntimeError, match="reset"):
         arena.reset_slots(np.array([0]), seeds[:1])
