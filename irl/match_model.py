@@ -30,7 +30,6 @@ shipped models' simulation; the players' inference stays amortised.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
@@ -38,8 +37,9 @@ import numpy as np
 from tqdm import tqdm
 
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
-from irl.episode_queue import can_queue, simulate_jobs
+from irl.episode_queue import can_queue
 from irl.lineup import World
+from irl.match_play import play_batch, play_queue
 from irl.match_worlds import (
     TEAMMATES,
     UNITS,
@@ -52,9 +52,8 @@ from irl.match_worlds import (
 from irl.processes import map_in_processes, picklable, usable_cpus
 from irl.response.design import DesignConfig, design_points
 from irl.response.model import ResponseModel, policy_sha256
-from irl.rollouts import simulate_returns
 from irl.seeds import SeedTag
-from irl.trajectories import BotPolicy, EnvFactory, PolicyLike, Trajectories, env_config_dict
+from irl.trajectories import EnvFactory, PolicyLike, Trajectories, env_config_dict
 
 __all__ = ["MATCH_WORLD", "MatchConfig", "MatchResult", "build_match_response", "check_match_log",
            "coplayer_draws", "infer_matches"]
@@ -130,43 +129,6 @@ def coplayer_draws(post: Posterior | None, who: np.ndarray, z: np.ndarray, u: np
     return full / full.sum(axis=1, keepdims=True)
 
 
-def _play_matches(policy: PolicyLike, env_factory: EnvFactory, bot: BotPolicy | None,
-                  seed: int, jg: np.ndarray, je: np.ndarray, w: np.ndarray, is_bot: np.ndarray,
-                  focal: np.ndarray, tick: Callable[[int], None] | None = None
-                  ) -> tuple[np.ndarray, int]:
-    """One batch of a match model: match i is episode ``je[i]`` of design point ``jg[i]``,
-    its units at ``w[i]`` (6, K) but the bot seats ``is_bot[i]``; returns the returns of
-    each match's unit ``focal[i]`` (n, K) and the slot-steps played."""
-    env = env_factory(len(jg))
-    k = w.shape[-1]
-    rows = np.flatnonzero(~is_bot.reshape(-1))
-    res = simulate_returns(env, policy, w.reshape(-1, k)[rows], learner_rows=rows, episodes=1,
-                           seed=_match_seeds(seed, jg, je), bot=bot)  # fmt: skip
-    focal_rows = np.searchsorted(rows, np.arange(len(jg)) * UNITS + focal)
-    if tick is not None:
-        tick(len(jg))
-    return res.returns[focal_rows, 0], res.env_steps * len(jg)
-
-
-def _queue_matches(policy: PolicyLike, env_factory: EnvFactory, bot: BotPolicy | None,
-                   seed: int, arenas: int, jg: np.ndarray, je: np.ndarray, w: np.ndarray,
-                   is_bot: np.ndarray, focal: np.ndarray,
-                   tick: Callable[[int], None] | None = None) -> tuple[np.ndarray, int]:
-    """:func:`_play_matches` for matches without bots, through a queue of ``arenas`` arenas
-    (:mod:`irl.episode_queue`): the next match starts the step the player's unit is done."""
-    env = env_factory(min(arenas, len(jg)))
-    res = simulate_jobs(env, policy, w, _match_seeds(seed, jg, je), learner_units=range(UNITS),
-                        focal=focal, tick=tick)  # fmt: skip
-    return res.returns[:, 0], res.env_steps * env.num_slots
-
-
-def _match_seeds(seed: int, jg: np.ndarray, je: np.ndarray) -> list[np.random.SeedSequence]:
-    """Match (point g, episode e) is seeded as the response models' episodes are."""
-    return [np.random.SeedSequence(seed, spawn_key=(int(g), int(SeedTag.RESPONSE_EPISODE),
-                                                    int(e)))
-            for g, e in zip(jg, je, strict=True)]  # fmt: skip
-
-
 def build_match_response(policy: PolicyLike, env_factory: EnvFactory, design: DesignConfig,
                          coplayers: Posterior | None, seed: int = 0, progress: bool = True,
                          label: str = "", teammates: np.ndarray | None = None,
@@ -210,10 +172,10 @@ def build_match_response(policy: PolicyLike, env_factory: EnvFactory, design: De
     if workers > 1 and not picklable(*shared):
         workers = 1
     if worlds is None and can_queue(probe, None):  # a match ends for us when the player's does
-        fn, shared = _queue_matches, (*shared, per)
+        fn, shared = play_queue, (*shared, per)
         parts = [jobs[i::workers] for i in range(workers)]
     else:
-        fn, parts = _play_matches, [jobs[i:i + per] for i in range(0, len(jg), per)]
+        fn, parts = play_batch, [jobs[i:i + per] for i in range(0, len(jg), per)]
     calls = [(jg[i], je[i], w[i], is_bot[i], focal[i]) for i in parts]
 
     def keep(i: int, result: tuple[np.ndarray, int]) -> None:

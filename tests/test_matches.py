@@ -19,8 +19,6 @@ from irl.match_model import (
     MATCH_WORLD,
     SLICES,
     MatchConfig,
-    _play_matches,
-    _queue_matches,
     build_match_response,
     check_match_log,
     coplayer_draws,
@@ -29,6 +27,7 @@ from irl.match_model import (
     mixed_model,
     teammate_mix,
 )
+from irl.match_play import play_batch, play_queue
 from irl.match_worlds import OTHERS, MixedWorlds, world_mixture
 from irl.matches import BOT, deal, play_matches
 from irl.population import record_population
@@ -132,8 +131,8 @@ def test_queued_matches_equal_batches_of_their_own(game) -> None:
     w0 = rng.uniform(0, 1, (n, 6))
     w = np.stack([w0, 1 - w0], axis=-1)
     no_bots = np.zeros((n, 6), bool)
-    fixed, _ = _play_matches(policy, factory, None, 3, jg, je, w, no_bots, focal)
-    queued, steps = _queue_matches(policy, factory, None, 3, 4, jg, je, w, no_bots, focal)
+    fixed, _ = play_batch(policy, factory, None, 3, jg, je, w, no_bots, focal)
+    queued, steps = play_queue(policy, factory, None, 3, 4, jg, je, w, no_bots, focal)
     np.testing.assert_array_equal(queued, fixed)
     assert steps < n * 150  # slot-steps: arenas were refilled as players' units fell
 
