@@ -15,9 +15,10 @@ units, a navigation task) of ``agents_per_slot`` rows each, row ``r`` in slot
 ``r // agents_per_slot``. ``reset(seed)`` takes an int or one ``np.random.SeedSequence`` per
 slot, and a slot's episodes depend only on its own seed: that is what lets a population be
 split into shards that reproduce the whole-population run. An env may also offer
-``reset_slots(slots, seeds) -> obs``: a new episode in some slots only, slot ``slots[i]``
-seeded by ``seeds[i]`` exactly as ``reset`` would seed it, the others playing on (the arena
-does; :mod:`irl.episode_queue` refills a slot with it as soon as the learner's episode ends).
+``reset_slots(slots, seeds) -> (obs, mask)``: a new episode in some slots only, slot
+``slots[i]`` seeded by ``seeds[i]`` exactly as ``reset`` would seed it, the others playing
+on; it returns the observations and action masks of those slots' rows (the arena offers it;
+:mod:`irl.episode_queue` refills a slot with it as soon as the learner's episode ends).
 
 Auto-reset: when an episode ends, the rows of that episode are reset inside the
 same ``step`` call. The returned ``obs`` is then the first observation of the new
