@@ -87,15 +87,6 @@ def _remote(ray: Any, fn: Callable[..., Any]) -> Any:
 
 
 # ---- gradient IRL ------------------------------------------------------------------------
-def _reorder(result: IRLResult, ids: Sequence[int]) -> IRLResult:
-    """``result`` with its users in the order ``ids``."""
-    pos = np.array([result.for_user(u) for u in ids], np.int64)
-    return replace(result, user_ids=result.user_ids[pos], weights=result.weights[pos],
-                   nu=result.nu[pos], w_history=result.w_history[:, pos],
-                   loss_history=result.loss_history[:, pos],
-                   env_steps=result.env_steps[pos], learner_steps=result.learner_steps[pos])
-
-
 def solve_population(expert: Mapping[int, np.ndarray] | Sequence[np.ndarray] | Trajectories,
                      policy: PolicyLike, env_factory: EnvFactory, config: IRLConfig,
                      seed: int = 0, user_ids: Sequence[int] | None = None,
@@ -119,7 +110,7 @@ def solve_population(expert: Mapping[int, np.ndarray] | Sequence[np.ndarray] | T
                         None if init_weights is None else {u: init_weights[u] for u in p})
             for p in parts]  # fmt: skip
     results = _gather(ray, refs, f"IRL on Ray, {len(ids)} users", progress)
-    return _reorder(IRLResult.concat(results), ids)
+    return IRLResult.concat(results).reordered(ids)
 
 
 def _solve_shard(expert: dict[int, np.ndarray], policy: PolicyLike, env_factory: EnvFactory,

@@ -37,6 +37,7 @@ from tqdm import tqdm
 
 from arena.cli import positive_int, positive_number
 from arena.protocol import check_simplex
+from irl.processes import map_in_processes, picklable, usable_cpus
 from irl.rollouts import simulate_returns
 from irl.seeds import SeedTag
 from irl.trajectories import BotPolicy, EnvFactory, PolicyLike, Trajectories, default_learner_rows
@@ -170,6 +171,14 @@ class IRLResult:
             subreward_names=first.subreward_names, config=first.config,
         )  # fmt: skip
 
+    def reordered(self, ids: Sequence[int]) -> IRLResult:
+        """This result with its users in the order ``ids``."""
+        pos = np.array([self.for_user(u) for u in ids], np.int64)
+        return replace(self, user_ids=self.user_ids[pos], weights=self.weights[pos],
+                       nu=self.nu[pos], w_history=self.w_history[:, pos],
+                       loss_history=self.loss_history[:, pos],
+                       env_steps=self.env_steps[pos], learner_steps=self.learner_steps[pos])
+
 
 def expert_returns_by_user(traj: Trajectories) -> dict[int, np.ndarray]:
     """{user id: (N_u, K) sub-reward returns} from demonstrations."""
@@ -210,7 +219,8 @@ def solve_population(expert: Mapping[int, np.ndarray] | Sequence[np.ndarray] | T
                      bot: BotPolicy | None = None, learner_unit: int = 0,
                      shard_size: int | None = None, progress: bool = True,
                      callback: Callable[[int, np.ndarray], None] | None = None,
-                     init_weights: Mapping[int, np.ndarray] | None = None) -> IRLResult:
+                     init_weights: Mapping[int, np.ndarray] | None = None,
+                     workers: int = 1) -> IRLResult:
     """Recover every user's w from their expert sub-reward returns (Algorithm 2, 5-8).
 
     Args:
@@ -228,8 +238,27 @@ def solve_population(expert: Mapping[int, np.ndarray] | Sequence[np.ndarray] | T
         callback: ``callback(iteration, w (U, K))`` after every iteration.
         init_weights: {user id: w} to start from instead of ``config.init`` (e.g. the
             amortised estimate, which gradient IRL then refines).
+        workers: processes solving round-robin shards of the users side by side
+            (:mod:`irl.processes`; 0: one per usable CPU). A user's result is the same in
+            any shard; the bar follows this process's shard, and ``callback`` needs one
+            process. A policy, env factory or bot that cannot be pickled keeps one.
     """
     ids, data = _as_user_list(expert, user_ids)
+    workers = min(workers or usable_cpus(), len(ids))
+    shared = (policy, env_factory, config, seed, bot, learner_unit, shard_size)
+    if workers > 1 and callback is None and picklable(*shared):
+        parts = [shard(ids, workers, i) for i in range(workers)]
+        by_user = dict(zip(ids, data, strict=True))
+        results: list[IRLResult | None] = [None] * workers
+
+        def keep(i: int, result: IRLResult) -> None:
+            results[i] = result
+
+        calls = [({u: by_user[u] for u in part},
+                  None if init_weights is None else {u: init_weights[u] for u in part},
+                  progress and i == 0) for i, part in enumerate(parts)]  # fmt: skip
+        map_in_processes(_solve_part, shared, calls, workers, keep)
+        return IRLResult.concat([r for r in results if r is not None]).reordered(ids)
     if shard_size is not None and shard_size < len(ids):
         parts = [
             solve_population(dict(zip(ids[i:i + shard_size], data[i:i + shard_size],
@@ -242,6 +271,15 @@ def solve_population(expert: Mapping[int, np.ndarray] | Sequence[np.ndarray] | T
     nu0 = initial_nu(ids, data[0].shape[1], config, seed, init_weights)
     return _solve_batch(ids, data, policy, env_factory, config, seed, bot, learner_unit,
                         progress, callback, nu0)
+
+
+def _solve_part(policy: PolicyLike, env_factory: EnvFactory, config: IRLConfig, seed: int,
+                bot: BotPolicy | None, learner_unit: int, shard_size: int | None,
+                expert: dict[int, np.ndarray], init_weights: dict[int, np.ndarray] | None,
+                progress: bool) -> IRLResult:
+    """One process's shard of :func:`solve_population`."""
+    return solve_population(expert, policy, env_factory, config, seed, None, bot,
+                            learner_unit, shard_size, progress, None, init_weights)
 
 
 class _RecentReturns:

@@ -16,6 +16,7 @@ from pathlib import Path
 from arena.atomic import atomic_write_bytes
 from arena.core import VectorArena
 from irl.amortised import AmortisedEstimator
+from irl.compat import env_factory_from_config
 from irl.demos import save_demos
 from irl.gradient import IRLConfig, solve_population
 from irl.metrics import interval_scores, mae, pearson, per_subreward
@@ -36,17 +37,17 @@ def run_experiment(policy: ContextualPolicy, out: Path, arena_cfg, subpops, epis
                    config: IRLConfig, seed: int = 0, bot_name: str = "heuristic",
                    shard_size: int | None = None, progress: bool = True,
                    save_all_demos: bool = False, policy_path: str | None = None,
-                   plots: int = 4) -> tuple[dict, object, object]:
+                   plots: int = 4, workers: int = 1) -> tuple[dict, object, object]:
     """Simulate the population, infer every user's w, write results and figures to ``out``.
 
     Returns (summary, population, IRL result); shared by ``irl.experiments.derk`` and ``irl.demo``.
+    ``workers``: processes of the gradient IRL (:func:`irl.gradient.solve_population`).
     """
     out.mkdir(parents=True, exist_ok=True)
     names = tuple(arena_cfg.subrewards)
 
-    def factory(n: int) -> VectorArena:
-        return VectorArena(n, arena_cfg)
-
+    # A plain object, not a closure, so that gradient IRL's helper processes can build it.
+    factory = env_factory_from_config({"env": "VectorArena", **arena_cfg.to_dict()})
     bot = BOTS[bot_name]()
     t0 = time.perf_counter()
     pop = simulate_population(policy, factory, 2, subpops, episodes=episodes, seed=seed,
@@ -54,8 +55,11 @@ def run_experiment(policy: ContextualPolicy, out: Path, arena_cfg, subpops, epis
     t_pop = time.perf_counter() - t0
     if pop.trajectories is not None:
         save_demos(out / "demos.npz", pop.trajectories)
+    t1 = time.perf_counter()
     result = solve_population(pop.expert_returns(), policy, factory, config, seed=seed,
-                              bot=bot, shard_size=shard_size, progress=progress)
+                              bot=bot, shard_size=shard_size, progress=progress,
+                              workers=workers)
+    t_irl = time.perf_counter() - t1  # wall time: with workers, shards overlap
     n_users = len(pop.user_ids)
     true_d, rec_d = pop.weights[:, 0], result.weights[:, 0]
     rho = pearson(true_d, rec_d) if n_users > 1 else float("nan")
@@ -64,7 +68,7 @@ def run_experiment(policy: ContextualPolicy, out: Path, arena_cfg, subpops, epis
         "users": n_users, "episodes_per_user": episodes, "rho_w_dmg": rho,
         "mae_w_dmg": mae(true_d, rec_d), "per_subreward": per_subreward(
             pop.weights, result.weights, names),
-        "irl_seconds": result.seconds, "seconds_per_user": result.seconds / n_users,
+        "irl_seconds": t_irl, "seconds_per_user": t_irl / n_users,
         "env_steps_per_user": float(result.env_steps.mean()),
         "learner_steps_per_user": float(result.learner_steps.mean()),
         "population_seconds": t_pop, "peak_memory_mb": peak_mb, "config": result.config,

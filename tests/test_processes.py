@@ -72,3 +72,21 @@ def test_a_failing_helper_hands_its_calls_back() -> None:
         map_in_processes(scaled, (2.0,), [(float(i),) for i in range(12)], 2,
                          lambda i, r: got.__setitem__(i, r))  # fmt: skip
     assert got == {i: 2.0 * i for i in range(12)}
+
+
+def test_gradient_irl_in_processes_gives_every_user_the_same_result() -> None:
+    from irl.gradient import IRLConfig, solve_population
+
+    factory = env_factory_from_config(env_config_dict(VectorNavigation(1, NAV)))
+    env = factory(1)
+    pol = ContextualActorCritic(env.observation_size, 2, env.action_nvec, seed=0)
+    rng = np.random.default_rng(0)
+    expert = {u: rng.normal(size=(8, 2)) for u in (5, 1, 9, 3, 7)}
+    cfg = IRLConfig.nav5d(iterations=20)
+    one = solve_population(expert, pol, factory, cfg, seed=2, progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        two = solve_population(expert, pol, factory, cfg, seed=2, progress=False, workers=2)
+    assert two.user_ids.tolist() == [5, 1, 9, 3, 7]
+    for name in ("weights", "nu", "w_history", "loss_history", "env_steps", "learner_steps"):
+        np.testing.assert_array_equal(getattr(two, name), getattr(one, name))

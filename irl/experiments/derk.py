@@ -86,12 +86,17 @@ class DerkOptions:
     threads: int = 1
     """Torch CPU threads (1: the policy's batches are small, and more threads mostly wait on
     each other, many times slower on a busy machine)."""
+    workers: int = 0
+    """Processes solving round-robin shards of the users side by side (0: one per usable
+    CPU); every user's result is the same with any count."""
     no_progress: bool = False
     """Hide progress bars."""
 
     def __post_init__(self) -> None:
         positive_int("DerkOptions", "episodes", self.episodes)
         positive_int("DerkOptions", "threads", self.threads)
+        if self.workers < 0:
+            raise ValueError(f"DerkOptions.workers must be >= 0, got {self.workers}")
         if self.shard_size is not None:
             positive_int("DerkOptions", "shard_size", self.shard_size)
         positive_number("DerkOptions", "users_scale", self.users_scale)
@@ -145,7 +150,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     summary, _, _ = run_experiment(
         policy, out, arena_cfg, subpops, episodes=args.episodes, config=args.irl_config(),
         seed=args.seed, bot_name=args.bot, shard_size=args.shard_size,
-        progress=not args.no_progress, save_all_demos=args.save_demos, policy_path=policy_path)
+        progress=not args.no_progress, save_all_demos=args.save_demos, policy_path=policy_path,
+        workers=args.workers)
     print(f"{'users':>24}: {summary['users']} "
           f"({', '.join(f'{sp.name} {sp.size}' for sp in subpops)})")
     for key in ("rho_w_dmg", "mae_w_dmg", "seconds_per_user", "env_steps_per_user",
