@@ -110,7 +110,7 @@ def solve_population(expert: Mapping[int, np.ndarray] | Sequence[np.ndarray] | T
                         None if init_weights is None else {u: init_weights[u] for u in p})
             for p in parts]  # fmt: skip
     results = _gather(ray, refs, f"IRL on Ray, {len(ids)} users", progress)
-    return IRLResult.concat(results).reordered(ids)
+    return IRLResult.concat(results).select(ids)
 
 
 def _solve_shard(expert: dict[int, np.ndarray], policy: PolicyLike, env_factory: EnvFactory,

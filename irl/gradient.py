@@ -171,14 +171,6 @@ class IRLResult:
             subreward_names=first.subreward_names, config=first.config,
         )  # fmt: skip
 
-    def reordered(self, ids: Sequence[int]) -> IRLResult:
-        """This result with its users in the order ``ids``."""
-        pos = np.array([self.for_user(u) for u in ids], np.int64)
-        return replace(self, user_ids=self.user_ids[pos], weights=self.weights[pos],
-                       nu=self.nu[pos], w_history=self.w_history[:, pos],
-                       loss_history=self.loss_history[:, pos],
-                       env_steps=self.env_steps[pos], learner_steps=self.learner_steps[pos])
-
 
 def expert_returns_by_user(traj: Trajectories) -> dict[int, np.ndarray]:
     """{user id: (N_u, K) sub-reward returns} from demonstrations."""
@@ -258,7 +250,7 @@ def solve_population(expert: Mapping[int, np.ndarray] | Sequence[np.ndarray] | T
                   None if init_weights is None else {u: init_weights[u] for u in part},
                   progress and i == 0) for i, part in enumerate(parts)]  # fmt: skip
         map_in_processes(_solve_part, shared, calls, workers, keep)
-        return IRLResult.concat([r for r in results if r is not None]).reordered(ids)
+        return IRLResult.concat([r for r in results if r is not None]).select(ids)
     if shard_size is not None and shard_size < len(ids):
         parts = [
             solve_population(dict(zip(ids[i:i + shard_size], data[i:i + shard_size],
