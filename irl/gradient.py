@@ -37,7 +37,7 @@ from tqdm import tqdm
 
 from arena.cli import positive_int, positive_number
 from arena.protocol import check_simplex
-from irl.processes import map_in_processes, picklable, usable_cpus
+from irl.processes import map_in_processes, process_count
 from irl.rollouts import simulate_returns
 from irl.seeds import SeedTag
 from irl.trajectories import BotPolicy, EnvFactory, PolicyLike, Trajectories, default_learner_rows
@@ -236,9 +236,9 @@ def solve_population(expert: Mapping[int, np.ndarray] | Sequence[np.ndarray] | T
             process. A policy, env factory or bot that cannot be pickled keeps one.
     """
     ids, data = _as_user_list(expert, user_ids)
-    workers = min(workers or usable_cpus(), len(ids))
     shared = (policy, env_factory, config, seed, bot, learner_unit, shard_size)
-    if workers > 1 and callback is None and picklable(*shared):
+    workers = process_count(workers, len(ids), *shared) if callback is None else 1
+    if workers > 1:
         parts = [shard(ids, workers, i) for i in range(workers)]
         by_user = dict(zip(ids, data, strict=True))
         results: list[IRLResult | None] = [None] * workers

@@ -49,7 +49,7 @@ from irl.match_worlds import (
     largest_remainders,
     world_mixture,
 )
-from irl.processes import map_in_processes, picklable, usable_cpus
+from irl.processes import map_in_processes, process_count
 from irl.response.design import DesignConfig, design_points
 from irl.response.model import ResponseModel, policy_sha256
 from irl.seeds import SeedTag
@@ -168,9 +168,7 @@ def build_match_response(policy: PolicyLike, env_factory: EnvFactory, design: De
     w[jobs, focal] = grid[jg]
     bot = None if worlds is None else worlds.bot
     shared = (policy, env_factory, bot, design.seed)
-    workers = min(design.workers or usable_cpus(), -(-len(jg) // per))
-    if workers > 1 and not picklable(*shared):
-        workers = 1
+    workers = process_count(design.workers, -(-len(jg) // per), *shared)
     if worlds is None and can_queue(probe, None):  # a match ends for us when the player's does
         fn, shared = play_queue, (*shared, per)
         parts = [jobs[i::workers] for i in range(workers)]

@@ -16,11 +16,11 @@ import numpy as np
 
 from irl.episode_queue import simulate_jobs
 from irl.match_worlds import UNITS
+from irl.response.simulate import episode_seeds
 from irl.rollouts import simulate_returns
-from irl.seeds import SeedTag
 from irl.trajectories import BotPolicy, EnvFactory, PolicyLike
 
-__all__ = ["match_seeds", "play_batch", "play_queue"]
+__all__ = ["play_batch", "play_queue"]
 
 
 def play_batch(policy: PolicyLike, env_factory: EnvFactory, bot: BotPolicy | None,
@@ -34,7 +34,8 @@ def play_batch(policy: PolicyLike, env_factory: EnvFactory, bot: BotPolicy | Non
     k = w.shape[-1]
     rows = np.flatnonzero(~is_bot.reshape(-1))
     res = simulate_returns(env, policy, w.reshape(-1, k)[rows], learner_rows=rows, episodes=1,
-                           seed=match_seeds(seed, jg, je), bot=bot)  # fmt: skip
+                           seed=episode_seeds(seed, list(zip(jg, je, strict=True))),
+                           bot=bot)  # fmt: skip
     focal_rows = np.searchsorted(rows, np.arange(len(jg)) * UNITS + focal)
     if tick is not None:
         tick(len(jg))
@@ -47,13 +48,6 @@ def play_queue(policy: PolicyLike, env_factory: EnvFactory, bot: BotPolicy | Non
                tick: Callable[[int], None] | None = None) -> tuple[np.ndarray, int]:
     """:func:`play_batch` for matches without bots, through a queue of ``arenas`` arenas."""
     env = env_factory(min(arenas, len(jg)))
-    res = simulate_jobs(env, policy, w, match_seeds(seed, jg, je), learner_units=range(UNITS),
-                        focal=focal, tick=tick)  # fmt: skip
+    res = simulate_jobs(env, policy, w, episode_seeds(seed, list(zip(jg, je, strict=True))),
+                        learner_units=range(UNITS), focal=focal, tick=tick)  # fmt: skip
     return res.returns[:, 0], res.env_steps * env.num_slots
-
-
-def match_seeds(seed: int, jg: np.ndarray, je: np.ndarray) -> list[np.random.SeedSequence]:
-    """Match (point g, episode e) is seeded as the response models' episodes are."""
-    return [np.random.SeedSequence(seed, spawn_key=(int(g), int(SeedTag.RESPONSE_EPISODE),
-                                                    int(e)))
-            for g, e in zip(jg, je, strict=True)]  # fmt: skip

@@ -31,7 +31,7 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any
 
-__all__ = ["map_in_processes", "usable_cpus"]
+__all__ = ["map_in_processes", "process_count", "usable_cpus"]
 
 
 _HELPER_VARIABLE = "CRLIRL_HELPER"  # set in a helper's environment
@@ -45,6 +45,13 @@ def usable_cpus() -> int:
     if hasattr(os, "sched_getaffinity"):
         return len(os.sched_getaffinity(0))
     return os.cpu_count() or 1
+
+
+def process_count(requested: int, calls: int, *objects: Any) -> int:
+    """How many processes to use: ``requested`` (0: one per usable CPU), at most one per
+    call, and one when ``objects`` (what every call shares) cannot travel to a helper."""
+    n = max(1, min(requested or usable_cpus(), calls))
+    return n if n == 1 or picklable(*objects) else 1
 
 
 def picklable(*objects: Any) -> bool:

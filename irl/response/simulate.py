@@ -22,7 +22,7 @@ from tqdm import tqdm
 
 from irl.episode_queue import can_queue, simulate_jobs
 from irl.lineup import unit_layout, world_of
-from irl.processes import map_in_processes, picklable, usable_cpus
+from irl.processes import map_in_processes, process_count
 from irl.response.design import DesignConfig, design_points
 from irl.response.model import ResponseModel, policy_sha256
 from irl.response.rationality import RandomActing
@@ -46,9 +46,10 @@ def _jobs(points: Sequence[int], config: DesignConfig) -> list[tuple[int, int]]:
     return [(g, e) for g in points for e in range(config.episodes)]
 
 
-def _seeds(jobs: Sequence[tuple[int, int]], config: DesignConfig
-           ) -> list[np.random.SeedSequence]:
-    return [np.random.SeedSequence(config.seed, spawn_key=(g, TAG_RESPONSE_EPISODE, e))
+def episode_seeds(seed: int, jobs: Sequence[tuple[int, int]]) -> list[np.random.SeedSequence]:
+    """The seed of episode e of design point g, for every (g, e) of ``jobs``: (seed, g, tag,
+    e) alone (match models seed their matches the same way)."""
+    return [np.random.SeedSequence(seed, spawn_key=(int(g), TAG_RESPONSE_EPISODE, int(e)))
             for g, e in jobs]  # fmt: skip
 
 
@@ -57,7 +58,7 @@ def _simulate_queue(policy: PolicyLike, env_factory: EnvFactory, bot: BotPolicy 
                     tick: Callable[[int], None] | None = None) -> tuple[np.ndarray, int]:
     """Returns (len(jobs), K) and the slot-steps of ``jobs`` played through one queue."""
     env = env_factory(min(config.max_slots, len(jobs)))
-    res = simulate_jobs(env, policy, design[[g for g, _ in jobs]], _seeds(jobs, config),
+    res = simulate_jobs(env, policy, design[[g for g, _ in jobs]], episode_seeds(config.seed, jobs),
                         learner_unit=config.learner_unit, bot=bot,
                         deterministic=config.deterministic, tick=tick)  # fmt: skip
     return res.returns[:, 0], res.env_steps * env.num_slots
@@ -70,7 +71,7 @@ def _simulate_chunk(policy: PolicyLike, env_factory: EnvFactory, bot: BotPolicy 
     env = env_factory(len(jobs))
     res = simulate_returns(env, policy, design[[g for g, _ in jobs]],
                            learner_rows=default_learner_rows(env, config.learner_unit),
-                           episodes=1, bot=bot, seed=_seeds(jobs, config),
+                           episodes=1, bot=bot, seed=episode_seeds(config.seed, jobs),
                            deterministic=config.deterministic)  # fmt: skip
     if tick is not None:
         tick(len(jobs))
@@ -91,9 +92,8 @@ def simulate_points(policy: PolicyLike, env_factory: EnvFactory, design: np.ndar
     jobs = _jobs(points, config)
     row = {g: i for i, g in enumerate(points)}
     returns = np.zeros((len(points), config.episodes, design.shape[1]))
-    workers = max(1, min(config.workers or usable_cpus(), -(-len(jobs) // config.max_slots)))
-    if workers > 1 and not picklable(policy, env_factory, bot):
-        workers = 1
+    workers = process_count(config.workers, -(-len(jobs) // config.max_slots), policy,
+                            env_factory, bot)  # fmt: skip
     if can_queue(env_factory(1), bot):
         fn, parts = _simulate_queue, [jobs[w::workers] for w in range(workers)]
     else:
