@@ -336,6 +336,11 @@ class RunOptions:
     no_progress: bool = False
     """Hide progress bars."""
 
+    def __post_init__(self) -> None:
+        if self.threads < 1 or self.workers < 0:
+            raise ValueError(f"--threads must be >= 1 and --workers >= 0, got {self.threads} "
+                             f"and {self.workers}")  # fmt: skip
+
 
 def build_parser(quick: bool = False) -> argparse.ArgumentParser:
     """The options: :class:`RunOptions`, and every :class:`NavExperiment` budget with the
