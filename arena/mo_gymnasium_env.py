@@ -13,10 +13,12 @@ row's weights, Gymnasium's same-step auto-reset with ``final_obs``. So the rollo
     obs = env.reset(seed=0)                                    # (8, 2) float32
 
 Supported: ``Discrete`` and ``MultiDiscrete`` actions (``action_nvec`` ``[n]`` or the
-``nvec``; a ``start`` offset is added back); ``Box``, ``Discrete`` (one-hot) and
-``MultiDiscrete`` observations, flattened to float32 and, for a Box with finite bounds,
-scaled to [-1, 1] unless ``scale_observations=False``. Not supported (ValueError naming it):
-continuous (Box) actions, which the toolkit's PPO does not sample, and Dict/Tuple spaces.
+``nvec``; a ``start`` offset is added back), and 1-D ``Box`` actions with finite bounds
+(``action_box``: float actions, clipped to the box before the env sees them, the mask
+without columns); ``Box``, ``Discrete`` (one-hot) and ``MultiDiscrete`` observations,
+flattened to float32 and, for a Box with finite bounds, scaled to [-1, 1] unless
+``scale_observations=False``. Not supported (ValueError naming it): unbounded or
+multi-dimensional Box actions, and Dict/Tuple spaces.
 Every action is always allowed (the mask is all True); rows never wait (``active`` is all
 True); a row's episode ends at the env's termination or its time limit (truncation).
 MO-Gymnasium is imported in this module only: ``pip install 'crlirl[mo]'``.
@@ -32,7 +34,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from arena.protocol import AUTORESET_MODE, StepBatch, check_simplex
+from arena.protocol import AUTORESET_MODE, ActionBox, StepBatch, check_simplex
 
 
 @dataclass(frozen=True)
@@ -54,13 +56,20 @@ def _mo_gymnasium():
     return mo_gymnasium
 
 
-def _action_nvec(space: spaces.Space) -> tuple[np.ndarray, np.ndarray]:
+def _action_spec(space: spaces.Space) -> tuple[np.ndarray, np.ndarray, ActionBox | None]:
+    """(action_nvec, start offset, box) of an action space."""
     if isinstance(space, spaces.Discrete):
-        return np.array([space.n], np.int64), np.array([space.start], np.int64)
+        return np.array([space.n], np.int64), np.array([space.start], np.int64), None
     if isinstance(space, spaces.MultiDiscrete) and space.nvec.ndim == 1:
-        return space.nvec.astype(np.int64), np.asarray(space.start, np.int64)
-    raise ValueError(f"action space {space}: only Discrete and 1-D MultiDiscrete actions are "
-                     "supported (the toolkit's PPO samples categorical components, not Box)")
+        return space.nvec.astype(np.int64), np.asarray(space.start, np.int64), None
+    if isinstance(space, spaces.Box) and len(space.shape) == 1:
+        low, high = np.asarray(space.low, np.float64), np.asarray(space.high, np.float64)
+        if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
+            raise ValueError(f"action space {space}: continuous actions need finite bounds "
+                             "(a Gaussian policy is scaled to the box)")
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), ActionBox(low, high)
+    raise ValueError(f"action space {space}: only Discrete, 1-D MultiDiscrete and 1-D Box "
+                     "actions are supported")
 
 
 def _observation_transform(space: spaces.Space, scale: bool):
@@ -128,8 +137,10 @@ class MOGymnasiumBatch:
         if not isinstance(reward_space, spaces.Box) or len(reward_space.shape) != 1:
             raise ValueError(f"{name}: expected a vector reward with a 1-D Box "
                              f"unwrapped.reward_space, got {reward_space!r}")
-        self.action_nvec, self._action_start = _action_nvec(first.action_space)
+        self.action_nvec, self._action_start, self.action_box = _action_spec(
+            first.action_space)
         self._discrete = isinstance(first.action_space, spaces.Discrete)
+        self._action_dtype = first.action_space.dtype
         self._flat, d = _observation_transform(first.observation_space, scale_observations)
         k = int(reward_space.shape[0])
         self.reward_space = reward_space
@@ -178,14 +189,8 @@ class MOGymnasiumBatch:
     def step(self, actions: np.ndarray) -> StepBatch:
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(actions)
-        n, na = self.num_agents, len(self.action_nvec)
-        if a.shape != (n, na) or a.dtype.kind not in "iu":
-            raise ValueError(f"actions: expected integers of shape ({n}, {na}), got "
-                             f"{a.shape} {a.dtype}")
-        if np.any(a < 0) or np.any(a >= self.action_nvec):
-            raise ValueError(f"actions: expected values in [0, {self.action_nvec.tolist()}), "
-                             f"got {a.min(axis=0).tolist()}..{a.max(axis=0).tolist()}")
+        a = self._checked_actions(np.asarray(actions))
+        n = self.num_agents
         k = len(self.subreward_names)
         phi = np.zeros((n, k), np.float32)
         term = np.zeros(n, bool)
@@ -193,7 +198,7 @@ class MOGymnasiumBatch:
         final = None
         start = np.zeros(n, bool)
         for i, e in enumerate(self.envs):
-            act = a[i] + self._action_start
+            act = a[i] + self._action_start if self.action_box is None else a[i]
             obs, r, terminated, truncated, _ = e.step(int(act[0]) if self._discrete else act)
             phi[i] = np.asarray(r, np.float32).reshape(k)
             term[i], trunc[i] = bool(terminated), bool(truncated)
@@ -211,6 +216,24 @@ class MOGymnasiumBatch:
         return StepBatch(obs=self._obs.copy(), subrewards=phi, rewards=rewards,
                          terminated=term, truncated=trunc, active=np.ones(n, bool),
                          episode_start=start, action_mask=self.action_mask(), final_obs=final)
+
+    def _checked_actions(self, a: np.ndarray) -> np.ndarray:
+        n, box = self.num_agents, self.action_box
+        if box is not None:
+            if a.shape != (n, box.dim) or a.dtype.kind not in "fiu":
+                raise ValueError(f"actions: expected numbers of shape ({n}, {box.dim}), got "
+                                 f"{a.shape} {a.dtype}")
+            if not np.all(np.isfinite(a)):
+                raise ValueError("actions: expected finite values, got NaN or infinity")
+            return box.clip(a).astype(self._action_dtype)
+        na = len(self.action_nvec)
+        if a.shape != (n, na) or a.dtype.kind not in "iu":
+            raise ValueError(f"actions: expected integers of shape ({n}, {na}), got "
+                             f"{a.shape} {a.dtype}")
+        if np.any(a < 0) or np.any(a >= self.action_nvec):
+            raise ValueError(f"actions: expected values in [0, {self.action_nvec.tolist()}), "
+                             f"got {a.min(axis=0).tolist()}..{a.max(axis=0).tolist()}")
+        return a
 
     def set_weights(self, weights: np.ndarray, rows: np.ndarray | None = None) -> None:
         w = check_simplex(weights, len(self.subreward_names))

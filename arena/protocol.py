@@ -20,6 +20,12 @@ split into shards that reproduce the whole-population run. An env may also offer
 on; it returns the observations and action masks of those slots' rows (the arena offers it;
 :mod:`irl.episode_queue` refills a slot with it as soon as the learner's episode ends).
 
+Actions are MultiDiscrete by default: (N, A) int64, component ``a`` in ``[0, action_nvec[a])``.
+An env with continuous actions has an ``action_box`` (:class:`ActionBox`) instead: actions
+are (N, A) floats, ``action_nvec`` is empty and the mask has no columns; an action outside
+the box is clipped to it, as a Gaussian policy's samples may fall outside
+(:func:`action_box` reads the attribute, None for a discrete env).
+
 Auto-reset: when an episode ends, the rows of that episode are reset inside the
 same ``step`` call. The returned ``obs`` is then the first observation of the new
 episode and ``episode_start`` is ``True`` for those rows; ``subrewards``,
@@ -48,12 +54,66 @@ AUTORESET_MODE = AutoresetMode.SAME_STEP
 """How every batched env of the toolkit resets (see the module docstring)."""
 
 
+@dataclass(frozen=True, eq=False)
+class ActionBox:
+    """Continuous actions: component ``a`` lies in ``[low[a], high[a]]`` (finite bounds)."""
+
+    low: np.ndarray  # (A,) float64
+    high: np.ndarray  # (A,) float64
+
+    def __post_init__(self) -> None:
+        low = np.asarray(self.low, np.float64).reshape(-1)
+        high = np.asarray(self.high, np.float64).reshape(-1)
+        if low.shape != high.shape or not low.size:
+            raise ValueError(f"ActionBox: expected low and high of one non-empty shape, got "
+                             f"{low.shape} and {high.shape}")
+        if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(high > low)):
+            raise ValueError(f"ActionBox: expected finite bounds with high > low, got low "
+                             f"{low.tolist()}, high {high.tolist()}")
+        object.__setattr__(self, "low", low)
+        object.__setattr__(self, "high", high)
+
+    @property
+    def dim(self) -> int:
+        return int(self.low.size)
+
+    def __eq__(self, other: object) -> bool:
+        return (isinstance(other, ActionBox) and np.array_equal(self.low, other.low)
+                and np.array_equal(self.high, other.high))
+
+    def __str__(self) -> str:
+        return "box " + " x ".join(f"[{lo:g}, {hi:g}]" for lo, hi in zip(self.low, self.high,
+                                                                         strict=True))
+
+    def to_dict(self) -> dict[str, list[float]]:
+        return {"low": self.low.tolist(), "high": self.high.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> ActionBox:
+        return cls(np.asarray(d["low"], np.float64), np.asarray(d["high"], np.float64))
+
+    def clip(self, actions: np.ndarray) -> np.ndarray:
+        return np.clip(actions, self.low, self.high)
+
+
+def action_box(env_or_policy: Any) -> ActionBox | None:
+    """The :class:`ActionBox` of an env or policy with continuous actions, else None."""
+    return getattr(env_or_policy, "action_box", None)
+
+
+def action_width(env_or_policy: Any) -> int:
+    """A: the length of an action row (components, or dimensions of the box)."""
+    box = action_box(env_or_policy)
+    return box.dim if box is not None else len(env_or_policy.action_nvec)
+
+
 class Policy(Protocol):
     """The toolkit's one policy shape, over a batch of rows.
 
     ``obs`` (n, D) float32, ``w`` (n, K) reward weights, ``mask`` (n, sum(action_nvec)) bool
-    of allowed choices or None when everything is allowed -> actions (n, A) int64. Bots,
-    frozen learners and trained policies all have it, so they mix per row.
+    of allowed choices or None when everything is allowed -> actions (n, A) int64 (floats in
+    the env's :class:`ActionBox` for continuous actions). Bots, frozen learners and trained
+    policies all have it, so they mix per row.
     """
 
     def __call__(self, obs: np.ndarray, w: np.ndarray, mask: np.ndarray | None = None

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from arena.protocol import BatchedEnv, Policy, StepBatch
+from arena.protocol import BatchedEnv, Policy, StepBatch, action_box, action_width
 
 PolicyGroups = Sequence[tuple[np.ndarray, Policy]]
 """``[(rows, policy), ...]``: each policy acts on its rows."""
@@ -33,7 +33,7 @@ class RolloutStep:
 
     obs: np.ndarray  # (N, D) float32, the observations the actions were chosen on
     mask: np.ndarray  # (N, M) bool, the action mask the actions were chosen under
-    actions: np.ndarray  # (N, A) int64, every row's action
+    actions: np.ndarray  # (N, A) int64 (float64 for an ActionBox), every row's action
     batch: StepBatch  # what ``env.step(actions)`` returned
     t: int  # steps this rollout has taken before this one
 
@@ -80,7 +80,8 @@ class Rollout:
         self.mask: np.ndarray | None = None
         self._all_allowed = False
         self.t = 0
-        self._actions = np.zeros((n, len(env.action_nvec)), np.int64)
+        continuous = action_box(env) is not None
+        self._actions = np.zeros((n, action_width(env)), np.float64 if continuous else np.int64)
 
     def reset(self, seed: int | list[np.random.SeedSequence] | None = None) -> np.ndarray:
         """Reset the env (per-slot SeedSequences or an int); returns the observations."""

@@ -57,7 +57,7 @@ from arena.protocol import BatchedEnv, StepBatch, check_simplex
 from irl.seeds import SeedTag
 from irl.trajectories import Trajectories
 from selfplay.context import ContextSampler
-from selfplay.policy import ContextualActorCritic, _mlp
+from selfplay.policy import ContextualActorCritic, tanh_mlp
 from selfplay.ppo import PPOConfig, PPOTrainer
 
 CHECKPOINT_FORMAT = "crlirl.airl.v1"
@@ -161,7 +161,7 @@ class AIRLDiscriminator(nn.Module):
         self.psi = nn.Parameter(torch.zeros(num_subrewards))
         self.log_scale = nn.Parameter(torch.zeros(()), requires_grad=learn_scale)
         self.bias = nn.Parameter(torch.tensor(float(bias_init)))
-        self.h = _mlp([obs_size, *hidden_sizes, 1], 1.0, gen)
+        self.h = tanh_mlp([obs_size, *hidden_sizes, 1], 1.0, gen)
 
     def weights(self) -> torch.Tensor:
         """The recovered reward weights softmax(psi), (K,)."""

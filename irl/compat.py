@@ -13,6 +13,7 @@ import numpy as np
 from arena.config import ArenaConfig
 from arena.core import VectorArena
 from arena.navigation import NavConfig, VectorNavigation
+from arena.protocol import action_box
 from irl.trajectories import EnvFactory, observation_names
 from selfplay.checkpoint import ContextualPolicy
 
@@ -110,7 +111,11 @@ def check_match(policy: ContextualPolicy, env_factory: EnvFactory) -> None:
     if arch["num_subrewards"] != len(env.subreward_names):
         problems.append(f"policy takes {arch['num_subrewards']} weights, the env has "
                         f"{len(env.subreward_names)} sub-rewards")  # fmt: skip
-    if list(arch["action_nvec"]) != np.asarray(env.action_nvec).tolist():
+    env_box, policy_box = action_box(env), policy.action_box
+    if env_box != policy_box:
+        problems.append(f"policy actions {policy_box or 'categorical'} vs env "
+                        f"{env_box or 'categorical'}")
+    elif env_box is None and list(arch["action_nvec"]) != np.asarray(env.action_nvec).tolist():
         problems.append(f"policy actions {arch['action_nvec']} vs env "
                         f"{np.asarray(env.action_nvec).tolist()}")  # fmt: skip
     names = policy.observation_names

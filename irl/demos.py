@@ -12,7 +12,8 @@ member          dtype           meaning
 ==============  ==============  =========================================================
 obs             float (E,T,D)   observation each action was chosen on; steps at and past
                                 ``lengths[e]`` are padding (write zeros)
-actions         integer (E,T,A) MultiDiscrete action of each step, ``0 <= a < action_nvec``
+actions         integer (E,T,A) MultiDiscrete action of each step, ``0 <= a < action_nvec``;
+                or float        for continuous actions (``action_box``), the action taken
 subrewards      float (E,T,K)   sub-reward vector phi of each step (e.g. r_dmg, r_heal)
 lengths         integer (E,)    valid steps of each episode, ``1 <= lengths[e] <= T``
 users           integer (E,)    id of the player of each episode (one of ``user_ids``)
@@ -28,7 +29,10 @@ All float members must be finite (except the NaN rows of ``weights``). The JSON 
   plus ``"env": "VectorArena"``; IRL simulates this environment, so it must match the one the
   contextual policy was trained on;
 * ``observation_names`` (D strings) and ``subreward_names`` (K strings), in array order;
-* ``action_nvec``: A positive integers, the sizes of the action components;
+* ``action_nvec``: A positive integers, the sizes of the action components; for continuous
+  actions ``[]`` and ``action_box``: ``{"low": [A floats], "high": [A floats]}`` (optional,
+  in both versions; ``actions`` are then finite floats, outside the box where a Gaussian
+  policy's sample was: the env clips them);
 * ``user_ids``: distinct integers, every id used in ``users``; ``user_names``: as many
   strings (player handles; use ``str(id)`` if there are none);
 * ``extra`` (optional): any JSON object (policy, seeds, sub-population labels, ...).
@@ -56,6 +60,7 @@ from typing import Any
 import numpy as np
 
 from arena.atomic import atomic_write
+from arena.protocol import ActionBox
 from irl.lineup import lineup_problems
 from irl.npz import check_npz
 from irl.trajectories import Trajectories, consistency_problems
@@ -74,7 +79,7 @@ LINEUP_META_KEYS = ("unit_names", "unit_teams", "bots", "policies")
 PARTS_SUFFIX = ".parts"  # <out>.parts/: the folder a streamed recording appends to
 PART_GLOB = "part_*.npz"  # its parts, each a demonstrations file of whole matches
 _SAME_IN_EVERY_PART = ("schema_version", "env_config", "observation_names", "subreward_names",
-                       "action_nvec", "unit_names", "unit_teams")
+                       "action_nvec", "action_box", "unit_names", "unit_teams")
 
 
 def members(version: int) -> tuple[str, ...]:
@@ -110,6 +115,7 @@ def save_demos(path: str | os.PathLike, traj: Trajectories,
     meta = dict(traj.metadata)
     env_config = meta.pop("env_config", None)
     nvec = meta.pop("action_nvec", None) if action_nvec is None else action_nvec
+    box = meta.pop("action_box", None)
     if env_config is None or nvec is None:
         raise ValueError(f"{path}: need env_config and action_nvec (in traj.metadata or given)")
     names = user_names if user_names is not None else meta.pop("user_names", None)
@@ -132,6 +138,7 @@ def save_demos(path: str | os.PathLike, traj: Trajectories,
         "extra": {**meta.get("extra", {}),
                   **{k: v for k, v in meta.items() if k not in (*_META_KEYS, "extra")}},
         **(lineup_meta if version >= 2 else {}),
+        **({} if box is None else {"action_box": box}),
     }  # fmt: skip
     try:
         meta_json = json.dumps(_jsonable(header), sort_keys=True, allow_nan=False)
@@ -209,7 +216,16 @@ def _parse_meta(path: Path, raw: np.ndarray) -> dict[str, Any]:
     if len(meta["user_names"]) != len(meta["user_ids"]):
         raise ValueError(f"{path}: {len(meta['user_names'])} user_names for "
                          f"{len(meta['user_ids'])} user_ids")  # fmt: skip
-    if not meta["action_nvec"] or min(meta["action_nvec"]) < 1:
+    if "action_box" in meta:
+        try:
+            ActionBox.from_dict(meta["action_box"])
+        except (TypeError, KeyError, ValueError) as exc:
+            raise ValueError(f"{path}: action_box must be {{'low': [...], 'high': [...]}} with "
+                             f"finite bounds, high > low ({exc})") from exc
+        if meta["action_nvec"]:
+            raise ValueError(f"{path}: continuous actions (action_box) need action_nvec [], got "
+                             f"{meta['action_nvec']}")
+    elif not meta["action_nvec"] or min(meta["action_nvec"]) < 1:
         raise ValueError(f"{path}: action_nvec must be positive sizes")
     if version >= 2:
         for key in ("unit_names", "unit_teams"):
@@ -319,7 +335,9 @@ def _load_parts(folder: Path, expect: dict[str, Any] | None) -> Trajectories:
 
 def _check_layout(path: Path, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
     """Dtypes, dimensions and shapes of the members against each other and the metadata."""
+    continuous = "action_box" in meta
     for name, kinds in ARRAY_KINDS.items():
+        kinds = "f" if continuous and name == "actions" else kinds
         if arrays[name].dtype.kind not in kinds:
             want = "floating" if kinds == "f" else "integer"
             raise ValueError(f"{path}: {name} has dtype {arrays[name].dtype}, expected {want}")
@@ -329,7 +347,8 @@ def _check_layout(path: Path, arrays: dict[str, np.ndarray], meta: dict[str, Any
             raise ValueError(f"{path}: {name} has shape {arrays[name].shape}, expected {nd} "
                              "dimensions")  # fmt: skip
     e, t, d = arrays["obs"].shape
-    k, a = len(meta["subreward_names"]), len(meta["action_nvec"])
+    k = len(meta["subreward_names"])
+    a = len(meta["action_box"]["low"]) if continuous else len(meta["action_nvec"])
     shapes = {"actions": (e, t, a), "subrewards": (e, t, k), "lengths": (e,), "users": (e,),
               "weights": (e, k)}  # fmt: skip
     for name, shape in shapes.items():
@@ -368,7 +387,11 @@ def _check_values(path: Path, arrays: dict[str, np.ndarray], meta: dict[str, Any
             bad = np.argwhere(~np.isfinite(arrays[name]))[0].tolist()
             raise ValueError(f"{path}: {name} has a non-finite value at index {bad}")
     acts = arrays["actions"]
-    if acts.size and (acts.min() < 0 or np.any(acts >= np.asarray(meta["action_nvec"]))):
+    if "action_box" in meta:
+        if not np.all(np.isfinite(acts)):
+            bad = np.argwhere(~np.isfinite(acts))[0].tolist()
+            raise ValueError(f"{path}: actions has a non-finite value at index {bad}")
+    elif acts.size and (acts.min() < 0 or np.any(acts >= np.asarray(meta["action_nvec"]))):
         raise ValueError(f"{path}: actions outside [0, action_nvec={meta['action_nvec']})")
     unknown_users = sorted(set(np.unique(arrays["users"]).tolist()) - set(meta["user_ids"]))
     if unknown_users:

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from arena.navigation import hashed_uniforms
-from arena.protocol import BatchedEnv, check_simplex
+from arena.protocol import BatchedEnv, action_box, action_width, check_simplex
 from arena.rollout import Rollout
 from irl.lineup import simulated_lineup
 from irl.seeds import SeedTag
@@ -32,8 +32,8 @@ from irl.trajectories import (
     observation_names,
     slot_seeds,
 )
-from selfplay.checkpoint import ContextualPolicy
-from selfplay.policy import ContextualActorCritic
+from selfplay.checkpoint import ACTOR_CRITICS, ActorCritic, ContextualPolicy
+from selfplay.gaussian_policy import GaussianActorCritic
 
 # ---- the policy's side of a rollout ---------------------------------------------------------
 
@@ -55,6 +55,11 @@ class SlotSeededActor:
     noise (uniform among the allowed), so rate-of-random-action models and players do not
     depend on how their episodes are batched either.
 
+    A :class:`GaussianActorCritic` (continuous actions) plays its float64 mean plus its
+    standard deviation times a normal drawn by Box-Muller from two uniforms hashed from (row
+    key, step, dimension); "deterministic" plays the mean, and a random action is uniform in
+    the box (the first of those uniforms, scaled), so continuous rollouts shard the same way.
+
     Every row counts its own steps, so :meth:`restart` can start a new episode on some rows
     (with new keys) while the others play on."""
 
@@ -64,9 +69,9 @@ class SlotSeededActor:
         epsilon = getattr(policy, "epsilon", None) if hasattr(policy, "base") else None
         module = policy.base if epsilon is not None else policy
         module = module.module if isinstance(module, ContextualPolicy) else module
-        self.module: ContextualActorCritic | None = None
+        self.module: ActorCritic | None = None
         self.callable = policy
-        if isinstance(module, ContextualActorCritic):
+        if isinstance(module, ACTOR_CRITICS):
             self.module = copy.deepcopy(module).double().eval()
         self.epsilon = 0.0 if epsilon is None or self.module is None else float(epsilon)
         self.keys = np.array(keys, np.uint64)
@@ -83,7 +88,10 @@ class SlotSeededActor:
         steps, keys = self.steps, self.keys
         self.steps = steps + np.uint64(1)
         if self.module is None:
-            return np.asarray(self.callable(obs, w, mask), dtype=np.int64)
+            out = self.callable(obs, w, mask)
+            return np.asarray(out, np.float64 if action_box(self.callable) else np.int64)
+        if isinstance(self.module, GaussianActorCritic):
+            return self._continuous(obs, w, steps, keys)
         with torch.no_grad():
             logps = self.module.log_probs(
                 torch.as_tensor(obs, dtype=torch.float64), torch.as_tensor(w),
@@ -106,14 +114,35 @@ class SlotSeededActor:
         return np.stack([p.argmax(axis=1) for p in parts], axis=1).astype(np.int64)
 
 
+    def _continuous(self, obs: np.ndarray, w: np.ndarray, steps: np.ndarray, keys: np.ndarray
+                    ) -> np.ndarray:
+        assert isinstance(self.module, GaussianActorCritic)
+        with torch.no_grad():
+            loc_t, scale_t = self.module.distribution(torch.as_tensor(obs, dtype=torch.float64),
+                                                      torch.as_tensor(w))  # fmt: skip
+        out, scale = loc_t.numpy().copy(), scale_t.numpy()
+        if self.deterministic and self.epsilon == 0:
+            return out
+        a = out.shape[1]
+        counter = steps[:, None] * np.uint64(2 * a) + np.arange(2 * a, dtype=np.uint64)
+        u = hashed_uniforms(keys, counter)
+        if not self.deterministic:
+            out += scale * np.sqrt(-2.0 * np.log(u[:, :a])) * np.cos(2.0 * np.pi * u[:, a:])
+        if self.epsilon > 0:
+            swap = hashed_uniforms(keys, (_SWAP_COUNTER + steps)[:, None])[:, 0] < self.epsilon
+            box = self.module.action_box
+            out[swap] = box.low + u[swap, :a] * (box.high - box.low)
+        return out
+
+
 def policy_info(policy: PolicyLike) -> dict[str, Any]:
     """What a results file should say about the policy that produced it."""
     if isinstance(policy, ContextualPolicy):
         keep = ("preset", "architecture", "subreward_names", "source", "total_steps")
         return {"type": "ContextualPolicy", **{k: policy.metadata[k] for k in keep
                                                if k in policy.metadata}}  # fmt: skip
-    if isinstance(policy, ContextualActorCritic):
-        return {"type": "ContextualActorCritic", "architecture": policy.architecture()}
+    if isinstance(policy, ACTOR_CRITICS):
+        return {"type": type(policy).__name__, "architecture": policy.architecture()}
     return {"type": type(policy).__name__}
 
 
@@ -155,7 +184,8 @@ class _EpisodeRecorder:
     """Per learner row: sums of phi and active steps of the running episode, kept for the
     first ``episodes`` episodes; with ``record``, their observations, actions and phi too."""
 
-    def __init__(self, n_l: int, episodes: int, k: int, record: tuple[int, int, int] | None):
+    def __init__(self, n_l: int, episodes: int, k: int, record: tuple[int, int, int] | None,
+                 action_dtype: type = np.int64):
         self.episodes = episodes
         self.returns = np.zeros((n_l, episodes, k))
         self.lengths = np.zeros((n_l, episodes), np.int64)
@@ -166,7 +196,7 @@ class _EpisodeRecorder:
         if record is not None:
             t_max, d, n_act = record
             self.cur = {"obs": np.zeros((n_l, t_max, d), np.float32),
-                        "actions": np.zeros((n_l, t_max, n_act), np.int64),
+                        "actions": np.zeros((n_l, t_max, n_act), action_dtype),
                         "subrewards": np.zeros((n_l, t_max, k), np.float32)}  # fmt: skip
             self.rec = {name: np.zeros((n_l, episodes, *a.shape[1:]), a.dtype)
                         for name, a in self.cur.items()}  # fmt: skip
@@ -222,8 +252,9 @@ def _rollout(env: BatchedEnv, policy: PolicyLike, weights: np.ndarray,
     env.set_weights(w, rows)
     cfg_steps = getattr(getattr(env, "config", None), "max_steps", None)
     t_max = int(horizon or cfg_steps or 1000)
-    shape = (t_max, env.observation_size, len(env.action_nvec)) if record else None
-    out = _EpisodeRecorder(rows.size, episodes, k, shape)
+    shape = (t_max, env.observation_size, action_width(env)) if record else None
+    out = _EpisodeRecorder(rows.size, episodes, k, shape,
+                           np.int64 if action_box(env) is None else np.float32)
     for step in rollout.play():
         if step.t > 100 * t_max * episodes:
             raise RuntimeError("simulate: episodes never ended (check the env's auto-reset)")
@@ -288,6 +319,8 @@ def simulate(env: BatchedEnv, policy: PolicyLike, weights: np.ndarray, *,
             "seed": seed if isinstance(seed, int) else "per-slot SeedSequences",
             "deterministic": deterministic,
             "action_nvec": np.asarray(env.action_nvec).tolist()}  # fmt: skip
+    if action_box(env) is not None:
+        meta["action_box"] = action_box(env).to_dict()
     rows = _learner_rows(env, learner_rows)
     lineup, who = simulated_lineup(env, rows, u, bot, n, first_match)
     meta.update(who)

@@ -39,7 +39,7 @@ class Trajectories:
     """E episodes padded to horizon T (steps at and past ``lengths[e]`` are zeros)."""
 
     obs: np.ndarray  # (E, T, D) float32, observation the action was chosen on
-    actions: np.ndarray  # (E, T, A) int64
+    actions: np.ndarray  # (E, T, A) int64, or float32 for continuous actions
     subrewards: np.ndarray  # (E, T, K) float32, phi of each step
     lengths: np.ndarray  # (E,) int64, valid steps (a unit's episode ends at its death)
     weights: np.ndarray  # (E, K) float64, w the episode was played under; NaN rows = unknown
@@ -58,7 +58,9 @@ class Trajectories:
     LINEUP = ("matches", "units", "lineup", "lineup_weights")
 
     def __post_init__(self) -> None:
-        conv = {"obs": np.float32, "actions": np.int64, "subrewards": np.float32,
+        continuous = np.asarray(self.actions).dtype.kind == "f"
+        conv = {"obs": np.float32, "actions": np.float32 if continuous else np.int64,
+                "subrewards": np.float32,
                 "lengths": np.int64, "weights": np.float64, "users": np.int64}  # fmt: skip
         for name, dtype in conv.items():
             object.__setattr__(self, name, np.asarray(getattr(self, name), dtype=dtype))
@@ -205,7 +207,10 @@ def consistency_problems(tr: Trajectories) -> list[str]:
         out.append("users must be non-negative indices")
     if not np.all(np.isfinite(tr.obs)) or not np.all(np.isfinite(tr.subrewards)):
         out.append("obs and subrewards must be finite")
-    if np.any(tr.actions < 0):
+    if tr.actions.dtype.kind == "f":
+        if not np.all(np.isfinite(tr.actions)):
+            out.append("continuous actions must be finite")
+    elif np.any(tr.actions < 0):
         out.append("actions must be non-negative")
     known = ~np.isnan(tr.weights).any(axis=1)
     w = tr.weights[known]

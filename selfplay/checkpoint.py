@@ -26,11 +26,18 @@ import numpy as np
 import torch
 
 from arena.atomic import atomic_write
+from arena.protocol import ActionBox
+from selfplay.gaussian_policy import GaussianActorCritic
 from selfplay.policy import ContextualActorCritic
 
 FORMAT = "crlirl.contextual_policy.v1"
 TRAINER_FORMAT = "crlirl.ppo_trainer.v1"
 _ARCH_KEYS = ("obs_size", "num_subrewards", "action_nvec", "hidden_sizes")
+_GAUSSIAN_KEYS = ("obs_size", "num_subrewards", "action_low", "action_high", "hidden_sizes",
+                  "log_std_init")
+ActorCritic = ContextualActorCritic | GaussianActorCritic
+"""Either network: categorical components or a Gaussian over an action box."""
+ACTOR_CRITICS = (ContextualActorCritic, GaussianActorCritic)
 
 
 def _jsonable(value: Any) -> Any:
@@ -131,7 +138,7 @@ def _verify(path: Path, what: str, stored: Any, actual: str) -> None:
                          "(re-download or re-train it)")
 
 
-def save_policy(path: str | os.PathLike, policy: ContextualActorCritic, metadata: dict) -> Path:
+def save_policy(path: str | os.PathLike, policy: ActorCritic, metadata: dict) -> Path:
     """Write ``policy`` and ``metadata`` to ``path`` atomically; returns the path.
 
     ``metadata`` must be JSON-able (numpy values are converted); the policy architecture is
@@ -172,9 +179,17 @@ def _check_expect(path: Path, meta: dict, expect: dict | None) -> None:
         raise ValueError(f"{path}: checkpoint does not match: " + "; ".join(problems))
 
 
+def build_policy(arch: dict[str, Any]) -> ActorCritic:
+    """An untrained network of the architecture a checkpoint records: a Gaussian one where
+    it names an action box, else categorical."""
+    if "action_low" in arch:
+        return GaussianActorCritic(**{k: arch[k] for k in _GAUSSIAN_KEYS})
+    return ContextualActorCritic(**{k: arch[k] for k in _ARCH_KEYS})
+
+
 def load_policy(
     path: str | os.PathLike, expect: dict | None = None
-) -> tuple[ContextualActorCritic, dict]:
+) -> tuple[ActorCritic, dict]:
     """Load a policy saved by :func:`save_policy`; returns (policy in eval mode, metadata).
 
     ``expect`` maps metadata keys (e.g. ``observation_names``, ``subreward_names``) to the
@@ -199,10 +214,14 @@ def load_policy(
     except (TypeError, json.JSONDecodeError) as exc:
         raise ValueError(f"{path}: metadata is not valid JSON ({exc})") from exc
     arch = meta.get("architecture")
-    if not isinstance(arch, dict) or any(k not in arch for k in _ARCH_KEYS):
-        raise ValueError(f"{path}: metadata lacks the architecture keys {list(_ARCH_KEYS)}")
+    keys = _GAUSSIAN_KEYS if isinstance(arch, dict) and "action_low" in arch else _ARCH_KEYS
+    if not isinstance(arch, dict) or any(k not in arch for k in keys):
+        raise ValueError(f"{path}: metadata lacks the architecture keys {list(keys)}")
     _check_expect(path, meta, expect)
-    policy = ContextualActorCritic(**{k: arch[k] for k in _ARCH_KEYS})
+    try:
+        policy = build_policy(arch)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: bad architecture {arch}: {exc}") from exc
     try:
         policy.load_state_dict(payload["state_dict"], strict=True)
     except (RuntimeError, TypeError, AttributeError) as exc:
@@ -258,7 +277,7 @@ class ContextualPolicy:
     A thin wrapper so bots and IRL rollouts need not know about torch modules.
     """
 
-    def __init__(self, module: ContextualActorCritic, metadata: dict | None = None):
+    def __init__(self, module: ActorCritic, metadata: dict | None = None):
         self.module = module.eval()
         self.metadata = dict(metadata or {})
 
@@ -269,6 +288,11 @@ class ContextualPolicy:
     def save(self, path: str | os.PathLike) -> Path:
         meta = {k: v for k, v in self.metadata.items() if k != "architecture"}
         return save_policy(path, self.module, meta)
+
+    @property
+    def action_box(self) -> ActionBox | None:
+        """The action box of a Gaussian policy (None: categorical components)."""
+        return getattr(self.module, "action_box", None)
 
     @property
     def observation_names(self) -> list[str] | None:
@@ -286,7 +310,8 @@ class ContextualPolicy:
         deterministic: bool = False,
         generator: torch.Generator | None = None,
     ) -> np.ndarray:
-        """Actions (N, A) int64 for observations (N, D) under weights (N, K) or (K,)."""
+        """Actions (N, A) for observations (N, D) under weights (N, K) or (K,): int64
+        components, or floats in the action box of a Gaussian policy."""
         return self.module.act(obs, w, mask, deterministic=deterministic, generator=generator)
 
     def __call__(self, obs: np.ndarray, w: np.ndarray, mask: np.ndarray | None = None):

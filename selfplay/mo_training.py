@@ -11,8 +11,9 @@ rebuild the same env from it and refuse demonstrations of another one.
     python -m selfplay.train --env mo-gymnasium:deep-sea-treasure-v0 --out runs/dst \\
         --total-steps 300000
 
-Supported: Discrete / MultiDiscrete actions (PPO samples categoricals); Box, Discrete and
-MultiDiscrete observations. Continuous (Box) actions are refused by the adapter.
+Supported: Discrete / MultiDiscrete actions (PPO samples categoricals) and 1-D Box actions
+with finite bounds (a diagonal Gaussian, :class:`selfplay.gaussian_policy.GaussianActorCritic`);
+Box, Discrete and MultiDiscrete observations.
 """
 
 from __future__ import annotations
@@ -33,12 +34,14 @@ from arena.cli import parse_overrides, positive_int
 from arena.mo_gymnasium_env import MOGymnasiumBatch
 from arena.rollout import Rollout
 from selfplay.checkpoint import (
+    ActorCritic,
     ContextualPolicy,
     load_trainer_state,
     save_policy,
     save_trainer_state,
 )
 from selfplay.context import CONTEXTS, context_sampler
+from selfplay.gaussian_policy import GaussianActorCritic
 from selfplay.policy import ContextualActorCritic
 from selfplay.ppo import PPOConfig, PPOTrainer
 from selfplay.weights import extrema_weights
@@ -76,8 +79,8 @@ class MOTrainConfig:
     """Continue from OUT/checkpoint.pt (at most ``checkpoint_every`` updates are lost; the
     env's episodes restart, as MO-Gymnasium envs cannot be saved)."""
     ppo: tuple[str, ...] = ()
-    """PPOConfig overrides as KEY=VALUE (on the nav5d preset, with episode_length set to
-    the env's time limit)."""
+    """PPOConfig overrides as KEY=VALUE (on the nav5d preset, or the continuous preset for
+    Box actions, with episode_length set to the env's time limit)."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     """Keyword arguments of the env's constructor."""
 
@@ -101,10 +104,21 @@ def make_env(config: MOTrainConfig, num_envs: int | None = None) -> MOGymnasiumB
                             **config.env_kwargs)  # fmt: skip
 
 
+def new_policy(env: MOGymnasiumBatch, hidden_sizes: tuple[int, ...], seed: int) -> ActorCritic:
+    """An untrained network for the env's actions: categorical, or Gaussian over its box."""
+    k = len(env.subreward_names)
+    if env.action_box is not None:
+        return GaussianActorCritic(env.observation_size, k, env.action_box.low,
+                                   env.action_box.high, hidden_sizes=hidden_sizes, seed=seed)
+    return ContextualActorCritic(env.observation_size, k, env.action_nvec,
+                                 hidden_sizes=hidden_sizes, seed=seed)
+
+
 def ppo_config(config: MOTrainConfig, env: MOGymnasiumBatch) -> PPOConfig:
     over = parse_overrides(PPOConfig, config.ppo, "--ppo")
     over.setdefault("episode_length", env.config.max_steps)
-    return PPOConfig.nav5d(total_steps=config.total_steps, num_arenas=config.num_envs, **over)
+    preset = PPOConfig.nav5d if env.action_box is None else PPOConfig.continuous
+    return preset(total_steps=config.total_steps, num_arenas=config.num_envs, **over)
 
 
 def evaluation_weights(k: int) -> np.ndarray:
@@ -112,7 +126,7 @@ def evaluation_weights(k: int) -> np.ndarray:
     return np.vstack([extrema_weights(k), np.full((1, k), 1.0 / k)])
 
 
-def evaluate(policy: ContextualActorCritic, env: MOGymnasiumBatch, weights: np.ndarray,
+def evaluate(policy: ActorCritic, env: MOGymnasiumBatch, weights: np.ndarray,
              episodes: int, seed: int) -> list[dict[str, Any]]:
     """Mean sub-reward returns of the policy (sampling) at each w: is it contextual?"""
     rows = []
@@ -150,8 +164,7 @@ def train_mo_policy(config: MOTrainConfig, progress: bool = True) -> ContextualP
     ppo = ppo_config(config, env)
     k = len(env.subreward_names)
     torch.manual_seed(config.seed)
-    policy = ContextualActorCritic(env.observation_size, k, env.action_nvec,
-                                   hidden_sizes=ppo.hidden_sizes, seed=config.seed)
+    policy = new_policy(env, ppo.hidden_sizes, config.seed)
     sampler = context_sampler(config.context, k, seed=config.seed)
     trainer = PPOTrainer(env, policy, ppo, sampler, seed=config.seed)
     curve: list[tuple[int, float]] = []

@@ -55,7 +55,8 @@ def _chosen_and_entropy(logp: torch.Tensor, action: torch.Tensor, choices: Choic
     return chosen, -(finite.exp() * finite).sum((-1, -2))
 
 
-def _mlp(sizes: Sequence[int], out_gain: float, generator: torch.Generator | None) -> nn.Module:
+def tanh_mlp(sizes: Sequence[int], out_gain: float, generator: torch.Generator | None
+             ) -> nn.Module:
     """Tanh MLP with orthogonal init: gain sqrt(2) on hidden layers, ``out_gain`` on the head."""
     layers: list[nn.Module] = []
     for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
@@ -102,8 +103,8 @@ class ContextualActorCritic(nn.Module):
         self.action_nvec, self.hidden_sizes = tuple(nvec), tuple(hidden)
         gen = torch.Generator().manual_seed(seed) if seed is not None else None
         n_in = self.obs_size + self.num_subrewards
-        self.actor = _mlp([n_in, *hidden, sum(nvec)], 0.01, gen)
-        self.critic = _mlp([n_in, *hidden, 1], 1.0, gen)
+        self.actor = tanh_mlp([n_in, *hidden, sum(nvec)], 0.01, gen)
+        self.critic = tanh_mlp([n_in, *hidden, 1], 1.0, gen)
         # score_grid()'s layout: component i's choices at row i of a (components, widest) grid,
         # read from the logits with one extra column standing for the padding.
         width, total, cols = max(nvec), sum(nvec), []
@@ -129,6 +130,10 @@ class ContextualActorCritic(nn.Module):
                 f"{tuple(obs.shape)} and {tuple(w.shape)}"
             )
         return torch.cat([obs, w.to(obs.dtype)], dim=-1)
+
+    def actor_parameters(self) -> list[nn.Parameter]:
+        """What the actor's optimiser steps."""
+        return list(self.actor.parameters())
 
     def get_value(self, obs: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
         """V(s, w), shape (N,)."""

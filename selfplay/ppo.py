@@ -40,11 +40,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from arena.protocol import BatchedEnv, Policy
+from arena.protocol import BatchedEnv, Policy, action_box, action_width
 from arena.rollout import Rollout
-from selfplay.checkpoint import to_numpy_tree, to_torch_tree
+from selfplay.checkpoint import ActorCritic, to_numpy_tree, to_torch_tree
 from selfplay.context import ContextSampler, EpisodeRecord
-from selfplay.policy import ContextualActorCritic
 from selfplay.ppo_batch import Batch, RolloutBuffer, normalise_per_context
 from selfplay.ppo_config import PRESETS, PPOConfig
 
@@ -70,7 +69,8 @@ class PPOTrainer:
 
     Args:
         env: any :class:`BatchedEnv`.
-        policy: a :class:`ContextualActorCritic` (needs ``actor`` and ``critic`` modules).
+        policy: a :class:`ContextualActorCritic`, or a :class:`GaussianActorCritic` for an env
+            with an action box (``actor`` and ``critic`` modules).
         config: hyperparameters.
         context_sampler: draws w at every episode start, for learner and opponent rows.
         seed: seeds env reset, action sampling and minibatch order.
@@ -81,7 +81,7 @@ class PPOTrainer:
     def __init__(
         self,
         env: BatchedEnv,
-        policy: ContextualActorCritic,
+        policy: ActorCritic,
         config: PPOConfig,
         context_sampler: ContextSampler,
         seed: int = 0,
@@ -89,6 +89,11 @@ class PPOTrainer:
         opponent: Policy | None = None,
     ) -> None:
         self.env, self.policy, self.config, self.sampler = env, policy, config, context_sampler
+        env_box, policy_box = action_box(env), action_box(policy)
+        if (env_box is None) != (policy_box is None) or env_box != policy_box:
+            raise ValueError(f"the policy's actions ({policy_box or 'categorical'}) are not the "
+                             f"env's ({env_box or 'categorical'}): a Gaussian policy over the "
+                             "env's ActionBox trains continuous actions")
         n = env.num_agents
         rows = np.arange(n) if learner_rows is None else np.asarray(learner_rows)
         rows = (
@@ -114,7 +119,7 @@ class PPOTrainer:
         self.rollout = Rollout(env, [(self.opponent_rows, opponent)], caller_rows=self.learner_rows)
         self.generator = torch.Generator().manual_seed(int(seed))
         c = config
-        self.actor_opt = _adam(policy.actor.parameters(), c.actor_lr, c.adam_eps)
+        self.actor_opt = _adam(policy.actor_parameters(), c.actor_lr, c.adam_eps)
         self.critic_opt = _adam(policy.critic.parameters(), c.critic_lr, c.adam_eps)
         self.steps_per_update = c.rollout_steps * self.learner_rows.size
         self.num_updates = max(1, math.ceil(c.total_steps / self.steps_per_update))
@@ -155,7 +160,8 @@ class PPOTrainer:
         buf = RolloutBuffer(
             obs=torch.zeros(t_len, n_l, d), w=torch.zeros(t_len, n_l, k),
             mask=torch.ones(t_len, n_l, m, dtype=torch.bool),
-            actions=torch.zeros(t_len, n_l, len(self.env.action_nvec), dtype=torch.long),
+            actions=torch.zeros(t_len, n_l, action_width(self.env), dtype=torch.long
+                                if action_box(self.env) is None else torch.float32),
             logprobs=torch.zeros(t_len, n_l), values=torch.zeros(t_len, n_l),
             rewards=torch.zeros(t_len, n_l), dones=torch.zeros(t_len, n_l, dtype=torch.bool),
             active=torch.zeros(t_len, n_l, dtype=torch.bool),

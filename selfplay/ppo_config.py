@@ -93,4 +93,18 @@ class PPOConfig:
         return replace(base, **overrides)
 
 
-PRESETS: dict[str, PPOConfig] = {"nav5d": PPOConfig.nav5d(), "derk": PPOConfig.derk()}
+    @classmethod
+    def continuous(cls, **overrides: Any) -> PPOConfig:
+        """Not the paper's: CleanRL's continuous-action PPO (``ppo_continuous_action.py``:
+        learning rate 3e-4 annealed, 10 epochs, clip 0.2, no entropy bonus, gamma 0.99), for
+        a Gaussian policy over 1000-step control episodes; one episode per row per update,
+        minibatches of 512."""
+        base = cls(total_steps=1_000_000, num_arenas=16, episodes_per_update=1,
+                   episode_length=1000, num_epochs=10, batch_size=512, clip_coef=0.2,
+                   value_coef=0.5, entropy_coef=0.0, actor_lr=3e-4, critic_lr=3e-4,
+                   gamma=0.99, gae_lambda=0.95, anneal_lr=True, preset="continuous")  # fmt: skip
+        return replace(base, **overrides)
+
+
+PRESETS: dict[str, PPOConfig] = {"nav5d": PPOConfig.nav5d(), "derk": PPOConfig.derk(),
+                                 "continuous": PPOConfig.continuous()}

@@ -70,11 +70,6 @@ def test_a_slot_plays_what_its_own_seed_gives():
         np.testing.assert_array_equal(b.subrewards[2:], c.subrewards)
 
 
-def test_continuous_actions_are_refused_by_name():
-    with pytest.raises(ValueError, match="only Discrete and 1-D MultiDiscrete actions"):
-        MOGymnasiumBatch("mo-mountaincarcontinuous-v0", num_envs=1)
-
-
 def test_irl_simulate_runs_a_contextual_policy_on_deep_sea_treasure():
     from irl.rollouts import simulate
     from selfplay.policy import ContextualActorCritic
@@ -115,7 +110,8 @@ def test_contextual_ppo_trains_on_deep_sea_treasure():
         assert all(np.isfinite(s[key]) for s in history), key
 
 
-@pytest.mark.parametrize("env_id,k", [("deep-sea-treasure-v0", 2), ("mo-mountaincar-v0", 3)])
+@pytest.mark.parametrize("env_id,k", [("deep-sea-treasure-v0", 2), ("mo-mountaincar-v0", 3),
+                                      ("mo-mountaincarcontinuous-v0", 2)])
 def test_train_then_infer_end_to_end(tmp_path, capsys, env_id: str, k: int):
     grid = "4" if k == 2 else "5"  # the fewest design points a cubic response model takes
     """``selfplay.train --env mo-gymnasium:ID``, then the IRL experiment and ``irl.infer`` on

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from arena.protocol import AUTORESET_MODE, BatchedEnv, StepBatch, check_simplex
+from arena.protocol import AUTORESET_MODE, BatchedEnv, StepBatch, action_box, check_simplex
 from arena.rollout import Rollout, RolloutStep
 from irl.lineup import unit_layout
 from irl.record.recorder import EpisodeBuffer, Game, Recorder
@@ -35,8 +35,10 @@ __all__ = ["BatchRecorder", "batched_game", "record_policy"]
 def batched_game(env: BatchedEnv) -> Game:
     """The :class:`Game` of a batched env (its config, features and one slot's units)."""
     names, teams = unit_layout(env)
+    box = action_box(env)
     return Game(env_config_dict(env), tuple(env.observation_names), tuple(env.subreward_names),
-                tuple(int(n) for n in env.action_nvec), names, teams)
+                tuple(int(n) for n in env.action_nvec), names, teams,
+                None if box is None else box.to_dict())
 
 
 class BatchRecorder:

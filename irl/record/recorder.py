@@ -58,6 +58,8 @@ class Game:
     action_nvec: tuple[int, ...]
     unit_names: tuple[str, ...]
     unit_teams: tuple[str, ...]
+    action_box: dict[str, list[float]] | None = None
+    """Continuous actions: ``ActionBox.to_dict()`` (``action_nvec`` is then empty)."""
 
 
 class EpisodeBuffer:
@@ -66,10 +68,12 @@ class EpisodeBuffer:
     progress, whatever the session's length)."""
 
     def __init__(self, slots: int, units: int, game: Game, horizon: int = 160) -> None:
-        d, a, k = len(game.observation_names), len(game.action_nvec), len(game.subreward_names)
+        box = game.action_box
+        d, k = len(game.observation_names), len(game.subreward_names)
+        a = len(game.action_nvec) if box is None else len(box["low"])
         s, r, t = int(slots), int(units), max(int(horizon), 1)
         self.obs = np.zeros((s, r, t, d), np.float32)
-        self.actions = np.zeros((s, r, t, a), np.int64)
+        self.actions = np.zeros((s, r, t, a), np.int64 if box is None else np.float32)
         self.subrewards = np.zeros((s, r, t, k), np.float32)
         self.final_obs = np.zeros((s, r, d), np.float32)
         self.lengths = np.zeros((s, r), np.int64)
@@ -276,6 +280,8 @@ class Recorder:
                 "unit_names": list(self.game.unit_names),
                 "unit_teams": list(self.game.unit_teams), "bots": bots, "policies": policies,
                 "extra": self.extra}  # fmt: skip
+        if self.game.action_box is not None:
+            meta["action_box"] = self.game.action_box
         self._pending.append(Trajectories(
             obs=episodes["obs"][keep], actions=episodes["actions"][keep],
             subrewards=episodes["subrewards"][keep], lengths=episodes["lengths"][keep],

@@ -174,7 +174,10 @@ class RecordDemos(gym.Wrapper):
         obs, reward, terminated, truncated, info = out
         if self._match is not None:
             phi = info["subrewards"] if self._phi_in_info else reward
-            act = np.atleast_1d(np.asarray(action, np.int64)) - self._start
+            if self._start is None:  # continuous actions, recorded as taken
+                act = np.atleast_1d(np.asarray(action, np.float32))
+            else:
+                act = np.atleast_1d(np.asarray(action, np.int64)) - self._start
             nxt = self._flat(obs)
             self._buf.add(_ONE, _ONE, self._obs[None], act[None],
                           np.asarray(phi, np.float32)[None], nxt[None])
@@ -211,10 +214,14 @@ def _mo_game(env: gym.Env, scale: bool, env_kwargs: dict[str, Any]) -> tuple[Gam
                 or twin.action_space != env.action_space:  # fmt: skip
             raise ValueError(f"{spec.id}: the env differs from mo_gymnasium.make({spec.id!r}, "
                              f"**{env_kwargs}) (spaces); pass the env_kwargs it was made with")
+        box = adapter.action_box
         game = Game(adapter.config_dict(), adapter.observation_names, adapter.subreward_names,
-                    tuple(int(n) for n in adapter.action_nvec), ("agent",), ("agent",))
+                    tuple(int(n) for n in adapter.action_nvec), ("agent",), ("agent",),
+                    None if box is None else box.to_dict())
     finally:
         adapter.close()
     flat, _ = _observation_transform(env.observation_space, scale)
+    if game.action_box is not None:
+        return game, flat, None
     start = np.atleast_1d(np.asarray(getattr(env.action_space, "start", 0), np.int64))
     return game, flat, start

@@ -2,7 +2,8 @@
 
 Real players are noisier than a trained policy. :class:`RandomActing` plays the policy but
 replaces each step's action, with probability ``epsilon``, by a uniformly random valid
-action (every component drawn uniformly among the choices the action mask allows). It is
+action (every component drawn uniformly among the choices the action mask allows; for
+continuous actions a uniform point of the action box). It is
 how :mod:`irl.response` simulates a rationality level ``epsilon`` of the policy, and how a
 population of such players is simulated to check it. Its state dict is the policy's plus
 ``epsilon``; :func:`irl.response.model.policy_sha256` hashes ``base`` alone, so response models of
@@ -23,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from arena.protocol import ActionBox, action_box
 from irl.seeds import SeedTag
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.policy import ContextualActorCritic
@@ -43,11 +45,21 @@ class RandomActing(torch.nn.Module):
         self.rng = np.random.default_rng(seq)
         self.generator = torch.Generator().manual_seed(int(seq.generate_state(1)[0]))
 
+    @property
+    def action_box(self) -> ActionBox | None:
+        """The base policy's action box (None: categorical components)."""
+        return action_box(self.base)
+
     def forward(self, obs: np.ndarray, w: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
         actions = self.base.act(obs, w, mask, generator=self.generator)
         n = len(actions)
         swap = self.rng.random(n) < float(self.epsilon)
         if not swap.any():
+            return actions
+        box = self.action_box
+        if box is not None:  # uniform in the box
+            actions[swap] = box.low + self.rng.random((int(swap.sum()), box.dim)) * (
+                box.high - box.low)
             return actions
         sizes = list(self.base.action_nvec)
         allowed = np.ones((n, sum(sizes)), bool) if mask is None else np.asarray(mask, bool)
