@@ -17,8 +17,9 @@ Supported: ``Discrete`` and ``MultiDiscrete`` actions (``action_nvec`` ``[n]`` o
 (``action_box``: float actions, clipped to the box before the env sees them, the mask
 without columns); ``Box``, ``Discrete`` (one-hot) and ``MultiDiscrete`` observations,
 flattened to float32 and, for a Box with finite bounds, scaled to [-1, 1] unless
-``scale_observations=False``. Not supported (ValueError naming it): unbounded or
-multi-dimensional Box actions, and Dict/Tuple spaces.
+``scale_observations=False``; Tuple and Dict observations flattened (discrete parts one-hot).
+Not supported (ValueError naming it): unbounded or multi-dimensional Box actions, and
+Tuple/Dict actions.
 Every action is always allowed (the mask is all True); rows never wait (``active`` is all
 True); a row's episode ends at the env's termination or its time limit (truncation).
 MO-Gymnasium is imported in this module only: ``pip install 'crlirl[mo]'``.
@@ -56,7 +57,7 @@ def _mo_gymnasium():
     return mo_gymnasium
 
 
-def _action_spec(space: spaces.Space) -> tuple[np.ndarray, np.ndarray, ActionBox | None]:
+def action_spec(space: spaces.Space) -> tuple[np.ndarray, np.ndarray, ActionBox | None]:
     """(action_nvec, start offset, box) of an action space."""
     if isinstance(space, spaces.Discrete):
         return np.array([space.n], np.int64), np.array([space.start], np.int64), None
@@ -72,22 +73,25 @@ def _action_spec(space: spaces.Space) -> tuple[np.ndarray, np.ndarray, ActionBox
                      "actions are supported")
 
 
-def _observation_transform(space: spaces.Space, scale: bool):
-    """A function obs -> flat float32 vector, and its length."""
+def observation_transform(space: spaces.Space, scale: bool) -> tuple[Any, int]:
+    """A function obs -> flat float32 vector, and its length (shared by the adapters and
+    recorders of MO-Gymnasium and MOMAland envs, so recorded features are the adapter's)."""
     if isinstance(space, spaces.Box):
         low = np.asarray(space.low, np.float64).reshape(-1)
         high = np.asarray(space.high, np.float64).reshape(-1)
         finite = np.isfinite(low) & np.isfinite(high) & (high > low)
-        mid = np.where(finite, (low + high) / 2, 0.0)
-        half = np.where(finite, (high - low) / 2, 1.0)
+        with np.errstate(invalid="ignore"):  # inf - inf where a bound is infinite
+            mid = np.where(finite, (low + high) / 2, 0.0)
+            half = np.where(finite, (high - low) / 2, 1.0)
         if not scale:
             mid, half = np.zeros_like(mid), np.ones_like(half)
         return (lambda o: ((np.asarray(o, np.float64).reshape(-1) - mid) / half)
                 .astype(np.float32)), low.size
-    if isinstance(space, spaces.Discrete | spaces.MultiDiscrete):
+    if isinstance(space, spaces.Discrete | spaces.MultiDiscrete | spaces.Tuple | spaces.Dict):
+        # one-hot the discrete parts, flatten the rest (no scaling inside a Tuple or Dict)
         return (lambda o: spaces.flatten(space, o).astype(np.float32)), spaces.flatdim(space)
-    raise ValueError(f"observation space {space}: only Box, Discrete and MultiDiscrete "
-                     "observations are supported")
+    raise ValueError(f"observation space {space}: only Box, Discrete, MultiDiscrete, Tuple "
+                     "and Dict observations are supported")
 
 
 class MOGymnasiumBatch:
@@ -137,11 +141,11 @@ class MOGymnasiumBatch:
         if not isinstance(reward_space, spaces.Box) or len(reward_space.shape) != 1:
             raise ValueError(f"{name}: expected a vector reward with a 1-D Box "
                              f"unwrapped.reward_space, got {reward_space!r}")
-        self.action_nvec, self._action_start, self.action_box = _action_spec(
+        self.action_nvec, self._action_start, self.action_box = action_spec(
             first.action_space)
         self._discrete = isinstance(first.action_space, spaces.Discrete)
         self._action_dtype = first.action_space.dtype
-        self._flat, d = _observation_transform(first.observation_space, scale_observations)
+        self._flat, d = observation_transform(first.observation_space, scale_observations)
         k = int(reward_space.shape[0])
         self.reward_space = reward_space
         self.metadata = {"autoreset_mode": AUTORESET_MODE, "env_id": self.config.env_id}

@@ -53,7 +53,7 @@ from tqdm import tqdm
 from arena.atomic import atomic_write_bytes
 from arena.cli import positive_int, positive_number
 from arena.navigation import NavConfig, VectorNavigation
-from arena.protocol import BatchedEnv, StepBatch, check_simplex
+from arena.protocol import BatchedEnv, StepBatch, action_box, check_simplex
 from irl.seeds import SeedTag
 from irl.trajectories import Trajectories
 from selfplay.context import ContextSampler
@@ -327,6 +327,11 @@ class AIRL:
             nav = env
             env = lambda n: VectorNavigation(n, nav)  # noqa: E731
         env = env(config.n_sim)
+        if action_box(env) is not None:
+            raise ValueError(f"the AIRL baseline takes discrete actions (its policy is "
+                             f"categorical, its reward prior -log prod(action_nvec)); this env's "
+                             f"actions are continuous ({action_box(env)}): use amortised or "
+                             "gradient IRL")
         self.env_config = env.config_dict()
         self.episode_length = int(self.env_config["max_steps"])
         k = len(env.subreward_names)

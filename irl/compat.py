@@ -34,11 +34,11 @@ class EnvFromConfig:
         elif kind == "VectorNavigation":
             parsed = NavConfig(**{k: tuple(v) if isinstance(v, list) else v
                                   for k, v in cfg.items()})  # fmt: skip
-        elif kind == "MOGymnasiumBatch":
-            parsed = cfg
+        elif kind in ("MOGymnasiumBatch", "MOMAlandBatch"):
+            parsed = {**cfg, "env": kind}
         else:
             raise ValueError(f"unknown environment {kind!r} in env_config (VectorArena, "
-                             "VectorNavigation or MOGymnasiumBatch)")  # fmt: skip
+                             "VectorNavigation, MOGymnasiumBatch or MOMAlandBatch)")  # fmt: skip
         object.__setattr__(self, "parsed", parsed)
 
     def __call__(self, n: int) -> Any:
@@ -46,12 +46,14 @@ class EnvFromConfig:
             return VectorArena(n, self.parsed)
         if isinstance(self.parsed, NavConfig):
             return VectorNavigation(n, self.parsed)
-        from arena.mo_gymnasium_env import MOGymnasiumBatch
-
         cfg = self.parsed
-        return MOGymnasiumBatch(cfg["env_id"], n, max_episode_steps=cfg.get("max_steps"),
-                                scale_observations=cfg.get("scale_observations", True),
-                                **cfg.get("env_kwargs", {}))  # fmt: skip
+        if cfg["env"] == "MOMAlandBatch":
+            from arena.momaland_batch import MOMAlandBatch as batch
+        else:
+            from arena.mo_gymnasium_env import MOGymnasiumBatch as batch
+        return batch(cfg["env_id"], n, max_episode_steps=cfg.get("max_steps"),
+                     scale_observations=cfg.get("scale_observations", True),
+                     **cfg.get("env_kwargs", {}))  # fmt: skip
 
 
 def env_factory_from_config(env_config: dict[str, Any]) -> EnvFactory:

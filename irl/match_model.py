@@ -4,7 +4,7 @@ the fixed point that makes the population's estimates and its model of the world
 In a match log every unit is a player, so the returns a player's w is read from depend on
 the other players' w. The default response models assume heuristic bots on the other five
 units, which misreads such players. Here the policy plays every unit: at each design point
-the player's unit (drawn evenly over the six, as players sit anywhere in a log) plays at
+the player's unit (drawn evenly over the six, or over every agent of another game, as players sit anywhere in a log) plays at
 the design's w, and the other units at w drawn from the population's posteriors (a player
 drawn at random, then a w from that player's posterior: a logistic normal with its mean
 and sd), so the co-players' uncertainty and the population's spread land in the model's
@@ -140,27 +140,31 @@ def build_match_response(policy: PolicyLike, env_factory: EnvFactory, design: De
     log's), episode e is played in world class ``e % C`` of :class:`MixedWorlds`: that many
     teammates and opponents, at random seats, are the log's bot."""
     probe = env_factory(1)
-    if probe.agents_per_slot != UNITS:
-        raise ValueError(f"a match model needs the arena's {UNITS} units per slot")
+    units = probe.agents_per_slot
+    if units < 2:
+        raise ValueError("a match model needs a game of several units per slot")
+    if (teammates is not None or worlds is not None) and units != UNITS:
+        raise ValueError(f"teammate slices and mixed logs need the arena's {UNITS} units per "
+                         f"slot, not {units}")
     k = len(probe.subreward_names)
     grid = design_points(k, design.grid)
     seq = np.random.SeedSequence(seed, spawn_key=(SeedTag.COPLAYER_WEIGHTS,))
     rng = np.random.default_rng(seq)
     # Job j is episode je[j] of design point jg[j]; the player's unit cycles over the six.
     jg, je = np.divmod(np.arange(len(grid) * design.episodes), design.episodes)
-    focal = je % UNITS
-    n = len(jg) * UNITS
+    focal = je % units
+    n = len(jg) * units
     who = rng.integers(0, 2**31, size=n) % (1 if coplayers is None else len(coplayers))
     z, u = rng.standard_normal((n, k)), rng.random((n, k))
-    others = coplayer_draws(coplayers, who, z, u).reshape(len(jg), UNITS, k)
-    is_bot = np.zeros((len(jg), UNITS), bool)
+    others = coplayer_draws(coplayers, who, z, u).reshape(len(jg), units, k)
+    is_bot = np.zeros((len(jg), units), bool)
     if worlds is not None:
         is_bot = worlds.bot_seats(je, focal, seed)
     returns = np.zeros((len(grid), design.episodes, k))
     t0, env_steps = time.perf_counter(), 0
     bar = tqdm(total=len(jg), desc=f"match model {label}".strip(), unit="ep",
                disable=not progress)  # fmt: skip
-    per = max(1, design.max_slots // UNITS)  # arenas side by side
+    per = max(1, design.max_slots // units)  # arenas side by side
     w = others.copy()  # every match's six units' w
     jobs = np.arange(len(jg))
     if teammates is not None:
@@ -219,7 +223,8 @@ def infer_matches(demos: Trajectories, policy: PolicyLike, env_factory: EnvFacto
                                  progress, label="round 0", worlds=worlds)  # fmt: skip
     post = infer(model)
     models, moves = [model], []
-    if worlds is None and len(demos.subreward_names) == 2 and _teammates_are_players(demos):
+    if worlds is None and len(demos.subreward_names) == 2 and demos.lineup.shape[1] == UNITS \
+            and _teammates_are_players(demos):  # fmt: skip
         slices = teammate_slices(policy, env_factory, config.design, post, config.seed,
                                  progress)  # fmt: skip
         models += slices

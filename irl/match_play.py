@@ -15,7 +15,6 @@ from collections.abc import Callable
 import numpy as np
 
 from irl.episode_queue import simulate_jobs
-from irl.match_worlds import UNITS
 from irl.response.simulate import episode_seeds
 from irl.rollouts import simulate_returns
 from irl.trajectories import BotPolicy, EnvFactory, PolicyLike
@@ -28,7 +27,7 @@ def play_batch(policy: PolicyLike, env_factory: EnvFactory, bot: BotPolicy | Non
                focal: np.ndarray, tick: Callable[[int], None] | None = None
                ) -> tuple[np.ndarray, int]:
     """One batch of a match model: match i is episode ``je[i]`` of design point ``jg[i]``,
-    its units at ``w[i]`` (6, K) but the bot seats ``is_bot[i]``; returns the returns of
+    its units at ``w[i]`` (U, K) but the bot seats ``is_bot[i]``; returns the returns of
     each match's unit ``focal[i]`` (n, K) and the slot-steps played."""
     env = env_factory(len(jg))
     k = w.shape[-1]
@@ -36,7 +35,7 @@ def play_batch(policy: PolicyLike, env_factory: EnvFactory, bot: BotPolicy | Non
     res = simulate_returns(env, policy, w.reshape(-1, k)[rows], learner_rows=rows, episodes=1,
                            seed=episode_seeds(seed, list(zip(jg, je, strict=True))),
                            bot=bot)  # fmt: skip
-    focal_rows = np.searchsorted(rows, np.arange(len(jg)) * UNITS + focal)
+    focal_rows = np.searchsorted(rows, np.arange(len(jg)) * w.shape[1] + focal)
     if tick is not None:
         tick(len(jg))
     return res.returns[focal_rows, 0], res.env_steps * len(jg)
@@ -49,5 +48,5 @@ def play_queue(policy: PolicyLike, env_factory: EnvFactory, bot: BotPolicy | Non
     """:func:`play_batch` for matches without bots, through a queue of ``arenas`` arenas."""
     env = env_factory(min(arenas, len(jg)))
     res = simulate_jobs(env, policy, w, episode_seeds(seed, list(zip(jg, je, strict=True))),
-                        learner_units=range(UNITS), focal=focal, tick=tick)  # fmt: skip
+                        learner_units=range(w.shape[1]), focal=focal, tick=tick)  # fmt: skip
     return res.returns[:, 0], res.env_steps * env.num_slots

@@ -25,7 +25,7 @@ from irl.seeds import SeedTag
 from irl.trajectories import BotPolicy, Trajectories
 from selfplay.bots import BOTS
 
-__all__ = ["OTHERS", "TEAMMATES", "UNITS", "MixedWorlds", "infer_per_player", "largest_remainders",
+__all__ = ["OTHERS", "TEAMMATES", "UNITS", "MixedWorlds", "other_units", "infer_per_player", "largest_remainders",
            "world_mixture"]
 
 UNITS = 6
@@ -35,10 +35,20 @@ OTHERS = np.concatenate([TEAMMATES, np.array([[3, 4, 5]] * 3 + [[0, 1, 2]] * 3)]
 """The other five units seen from every unit: its two teammates, then the three opponents."""
 
 
+def other_units(units: int) -> np.ndarray:
+    """(U, U - 1) the other units seen from every unit: :data:`OTHERS` in the arena (two
+    teammates, then three opponents), else the others in index order."""
+    if units == UNITS:
+        return OTHERS
+    every = np.arange(units)
+    return np.stack([np.delete(every, u) for u in range(units)]).reshape(units, units - 1)
+
+
 def coplayer_tokens(demos: Trajectories) -> np.ndarray:
-    """(E, 5) the lineup tokens of every episode's other units, in :data:`OTHERS` order."""
+    """(E, U - 1) the lineup tokens of every episode's other units, in :func:`other_units`
+    order."""
     e = np.arange(demos.num_episodes)[:, None]
-    return demos.lineup[e, OTHERS[demos.units]]
+    return demos.lineup[e, other_units(demos.lineup.shape[1])[demos.units]]
 
 
 @dataclass(frozen=True)
@@ -61,6 +71,9 @@ class MixedWorlds:
         kinds = sorted(set(np.unique(tokens[~player]).tolist()))
         if not kinds:
             return None
+        if demos.lineup.shape[1] != UNITS:
+            raise ValueError(f"the log's co-players include {kinds}: a match model of a game "
+                             "other than the arena plays players only")
         if len(kinds) > 1 or not kinds[0].startswith("bot:") or kinds[0][4:] not in BOTS:
             raise ValueError(f"the log's co-players include {kinds}: a match model plays "
                              f"players and one kind of bot ({', '.join(BOTS)}); for unknown "

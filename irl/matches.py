@@ -31,9 +31,10 @@ BOT = -1
 
 
 def deal(user_ids: np.ndarray, rounds: int, lineup: str = "random", seed: int = 0,
-         bots: int = 0) -> np.ndarray:
-    """(rounds * P / (6 - bots), 6) the user id on every unit of every match: every player
-    plays every round (P a multiple of 6 - bots). ``"random"``: a fresh random permutation of
+         bots: int = 0, units: int = UNITS) -> np.ndarray:
+    """(rounds * P / (U - bots), U) the user id on every unit of every match (U = ``units``,
+    the arena's six by default, or the agents of another game): every player plays every
+    round (P a multiple of U - bots). ``"random"``: a fresh random permutation of
     the players over the units each round; ``"teams"``: teams of three fixed once
     (consecutive ids of one permutation), each round the teams paired at random and a
     player's unit within its team shuffled. ``bots`` seats of every match (random ones, for
@@ -41,10 +42,13 @@ def deal(user_ids: np.ndarray, rounds: int, lineup: str = "random", seed: int = 
     ids = np.asarray(user_ids, np.int64)
     if lineup not in LINEUPS:
         raise ValueError(f"lineup: expected one of {LINEUPS}, got {lineup!r}")
-    if not 0 <= bots < UNITS or (bots and lineup != "random"):
-        raise ValueError(f"bots: expected 0..{UNITS - 1} bot seats per match, and only with "
+    if units < 1 or (units != UNITS and (bots or lineup != "random")):
+        raise ValueError(f"units {units}: bot seats and fixed teams are the arena's ({UNITS} "
+                         "units); other games take random lineups of players")
+    if not 0 <= bots < units or (bots and lineup != "random"):
+        raise ValueError(f"bots: expected 0..{units - 1} bot seats per match, and only with "
                          f"random lineups; got {bots} with {lineup!r}")
-    seats = UNITS - bots
+    seats = units - bots
     if len(ids) % seats or len(ids) == 0:
         raise ValueError(f"{len(ids)} players cannot fill matches of {seats} player seats: "
                          f"give a multiple of {seats}")
@@ -65,11 +69,12 @@ def deal(user_ids: np.ndarray, rounds: int, lineup: str = "random", seed: int = 
             np.put_along_axis(table, np.sort(is_player, axis=1), players, axis=1)
             out.append(table)
         return np.concatenate(out)
-    teams = rng.permutation(ids).reshape(-1, 3)
+    # Drawn for random lineups too, so the arena's random deal stays what it was.
+    teams = rng.permutation(ids).reshape(-1, 3) if units == UNITS else ids
     out = []
     for _ in range(rounds):
         if lineup == "random":
-            out.append(rng.permutation(ids).reshape(-1, UNITS))
+            out.append(rng.permutation(ids).reshape(-1, units))
             continue
         order = rng.permutation(len(teams))
         shuffled = np.stack([rng.permutation(t) for t in teams[order]])
@@ -80,13 +85,13 @@ def deal(user_ids: np.ndarray, rounds: int, lineup: str = "random", seed: int = 
 def play_matches(policy: PolicyLike, env_factory: EnvFactory, lineups: np.ndarray,
                  weights: dict[int, np.ndarray], seed: int = 0, max_matches: int = 128,
                  deterministic: bool = False, bot: BotPolicy | None = None) -> Trajectories:
-    """Play every match of ``lineups`` (M, 6) with ``policy`` on every player's unit at its
+    """Play every match of ``lineups`` (M, U) with ``policy`` on every player's unit at its
     player's ``weights[user]`` and ``bot`` on every :data:`BOT` seat, ``max_matches`` arenas
     at a time, and record every player's episode (match ids 0..M-1 in ``lineups`` order; the
     lineup names the bot seats ``bot:<name>``)."""
     lineups = np.asarray(lineups, np.int64)
-    if lineups.ndim != 2 or lineups.shape[1] != UNITS:
-        raise ValueError(f"lineups: expected (matches, {UNITS}) user ids, got {lineups.shape}")
+    if lineups.ndim != 2 or lineups.shape[1] < 1:
+        raise ValueError(f"lineups: expected (matches, units) user ids, got {lineups.shape}")
     if np.any(lineups == BOT) and bot is None:
         raise ValueError("the lineups have bot seats: give the bot that plays them")
     missing = sorted(set(np.unique(lineups[lineups != BOT]).tolist()) - set(weights))
@@ -96,8 +101,8 @@ def play_matches(policy: PolicyLike, env_factory: EnvFactory, lineups: np.ndarra
     for start in range(0, len(lineups), max_matches):
         chunk = lineups[start:start + max_matches]
         env = env_factory(len(chunk))
-        if env.agents_per_slot != UNITS:
-            raise ValueError(f"matches need an arena of {UNITS} units, the env has "
+        if env.agents_per_slot != lineups.shape[1]:
+            raise ValueError(f"lineups of {lineups.shape[1]} units, the env has "
                              f"{env.agents_per_slot} per slot")
         flat = chunk.reshape(-1)
         rows = np.flatnonzero(flat != BOT)

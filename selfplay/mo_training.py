@@ -11,6 +11,10 @@ rebuild the same env from it and refuse demonstrations of another one.
     python -m selfplay.train --env mo-gymnasium:deep-sea-treasure-v0 --out runs/dst \\
         --total-steps 300000
 
+A MOMAland parallel env (``--env momaland:catch_v0``, :class:`arena.momaland_batch.MOMAlandBatch`)
+trains the same way: one shared network plays every agent, and every agent draws its own w
+per episode, so its reward is ``w_agent . phi_agent``.
+
 Supported: Discrete / MultiDiscrete actions (PPO samples categoricals) and 1-D Box actions
 with finite bounds (a diagonal Gaussian, :class:`selfplay.gaussian_policy.GaussianActorCritic`);
 Box, Discrete and MultiDiscrete observations.
@@ -46,8 +50,13 @@ from selfplay.policy import ContextualActorCritic
 from selfplay.ppo import PPOConfig, PPOTrainer
 from selfplay.weights import extrema_weights
 
+MOBatch = Any
+"""An :class:`arena.mo_gymnasium_env.MOGymnasiumBatch` or an
+:class:`arena.momaland_batch.MOMAlandBatch` (MOMAland is imported only when named)."""
 ENV_PREFIX = "mo-gymnasium:"
 """``--env mo-gymnasium:ENV_ID`` names an MO-Gymnasium environment."""
+MOMALAND_PREFIX = "momaland:"
+"""``--env momaland:NAME`` names a MOMAland parallel environment (kept in ``env_id``)."""
 
 
 @dataclass(frozen=True)
@@ -55,13 +64,14 @@ class MOTrainConfig:
     """One contextual-PPO run on an MO-Gymnasium environment."""
 
     env_id: str
-    """The MO-Gymnasium id, e.g. ``deep-sea-treasure-v0`` or ``mo-mountaincar-v0``."""
+    """The MO-Gymnasium id, e.g. ``deep-sea-treasure-v0`` or ``mo-mountaincar-v0``, or
+    ``momaland:NAME`` for a MOMAland parallel env (``momaland:catch_v0``)."""
     out: str
     """Directory for ``policy.pt`` and ``progress.json`` (created)."""
     total_steps: int = 300_000
     """Learner transitions to train for (rows x steps)."""
     num_envs: int = 16
-    """Copies of the env stepped side by side (one learner row each)."""
+    """Copies of the env stepped side by side (one learner row per agent of each)."""
     max_episode_steps: int | None = None
     """Time limit per episode (default: the env's registered one)."""
     context: str = "dirichlet"
@@ -98,13 +108,19 @@ class MOTrainConfig:
         parse_overrides(PPOConfig, self.ppo, "--ppo")  # bad overrides fail before any work
 
 
-def make_env(config: MOTrainConfig, num_envs: int | None = None) -> MOGymnasiumBatch:
-    return MOGymnasiumBatch(config.env_id, config.num_envs if num_envs is None else num_envs,
-                            max_episode_steps=config.max_episode_steps, seed=config.seed,
-                            **config.env_kwargs)  # fmt: skip
+def make_env(config: MOTrainConfig, num_envs: int | None = None) -> MOBatch:
+    n = config.num_envs if num_envs is None else num_envs
+    if config.env_id.startswith(MOMALAND_PREFIX):
+        from arena.momaland_batch import MOMAlandBatch
+
+        return MOMAlandBatch(config.env_id.removeprefix(MOMALAND_PREFIX), n,
+                             max_episode_steps=config.max_episode_steps, seed=config.seed,
+                             **config.env_kwargs)  # fmt: skip
+    return MOGymnasiumBatch(config.env_id, n, max_episode_steps=config.max_episode_steps,
+                            seed=config.seed, **config.env_kwargs)  # fmt: skip
 
 
-def new_policy(env: MOGymnasiumBatch, hidden_sizes: tuple[int, ...], seed: int) -> ActorCritic:
+def new_policy(env: MOBatch, hidden_sizes: tuple[int, ...], seed: int) -> ActorCritic:
     """An untrained network for the env's actions: categorical, or Gaussian over its box."""
     k = len(env.subreward_names)
     if env.action_box is not None:
@@ -114,7 +130,7 @@ def new_policy(env: MOGymnasiumBatch, hidden_sizes: tuple[int, ...], seed: int) 
                                  hidden_sizes=hidden_sizes, seed=seed)
 
 
-def ppo_config(config: MOTrainConfig, env: MOGymnasiumBatch) -> PPOConfig:
+def ppo_config(config: MOTrainConfig, env: MOBatch) -> PPOConfig:
     over = parse_overrides(PPOConfig, config.ppo, "--ppo")
     over.setdefault("episode_length", env.config.max_steps)
     preset = PPOConfig.nav5d if env.action_box is None else PPOConfig.continuous
@@ -126,7 +142,7 @@ def evaluation_weights(k: int) -> np.ndarray:
     return np.vstack([extrema_weights(k), np.full((1, k), 1.0 / k)])
 
 
-def evaluate(policy: ActorCritic, env: MOGymnasiumBatch, weights: np.ndarray,
+def evaluate(policy: ActorCritic, env: MOBatch, weights: np.ndarray,
              episodes: int, seed: int) -> list[dict[str, Any]]:
     """Mean sub-reward returns of the policy (sampling) at each w: is it contextual?"""
     rows = []

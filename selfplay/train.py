@@ -16,8 +16,9 @@ the first shipped policy, irl/data/derk_policy.pt, is the recipe on the paper's 
 ``--arena PRESET`` and ``--subrewards a,b`` choose the sub-rewards phi the policy learns,
 ``--context`` how w is drawn each episode.
 
-``--env mo-gymnasium:ENV_ID`` trains on an MO-Gymnasium environment instead (its options:
-``--env mo-gymnasium:deep-sea-treasure-v0 --help``; see :mod:`selfplay.mo_training`).
+``--env mo-gymnasium:ENV_ID`` trains on an MO-Gymnasium environment instead, ``--env
+momaland:NAME`` on a MOMAland parallel one (their options: ``--env
+mo-gymnasium:deep-sea-treasure-v0 --help``; see :mod:`selfplay.mo_training`).
 
 Every option is a field of :class:`selfplay.train_config.TrainConfig`; see
 :mod:`selfplay.training` for what a run writes. ``--record-every N`` records the learner every
@@ -78,8 +79,9 @@ def parser() -> argparse.ArgumentParser:
                                       "--preset nav5d starts from Table 1's navigation "
                                       "column instead):", values=defaults),
         formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--env", default="derk", help="derk (the battle arena, the default) or "
-                   "mo-gymnasium:ENV_ID (then see --env mo-gymnasium:ENV_ID --help)")
+    p.add_argument("--env", default="derk", help="derk (the battle arena, the default), "
+                   "mo-gymnasium:ENV_ID or momaland:NAME (then see --env mo-gymnasium:ENV_ID "
+                   "--help)")
     add_dataclass_arguments(p, TrainConfig, skip=("ppo",))
     p.add_argument("--ppo", nargs="*", default=None, metavar="KEY=VALUE",
                    help="override PPOConfig fields, applied after the recipe's "
@@ -98,7 +100,8 @@ def mo_parser() -> argparse.ArgumentParser:
                                       "env's time limit set total_steps, num_arenas and "
                                       "episode_length):"))
     p.add_argument("--env", required=True, help="mo-gymnasium:ENV_ID, e.g. "
-                   "mo-gymnasium:deep-sea-treasure-v0 or mo-gymnasium:mo-mountaincar-v0")
+                   "mo-gymnasium:deep-sea-treasure-v0 or mo-gymnasium:mo-mountaincar-v0, or "
+                   "momaland:NAME, e.g. momaland:catch_v0")
     add_dataclass_arguments(p, mo_training.MOTrainConfig, skip=("env_id", "ppo", "env_kwargs"))
     p.add_argument("--ppo", nargs="*", default=[], metavar="KEY=VALUE",
                    help="override PPOConfig fields, e.g. --ppo num_epochs=10 gamma=0.99")
@@ -138,11 +141,11 @@ def main(argv: list[str] | None = None) -> int:
     env = argparse.ArgumentParser(add_help=False)
     env.add_argument("--env", default="derk")
     known, _ = env.parse_known_args(argv)
-    if known.env.startswith(mo_training.ENV_PREFIX):
+    if known.env.startswith((mo_training.ENV_PREFIX, mo_training.MOMALAND_PREFIX)):
         return mo_main(argv)
     if known.env != "derk":
-        parser().error(f"--env: expected derk or {mo_training.ENV_PREFIX}ENV_ID, got "
-                       f"{known.env!r}")
+        parser().error(f"--env: expected derk, {mo_training.ENV_PREFIX}ENV_ID or "
+                       f"{mo_training.MOMALAND_PREFIX}NAME, got {known.env!r}")
     p = parser()
     args = p.parse_args(argv)
     try:

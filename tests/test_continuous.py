@@ -59,10 +59,10 @@ def test_the_env_takes_float_actions_clips_them_and_refuses_bad_ones():
     # an unbounded Box has no scale to put a Gaussian policy on
     import gymnasium as gym
 
-    from arena.mo_gymnasium_env import _action_spec
+    from arena.mo_gymnasium_env import action_spec
 
     with pytest.raises(ValueError, match="finite bounds"):
-        _action_spec(gym.spaces.Box(-np.inf, np.inf, (1,)))
+        action_spec(gym.spaces.Box(-np.inf, np.inf, (1,)))
 
 
 def test_log_density_and_entropy_are_the_diagonal_gaussian_ones():
@@ -204,3 +204,12 @@ def test_recorders_write_continuous_actions_both_ways(tmp_path):
     np.testing.assert_array_equal(g.actions[0, :len(taken)], np.stack(taken))
     np.testing.assert_allclose(g.subrewards[0, :len(taken), 1],
                                -np.stack(taken)[:, 0] ** 2, rtol=1e-6)
+
+
+def test_the_airl_baseline_refuses_continuous_actions_by_name():
+    from irl.airl import AIRL, AIRLConfig
+
+    pol = policy_of(env_of(1), seed=2)
+    expert = simulate(env_of(1), pol, np.full((1, 2), 0.5), episodes=1, seed=0)
+    with pytest.raises(ValueError, match="AIRL baseline takes discrete actions"):
+        AIRL(expert, lambda n: env_of(n), AIRLConfig())

@@ -198,8 +198,8 @@ class RecordDemos(gym.Wrapper):
 def _mo_game(env: gym.Env, scale: bool, env_kwargs: dict[str, Any]) -> tuple[Game, Any, Any]:
     """The Game of an MO-Gymnasium env as the batched adapter of the same id describes it,
     its observation transform and the action offset."""
-    # The adapter's private transform: the recorded features must be exactly its own.
-    from arena.mo_gymnasium_env import MOGymnasiumBatch, _observation_transform
+    # The adapter's own transform: the recorded features must be exactly its own.
+    from arena.mo_gymnasium_env import MOGymnasiumBatch, observation_transform
 
     spec = env.spec
     if spec is None or not isinstance(getattr(env.unwrapped, "reward_space", None), spaces.Box):
@@ -220,7 +220,7 @@ def _mo_game(env: gym.Env, scale: bool, env_kwargs: dict[str, Any]) -> tuple[Gam
                     None if box is None else box.to_dict())
     finally:
         adapter.close()
-    flat, _ = _observation_transform(env.observation_space, scale)
+    flat, _ = observation_transform(env.observation_space, scale)
     if game.action_box is not None:
         return game, flat, None
     start = np.atleast_1d(np.asarray(getattr(env.action_space, "start", 0), np.int64))
