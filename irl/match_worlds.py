@@ -25,8 +25,8 @@ from irl.seeds import SeedTag
 from irl.trajectories import BotPolicy, Trajectories
 from selfplay.bots import BOTS
 
-__all__ = ["OTHERS", "TEAMMATES", "UNITS", "MixedWorlds", "other_units", "infer_per_player", "largest_remainders",
-           "world_mixture"]
+__all__ = ["OTHERS", "TEAMMATES", "UNITS", "MixedWorlds", "infer_per_player",
+           "largest_remainders", "other_units", "world_mixture"]
 
 UNITS = 6
 TEAMMATES = np.array([[1, 2], [0, 2], [0, 1], [4, 5], [3, 5], [3, 4]])
