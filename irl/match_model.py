@@ -5,9 +5,9 @@ In a match log every unit is a player, so the returns a player's w is read from 
 the other players' w. The default response models assume heuristic bots on the other five
 units, which misreads such players. Here the policy plays every unit: at each design point
 the player's unit (drawn evenly over the six, or over every agent of another game, as
-players sit anywhere in a log) plays at the design's w, and the other units at w drawn from the population's posteriors (a player
-drawn at random, then a w from that player's posterior: a logistic normal with its mean
-and sd), so the co-players' uncertainty and the population's spread land in the model's
+players sit anywhere in a log) plays at the design's w, and the other units at w drawn
+from the population's posteriors (a player drawn at random, then a w from that player's
+posterior: a logistic normal with its mean and sd), so the co-players' uncertainty and the population's spread land in the model's
 per-episode covariance S(w) and in every player's interval.
 
 :func:`infer_matches`:
