@@ -7,8 +7,9 @@ units, which misreads such players. Here the policy plays every unit: at each de
 the player's unit (drawn evenly over the six, or over every agent of another game, as
 players sit anywhere in a log) plays at the design's w, and the other units at w drawn
 from the population's posteriors (a player drawn at random, then a w from that player's
-posterior: a logistic normal with its mean and sd), so the co-players' uncertainty and the population's spread land in the model's
-per-episode covariance S(w) and in every player's interval.
+posterior: a logistic normal with its mean and sd), so the co-players' uncertainty and the
+population's spread land in the model's per-episode covariance S(w) and in every player's
+interval.
 
 :func:`infer_matches`:
 
