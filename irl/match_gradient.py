@@ -30,7 +30,6 @@ from irl.gradient import (
     user_seed,
 )
 from irl.match_model import check_match_log
-from irl.match_worlds import UNITS
 from irl.rollouts import simulate_returns
 from irl.seeds import SeedTag
 from irl.trajectories import EnvFactory, PolicyLike, Trajectories
@@ -42,7 +41,7 @@ UNSOLVED, BOT_SEAT = -1, -2
 
 
 def seat_sources(demos: Trajectories, ids: Sequence[int]) -> np.ndarray:
-    """(E, 6) where every seat of every logged episode takes its w from: the row of a solved
+    """(E, U) where every seat of every logged episode takes its w from: the row of a solved
     user in ``ids``, :data:`UNSOLVED` (a player not solved) or :data:`BOT_SEAT`."""
     tokens = demos.lineup
     is_player = np.char.startswith(tokens, "player:")
@@ -78,8 +77,10 @@ def solve_matches(demos: Trajectories, policy: PolicyLike, env_factory: EnvFacto
     sources = seat_sources(demos, ids)
     own = [np.flatnonzero(demos.users == u) for u in ids]
     env = env_factory(len(ids) * c.n_sim)
-    if env.agents_per_slot != UNITS or len(env.subreward_names) != k:
-        raise ValueError(f"a match log needs the arena's {UNITS} units and {k} sub-rewards")
+    units = demos.lineup.shape[1]
+    if env.agents_per_slot != units or len(env.subreward_names) != k:
+        raise ValueError(f"the log's matches have {units} units and {k} sub-rewards, the env "
+                         f"{env.agents_per_slot} and {len(env.subreward_names)}")
     bot = None if worlds is None else worlds.bot
     slots = np.arange(len(ids) * c.n_sim)
 
@@ -96,7 +97,7 @@ def solve_matches(demos: Trajectories, policy: PolicyLike, env_factory: EnvFacto
         sim = simulate_returns(env, policy, w.reshape(-1, k)[rows], learner_rows=rows,
                                episodes=1, bot=bot, seed=seqs,
                                deterministic=c.deterministic)  # fmt: skip
-        focal = np.searchsorted(rows, slots * UNITS + demos.units[picks])
+        focal = np.searchsorted(rows, slots * units + demos.units[picks])
         shape = (len(ids), c.n_sim)
         return (sim.returns[focal, 0].reshape(*shape, k), sim.lengths[focal, 0].reshape(shape),
                 sim.env_steps)

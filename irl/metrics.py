@@ -108,3 +108,15 @@ def interval_scores(truth: np.ndarray, estimate: np.ndarray, lower: np.ndarray,
     return {"rho": pearson(t, estimate) if len(t) > 1 else float("nan"),
             "mae": mae(t, estimate), "coverage": float(np.mean((t >= lo) & (t <= hi))),
             "width": float(np.mean(hi - lo))}
+
+
+def mean_scores(truth: np.ndarray, estimate: np.ndarray, lower: np.ndarray | None = None,
+                upper: np.ndarray | None = None) -> dict[str, float]:
+    """:func:`interval_scores` of each of the K weights (arrays (U, K)), averaged over the
+    K: rho and MAE, and coverage and width where intervals are given."""
+    k = truth.shape[1]
+    lo = estimate if lower is None else lower
+    hi = estimate if upper is None else upper
+    per = [interval_scores(truth[:, i], estimate[:, i], lo[:, i], hi[:, i]) for i in range(k)]
+    keys = ("rho", "mae") if lower is None else ("rho", "mae", "coverage", "width")
+    return {key: float(np.mean([p[key] for p in per])) for key in keys}

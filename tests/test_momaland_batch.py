@@ -83,3 +83,18 @@ def test_train_deal_and_infer_every_agent_with_the_population_as_coplayers(tmp_p
                        str(res), "--match-model", "--design", "episodes=4", "grid=5",
                        "--no-progress"]) == 0  # fmt: skip
     assert (res / "recovered_weights.json").exists()
+    # The experiment on the same policy: every row of its table, figures in range.
+    from irl.experiments.momaland import main as experiment_main
+
+    assert experiment_main(["--policy", str(out / "policy.pt"), "--out", str(tmp_path / "x"),
+                            "--players", "4", "--rounds", "2", "--seeds", "0",
+                            "--gradient-seeds", "0", "--gradient-iterations", "1", "--grid",
+                            "5", "--response-episodes", "2", "--match-rounds", "2",
+                            "--no-progress"]) == 0  # fmt: skip
+    import json
+
+    rows = json.loads((tmp_path / "x" / "results.json").read_text())["rows"]
+    assert [r["model"] for r in rows if r["seed"] == 0] == [
+        "mean field, round 0", "match model", "gradient, co-players at their estimates"]
+    assert all(0.0 <= r["mae"] <= 1.0 for r in rows)
+    assert all(0.0 <= r["coverage"] <= 1.0 for r in rows if "coverage" in r)

@@ -34,26 +34,13 @@ from irl.amortised import AmortisedEstimator
 from irl.compat import check_match, env_factory_from_config, policy_env_config
 from irl.diagnose import diagnose_returns
 from irl.gradient import IRLConfig, solve_population
-from irl.metrics import interval_scores
+from irl.metrics import mean_scores
 from irl.population import SubPopulation, simulate_population
 from irl.response import DesignConfig, ResponseModel
 from irl.response.cache import cached_response
 from selfplay.checkpoint import ContextualPolicy
 
 VALIDATION_SEED = 100
-
-
-def scores(truth: np.ndarray, estimate: np.ndarray, lower: np.ndarray | None = None,
-           upper: np.ndarray | None = None) -> dict[str, float]:
-    """rho, MAE (and coverage, width) of each weight, averaged over the K weights."""
-    k = truth.shape[1]
-    lo = estimate if lower is None else lower
-    hi = estimate if upper is None else upper
-    per = [interval_scores(truth[:, i], estimate[:, i], lo[:, i], hi[:, i]) for i in range(k)]
-    out = {key: float(np.mean([p[key] for p in per])) for key in ("rho", "mae")}
-    if lower is not None:
-        out |= {key: float(np.mean([p[key] for p in per])) for key in ("coverage", "width")}
-    return out
 
 
 def run_seed(policy: ContextualPolicy, factory, model: ResponseModel, users: int,
@@ -67,12 +54,12 @@ def run_seed(policy: ContextualPolicy, factory, model: ResponseModel, users: int
     t0 = time.perf_counter()
     post = AmortisedEstimator(model)(pop.returns, names)
     row: dict[str, Any] = {"seed": seed, "users": users, "episodes": episodes,
-                           "amortised": scores(pop.weights, post.mean, post.lower, post.upper)}
+                           "amortised": mean_scores(pop.weights, post.mean, post.lower, post.upper)}
     row["amortised"]["seconds"] = time.perf_counter() - t0
     if gradient is not None:
         res = solve_population(pop.expert_returns(), policy, factory, gradient,
                                seed=seed, progress=progress)  # fmt: skip
-        row["gradient"] = {**scores(pop.weights, res.weights), "seconds": res.seconds,
+        row["gradient"] = {**mean_scores(pop.weights, res.weights), "seconds": res.seconds,
                            "env_steps_per_user": float(np.mean(res.env_steps))}
     return row
 
