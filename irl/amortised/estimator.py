@@ -259,6 +259,10 @@ class AmortisedEstimator:
         if len(set(names)) != len(names):
             raise ValueError(f"two response models of the same level: {names}")
         self.features = Features.fit(models[0], config.features, config.levels)
+        if not self.features.names:
+            raise ValueError("the response model's returns never vary (every episode at every "
+                             "design point the same): the policy's play says nothing of w "
+                             "here, so there is nothing to infer it from")
         self.tables, smoothed = build_tables(models, self.features, config)
         self.levels = self.tables.names
         self.smoothed = smoothed[0]
