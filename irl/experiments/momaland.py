@@ -17,8 +17,10 @@ is inferred from the log by
 * ``gradient``: the paper's Algorithm 2 with the co-players of every logged episode at
   their current estimates (:func:`irl.match_gradient.solve_matches`, ``--gradient-seeds``).
 
-Reported: Pearson rho, MAE, 90% coverage and width averaged over the K weights, the rounds
-and the wall time; population seed 100 is a validation seed, printed apart; the figures are
+Reported: Pearson rho, MAE, 90% coverage and width averaged over the K weights, the rounds,
+the wall time and the median identifiability floor of round 0's model (:mod:`irl.diagnose`:
+the smallest sd of w any unbiased estimator reaches from ``--rounds`` episodes' mean
+returns); population seed 100 is a validation seed, printed apart; the figures are
 mean +- sd over ``--seeds``. ``results.json`` is rewritten after every seed.
 """
 
@@ -36,6 +38,7 @@ import torch
 from arena.cli import dataclass_parser, option, parse_dataclass
 from irl.amortised import AmortisedEstimator
 from irl.compat import check_match, env_factory_from_config, policy_env_config
+from irl.diagnose import diagnose_returns
 from irl.experiments.tables import mean_sd_cells, save_rows, save_table
 from irl.gradient import IRLConfig
 from irl.match_gradient import solve_matches
@@ -101,12 +104,16 @@ def run_seed(args: MOMAlandExperiment, policy: ContextualPolicy, factory: Any, s
                          rounds=args.match_rounds, seed=seed)  # fmt: skip
     result = infer_matches(log, policy, factory, config, progress=not args.no_progress)
     rows = []
-    first = AmortisedEstimator(result.models[0], config.amortised).infer_demos(log)
+    m0 = result.models[0]
+    floor = diagnose_returns(m0.design, m0.returns[..., :k], m0.subreward_names,
+                             experts=args.rounds).summary()  # fmt: skip
+    first = AmortisedEstimator(m0, config.amortised).infer_demos(log)
     for name, post, seconds, rounds in (
             ("mean field, round 0", first, result.models[0].info["seconds"], 1),
             ("match model", result.posterior, result.seconds, len(result.models))):
         truth = w[post.players]
         rows.append({"seed": seed, "model": name, "rounds": rounds, "seconds": seconds,
+                     "median_floor": floor["median_floor"],
                      **mean_scores(truth, post.mean, post.lower, post.upper)})  # fmt: skip
     if gradient is not None:
         res = solve_matches(log, policy, factory, gradient, seed=seed,
@@ -119,12 +126,13 @@ def run_seed(args: MOMAlandExperiment, policy: ContextualPolicy, factory: Any, s
 
 
 def table(rows: list[dict[str, Any]]) -> str:
-    lines = ["| model | seeds | rho | MAE | 90% coverage | width | rounds | s |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = ["| model | seeds | rho | MAE | 90% coverage | width | rounds | s | floor |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for name in dict.fromkeys(r["model"] for r in rows):
         sel = [r for r in rows if r["model"] == name]
         cells = mean_sd_cells(sel, (("rho", ".3f"), ("mae", ".3f"), ("coverage", ".2f"),
-                                    ("width", ".3f"), ("rounds", ".1f"), ("seconds", ".0f")))
+                                    ("width", ".3f"), ("rounds", ".1f"), ("seconds", ".0f"),
+                                    ("median_floor", ".3f")))
         lines.append(f"| {name} | {len(sel)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
