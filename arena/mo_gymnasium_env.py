@@ -94,6 +94,45 @@ def observation_transform(space: spaces.Space, scale: bool) -> tuple[Any, int]:
                      "and Dict observations are supported")
 
 
+def copy_seeds(seed: int | list[np.random.SeedSequence] | None, num_slots: int
+               ) -> list[int | None]:
+    """The integer seed of every copy: child ``j`` of ``SeedSequence(seed)``, or ``seed[j]``
+    (one SeedSequence per slot); all None without a seed (the copies go on)."""
+    if seed is None:
+        return [None] * num_slots
+    if isinstance(seed, list | tuple):
+        if len(seed) != num_slots or not all(isinstance(s, np.random.SeedSequence)
+                                             for s in seed):  # fmt: skip
+            raise ValueError(f"seed: expected {num_slots} SeedSequences (one per slot), got "
+                             f"{len(seed)} items")
+        seqs = list(seed)
+    else:
+        if isinstance(seed, bool) or int(seed) != seed:
+            raise ValueError(f"seed: expected an int or a list, got {seed!r}")
+        seqs = np.random.SeedSequence(int(seed)).spawn(num_slots)
+    return [int(s.generate_state(1, np.uint32)[0]) for s in seqs]
+
+
+def checked_actions(a: np.ndarray, n: int, nvec: np.ndarray, start: np.ndarray,
+                    box: ActionBox | None, dtype: Any) -> np.ndarray:
+    """(n, A) actions as the env takes them: a box's clipped to it and cast to its dtype, or
+    components offset by the space's ``start``; ValueError naming a bad shape or value."""
+    if box is not None:
+        if a.shape != (n, box.dim) or a.dtype.kind not in "fiu":
+            raise ValueError(f"actions: expected numbers of shape ({n}, {box.dim}), got "
+                             f"{a.shape} {a.dtype}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError("actions: expected finite values, got NaN or infinity")
+        return box.clip(a).astype(dtype)
+    if a.shape != (n, len(nvec)) or a.dtype.kind not in "iu":
+        raise ValueError(f"actions: expected integers of shape ({n}, {len(nvec)}), got "
+                         f"{a.shape} {a.dtype}")
+    if np.any(a < 0) or np.any(a >= nvec):
+        raise ValueError(f"actions: expected values in [0, {nvec.tolist()}), got "
+                         f"{a.min(axis=0).tolist()}..{a.max(axis=0).tolist()}")
+    return a + start
+
+
 class MOGymnasiumBatch:
     """``num_envs`` copies of a vector-reward Gymnasium env behind the batched protocol.
 
@@ -171,19 +210,7 @@ class MOGymnasiumBatch:
         the copies go on from their generators (the constructor's ``seed`` the first time)."""
         if seed is None and not self._started and self._seed is not None:
             seed = self._seed
-        seeds: list[int | None] = [None] * self.num_agents
-        if seed is not None:
-            if isinstance(seed, list | tuple):
-                if len(seed) != self.num_slots or not all(
-                        isinstance(s, np.random.SeedSequence) for s in seed):
-                    raise ValueError(f"seed: expected {self.num_slots} SeedSequences (one per "
-                                     f"slot), got {len(seed)} items")
-                seqs = list(seed)
-            else:
-                if isinstance(seed, bool) or int(seed) != seed:
-                    raise ValueError(f"seed: expected an int or a list, got {seed!r}")
-                seqs = np.random.SeedSequence(int(seed)).spawn(self.num_slots)
-            seeds = [int(s.generate_state(1, np.uint32)[0]) for s in seqs]
+        seeds = copy_seeds(seed, self.num_slots)
         for i, (e, s) in enumerate(zip(self.envs, seeds, strict=True)):
             obs, _ = e.reset(seed=s)
             self._obs[i] = self._flat(obs)
@@ -193,8 +220,9 @@ class MOGymnasiumBatch:
     def step(self, actions: np.ndarray) -> StepBatch:
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        a = self._checked_actions(np.asarray(actions))
         n = self.num_agents
+        a = checked_actions(np.asarray(actions), n, self.action_nvec, self._action_start,
+                            self.action_box, self._action_dtype)
         k = len(self.subreward_names)
         phi = np.zeros((n, k), np.float32)
         term = np.zeros(n, bool)
@@ -202,7 +230,7 @@ class MOGymnasiumBatch:
         final = None
         start = np.zeros(n, bool)
         for i, e in enumerate(self.envs):
-            act = a[i] + self._action_start if self.action_box is None else a[i]
+            act = a[i]
             obs, r, terminated, truncated, _ = e.step(int(act[0]) if self._discrete else act)
             phi[i] = np.asarray(r, np.float32).reshape(k)
             term[i], trunc[i] = bool(terminated), bool(truncated)
@@ -220,24 +248,6 @@ class MOGymnasiumBatch:
         return StepBatch(obs=self._obs.copy(), subrewards=phi, rewards=rewards,
                          terminated=term, truncated=trunc, active=np.ones(n, bool),
                          episode_start=start, action_mask=self.action_mask(), final_obs=final)
-
-    def _checked_actions(self, a: np.ndarray) -> np.ndarray:
-        n, box = self.num_agents, self.action_box
-        if box is not None:
-            if a.shape != (n, box.dim) or a.dtype.kind not in "fiu":
-                raise ValueError(f"actions: expected numbers of shape ({n}, {box.dim}), got "
-                                 f"{a.shape} {a.dtype}")
-            if not np.all(np.isfinite(a)):
-                raise ValueError("actions: expected finite values, got NaN or infinity")
-            return box.clip(a).astype(self._action_dtype)
-        na = len(self.action_nvec)
-        if a.shape != (n, na) or a.dtype.kind not in "iu":
-            raise ValueError(f"actions: expected integers of shape ({n}, {na}), got "
-                             f"{a.shape} {a.dtype}")
-        if np.any(a < 0) or np.any(a >= self.action_nvec):
-            raise ValueError(f"actions: expected values in [0, {self.action_nvec.tolist()}), "
-                             f"got {a.min(axis=0).tolist()}..{a.max(axis=0).tolist()}")
-        return a
 
     def set_weights(self, weights: np.ndarray, rows: np.ndarray | None = None) -> None:
         w = check_simplex(weights, len(self.subreward_names))

@@ -36,7 +36,12 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from arena.mo_gymnasium_env import action_spec, observation_transform
+from arena.mo_gymnasium_env import (
+    action_spec,
+    checked_actions,
+    copy_seeds,
+    observation_transform,
+)
 from arena.protocol import AUTORESET_MODE, StepBatch, check_simplex
 
 
@@ -149,47 +154,18 @@ class MOMAlandBatch:
         constructor's ``seed`` the first time)."""
         if seed is None and not self._started and self._seed is not None:
             seed = self._seed
-        seeds: list[int | None] = [None] * self.num_slots
-        if seed is not None:
-            if isinstance(seed, list | tuple):
-                if len(seed) != self.num_slots or not all(
-                        isinstance(s, np.random.SeedSequence) for s in seed):
-                    raise ValueError(f"seed: expected {self.num_slots} SeedSequences (one per "
-                                     f"slot), got {len(seed)} items")
-                seqs = list(seed)
-            else:
-                if isinstance(seed, bool) or int(seed) != seed:
-                    raise ValueError(f"seed: expected an int or a list, got {seed!r}")
-                seqs = np.random.SeedSequence(int(seed)).spawn(self.num_slots)
-            seeds = [int(s.generate_state(1, np.uint32)[0]) for s in seqs]
+        seeds = copy_seeds(seed, self.num_slots)
         for slot, s in enumerate(seeds):
             self._reset_copy(slot, s)
         self._started = True
         return self._obs.copy()
 
-    def _checked_actions(self, a: np.ndarray) -> np.ndarray:
-        n, box = self.num_agents, self.action_box
-        if box is not None:
-            if a.shape != (n, box.dim) or a.dtype.kind not in "fiu":
-                raise ValueError(f"actions: expected numbers of shape ({n}, {box.dim}), got "
-                                 f"{a.shape} {a.dtype}")
-            if not np.all(np.isfinite(a)):
-                raise ValueError("actions: expected finite values, got NaN or infinity")
-            return box.clip(a).astype(self._action_dtype)
-        na = len(self.action_nvec)
-        if a.shape != (n, na) or a.dtype.kind not in "iu":
-            raise ValueError(f"actions: expected integers of shape ({n}, {na}), got "
-                             f"{a.shape} {a.dtype}")
-        if np.any(a < 0) or np.any(a >= self.action_nvec):
-            raise ValueError(f"actions: expected values in [0, {self.action_nvec.tolist()}), "
-                             f"got {a.min(axis=0).tolist()}..{a.max(axis=0).tolist()}")
-        return a + self._action_start
-
     def step(self, actions: np.ndarray) -> StepBatch:
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        a = self._checked_actions(np.asarray(actions))
         n, k, p = self.num_agents, len(self.subreward_names), self.agents_per_slot
+        a = checked_actions(np.asarray(actions), n, self.action_nvec, self._action_start,
+                            self.action_box, self._action_dtype)
         phi = np.zeros((n, k), np.float32)
         term, trunc = np.zeros(n, bool), np.zeros(n, bool)
         active = self._playing.copy()

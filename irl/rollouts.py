@@ -113,7 +113,6 @@ class SlotSeededActor:
         parts = np.split(score, np.cumsum(sizes)[:-1], axis=1)
         return np.stack([p.argmax(axis=1) for p in parts], axis=1).astype(np.int64)
 
-
     def _continuous(self, obs: np.ndarray, w: np.ndarray, steps: np.ndarray, keys: np.ndarray
                     ) -> np.ndarray:
         assert isinstance(self.module, GaussianActorCritic)

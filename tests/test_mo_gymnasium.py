@@ -173,7 +173,7 @@ def test_an_unknown_env_id_is_refused_before_training(tmp_path, capsys):
     assert "no-such-env-v0" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         train_main(["--env", "atari", "--out", str(tmp_path)])
-    assert "expected derk or mo-gymnasium:ENV_ID" in capsys.readouterr().err
+    assert "expected derk, mo-gymnasium:ENV_ID or momaland:NAME" in capsys.readouterr().err
 
 
 def test_training_resumes_from_its_checkpoint(tmp_path):
