@@ -264,7 +264,10 @@ def check_coplayers(demos: Any, assumed: World | None, override: bool = False,
         text = (f"the demonstrations' co-players differ from those {where} assumes "
                 f"({assumed.summary()}): " + "; ".join(problems))
         if not override:
+            players = any(c.endswith(":player") for w in kinds for c in w)
+            hint = ("; their co-players are players of the population: --match-model "
+                    "simulates them as such" if players else "")
             raise ValueError(text + ". Simulate a model of their world, or override the check "
-                             "(--ignore-coplayers; the results then say so)")
+                             f"(--ignore-coplayers; the results then say so){hint}")
         notes.append("overridden: " + text)
     return notes
