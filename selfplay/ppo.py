@@ -44,7 +44,7 @@ from arena.protocol import BatchedEnv, Policy, action_box, action_width
 from arena.rollout import Rollout
 from selfplay.checkpoint import ActorCritic, to_numpy_tree, to_torch_tree
 from selfplay.context import ContextSampler, EpisodeRecord
-from selfplay.ppo_batch import Batch, RolloutBuffer, normalise_per_context
+from selfplay.ppo_batch import Batch, RewardScale, RolloutBuffer, normalise_per_context
 from selfplay.ppo_config import PRESETS, PPOConfig
 
 __all__ = ["PRESETS", "PPOConfig", "PPOTrainer"]
@@ -122,6 +122,7 @@ class PPOTrainer:
         self.actor_opt = _adam(policy.actor_parameters(), c.actor_lr, c.adam_eps)
         self.critic_opt = _adam(policy.critic.parameters(), c.critic_lr, c.adam_eps)
         self.steps_per_update = c.rollout_steps * self.learner_rows.size
+        self.reward_scale = RewardScale(rows.size, c.gamma) if c.norm_reward else None
         self.num_updates = max(1, math.ceil(c.total_steps / self.steps_per_update))
         # global_step counts learner rows x steps, the budget of total_steps (dead units'
         # rows included); active_steps counts the transitions where a learner acted.
@@ -180,9 +181,12 @@ class PPOTrainer:
             step = ro.step(act).batch
             active = np.asarray(step.active, dtype=bool)
             ended = np.asarray(step.episode_start, dtype=bool)
-            buf.rewards[t] = torch.as_tensor(np.asarray(step.rewards, np.float32)[rows])
-            buf.active[t] = torch.as_tensor(active[rows])
+            reward = np.asarray(step.rewards, np.float32)[rows]
             done = np.asarray(step.terminated) | np.asarray(step.truncated) | ended
+            if self.reward_scale is not None:
+                reward = self.reward_scale(reward, done[rows], active[rows])
+            buf.rewards[t] = torch.as_tensor(reward)
+            buf.active[t] = torch.as_tensor(active[rows])
             buf.dones[t] = torch.as_tensor(done[rows])
             # Episode bookkeeping (inactive rows have zero sub-rewards and add no length).
             self._ep_sub += step.subrewards
@@ -369,6 +373,8 @@ class PPOTrainer:
             "carry": to_torch_tree(self._carry()),
             "env": to_torch_tree(env_state),
             "config": asdict(self.config),
+            **({} if self.reward_scale is None else {
+                "reward_scale": to_torch_tree(self.reward_scale.state_dict())}),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -381,6 +387,9 @@ class PPOTrainer:
         self.active_steps = int(state.get("active_steps", 0))  # absent in older checkpoints
         self.generator.set_state(state["torch_rng"])
         self.sampler.load_state_dict(state["sampler"])
+        if self.reward_scale is not None and "reward_scale" in state:
+            self.reward_scale.load_state_dict(to_numpy_tree(state["reward_scale"],
+                                                            self.reward_scale.state_dict()))
         if state.get("env") is not None and hasattr(self.env, "load_state_dict"):
             self.env.load_state_dict(to_numpy_tree(state["env"], self.env.state_dict()))
             carry = to_numpy_tree(state["carry"], self._carry())

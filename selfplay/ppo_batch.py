@@ -11,7 +11,7 @@ import torch
 from selfplay.context import EpisodeRecord
 from selfplay.policy import ChoiceGrid, ContextualActorCritic, rows_of
 
-__all__ = ["Batch", "RolloutBuffer", "normalise_per_context"]
+__all__ = ["Batch", "RewardScale", "RolloutBuffer", "normalise_per_context"]
 
 
 def normalise_per_context(adv: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
@@ -83,3 +83,41 @@ class Batch:
         ends = np.cumsum(sizes).tolist()
         return [shuffled.rows(slice(end - size, end)) for size, end in zip(sizes, ends,
                                                                           strict=True)]
+
+
+class RewardScale:
+    """Rewards divided by the running standard deviation of each row's discounted return
+    (Gymnasium's ``NormalizeReward``: the return is ``gamma * return * (1 - done) + r``, its
+    variance pooled over rows and steps by Chan's parallel update). Its state is numpy arrays
+    and counts, saved with the trainer for an exact resume."""
+
+    def __init__(self, rows: int, gamma: float, epsilon: float = 1e-8) -> None:
+        self.gamma, self.epsilon = float(gamma), float(epsilon)
+        self.returns = np.zeros(rows)
+        self.count, self.mean, self.var = 1e-4, 0.0, 1.0  # Gymnasium's starting values
+
+    def __call__(self, rewards: np.ndarray, done: np.ndarray, active: np.ndarray
+                 ) -> np.ndarray:
+        """The scaled rewards of one step; ``done`` rows start a new return after it, and
+        only ``active`` rows (that acted) count towards the variance."""
+        r = np.asarray(rewards, np.float64)
+        self.returns = self.returns * self.gamma + r
+        x = self.returns[np.asarray(active, bool)]
+        if x.size:
+            n, m, v = x.size, float(x.mean()), float(x.var())
+            total = self.count + n
+            delta = m - self.mean
+            self.var = (self.var * self.count + v * n
+                        + delta * delta * self.count * n / total) / total
+            self.mean += delta * n / total
+            self.count = total
+        self.returns = np.where(done, 0.0, self.returns)
+        return (r / np.sqrt(self.var + self.epsilon)).astype(np.float32)
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {"returns": self.returns.copy(),
+                "moments": np.array([self.count, self.mean, self.var])}
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        self.returns = np.asarray(state["returns"], np.float64).copy()
+        self.count, self.mean, self.var = (float(x) for x in np.asarray(state["moments"]))

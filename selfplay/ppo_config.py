@@ -51,6 +51,10 @@ class PPOConfig:
     returns is not drowned by one with large ones."""
     clip_value_loss: bool = False
     """Not in Table 1 (CleanRL option): clip value updates too."""
+    norm_reward: bool = False
+    """Not in Table 1 (CleanRL's continuous PPO, Gymnasium's ``NormalizeReward``): divide the
+    learner's rewards by the running standard deviation of their discounted return, so the
+    critic sees returns of order one whatever the env's scale (terminal rewards of +-100)."""
     target_kl: float | None = None
     """Not in Table 1 (CleanRL option): stop epochs above this KL."""
     hidden_sizes: tuple[int, ...] = (64, 64)

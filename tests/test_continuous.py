@@ -213,3 +213,37 @@ def test_the_airl_baseline_refuses_continuous_actions_by_name():
     expert = simulate(env_of(1), pol, np.full((1, 2), 0.5), episodes=1, seed=0)
     with pytest.raises(ValueError, match="AIRL baseline takes discrete actions"):
         AIRL(expert, lambda n: env_of(n), AIRLConfig())
+
+
+def test_reward_scale_is_gymnasiums_running_return_normaliser():
+    from gymnasium.wrappers.utils import RunningMeanStd
+
+    from selfplay.ppo_batch import RewardScale
+
+    rng = np.random.default_rng(0)
+    scale, rms = RewardScale(3, 0.99), RunningMeanStd(shape=())
+    ret = np.zeros(3)
+    for t in range(50):
+        r = rng.normal(0, 100, 3)
+        done = rng.random(3) < 0.1
+        got = scale(r, done, np.ones(3, bool))
+        ret = ret * 0.99 + r
+        rms.update(ret)
+        np.testing.assert_allclose(got, r / np.sqrt(rms.var + 1e-8), rtol=1e-6)
+        ret[done] = 0.0
+    assert 50 < np.sqrt(scale.var) < 2000
+
+
+def test_training_with_scaled_rewards_resumes_exactly():
+    config = PPOConfig.continuous(episode_length=20, num_epochs=1, batch_size=16,
+                                  total_steps=10**9, norm_reward=True)
+    env_a, env_b = env_of(2, steps=20), env_of(2, steps=20)
+    a = PPOTrainer(env_a, policy_of(env_a), config, ContextSampler(2, seed=1), seed=1)
+    a.train(total_steps=a.steps_per_update)
+    state = a.state_dict()
+    assert "reward_scale" in state
+    b = PPOTrainer(env_b, policy_of(env_b, seed=5), config, ContextSampler(2, seed=9), seed=9)
+    b.load_state_dict(state)
+    assert b.reward_scale.state_dict()["moments"].tolist() == \
+        a.reward_scale.state_dict()["moments"].tolist()  # fmt: skip
+    np.testing.assert_array_equal(b.reward_scale.returns, a.reward_scale.returns)
