@@ -3,7 +3,8 @@
 The reward weights w are concatenated to the observation, as in the paper and in
 morl-baselines' Envelope Q-learning, so one network serves every user preference. Actions are
 MultiDiscrete: the actor's logits are split by ``action_nvec`` into independent categoricals
-whose log-probabilities and entropies add up (CleanRL's MultiDiscrete PPO).
+whose log-probabilities and entropies add up (CleanRL's MultiDiscrete PPO). Continuous
+actions have a sibling with the same methods, :class:`selfplay.gaussian_policy.GaussianActorCritic`.
 """
 
 from __future__ import annotations
