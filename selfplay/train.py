@@ -91,14 +91,16 @@ def parser() -> argparse.ArgumentParser:
 
 
 def mo_parser() -> argparse.ArgumentParser:
-    """The options of ``--env mo-gymnasium:ENV_ID`` (fields of MOTrainConfig)."""
+    """The options of ``--env mo-gymnasium:ENV_ID`` and ``--env momaland:NAME`` (fields of
+    MOTrainConfig)."""
     p = argparse.ArgumentParser(
-        prog=f"{prog_name(*PROG)} --env mo-gymnasium:ENV_ID",
+        prog=f"{prog_name(*PROG)} --env mo-gymnasium:ENV_ID|momaland:NAME",
         description=mo_training.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=fields_help(PPOConfig, "PPOConfig fields for --ppo KEY=VALUE, with the nav5d "
-                                      "preset's values (--total-steps, --num-envs and the "
-                                      "env's time limit set total_steps, num_arenas and "
-                                      "episode_length):"))
+                                      "preset's values (an env with Box actions starts from "
+                                      "the continuous preset instead; --total-steps, "
+                                      "--num-envs and the env's time limit set total_steps, "
+                                      "num_arenas and episode_length):"))
     p.add_argument("--env", required=True, help="mo-gymnasium:ENV_ID, e.g. "
                    "mo-gymnasium:deep-sea-treasure-v0 or mo-gymnasium:mo-mountaincar-v0, or "
                    "momaland:NAME, e.g. momaland:catch_v0")
