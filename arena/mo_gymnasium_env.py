@@ -73,20 +73,27 @@ def action_spec(space: spaces.Space) -> tuple[np.ndarray, np.ndarray, ActionBox 
                      "actions are supported")
 
 
+def box_scale(space: spaces.Box, scale: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(mid, half) of a Box: observations map to (o - mid) / half, [-1, 1] where its bounds
+    are finite (every dimension left as is where they are not, or without ``scale``)."""
+    low = np.asarray(space.low, np.float64).reshape(-1)
+    high = np.asarray(space.high, np.float64).reshape(-1)
+    finite = np.isfinite(low) & np.isfinite(high) & (high > low)
+    with np.errstate(invalid="ignore"):  # inf - inf where a bound is infinite
+        mid = np.where(finite, (low + high) / 2, 0.0)
+        half = np.where(finite, (high - low) / 2, 1.0)
+    if not scale:
+        mid, half = np.zeros_like(mid), np.ones_like(half)
+    return mid, half
+
+
 def observation_transform(space: spaces.Space, scale: bool) -> tuple[Any, int]:
     """A function obs -> flat float32 vector, and its length (shared by the adapters and
     recorders of MO-Gymnasium and MOMAland envs, so recorded features are the adapter's)."""
     if isinstance(space, spaces.Box):
-        low = np.asarray(space.low, np.float64).reshape(-1)
-        high = np.asarray(space.high, np.float64).reshape(-1)
-        finite = np.isfinite(low) & np.isfinite(high) & (high > low)
-        with np.errstate(invalid="ignore"):  # inf - inf where a bound is infinite
-            mid = np.where(finite, (low + high) / 2, 0.0)
-            half = np.where(finite, (high - low) / 2, 1.0)
-        if not scale:
-            mid, half = np.zeros_like(mid), np.ones_like(half)
+        mid, half = box_scale(space, scale)
         return (lambda o: ((np.asarray(o, np.float64).reshape(-1) - mid) / half)
-                .astype(np.float32)), low.size
+                .astype(np.float32)), mid.size
     if isinstance(space, spaces.Discrete | spaces.MultiDiscrete | spaces.Tuple | spaces.Dict):
         # one-hot the discrete parts, flatten the rest (no scaling inside a Tuple or Dict)
         return (lambda o: spaces.flatten(space, o).astype(np.float32)), spaces.flatdim(space)
@@ -185,6 +192,12 @@ class MOGymnasiumBatch:
         self._discrete = isinstance(first.action_space, spaces.Discrete)
         self._action_dtype = first.action_space.dtype
         self._flat, d = observation_transform(first.observation_space, scale_observations)
+        # A 1-D Box observation (most envs) is scaled for all copies at once after the step
+        # loop, the same elementwise arithmetic as ``_flat`` row by row.
+        space = first.observation_space
+        self._box_scale: tuple[np.ndarray, np.ndarray] | None = None
+        if isinstance(space, spaces.Box) and len(space.shape) == 1:
+            self._box_scale = box_scale(space, scale_observations)
         k = int(reward_space.shape[0])
         self.reward_space = reward_space
         self.metadata = {"autoreset_mode": AUTORESET_MODE, "env_id": self.config.env_id}
@@ -227,27 +240,39 @@ class MOGymnasiumBatch:
         phi = np.zeros((n, k), np.float32)
         term = np.zeros(n, bool)
         trunc = np.zeros(n, bool)
-        final = None
         start = np.zeros(n, bool)
+        acts = a[:, 0].tolist() if self._discrete else a
+        if self._box_scale is None:
+            raw, last = [None] * n, {}
+        else:
+            raw, last = np.empty((n, self.observation_size)), {}
         for i, e in enumerate(self.envs):
-            act = a[i]
-            obs, r, terminated, truncated, _ = e.step(int(act[0]) if self._discrete else act)
-            phi[i] = np.asarray(r, np.float32).reshape(k)
-            term[i], trunc[i] = bool(terminated), bool(truncated)
-            flat = self._flat(obs)
+            obs, r, terminated, truncated, _ = e.step(acts[i])
+            phi[i] = r
+            term[i], trunc[i] = terminated, truncated
             if terminated or truncated:
-                if final is None:
-                    final = self._obs.copy()  # rows not reset: final_obs == obs
-                final[i] = flat
-                flat = self._flat(e.reset()[0])  # the copy's generator goes on
+                last[i] = obs
+                obs = e.reset()[0]  # the copy's generator goes on
                 start[i] = True
-            self._obs[i] = flat
-        if final is not None:
-            final[~start] = self._obs[~start]
+            raw[i] = obs
+        self._obs[:] = self._transform(raw)
+        final = None
+        if last:  # rows not reset: final_obs == obs
+            final = self._obs.copy()
+            rows = list(last)
+            final[rows] = self._transform([last[i] for i in rows])
         rewards = np.einsum("nk,nk->n", phi.astype(np.float64), self.weights).astype(np.float32)
         return StepBatch(obs=self._obs.copy(), subrewards=phi, rewards=rewards,
                          terminated=term, truncated=trunc, active=np.ones(n, bool),
                          episode_start=start, action_mask=self.action_mask(), final_obs=final)
+
+    def _transform(self, raw: Any) -> np.ndarray:
+        """Observations of some copies (an array of 1-D Box observations, or a list of any
+        kind) as the float32 rows of the batch."""
+        if self._box_scale is None:
+            return np.stack([self._flat(o) for o in raw])
+        mid, half = self._box_scale
+        return ((np.asarray(raw, np.float64) - mid) / half).astype(np.float32)
 
     def set_weights(self, weights: np.ndarray, rows: np.ndarray | None = None) -> None:
         w = check_simplex(weights, len(self.subreward_names))
