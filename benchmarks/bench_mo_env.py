@@ -6,7 +6,8 @@ Steps ``--envs`` copies of ``--env`` for ``--steps`` steps with seeded random ac
 process each, old and new alternating ``--repeats`` times), and prints microseconds per
 row-step, the ratio, and a sha256 of every observation, reward and episode flag, which
 must be equal: the loop changed, the episodes did not. The raw env's own step is timed
-too (one copy through its wrappers), the floor any loop over copies stays above.
+too (one copy through its wrappers, Discrete actions drawn beforehand), the floor any loop
+over copies stays above.
 """
 
 from __future__ import annotations
@@ -50,12 +51,14 @@ def run(env_id: str, n: int, steps: int, path: Path) -> dict:
 
 def raw_step_us(env_id: str, steps: int) -> float:
     import mo_gymnasium
+    import numpy as np
 
     env = mo_gymnasium.make(env_id)
     env.reset(seed=0)
+    acts = np.random.default_rng(0).integers(0, env.action_space.n, steps).tolist()
     t0 = time.perf_counter()
-    for _ in range(steps):
-        *_, term, trunc, _ = env.step(env.action_space.sample())
+    for a in acts:
+        *_, term, trunc, _ = env.step(a)
         if term or trunc:
             env.reset()
     return (time.perf_counter() - t0) / steps * 1e6
