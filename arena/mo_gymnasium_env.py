@@ -140,7 +140,30 @@ def checked_actions(a: np.ndarray, n: int, nvec: np.ndarray, start: np.ndarray,
     return a + start
 
 
-class MOGymnasiumBatch:
+class EnvCopies:
+    """What a batch of env copies shares, whichever family they come from: the rows'
+    weights, an all-allowed action mask and closing the copies (``envs``)."""
+
+    envs: list[Any]
+    num_agents: int
+    subreward_names: tuple[str, ...]
+    action_nvec: np.ndarray
+    weights: np.ndarray
+
+    def set_weights(self, weights: np.ndarray, rows: np.ndarray | None = None) -> None:
+        w = check_simplex(weights, len(self.subreward_names))
+        idx = slice(None) if rows is None else np.asarray(rows, np.int64)
+        self.weights[idx] = w
+
+    def action_mask(self) -> np.ndarray:
+        return np.ones((self.num_agents, int(self.action_nvec.sum())), bool)
+
+    def close(self) -> None:
+        for e in self.envs:
+            e.close()
+
+
+class MOGymnasiumBatch(EnvCopies):
     """``num_envs`` copies of a vector-reward Gymnasium env behind the batched protocol.
 
     Arguments:
@@ -273,15 +296,3 @@ class MOGymnasiumBatch:
             return np.stack([self._flat(o) for o in raw])
         mid, half = self._box_scale
         return ((np.asarray(raw, np.float64) - mid) / half).astype(np.float32)
-
-    def set_weights(self, weights: np.ndarray, rows: np.ndarray | None = None) -> None:
-        w = check_simplex(weights, len(self.subreward_names))
-        idx = slice(None) if rows is None else np.asarray(rows, np.int64)
-        self.weights[idx] = w
-
-    def action_mask(self) -> np.ndarray:
-        return np.ones((self.num_agents, int(self.action_nvec.sum())), bool)
-
-    def close(self) -> None:
-        for e in self.envs:
-            e.close()

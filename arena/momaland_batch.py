@@ -37,12 +37,13 @@ import numpy as np
 from gymnasium import spaces
 
 from arena.mo_gymnasium_env import (
+    EnvCopies,
     action_spec,
     checked_actions,
     copy_seeds,
     observation_transform,
 )
-from arena.protocol import AUTORESET_MODE, StepBatch, check_simplex
+from arena.protocol import AUTORESET_MODE, StepBatch
 
 
 @dataclass(frozen=True)
@@ -68,7 +69,7 @@ def momaland_module(env_id: str) -> Any:
     return registry[env_id]
 
 
-class MOMAlandBatch:
+class MOMAlandBatch(EnvCopies):
     """``num_envs`` copies of a MOMAland parallel env; one row per (copy, agent).
 
     Arguments:
@@ -200,15 +201,3 @@ class MOMAlandBatch:
         return StepBatch(obs=self._obs.copy(), subrewards=phi, rewards=rewards,
                          terminated=term, truncated=trunc, active=active, episode_start=start,
                          action_mask=self.action_mask(), final_obs=final)
-
-    def set_weights(self, weights: np.ndarray, rows: np.ndarray | None = None) -> None:
-        w = check_simplex(weights, len(self.subreward_names))
-        idx = slice(None) if rows is None else np.asarray(rows, np.int64)
-        self.weights[idx] = w
-
-    def action_mask(self) -> np.ndarray:
-        return np.ones((self.num_agents, int(self.action_nvec.sum())), bool)
-
-    def close(self) -> None:
-        for e in self.envs:
-            e.close()
