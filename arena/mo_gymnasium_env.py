@@ -40,7 +40,8 @@ from arena.protocol import AUTORESET_MODE, ActionBox, StepBatch, check_simplex
 
 @dataclass(frozen=True)
 class MOGymnasiumConfig:
-    """What :class:`MOGymnasiumBatch` was built from (``max_steps`` is the time limit)."""
+    """What a batch of env copies was built from (:class:`MOGymnasiumBatch`, or
+    :class:`arena.momaland_batch.MOMAlandBatch`); ``max_steps`` is the time limit."""
 
     env_id: str
     max_steps: int
@@ -141,14 +142,21 @@ def checked_actions(a: np.ndarray, n: int, nvec: np.ndarray, start: np.ndarray,
 
 
 class EnvCopies:
-    """What a batch of env copies shares, whichever family they come from: the rows'
-    weights, an all-allowed action mask and closing the copies (``envs``)."""
+    """What a batch of env copies shares, whichever family they come from: its
+    configuration as a dict, the rows' weights, an all-allowed action mask and closing the
+    copies (``envs``)."""
 
     envs: list[Any]
+    config: MOGymnasiumConfig
     num_agents: int
     subreward_names: tuple[str, ...]
     action_nvec: np.ndarray
     weights: np.ndarray
+
+    def config_dict(self) -> dict[str, Any]:
+        c = self.config
+        return {"env": type(self).__name__, "env_id": c.env_id, "max_steps": c.max_steps,
+                "env_kwargs": dict(c.env_kwargs), "scale_observations": c.scale_observations}
 
     def set_weights(self, weights: np.ndarray, rows: np.ndarray | None = None) -> None:
         w = check_simplex(weights, len(self.subreward_names))
@@ -235,11 +243,6 @@ class MOGymnasiumBatch(EnvCopies):
         self._started = False
 
     # --------------------------------------------------------------------- protocol
-    def config_dict(self) -> dict[str, Any]:
-        c = self.config
-        return {"env": type(self).__name__, "env_id": c.env_id, "max_steps": c.max_steps,
-                "env_kwargs": dict(c.env_kwargs), "scale_observations": c.scale_observations}
-
     def reset(self, seed: int | list[np.random.SeedSequence] | None = None) -> np.ndarray:
         """Reset every copy; copy ``j`` is seeded by child ``j`` of ``SeedSequence(seed)``
         (or by ``seed[j]``), so a slot's episodes depend on its own seed only. Without a seed

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import importlib
 import warnings
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -38,22 +37,13 @@ from gymnasium import spaces
 
 from arena.mo_gymnasium_env import (
     EnvCopies,
+    MOGymnasiumConfig,
     action_spec,
     checked_actions,
     copy_seeds,
     observation_transform,
 )
 from arena.protocol import AUTORESET_MODE, StepBatch
-
-
-@dataclass(frozen=True)
-class MOMAlandConfig:
-    """What :class:`MOMAlandBatch` was built from (``max_steps`` is the time limit)."""
-
-    env_id: str
-    max_steps: int
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    scale_observations: bool = True
 
 
 def momaland_module(env_id: str) -> Any:
@@ -112,7 +102,7 @@ class MOMAlandBatch(EnvCopies):
                              f"got {reward_space!r}")
         own = getattr(first, "max_cycles", None) or getattr(first, "num_timesteps", None)
         limit = int(max_episode_steps or own or 1000)
-        self.config = MOMAlandConfig(env_id, limit, dict(env_kwargs), bool(scale_observations))
+        self.config = MOGymnasiumConfig(env_id, limit, dict(env_kwargs), bool(scale_observations))
         self.action_nvec, self._action_start, self.action_box = action_spec(act_space)
         self._discrete = isinstance(act_space, spaces.Discrete)
         self._action_dtype = act_space.dtype
@@ -133,11 +123,6 @@ class MOMAlandBatch(EnvCopies):
         self._started = False
 
     # --------------------------------------------------------------------- protocol
-    def config_dict(self) -> dict[str, Any]:
-        c = self.config
-        return {"env": type(self).__name__, "env_id": c.env_id, "max_steps": c.max_steps,
-                "env_kwargs": dict(c.env_kwargs), "scale_observations": c.scale_observations}
-
     def _rows(self, slot: int) -> slice:
         p = self.agents_per_slot
         return slice(slot * p, (slot + 1) * p)
