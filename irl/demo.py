@@ -17,7 +17,8 @@
 4. print true and recovered weights, Pearson rho, MAE and the time per player; write the
    Figure 3 plots (and, for gradient IRL, convergence plots) and results CSV/JSON; and
    record one attacker-leaning and one healer-leaning player's episode next to an episode
-   of the policy at the recovered weights, as rerun recordings to open with ``rerun FILE.rrd``.
+   of the policy at the recovered weights, as rerun recordings to open with ``rerun FILE.rrd``;
+   and one self-contained page of it all, ``report.html`` (:mod:`irl.report`), linking them.
 
 The defaults finish in a few minutes on a 2-core laptop CPU: amortised IRL at the paper's
 128 episodes per player; gradient IRL at 64 episodes and N_sim = 16 (``--full``: the paper's
@@ -46,6 +47,7 @@ from arena import ArenaConfig, VectorArena
 from arena.atomic import atomic_write_text
 from arena.cli import dataclass_parser, option, parse_dataclass
 from arena.outputs import ResultFolder, check_inputs_outside, check_output_folder
+from irl.amortised import Posterior
 from irl.compat import check_match, env_factory_from_config
 from irl.gradient import IRLConfig
 from irl.match_model import MatchConfig, infer_matches, summary
@@ -54,6 +56,7 @@ from irl.metrics import interval_scores
 from irl.players import infer_weights
 from irl.population import DERK_POPULATION, sample_weights
 from irl.recovery import run_amortised, run_experiment
+from irl.report import REPORT, report_from_results, write_report
 from irl.response import QUICK_DESIGN, DesignConfig, build_response
 from irl.shipped import DEFAULT_POLICY, response_files
 from replays import play_episode, write_recording
@@ -190,7 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def infer_amortised(args: DemoOptions, policy: ContextualPolicy, policy_path: str,
                     arena: ArenaConfig, subpops: list, responses: list, out: Path
-                    ) -> tuple[dict, object, np.ndarray]:
+                    ) -> tuple[dict, object, Posterior]:
     """The population's posteriors from response models (simulated here if none exist)."""
     if not responses:
         path = out / "response.npz"
@@ -206,7 +209,7 @@ def infer_amortised(args: DemoOptions, policy: ContextualPolicy, policy_path: st
     summary, pop, post = run_amortised(policy, out, arena, subpops, args.episodes,
                                        [Path(r) for r in responses], seed=args.seed,
                                        policy_path=policy_path)
-    return summary, pop, post.mean
+    return summary, pop, post
 
 
 def infer_gradient(args: DemoOptions, policy: ContextualPolicy, policy_path: str,
@@ -231,7 +234,8 @@ def _players(subpops: list) -> str:
 
 OUTPUTS = ("recovered_weights.csv", "recovered_weights.json", "summary.json", "demo.json",
            "population_histograms.png", "cross_plot.png", "convergence_user_*.png",
-           "replay_*.rrd", ".replay_*.part", "response.npz", "demos.npz", "policy_training")
+           "replay_*.rrd", ".replay_*.part", "response.npz", "demos.npz", "policy_training",
+           REPORT)
 """What the demo writes into --out (the names that mark an older run's folder)."""
 
 
@@ -245,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
         with ResultFolder(args.out, overwrite=args.replaces_out(), known=OUTPUTS,
                           tool="irl.demo") as results:
             run(args, results.path, start)
-            results.relocate("summary.json", "recovered_weights.json", "demo.json")
+            results.relocate("summary.json", "recovered_weights.json", "demo.json", REPORT)
             results.commit()
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -268,15 +272,19 @@ def run(args: DemoOptions, out: Path, start: float) -> None:
     amortised = args.method == "amortised" or (args.method == "auto" and bool(responses))
     if args.episodes is None:
         args = replace(args, episodes=128 if amortised else 64)
+    columns = None  # the report's level probabilities and flags, beside the results' columns
     if amortised:
-        summary, pop, weights = infer_amortised(args, policy, policy_path, arena, subpops,
-                                                list(responses), out)
+        summary, pop, post = infer_amortised(args, policy, policy_path, arena, subpops,
+                                             list(responses), out)
+        weights, columns = post.mean, post.columns()
     else:
         summary, pop, weights = infer_gradient(args, policy, policy_path, arena, subpops, out)
     print_table(pop, weights, summary, arena.subrewards[0])
     replays = [] if args.no_replays else record_pairs(policy, pop, weights, out, args.seed)
+    report_from_results(out, replays=replays, title="irl.demo: the Derk population's weights",
+                        summary={"method": "gradient"}, columns=columns)
     total = time.perf_counter() - start
-    print(f"\nwrote to {args.out}/: recovered_weights.csv, recovered_weights.json, "
+    print(f"\nwrote to {args.out}/: {REPORT}, recovered_weights.csv, recovered_weights.json, "
           "summary.json, population_histograms.png, cross_plot.png"
           + ("" if summary.get("method") == "amortised" else ", convergence_user_*.png"))
     for path in replays:
@@ -316,6 +324,11 @@ def run_matches(args: DemoOptions, policy: ContextualPolicy, arena: ArenaConfig,
               f"{sc['coverage']:.0%}, {sc['width']:.2f} wide")
     print(f"match model: {result.seconds:.0f} s, {result.posterior.notes[-1]}")
     result.posterior.to_csv(out / "recovered_weights.csv")
+    post = result.posterior
+    write_report(out / REPORT, ids=post.players, weights=post.mean, lower=post.lower,
+                 upper=post.upper, subreward_names=post.names(), truth=w[post.players],
+                 columns=post.columns(), level=post.level, title="irl.demo --matches",
+                 summary={"method": "match model", "matches per player": rounds})
     atomic_write_text(out / "summary.json", json.dumps(
         {"matches": rounds, "players": len(w), "seed": args.seed, **summary(result)}))
 

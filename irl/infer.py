@@ -18,12 +18,13 @@ player's w (the Python API is :func:`irl.infer_weights`):
 * ``--method gradient``: the population IRL of :mod:`irl.gradient` (the paper's Algorithm
   2), with one convergence PNG per user (``--plots``).
 
-Both write ``recovered_weights.csv``/``.json`` to ``--out`` and print a table. Every
-argument, input and the output location is checked before any simulation (:func:`validate`;
-a fault exits 2 with one line naming it). The result set is written to a staging folder
-beside ``--out`` and swapped in whole (:class:`arena.outputs.ResultFolder`): a folder that
-already holds results is refused unless ``--overwrite``, which replaces every file of the
-earlier set, and a second run to the same folder at the same time fails at once on its lock.
+Both write ``recovered_weights.csv``/``.json`` and ``report.html`` (:mod:`irl.report`, one
+self-contained page) to ``--out`` and print a table. Every argument, input and the output
+location is checked before any simulation (:func:`validate`; a fault exits 2 with one line
+naming it). The result set is written to a staging folder beside ``--out`` and swapped in
+whole (:class:`arena.outputs.ResultFolder`): a folder that already holds results is refused
+unless ``--overwrite``, which replaces every file of the earlier set, and a second run to
+the same folder at the same time fails at once on its lock.
 """
 
 from __future__ import annotations
@@ -58,6 +59,7 @@ from irl.match_gradient import solve_matches
 from irl.match_model import MatchConfig, check_match_log, infer_matches, summary
 from irl.players import coplayer_notes, load_inputs, models_world, response_models
 from irl.plots import plot_convergence, plot_intervals, write_results
+from irl.report import REPORT, report_from_results
 from irl.response import DesignConfig, ResponseModel, load_response, simulate_points
 from irl.shipped import response_files
 from irl.trajectories import Trajectories
@@ -189,11 +191,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         with ResultFolder(opts.out, overwrite=opts.overwrite, known=INFER_OUTPUTS,
                           tool="irl.infer") as results:
             done = run(opts, policy, demos, bot, ids, results.path, notes)
+            report_from_results(results.path, title=f"Recovered weights: {opts.demos}", summary={
+                "method": opts.chosen_method(), "episodes": int(np.isin(demos.users, ids).sum())})
             results.commit()
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(f"{done}; results in {opts.out}")
+    print(f"{done}; results in {opts.out}, report {Path(opts.out) / REPORT}")
     return 0
 
 

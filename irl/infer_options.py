@@ -26,7 +26,7 @@ from selfplay.bots import BOTS
 __all__ = ["INFER_OUTPUTS", "InferOptions", "check_design", "check_unit"]
 
 INFER_OUTPUTS = ("recovered_weights.csv", "recovered_weights.json", "intervals.png",
-                 "convergence_user_*.png", "response_model*.npz")
+                 "convergence_user_*.png", "response_model*.npz", "report.html")
 """The files ``irl.infer`` writes into --out (the names that mark an older run's folder)."""
 
 

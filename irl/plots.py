@@ -8,7 +8,9 @@
 * :func:`plot_cross`: Figure 3 (right), true vs recovered with rho and MAE in the title;
 * :func:`write_results`: every user's recovered w (and the true w when known) as CSV + JSON;
 * :func:`plot_intervals`: every player's credible interval of one weight against the truth;
-* :func:`plot_calibration`: observed coverage of the credible intervals against their level.
+* :func:`plot_calibration`: observed coverage of the credible intervals against their level;
+* :func:`weight_histograms_png`, :func:`population_intervals_png`: every weight's histogram
+  and every player's estimate (and interval, truth) as PNG bytes, for :mod:`irl.report`.
 """
 
 from __future__ import annotations
@@ -32,10 +34,19 @@ from irl.metrics import mae, pearson  # noqa: E402
 
 
 def _save(fig: plt.Figure, path: str | os.PathLike) -> Path:
+    return atomic_write_bytes(path, _png(fig, 110))
+
+
+def _png(fig: plt.Figure, dpi: int = 100) -> bytes:
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
     plt.close(fig)
-    return atomic_write_bytes(path, buf.getvalue())
+    return buf.getvalue()
+
+
+def _tex(text: str) -> str:
+    """A label matplotlib shows as it is (a "$" would start mathtext)."""
+    return text.replace("$", r"\$")
 
 
 def smooth(x: np.ndarray, window: int) -> np.ndarray:
@@ -211,3 +222,61 @@ def plot_calibration(path: str | os.PathLike, levels: Sequence[float],
     ax.set_ylabel("observed coverage")
     ax.legend(fontsize=7)
     return _save(fig, path)
+
+
+def weight_histograms_png(weights: np.ndarray, names: Sequence[str],
+                          true_w: np.ndarray | None = None) -> bytes:
+    """A histogram of each weight (columns of ``weights`` (P, K)) over the players, with the
+    true weights' (NaN: unknown) as a step outline; one panel per weight."""
+    w, k = np.asarray(weights, float), len(names)
+    ncols = min(k, 4)
+    fig, axes = plt.subplots(-(-k // ncols), ncols, figsize=(3.4 * ncols, 2.7 * -(-k // ncols)),
+                             squeeze=False)  # fmt: skip
+    for i, ax in enumerate(axes.flat):
+        if i >= k:
+            ax.set_visible(False)
+            continue
+        t = np.empty(0) if true_w is None else np.asarray(true_w, float)[:, i]
+        t = t[np.isfinite(t)]
+        span = np.concatenate([w[:, i], t])
+        edges = np.linspace(min(0.0, span.min()), max(1.0, span.max()), 21)
+        ax.hist(w[:, i], bins=edges, color="tab:blue", alpha=0.6, label="recovered")
+        if len(t):
+            ax.hist(t, bins=edges, histtype="step", color="black", lw=1.5, label="true")
+        ax.set_xlabel(_tex(f"w_{names[i]}"))
+        ax.set_ylabel("players")
+        ax.legend(fontsize=7)
+    return _png(fig)
+
+
+def population_intervals_png(weights: np.ndarray, names: Sequence[str],
+                             lower: np.ndarray | None = None, upper: np.ndarray | None = None,
+                             true_w: np.ndarray | None = None, level: float = 0.9) -> bytes:
+    """Every player's estimate of each weight (arrays (P, K)), sorted by it, one panel per
+    weight: the ``level`` interval where given, the truth where known (red: outside)."""
+    w = np.asarray(weights, float)
+    p, k = w.shape
+    fig, axes = plt.subplots(k, 1, figsize=(max(5.0, min(14.0, 0.12 * p + 3)), 2.6 * k),
+                             squeeze=False)  # fmt: skip
+    x = np.arange(p)
+    for i, ax in enumerate(axes[:, 0]):
+        o = np.argsort(w[:, i], kind="stable")
+        t = np.full(p, np.nan) if true_w is None else np.asarray(true_w, float)[o, i]
+        out = np.zeros(p, bool)
+        if lower is not None and upper is not None:
+            lo, hi = np.asarray(lower, float)[o, i], np.asarray(upper, float)[o, i]
+            ax.vlines(x, lo, hi, color="tab:blue", lw=1.5, alpha=0.6,
+                      label=f"{level:.0%} interval")  # fmt: skip
+            out = (t < lo) | (t > hi)
+        ax.scatter(x, w[o, i], s=10, color="tab:blue", zorder=3, label="estimate")
+        inside = "true" if lower is None else "true (inside)"
+        for sel, color, label in ((np.isfinite(t) & ~out, "tab:green", inside),
+                                  (out, "tab:red", "true (outside)")):
+            if sel.any():
+                ax.scatter(x[sel], t[sel], s=16, marker="x", color=color, zorder=4,
+                           label=label)
+        ax.set_ylabel(_tex(f"w_{names[i]}"))
+        ax.set_xlabel(_tex(f"player (sorted by w_{names[i]})"))
+        ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    return _png(fig)

@@ -209,6 +209,8 @@ def test_response_and_infer_cli_amortised(tmp_path: Path, capsys) -> None:
         assert r["episodes"] == 5 and isinstance(r["wide"], bool)
     assert "lower_goal_0" in (out / "recovered_weights.csv").read_text().splitlines()[0]
     assert (out / "intervals.png").read_bytes()[:4] == b"\x89PNG"
+    report = (out / "report.html").read_text()
+    assert "w_goal_0 (90% interval)" in report and "method: amortised" in report
     # Another policy's response model is refused with the reason; none given: built here.
     other = save_policy(tmp_path / "other.pt", ContextualActorCritic(
         env.observation_size, 2, env.action_nvec, seed=3), meta)  # fmt: skip

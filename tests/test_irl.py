@@ -242,6 +242,9 @@ def test_infer_cli_end_to_end_and_mismatch(tmp_path: Path, capsys) -> None:
     assert (out / "recovered_weights.csv").read_text().startswith("user_id,name,env_steps")
     for u in (4, 9):
         assert (out / f"convergence_user_{u}.png").read_bytes()[:4] == b"\x89PNG"
+    report = (out / "report.html").read_text()  # irl.report's page of the same rows
+    assert str(out / "report.html") in printed and "method: gradient" in report
+    assert report.count("<tr><td data-v=") == 2 and "true_goal_2" in report
     # A policy trained on other sub-rewards is refused with a clear message.
     bad = save_policy(tmp_path / "bad.pt", pol, {**meta, "subreward_names": ["a", "b", "c"]})
     assert main([*args[:1], str(bad), *args[2:]]) == 2

@@ -177,6 +177,8 @@ def test_infer_cli_match_model(game, tmp_path) -> None:
     assert [r["user_id"] for r in payload["users"]] == [3, 5]
     assert payload["summary"]["method"] == "match_model" and payload["summary"]["rounds"] == 6
     assert "co-players: the population itself" in payload["summary"]["coplayers"]["notes"][-1]
+    report = (tmp_path / "m" / "report.html").read_text()  # irl.report's page of the rows
+    assert report.count("<tr><td data-v=") == 2 and "method: match_model" in report
     # A log of players against bots is no match log: refused before any simulation.
     bots = irl.save_demos(tmp_path / "bots.npz", record_population(
         policy, factory, np.array([[0.5, 0.5]]), 2, bot=HeuristicBot()).trajectories)
