@@ -223,7 +223,7 @@ def test_reward_scale_is_gymnasiums_running_return_normaliser():
     rng = np.random.default_rng(0)
     scale, rms = RewardScale(3, 0.99), RunningMeanStd(shape=())
     ret = np.zeros(3)
-    for t in range(50):
+    for _ in range(50):
         r = rng.normal(0, 100, 3)
         done = rng.random(3) < 0.1
         got = scale(r, done, np.ones(3, bool))
