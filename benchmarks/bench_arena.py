@@ -10,7 +10,7 @@ the same loop through pymunk's public API (``Space.step`` and ``pymunk.batch``, 
 loop before it called chipmunk directly), and of the game with that public-API physics: the
 before and after of the direct calls, side by side.
 Then the memory per arena: growth of a child process's resident set over a 128-arena run.
-All in the paper's set-up (``arena.PAPER``), as the README's figures.
+All in the paper's set-up (``arena.PAPER``), as the docs' figures (docs/arena.md).
 For comparison, Derk does about 41,000 unit-steps/s with 512 arenas on a GTX 1070.
 """
 
@@ -32,7 +32,7 @@ from arena.physics_reference import PublicPymunkWorld
 
 
 def game_speed(num_arenas: int, steps: int, seed: int = 0, public_api: bool = False) -> float:
-    # The paper's set-up, as for the figures this prints in the README (its sub-rewards
+    # The paper's set-up, as for the figures this prints in the docs (its sub-rewards
     # take the engine's shortest path).
     core.PhysicsWorld = PublicPymunkWorld if public_api else PhysicsWorld  # type: ignore[misc]
     env = VectorArena(num_arenas, PAPER, seed=seed)

@@ -32,7 +32,7 @@ def run() -> None:
     p.add_argument("--episodes", type=int, default=64, help="episodes per w_dmg (default 64)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("train_args", nargs="*", help="extra arguments for selfplay.train (its "
-                   "defaults are the recipe of the shipped policy and the README's figures)")
+                   "defaults are the recipe of the shipped policy and the docs' figures)")
     args = p.parse_args()
     path, train_time = args.policy, None
     if path is None:

@@ -16,7 +16,7 @@
 3. Size of one 150-step recording.
 
 Prints figures, checks nothing. Every episode is of the paper's set-up (``arena.PAPER``), as
-for the README's figures: the sub-rewards recorded change a file's size.
+for the docs' figures: the sub-rewards recorded change a file's size.
 """
 
 from __future__ import annotations

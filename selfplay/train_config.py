@@ -159,7 +159,7 @@ class TrainConfig:
 
 
 # The settings the shipped policy (irl/data/derk_policy_v2.pt) comes from, chosen for
-# identifiability on validation seeds (README, "Training a contextual policy"): the Derk
+# identifiability on validation seeds (docs/training.md): the Derk
 # event pair, 2M learner steps. TrainConfig's defaults are these, so the plain command line
 # trains this recipe. The first shipped policy is this recipe on the paper's pair at 10M
 # (arena="paper", total_steps=10_000_000); PAPER_RECIPE is the paper's own set-up.

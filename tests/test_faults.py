@@ -1,4 +1,4 @@
-"""Faults a run meets in practice, each with what happens (the README's faults table).
+"""Faults a run meets in practice, each with what happens (docs/faults.md).
 
 A training process killed with SIGKILL and resumed; a file write that fails for lack of space
 (a file-size limit makes the disk "full" for one process, without a special file system).
