@@ -10,6 +10,15 @@ PettingZoo env), with its space in ``reward_space(agent)`` and ``reward_spaces``
 
     env = LinearizeReward(parallel_env(), {"home_0": np.array([0.9, 0.1])})
 
+MOMAland 0.2.0's ``LinearizeReward`` changes the rewards only: its ``reward_space(agent)``
+is still the env's vector Box. :func:`linearize` is the same wrapper (a subclass, the same
+rewards) whose ``reward_space(agent)`` and ``reward_spaces`` are scalar for every weighted
+agent: ``Box(shape=())``, the range of ``w . phi``::
+
+    from arena.momaland_env import linearize, parallel_env
+
+    env = linearize(parallel_env(), [0.9, 0.1])  # one w for every agent, or {agent: w}
+
 :class:`MOArenaParallelEnv` is a ``momaland.utils.env.MOParallelEnv`` over one
 :class:`arena.ArenaParallelEnv` (which stays as it is: scalar rewards, phi in the info), with
 the same agents, spaces, masks (``infos[agent]["action_mask"]``) and episodes; ``env()`` is
@@ -28,6 +37,7 @@ from gymnasium import spaces
 try:
     from momaland.utils.conversions import mo_parallel_to_aec
     from momaland.utils.env import MOParallelEnv
+    from momaland.utils.parallel_wrappers import LinearizeReward
 except ImportError as e:
     raise ImportError("arena.momaland_env needs MOMAland: pip install 'crlirl[mo]' (or pip "
                       "install 'momaland>=0.2,<0.3')") from e
@@ -131,3 +141,64 @@ def parallel_env(**kwargs: Any) -> MOArenaParallelEnv:
 def env(**kwargs: Any):
     """The MOMAland AEC view of the arena (MOMAland's ``mo_parallel_to_aec``)."""
     return mo_parallel_to_aec(parallel_env(**kwargs))
+
+
+def _dot_range(w: np.ndarray, low: np.ndarray, high: np.ndarray) -> tuple[float, float]:
+    """The least and the greatest ``w . phi`` over the box ``low <= phi <= high``."""
+    a, b = w * low, w * high
+    zero = w == 0  # 0 * inf is 0 here, not nan
+    lo = np.where(zero, 0.0, np.minimum(a, b)).sum()
+    hi = np.where(zero, 0.0, np.maximum(a, b)).sum()
+    return float(lo), float(hi)
+
+
+class LinearizedReward(LinearizeReward):
+    """MOMAland's ``LinearizeReward`` with the reward spaces of its scalar rewards.
+
+    The rewards are ``LinearizeReward``'s: ``np.dot(phi, w)`` for every agent with weights (a
+    0-d float64, as the weights are float64 arrays here), the vector phi for the others. So
+    ``reward_space(agent)`` is, for a weighted agent, ``Box(lo, hi, shape=(), dtype=float64)``
+    with ``[lo, hi]`` the range of ``w . phi`` over the env's per-step sub-reward box, and the
+    env's own vector space for the others; ``reward_spaces`` holds the same objects.
+
+    Shape ``()`` rather than ``(1,)``: the reward is a scalar (``np.ndim(reward) == 0``), and
+    only ``Box(shape=())`` contains it. MOMAland's ``mo_parallel_to_aec`` expects vector
+    rewards (it reads ``reward_space(agent).shape[0]``); for an AEC view of the linearized
+    env use PettingZoo's ``parallel_to_aec``.
+    """
+
+    def __init__(self, env: Any, weights: dict[str, Any]) -> None:
+        weights = {a: np.asarray(w, np.float64) for a, w in weights.items()}
+        unknown = sorted(set(weights) - set(env.possible_agents))
+        if unknown:
+            raise ValueError(f"weights: unknown agent(s) {unknown}; agents: "
+                             f"{list(env.possible_agents)}")
+        for a, w in weights.items():
+            shape = env.reward_space(a).shape
+            if w.shape != shape:
+                raise ValueError(f"weights[{a!r}]: expected shape {shape} (one weight per "
+                                 f"sub-reward), got {w.shape}")
+        super().__init__(env, weights)
+        self.reward_spaces = {}
+        for a in env.possible_agents:
+            vector = env.reward_space(a)
+            if a in weights:
+                lo, hi = _dot_range(weights[a], vector.low.astype(np.float64),
+                                    vector.high.astype(np.float64))
+                self.reward_spaces[a] = spaces.Box(lo, hi, shape=(), dtype=np.float64)
+            else:
+                self.reward_spaces[a] = vector
+
+    def reward_space(self, agent: str) -> spaces.Space:
+        return self.reward_spaces[agent]
+
+
+def linearize(env: Any, weights: Any) -> LinearizedReward:
+    """``env`` (e.g. :func:`parallel_env`) with scalar rewards ``w . phi`` and their spaces.
+
+    ``weights``: ``{agent: w}`` as for MOMAland's ``LinearizeReward`` (agents left out keep
+    vector rewards), or one ``w`` (K,) for every agent. See :class:`LinearizedReward`.
+    """
+    if not isinstance(weights, dict):
+        weights = dict.fromkeys(env.possible_agents, weights)
+    return LinearizedReward(env, weights)

@@ -82,6 +82,12 @@ def sb3_vec_env(num_copies: int = 2, num_cpus: int = 0, **env_kwargs: Any) -> An
     SB3 wrapper forwards ``seed()`` (which ``PPO(seed=...)`` calls) to a vector env that has
     none. Here ``seed(s)`` seeds the next ``reset()`` (copy ``i`` gets ``s + i``), as SB3's own
     VecEnvs do, so ``PPO(..., seed=s)`` plays seeded episodes.
+
+    Every row is one of SB3's envs, so PPO's ``n_steps`` (2048 by default) counts per row: a
+    rollout of its defaults on 2 copies is 12 x 2048 = 24,576 steps, trained 10 epochs in
+    batches of 64. For a short run, size ``n_steps`` and ``batch_size`` to the rows, e.g.
+    ``PPO("MlpPolicy", sb3_vec_env(2), n_steps=128, batch_size=384)`` (1,536 steps a rollout);
+    on a CPU shared with other jobs, ``torch.set_num_threads(1)`` keeps torch to one core.
     """
     supersuit = _supersuit()
     from supersuit.vector.sb3_vector_wrapper import SB3VecEnvWrapper

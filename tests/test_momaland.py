@@ -1,5 +1,8 @@
-"""The arena as a MOMAland environment (arena.momaland_env): MOMAland's and PettingZoo's
-API tests, vector rewards that are the PettingZoo env's sub-rewards, LinearizeReward."""
+"""The arena as a MOMAland environment (arena.momaland_env), named by the view each test
+covers: the parallel view (``parallel_env()``, a ``MOParallelEnv``: PettingZoo's parallel API
+test, vector rewards that are the PettingZoo env's sub-rewards, LinearizeReward and
+``linearize``) and the AEC view (``env()``, MOMAland's ``mo_parallel_to_aec`` of it: MOMAland's
+``api_test``, which takes AEC envs only)."""
 
 import copy
 import pickle
@@ -13,7 +16,13 @@ import pytest
 import arena
 
 momaland = pytest.importorskip("momaland")
-from arena.momaland_env import MOArenaParallelEnv, env, parallel_env  # noqa: E402
+from arena.momaland_env import (  # noqa: E402
+    LinearizedReward,
+    MOArenaParallelEnv,
+    env,
+    linearize,
+    parallel_env,
+)
 
 
 def _seed_spaces(e, seed: int) -> None:
@@ -21,7 +30,7 @@ def _seed_spaces(e, seed: int) -> None:
         e.action_space(a).seed(seed + i)
 
 
-def test_momaland_api_test_passes_on_the_aec_view():
+def test_aec_view_env_passes_momalands_api_test():
     from momaland.test.api_test import api_test
 
     aec = env(max_cycles=30)
@@ -31,7 +40,7 @@ def test_momaland_api_test_passes_on_the_aec_view():
         api_test(aec, num_cycles=40)  # plays past the 30-step end of an episode
 
 
-def test_pettingzoo_parallel_api_test_passes_on_the_mo_env():
+def test_parallel_view_passes_pettingzoos_parallel_api_test():
     from pettingzoo.test import parallel_api_test
 
     par = parallel_env()
@@ -53,7 +62,7 @@ def _episode(e, seed: int, steps: int):
         yield obs, rewards, terms, truncs, infos
 
 
-def test_vector_rewards_are_the_sub_rewards_of_the_pettingzoo_env():
+def test_parallel_view_vector_rewards_are_the_pettingzoo_envs_sub_rewards():
     w = {"home_0": [0.9, 0.1], "away_1": [0.0, 1.0]}
     mo = parallel_env(weights=w, max_cycles=40)
     pz = arena.parallel_env(weights=w, include_weights=False, max_cycles=40)
@@ -75,7 +84,7 @@ def test_vector_rewards_are_the_sub_rewards_of_the_pettingzoo_env():
     assert steps == 40 and not mo.agents
 
 
-def test_linearize_reward_gives_w_dot_phi_per_agent():
+def test_parallel_view_under_linearize_reward_gives_w_dot_phi_per_agent():
     from momaland.utils.parallel_wrappers import LinearizeReward
 
     w = {a: np.array([0.1 + 0.15 * i, 0.9 - 0.15 * i]) for i, a in enumerate(arena.AGENT_NAMES)}
@@ -90,7 +99,54 @@ def test_linearize_reward_gives_w_dot_phi_per_agent():
     assert nonzero > 0
 
 
-def test_the_mo_env_pickles_and_deep_copies_with_its_weights():
+def test_parallel_view_reward_space_under_linearize_reward_stays_the_vector_box():
+    # MOMAland 0.2.0's LinearizeReward scalarises the rewards but not their space: the reason
+    # for linearize below.
+    from momaland.utils.parallel_wrappers import LinearizeReward
+
+    lin = LinearizeReward(parallel_env(), {"home_0": np.array([0.9, 0.1])})
+    assert lin.reward_space("home_0").shape == (2,)
+
+
+def test_parallel_view_under_linearize_has_scalar_reward_spaces_holding_its_rewards():
+    from momaland.utils.parallel_wrappers import LinearizeReward
+
+    w = {"home_0": [0.9, 0.1], "away_2": [0.25, 0.75]}
+    lin = linearize(parallel_env(max_cycles=30), w)
+    ref = LinearizeReward(parallel_env(max_cycles=30), {a: np.array(v) for a, v in w.items()})
+    assert isinstance(lin, LinearizeReward) and isinstance(lin, LinearizedReward)
+    for a in w:
+        space = lin.reward_space(a)
+        assert space is lin.reward_spaces[a] and space.shape == () and space.dtype == np.float64
+        assert (float(space.low), float(space.high)) == (0.0, 100.0)  # phi in [0, 100]^2
+    vector = lin.reward_space("home_1")  # no weights: LinearizeReward leaves phi a vector
+    assert vector.shape == (2,) and vector == parallel_env().reward_space("home_1")
+    seen = 0
+    for (_, r1, *_), (_, r2, *_) in zip(_episode(lin, 4, 30), _episode(ref, 4, 30), strict=True):
+        assert set(r1) == set(r2)
+        for a in r1:
+            if a in w:
+                assert np.ndim(r1[a]) == 0 and r1[a] == r2[a]
+                assert lin.reward_space(a).contains(np.asarray(r1[a]))
+                seen += 1
+            else:
+                np.testing.assert_array_equal(r1[a], r2[a])
+                assert lin.reward_space(a).contains(r1[a])
+    assert seen > 0
+
+
+def test_parallel_view_under_linearize_takes_one_w_for_every_agent_and_checks_it():
+    lin = linearize(parallel_env(), [1.0, -1.0])  # any w: the range is that of w . phi
+    for a in lin.possible_agents:
+        space = lin.reward_space(a)
+        assert space.shape == () and (float(space.low), float(space.high)) == (-100.0, 100.0)
+    with pytest.raises(ValueError, match="one weight per sub-reward"):
+        linearize(parallel_env(), [1.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="unknown agent"):
+        linearize(parallel_env(), {"nobody": [1.0, 0.0]})
+
+
+def test_parallel_view_pickles_and_deep_copies_with_its_weights():
     e = parallel_env(weights={"home_1": [0.25, 0.75]}, max_cycles=20)
     e.reset(seed=0, options={"weights": {"away_0": [1.0, 0.0]}})
     reference = [r for _, r, *_ in _episode(e, 2, 20)]
@@ -112,14 +168,14 @@ def _python(code: str) -> subprocess.CompletedProcess:
                           timeout=120)
 
 
-def test_the_arena_imports_neither_momaland_nor_supersuit():
+def test_no_view_is_loaded_by_the_arena_which_imports_neither_momaland_nor_supersuit():
     out = _python("import sys, arena, arena.supersuit_compat, arena.single_agent\n"
                   "print(sorted(m for m in ('momaland', 'supersuit') if m in sys.modules))")
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
 
 
-def test_without_momaland_the_adapter_names_the_install_command():
+def test_either_view_without_momaland_names_the_install_command():
     out = _python("import sys\nsys.modules['momaland'] = None  # as if not installed\n"
                   "import arena.momaland_env")
     assert out.returncode != 0
