@@ -282,7 +282,7 @@ def run(args: DemoOptions, out: Path, start: float) -> None:
     print_table(pop, weights, summary, arena.subrewards[0])
     replays = [] if args.no_replays else record_pairs(policy, pop, weights, out, args.seed)
     report_from_results(out, replays=replays, title="irl.demo: the Derk population's weights",
-                        summary={"method": "gradient"}, columns=columns)
+                        summary={"method": summary.get("method", "gradient")}, columns=columns)
     total = time.perf_counter() - start
     print(f"\nwrote to {args.out}/: {REPORT}, recovered_weights.csv, recovered_weights.json, "
           "summary.json, population_histograms.png, cross_plot.png"

@@ -41,6 +41,7 @@ def test_demo_runs_end_to_end(tmp_path, capsys):
     report = (out / "report.html").read_text()
     assert all(f'href="{p.name}"' in report and f"rerun {p.name}" in report for p in replays)
     assert report.count("<tr><td data-v=") == 4 and ".partial" not in report
+    assert "method: gradient" in report
     summary = json.loads((out / "summary.json").read_text())
     assert summary["users"] == 4 and summary["env_steps_per_user"] == 3 * 2 * 150
 
@@ -74,7 +75,7 @@ def test_demo_amortised_simulates_a_response_model_when_none_is_given(tmp_path, 
     assert "lower_damage_to_units" in json.dumps(rows)
     report = (out / "report.html").read_text()  # the posterior's flags beside the results'
     assert report.count("<tr><td data-v=") == 4 and "<th>wide</th>" in report
-    assert "Replays" not in report  # --no-replays
+    assert "Replays" not in report and "method: amortised" in report  # --no-replays
 
 
 def test_the_main_jobs_default_is_the_v2_policy_with_its_response_models():
