@@ -183,7 +183,8 @@ def build_policy(arch: dict[str, Any]) -> ActorCritic:
     """An untrained network of the architecture a checkpoint records: a Gaussian one where
     it names an action box, else categorical."""
     if "action_low" in arch:
-        return GaussianActorCritic(**{k: arch[k] for k in _GAUSSIAN_KEYS})
+        return GaussianActorCritic(**{k: arch[k] for k in _GAUSSIAN_KEYS},
+                                   obs_norm=bool(arch.get("obs_norm", False)))
     return ContextualActorCritic(**{k: arch[k] for k in _ARCH_KEYS})
 
 

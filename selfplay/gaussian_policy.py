@@ -8,6 +8,14 @@ rollouts call), with the categorical head replaced by a diagonal Gaussian over t
 independent of the state (CleanRL's continuous PPO), started at ``log_std_init`` so that
 the first samples span the box. Samples are not squashed: the env clips them to the box, and
 PPO scores the unclipped sample, whose log-density is exact. "Greedy" play is the mean.
+
+With ``obs_norm`` the network standardises each observation feature by a running mean and
+variance it keeps as buffers (CleanRL's ``NormalizeObservation``, inside the network so that
+the checkpoint carries it and IRL's rollouts see what training saw; clipped to +-10). The
+trainer updates them after each PPO update (:meth:`update_observation_stats`), so that the
+log-densities of one rollout and of its optimisation are computed under the same statistics.
+Unbounded observations (MuJoCo's velocities) need it; bounded ones are already scaled to
+[-1, 1] by the env adapter.
 """
 
 from __future__ import annotations
@@ -29,6 +37,7 @@ LOG_STD_RANGE = (-5.0, 2.0)
 """Bounds of the log standard deviation in box units: a policy that has collapsed its
 spread to nothing, or blown it up, cannot push the log-density to overflow."""
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+_COUNT_EPS = 1e-4  # Gymnasium's RunningMeanStd prior count: the first batch sets the stats
 
 
 class GaussianActorCritic(nn.Module):
@@ -40,12 +49,14 @@ class GaussianActorCritic(nn.Module):
         action_low, action_high: (A,) finite bounds of the action box.
         hidden_sizes: widths of the hidden layers.
         log_std_init: the starting log standard deviation, in units of the half-width.
+        obs_norm: standardise observations by running statistics (see the module).
         seed: seeds the orthogonal initialisation (None: torch's global generator).
     """
 
     def __init__(self, obs_size: int, num_subrewards: int, action_low: Sequence[float],
                  action_high: Sequence[float], hidden_sizes: Sequence[int] = (64, 64),
-                 log_std_init: float = 0.0, seed: int | None = None) -> None:
+                 log_std_init: float = 0.0, obs_norm: bool = False,
+                 seed: int | None = None) -> None:
         super().__init__()
         box = ActionBox(np.asarray(action_low, np.float64), np.asarray(action_high, np.float64))
         hidden = [int(h) for h in hidden_sizes]
@@ -64,19 +75,43 @@ class GaussianActorCritic(nn.Module):
         self.register_buffer("_centre", torch.tensor((box.low + box.high) / 2),
                              persistent=False)
         self.register_buffer("_half", torch.tensor((box.high - box.low) / 2), persistent=False)
+        self.obs_norm = bool(obs_norm)
+        if self.obs_norm:  # float64: a running sum over millions of rows stays exact enough
+            self.register_buffer("obs_mean", torch.zeros(self.obs_size, dtype=torch.float64))
+            self.register_buffer("obs_var", torch.ones(self.obs_size, dtype=torch.float64))
+            self.register_buffer("obs_count", torch.tensor(_COUNT_EPS, dtype=torch.float64))
 
     def architecture(self) -> dict[str, Any]:
         """Constructor arguments (JSON-able), used by :mod:`selfplay.checkpoint`."""
         return {"obs_size": self.obs_size, "num_subrewards": self.num_subrewards,
                 "action_low": self.action_box.low.tolist(),
                 "action_high": self.action_box.high.tolist(),
-                "hidden_sizes": list(self.hidden_sizes), "log_std_init": self.log_std_init}
+                "hidden_sizes": list(self.hidden_sizes), "log_std_init": self.log_std_init,
+                **({"obs_norm": True} if self.obs_norm else {})}
+
+    @torch.no_grad()
+    def update_observation_stats(self, obs: torch.Tensor) -> None:
+        """Merge a batch of observation rows (M, D) into the running mean and variance
+        (Chan et al.'s parallel update, as Gymnasium's ``RunningMeanStd``)."""
+        if not self.obs_norm or obs.numel() == 0:
+            return
+        x = obs.reshape(-1, self.obs_size).to(torch.float64)
+        n, mean, var = x.shape[0], x.mean(0), x.var(0, unbiased=False)
+        total = self.obs_count + n
+        delta = mean - self.obs_mean
+        self.obs_mean += delta * n / total
+        self.obs_var.copy_((self.obs_var * self.obs_count + var * n
+                            + delta.square() * self.obs_count * n / total) / total)
+        self.obs_count.copy_(total)
 
     def _inputs(self, obs: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
         if obs.shape[-1] != self.obs_size or w.shape[-1] != self.num_subrewards:
             raise ValueError(f"expected obs (..., {self.obs_size}) and w (..., "
                              f"{self.num_subrewards}), got {tuple(obs.shape)} and "
                              f"{tuple(w.shape)}")  # fmt: skip
+        if self.obs_norm:
+            scale = (self.obs_var + 1e-8).rsqrt()
+            obs = ((obs - self.obs_mean.to(obs.dtype)) * scale.to(obs.dtype)).clamp(-10.0, 10.0)
         return torch.cat([obs, w.to(obs.dtype)], dim=-1)
 
     def actor_parameters(self) -> list[nn.Parameter]:

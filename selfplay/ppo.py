@@ -312,6 +312,8 @@ class PPOTrainer:
         rollout_time = time.perf_counter() - start
         advantages, returns = self.compute_gae(buf)
         stats = self.optimise(buf, advantages, returns)
+        if getattr(self.policy, "obs_norm", False):  # after: one rollout, one set of stats
+            self.policy.update_observation_stats(buf.obs[buf.active])
         self.update += 1
         self.global_step += self.steps_per_update
         self.active_steps += int(stats["num_samples"])

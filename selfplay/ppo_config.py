@@ -55,6 +55,10 @@ class PPOConfig:
     """Not in Table 1 (CleanRL's continuous PPO, Gymnasium's ``NormalizeReward``): divide the
     learner's rewards by the running standard deviation of their discounted return, so the
     critic sees returns of order one whatever the env's scale (terminal rewards of +-100)."""
+    norm_obs: bool = False
+    """Not in Table 1 (CleanRL's continuous PPO, Gymnasium's ``NormalizeObservation``): the
+    Gaussian network standardises observations by running statistics, updated after every
+    update (``GaussianActorCritic(obs_norm=True)``); for unbounded observations (MuJoCo)."""
     target_kl: float | None = None
     """Not in Table 1 (CleanRL option): stop epochs above this KL."""
     hidden_sizes: tuple[int, ...] = (64, 64)

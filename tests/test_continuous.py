@@ -247,3 +247,55 @@ def test_training_with_scaled_rewards_resumes_exactly():
     assert b.reward_scale.state_dict()["moments"].tolist() == \
         a.reward_scale.state_dict()["moments"].tolist()  # fmt: skip
     np.testing.assert_array_equal(b.reward_scale.returns, a.reward_scale.returns)
+
+
+def test_observation_statistics_are_the_running_mean_and_variance():
+    env = env_of(1)
+    box = env.action_box
+    pol = GaussianActorCritic(2, 2, box.low, box.high, obs_norm=True, seed=0)
+    rng = np.random.default_rng(0)
+    batches = [rng.normal(3.0, 5.0, size=(n, 2)) for n in (7, 50, 1)]
+    for x in batches:
+        pol.update_observation_stats(torch.as_tensor(x))
+    rows = np.concatenate(batches)
+    np.testing.assert_allclose(pol.obs_mean.numpy(), rows.mean(0), rtol=1e-5)
+    np.testing.assert_allclose(pol.obs_var.numpy(), rows.var(0), rtol=1e-4)
+    # the network sees standardised features: what it plays at x is what a network without
+    # normalisation, with the same weights, plays at (x - mean) / sd
+    plain = GaussianActorCritic(2, 2, box.low, box.high, seed=0)
+    obs, w = rows[:4], np.full((4, 2), 0.5)
+    z = (obs - rows.mean(0)) / rows.std(0)
+    np.testing.assert_allclose(pol.act(obs, w, deterministic=True),
+                               plain.act(z, w, deterministic=True), rtol=1e-4, atol=1e-6)
+
+
+def test_normalised_observations_train_seeded_and_travel_in_checkpoints(tmp_path):
+    config = PPOConfig.continuous(episode_length=20, num_epochs=1, batch_size=16,
+                                  total_steps=10**9, norm_obs=True)
+    env_a, env_b = env_of(2, steps=20), env_of(2, steps=20)
+
+    def normalising(env: MOGymnasiumBatch, seed: int) -> GaussianActorCritic:
+        box = env.action_box
+        return GaussianActorCritic(env.observation_size, 2, box.low, box.high,
+                                   obs_norm=True, seed=seed)
+
+    a = PPOTrainer(env_a, normalising(env_a, 0), config, ContextSampler(2, seed=1), seed=1)
+    b = PPOTrainer(env_b, normalising(env_b, 0), config, ContextSampler(2, seed=1), seed=1)
+    a.train(total_steps=a.steps_per_update)
+    assert a.policy.obs_count.item() > 2 * 20 - 1  # every active row of the rollout
+    a.train(total_steps=2 * a.steps_per_update)
+    b.train(total_steps=2 * b.steps_per_update)
+    for (k, x), y in zip(a.policy.state_dict().items(), b.policy.state_dict().values(),
+                         strict=True):
+        assert torch.equal(x, y), k
+    resumed = PPOTrainer(env_of(2, steps=20), normalising(env_b, 5), config,
+                         ContextSampler(2, seed=9), seed=9)
+    resumed.load_state_dict(a.state_dict())  # the trainer's state carries the statistics
+    assert torch.equal(resumed.policy.obs_var, a.policy.obs_var)
+    save_policy(tmp_path / "p.pt", a.policy, {"env_config": env_a.config_dict()})
+    back, meta = load_policy(tmp_path / "p.pt")
+    assert back.obs_norm and meta["architecture"]["obs_norm"] is True
+    assert torch.equal(back.obs_mean, a.policy.obs_mean)
+    obs, w = np.random.default_rng(0).normal(size=(3, 2)), np.full((3, 2), 0.5)
+    np.testing.assert_array_equal(back.act(obs, w, deterministic=True),
+                                  a.policy.act(obs, w, deterministic=True))
