@@ -184,7 +184,8 @@ def build_policy(arch: dict[str, Any]) -> ActorCritic:
     it names an action box, else categorical."""
     if "action_low" in arch:
         return GaussianActorCritic(**{k: arch[k] for k in _GAUSSIAN_KEYS},
-                                   obs_norm=bool(arch.get("obs_norm", False)))
+                                   obs_norm=bool(arch.get("obs_norm", False)),
+                                   std_from_w=bool(arch.get("std_from_w", False)))
     return ContextualActorCritic(**{k: arch[k] for k in _ARCH_KEYS})
 
 

@@ -16,6 +16,12 @@ trainer updates them after each PPO update (:meth:`update_observation_stats`), s
 log-densities of one rollout and of its optimisation are computed under the same statistics.
 Unbounded observations (MuJoCo's velocities) need it; bounded ones are already scaled to
 [-1, 1] by the env adapter.
+
+With ``std_from_w`` the log standard deviation is an affine function of w (still not of the
+state): ``log_std = b + W w``, W started at zero. A state-independent spread is one spread
+for every w, so where a sub-reward prices the action itself (MuJoCo's control cost) the
+exploration noise costs every w alike and that sub-reward's return cannot follow w; letting
+the spread follow w gives the policy that freedom and keeps CleanRL's design otherwise.
 """
 
 from __future__ import annotations
@@ -50,13 +56,14 @@ class GaussianActorCritic(nn.Module):
         hidden_sizes: widths of the hidden layers.
         log_std_init: the starting log standard deviation, in units of the half-width.
         obs_norm: standardise observations by running statistics (see the module).
+        std_from_w: the log standard deviation is affine in w (see the module).
         seed: seeds the orthogonal initialisation (None: torch's global generator).
     """
 
     def __init__(self, obs_size: int, num_subrewards: int, action_low: Sequence[float],
                  action_high: Sequence[float], hidden_sizes: Sequence[int] = (64, 64),
                  log_std_init: float = 0.0, obs_norm: bool = False,
-                 seed: int | None = None) -> None:
+                 std_from_w: bool = False, seed: int | None = None) -> None:
         super().__init__()
         box = ActionBox(np.asarray(action_low, np.float64), np.asarray(action_high, np.float64))
         hidden = [int(h) for h in hidden_sizes]
@@ -72,6 +79,9 @@ class GaussianActorCritic(nn.Module):
         self.actor = tanh_mlp([n_in, *hidden, box.dim], 0.01, gen)
         self.critic = tanh_mlp([n_in, *hidden, 1], 1.0, gen)
         self.log_std = nn.Parameter(torch.full((box.dim,), self.log_std_init))
+        self.std_from_w = bool(std_from_w)
+        if self.std_from_w:  # log_std + W w; W = 0 starts as the state-independent spread
+            self.log_std_w = nn.Parameter(torch.zeros(self.num_subrewards, box.dim))
         self.register_buffer("_centre", torch.tensor((box.low + box.high) / 2),
                              persistent=False)
         self.register_buffer("_half", torch.tensor((box.high - box.low) / 2), persistent=False)
@@ -87,7 +97,8 @@ class GaussianActorCritic(nn.Module):
                 "action_low": self.action_box.low.tolist(),
                 "action_high": self.action_box.high.tolist(),
                 "hidden_sizes": list(self.hidden_sizes), "log_std_init": self.log_std_init,
-                **({"obs_norm": True} if self.obs_norm else {})}
+                **({"obs_norm": True} if self.obs_norm else {}),
+                **({"std_from_w": True} if self.std_from_w else {})}
 
     @torch.no_grad()
     def update_observation_stats(self, obs: torch.Tensor) -> None:
@@ -116,7 +127,8 @@ class GaussianActorCritic(nn.Module):
 
     def actor_parameters(self) -> list[nn.Parameter]:
         """What the actor's optimiser steps."""
-        return [*self.actor.parameters(), self.log_std]
+        return [*self.actor.parameters(), self.log_std,
+                *([self.log_std_w] if self.std_from_w else [])]
 
     def get_value(self, obs: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
         """V(s, w), shape (N,)."""
@@ -124,8 +136,14 @@ class GaussianActorCritic(nn.Module):
 
     def _loc_scale(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         centre, half = self._centre.to(x.dtype), self._half.to(x.dtype)
-        log_std = self.log_std.clamp(*LOG_STD_RANGE).to(x.dtype)
-        return centre + half * self.actor(x), (half * log_std.exp()).expand(x.shape[0], -1)
+        if self.std_from_w:  # w is the last K columns of the network's input
+            w = x[:, self.obs_size:]
+            log_std = (self.log_std.to(x.dtype) + w @ self.log_std_w.to(x.dtype))
+            scale = half * log_std.clamp(*LOG_STD_RANGE).exp()
+        else:
+            log_std = self.log_std.clamp(*LOG_STD_RANGE).to(x.dtype)
+            scale = (half * log_std.exp()).expand(x.shape[0], -1)
+        return centre + half * self.actor(x), scale
 
     def distribution(self, obs: torch.Tensor, w: torch.Tensor
                      ) -> tuple[torch.Tensor, torch.Tensor]:

@@ -121,17 +121,18 @@ def make_env(config: MOTrainConfig, num_envs: int | None = None) -> MOBatch:
 
 
 def new_policy(env: MOBatch, hidden_sizes: tuple[int, ...], seed: int,
-               obs_norm: bool = False) -> ActorCritic:
+               obs_norm: bool = False, std_from_w: bool = False) -> ActorCritic:
     """An untrained network for the env's actions: categorical, or Gaussian over its box
-    (standardising its observations with ``obs_norm``)."""
+    (standardising its observations with ``obs_norm``, its spread affine in w with
+    ``std_from_w``)."""
     k = len(env.subreward_names)
     if env.action_box is not None:
         return GaussianActorCritic(env.observation_size, k, env.action_box.low,
                                    env.action_box.high, hidden_sizes=hidden_sizes,
-                                   obs_norm=obs_norm, seed=seed)
-    if obs_norm:
-        raise ValueError("--ppo norm_obs=true: only the Gaussian network (continuous actions) "
-                         "normalises observations; this env's actions are discrete")
+                                   obs_norm=obs_norm, std_from_w=std_from_w, seed=seed)
+    if obs_norm or std_from_w:
+        raise ValueError("--ppo norm_obs=true / std_from_w=true: only the Gaussian network "
+                         "(continuous actions) has them; this env's actions are discrete")
     return ContextualActorCritic(env.observation_size, k, env.action_nvec,
                                  hidden_sizes=hidden_sizes, seed=seed)
 
@@ -186,7 +187,8 @@ def train_mo_policy(config: MOTrainConfig, progress: bool = True) -> ContextualP
     ppo = ppo_config(config, env)
     k = len(env.subreward_names)
     torch.manual_seed(config.seed)
-    policy = new_policy(env, ppo.hidden_sizes, config.seed, obs_norm=ppo.norm_obs)
+    policy = new_policy(env, ppo.hidden_sizes, config.seed, obs_norm=ppo.norm_obs,
+                        std_from_w=ppo.std_from_w)
     sampler = context_sampler(config.context, k, seed=config.seed)
     trainer = PPOTrainer(env, policy, ppo, sampler, seed=config.seed)
     curve: list[tuple[int, float]] = []

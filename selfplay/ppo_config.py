@@ -59,6 +59,10 @@ class PPOConfig:
     """Not in Table 1 (CleanRL's continuous PPO, Gymnasium's ``NormalizeObservation``): the
     Gaussian network standardises observations by running statistics, updated after every
     update (``GaussianActorCritic(obs_norm=True)``); for unbounded observations (MuJoCo)."""
+    std_from_w: bool = False
+    """Ours: the Gaussian network's log standard deviation is affine in w
+    (``GaussianActorCritic(std_from_w=True)``), so the exploration noise, and what a
+    sub-reward on the action itself charges for it, can differ between contexts."""
     target_kl: float | None = None
     """Not in Table 1 (CleanRL option): stop epochs above this KL."""
     hidden_sizes: tuple[int, ...] = (64, 64)

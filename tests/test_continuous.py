@@ -299,3 +299,27 @@ def test_normalised_observations_train_seeded_and_travel_in_checkpoints(tmp_path
     obs, w = np.random.default_rng(0).normal(size=(3, 2)), np.full((3, 2), 0.5)
     np.testing.assert_array_equal(back.act(obs, w, deterministic=True),
                                   a.policy.act(obs, w, deterministic=True))
+
+
+def test_spread_follows_w_and_travels_in_checkpoints(tmp_path):
+    env = env_of(1)
+    box = env.action_box
+    pol = GaussianActorCritic(2, 2, box.low, box.high, std_from_w=True, seed=0)
+    obs = torch.zeros(2, 2)
+    w = torch.tensor([[1.0, 0.0], [0.0, 1.0]])
+    _, sd = pol.distribution(obs, w)
+    assert torch.equal(sd[0], sd[1])  # W starts at zero: CleanRL's one spread
+    assert any(p is pol.log_std_w for p in pol.actor_parameters())
+    with torch.no_grad():
+        pol.log_std_w.copy_(torch.tensor([[0.0], [-1.0]]))
+    _, sd = pol.distribution(obs, w)
+    np.testing.assert_allclose((sd[1] / sd[0]).detach().numpy(), [np.exp(-1.0)], rtol=1e-6)
+    action = torch.tensor([[0.3], [0.3]])
+    _, logp, _, _ = pol.get_action_and_value(obs, w, action=action)
+    loc, _ = pol.distribution(obs, w)
+    expect = torch.distributions.Normal(loc, sd).log_prob(action).sum(-1)
+    torch.testing.assert_close(logp, expect.to(logp.dtype))
+    save_policy(tmp_path / "p.pt", pol, {"env_config": env.config_dict()})
+    back, meta = load_policy(tmp_path / "p.pt")
+    assert back.std_from_w and meta["architecture"]["std_from_w"] is True
+    torch.testing.assert_close(back.distribution(obs, w)[1], sd)
