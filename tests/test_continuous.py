@@ -323,3 +323,25 @@ def test_spread_follows_w_and_travels_in_checkpoints(tmp_path):
     back, meta = load_policy(tmp_path / "p.pt")
     assert back.std_from_w and meta["architecture"]["std_from_w"] is True
     torch.testing.assert_close(back.distribution(obs, w)[1], sd)
+
+
+def test_a_mujoco_env_trains_and_simulates_end_to_end():
+    """The MuJoCo family (the ``mujoco`` extra): unbounded observations, a 6-D action box and
+    a control-cost sub-reward, through one PPO update and a seeded rollout."""
+    from irl.rollouts import simulate_returns
+
+    env = MOGymnasiumBatch("mo-halfcheetah-v5", 2, max_episode_steps=10)
+    assert env.action_box.dim == 6 and len(env.subreward_names) == 2
+    box = env.action_box
+    policy = GaussianActorCritic(env.observation_size, 2, box.low, box.high, obs_norm=True,
+                                 std_from_w=True, seed=0)
+    config = PPOConfig.continuous(episode_length=10, num_epochs=1, batch_size=8,
+                                  total_steps=10**9, norm_obs=True, std_from_w=True)
+    trainer = PPOTrainer(env, policy, config, ContextSampler(2, seed=0), seed=0)
+    trainer.train(total_steps=trainer.steps_per_update)
+    assert policy.obs_count.item() >= 20 and torch.isfinite(policy.obs_var).all()
+    env_b = MOGymnasiumBatch("mo-halfcheetah-v5", 2, max_episode_steps=10)
+    res = simulate_returns(env_b, policy, np.array([[1.0, 0.0], [0.0, 1.0]]), episodes=2,
+                           seed=3)
+    assert res.returns.shape == (2, 2, 2) and np.all(res.lengths == 10)
+    assert np.all(res.returns[..., 1] < 0)  # a control cost never pays
