@@ -54,3 +54,8 @@ nav:
       - irl: reference/irl.md
       - replays: reference/replays.md
   - Results: results.md
+validation:
+  anchors: warn
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
