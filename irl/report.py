@@ -28,7 +28,7 @@ from urllib.parse import quote
 import numpy as np
 
 from arena.atomic import atomic_write_text
-from irl.metrics import mae, pearson
+from irl.metrics import interval_scores
 from irl.plots import population_intervals_png, weight_histograms_png
 
 __all__ = ["REPORT", "report_from_results", "write_report"]
@@ -234,13 +234,12 @@ def _scores(w: np.ndarray, iv: tuple[np.ndarray, np.ndarray] | None, t: np.ndarr
     rows = []
     for k, n in enumerate(names):
         known = np.isfinite(t[:, k])
-        x, y = t[known, k], w[known, k]
-        cells = [f"w_{n}", str(len(x)), _fmt(pearson(x, y) if len(x) > 1 else np.nan),
-                 _fmt(mae(x, y) if len(x) else np.nan)]
-        if iv is not None:
-            inside = (x >= iv[0][known, k]) & (x <= iv[1][known, k])
-            cells += [_fmt(float(inside.mean()) if len(x) else np.nan),
-                      _fmt(float(np.mean(iv[1][:, k] - iv[0][:, k])))]
+        lo, hi = (t[:, k], t[:, k]) if iv is None else (iv[0][:, k], iv[1][:, k])
+        got = (interval_scores(t[known, k], w[known, k], lo[known], hi[known])
+               if known.any() else dict.fromkeys(("rho", "mae", "coverage"), np.nan))
+        cells = [f"w_{n}", str(int(known.sum())), _fmt(got["rho"]), _fmt(got["mae"])]
+        if iv is not None:  # the width over every player, known truth or not
+            cells += [_fmt(got["coverage"]), _fmt(float(np.mean(hi - lo)))]
         rows.append("<tr>" + "".join(f"<td>{_e(c)}</td>" for c in cells) + "</tr>")
     head += ["coverage", "mean width"] if iv is not None else []
     return ("<h2>Against the truth</h2><table><tr>" + "".join(f"<th>{_e(h)}</th>" for h in head)

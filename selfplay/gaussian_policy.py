@@ -35,7 +35,7 @@ import torch
 from torch import nn
 
 from arena.protocol import ActionBox
-from selfplay.policy import ChoiceGrid, tanh_mlp
+from selfplay.policy import ChoiceGrid, merge_moments, tanh_mlp
 
 __all__ = ["GaussianActorCritic", "LOG_STD_RANGE"]
 
@@ -107,13 +107,11 @@ class GaussianActorCritic(nn.Module):
         if not self.obs_norm or obs.numel() == 0:
             return
         x = obs.reshape(-1, self.obs_size).to(torch.float64)
-        n, mean, var = x.shape[0], x.mean(0), x.var(0, unbiased=False)
-        total = self.obs_count + n
-        delta = mean - self.obs_mean
-        self.obs_mean += delta * n / total
-        self.obs_var.copy_((self.obs_var * self.obs_count + var * n
-                            + delta.square() * self.obs_count * n / total) / total)
-        self.obs_count.copy_(total)
+        count, mean, var = merge_moments(self.obs_count, self.obs_mean, self.obs_var,
+                                         x.shape[0], x.mean(0), x.var(0, unbiased=False))
+        self.obs_count.copy_(count)
+        self.obs_mean.copy_(mean)
+        self.obs_var.copy_(var)
 
     def _inputs(self, obs: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
         if obs.shape[-1] != self.obs_size or w.shape[-1] != self.num_subrewards:

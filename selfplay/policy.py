@@ -56,6 +56,17 @@ def _chosen_and_entropy(logp: torch.Tensor, action: torch.Tensor, choices: Choic
     return chosen, -(finite.exp() * finite).sum((-1, -2))
 
 
+def merge_moments(count: Any, mean: Any, var: Any, n: int, batch_mean: Any, batch_var: Any
+                  ) -> tuple[Any, Any, Any]:
+    """(count, mean, variance) of running statistics after a batch of ``n`` rows with its
+    own mean and (biased) variance: Chan et al.'s parallel update, as Gymnasium's
+    ``RunningMeanStd``. Plain arithmetic, so floats, numpy arrays and tensors all work."""
+    total = count + n
+    delta = batch_mean - mean
+    return (total, mean + delta * n / total,
+            (var * count + batch_var * n + delta * delta * count * n / total) / total)
+
+
 def tanh_mlp(sizes: Sequence[int], out_gain: float, generator: torch.Generator | None
              ) -> nn.Module:
     """Tanh MLP with orthogonal init: gain sqrt(2) on hidden layers, ``out_gain`` on the head."""

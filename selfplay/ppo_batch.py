@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from selfplay.context import EpisodeRecord
-from selfplay.policy import ChoiceGrid, ContextualActorCritic, rows_of
+from selfplay.policy import ChoiceGrid, ContextualActorCritic, merge_moments, rows_of
 
 __all__ = ["Batch", "RewardScale", "RolloutBuffer", "normalise_per_context"]
 
@@ -104,13 +104,8 @@ class RewardScale:
         self.returns = self.returns * self.gamma + r
         x = self.returns[np.asarray(active, bool)]
         if x.size:
-            n, m, v = x.size, float(x.mean()), float(x.var())
-            total = self.count + n
-            delta = m - self.mean
-            self.var = (self.var * self.count + v * n
-                        + delta * delta * self.count * n / total) / total
-            self.mean += delta * n / total
-            self.count = total
+            self.count, self.mean, self.var = merge_moments(
+                self.count, self.mean, self.var, x.size, float(x.mean()), float(x.var()))
         self.returns = np.where(done, 0.0, self.returns)
         return (r / np.sqrt(self.var + self.epsilon)).astype(np.float32)
 
