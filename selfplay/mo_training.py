@@ -178,6 +178,15 @@ def evaluate(policy: ActorCritic, env: MOBatch, weights: np.ndarray,
     return rows
 
 
+def check_training(config: MOTrainConfig, env: MOBatch) -> None:
+    """Refuse, with a ValueError naming it, what :func:`train_mo_policy` would refuse about
+    the PPO settings and the network for ``env`` (a copy of the env), before any folder is
+    made or any step taken."""
+    ppo = ppo_config(config, env)
+    new_policy(env, ppo.hidden_sizes, config.seed, obs_norm=ppo.norm_obs,
+               std_from_w=ppo.std_from_w)
+
+
 def train_mo_policy(config: MOTrainConfig, progress: bool = True) -> ContextualPolicy:
     """Train, evaluate and save ``OUT/policy.pt``; returns the trained policy."""
     out = Path(config.out)

@@ -126,9 +126,15 @@ def mo_main(argv: list[str]) -> int:
     except (ValueError, json.JSONDecodeError) as exc:
         p.error(str(exc))
     try:
-        mo_training.make_env(config, 1).close()  # an unknown id fails here, before training
+        probe = mo_training.make_env(config, 1)  # an unknown id fails here, before training
     except Exception as exc:  # gymnasium raises several types for a bad id or kwargs
         p.error(f"--env {args.env}: {exc}")
+    try:
+        mo_training.check_training(config, probe)  # --ppo and the network, before the folder
+    except ValueError as exc:
+        p.error(str(exc))
+    finally:
+        probe.close()
     pol = mo_training.train_mo_policy(config, progress=not args.no_progress)
     print(f"wrote {Path(config.out) / 'policy.pt'} ({pol.metadata['seconds']:.0f} s); mean "
           "returns by w (sampling):")
