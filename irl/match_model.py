@@ -64,15 +64,22 @@ MATCH_WORLD = World(("team:player",) * 2 + ("opponent:player",) * 3)
 """Every other unit a player of the population (the world of a whole-match log)."""
 
 
+# Units side by side in a match model's batch: every unit is the policy, and twice the
+# response models' 512 halves the arena's and the forward's per-step overhead per unit (13.3
+# against 15.5 s for one process's 21 x 64 matches); the returns do not depend on it.
+_MATCH_SLOTS = 1024
+
+
 @dataclass(frozen=True)
 class MatchConfig:
     """Settings of the population fixed point."""
 
-    mean_field: DesignConfig = field(default_factory=lambda: DesignConfig(episodes=128,
-                                                                           grid=21))
+    mean_field: DesignConfig = field(default_factory=lambda: DesignConfig(
+        episodes=128, grid=21, max_slots=_MATCH_SLOTS))
     """The mean-field response model of every round (21 points x 128 episodes, a quarter of
     a shipped model's episodes)."""
-    design: DesignConfig = field(default_factory=lambda: DesignConfig(episodes=64, grid=21))
+    design: DesignConfig = field(default_factory=lambda: DesignConfig(
+        episodes=64, grid=21, max_slots=_MATCH_SLOTS))
     """Each teammate slice (:data:`SLICES`: five slices of 21 points x 64 episodes)."""
     rounds: int = 3
     """Most mean-field rounds (round 0 included) where teammates cannot be used."""
@@ -140,11 +147,23 @@ def build_match_response(policy: PolicyLike, env_factory: EnvFactory, design: De
     the response over the teammates' w, :func:`teammate_slices`). With ``worlds`` (a mixed
     log's), episode e is played in world class ``e % C`` of :class:`MixedWorlds`: that many
     teammates and opponents, at random seats, are the log's bot."""
+    return _build_models(policy, env_factory, design, coplayers, seed, progress, label,
+                         [teammates], worlds)[0]  # fmt: skip
+
+
+def _build_models(policy: PolicyLike, env_factory: EnvFactory, design: DesignConfig,
+                  coplayers: Posterior | None, seed: int, progress: bool, label: str,
+                  teammates: list[np.ndarray | None], worlds: MixedWorlds | None = None
+                  ) -> list[ResponseModel]:
+    """:func:`build_match_response` for every entry of ``teammates`` at once: the models'
+    matches are played as one batch (one start of the helper processes, one tail of the
+    queue), each model's exactly as if played alone. A model's ``seconds`` is its share of
+    the batch's time by its matches."""
     probe = env_factory(1)
     units = probe.agents_per_slot
     if units < 2:
         raise ValueError("a match model needs a game of several units per slot")
-    if (teammates is not None or worlds is not None) and units != UNITS:
+    if (any(t is not None for t in teammates) or worlds is not None) and units != UNITS:
         raise ValueError(f"teammate slices and mixed logs need the arena's {UNITS} units per "
                          f"slot, not {units}")
     k = len(probe.subreward_names)
@@ -161,29 +180,37 @@ def build_match_response(policy: PolicyLike, env_factory: EnvFactory, design: De
     is_bot = np.zeros((len(jg), units), bool)
     if worlds is not None:
         is_bot = worlds.bot_seats(je, focal, seed)
-    returns = np.zeros((len(grid), design.episodes, k))
+    jobs = np.arange(len(jg))
+    w = []  # every match's six units' w, model by model
+    for mates in teammates:
+        wm = others.copy()
+        if mates is not None:
+            wm[jobs[:, None], TEAMMATES[focal]] = mates
+        wm[jobs, focal] = grid[jg]
+        w.append(wm)
+    m = len(teammates)
+    jg_all, je_all = np.tile(jg, m), np.tile(je, m)
+    focal_all, is_bot_all = np.tile(focal, m), np.tile(is_bot, (m, 1))
+    w_all = np.concatenate(w)
+    returns = np.zeros((m * len(jg), k))
     t0, env_steps = time.perf_counter(), 0
-    bar = tqdm(total=len(jg), desc=f"match model {label}".strip(), unit="ep",
+    bar = tqdm(total=len(returns), desc=f"match model {label}".strip(), unit="ep",
                disable=not progress)  # fmt: skip
     per = max(1, design.max_slots // units)  # arenas side by side
-    w = others.copy()  # every match's six units' w
-    jobs = np.arange(len(jg))
-    if teammates is not None:
-        w[jobs[:, None], TEAMMATES[focal]] = teammates
-    w[jobs, focal] = grid[jg]
     bot = None if worlds is None else worlds.bot
     shared = (policy, env_factory, bot, design.seed)
-    workers = process_count(design.workers, -(-len(jg) // per), *shared)
+    workers = process_count(design.workers, -(-len(returns) // per), *shared)
+    every = np.arange(len(returns))
     if worlds is None and can_queue(probe, None):  # a match ends for us when the player's does
         fn, shared = play_queue, (*shared, per)
-        parts = [jobs[i::workers] for i in range(workers)]
+        parts = [every[i::workers] for i in range(workers)]
     else:
-        fn, parts = play_batch, [jobs[i:i + per] for i in range(0, len(jg), per)]
-    calls = [(jg[i], je[i], w[i], is_bot[i], focal[i]) for i in parts]
+        fn, parts = play_batch, [every[i:i + per] for i in range(0, len(returns), per)]
+    calls = [(jg_all[i], je_all[i], w_all[i], is_bot_all[i], focal_all[i]) for i in parts]
 
     def keep(i: int, result: tuple[np.ndarray, int]) -> None:
         nonlocal env_steps
-        returns[calls[i][0], calls[i][1]] = result[0]
+        returns[parts[i]] = result[0]
         env_steps += result[1]
 
     if workers > 1:  # every match is seeded by itself: who plays it changes nothing
@@ -196,9 +223,13 @@ def build_match_response(policy: PolicyLike, env_factory: EnvFactory, design: De
              else {"world_classes": worlds.describe(), "bots": worlds.bot_params})
     info = {**asdict(design), "bot": None, **where,
             "coplayers": "uniform prior" if coplayers is None else "population posterior",
-            "seconds": time.perf_counter() - t0, "env_steps": int(env_steps)}  # fmt: skip
-    return ResponseModel(grid, returns, tuple(probe.subreward_names), policy_sha256(policy),
-                         env_config_dict(probe), design.degree, "poly", info)
+            "seconds": (time.perf_counter() - t0) / m, "env_steps": int(env_steps) // m}
+    if m > 1:
+        info["played_with"] = f"{m} models in one batch; seconds and env_steps are shares"
+    per_model = returns.reshape(m, len(grid), design.episodes, k)
+    return [ResponseModel(grid, r, tuple(probe.subreward_names), policy_sha256(policy),
+                          env_config_dict(probe), design.degree, "poly", dict(info))
+            for r in per_model]  # fmt: skip
 
 
 def infer_matches(demos: Trajectories, policy: PolicyLike, env_factory: EnvFactory,
@@ -291,9 +322,9 @@ def teammate_slices(policy: PolicyLike, env_factory: EnvFactory, design: DesignC
     """One response model per teammates' w_0 in ``slices`` (both teammates at it; the
     opponents drawn from ``opponents``), with the same episode seeds in every slice so the
     slices differ by the teammates alone."""
-    return [build_match_response(policy, env_factory, design, opponents, seed, progress,
-                                 label=f"teammates at {t:g}", teammates=np.array([t, 1 - t]))
-            for t in slices]  # fmt: skip
+    return _build_models(policy, env_factory, design, opponents, seed, progress,
+                         f"{len(slices)} teammate slices",
+                         [np.array([t, 1 - t]) for t in slices])  # fmt: skip
 
 
 def teammate_mix(demos: Trajectories, post: Posterior, slices: tuple[float, ...] = SLICES,

@@ -92,6 +92,26 @@ class SlotSeededActor:
             return np.asarray(out, np.float64 if action_box(self.callable) else np.int64)
         if isinstance(self.module, GaussianActorCritic):
             return self._continuous(obs, w, steps, keys)
+        sizes = self.module.action_nvec
+        if mask is not None:
+            # A row allowed one choice in every component (a dead unit) has its action
+            # already; the forward and the noise of the other rows are the same without it.
+            mask = np.asarray(mask, bool)
+            parts = np.split(mask, np.cumsum(sizes)[:-1], axis=1)
+            forced = np.logical_and.reduce([p.sum(axis=1) == 1 for p in parts])
+            if forced.any():
+                out = np.stack([p.argmax(axis=1) for p in parts], axis=1).astype(np.int64)
+                free = np.flatnonzero(~forced)
+                if free.size:
+                    w = np.asarray(w)
+                    out[free] = self._discrete(obs[free], w[free] if w.ndim == 2 else w,
+                                               mask[free], steps[free], keys[free])
+                return out
+        return self._discrete(obs, w, mask, steps, keys)
+
+    def _discrete(self, obs: np.ndarray, w: np.ndarray, mask: np.ndarray | None,
+                  steps: np.ndarray, keys: np.ndarray) -> np.ndarray:
+        assert self.module is not None
         with torch.no_grad():
             logps = self.module.log_probs(
                 torch.as_tensor(obs, dtype=torch.float64), torch.as_tensor(w),
@@ -109,8 +129,7 @@ class SlotSeededActor:
             if swap.any():
                 allowed = True if mask is None else np.asarray(mask, bool)[swap]
                 score[swap] = np.where(allowed, noise[swap], -np.inf)
-        sizes = self.module.action_nvec
-        parts = np.split(score, np.cumsum(sizes)[:-1], axis=1)
+        parts = np.split(score, np.cumsum(self.module.action_nvec)[:-1], axis=1)
         return np.stack([p.argmax(axis=1) for p in parts], axis=1).astype(np.int64)
 
     def _continuous(self, obs: np.ndarray, w: np.ndarray, steps: np.ndarray, keys: np.ndarray

@@ -331,6 +331,30 @@ def test_random_acting_in_a_rollout_is_keyed_per_episode() -> None:
             assert allowed.min() > 0.8 * allowed.mean(), counts
 
 
+def test_rows_without_a_choice_take_it_and_leave_the_others_as_they_were() -> None:
+    """A row allowed one choice per component (a dead unit) gets that choice with no
+    forward; every other row acts as in a batch of its own."""
+    env = nav_factory(1)
+    pol = ContextualActorCritic(env.observation_size, 2, env.action_nvec, seed=4)
+    rng = np.random.default_rng(0)
+    n, nvec = 300, np.asarray(env.action_nvec)
+    keys = rng.integers(1, 2**63, size=n, dtype=np.uint64)
+    obs, w = rng.normal(size=(n, env.observation_size)), rng.dirichlet([1, 1], size=n)
+    mask = rng.random((n, nvec.sum())) < 0.7
+    forced = rng.random(n) < 0.3
+    starts = np.cumsum([0, *nvec[:-1]])
+    only = rng.integers(0, nvec, size=(n, len(nvec)))
+    mask[forced] = False
+    for c, start in enumerate(starts):
+        mask[forced, start + only[forced, c]] = True
+    for deterministic in (False, True):
+        acts = SlotSeededActor(pol, keys, deterministic)(obs, w, mask)
+        np.testing.assert_array_equal(acts[forced], only[forced])
+        free = ~forced
+        alone = SlotSeededActor(pol, keys[free], deterministic)(obs[free], w[free], mask[free])
+        np.testing.assert_array_equal(acts[free], alone)
+
+
 def test_a_policy_ensemble_widens_intervals_by_the_spread_of_other_policies(
         model: ResponseModel) -> None:
     """Players are at best another policy trained the same way: the spread of other

@@ -26,6 +26,7 @@ from irl.match_model import (
     infer_with_teammates,
     mixed_model,
     teammate_mix,
+    teammate_slices,
 )
 from irl.match_play import play_batch, play_queue
 from irl.match_worlds import OTHERS, MixedWorlds, world_mixture
@@ -115,6 +116,13 @@ def test_the_match_model_simulates_the_population_world(game) -> None:
     split = build_match_response(policy, plain, replace(TINY, max_slots=12, workers=2), None,
                                  seed=1, progress=False)  # fmt: skip
     np.testing.assert_array_equal(split.returns, model.returns)
+    # The teammate slices play as one batch: each slice as if played alone.
+    slices = teammate_slices(policy, factory, TINY, None, seed=1, progress=False,
+                             slices=(1.0, 0.5))  # fmt: skip
+    np.testing.assert_array_equal(slices[0].returns, mate.returns)
+    half = build_match_response(policy, factory, TINY, None, seed=1, progress=False,
+                                teammates=np.array([0.5, 0.5]))  # fmt: skip
+    np.testing.assert_array_equal(slices[1].returns, half.returns)
     # A mixture takes each slice's episodes in proportion.
     mix = mixed_model([model, mate], np.array([0.5, 0.5]))
     np.testing.assert_array_equal(mix.returns[:, :3], model.returns[:, :3])
