@@ -6,10 +6,11 @@ checkout side by side.
 For every lineup, the paper's population (36 players, 64 matches each, population seed 0)
 is dealt into whole matches and inferred with :func:`irl.match_model.infer_matches`, in a
 git worktree of ``--against`` and in this checkout by turns (never two at once), each in a
-fresh process on every core; then v2's shipped sampling model (41 x 256) is simulated with
+fresh process on every core, after v2's shipped sampling model (41 x 256) simulated with
 this checkout. Prints the fixed point's time (``MatchResult.seconds``: simulation and
-inference), its ratio to the sampling model's simulation (the issue's budget: at most 3x)
-and whether both checkouts give the same posterior bit for bit. Best of ``--repeats``.
+inference), its ratio to the sampling model simulated just before it (the issue's budget:
+at most 3x; this machine's speed drifts, so each ratio has its own baseline) and whether
+both checkouts give the same posterior bit for bit.
 """
 
 from __future__ import annotations
@@ -78,22 +79,28 @@ def main() -> None:
     import numpy as np
 
     with reference_checkout(args.against) as old, tempfile.TemporaryDirectory() as tmp:
-        base = min(sampling_model(Path(tmp) / f"s{i}.npz") for i in range(args.repeats))
-        print(f"sampling model 41 x 256 (this checkout): {base:.1f} s", flush=True)
         for lineup in args.lineups:
-            best = {"old": np.inf, "new": np.inf}
+            best = {"sampling": np.inf, "old": np.inf, "new": np.inf}
+            ratios = {"old": [], "new": []}
             for r in range(args.repeats):
+                # The baseline beside every run: this machine's speed drifts.
+                base = sampling_model(Path(tmp) / f"s{r}.npz")
+                best["sampling"] = min(best["sampling"], base)
                 for side, checkout in (("old", old), ("new", ROOT)):
                     res = fixed_point(checkout, lineup, Path(tmp) / f"{lineup}.{side}.npz")
                     best[side] = min(best[side], res["seconds"])
-                    print(f"  {lineup} run {r + 1} {side}: {res['seconds']:.1f} s "
-                          f"({res['matches']} matches)", flush=True)
+                    ratios[side].append(res["seconds"] / base)
+                print(f"  {lineup} run {r + 1}: sampling model {base:.1f} s, fixed point old "
+                      f"{ratios['old'][-1] * base:.1f} s ({ratios['old'][-1]:.2f}x), new "
+                      f"{ratios['new'][-1] * base:.1f} s ({ratios['new'][-1]:.2f}x), "
+                      f"{res['matches']} matches", flush=True)
             a, b = (np.load(Path(tmp) / f"{lineup}.{s}.npz") for s in ("old", "new"))
             same = all(np.array_equal(a[f], b[f]) for f in ("mean", "sd"))
             print(f"{lineup}: fixed point {best['old']:.1f} s -> {best['new']:.1f} s "
-                  f"({best['old'] / best['new']:.2f}x); against one sampling model "
-                  f"{best['old'] / base:.2f}x -> {best['new'] / base:.2f}x (budget 3x); "
-                  f"same posterior {same}", flush=True)
+                  f"({best['old'] / best['new']:.2f}x, best of {args.repeats}); against the "
+                  f"sampling model beside it (best {best['sampling']:.1f} s) "
+                  f"{min(ratios['old']):.2f}x -> {min(ratios['new']):.2f}x, worst "
+                  f"{max(ratios['new']):.2f}x (budget 3x); same posterior {same}", flush=True)
 
 
 if __name__ == "__main__":

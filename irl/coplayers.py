@@ -12,7 +12,7 @@ kind                the other five units
 ``bot:heuristic``   the paper's heuristic bots (the default models: sampling and greedy)
 ``bot:random``      bots acting uniformly at random
 ``population``      the policy itself at w drawn uniformly from the simplex (the mean field
-                    of a population nobody knows: :func:`irl.match_model.build_match_response`)
+                    of a population nobody knows: :func:`irl.match_play.build_match_response`)
 ==================  ========================================================================
 
 is inferred jointly, every player's posterior over w is the mixture over the kinds, and
@@ -40,7 +40,7 @@ from arena.outputs import check_output_file
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
 from irl.amortised.surrogate import group_prior, group_shares
 from irl.compat import env_factory_from_config
-from irl.match_model import build_match_response
+from irl.match_play import build_match_response
 from irl.response import DesignConfig, ResponseModel, load_response
 from irl.response.simulate import build_response, default_env_config
 from irl.shipped import DEFAULT_POLICY, response_files
@@ -178,7 +178,7 @@ def simulate_library(policy_path: PathLike, design: DesignConfig = LIBRARY_DESIG
                      progress: bool = True) -> list[Path]:
     """Simulate and save the models of the kinds other than heuristic bots beside the
     policy: random bots (:func:`irl.response.simulate.build_response`) and the population
-    at uniform w (:func:`irl.match_model.build_match_response`), each written atomically."""
+    at uniform w (:func:`irl.match_play.build_match_response`), each written atomically."""
     policy = ContextualPolicy.load(policy_path)
     factory = env_factory_from_config(default_env_config(policy))
     if factory(1).agents_per_slot != 6:

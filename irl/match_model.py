@@ -31,16 +31,13 @@ shipped models' simulation; the players' inference stays amortised.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
-from irl.episode_queue import can_queue
-from irl.lineup import World
-from irl.match_play import play_batch, play_queue
+from irl.match_play import MATCH_WORLD, build_match_models, build_match_response, coplayer_draws
 from irl.match_worlds import (
     TEAMMATES,
     UNITS,
@@ -50,18 +47,14 @@ from irl.match_worlds import (
     largest_remainders,
     world_mixture,
 )
-from irl.processes import map_in_processes, process_count
-from irl.response.design import DesignConfig, design_points
-from irl.response.model import ResponseModel, policy_sha256
+from irl.processes import HelperPool, process_count
+from irl.response.design import DesignConfig
+from irl.response.model import ResponseModel
 from irl.seeds import SeedTag
-from irl.trajectories import EnvFactory, PolicyLike, Trajectories, env_config_dict
+from irl.trajectories import EnvFactory, PolicyLike, Trajectories
 
 __all__ = ["MATCH_WORLD", "MatchConfig", "MatchResult", "build_match_response", "check_match_log",
            "coplayer_draws", "infer_matches"]
-
-TEAMS = ("home",) * 3 + ("away",) * 3
-MATCH_WORLD = World(("team:player",) * 2 + ("opponent:player",) * 3)
-"""Every other unit a player of the population (the world of a whole-match log)."""
 
 
 # Units side by side in a match model's batch: every unit is the policy, and twice the
@@ -115,123 +108,6 @@ class MatchResult:
     converged: bool
 
 
-def coplayer_draws(post: Posterior | None, who: np.ndarray, z: np.ndarray, u: np.ndarray
-                   ) -> np.ndarray:
-    """(n, K) co-players' w from fixed random numbers: without a posterior, a uniform draw on
-    the simplex (uniforms ``u`` through the exponential's quantile function); with one, player
-    ``who[i]``'s posterior as a logistic normal, log(w_k / w_K) = log(m_k / m_K) + z_ik s_ik
-    with s from the posterior sd (the delta method). Fixed ``who`` and ``z`` make the draws
-    move smoothly with the posterior, so successive rounds differ by the population's change,
-    not by new noise (common random numbers)."""
-    if post is None:
-        e = -np.log(np.clip(u, 1e-300, 1.0))
-        return e / e.sum(axis=1, keepdims=True)
-    k = post.mean.shape[1]
-    m = np.clip(post.mean[who], 1e-3, 1.0)
-    m = m / m.sum(axis=1, keepdims=True)
-    rel = np.maximum(post.sd[who], 1e-4) / m  # sd of log w_k
-    # K = 2: d log(w0 / w1) = dw0 (1 / w0 + 1 / w1) exactly; beyond, a conservative bound.
-    y = np.log(m[:, :-1] / m[:, -1:]) + z[:, :k - 1] * (rel[:, :-1] + rel[:, -1:])
-    full = np.concatenate([y, np.zeros((len(y), 1))], axis=1)
-    full = np.exp(full - full.max(axis=1, keepdims=True))
-    return full / full.sum(axis=1, keepdims=True)
-
-
-def build_match_response(policy: PolicyLike, env_factory: EnvFactory, design: DesignConfig,
-                         coplayers: Posterior | None, seed: int = 0, progress: bool = True,
-                         label: str = "", teammates: np.ndarray | None = None,
-                         worlds: MixedWorlds | None = None) -> ResponseModel:
-    """A response model whose five other units are the policy at co-players' w drawn from
-    ``coplayers`` (:func:`coplayer_draws`), the player's unit drawn evenly over the six;
-    with ``teammates`` (K,) the player's two teammates play at that w instead (a slice of
-    the response over the teammates' w, :func:`teammate_slices`). With ``worlds`` (a mixed
-    log's), episode e is played in world class ``e % C`` of :class:`MixedWorlds`: that many
-    teammates and opponents, at random seats, are the log's bot."""
-    return _build_models(policy, env_factory, design, coplayers, seed, progress, label,
-                         [teammates], worlds)[0]  # fmt: skip
-
-
-def _build_models(policy: PolicyLike, env_factory: EnvFactory, design: DesignConfig,
-                  coplayers: Posterior | None, seed: int, progress: bool, label: str,
-                  teammates: list[np.ndarray | None], worlds: MixedWorlds | None = None
-                  ) -> list[ResponseModel]:
-    """:func:`build_match_response` for every entry of ``teammates`` at once: the models'
-    matches are played as one batch (one start of the helper processes, one tail of the
-    queue), each model's exactly as if played alone. A model's ``seconds`` is its share of
-    the batch's time by its matches."""
-    probe = env_factory(1)
-    units = probe.agents_per_slot
-    if units < 2:
-        raise ValueError("a match model needs a game of several units per slot")
-    if (any(t is not None for t in teammates) or worlds is not None) and units != UNITS:
-        raise ValueError(f"teammate slices and mixed logs need the arena's {UNITS} units per "
-                         f"slot, not {units}")
-    k = len(probe.subreward_names)
-    grid = design_points(k, design.grid)
-    seq = np.random.SeedSequence(seed, spawn_key=(SeedTag.COPLAYER_WEIGHTS,))
-    rng = np.random.default_rng(seq)
-    # Job j is episode je[j] of design point jg[j]; the player's unit cycles over the six.
-    jg, je = np.divmod(np.arange(len(grid) * design.episodes), design.episodes)
-    focal = je % units
-    n = len(jg) * units
-    who = rng.integers(0, 2**31, size=n) % (1 if coplayers is None else len(coplayers))
-    z, u = rng.standard_normal((n, k)), rng.random((n, k))
-    others = coplayer_draws(coplayers, who, z, u).reshape(len(jg), units, k)
-    is_bot = np.zeros((len(jg), units), bool)
-    if worlds is not None:
-        is_bot = worlds.bot_seats(je, focal, seed)
-    jobs = np.arange(len(jg))
-    w = []  # every match's six units' w, model by model
-    for mates in teammates:
-        wm = others.copy()
-        if mates is not None:
-            wm[jobs[:, None], TEAMMATES[focal]] = mates
-        wm[jobs, focal] = grid[jg]
-        w.append(wm)
-    m = len(teammates)
-    jg_all, je_all = np.tile(jg, m), np.tile(je, m)
-    focal_all, is_bot_all = np.tile(focal, m), np.tile(is_bot, (m, 1))
-    w_all = np.concatenate(w)
-    returns = np.zeros((m * len(jg), k))
-    t0, env_steps = time.perf_counter(), 0
-    bar = tqdm(total=len(returns), desc=f"match model {label}".strip(), unit="ep",
-               disable=not progress)  # fmt: skip
-    per = max(1, design.max_slots // units)  # arenas side by side
-    bot = None if worlds is None else worlds.bot
-    shared = (policy, env_factory, bot, design.seed)
-    workers = process_count(design.workers, -(-len(returns) // per), *shared)
-    every = np.arange(len(returns))
-    if worlds is None and can_queue(probe, None):  # a match ends for us when the player's does
-        fn, shared = play_queue, (*shared, per)
-        parts = [every[i::workers] for i in range(workers)]
-    else:
-        fn, parts = play_batch, [every[i:i + per] for i in range(0, len(returns), per)]
-    calls = [(jg_all[i], je_all[i], w_all[i], is_bot_all[i], focal_all[i]) for i in parts]
-
-    def keep(i: int, result: tuple[np.ndarray, int]) -> None:
-        nonlocal env_steps
-        returns[parts[i]] = result[0]
-        env_steps += result[1]
-
-    if workers > 1:  # every match is seeded by itself: who plays it changes nothing
-        map_in_processes(fn, shared, calls, workers, keep, bar.update)
-    else:
-        for i, call in enumerate(calls):
-            keep(i, fn(*shared, *call, tick=bar.update))
-    bar.close()
-    where = ({"world": MATCH_WORLD.to_dict()} if worlds is None
-             else {"world_classes": worlds.describe(), "bots": worlds.bot_params})
-    info = {**asdict(design), "bot": None, **where,
-            "coplayers": "uniform prior" if coplayers is None else "population posterior",
-            "seconds": (time.perf_counter() - t0) / m, "env_steps": int(env_steps) // m}
-    if m > 1:
-        info["played_with"] = f"{m} models in one batch; seconds and env_steps are shares"
-    per_model = returns.reshape(m, len(grid), design.episodes, k)
-    return [ResponseModel(grid, r, tuple(probe.subreward_names), policy_sha256(policy),
-                          env_config_dict(probe), design.degree, "poly", dict(info))
-            for r in per_model]  # fmt: skip
-
-
 def infer_matches(demos: Trajectories, policy: PolicyLike, env_factory: EnvFactory,
                   config: MatchConfig = MatchConfig(), progress: bool = True) -> MatchResult:
     """Every player's posterior with the population as the other units of their matches
@@ -242,6 +118,24 @@ def infer_matches(demos: Trajectories, policy: PolicyLike, env_factory: EnvFacto
     further mean-field rounds with co-players from the last posteriors."""
     worlds = check_match_log(demos)
     t0 = time.perf_counter()
+    bot = None if worlds is None else worlds.bot
+    # One set of helper processes for every round: each would otherwise start its own.
+    with HelperPool(process_count(config.mean_field.workers, 2, policy, env_factory,
+                                  bot)) as pool:  # fmt: skip
+        post, models, moves, how = _iterate(demos, policy, env_factory, config, progress,
+                                            worlds, pool)  # fmt: skip
+    converged = bool(moves) and moves[-1] < config.tol
+    note = (f"co-players: the population itself ({how}; "
+            f"{'converged' if converged else 'not converged'}, last move "
+            f"{moves[-1] if moves else float('nan'):.4f})")
+    post = replace(post, notes=(*post.notes, note))
+    return MatchResult(post, tuple(models), tuple(moves), time.perf_counter() - t0, converged)
+
+
+def _iterate(demos: Trajectories, policy: PolicyLike, env_factory: EnvFactory,
+             config: MatchConfig, progress: bool, worlds: MixedWorlds | None, pool: HelperPool
+             ) -> tuple[Posterior, list[ResponseModel], list[float], str]:
+    """:func:`infer_matches`' rounds: (posterior, models, moves, how it got there)."""
 
     def infer(model: ResponseModel) -> Posterior:
         if worlds is None:
@@ -252,13 +146,13 @@ def infer_matches(demos: Trajectories, policy: PolicyLike, env_factory: EnvFacto
                                 config.amortised, model.episodes)  # fmt: skip
 
     model = build_match_response(policy, env_factory, config.mean_field, None, config.seed,
-                                 progress, label="round 0", worlds=worlds)  # fmt: skip
+                                 progress, label="round 0", worlds=worlds, pool=pool)  # fmt: skip
     post = infer(model)
     models, moves = [model], []
     if worlds is None and len(demos.subreward_names) == 2 and demos.lineup.shape[1] == UNITS \
             and _teammates_are_players(demos):  # fmt: skip
         slices = teammate_slices(policy, env_factory, config.design, post, config.seed,
-                                 progress)  # fmt: skip
+                                 progress, pool=pool)  # fmt: skip
         models += slices
         post, moves = infer_with_teammates(demos, slices, post, config.amortised,
                                            tol=config.tol, seed=config.seed,
@@ -268,7 +162,7 @@ def infer_matches(demos: Trajectories, policy: PolicyLike, env_factory: EnvFacto
         for r in range(1, config.rounds):
             model = build_match_response(policy, env_factory, config.mean_field, post,
                                          config.seed, progress, label=f"round {r}",
-                                         worlds=worlds)  # fmt: skip
+                                         worlds=worlds, pool=pool)  # fmt: skip
             new = infer(model)
             models.append(model)
             moves.append(float(np.abs(new.mean - post.mean).mean()))
@@ -278,12 +172,7 @@ def infer_matches(demos: Trajectories, policy: PolicyLike, env_factory: EnvFacto
         how = f"mean field, {len(models)} rounds"
         if worlds is not None:
             how += f"; bots in {len(worlds.classes)} world classes: {worlds.describe()}"
-    converged = bool(moves) and moves[-1] < config.tol
-    note = (f"co-players: the population itself ({how}; "
-            f"{'converged' if converged else 'not converged'}, last move "
-            f"{moves[-1] if moves else float('nan'):.4f})")
-    post = replace(post, notes=(*post.notes, note))
-    return MatchResult(post, tuple(models), tuple(moves), time.perf_counter() - t0, converged)
+    return post, models, moves, how
 
 
 def check_match_log(demos: Trajectories) -> MixedWorlds | None:
@@ -318,13 +207,14 @@ SLICES = (0.0, 0.25, 0.5, 0.75, 1.0)
 
 def teammate_slices(policy: PolicyLike, env_factory: EnvFactory, design: DesignConfig,
                     opponents: Posterior | None, seed: int = 0, progress: bool = True,
-                    slices: tuple[float, ...] = SLICES) -> list[ResponseModel]:
+                    slices: tuple[float, ...] = SLICES, pool: HelperPool | None = None
+                    ) -> list[ResponseModel]:
     """One response model per teammates' w_0 in ``slices`` (both teammates at it; the
     opponents drawn from ``opponents``), with the same episode seeds in every slice so the
     slices differ by the teammates alone."""
-    return _build_models(policy, env_factory, design, opponents, seed, progress,
+    return build_match_models(policy, env_factory, design, opponents, seed, progress,
                          f"{len(slices)} teammate slices",
-                         [np.array([t, 1 - t]) for t in slices])  # fmt: skip
+                         [np.array([t, 1 - t]) for t in slices], pool=pool)  # fmt: skip
 
 
 def teammate_mix(demos: Trajectories, post: Posterior, slices: tuple[float, ...] = SLICES,

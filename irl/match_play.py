@@ -1,4 +1,5 @@
-"""Playing a match model's matches (:func:`irl.match_model.build_match_response`).
+"""Playing a match model's matches: :func:`build_match_response` (the front,
+:mod:`irl.match_model`, iterates them to a fixed point).
 
 Match i is episode ``je[i]`` of design point ``jg[i]``, seeded as the response models'
 episodes are, its six units at ``w[i]`` but its bot seats. :func:`play_batch` plays matches
@@ -10,16 +11,30 @@ unit is done. Both give the same returns, and any split of the matches does too,
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
+from dataclasses import asdict
 
 import numpy as np
+from tqdm import tqdm
 
-from irl.episode_queue import simulate_jobs
+from irl.amortised import Posterior
+from irl.episode_queue import can_queue, simulate_jobs
+from irl.lineup import World
+from irl.match_worlds import TEAMMATES, UNITS, MixedWorlds
+from irl.processes import HelperPool, process_count
+from irl.response.design import DesignConfig, design_points
+from irl.response.model import ResponseModel, policy_sha256
 from irl.response.simulate import episode_seeds
 from irl.rollouts import simulate_returns
-from irl.trajectories import BotPolicy, EnvFactory, PolicyLike
+from irl.seeds import SeedTag
+from irl.trajectories import BotPolicy, EnvFactory, PolicyLike, env_config_dict
 
-__all__ = ["play_batch", "play_queue"]
+__all__ = ["MATCH_WORLD", "build_match_models", "build_match_response", "coplayer_draws",
+           "play_batch", "play_queue"]
+
+MATCH_WORLD = World(("team:player",) * 2 + ("opponent:player",) * 3)
+"""Every other unit a player of the population (the world of a whole-match log)."""
 
 
 def play_batch(policy: PolicyLike, env_factory: EnvFactory, bot: BotPolicy | None,
@@ -50,3 +65,125 @@ def play_queue(policy: PolicyLike, env_factory: EnvFactory, bot: BotPolicy | Non
     res = simulate_jobs(env, policy, w, episode_seeds(seed, list(zip(jg, je, strict=True))),
                         learner_units=range(w.shape[1]), focal=focal, tick=tick)  # fmt: skip
     return res.returns[:, 0], res.env_steps * env.num_slots
+
+
+def coplayer_draws(post: Posterior | None, who: np.ndarray, z: np.ndarray, u: np.ndarray
+                   ) -> np.ndarray:
+    """(n, K) co-players' w from fixed random numbers: without a posterior, a uniform draw on
+    the simplex (uniforms ``u`` through the exponential's quantile function); with one, player
+    ``who[i]``'s posterior as a logistic normal, log(w_k / w_K) = log(m_k / m_K) + z_ik s_ik
+    with s from the posterior sd (the delta method). Fixed ``who`` and ``z`` make the draws
+    move smoothly with the posterior, so successive rounds differ by the population's change,
+    not by new noise (common random numbers)."""
+    if post is None:
+        e = -np.log(np.clip(u, 1e-300, 1.0))
+        return e / e.sum(axis=1, keepdims=True)
+    k = post.mean.shape[1]
+    m = np.clip(post.mean[who], 1e-3, 1.0)
+    m = m / m.sum(axis=1, keepdims=True)
+    rel = np.maximum(post.sd[who], 1e-4) / m  # sd of log w_k
+    # K = 2: d log(w0 / w1) = dw0 (1 / w0 + 1 / w1) exactly; beyond, a conservative bound.
+    y = np.log(m[:, :-1] / m[:, -1:]) + z[:, :k - 1] * (rel[:, :-1] + rel[:, -1:])
+    full = np.concatenate([y, np.zeros((len(y), 1))], axis=1)
+    full = np.exp(full - full.max(axis=1, keepdims=True))
+    return full / full.sum(axis=1, keepdims=True)
+
+
+def build_match_response(policy: PolicyLike, env_factory: EnvFactory, design: DesignConfig,
+                         coplayers: Posterior | None, seed: int = 0, progress: bool = True,
+                         label: str = "", teammates: np.ndarray | None = None,
+                         worlds: MixedWorlds | None = None, pool: HelperPool | None = None
+                         ) -> ResponseModel:
+    """A response model whose five other units are the policy at co-players' w drawn from
+    ``coplayers`` (:func:`coplayer_draws`), the player's unit drawn evenly over the six;
+    with ``teammates`` (K,) the player's two teammates play at that w instead (a slice of
+    the response over the teammates' w, :func:`teammate_slices`). With ``worlds`` (a mixed
+    log's), episode e is played in world class ``e % C`` of :class:`MixedWorlds`: that many
+    teammates and opponents, at random seats, are the log's bot. ``pool``: helper processes
+    to play on (default: started for this model, one per usable CPU)."""
+    return build_match_models(policy, env_factory, design, coplayers, seed, progress, label,
+                         [teammates], worlds, pool)[0]  # fmt: skip
+
+
+def build_match_models(policy: PolicyLike, env_factory: EnvFactory, design: DesignConfig,
+                  coplayers: Posterior | None, seed: int, progress: bool, label: str,
+                  teammates: list[np.ndarray | None], worlds: MixedWorlds | None = None,
+                  pool: HelperPool | None = None) -> list[ResponseModel]:
+    """:func:`build_match_response` for every entry of ``teammates`` at once: the models'
+    matches are played as one batch (one start of the helper processes, one tail of the
+    queue), each model's exactly as if played alone. A model's ``seconds`` is its share of
+    the batch's time by its matches."""
+    probe = env_factory(1)
+    units = probe.agents_per_slot
+    if units < 2:
+        raise ValueError("a match model needs a game of several units per slot")
+    if (any(t is not None for t in teammates) or worlds is not None) and units != UNITS:
+        raise ValueError(f"teammate slices and mixed logs need the arena's {UNITS} units per "
+                         f"slot, not {units}")
+    k = len(probe.subreward_names)
+    grid = design_points(k, design.grid)
+    seq = np.random.SeedSequence(seed, spawn_key=(SeedTag.COPLAYER_WEIGHTS,))
+    rng = np.random.default_rng(seq)
+    # Job j is episode je[j] of design point jg[j]; the player's unit cycles over the six.
+    jg, je = np.divmod(np.arange(len(grid) * design.episodes), design.episodes)
+    focal = je % units
+    n = len(jg) * units
+    who = rng.integers(0, 2**31, size=n) % (1 if coplayers is None else len(coplayers))
+    z, u = rng.standard_normal((n, k)), rng.random((n, k))
+    others = coplayer_draws(coplayers, who, z, u).reshape(len(jg), units, k)
+    is_bot = np.zeros((len(jg), units), bool)
+    if worlds is not None:
+        is_bot = worlds.bot_seats(je, focal, seed)
+    jobs = np.arange(len(jg))
+    w = []  # every match's six units' w, model by model
+    for mates in teammates:
+        wm = others.copy()
+        if mates is not None:
+            wm[jobs[:, None], TEAMMATES[focal]] = mates
+        wm[jobs, focal] = grid[jg]
+        w.append(wm)
+    m = len(teammates)
+    jg_all, je_all = np.tile(jg, m), np.tile(je, m)
+    focal_all, is_bot_all = np.tile(focal, m), np.tile(is_bot, (m, 1))
+    w_all = np.concatenate(w)
+    returns = np.zeros((m * len(jg), k))
+    t0, env_steps = time.perf_counter(), 0
+    bar = tqdm(total=len(returns), desc=f"match model {label}".strip(), unit="ep",
+               disable=not progress)  # fmt: skip
+    per = max(1, design.max_slots // units)  # arenas side by side
+    bot = None if worlds is None else worlds.bot
+    shared = (policy, env_factory, bot, design.seed)
+    own = pool is None
+    if pool is None:
+        pool = HelperPool(process_count(design.workers, -(-len(returns) // per), *shared))
+    workers = pool.workers
+    every = np.arange(len(returns))
+    if worlds is None and can_queue(probe, None):  # a match ends for us when the player's does
+        fn, shared = play_queue, (*shared, per)
+        parts = [every[i::workers] for i in range(workers)]
+    else:
+        fn, parts = play_batch, [every[i:i + per] for i in range(0, len(returns), per)]
+    calls = [(jg_all[i], je_all[i], w_all[i], is_bot_all[i], focal_all[i]) for i in parts]
+
+    def keep(i: int, result: tuple[np.ndarray, int]) -> None:
+        nonlocal env_steps
+        returns[parts[i]] = result[0]
+        env_steps += result[1]
+
+    try:  # every match is seeded by itself: who plays it changes nothing
+        pool.map(fn, shared, calls, keep, bar.update)
+    finally:
+        if own:
+            pool.close()
+    bar.close()
+    where = ({"world": MATCH_WORLD.to_dict()} if worlds is None
+             else {"world_classes": worlds.describe(), "bots": worlds.bot_params})
+    info = {**asdict(design), "bot": None, **where,
+            "coplayers": "uniform prior" if coplayers is None else "population posterior",
+            "seconds": (time.perf_counter() - t0) / m, "env_steps": int(env_steps) // m}
+    if m > 1:
+        info["played_with"] = f"{m} models in one batch; seconds and env_steps are shares"
+    per_model = returns.reshape(m, len(grid), design.episodes, k)
+    return [ResponseModel(grid, r, tuple(probe.subreward_names), policy_sha256(policy),
+                          env_config_dict(probe), design.degree, "poly", dict(info))
+            for r in per_model]  # fmt: skip

@@ -31,7 +31,7 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any
 
-__all__ = ["map_in_processes", "process_count", "usable_cpus"]
+__all__ = ["HelperPool", "map_in_processes", "process_count", "usable_cpus"]
 
 
 _HELPER_VARIABLE = "CRLIRL_HELPER"  # set in a helper's environment
@@ -72,69 +72,122 @@ def map_in_processes(fn: Callable[..., Any], shared: tuple, calls: Sequence[tupl
     that fails hands its call back to this process and a warning shows its error output.
 
     With ``tick``, ``fn`` is called with ``tick=`` a function of a count (work done so far,
-    for a progress bar): helpers stream their counts back, and ``tick`` runs here."""
-    pending = deque(range(len(calls)))
-    lock = threading.Lock()
+    for a progress bar): helpers stream their counts back, and ``tick`` runs here.
 
-    def take() -> int | None:
-        with lock:
-            return pending.popleft() if pending else None
+    Several maps in a row can share their helpers: :class:`HelperPool`."""
+    with HelperPool(workers) as pool:
+        pool.map(fn, shared, calls, done, tick)
 
-    def helper(log: Any) -> None:
+
+class _Helper:
+    """One helper process, its pipes and its error output (a file, not a pipe, which could
+    fill up and block it)."""
+
+    def __init__(self) -> None:
         env = {**os.environ, "OMP_NUM_THREADS": "1", _HELPER_VARIABLE: "1"}  # one core each
         root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the checkout
         env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
-        # Its stderr goes to a file, not a pipe, which could fill up and block it.
-        proc = subprocess.Popen([sys.executable, "-m", "irl.processes"],
-                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log,
-                                env=env)  # fmt: skip
-        assert proc.stdin is not None and proc.stdout is not None
-        i, ticked = None, 0
-        try:
-            # What this process runs as __main__ (``python -m NAME``): a function or class
-            # defined there pickles as ``__main__.X``, which the helper finds under NAME.
-            main = getattr(sys.modules["__main__"], "__spec__", None)
-            pickle.dump(getattr(main, "name", None), proc.stdin)
-            pickle.dump((fn, shared, tick is not None), proc.stdin)
-            while (i := take()) is not None:
-                pickle.dump(calls[i], proc.stdin)
-                proc.stdin.flush()
-                while True:
-                    kind, value = pickle.load(proc.stdout)  # this library's own helper's
-                    with lock:
-                        if kind == "done":
-                            done(i, value)
-                            break
-                        ticked += value
-                        tick(value)  # type: ignore[misc]
-                i, ticked = None, 0
-        except Exception as exc:  # noqa: BLE001 - the call goes back; the error is shown
-            if i is not None:
-                with lock:
-                    pending.appendleft(i)
-                    if ticked:
-                        tick(-ticked)  # type: ignore[misc]  # the call starts over here
-            proc.kill()
-            failure = repr(exc)
-        else:
-            failure = None
-        finally:
-            with contextlib.suppress(OSError):
-                proc.stdin.close()
-            proc.wait()
-            proc.stdout.close()
-        if failure is not None or proc.returncode != 0:
-            log.seek(0)
-            tail = log.read().decode(errors="replace")[-2000:]
-            warnings.warn(f"a helper process failed ({failure or proc.returncode});"
-                          f" this process makes its calls:\n{tail}", RuntimeWarning,
+        self.log = tempfile.TemporaryFile()  # noqa: SIM115 - stop() closes it
+        self.stopped = False
+        self.proc = subprocess.Popen([sys.executable, "-m", "irl.processes"],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.log,
+                                     env=env)  # fmt: skip
+        # What this process runs as __main__ (``python -m NAME``): a function or class
+        # defined there pickles as ``__main__.X``, which the helper finds under NAME.
+        main = getattr(sys.modules["__main__"], "__spec__", None)
+        self.send(getattr(main, "name", None))
+
+    def send(self, obj: Any) -> None:
+        assert self.proc.stdin is not None
+        pickle.dump(obj, self.proc.stdin)
+        self.proc.stdin.flush()
+
+    def receive(self) -> tuple[str, Any]:
+        assert self.proc.stdout is not None
+        return pickle.load(self.proc.stdout)  # this library's own helper's
+
+    def stop(self, failure: str | None = None) -> None:
+        """End the process (killed with a ``failure``) and warn if it failed."""
+        if self.stopped:
+            return
+        self.stopped = True
+        if failure is not None:
+            self.proc.kill()
+        with contextlib.suppress(OSError):
+            self.proc.stdin.close()  # type: ignore[union-attr]
+        self.proc.wait()
+        self.proc.stdout.close()  # type: ignore[union-attr]
+        self.log.seek(0)
+        tail = self.log.read().decode(errors="replace")[-2000:]
+        self.log.close()
+        if failure is not None or self.proc.returncode != 0:
+            warnings.warn(f"a helper process failed ({failure or self.proc.returncode}); this "
+                          f"process makes its calls:\n{tail}", RuntimeWarning,
                           stacklevel=1)  # fmt: skip
 
-    with contextlib.ExitStack() as stack:
-        threads = [threading.Thread(target=helper, args=(stack.enter_context(
-            tempfile.TemporaryFile()),), daemon=True) for _ in range(workers - 1)]  # fmt: skip
+
+class HelperPool:
+    """``workers - 1`` helper processes started once for several :func:`map_in_processes`
+    maps: a helper is an interpreter that imports torch, seconds to start, which a map of a
+    few seconds' calls would otherwise wait for every time. A helper that fails is out of
+    the pool for good; its calls go back to this process."""
+
+    def __init__(self, workers: int) -> None:
+        self.workers = max(1, int(workers))
+        self._helpers = [_Helper() for _ in range(self.workers - 1)]
+
+    def __enter__(self) -> HelperPool:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Let the helpers end (their stdin closes) and warn of any that failed."""
+        for helper in self._helpers:
+            helper.stop()
+        self._helpers = []
+
+    def map(self, fn: Callable[..., Any], shared: tuple, calls: Sequence[tuple],
+            done: Callable[[int, Any], None], tick: Callable[[int], None] | None = None
+            ) -> None:
+        """:func:`map_in_processes` on this pool's processes."""
+        pending = deque(range(len(calls)))
+        lock = threading.Lock()
+
+        def take() -> int | None:
+            with lock:
+                return pending.popleft() if pending else None
+
+        def serve(helper: _Helper) -> None:
+            i, ticked = None, 0
+            try:
+                helper.send((fn, shared, tick is not None))
+                while (i := take()) is not None:
+                    helper.send(calls[i])
+                    while True:
+                        kind, value = helper.receive()
+                        with lock:
+                            if kind == "done":
+                                done(i, value)
+                                break
+                            ticked += value
+                            tick(value)  # type: ignore[misc]
+                    i, ticked = None, 0
+                helper.send(None)  # the end of this map's calls
+            except Exception as exc:  # noqa: BLE001 - the call goes back; the error is shown
+                if i is not None:
+                    with lock:
+                        pending.appendleft(i)
+                        if ticked:
+                            tick(-ticked)  # type: ignore[misc]  # the call starts over here
+                helper.stop(repr(exc))
+
+        live = [h for h in self._helpers if not h.stopped]
+        threads = [threading.Thread(target=serve, args=(h,), daemon=True) for h in live]
         for thread in threads:
             thread.start()
+
         def local_tick(n: int) -> None:
             with lock:
                 tick(n)  # type: ignore[misc]
@@ -147,8 +200,7 @@ def map_in_processes(fn: Callable[..., Any], shared: tuple, calls: Sequence[tupl
         for thread in threads:
             thread.join()
         while (i := take()) is not None:  # calls a failed helper handed back late
-            result = fn(*shared, *calls[i], **extra)
-            done(i, result)
+            done(i, fn(*shared, *calls[i], **extra))
 
 
 def _serve() -> None:
@@ -164,19 +216,19 @@ def _serve() -> None:
     main = pickle.load(stdin)  # from the process that started this one, as all below
     if main and main != __spec__.name:
         sys.modules["__main__"] = importlib.import_module(main)
-    fn, shared, ticks = pickle.load(stdin)
 
     def send(kind: str, value: Any) -> None:
         pickle.dump((kind, value), out)
         out.flush()
 
-    extra = {"tick": lambda n: send("tick", n)} if ticks else {}
-    while True:
+    while True:  # maps, each its function and shared arguments, its calls, then None
         try:
-            call = pickle.load(stdin)
+            fn, shared, ticks = pickle.load(stdin)
         except EOFError:
             return
-        send("done", fn(*shared, *call, **extra))
+        extra = {"tick": lambda n: send("tick", n)} if ticks else {}
+        while (call := pickle.load(stdin)) is not None:
+            send("done", fn(*shared, *call, **extra))
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ import pytest
 
 from arena.navigation import NavConfig, VectorNavigation
 from irl.compat import env_factory_from_config
-from irl.processes import map_in_processes
+from irl.processes import HelperPool, map_in_processes
 from irl.response import DesignConfig, build_response
 from irl.trajectories import env_config_dict
 from selfplay.policy import ContextualActorCritic
@@ -57,6 +57,23 @@ def test_a_function_of_a_main_module_reaches_the_helpers() -> None:
     assert run.returncode == 0, run.stderr
     assert run.stdout.strip() == str([i * i for i in range(8)])
     assert "helper process failed" not in run.stderr
+
+
+def test_a_pool_keeps_its_helpers_from_one_map_to_the_next(tmp_path: Path) -> None:
+    """Each call waits (up to 60 s) until both processes have taken one, so each map's two
+    calls are made by this process and the helper: the same helper in both maps."""
+    pids = []
+    with HelperPool(2) as pool:
+        for m in range(2):
+            room = tmp_path / str(m)
+            room.mkdir()
+            wait = (f"touch {room}/$PPID; i=0; while [ $(ls {room} | wc -l) -lt 2 ] "
+                    f"&& [ $i -lt 600 ]; do sleep 0.1; i=$((i+1)); done; echo $PPID")
+            got: dict[int, str] = {}
+            pool.map(subprocess.getoutput, (), [(wait,)] * 2, got.__setitem__)
+            pids.append(set(got.values()))
+    assert len(pids[0]) == 2 and str(os.getpid()) in pids[0]
+    assert pids[0] == pids[1]
 
 
 def scaled(factor: float, x: float) -> float:
