@@ -22,7 +22,9 @@ this world to the same one built and stepped through the public API
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable
+from itertools import repeat
 
 import numpy as np
 import pymunk.batch as pb
@@ -105,6 +107,9 @@ class _Freer:
         self.free()
 
 
+_run = deque(maxlen=0).extend  # consumes an iterator in C, keeping nothing
+
+
 class PhysicsWorld:
     """Rigid-body physics of ``num_arenas`` independent arenas (units, statues, walls)."""
 
@@ -119,20 +124,25 @@ class PhysicsWorld:
         # A spare row: chipmunk's array grows (realloc) when a push fills it, and this
         # memory is numpy's, so the 7 bodies' 14 floats must never fill it.
         self._positions = np.zeros((num_arenas, UNITS_PER_ARENA + 2, 2), dtype=np.float64)
-        self._set_buffers, self._get_buffers = [], []  # keep the arrays' cffi views alive
-        self._set_data, self._get_data = [], []
+        # Every arena's velocity and position arrays (pmFloatArray: num, max, arr) side by
+        # side in one block, so one numpy write rewinds all their cursors (num) per step.
+        self._arrays = ffi.new(f"pmFloatArray[{2 * num_arenas}]")
+        fields = np.frombuffer(ffi.buffer(self._arrays), np.int32).reshape(2 * num_arenas, -1)
+        self._cursors = fields[:, 0]
+        # The iterators take an int array too; these fields use none.
+        self._no_ints = ffi.gc(lib.pmIntArrayNew(0), lib.pmIntArrayFree)
+        self._views, self._set_data, self._get_data = [], [], []  # keep the cffi views alive
         for a in range(num_arenas):
-            for array, buffers, data, field in (
-                    (self._velocity[a], self._set_buffers, self._set_data, pb.BodyFields.VELOCITY),
-                    (self._positions[a], self._get_buffers, self._get_data,
-                     pb.BodyFields.POSITION)):  # fmt: skip
-                buf = pb.Buffer()
-                buf.set_float_buf(array)
+            for i, array, data, field in (
+                    (2 * a, self._velocity[a], self._set_data, pb.BodyFields.VELOCITY),
+                    (2 * a + 1, self._positions[a], self._get_data, pb.BodyFields.POSITION)):
+                view = ffi.from_buffer("cpFloat[]", array)
+                self._arrays[i].arr, self._arrays[i].max = view, array.size
                 item = ffi.new("pmBatchedData *")
                 item.fields = field.value
-                item.floatArray = buf._float_arr
-                item.intArray = buf._int_arr
-                buffers.append(buf)
+                item.floatArray = self._arrays + i
+                item.intArray = self._no_ints
+                self._views.append(view)
                 data.append(item)
         self._set_fn = ffi.addressof(lib, "pmSpaceBodySetIteratorFuncBatched")
         self._get_fn = ffi.addressof(lib, "pmSpaceBodyGetIteratorFuncBatched")
@@ -179,18 +189,14 @@ class PhysicsWorld:
     def step(self, velocities: np.ndarray) -> np.ndarray:
         """Drive units at ``velocities`` (A, 6, 2) for one env step; return positions (A, 6, 2)."""
         self._velocity[:, :UNITS_PER_ARENA] = velocities
-        dt, substeps = self._dt, range(self.config.physics_substeps)
-        each, step = lib.cpSpaceEachBody, lib.cpSpaceStep  # looked up once, not per arena
-        set_fn, get_fn = self._set_fn, self._get_fn
-        for cp, set_data, get_data in zip(self._cp, self._set_data, self._get_data,
-                                          strict=True):  # fmt: skip
-            # The iterators read and write from the array's start: num is their cursor.
-            set_data.floatArray.num = 0
-            each(cp, set_fn, set_data)
-            for _ in substeps:
-                step(cp, dt)
-            get_data.floatArray.num = 0
-            each(cp, get_fn, get_data)
+        self._cursors[:] = 0  # the iterators read and write from the array's start
+        each, step, cp = lib.cpSpaceEachBody, lib.cpSpaceStep, self._cp
+        # The arenas are separate spaces, so each phase may run over all of them in turn,
+        # with the loop in C (map into a zero-length deque), not in bytecode per arena.
+        _run(map(each, cp, repeat(self._set_fn), self._set_data))
+        for _ in range(self.config.physics_substeps):
+            _run(map(step, cp, repeat(self._dt)))
+        _run(map(each, cp, repeat(self._get_fn), self._get_data))
         return self._positions[:, :UNITS_PER_ARENA].copy()
 
     def set_positions(self, arenas: np.ndarray, unit_positions: np.ndarray) -> None:
