@@ -57,9 +57,10 @@ def test_pipeline_end_to_end(tmp_path: Path, capsys) -> None:
     assert "airl_comparison" not in s2
 
 
+@pytest.mark.slow  # about 40 s; tests/test_irl.py recovers navigation weights in the suite
 def test_recovers_the_weights_at_a_small_budget(tmp_path: Path) -> None:
-    """K = 2 with enough pretraining (100k steps, ~20 s): the recovered weights are far closer
-    to the truth than the 1/K guess, and nearly as good as the true ones by the regret.
+    """K = 2 with enough pretraining (100k steps): the recovered weights are far closer to
+    the truth than the 1/K guess, and nearly as good as the true ones by the regret.
 
     Bounds from real runs of this budget, seeds 0-2, with the trainer before and after the
     one-pass learner: gradient IRL's median sKL 0.028-0.115 (the 1/K guess: 0.495),
