@@ -22,7 +22,10 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).parent))
+from bench_response import build  # noqa: E402
 from reference_checkout import ROOT, env_for, reference_checkout  # noqa: E402
 
 # Runs inside a checkout: the log is made there too, from the same seeds.
@@ -58,15 +61,6 @@ def fixed_point(checkout: Path, lineup: str, out: Path) -> dict:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def sampling_model(out: Path) -> float:
-    cmd = [sys.executable, "-m", "irl.response", "--policy",
-           str(ROOT / "irl/data/derk_policy_v2.pt"), "--out", str(out), "--no-progress"]
-    subprocess.run(cmd, cwd=ROOT, env=env_for(ROOT), check=True, stdout=subprocess.DEVNULL)
-    from irl.response import load_response
-
-    return float(load_response(out).info["seconds"])
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -76,7 +70,6 @@ def main() -> None:
     args = p.parse_args()
     if args.repeats < 1:
         p.error(f"--repeats must be at least 1, got {args.repeats}")
-    import numpy as np
 
     with reference_checkout(args.against) as old, tempfile.TemporaryDirectory() as tmp:
         for lineup in args.lineups:
@@ -84,7 +77,7 @@ def main() -> None:
             ratios = {"old": [], "new": []}
             for r in range(args.repeats):
                 # The baseline beside every run: this machine's speed drifts.
-                base = sampling_model(Path(tmp) / f"s{r}.npz")
+                base = build(ROOT, [], Path(tmp) / f"s{r}.npz")  # v2's sampling model
                 best["sampling"] = min(best["sampling"], base)
                 for side, checkout in (("old", old), ("new", ROOT)):
                     res = fixed_point(checkout, lineup, Path(tmp) / f"{lineup}.{side}.npz")
