@@ -92,10 +92,7 @@ class _Helper:
         self.proc = subprocess.Popen([sys.executable, "-m", "irl.processes"],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.log,
                                      env=env)  # fmt: skip
-        # What this process runs as __main__ (``python -m NAME``): a function or class
-        # defined there pickles as ``__main__.X``, which the helper finds under NAME.
-        main = getattr(sys.modules["__main__"], "__spec__", None)
-        self.send(getattr(main, "name", None))
+        self.greeted = False  # told what this process runs as __main__ (first map)
 
     def send(self, obj: Any) -> None:
         assert self.proc.stdin is not None
@@ -162,6 +159,13 @@ class HelperPool:
         def serve(helper: _Helper) -> None:
             i, ticked = None, 0
             try:
+                if not helper.greeted:
+                    # What this process runs as __main__ (``python -m NAME``): a function
+                    # or class defined there pickles as ``__main__.X``, which the helper
+                    # finds under NAME.
+                    main = getattr(sys.modules["__main__"], "__spec__", None)
+                    helper.send(getattr(main, "name", None))
+                    helper.greeted = True
                 helper.send((fn, shared, tick is not None))
                 while (i := take()) is not None:
                     helper.send(calls[i])
