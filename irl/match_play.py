@@ -1,5 +1,7 @@
-"""Playing a match model's matches: :func:`build_match_response` (the front,
-:mod:`irl.match_model`, iterates them to a fixed point).
+"""The response models of players among players, played: :func:`build_match_response`
+simulates one, :func:`build_match_models` several in one batch (one start of the helper
+processes, one tail of the queue); :mod:`irl.match_model` iterates them to the population's
+fixed point.
 
 Match i is episode ``je[i]`` of design point ``jg[i]``, seeded as the response models'
 episodes are, its six units at ``w[i]`` but its bot seats. :func:`play_batch` plays matches
