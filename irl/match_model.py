@@ -24,8 +24,10 @@ interval.
 
 Every simulation uses the same episode seeds and the same random numbers behind the
 co-players' draws (common random numbers), so successive models differ by the estimates,
-not by noise. Cost: one quarter-size model and five slices of 21 x 64 episodes, about 1.5
-shipped models' simulation; the players' inference stays amortised.
+not by noise. Cost: one model of 21 x 128 and five slices of 21 x 64 matches (9,408, against
+a shipped model's 10,496 episodes), with the policy on all six units: 2.6-2.8x one shipped
+model's simulation (``benchmarks/bench_match_model.py``); the players' inference stays
+amortised.
 """
 
 from __future__ import annotations
@@ -58,8 +60,8 @@ __all__ = ["MATCH_WORLD", "MatchConfig", "MatchResult", "build_match_response", 
 
 
 # Units side by side in a match model's batch: every unit is the policy, and twice the
-# response models' 512 halves the arena's and the forward's per-step overhead per unit (13.3
-# against 15.5 s for one process's 21 x 64 matches); the returns do not depend on it.
+# response models' 512 spreads the arena's and the forward's per-step overhead over twice the
+# units (13.3 against 15.5 s for one process's 21 x 64 matches); the returns do not change.
 _MATCH_SLOTS = 1024
 
 
