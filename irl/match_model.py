@@ -121,8 +121,10 @@ def infer_matches(demos: Trajectories, policy: PolicyLike, env_factory: EnvFacto
     worlds = check_match_log(demos)
     t0 = time.perf_counter()
     bot = None if worlds is None else worlds.bot
-    # One set of helper processes for every round: each would otherwise start its own.
-    with HelperPool(process_count(config.mean_field.workers, 2, policy, env_factory,
+    # One set of helper processes for every round: each would otherwise start its own. A
+    # round plays at least episodes x grid matches: up to one process per usable CPU.
+    first = config.mean_field.episodes * config.mean_field.grid
+    with HelperPool(process_count(config.mean_field.workers, first, policy, env_factory,
                                   bot)) as pool:  # fmt: skip
         post, models, moves, how = _iterate(demos, policy, env_factory, config, progress,
                                             worlds, pool)  # fmt: skip

@@ -176,7 +176,6 @@ def test_an_unknown_env_id_is_refused_before_training(tmp_path, capsys):
     assert "expected derk, mo-gymnasium:ENV_ID or momaland:NAME" in capsys.readouterr().err
 
 
-
 def test_bad_ppo_settings_are_refused_before_any_folder_is_made(tmp_path, capsys):
     from selfplay.train import main as train_main
 
@@ -187,6 +186,7 @@ def test_bad_ppo_settings_are_refused_before_any_folder_is_made(tmp_path, capsys
                         "--ppo", *ppo])
         assert stop.value.code == 2 and says in capsys.readouterr().err
         assert not out.exists()
+
 
 def test_training_resumes_from_its_checkpoint(tmp_path):
     """A run killed after its last checkpoint continues from it: the counters and the
