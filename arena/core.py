@@ -299,6 +299,12 @@ class VectorArena:
         return {"env": type(self).__name__, **self.config.to_dict()}
 
     @property
+    def ended(self) -> np.ndarray:
+        """(A,) bool: arenas whose episode has ended and waits for ``reset_arenas`` (only
+        with ``autoreset=False``; otherwise a step starts the next episode itself)."""
+        return self._ended.copy()
+
+    @property
     def alive(self) -> np.ndarray:
         """(N,) bool: which rows' units are alive."""
         return self.state.alive[:, :U].reshape(-1).copy()

@@ -209,6 +209,12 @@ class ContextualActorCritic(nn.Module):
         chosen, entropy = _chosen_and_entropy(self._grid_log_probs(x, choices), action, choices)
         return chosen, entropy, self.critic(x).squeeze(-1)
 
+    def grid_log_probs(self, obs: torch.Tensor, w: torch.Tensor,
+                       mask: torch.Tensor | None = None) -> torch.Tensor:
+        """pi's log-probabilities on the (N, components, widest) grid: choice j of
+        component c at ``[:, c, j]``, -inf on the padding and the masked choices."""
+        return self._grid_log_probs(self._inputs(obs, w), self.choice_grid(mask))
+
     def _grid_log_probs(self, x: torch.Tensor, choices: ChoiceGrid) -> torch.Tensor:
         """(N, components, widest) log-probabilities, -inf off the choices. All components go
         through one log-softmax: the actor's head writes the grid directly (its weight rows

@@ -2,15 +2,19 @@
 
 :class:`ContextualRLModule` holds one :class:`selfplay.policy.ContextualActorCritic` under
 ``self.net`` and nothing else, so what RLlib trains is our network, with our masks and our
-initialisation: the actor's per-component log-probabilities (masked choices at
-``MASKED_LOGIT``, a fully masked component uniform) are the action-distribution inputs of an
-RLlib ``TorchMultiCategorical`` over the MultiDiscrete heads, and the critic is RLlib's
-value function (``ValueFunctionAPI``, which PPO's GAE and value loss call). The export to
-our checkpoint format is then its state dict with the ``net.`` prefix taken off
+initialisation: the actor's log-probabilities on the (components, widest) grid of our
+trainer's learner (:meth:`ContextualActorCritic.grid_log_probs`: -inf off the choices, a
+fully masked component uniform) are the inputs of :class:`GridMultiCategorical`, which scores
+and samples every component at once (one gather, one entropy, one Gumbel-max draw, where
+RLlib's ``TorchMultiCategorical`` builds a validated ``torch.distributions.Categorical`` per
+component and normalises each again), and the critic is RLlib's value function
+(``ValueFunctionAPI``, which PPO's GAE and value loss call). The export to our checkpoint
+format is then its state dict with the ``net.`` prefix taken off
 (:func:`policy_from_rllib_state`).
 
 The observations are :class:`selfplay.rllib_env.ContextualArenaEnv`'s Dict:
-``"observations"`` = concat(obs, w) (D + K), ``"action_mask"`` (sum(nvec), 1 = allowed).
+``"observations"`` = concat(obs, w) (D + K), ``"action_mask"`` (sum(nvec), 1 = allowed), or
+the same numbers as one flat row, concat(obs, w, mask) (:mod:`selfplay.rllib_vector_env`).
 The module config (``RLModuleSpec(model_config=...)``) is :func:`module_config`'s dict.
 
 This module imports Ray at the top: import it only where RLlib is used.
@@ -21,6 +25,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 
@@ -30,13 +35,85 @@ from selfplay.ray_import import require_ray
 require_ray("the RLlib module", "ray.rllib")
 
 from ray.rllib.core.columns import Columns  # noqa: E402
-from ray.rllib.core.distribution.torch.torch_distribution import (  # noqa: E402
-    TorchMultiCategorical,
-)
+from ray.rllib.core.distribution.distribution import Distribution  # noqa: E402
 from ray.rllib.core.rl_module.apis.value_function_api import ValueFunctionAPI  # noqa: E402
 from ray.rllib.core.rl_module.torch.torch_rl_module import TorchRLModule  # noqa: E402
 
 PREFIX = "net."
+
+
+class GridMultiCategorical(Distribution):
+    """Independent categoricals over a MultiDiscrete action's components from one
+    (N, C * W) tensor of log-probabilities on the (components, widest) grid, -inf off the
+    choices (:meth:`ContextualActorCritic.grid_log_probs`, flattened). ``grid=(C, W)`` comes
+    from :meth:`get_partial_dist_cls`."""
+
+    def __init__(self, logits: torch.Tensor, grid: tuple[int, int]) -> None:
+        super().__init__()
+        self.grid = tuple(grid)
+        self.logp_grid = logits.reshape(*logits.shape[:-1], *self.grid)
+
+    @classmethod
+    def from_logits(cls, logits: torch.Tensor, **kwargs: Any) -> GridMultiCategorical:
+        return cls(logits, **kwargs)
+
+    @staticmethod
+    def required_input_dim(space: gym.Space, grid: tuple[int, int] = (0, 0), **kwargs: Any
+                           ) -> int:
+        return int(grid[0] * grid[1])
+
+    def _finite(self) -> torch.Tensor:
+        # exp(0) * 0 = 0 off the choices: no nan, no gradient (as our learner's entropy)
+        return self.logp_grid.masked_fill(torch.isneginf(self.logp_grid), 0.0)
+
+    def logp(self, value: torch.Tensor, **kwargs: Any) -> torch.Tensor:
+        picked = self.logp_grid.gather(-1, value.long().unsqueeze(-1)).squeeze(-1)
+        return picked.sum(-1)
+
+    def entropy(self, **kwargs: Any) -> torch.Tensor:
+        f = self._finite()
+        return -(f.exp() * f).sum((-1, -2))
+
+    def kl(self, other: GridMultiCategorical, **kwargs: Any) -> torch.Tensor:
+        f = self._finite()
+        g = other.logp_grid.masked_fill(torch.isneginf(self.logp_grid), 0.0)
+        return (f.exp() * (f - g)).sum((-1, -2))
+
+    def sample(self, *, sample_shape: tuple[int, ...] = (), **kwargs: Any) -> torch.Tensor:
+        u = torch.rand((*sample_shape, *self.logp_grid.shape))  # Gumbel-max, every component
+        return (self.logp_grid - (-u.log()).log()).argmax(-1)
+
+    def rsample(self, *args: Any, **kwargs: Any) -> torch.Tensor:
+        raise NotImplementedError("a categorical action has no reparameterised sample")
+
+    def to_deterministic(self) -> _GridArgmax:
+        return _GridArgmax(self.logp_grid)
+
+
+class _GridArgmax(Distribution):
+    """The most likely choice of every component (``forward_inference``'s actions)."""
+
+    def __init__(self, logp_grid: torch.Tensor) -> None:
+        super().__init__()
+        self.logp_grid = logp_grid
+
+    def sample(self, **kwargs: Any) -> torch.Tensor:
+        return self.logp_grid.argmax(-1)
+
+    def logp(self, value: torch.Tensor, **kwargs: Any) -> torch.Tensor:
+        raise NotImplementedError("a deterministic action has no log-probability")
+
+    rsample = logp
+    kl = logp
+    entropy = logp
+
+    @staticmethod
+    def required_input_dim(space: gym.Space, **kwargs: Any) -> int:
+        raise NotImplementedError
+
+    @classmethod
+    def from_logits(cls, logits: torch.Tensor, **kwargs: Any) -> _GridArgmax:
+        raise NotImplementedError
 
 
 def module_config(num_subrewards: int, hidden_sizes: Sequence[int], seed: int | None) -> dict:
@@ -52,26 +129,32 @@ class ContextualRLModule(TorchRLModule, ValueFunctionAPI):
     def setup(self) -> None:
         cfg = self.model_config or {}
         k = int(cfg["num_subrewards"])
-        size = int(self.observation_space["observations"].shape[0])
         nvec = [int(n) for n in self.action_space.nvec]
-        self.obs_size = size - k
+        space = self.observation_space
+        if isinstance(space, gym.spaces.Dict):
+            size = int(space["observations"].shape[0])
+        else:  # flat rows: concat(obs, w, mask)
+            size = int(space.shape[0]) - sum(nvec)
+        self.obs_size, self.k = size - k, k
         # Seeded like our trainer's network, so the same seed starts from the same weights
         # on the learner and on every env runner (which RLlib then overwrites anyway).
         self.net = ContextualActorCritic(self.obs_size, k, nvec,
                                          hidden_sizes=tuple(cfg.get("hidden_sizes", (64, 64))),
                                          seed=cfg.get("seed"))
-        self.action_dist_cls = TorchMultiCategorical.get_partial_dist_cls(input_lens=nvec)
+        grid = (len(nvec), max(nvec))
+        self.action_dist_cls = GridMultiCategorical.get_partial_dist_cls(grid=grid)
 
     def _split(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, ...]:
         obs = batch[Columns.OBS]
-        x = obs["observations"].float()
-        return x[..., :self.obs_size], x[..., self.obs_size:], obs["action_mask"] > 0.5
+        if isinstance(obs, Mapping):
+            x, mask = obs["observations"].float(), obs["action_mask"]
+        else:  # the vector route's flat rows: concat(obs, w, mask)
+            x, mask = obs[..., :self.obs_size + self.k].float(), obs[..., self.obs_size + self.k:]
+        return x[..., :self.obs_size], x[..., self.obs_size:], mask > 0.5
 
     def _forward(self, batch: dict[str, Any], **kwargs: Any) -> dict[str, Any]:
-        # Log-softmax outputs are valid logits: TorchCategorical normalises them again to
-        # the same distribution, and masked choices keep probability exactly 0.
         s, w, mask = self._split(batch)
-        return {Columns.ACTION_DIST_INPUTS: torch.cat(self.net.log_probs(s, w, mask), dim=-1)}
+        return {Columns.ACTION_DIST_INPUTS: self.net.grid_log_probs(s, w, mask).flatten(-2)}
 
     def compute_values(self, batch: dict[str, Any], embeddings: Any = None) -> torch.Tensor:
         s, w, _ = self._split(batch)

@@ -33,6 +33,7 @@ from arena import OBSERVATION_NAMES, ArenaConfig
 from arena.actions import ACTION_NVEC
 from arena.atomic import atomic_write_text
 from arena.cli import positive_int, positive_number, unit_interval
+from arena.layout import U
 from selfplay.checkpoint import save_policy
 from selfplay.evaluate import W_GRID, contextual_checks, evaluate_contextual
 from selfplay.policy import ContextualActorCritic
@@ -48,7 +49,11 @@ from selfplay.training import (
 )
 
 MODULE_ID = "shared"
-"""The one RLModule every agent maps to (parameter sharing)."""
+"""The one RLModule every agent maps to (parameter sharing) on the multi-agent route."""
+VECTOR_MODULE_ID = "default_policy"
+"""RLlib's name of a single-agent algorithm's one module (``DEFAULT_MODULE_ID``): the vector
+route's, whose rows are all the units."""
+APIS = ("vector", "multi_agent")
 
 
 @dataclass(frozen=True)
@@ -60,9 +65,15 @@ class RLlibConfig:
     env_runners: int = 1
     """Ray workers that play the arena (RLlib num_env_runners; 0: sample in the driver).
     Each takes one CPU of the Ray cluster."""
-    envs_per_runner: int = 1
-    """Arenas each worker steps side by side (RLlib num_envs_per_env_runner): the policy
-    then acts on a batch of them at once, which amortises RLlib's per-step overhead."""
+    envs_per_runner: int = 32
+    """Arenas each worker steps side by side: the policy then acts on a batch of them at
+    once, which amortises RLlib's per-step overhead (the vector route's vector has six rows
+    per arena; the multi-agent route's num_envs_per_env_runner is this)."""
+    api: str = "vector"
+    """How RLlib plays the arena: vector (every unit of a worker's arenas one row of a
+    Gymnasium vector env, RLlib's single-agent runner: one forward and one connector pass per
+    step for all of them; selfplay.rllib_vector_env) or multi_agent (PettingZoo through
+    RLlib's multi-agent runner, agent by agent; selfplay.rllib_env)."""
     iterations: int = 10
     """RLlib training iterations (each: sample train_batch env steps, then PPO epochs)."""
     address: str | None = None
@@ -112,6 +123,8 @@ class RLlibConfig:
 
     def __post_init__(self) -> None:
         check_arena_choice(self, "RLlibConfig")
+        if self.api not in APIS:
+            raise ValueError(f"RLlibConfig.api: expected one of {APIS}, got {self.api!r}")
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
         if isinstance(self.env_runners, bool) or not isinstance(self.env_runners, int) \
                 or self.env_runners < 0:
@@ -139,6 +152,11 @@ class RLlibConfig:
     def arena_config(self) -> ArenaConfig:
         return chosen_arena(self.arena, self.subrewards, "RLlibConfig")
 
+    @property
+    def module_id(self) -> str:
+        """The RLModule's id in RLlib's results and weights."""
+        return VECTOR_MODULE_ID if self.api == "vector" else MODULE_ID
+
     def ppo_config(self, env_steps: int = 0) -> PPOConfig:
         """Our PPOConfig with the same settings, for the checkpoint's ``ppo_config`` (the
         fields RLlib has no counterpart of keep our defaults)."""
@@ -159,24 +177,40 @@ def algorithm_config(config: RLlibConfig) -> Any:
     from selfplay.rllib_env import ENV_NAME, register
     from selfplay.rllib_module import ContextualRLModule, module_config
 
-    register()
     arena = config.arena_config()
     spec = RLModuleSpec(module_class=ContextualRLModule,
                         model_config=module_config(len(arena.subrewards), config.hidden,
                                                    config.seed))
+    env_config = {"arena_config": arena.to_dict(), "context": config.context,
+                  "seed": config.seed}
+    algo = ppo.PPOConfig()
+    if config.api == "vector":  # one row per unit: RLlib counts agent steps as env steps
+        from selfplay.rllib_vector_env import register_vector
+
+        rows = U
+        algo = (algo.environment(register_vector(), env_config=env_config,
+                                 disable_env_checking=True, normalize_actions=False)
+                .env_runners(num_env_runners=config.env_runners,
+                             num_envs_per_env_runner=rows * config.envs_per_runner,
+                             gym_env_vectorize_mode="vector_entry_point",
+                             rollout_fragment_length="auto")
+                .rl_module(rl_module_spec=spec))
+        batch = rows * config.train_batch
+    else:
+        register()
+        algo = (algo.environment(ENV_NAME, env_config=env_config, disable_env_checking=True,
+                                 normalize_actions=False)
+                .env_runners(num_env_runners=config.env_runners,
+                             num_envs_per_env_runner=config.envs_per_runner,
+                             rollout_fragment_length="auto")
+                .multi_agent(policies={MODULE_ID},
+                             policy_mapping_fn=lambda agent_id, episode, **kw: MODULE_ID)
+                .rl_module(rl_module_spec=MultiRLModuleSpec(
+                    rl_module_specs={MODULE_ID: spec})))
+        batch = config.train_batch
     return (
-        ppo.PPOConfig()
-        .environment(ENV_NAME, env_config={"arena_config": arena.to_dict(),
-                                           "context": config.context, "seed": config.seed},
-                     disable_env_checking=True)
-        .env_runners(num_env_runners=config.env_runners,
-                     num_envs_per_env_runner=config.envs_per_runner,
-                     rollout_fragment_length="auto")
-        .learners(num_learners=0)
-        .multi_agent(policies={MODULE_ID},
-                     policy_mapping_fn=lambda agent_id, episode, **kw: MODULE_ID)
-        .rl_module(rl_module_spec=MultiRLModuleSpec(rl_module_specs={MODULE_ID: spec}))
-        .training(train_batch_size_per_learner=config.train_batch,
+        algo.learners(num_learners=0)
+        .training(train_batch_size_per_learner=batch,
                   minibatch_size=config.minibatch, num_epochs=config.epochs, lr=config.lr,
                   gamma=config.gamma, lambda_=config.gae_lambda, clip_param=config.clip,
                   entropy_coeff=config.entropy, vf_loss_coeff=config.value_coef,
@@ -202,7 +236,8 @@ def export_policy(algo: Any, config: RLlibConfig) -> ContextualActorCritic:
     """The learner's current shared module as our network (its state dict, ``net.`` off)."""
     from selfplay.rllib_module import policy_from_rllib_state
 
-    state = algo.learner_group.get_weights(module_ids=[MODULE_ID])[MODULE_ID]
+    mid = config.module_id
+    state = algo.learner_group.get_weights(module_ids=[mid])[mid]
     k = len(config.arena_config().subrewards)
     return policy_from_rllib_state(state, k, len(OBSERVATION_NAMES), ACTION_NVEC,
                                    config.hidden)
@@ -216,14 +251,18 @@ def _get(result: dict, *path: str, default: Any = float("nan")) -> Any:
     return result
 
 
-def progress_row(it: int, result: dict, seconds: float) -> dict[str, Any]:
-    """One line of progress.csv from what ``Algorithm.train()`` returned."""
-    learner = _get(result, "learners", MODULE_ID, default={})
+def progress_row(it: int, result: dict, seconds: float, module_id: str = MODULE_ID
+                 ) -> dict[str, Any]:
+    """One line of progress.csv from what ``Algorithm.train()`` returned. ``env_steps``
+    counts arena steps on either route (a vector env's row-steps are agent steps)."""
+    learner = _get(result, "learners", module_id, default={})
+    agent_steps = _get(result, "env_runners", "num_module_steps_sampled_lifetime", module_id)
+    env_steps = _get(result, "env_runners", "num_env_steps_sampled_lifetime")
+    if module_id == VECTOR_MODULE_ID:
+        env_steps = env_steps / U
     return {
         "iteration": it, "time_s": round(seconds, 2),
-        "env_steps": _get(result, "env_runners", "num_env_steps_sampled_lifetime"),
-        "agent_steps": _get(result, "env_runners", "num_module_steps_sampled_lifetime",
-                            MODULE_ID),
+        "env_steps": env_steps, "agent_steps": agent_steps,
         "episodes": _get(result, "env_runners", "num_episodes_lifetime"),
         "episode_return_mean": _get(result, "env_runners", "episode_return_mean"),
         "episode_len_mean": _get(result, "env_runners", "episode_len_mean"),
@@ -255,7 +294,8 @@ def train_rllib(config: RLlibConfig, command: str | None = None) -> dict[str, An
     start = time.perf_counter()
     try:
         for it in range(1, config.iterations + 1):
-            rows.append(progress_row(it, algo.train(), time.perf_counter() - start))
+            rows.append(progress_row(it, algo.train(), time.perf_counter() - start,
+                                     config.module_id))
             atomic_write_text(out / "progress.csv", _csv(rows))
             if not config.quiet:
                 r = rows[-1]

@@ -75,14 +75,16 @@ def test_contextual_env_draws_w_per_episode_and_scalarises() -> None:
     assert not np.array_equal(env.weights, first)  # a fresh context every episode
 
 
-def test_rllib_trains_and_the_export_loads_and_acts(local_ray, tmp_path) -> None:
+@pytest.mark.parametrize("api", ["vector", pytest.param("multi_agent", marks=pytest.mark.slow)])
+def test_rllib_trains_and_the_export_loads_and_acts(local_ray, tmp_path, api) -> None:
     from selfplay.rllib_training import RLlibConfig, train_rllib
 
-    config = RLlibConfig(out=str(tmp_path / "run"), env_runners=1, iterations=1,
-                         train_batch=150, minibatch=150, epochs=1, eval_episodes=1,
-                         subrewards=("damage_to_units", "hp_healed"), quiet=True)
+    config = RLlibConfig(out=str(tmp_path / "run"), env_runners=1, envs_per_runner=1,
+                         api=api, iterations=1, train_batch=150, minibatch=150, epochs=1,
+                         eval_episodes=1, subrewards=("damage_to_units", "hp_healed"),
+                         quiet=True)  # fmt: skip
     report = train_rllib(config, command="test")
-    assert report["env_steps"] >= 150
+    assert report["env_steps"] >= 150  # arena steps on either route
     policy = ContextualPolicy.load(tmp_path / "run" / "policy.pt")
     meta = policy.metadata
     assert meta["trainer"] == "rllib" and meta["mode"] == "shared"
@@ -155,3 +157,34 @@ def test_response_model_and_amortised_on_ray_equal_local(local_ray) -> None:
     again = distributed.infer_posteriors(est, stats, num_shards=2, progress=False,
                                          level_prior=prior)  # fmt: skip
     np.testing.assert_array_equal(again.mean, whole.mean)
+
+
+def test_grid_distribution_scores_and_samples_like_per_component_categoricals() -> None:
+    from selfplay.rllib_module import GridMultiCategorical
+
+    net = ContextualActorCritic(6, 2, [3, 2, 4], seed=0)
+    gen = torch.Generator().manual_seed(0)
+    obs, w = torch.randn(5, 6, generator=gen), torch.softmax(torch.randn(5, 2, generator=gen), -1)
+    mask = torch.rand(5, 9, generator=gen) > 0.3
+    mask[0, 3:5] = False  # a fully masked component: uniform, as log_probs has it
+    dist = GridMultiCategorical.from_logits(net.grid_log_probs(obs, w, mask).flatten(-2),
+                                            grid=(3, 4))  # fmt: skip
+    other = GridMultiCategorical.from_logits(net.grid_log_probs(obs, 1 - w, mask).flatten(-2),
+                                             grid=(3, 4))  # fmt: skip
+    parts = [torch.distributions.Categorical(logits=lp) for lp in net.log_probs(obs, w, mask)]
+    parts_other = [torch.distributions.Categorical(logits=lp)
+                   for lp in net.log_probs(obs, 1 - w, mask)]  # fmt: skip
+    torch.manual_seed(1)
+    action = torch.stack([p.sample() for p in parts], dim=-1)
+    expected = sum(p.log_prob(a) for p, a in zip(parts, action.T, strict=True))
+    torch.testing.assert_close(dist.logp(action), expected)
+    torch.testing.assert_close(dist.entropy(), sum(p.entropy() for p in parts))
+    torch.testing.assert_close(dist.kl(other), sum(
+        torch.distributions.kl_divergence(p, q) for p, q in zip(parts, parts_other, strict=True)))
+    torch.manual_seed(0)
+    draws = dist.sample(sample_shape=(4000,))  # (4000, 5, 3)
+    for c, n in enumerate((3, 2, 4)):  # masked choices never drawn: probability 0
+        freq = torch.stack([(draws[:, :, c] == j).float().mean(0) for j in range(n)], -1)
+        torch.testing.assert_close(freq, parts[c].probs, atol=0.04, rtol=0)
+    greedy = dist.to_deterministic().sample()
+    torch.testing.assert_close(greedy, torch.stack([p.probs.argmax(-1) for p in parts], -1))
