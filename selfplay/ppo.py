@@ -44,7 +44,7 @@ from arena.protocol import BatchedEnv, Policy, action_box, action_width
 from arena.rollout import Rollout
 from selfplay.checkpoint import ActorCritic, to_numpy_tree, to_torch_tree
 from selfplay.context import ContextSampler, EpisodeRecord
-from selfplay.ppo_batch import Batch, RewardScale, RolloutBuffer, normalise_per_context
+from selfplay.ppo_batch import Batch, RewardScale, RolloutBuffer, gae, normalise_per_context
 from selfplay.ppo_config import PRESETS, PPOConfig
 
 __all__ = ["PRESETS", "PPOConfig", "PPOTrainer"]
@@ -211,19 +211,7 @@ class PPOTrainer:
                 torch.as_tensor(self.rollout.obs[rows]),
                 torch.as_tensor(self._weights[rows], dtype=torch.float32),
             )
-        # A step is a boundary if its episode ended or the row is not acting in the next step.
-        boundary = buf.dones.clone()
-        boundary[:-1] |= ~buf.active[1:]
-        advantages = torch.zeros_like(buf.rewards)
-        last = torch.zeros_like(next_value)
-        for t in reversed(range(buf.rewards.shape[0])):
-            nv = next_value if t == buf.rewards.shape[0] - 1 else buf.values[t + 1]
-            nonterminal = (~boundary[t]).float()
-            delta = buf.rewards[t] + c.gamma * nv * nonterminal - buf.values[t]
-            last = delta + c.gamma * c.gae_lambda * nonterminal * last
-            last = torch.where(buf.active[t], last, torch.zeros_like(last))
-            advantages[t] = last
-        return advantages, advantages + buf.values
+        return gae(buf, next_value, c.gamma, c.gae_lambda)
 
     # ---- update --------------------------------------------------------------------------
     def _set_learning_rates(self) -> tuple[float, float]:

@@ -1,5 +1,6 @@
-"""The data of one contextual PPO update: the rollout buffer, the flattened batch of real
-transitions cut into minibatches, and advantage normalisation per context archetype."""
+"""The data of one contextual PPO update: the rollout buffer, its GAE advantages, the
+flattened batch of real transitions cut into minibatches, and advantage normalisation per
+context archetype."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import torch
 from selfplay.context import EpisodeRecord
 from selfplay.policy import ChoiceGrid, ContextualActorCritic, merge_moments, rows_of
 
-__all__ = ["Batch", "RewardScale", "RolloutBuffer", "normalise_per_context"]
+__all__ = ["Batch", "RewardScale", "RolloutBuffer", "gae", "normalise_per_context"]
 
 
 def normalise_per_context(adv: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
@@ -39,6 +40,25 @@ class RolloutBuffer:
     dones: torch.Tensor  # (T, L) bool: episode ended after this step
     active: torch.Tensor  # (T, L) bool: the transition is real
     episodes: list[EpisodeRecord] = field(default_factory=list)
+
+
+def gae(buf: RolloutBuffer, next_value: torch.Tensor, gamma: float, lam: float
+        ) -> tuple[torch.Tensor, torch.Tensor]:
+    """GAE(lambda) advantages and returns of a rollout whose last step bootstraps from
+    ``next_value``; inactive steps and episode ends cut the trace."""
+    # A step is a boundary if its episode ended or the row is not acting in the next step.
+    boundary = buf.dones.clone()
+    boundary[:-1] |= ~buf.active[1:]
+    advantages = torch.zeros_like(buf.rewards)
+    last = torch.zeros_like(next_value)
+    for t in reversed(range(buf.rewards.shape[0])):
+        nv = next_value if t == buf.rewards.shape[0] - 1 else buf.values[t + 1]
+        nonterminal = (~boundary[t]).float()
+        delta = buf.rewards[t] + gamma * nv * nonterminal - buf.values[t]
+        last = delta + gamma * lam * nonterminal * last
+        last = torch.where(buf.active[t], last, torch.zeros_like(last))
+        advantages[t] = last
+    return advantages, advantages + buf.values
 
 
 @dataclass(frozen=True)
