@@ -10,9 +10,10 @@ route in ``--apis`` (``vector``: every unit a row of one Gymnasium vector env;
 arenas per update (4,800 env steps, 28,800 agent steps), minibatches of 4,096, 20 epochs.
 Each run trains for about ``--steps`` agent steps in a temporary folder; agent steps/s comes
 from its own progress.csv (the training loop's clock: set-up, Ray's start and the final
-evaluation left out, as they do not grow with the run). Printed: the best of each side, the
-CPUs it used (ours: its threads; RLlib: one per env runner plus the driver's learner, or one
-with 0 runners) and each RLlib run's ratio to ours per CPU.
+evaluation left out, as they do not grow with the run). Printed: the best of each side and
+each RLlib run's ratio to ours. Every run has the whole machine: our trainer its torch
+threads on every core, RLlib its env runners (0: sampling in the driver) and the driver's
+learner, one after the other.
 
 With ``--address`` the RLlib runs join that Ray cluster (for a local 2-node Ray:
 ``ray start --head --num-cpus 2`` and ``ray start --address 127.0.0.1:6379 --num-cpus 2``)
@@ -24,6 +25,7 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import os
 import subprocess
 import sys
 import tempfile
@@ -79,26 +81,27 @@ def main() -> int:
     p.add_argument("--skip-ours", action="store_true", help="RLlib runs only")
     args = p.parse_args()
     best: dict[str, float] = {}
-    cpus: dict[str, int] = {}
     for r in range(args.repeats):
         if not args.skip_ours:
             v = ours(args.steps, args.threads)
             key = f"ours ({args.threads} threads)"
-            best[key], cpus[key] = max(best.get(key, 0.0), v), args.threads
+            best[key] = max(best.get(key, 0.0), v)
             print(f"repeat {r}: {key}: {v:,.0f} agent steps/s", flush=True)
         for api in args.apis:
             for n in args.runners:
                 v, ret = rllib(args.steps, api, n, args.address)
                 key = f"rllib {api}, {n} env runners"
-                best[key], cpus[key] = max(best.get(key, 0.0), v), n + 1 if n else 1
+                best[key] = max(best.get(key, 0.0), v)
                 print(f"repeat {r}: {key}: {v:,.0f} agent steps/s (last return {ret})",
                       flush=True)
     base = next((k for k in best if k.startswith("ours")), None)
-    print("\n| trainer | CPUs | agent steps/s (best) | per CPU | per CPU vs ours |")
-    print("|---|---:|---:|---:|---:|")
+    print(f"\nEvery run had the whole machine ({os.cpu_count()} CPUs): ratios are per "
+          "machine, and so per core.")
+    print("| trainer | agent steps/s (best) | vs ours |")
+    print("|---|---:|---:|")
     for key, v in best.items():
-        ratio = "" if base is None else f"{(v / cpus[key]) / (best[base] / cpus[base]):.2f}"
-        print(f"| {key} | {cpus[key]} | {v:,.0f} | {v / cpus[key]:,.0f} | {ratio} |")
+        ratio = "" if base is None else f"{v / best[base]:.2f}"
+        print(f"| {key} | {v:,.0f} | {ratio} |")
     return 0
 
 

@@ -268,6 +268,10 @@ def progress_row(it: int, result: dict, seconds: float, module_id: str = MODULE_
         "episode_len_mean": _get(result, "env_runners", "episode_len_mean"),
         **{k: _get(learner, k) for k in ("policy_loss", "vf_loss", "entropy", "mean_kl_loss",
                                           "vf_explained_var")},
+        # RLlib's smoothed seconds per iteration: sampling (the runners, in parallel) and
+        # the learner's update, which the iteration runs one after the other
+        "sample_s": _get(result, "timers", "env_runner_sampling_timer"),
+        "learn_s": _get(result, "timers", "learner_update_timer"),
     }  # fmt: skip
 
 
