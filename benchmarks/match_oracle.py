@@ -3,9 +3,11 @@ every co-player's true w.
 
     python benchmarks/match_oracle.py --lineup random --seeds 0 1 2 3 4
     python benchmarks/match_oracle.py --lineup teams --seeds 0 1 2 3 4
+    python benchmarks/match_oracle.py --population spread --lineup random --seeds 0 1 2
 
-For each seed the paper's two clusters (``irl.experiments.matches``' derk population) play
-64 matches per player in the lineup asked for, every unit the shipped policy at its player's
+For each seed the players of ``--population`` (``irl.experiments.matches``' populations:
+``derk``, the paper's two clusters, or ``spread``, uniform over [0, 1]) play 64 matches per
+player in the lineup asked for, every unit the shipped policy at its player's
 w (the players are the policy the IRL uses). They are inferred by ``irl.match_model.
 infer_matches`` (its defaults) and by oracles whose co-players are the players' true weights:
 
@@ -57,15 +59,16 @@ def known(w: np.ndarray) -> Posterior:
                      players=np.arange(n))  # fmt: skip
 
 
-def run_seed(policy: ContextualPolicy, lineup: str, seed: int, matches: int) -> dict:
+def run_seed(policy: ContextualPolicy, population: str, lineup: str, seed: int, matches: int
+             ) -> dict:
     factory = env_factory_from_config({"env": "VectorArena",
                                        **policy_arena_config(policy).to_dict()})
-    w, _ = sample_weights(POPULATIONS["derk"], 2, seed)
+    w, _ = sample_weights(POPULATIONS[population], 2, seed)
     ids = np.arange(len(w))
     demos = play_matches(policy, factory, deal(ids, matches, lineup, seed),
                          {int(u): w[u] for u in ids}, seed=seed)  # fmt: skip
     config = MatchConfig(seed=seed)
-    out: dict = {"seed": seed, "lineup": lineup}
+    out: dict = {"population": population, "seed": seed, "lineup": lineup}
     t0 = time.perf_counter()
     res = infer_matches(demos, policy, factory, config, progress=False)
     out["match_model"] = {**scores(res.posterior, w), "seconds": time.perf_counter() - t0}
@@ -91,6 +94,7 @@ def run_seed(policy: ContextualPolicy, lineup: str, seed: int, matches: int) -> 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--population", choices=tuple(POPULATIONS), default="derk")
     p.add_argument("--lineup", choices=("random", "teams"), default="random")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     p.add_argument("--matches", type=int, default=64, help="matches every player plays")
@@ -99,9 +103,9 @@ def main() -> int:
     policy = ContextualPolicy.load(DEFAULT_POLICY)
     rows = []
     for seed in args.seeds:
-        rows.append(run_seed(policy, args.lineup, seed, args.matches))
+        rows.append(run_seed(policy, args.population, args.lineup, seed, args.matches))
         print(json.dumps(rows[-1]), flush=True)
-    for model in [k for k in rows[0] if k not in ("seed", "lineup")]:
+    for model in [k for k in rows[0] if k not in ("population", "seed", "lineup")]:
         cells = []
         for metric in ("rho", "mae", "coverage", "width", "seconds"):
             v = np.array([r[model][metric] for r in rows])

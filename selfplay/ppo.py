@@ -50,7 +50,7 @@ from selfplay.ppo_config import PRESETS, PPOConfig
 __all__ = ["PRESETS", "PPOConfig", "PPOTrainer"]
 
 
-def _adam(params: Any, lr: float, eps: float) -> torch.optim.Adam:
+def fused_adam(params: Any, lr: float, eps: float) -> torch.optim.Adam:
     """Adam, fused into one kernel where this torch has the CPU kernel (2.4+): 3x faster
     per step than the per-parameter loop on our small networks."""
     params = list(params)
@@ -119,8 +119,8 @@ class PPOTrainer:
         self.rollout = Rollout(env, [(self.opponent_rows, opponent)], caller_rows=self.learner_rows)
         self.generator = torch.Generator().manual_seed(int(seed))
         c = config
-        self.actor_opt = _adam(policy.actor_parameters(), c.actor_lr, c.adam_eps)
-        self.critic_opt = _adam(policy.critic.parameters(), c.critic_lr, c.adam_eps)
+        self.actor_opt = fused_adam(policy.actor_parameters(), c.actor_lr, c.adam_eps)
+        self.critic_opt = fused_adam(policy.critic.parameters(), c.critic_lr, c.adam_eps)
         self.steps_per_update = c.rollout_steps * self.learner_rows.size
         self.reward_scale = RewardScale(rows.size, c.gamma) if c.norm_reward else None
         self.num_updates = max(1, math.ceil(c.total_steps / self.steps_per_update))

@@ -130,6 +130,7 @@ class ContextualRLModule(TorchRLModule, ValueFunctionAPI):
         cfg = self.model_config or {}
         k = int(cfg["num_subrewards"])
         nvec = [int(n) for n in self.action_space.nvec]
+        self.nvec = nvec
         space = self.observation_space
         if isinstance(space, gym.spaces.Dict):
             size = int(space["observations"].shape[0])
@@ -144,7 +145,8 @@ class ContextualRLModule(TorchRLModule, ValueFunctionAPI):
         grid = (len(nvec), max(nvec))
         self.action_dist_cls = GridMultiCategorical.get_partial_dist_cls(grid=grid)
 
-    def _split(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, ...]:
+    def split_batch(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, ...]:
+        """(obs, w, mask as bool) of a batch's observations, a Dict or flat rows."""
         obs = batch[Columns.OBS]
         if isinstance(obs, Mapping):
             x, mask = obs["observations"].float(), obs["action_mask"]
@@ -153,11 +155,11 @@ class ContextualRLModule(TorchRLModule, ValueFunctionAPI):
         return x[..., :self.obs_size], x[..., self.obs_size:], mask > 0.5
 
     def _forward(self, batch: dict[str, Any], **kwargs: Any) -> dict[str, Any]:
-        s, w, mask = self._split(batch)
+        s, w, mask = self.split_batch(batch)
         return {Columns.ACTION_DIST_INPUTS: self.net.grid_log_probs(s, w, mask).flatten(-2)}
 
     def compute_values(self, batch: dict[str, Any], embeddings: Any = None) -> torch.Tensor:
-        s, w, _ = self._split(batch)
+        s, w, _ = self.split_batch(batch)
         return self.net.get_value(s, w)
 
 

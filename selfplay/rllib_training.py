@@ -99,11 +99,18 @@ class RLlibConfig:
     4800 = 32 episodes of 150 steps."""
     minibatch: int = 4096
     """Agent steps per PPO minibatch (RLlib requires it <= train_batch)."""
-    epochs: int = 10
-    """PPO passes over each iteration's batch."""
+    epochs: int = 20
+    """PPO passes over each iteration's batch (our recipe's 20)."""
     lr: float = 0.003
-    """Adam learning rate (actor and critic share RLlib's one optimizer; our derk preset has
-    0.003 for the actor, 0.005 for the critic)."""
+    """The actor's Adam learning rate (our derk preset's)."""
+    critic_lr: float = 0.005
+    """The critic's Adam learning rate (our derk preset's): actor and critic have optimisers
+    of their own, clipped apart (selfplay.rllib_learner)."""
+    adam_eps: float = 1e-5
+    """Adam's epsilon (CleanRL's and our trainer's)."""
+    norm_adv_per_context: bool = True
+    """Normalise advantages within each context archetype (argmax of w) per minibatch, as
+    our recipe does (false: RLlib's normalisation over the whole batch)."""
     gamma: float = 0.99
     """Discount factor (Table 1, Derk)."""
     gae_lambda: float = 0.95
@@ -137,7 +144,7 @@ class RLlibConfig:
                              f"({self.train_batch})")
         if self.num_cpus is not None:
             positive_int("RLlibConfig", "num_cpus", self.num_cpus)
-        for name in ("lr", "clip", "grad_clip"):
+        for name in ("lr", "critic_lr", "adam_eps", "clip", "grad_clip"):
             positive_number("RLlibConfig", name, getattr(self, name))
         for name in ("entropy", "value_coef"):
             positive_number("RLlibConfig", name, getattr(self, name), allow_zero=True)
@@ -163,7 +170,8 @@ class RLlibConfig:
         return PPOConfig(total_steps=max(1, env_steps), num_epochs=self.epochs,
                          batch_size=self.minibatch, clip_coef=self.clip,
                          value_coef=self.value_coef, entropy_coef=self.entropy,
-                         actor_lr=self.lr, critic_lr=self.lr, gamma=self.gamma,
+                         actor_lr=self.lr, critic_lr=self.critic_lr, gamma=self.gamma,
+                         adam_eps=self.adam_eps, norm_adv_per_context=self.norm_adv_per_context,
                          gae_lambda=self.gae_lambda, max_grad_norm=self.grad_clip,
                          hidden_sizes=self.hidden, preset="rllib")  # fmt: skip
 
@@ -208,8 +216,12 @@ def algorithm_config(config: RLlibConfig) -> Any:
                 .rl_module(rl_module_spec=MultiRLModuleSpec(
                     rl_module_specs={MODULE_ID: spec})))
         batch = config.train_batch
+    from selfplay.rllib_learner import ContextualPPOLearner, learner_settings
+
     return (
-        algo.learners(num_learners=0)
+        algo.learners(num_learners=0, learner_class=ContextualPPOLearner,
+                      learner_config_dict=learner_settings(config.critic_lr, config.adam_eps,
+                                                           config.norm_adv_per_context))
         .training(train_batch_size_per_learner=batch,
                   minibatch_size=config.minibatch, num_epochs=config.epochs, lr=config.lr,
                   gamma=config.gamma, lambda_=config.gae_lambda, clip_param=config.clip,

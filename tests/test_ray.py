@@ -188,3 +188,29 @@ def test_grid_distribution_scores_and_samples_like_per_component_categoricals() 
         torch.testing.assert_close(freq, parts[c].probs, atol=0.04, rtol=0)
     greedy = dist.to_deterministic().sample()
     torch.testing.assert_close(greedy, torch.stack([p.probs.argmax(-1) for p in parts], -1))
+
+
+def test_rllib_learner_has_our_recipes_two_optimisers(local_ray) -> None:
+    from selfplay.rllib_training import RLlibConfig, algorithm_config
+
+    config = RLlibConfig(out="unused", env_runners=0, envs_per_runner=1, train_batch=150,
+                         minibatch=150, epochs=1, lr=0.003, critic_lr=0.005,
+                         subrewards=("damage_to_units", "hp_healed"))  # fmt: skip
+    algo = algorithm_config(config).build_algo()
+    try:
+        learner = algo.learner_group._learner
+        module = learner.module[config.module_id]
+        before = {k: v.clone() for k, v in module.net.state_dict().items()}
+        optimisers = dict(learner.get_optimizers_for_module(config.module_id))
+        assert set(optimisers) == {"actor", "critic"}
+        assert optimisers["actor"].param_groups[0]["lr"] == pytest.approx(0.003)
+        assert optimisers["critic"].param_groups[0]["lr"] == pytest.approx(0.005)
+        actor = {id(p) for p in module.net.actor_parameters()}
+        assert {id(p) for p in optimisers["actor"].param_groups[0]["params"]} == actor
+        assert not actor & {id(p) for p in optimisers["critic"].param_groups[0]["params"]}
+        algo.train()
+        after = module.net.state_dict()
+        assert any(not torch.equal(before[k], after[k]) for k in after if k.startswith("actor"))
+        assert any(not torch.equal(before[k], after[k]) for k in after if k.startswith("critic"))
+    finally:
+        algo.stop()
