@@ -5,9 +5,12 @@
 trains in the default game (sub-rewards damage_to_units,hp_healed; ``--arena paper`` for the
 paper's literal dmg,heal).
 
-The RLlib analogue of ``python -m selfplay.train --mode shared``: one network shared by all
-six units (parameter sharing), each unit drawing its w per episode (``--context``), the
-arena played by ``--env-runners`` Ray workers. On a cluster, start Ray on every machine
+The RLlib analogue of ``python -m selfplay.train --mode shared``, with its recipe (our
+actor and critic optimisers, advantages normalised per context, 32 arenas and 20 epochs per
+update): one network shared by all six units (parameter sharing), each unit drawing its w
+per episode (``--context``), the arena played by ``--env-runners`` Ray workers, every unit a
+row of one vector env (``--api vector``, the default) or agent by agent through PettingZoo
+(``--api multi_agent``). On a cluster, start Ray on every machine
 (``ray start --head`` on one, ``ray start --address=HEAD_IP:6379`` on the others, each with
 ``pip install 'crlirl[ray]'``) and pass ``--address auto`` on the head.
 
