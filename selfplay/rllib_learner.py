@@ -46,7 +46,7 @@ def learner_settings(critic_lr: float, adam_eps: float, norm_adv_per_context: bo
 
 class ContextualPPOLearner(PPOTorchLearner):
     """RLlib's PPO loss on a :class:`selfplay.rllib_module.ContextualRLModule` with our
-    recipe's optimisers, row mask and advantage normalisation (module docstring)."""
+    recipe's optimisers and advantage normalisation (module docstring)."""
 
     def configure_optimizers_for_module(self, module_id: str, config: Any = None) -> None:
         net = self._module[module_id].net

@@ -195,15 +195,14 @@ def algorithm_config(config: RLlibConfig) -> Any:
     if config.api == "vector":  # one row per unit: RLlib counts agent steps as env steps
         from selfplay.rllib_vector_env import register_vector
 
-        rows = U
         algo = (algo.environment(register_vector(), env_config=env_config,
                                  disable_env_checking=True, normalize_actions=False)
                 .env_runners(num_env_runners=config.env_runners,
-                             num_envs_per_env_runner=rows * config.envs_per_runner,
+                             num_envs_per_env_runner=U * config.envs_per_runner,
                              gym_env_vectorize_mode="vector_entry_point",
                              rollout_fragment_length="auto")
                 .rl_module(rl_module_spec=spec))
-        batch = rows * config.train_batch
+        batch = U * config.train_batch
     else:
         register()
         algo = (algo.environment(ENV_NAME, env_config=env_config, disable_env_checking=True,
