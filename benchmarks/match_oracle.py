@@ -109,7 +109,7 @@ def main() -> int:
         cells = []
         for metric in ("rho", "mae", "coverage", "width", "seconds"):
             v = np.array([r[model][metric] for r in rows])
-            sd = v.std(ddof=1) if len(v) > 1 else 0.0
+            sd = v.std()  # as the experiments' tables (irl.experiments.tables)
             cells.append(f"{metric} {v.mean():.3f} +- {sd:.3f}")
         print(f"{model}: " + ", ".join(cells))
     return 0

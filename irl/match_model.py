@@ -90,6 +90,9 @@ class MatchConfig:
     damping: float = 0.0
     """Share of the last iteration's teammate mixture kept at each iteration
     (:func:`infer_with_teammates`)."""
+    teammate_slices: bool = True
+    """Read a log that names every teammate against its teammates' estimates (the five
+    slices); False: mean-field rounds for every log."""
 
     def __post_init__(self) -> None:
         if self.rounds < 1 or not self.tol > 0:
@@ -153,8 +156,8 @@ def _iterate(demos: Trajectories, policy: PolicyLike, env_factory: EnvFactory,
                                  progress, label="round 0", worlds=worlds, pool=pool)  # fmt: skip
     post = infer(model)
     models, moves = [model], []
-    if worlds is None and len(demos.subreward_names) == 2 and demos.lineup.shape[1] == UNITS \
-            and _teammates_are_players(demos):  # fmt: skip
+    if config.teammate_slices and worlds is None and len(demos.subreward_names) == 2 \
+            and demos.lineup.shape[1] == UNITS and _teammates_are_players(demos):  # fmt: skip
         slices = teammate_slices(policy, env_factory, config.design, post, config.seed,
                                  progress, pool=pool)  # fmt: skip
         models += slices

@@ -170,6 +170,11 @@ def test_infer_matches_end_to_end(game) -> None:
     assert damped.mean.shape == post.mean.shape
     with pytest.raises(ValueError, match="damping"):
         infer_with_teammates(log, slices, first, config.amortised, damping=1.0)
+    # Without the slices the same log gets mean-field rounds, round 0 the same model.
+    rounds = infer_matches(log, policy, factory, replace(config, teammate_slices=False,
+                                                         rounds=2, tol=1e-12), progress=False)
+    assert len(rounds.models) == 2 and "mean field, 2 rounds" in rounds.posterior.notes[-1]
+    np.testing.assert_array_equal(rounds.models[0].returns, result.models[0].returns)
 
 
 def test_infer_cli_match_model(game, tmp_path) -> None:
