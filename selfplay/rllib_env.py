@@ -39,6 +39,17 @@ ENV_NAME = "crlirl_contextual_arena"
 """The name :func:`register` gives the env in Ray's registry."""
 
 
+def agent_observation_space(k: int) -> spaces.Dict:
+    """What every agent sees: ``"observations"`` = concat(obs, w) (64 + K) and its flat
+    ``"action_mask"`` (27, 1 = allowed)."""
+    low = np.concatenate([OBS_LOW, np.zeros(k, np.float32)])
+    high = np.concatenate([OBS_HIGH, np.ones(k, np.float32)])
+    return spaces.Dict({
+        "observations": spaces.Box(low, high, dtype=np.float32),
+        "action_mask": spaces.Box(0.0, 1.0, (int(ACTION_NVEC.sum()),), dtype=np.float32),
+    })
+
+
 class ContextualArenaEnv(ParallelEnv):
     """The battle arena with a fresh context w per unit and episode (see the module doc).
 
@@ -74,13 +85,7 @@ class ContextualArenaEnv(ParallelEnv):
 
     @functools.cache  # noqa: B019 - PettingZoo wants the same object back
     def observation_space(self, agent: str) -> spaces.Dict:
-        low = np.concatenate([OBS_LOW, np.zeros(self.k, np.float32)])
-        high = np.concatenate([OBS_HIGH, np.ones(self.k, np.float32)])
-        n = int(ACTION_NVEC.sum())
-        return spaces.Dict({
-            "observations": spaces.Box(low, high, dtype=np.float32),
-            "action_mask": spaces.Box(0.0, 1.0, (n,), dtype=np.float32),
-        })
+        return agent_observation_space(self.k)
 
     @functools.cache  # noqa: B019
     def action_space(self, agent: str) -> spaces.MultiDiscrete:

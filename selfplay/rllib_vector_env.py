@@ -40,9 +40,9 @@ from arena.actions import ACTION_NVEC
 from arena.config import ArenaConfig
 from arena.core import VectorArena
 from arena.layout import U
-from arena.observe import OBS_HIGH, OBS_LOW
 from selfplay.context import ContextSampler, context_sampler
 from selfplay.ray_import import require_ray
+from selfplay.rllib_env import agent_observation_space
 
 VECTOR_ENV_NAME = "crlirl_contextual_arena_vector"
 """The name :func:`register_vector` gives the env in Ray's registry."""
@@ -51,10 +51,11 @@ VECTOR_ENV_NAME = "crlirl_contextual_arena_vector"
 def row_spaces(k: int) -> tuple[spaces.Box, spaces.MultiDiscrete]:
     """One row's observation, concat(obs, w, action mask) (64 + K + 27 floats, the mask 1
     where allowed), and action space. The PettingZoo route's agents see the same numbers as
-    a Dict; one flat array per step is what RLlib's runner splits into rows cheaply."""
-    n = int(ACTION_NVEC.sum())
-    low = np.concatenate([OBS_LOW, np.zeros(k + n, np.float32)])
-    high = np.concatenate([OBS_HIGH, np.ones(k + n, np.float32)])
+    a Dict (:func:`selfplay.rllib_env.agent_observation_space`); one flat array per step is
+    what RLlib's runner splits into rows cheaply."""
+    agent = agent_observation_space(k)
+    parts = (agent["observations"], agent["action_mask"])
+    low, high = (np.concatenate([getattr(p, end) for p in parts]) for end in ("low", "high"))
     return spaces.Box(low, high, dtype=np.float32), spaces.MultiDiscrete(ACTION_NVEC)
 
 
