@@ -35,6 +35,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from arena.mo_array_envs import ARRAY_ENVS, array_env_for
 from arena.protocol import AUTORESET_MODE, ActionBox, StepBatch, check_simplex
 
 
@@ -169,6 +170,9 @@ class EnvCopies:
     def close(self) -> None:
         for e in self.envs:
             e.close()
+        vector = getattr(self, "_vector", None)
+        if vector is not None:
+            vector.close()
 
 
 class MOGymnasiumBatch(EnvCopies):
@@ -182,18 +186,41 @@ class MOGymnasiumBatch(EnvCopies):
         max_episode_steps: the time limit (default: the env's registered one, else 1000).
         seed: seeds the first ``reset()`` when it is given none.
         scale_observations: map Box observations with finite bounds to [-1, 1].
+        vectorization: ``"auto"`` steps the copies as arrays where the id's env has an
+            array-stepping twin (:mod:`arena.mo_array_envs`: the same episodes bit for bit,
+            many times faster) and one by one otherwise; ``"sync"`` always one by one
+            (each copy its own env object, as ``gymnasium.vector.SyncVectorEnv``);
+            ``"array"`` insists on the twin.
         env_kwargs: passed to ``make`` / ``env_fn``.
     """
 
     def __init__(self, env_id: str | None = None, num_envs: int = 1, *, env_fn=None,
                  max_episode_steps: int | None = None, seed: int | None = None,
-                 scale_observations: bool = True, **env_kwargs: Any) -> None:
+                 scale_observations: bool = True, vectorization: str = "auto",
+                 **env_kwargs: Any) -> None:
         if (env_id is None) == (env_fn is None):
             raise ValueError("give exactly one of env_id (an MO-Gymnasium id) and env_fn")
         if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) \
                 or num_envs < 1:
             raise ValueError(f"num_envs: expected a positive integer, got {num_envs!r}")
-        if env_fn is None:
+        if vectorization not in ("auto", "sync", "array"):
+            raise ValueError(f"vectorization: expected 'auto', 'sync' or 'array', got "
+                             f"{vectorization!r}")
+        self.envs: list[Any] = []
+        self._vector: Any = None
+        array_env = None
+        if env_fn is None and vectorization != "sync":
+            _mo_gymnasium()  # registers the ids
+            array_env = array_env_for(env_id)
+        if vectorization == "array" and array_env is None:
+            raise ValueError(f"vectorization='array': {env_id or 'env_fn'} has no array-"
+                             f"stepping env (arena.mo_array_envs has {sorted(ARRAY_ENVS)})")
+        if array_env is not None:
+            spec = gym.spec(env_id)
+            limit = max_episode_steps or spec.max_episode_steps or 1000
+            self._vector = array_env(int(num_envs), int(limit),
+                                     **{**spec.kwargs, **env_kwargs})
+        elif env_fn is None:
             make = _mo_gymnasium().make
             kw = dict(env_kwargs)
             if max_episode_steps is not None:
@@ -208,24 +235,32 @@ class MOGymnasiumBatch(EnvCopies):
             if max_episode_steps is not None:
                 self.envs = [gym.wrappers.TimeLimit(e, int(max_episode_steps))
                              for e in self.envs]
-        first = self.envs[0]
-        spec = getattr(first, "spec", None)
-        limit = max_episode_steps or getattr(spec, "max_episode_steps", None)
-        name = env_id or getattr(spec, "id", None) or type(first.unwrapped).__name__
+        if self._vector is not None:
+            v = self._vector
+            limit, name, reward_space = v.max_episode_steps, env_id, v.single_reward_space
+            self.single_observation_space = v.single_observation_space
+            self.single_action_space = v.single_action_space
+        else:
+            first = self.envs[0]
+            spec = getattr(first, "spec", None)
+            limit = max_episode_steps or getattr(spec, "max_episode_steps", None)
+            name = env_id or getattr(spec, "id", None) or type(first.unwrapped).__name__
+            reward_space = getattr(first.unwrapped, "reward_space", None)
+            self.single_observation_space = first.observation_space
+            self.single_action_space = first.action_space
         self.config = MOGymnasiumConfig(str(name), int(limit or 1000), dict(env_kwargs),
                                         bool(scale_observations))
-        reward_space = getattr(first.unwrapped, "reward_space", None)
         if not isinstance(reward_space, spaces.Box) or len(reward_space.shape) != 1:
             raise ValueError(f"{name}: expected a vector reward with a 1-D Box "
                              f"unwrapped.reward_space, got {reward_space!r}")
-        self.action_nvec, self._action_start, self.action_box = action_spec(
-            first.action_space)
-        self._discrete = isinstance(first.action_space, spaces.Discrete)
-        self._action_dtype = first.action_space.dtype
-        self._flat, d = observation_transform(first.observation_space, scale_observations)
+        action_space = self.single_action_space
+        self.action_nvec, self._action_start, self.action_box = action_spec(action_space)
+        self._discrete = isinstance(action_space, spaces.Discrete)
+        self._action_dtype = action_space.dtype
+        space = self.single_observation_space
+        self._flat, d = observation_transform(space, scale_observations)
         # A 1-D Box observation (most envs) is scaled for all copies at once after the step
         # loop, the same elementwise arithmetic as ``_flat`` row by row.
-        space = first.observation_space
         self._box_scale: tuple[np.ndarray, np.ndarray] | None = None
         if isinstance(space, spaces.Box) and len(space.shape) == 1:
             self._box_scale = box_scale(space, scale_observations)
@@ -250,6 +285,10 @@ class MOGymnasiumBatch(EnvCopies):
         if seed is None and not self._started and self._seed is not None:
             seed = self._seed
         seeds = copy_seeds(seed, self.num_slots)
+        if self._vector is not None:
+            self._obs[:] = self._transform(self._vector.reset(seed=seeds)[0])
+            self._started = True
+            return self._obs.copy()
         for i, (e, s) in enumerate(zip(self.envs, seeds, strict=True)):
             obs, _ = e.reset(seed=s)
             self._obs[i] = self._flat(obs)
@@ -262,6 +301,33 @@ class MOGymnasiumBatch(EnvCopies):
         n = self.num_agents
         a = checked_actions(np.asarray(actions), n, self.action_nvec, self._action_start,
                             self.action_box, self._action_dtype)
+        if self._vector is not None:
+            phi, term, trunc, final = self._step_arrays(a)
+            start = term | trunc
+        else:
+            phi, term, trunc, start, final = self._step_copies(a)
+        rewards = np.einsum("nk,nk->n", phi.astype(np.float64), self.weights).astype(np.float32)
+        return StepBatch(obs=self._obs.copy(), subrewards=phi, rewards=rewards,
+                         terminated=term, truncated=trunc, active=np.ones(n, bool),
+                         episode_start=start, action_mask=self.action_mask(), final_obs=final)
+
+    def _step_arrays(self, a: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """One step of the array-stepping twin: (phi, terminated, truncated, final_obs)."""
+        obs, r, term, trunc, info = self._vector.step(a[:, 0] if self._discrete else a)
+        self._obs[:] = self._transform(obs)
+        final = None
+        if "final_obs" in info:
+            rows = np.flatnonzero(info["_final_obs"])
+            final = self._obs.copy()
+            final[rows] = self._transform(np.stack(info["final_obs"][rows]))
+        return (np.asarray(r, np.float32), np.asarray(term, bool), np.asarray(trunc, bool),
+                final)
+
+    def _step_copies(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                     np.ndarray, np.ndarray | None]:
+        """One step of every copy in turn: (phi, terminated, truncated, start, final_obs)."""
+        n = self.num_agents
         k = len(self.subreward_names)
         phi = np.zeros((n, k), np.float32)
         term = np.zeros(n, bool)
@@ -287,10 +353,7 @@ class MOGymnasiumBatch(EnvCopies):
             final = self._obs.copy()
             rows = list(last)
             final[rows] = self._transform([last[i] for i in rows])
-        rewards = np.einsum("nk,nk->n", phi.astype(np.float64), self.weights).astype(np.float32)
-        return StepBatch(obs=self._obs.copy(), subrewards=phi, rewards=rewards,
-                         terminated=term, truncated=trunc, active=np.ones(n, bool),
-                         episode_start=start, action_mask=self.action_mask(), final_obs=final)
+        return phi, term, trunc, start, final
 
     def _transform(self, raw: Any) -> np.ndarray:
         """Observations of some copies (an array of 1-D Box observations, or a list of any

@@ -209,9 +209,8 @@ def _mo_game(env: gym.Env, scale: bool, env_kwargs: dict[str, Any]) -> tuple[Gam
     adapter = MOGymnasiumBatch(spec.id, 1, max_episode_steps=spec.max_episode_steps,
                                scale_observations=scale, **env_kwargs)
     try:
-        twin = adapter.envs[0]
-        if twin.observation_space != env.observation_space \
-                or twin.action_space != env.action_space:  # fmt: skip
+        if adapter.single_observation_space != env.observation_space \
+                or adapter.single_action_space != env.action_space:  # fmt: skip
             raise ValueError(f"{spec.id}: the env differs from mo_gymnasium.make({spec.id!r}, "
                              f"**{env_kwargs}) (spaces); pass the env_kwargs it was made with")
         box = adapter.action_box
