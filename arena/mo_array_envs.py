@@ -7,7 +7,8 @@ Gymnasium's same-step autoreset (``final_obs`` in the infos, as ``SyncVectorEnv`
 mode) that step every copy at once, with the float operations of MO-Gymnasium's own env in
 the same order and precision, so every copy's episode equals the per-copy env's bit for bit
 (``tests/test_mo_array_envs.py`` holds them to it). :class:`arena.mo_gymnasium_env.
-MOGymnasiumBatch` picks one up for an id whose entry point is in :data:`ARRAY_ENVS`.
+MOGymnasiumBatch` steps an env as arrays when its id or its registration's entry point is
+in :data:`ARRAY_ENVS`; :func:`register_array_env` adds one of your own.
 
 A copy is seeded as ``env.reset(seed=s)`` seeds the env (its own ``np_random``), so a
 slot's episodes depend on its own seed only, as with the per-copy loop.
@@ -219,7 +220,7 @@ class MOContinuousMountainCarArrays(_MountainCarArrays):
         return terminated
 
 
-# entry point of an MO-Gymnasium registration -> its array-stepping vector env
+# an env id, or the entry point of a registration -> its array-stepping vector env
 ARRAY_ENVS: dict[str, type[VectorEnv]] = {
     "mo_gymnasium.envs.mountain_car.mountain_car:MOMountainCar": MOMountainCarArrays,
     "mo_gymnasium.envs.continuous_mountain_car.continuous_mountain_car:"
@@ -227,10 +228,34 @@ ARRAY_ENVS: dict[str, type[VectorEnv]] = {
 }
 
 
+def register_array_env(key: str, cls: type[VectorEnv]) -> None:
+    """Make ``MOGymnasiumBatch`` step an env of your own as arrays: ``key`` is a registered
+    env id, or an entry point (``"package.module:Class"``) that covers every id registered
+    with it; ``cls(num_envs, max_episode_steps, **env_kwargs)`` is a Gymnasium vector env
+    with ``metadata["autoreset_mode"] = AutoresetMode.SAME_STEP`` (``final_obs`` and
+    ``_final_obs`` in the infos of a step that ends episodes), ``single_observation_space``,
+    ``single_action_space``, ``single_reward_space`` (one copy's 1-D Box of sub-rewards),
+    ``max_episode_steps``, ``reset(seed=[one int or None per copy])`` and ``step(actions)``
+    taking (num_envs,) integers for a Discrete action or (num_envs, d) floats for a Box, and
+    returning rewards of shape (num_envs, K). Hold it to the per-copy env bit for bit, as
+    ``tests/test_mo_array_envs.py`` does the mountain cars: checkpoints and demonstrations
+    do not record which way an env was stepped."""
+    if not isinstance(key, str) or not key:
+        raise ValueError(f"key: expected an env id or an entry point, got {key!r}")
+    if not (isinstance(cls, type) and issubclass(cls, VectorEnv)):
+        raise ValueError(f"cls: expected a gymnasium.vector.VectorEnv subclass, got {cls!r}")
+    if cls.metadata.get("autoreset_mode") != AutoresetMode.SAME_STEP:
+        raise ValueError(f"{cls.__name__}: expected metadata['autoreset_mode'] = "
+                         f"AutoresetMode.SAME_STEP, got {cls.metadata.get('autoreset_mode')!r}")
+    ARRAY_ENVS[key] = cls
+
+
 def array_env_for(env_id: str) -> type[VectorEnv] | None:
-    """The array-stepping vector env of a registered id, or None if it has none."""
+    """The array-stepping vector env of a registered id (by its id, else by its entry
+    point), or None if it has none."""
     from gymnasium.envs.registration import registry
 
-    spec = registry.get(env_id)
-    entry = getattr(spec, "entry_point", None)
+    if env_id in ARRAY_ENVS:
+        return ARRAY_ENVS[env_id]
+    entry = getattr(registry.get(env_id), "entry_point", None)
     return ARRAY_ENVS.get(entry) if isinstance(entry, str) else None

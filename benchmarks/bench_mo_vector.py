@@ -15,6 +15,10 @@ whose env :mod:`arena.mo_array_envs` steps as arrays), times, alternately with
 Every figure is the best of ``--repeats``; the ratio is sync / array. The returns of the
 response models and the recovered weights must be equal both ways (printed): the stepping
 changed, the episodes did not.
+
+``--async-envs ID ...`` also times MO-Gymnasium's own vector envs on those ids, the
+per-copy loop (``MOSyncVectorEnv``) against a process per copy (``MOAsyncVectorEnv``), for
+``--async-copies`` copies: does Gymnasium's async route pay off on this machine?
 """
 
 from __future__ import annotations
@@ -51,6 +55,25 @@ def step_us(factory, n: int, steps: int) -> float:
     return (time.perf_counter() - t0) / steps / n * 1e6
 
 
+def gymnasium_vector_us(env_id: str, n: int, steps: int) -> dict[str, float]:
+    """us per row-step of MO-Gymnasium's sync and async vector envs on ``n`` copies."""
+    import mo_gymnasium
+    from mo_gymnasium.wrappers.vector import MOAsyncVectorEnv, MOSyncVectorEnv
+
+    out = {}
+    for name, cls in (("sync", MOSyncVectorEnv), ("async", MOAsyncVectorEnv)):
+        env = cls([functools.partial(mo_gymnasium.make, env_id) for _ in range(n)])
+        env.reset(seed=0)
+        env.action_space.seed(0)
+        acts = [env.action_space.sample() for _ in range(steps)]
+        t0 = time.perf_counter()
+        for a in acts:
+            env.step(a)
+        out[name] = (time.perf_counter() - t0) / steps / n * 1e6
+        env.close()
+    return out
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -62,6 +85,8 @@ def main() -> int:
     p.add_argument("--users", type=int, default=40)
     p.add_argument("--iterations", type=int, default=5)
     p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--async-envs", nargs="*", default=[], metavar="ID")
+    p.add_argument("--async-copies", type=int, default=8)
     args = p.parse_args()
     torch.set_num_threads(1)
     policy = ContextualPolicy.load(args.policy)
@@ -110,6 +135,11 @@ def main() -> int:
     same_model = np.array_equal(results["sync"][0], results["array"][0])
     same_w = np.array_equal(results["sync"][1], results["array"][1])
     print(f"  same response-model returns: {same_model}; same recovered weights: {same_w}")
+    for env_id in args.async_envs:
+        us = gymnasium_vector_us(env_id, args.async_copies, 300)
+        print(f"{env_id}, {args.async_copies} copies: MOSyncVectorEnv {us['sync']:.1f}, "
+              f"MOAsyncVectorEnv {us['async']:.1f} us per row-step (async / sync "
+              f"{us['async'] / us['sync']:.2f})")
     return 0 if same_model and same_w else 1
 
 

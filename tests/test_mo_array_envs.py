@@ -108,3 +108,33 @@ def test_array_env_refuses_bad_actions_and_arguments() -> None:
         MOMountainCarArrays(1, render_mode="human")
     with pytest.raises(ValueError, match="expected 2 seeds"):
         env.reset(seed=[1, 2, 3])
+
+
+def test_an_array_env_of_your_own_is_registered_by_id_or_entry_point() -> None:
+    import gymnasium as gym
+
+    from arena.mo_array_envs import ARRAY_ENVS, register_array_env
+
+    # a new id of MO-Gymnasium's mountain car is covered by its entry point ...
+    gym.register("CrlirlTestCar-v0", entry_point="mo_gymnasium.envs.mountain_car."
+                 "mountain_car:MOMountainCar", max_episode_steps=30)
+    assert MOGymnasiumBatch("CrlirlTestCar-v0", 2)._vector is not None
+    # ... and an id of another entry point by its id
+    gym.register("CrlirlTestTreasure-v0", entry_point="mo_gymnasium.envs.deep_sea_treasure."
+                 "deep_sea_treasure:DeepSeaTreasure", max_episode_steps=30)
+    assert MOGymnasiumBatch("CrlirlTestTreasure-v0", 2)._vector is None
+    try:
+        register_array_env("CrlirlTestTreasure-v0", MOMountainCarArrays)
+        assert MOGymnasiumBatch("CrlirlTestTreasure-v0", 2, vectorization="sync")._vector is None
+        assert isinstance(MOGymnasiumBatch("CrlirlTestTreasure-v0", 2)._vector,
+                          MOMountainCarArrays)
+    finally:
+        ARRAY_ENVS.pop("CrlirlTestTreasure-v0", None)
+    with pytest.raises(ValueError, match="VectorEnv subclass"):
+        register_array_env("x-v0", MOGymnasiumBatch)
+
+    class NextStep(MOMountainCarArrays):
+        metadata = {"autoreset_mode": gym.vector.AutoresetMode.NEXT_STEP}
+
+    with pytest.raises(ValueError, match="SAME_STEP"):
+        register_array_env("x-v0", NextStep)
