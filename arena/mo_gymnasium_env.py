@@ -22,6 +22,8 @@ Not supported (ValueError naming it): unbounded or multi-dimensional Box actions
 Tuple/Dict actions.
 Every action is always allowed (the mask is all True); rows never wait (``active`` is all
 True); a row's episode ends at the env's termination or its time limit (truncation).
+The copies are stepped one by one, or all at once as numpy arrays where
+:mod:`arena.mo_array_envs` has the env (the mountain cars; the same episodes bit for bit).
 MO-Gymnasium is imported in this module only: ``pip install 'crlirl[mo]'``.
 """
 
