@@ -57,10 +57,23 @@ class _MountainCarArrays(VectorEnv):
 
     def reset(self, *, seed: int | list[int | None] | None = None,
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
-        """Reset every copy; ``seed`` is one per copy (a list, None for "go on") or an int
-        ``s`` for seeds ``s, s + 1, ...`` (Gymnasium's vector convention)."""
+        """Reset every copy, or with ``options={"reset_mask": mask}`` (Gymnasium's option)
+        the copies where the (num_envs,) bool ``mask`` is True, the others playing on.
+        ``seed`` is one per copy (a list, None for "go on"; entries outside the mask are
+        ignored) or an int ``s`` for seeds ``s, s + 1, ...`` (Gymnasium's convention)."""
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
         if options:
-            raise ValueError(f"options: {type(self).__name__} takes none, got {options!r}")
+            raise ValueError(f"options: {type(self).__name__} takes only reset_mask, got "
+                             f"{options!r}")
+        if mask is None:
+            mask = np.ones(self.num_envs, bool)
+        elif not self._started:
+            raise RuntimeError("reset() every copy before resetting some (reset_mask)")
+        mask = np.asarray(mask)
+        if mask.shape != (self.num_envs,) or mask.dtype != bool:
+            raise ValueError(f"reset_mask: expected ({self.num_envs},) bools, got "
+                             f"{mask.dtype} of shape {mask.shape}")
         if seed is None:
             seeds: list[int | None] = [None] * self.num_envs
         elif isinstance(seed, int | np.integer) and not isinstance(seed, bool):
@@ -69,10 +82,11 @@ class _MountainCarArrays(VectorEnv):
             seeds = list(seed)
             if len(seeds) != self.num_envs:
                 raise ValueError(f"seed: expected {self.num_envs} seeds, got {len(seeds)}")
-        for i, s in enumerate(seeds):
-            if s is not None or self._rngs[i] is None:
-                self._rngs[i] = seeding.np_random(s)[0]
-        self._restart(np.arange(self.num_envs))
+        rows = np.flatnonzero(mask)
+        for i in rows:
+            if seeds[i] is not None or self._rngs[i] is None:
+                self._rngs[i] = seeding.np_random(seeds[i])[0]
+        self._restart(rows)
         self._started = True
         return self._observations(), {}
 

@@ -297,6 +297,34 @@ class MOGymnasiumBatch(EnvCopies):
         self._started = True
         return self._obs.copy()
 
+    def reset_slots(self, slots: np.ndarray, seeds: list[np.random.SeedSequence]
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """A new episode in copies ``slots`` only, copy ``slots[i]`` seeded by ``seeds[i]``
+        as ``reset`` seeds it (the same episode bit for bit), the others playing on; returns
+        their observations and action masks (:mod:`irl.episode_queue` refills a slot with
+        it the step its episode ends)."""
+        idx = np.asarray(slots, np.int64).reshape(-1)
+        if not self._started:
+            raise RuntimeError("call reset() before reset_slots()")
+        if idx.size and (idx.min() < 0 or idx.max() >= self.num_slots):
+            raise ValueError(f"slots: expected indices in [0, {self.num_slots}), got {idx}")
+        if len(seeds) != idx.size or not all(isinstance(q, np.random.SeedSequence)
+                                             for q in seeds):  # fmt: skip
+            raise ValueError(f"seeds: expected {idx.size} SeedSequences, one per slot")
+        ints = copy_seeds(list(seeds), idx.size)
+        if self._vector is not None:
+            mask = np.zeros(self.num_slots, bool)
+            mask[idx] = True
+            per_copy: list[int | None] = [None] * self.num_slots
+            for i, s in zip(idx.tolist(), ints, strict=True):
+                per_copy[i] = s
+            obs = self._vector.reset(seed=per_copy, options={"reset_mask": mask})[0]
+            self._obs[idx] = self._transform(obs[idx])
+        else:
+            for i, s in zip(idx.tolist(), ints, strict=True):
+                self._obs[i] = self._flat(self.envs[i].reset(seed=s)[0])
+        return self._obs[idx].copy(), self.action_mask()[idx]
+
     def step(self, actions: np.ndarray) -> StepBatch:
         if not self._started:
             raise RuntimeError("call reset() before step()")

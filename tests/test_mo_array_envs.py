@@ -138,3 +138,35 @@ def test_an_array_env_of_your_own_is_registered_by_id_or_entry_point() -> None:
 
     with pytest.raises(ValueError, match="SAME_STEP"):
         register_array_env("x-v0", NextStep)
+
+
+@pytest.mark.parametrize("env_id,vectorization", [("mo-mountaincar-v0", "array"),
+                                                  ("mo-mountaincarcontinuous-v0", "array"),
+                                                  ("mo-mountaincarcontinuous-v0", "sync")])
+def test_the_episode_queue_plays_the_fixed_batches_episodes(env_id: str,
+                                                            vectorization: str) -> None:
+    """reset_slots refills a copy with the next job's episode, seeded as reset seeds it, so a
+    response model's returns do not depend on the queue (irl.episode_queue)."""
+    import functools
+
+    from irl.response import DesignConfig
+    from irl.response.design import design_points
+    from irl.response.simulate import _jobs, _simulate_chunk, _simulate_queue
+    from selfplay.mo_training import new_policy
+
+    factory = functools.partial(MOGymnasiumBatch, env_id, max_episode_steps=90,
+                                vectorization=vectorization)
+    env = factory(1)
+    policy = new_policy(env, (16, 16), seed=0)
+    design = design_points(len(env.subreward_names), 3)
+    config = DesignConfig(grid=3, episodes=4, max_slots=5)
+    jobs = _jobs(list(range(len(design))), config)
+    queued, _ = _simulate_queue(policy, factory, None, design, config, jobs)
+    batched, _ = _simulate_chunk(policy, factory, None, design, config, jobs)
+    assert queued.shape == (len(jobs), len(env.subreward_names))
+    assert np.array_equal(queued, batched)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="one per slot"):
+        env.reset_slots(np.array([0]), [1])
+    with pytest.raises(ValueError, match=r"indices in \[0, 1\)"):
+        env.reset_slots(np.array([1]), [np.random.SeedSequence(0)])
