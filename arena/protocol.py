@@ -17,7 +17,8 @@ slot, and a slot's episodes depend only on its own seed: that is what lets a pop
 split into shards that reproduce the whole-population run. An env may also offer
 ``reset_slots(slots, seeds) -> (obs, mask)``: a new episode in some slots only, slot
 ``slots[i]`` seeded by ``seeds[i]`` exactly as ``reset`` would seed it, the others playing
-on; it returns the observations and action masks of those slots' rows (the arena offers it;
+on; it returns the observations and action masks of those slots' rows (the arena and
+MOGymnasiumBatch offer it;
 :mod:`irl.episode_queue` refills a slot with it as soon as the learner's episode ends).
 
 Actions are MultiDiscrete by default: (N, A) int64, component ``a`` in ``[0, action_nvec[a])``.

@@ -16,6 +16,11 @@ Every figure is the best of ``--repeats``; the ratio is sync / array. The return
 response models and the recovered weights must be equal both ways (printed): the stepping
 changed, the episodes did not.
 
+``--queue`` also times the response model's design in one process on the arrays, as fixed
+batches of ``max_slots`` episodes (every batch plays until its longest episode ends: how
+MO-Gymnasium envs were simulated before ``MOGymnasiumBatch.reset_slots``) against the episode
+queue (:mod:`irl.episode_queue`: a slot starts its next episode the step its last ends).
+
 ``--async-envs ID ...`` also times MO-Gymnasium's own vector envs on those ids, the
 per-copy loop (``MOSyncVectorEnv``) against a process per copy (``MOAsyncVectorEnv``), for
 ``--async-copies`` copies: does Gymnasium's async route pay off on this machine?
@@ -74,6 +79,26 @@ def gymnasium_vector_us(env_id: str, n: int, steps: int) -> dict[str, float]:
     return out
 
 
+def queue_against_batches(policy, factory, design: DesignConfig) -> dict[str, float]:
+    """Seconds and slot-steps of one process's design, as fixed batches and through the
+    queue; the returns must be equal."""
+    from irl.response.design import design_points
+    from irl.response.simulate import _jobs, _simulate_chunk, _simulate_queue
+
+    points = design_points(len(policy.subreward_names), design.grid)
+    jobs = _jobs(list(range(len(points))), design)
+    t0 = time.perf_counter()
+    parts = [_simulate_chunk(policy, factory, None, points, design, jobs[i:i + design.max_slots])
+             for i in range(0, len(jobs), design.max_slots)]  # fmt: skip
+    batches_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    queued, queue_steps = _simulate_queue(policy, factory, None, points, design, jobs)
+    queue_s = time.perf_counter() - t0
+    same = np.array_equal(np.concatenate([r for r, _ in parts]), queued)
+    return {"batches_s": batches_s, "queue_s": queue_s, "same": float(same),
+            "batches_steps": float(sum(n for _, n in parts)), "queue_steps": float(queue_steps)}
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -85,6 +110,7 @@ def main() -> int:
     p.add_argument("--users", type=int, default=40)
     p.add_argument("--iterations", type=int, default=5)
     p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--queue", action="store_true")
     p.add_argument("--async-envs", nargs="*", default=[], metavar="ID")
     p.add_argument("--async-copies", type=int, default=8)
     args = p.parse_args()
@@ -135,6 +161,13 @@ def main() -> int:
     same_model = np.array_equal(results["sync"][0], results["array"][0])
     same_w = np.array_equal(results["sync"][1], results["array"][1])
     print(f"  same response-model returns: {same_model}; same recovered weights: {same_w}")
+    if args.queue:
+        q = queue_against_batches(policy, factories["array"], design)
+        print(f"  response model in one process, arrays: fixed batches {q['batches_s']:.2f} s "
+              f"({q['batches_steps']:,.0f} slot-steps), queue {q['queue_s']:.2f} s "
+              f"({q['queue_steps']:,.0f}): {q['batches_s'] / q['queue_s']:.2f}x; same "
+              f"returns: {bool(q['same'])}")
+        same_model = same_model and bool(q["same"])
     for env_id in args.async_envs:
         us = gymnasium_vector_us(env_id, args.async_copies, 300)
         print(f"{env_id}, {args.async_copies} copies: MOSyncVectorEnv {us['sync']:.1f}, "
