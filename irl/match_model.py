@@ -17,8 +17,10 @@ interval.
 2. a log that names every teammate (K = 2): one response model per teammates' w_0 in
    :data:`SLICES` (both teammates at it, the opponents drawn from round 0's posteriors);
    every player is then compared with the mixture of slices that their own teammates'
-   current estimates imply (:func:`teammate_mix`, over the teammates' posterior draws and
-   every episode's lineup), and the estimates and mixtures are iterated to a fixed point
+   current estimates imply (:func:`teammate_mix`, over joint draws of the population from
+   its posteriors and every episode's lineup), with the part of the teammates' uncertainty
+   that all of a player's episodes share (a fixed team's) added to the player's model error
+   (:func:`teammate_spread`), and the estimates and mixtures are iterated to a fixed point
    without any new simulation;
 3. otherwise: further mean-field rounds, co-players from the last round's posteriors.
 
@@ -39,6 +41,8 @@ from typing import Any
 import numpy as np
 
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
+from irl.amortised.features import Features
+from irl.amortised.surrogate import choose_smoother, support
 from irl.match_play import MATCH_WORLD, build_match_models, build_match_response, coplayer_draws
 from irl.match_worlds import (
     TEAMMATES,
@@ -56,7 +60,7 @@ from irl.seeds import SeedTag
 from irl.trajectories import EnvFactory, PolicyLike, Trajectories
 
 __all__ = ["MATCH_WORLD", "MatchConfig", "MatchResult", "build_match_response", "check_match_log",
-           "coplayer_draws", "infer_matches"]
+           "coplayer_draws", "infer_matches", "teammate_shares", "teammate_spread"]
 
 
 # Units side by side in a match model's batch: every unit is the policy, and twice the
@@ -93,6 +97,9 @@ class MatchConfig:
     teammate_slices: bool = True
     """Read a log that names every teammate against its teammates' estimates (the five
     slices); False: mean-field rounds for every log."""
+    teammate_spread: bool = True
+    """With the slices, add the teammates' uncertainty that a player's episodes share
+    (:func:`teammate_spread`) to the player's model error."""
 
     def __post_init__(self) -> None:
         if self.rounds < 1 or not self.tol > 0:
@@ -163,7 +170,8 @@ def _iterate(demos: Trajectories, policy: PolicyLike, env_factory: EnvFactory,
         models += slices
         post, moves = infer_with_teammates(demos, slices, post, config.amortised,
                                            tol=config.tol, seed=config.seed,
-                                           damping=config.damping)  # fmt: skip
+                                           damping=config.damping,
+                                           spread=config.teammate_spread)  # fmt: skip
         how = f"teammates' estimates, {len(moves)} iterations"
     else:
         for r in range(1, config.rounds):
@@ -224,31 +232,66 @@ def teammate_slices(policy: PolicyLike, env_factory: EnvFactory, design: DesignC
                          [np.array([t, 1 - t]) for t in slices], pool=pool)  # fmt: skip
 
 
-def teammate_mix(demos: Trajectories, post: Posterior, slices: tuple[float, ...] = SLICES,
-                 draws: int = 8, seed: int = 0) -> np.ndarray:
-    """(P, S) every player's share of each slice: over their episodes and ``draws`` draws of
-    their two teammates' w from the teammates' posteriors, the straight-line weights of the
-    teammates' mean w_0 between the slices around it. Players in ``post.players`` order."""
+def teammate_shares(demos: Trajectories, post: Posterior, slices: tuple[float, ...] = SLICES,
+                    draws: int = 64, seed: int = 0) -> np.ndarray:
+    """(P, draws, S) every player's share of each slice under each of ``draws`` joint draws
+    of the population's w from ``post``: the straight-line weights of the teammates' mean
+    w_0 between the slices around it, averaged over the player's episodes. A draw gives
+    every player one w, so a teammate met in many episodes brings the same w to all of them:
+    the error of a fixed team's estimates does not average out over its matches. Players in
+    ``post.players`` order."""
     seq = np.random.SeedSequence(seed, spawn_key=(SeedTag.COPLAYER_WEIGHTS, 1))
     rng = np.random.default_rng(seq)
     mates = demos.lineup[np.arange(demos.num_episodes)[:, None], TEAMMATES[demos.units]]
     mate_ids = np.char.replace(mates, "player:", "")
     if not np.all(np.char.isdigit(np.char.lstrip(mate_ids, "-"))):
         raise ValueError("teammates must all be players of the population (player:<id>)")
-    rows = _rows_of(post.players, mate_ids.astype(np.int64), "teammates")
-    n = demos.num_episodes * draws * 2
+    rows = _rows_of(post.players, mate_ids.astype(np.int64), "teammates")  # (E, 2)
+    n = len(post) * draws
     z, u = rng.standard_normal((n, 2)), rng.random((n, 2))
-    w0 = coplayer_draws(post, np.repeat(rows.reshape(-1), draws), z, u)[:, 0]
-    t = w0.reshape(demos.num_episodes, 2, draws).mean(axis=1)  # (E, draws)
+    w0 = coplayer_draws(post, np.repeat(np.arange(len(post)), draws), z, u)[:, 0]
+    t = w0.reshape(len(post), draws)[rows].mean(axis=1)  # (E, draws)
     grid = np.asarray(slices)
     j = np.clip(np.searchsorted(grid, t, side="right") - 1, 0, len(grid) - 2)
     frac = np.clip((t - grid[j]) / (grid[j + 1] - grid[j]), 0.0, 1.0)
-    share = np.zeros((demos.num_episodes, len(grid)))
-    np.add.at(share, (np.arange(len(t))[:, None], j), (1 - frac) / draws)
-    np.add.at(share, (np.arange(len(t))[:, None], j + 1), frac / draws)
-    out = np.zeros((len(post), len(grid)))
+    share = np.zeros((demos.num_episodes, draws, len(grid)))
+    e, d = np.meshgrid(np.arange(demos.num_episodes), np.arange(draws), indexing="ij")
+    np.add.at(share, (e, d, j), 1 - frac)
+    np.add.at(share, (e, d, j + 1), frac)
+    out = np.zeros((len(post), draws, len(grid)))
     np.add.at(out, _rows_of(post.players, demos.users, "players"), share)
-    return out / out.sum(axis=1, keepdims=True)
+    return out / out.sum(axis=2, keepdims=True)
+
+
+def teammate_mix(demos: Trajectories, post: Posterior, slices: tuple[float, ...] = SLICES,
+                 draws: int = 64, seed: int = 0) -> np.ndarray:
+    """(P, S) every player's share of each slice (:func:`teammate_shares` over the draws)."""
+    return teammate_shares(demos, post, slices, draws, seed).mean(axis=1)
+
+
+def teammate_spread(slices: list[ResponseModel], shares: np.ndarray, mix: np.ndarray,
+                    config: AmortisedConfig) -> np.ndarray:
+    """(P, D, D) how much the teammates' uncertain w moves each player's mean features in
+    all their episodes at once, ``mean_w Cov_draws(sum_s share_s m_s(w))`` from the slices'
+    smoothed feature means m_s and the draws' shares ``shares`` (P, draws, S), in the
+    features of the player's mixture ``mixed_model(slices, mix[i])`` (what the estimator
+    fits). Added to the model error, it does not shrink with the player's episodes."""
+    w = support(slices[0].design.shape[1], config)
+    means: dict[tuple, np.ndarray] = {}
+    out = []
+    for i in range(len(shares)):
+        features = Features.fit(mixed_model(slices, mix[i]), config.features, config.levels)
+        key = (features.kind, features.thresholds)
+        if key not in means:
+            means[key] = np.stack([choose_smoother(replace(
+                m, returns=features(m.returns).astype(np.float64),
+                subreward_names=features.names), config)[0].mean(w) for m in slices],
+                axis=1)  # (M, S, D)  # fmt: skip
+        dev = shares[i] - shares[i].mean(axis=0)
+        cov = dev.T @ dev / len(dev)  # (S, S)
+        m = means[key]
+        out.append(np.einsum("msa,st,mtb->ab", m, cov, m) / len(m))
+    return np.stack(out)
 
 
 def _rows_of(players: np.ndarray, ids: np.ndarray, what: str) -> np.ndarray:
@@ -273,22 +316,27 @@ def mixed_model(slices: list[ResponseModel], share: np.ndarray) -> ResponseModel
 
 def infer_with_teammates(demos: Trajectories, slices: list[ResponseModel], post: Posterior,
                          config: AmortisedConfig, iterations: int = 10, tol: float = 1e-3,
-                         seed: int = 0, damping: float = 0.0) -> tuple[Posterior, list[float]]:
+                         seed: int = 0, damping: float = 0.0, spread: bool = True
+                         ) -> tuple[Posterior, list[float]]:
     """Every player's posterior against the mixture of slices their teammates' current
     estimates imply, iterated (no new simulation) until the estimates move less than
-    ``tol``. Players sharing a mixture share one estimator. ``damping`` keeps that share
-    of the last iteration's mixture (a fixed team's estimates can cycle: each player's
-    estimate moves their teammates', and theirs move it back)."""
+    ``tol``. With ``spread``, the teammates' uncertainty that does not average out over a
+    player's episodes (:func:`teammate_spread`) joins every player's model error. Players
+    sharing a mixture (and spread) share one estimator. ``damping`` keeps that share of the
+    last iteration's mixture (a fixed team's estimates can cycle: each player's estimate
+    moves their teammates', and theirs move it back)."""
     if not 0.0 <= damping < 1.0:
         raise ValueError(f"damping: expected a share in [0, 1), got {damping}")
     moves: list[float] = []
     share = None
     for _ in range(iterations):
-        target = teammate_mix(demos, post, seed=seed)
+        shares = teammate_shares(demos, post, seed=seed)
+        target = shares.mean(axis=1)
         share = target if share is None else (1.0 - damping) * target + damping * share
+        extra = teammate_spread(slices, shares, share, config) if spread else None
         new = infer_per_player(demos, post.players, share,
                                lambda s: mixed_model(slices, s), config,
-                               slices[0].episodes)  # fmt: skip
+                               slices[0].episodes, extra)  # fmt: skip
         moves.append(float(np.abs(new.mean - post.mean).mean()))
         post = new
         if moves[-1] < tol:

@@ -143,15 +143,18 @@ def largest_remainders(share: np.ndarray, n: int) -> np.ndarray:
 
 def infer_per_player(demos: Trajectories, players: np.ndarray, share: np.ndarray,
                      make_model: Callable[[np.ndarray], ResponseModel],
-                     config: AmortisedConfig, episodes: int) -> Posterior:
-    """Every player's posterior against ``make_model(share[i])``; players whose shares round
-    to the same episode counts (of ``episodes``) share one estimator."""
+                     config: AmortisedConfig, episodes: int,
+                     extra_error: np.ndarray | None = None) -> Posterior:
+    """Every player's posterior against ``make_model(share[i])`` (with ``extra_error[i]``
+    (D, D) added to its model error, if given); players whose shares round to the same
+    episode counts (of ``episodes``) and who share the extra error share one estimator."""
     key = np.round(share * episodes).astype(int)
     parts, cache = [], {}
     for i, u in enumerate(players):
-        k = tuple(key[i])
+        extra = None if extra_error is None else extra_error[i]
+        k = (tuple(key[i]), None if extra is None else extra.tobytes())
         if k not in cache:
-            cache[k] = AmortisedEstimator(make_model(share[i]), config)
+            cache[k] = AmortisedEstimator(make_model(share[i]), config, extra_error=extra)
         parts.append(cache[k].infer_demos(demos, [int(u)]))
     return _joined(parts)
 

@@ -26,7 +26,9 @@ from irl.match_model import (
     infer_with_teammates,
     mixed_model,
     teammate_mix,
+    teammate_shares,
     teammate_slices,
+    teammate_spread,
 )
 from irl.match_play import play_batch, play_queue
 from irl.match_worlds import OTHERS, MixedWorlds, world_mixture
@@ -170,6 +172,24 @@ def test_infer_matches_end_to_end(game) -> None:
     assert damped.mean.shape == post.mean.shape
     with pytest.raises(ValueError, match="damping"):
         infer_with_teammates(log, slices, first, config.amortised, damping=1.0)
+    # A fixed team's teammates bring one w to all of a player's episodes: the spread of
+    # their draws joins the model error, widens the intervals, and vanishes with certainty.
+    shares = teammate_shares(log, post)
+    assert shares.shape == (len(ids), 64, len(SLICES))
+    np.testing.assert_allclose(shares.sum(axis=2), 1.0)
+    np.testing.assert_allclose(shares.mean(axis=1), share)
+    spread = teammate_spread(slices, shares, share, config.amortised)
+    assert spread.shape == (len(ids), 2, 2)
+    assert np.all(np.linalg.eigvalsh(spread) > -1e-12) and spread.max() > 0
+    sure = replace(post, sd=post.sd * 1e-9)
+    certain = teammate_spread(slices, teammate_shares(log, sure), share, config.amortised)
+    assert np.abs(certain).max() < 1e-6 * spread.max()
+    narrow, _ = infer_with_teammates(log, slices, first, config.amortised, spread=False)
+    assert np.mean(post.upper - post.lower) > np.mean(narrow.upper - narrow.lower)
+    with pytest.raises(ValueError, match="extra_error"):
+        AmortisedEstimator(slices[0], config.amortised, extra_error=np.eye(3))
+    with pytest.raises(ValueError, match="extra_error"):
+        AmortisedEstimator(slices[0], config.amortised, extra_error=-np.eye(2))
     # Without the slices the same log gets mean-field rounds, round 0 the same model.
     rounds = infer_matches(log, policy, factory, replace(config, teammate_slices=False,
                                                          rounds=2, tol=1e-12), progress=False)

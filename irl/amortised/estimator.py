@@ -236,11 +236,17 @@ class AmortisedEstimator:
     the mixture over levels, and ``Posterior.rationality`` says how likely each level is.
     A greedy player is then compared with the greedy policy instead of being forced onto
     the sampling policy's returns (which biases w and undercovers it).
+
+    ``extra_error`` (D, D), in the space of the features (``features.names``): a covariance
+    of a player's mean features that more episodes do not shrink, added to the model's own
+    error, as the ensemble's ``policy_spread`` is (e.g. the uncertain w of a fixed team's
+    teammates, who play every one of the player's episodes: :mod:`irl.match_model`).
     """
 
     def __init__(self, model: ResponseModel | Sequence[ResponseModel],
                  config: AmortisedConfig = AmortisedConfig(),
-                 ensemble: Sequence[ResponseModel] = ()) -> None:
+                 ensemble: Sequence[ResponseModel] = (),
+                 extra_error: np.ndarray | None = None) -> None:
         models = [model] if isinstance(model, ResponseModel) else list(model)
         if not models:
             raise ValueError("no response model given")
@@ -267,9 +273,19 @@ class AmortisedEstimator:
         self.levels = self.tables.names
         self.smoothed = smoothed[0]
         self.policy_spread = policy_spread(models[0], list(ensemble), self.features, config)
+        added = self.policy_spread
+        if extra_error is not None:
+            dim = len(self.features.names)
+            extra = np.asarray(extra_error, np.float64)
+            if extra.shape != (dim, dim) or not np.all(np.isfinite(extra)) \
+                    or np.linalg.eigvalsh((extra + extra.T) / 2).min() < -1e-12:  # fmt: skip
+                raise ValueError(f"extra_error: expected a finite positive semi-definite "
+                                 f"({dim}, {dim}) covariance of the features "
+                                 f"{self.features.names}, got shape {extra.shape}")
+            added = added + extra
         err_at = self.tables.err_at
-        self.tables = replace(self.tables, model_err=self.tables.model_err + self.policy_spread,
-                              err_at=None if err_at is None else err_at + self.policy_spread)
+        self.tables = replace(self.tables, model_err=self.tables.model_err + added,
+                              err_at=None if err_at is None else err_at + added)
 
     @property
     def num_subrewards(self) -> int:

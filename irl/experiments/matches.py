@@ -78,6 +78,9 @@ class MatchesExperiment:
     mean_field_only: bool = False
     """Mean-field rounds for every log, not the teammate slices (MatchConfig's
     teammate_slices=False; compared on validation seed 100, not chosen)."""
+    no_teammate_spread: bool = False
+    """Leave the teammates' shared uncertainty out of the slices' intervals (MatchConfig's
+    teammate_spread=False: the model before it; compared on validation seed 100)."""
     no_progress: bool = False
     """Hide progress bars."""
 
@@ -114,7 +117,7 @@ def gradient_rows(policy: ContextualPolicy, factory: Any, demos: Any, w: np.ndar
 
 def run_one(policy: ContextualPolicy, population: str, lineup: str, seed: int,
             matches: int, progress: bool, bot_seats: int = 2, gradient: bool = False,
-            slices: bool = True) -> dict[str, Any]:
+            slices: bool = True, spread: bool = True) -> dict[str, Any]:
     # A plain object, not a closure: the match model's matches then run on every core.
     factory = env_factory_from_config({"env": "VectorArena",
                                        **policy_arena_config(policy).to_dict()})
@@ -128,8 +131,8 @@ def run_one(policy: ContextualPolicy, population: str, lineup: str, seed: int,
     t0 = time.perf_counter()
     default = infer_weights(demos, policy, ignore_coplayers=True, progress=False)
     t_default = time.perf_counter() - t0
-    result = infer_matches(demos, policy, factory, MatchConfig(seed=seed, teammate_slices=slices),
-                           progress=progress)  # fmt: skip
+    config = MatchConfig(seed=seed, teammate_slices=slices, teammate_spread=spread)
+    result = infer_matches(demos, policy, factory, config, progress=progress)
     extra = gradient_rows(policy, factory, demos, w, seed, progress) if gradient else {}
     return {"population": population, "lineup": lineup, "seed": seed, **extra,
             "default": {**scores(default, w), "seconds": t_default},
@@ -180,7 +183,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             for seed in args.seeds:
                 rows.append(run_one(policy, pop, lineup, seed, args.matches,
                                     not args.no_progress, args.bot_seats, args.gradient,
-                                    not args.mean_field_only))  # fmt: skip
+                                    not args.mean_field_only,
+                                    not args.no_teammate_spread))  # fmt: skip
                 r = rows[-1]["match_model"]
                 print(f"{pop} {lineup} seed {seed}: MAE {r['mae']:.3f} coverage "
                       f"{r['coverage']:.2f} ({r['seconds']:.0f} s)", flush=True)
