@@ -16,7 +16,7 @@ from arena.actions import ACTION_NVEC, Commands, action_mask, decode, validate
 from arena.config import DEFAULT, ArenaConfig
 from arena.observe import NUM_FEATURES, OBSERVATION_NAMES, observe
 from arena.physics import PhysicsWorld
-from arena.protocol import AUTORESET_MODE, StepBatch, check_simplex
+from arena.protocol import AUTORESET_MODE, StepBatch, check_simplex, check_slot_seeds
 from arena.rewards import paper_subrewards, subrewards
 from arena.rules import (
     TEAM_OF_ENTITY,
@@ -182,14 +182,9 @@ class VectorArena:
         """A new episode in arenas ``slots`` only, arena ``slots[i]`` seeded by ``seeds[i]``
         as ``reset`` seeds it (the same episode bit for bit); returns the observations
         (len(slots) * 6, 64) and action masks of their rows, arena by arena."""
-        idx = np.asarray(slots, np.int64).reshape(-1)
         if self._rngs is None:
             raise RuntimeError("call reset() before reset_slots()")
-        if idx.size and (idx.min() < 0 or idx.max() >= self.num_arenas):
-            raise ValueError(f"slots: expected indices in [0, {self.num_arenas}), got {idx}")
-        if len(seeds) != idx.size or not all(isinstance(q, np.random.SeedSequence)
-                                             for q in seeds):  # fmt: skip
-            raise ValueError(f"seeds: expected {idx.size} SeedSequences, one per slot")
+        idx = check_slot_seeds(slots, seeds, self.num_arenas)
         for i, q in zip(idx.tolist(), seeds, strict=True):
             self._rngs[i] = np.random.default_rng(q)
         part = self._start_episodes(idx)

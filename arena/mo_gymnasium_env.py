@@ -38,7 +38,7 @@ import numpy as np
 from gymnasium import spaces
 
 from arena.mo_array_envs import ARRAY_ENVS, array_env_for
-from arena.protocol import AUTORESET_MODE, ActionBox, StepBatch, check_simplex
+from arena.protocol import AUTORESET_MODE, ActionBox, StepBatch, check_simplex, check_slot_seeds
 
 
 @dataclass(frozen=True)
@@ -303,14 +303,9 @@ class MOGymnasiumBatch(EnvCopies):
         as ``reset`` seeds it (the same episode bit for bit), the others playing on; returns
         their observations and action masks (:mod:`irl.episode_queue` refills a slot with
         it the step its episode ends)."""
-        idx = np.asarray(slots, np.int64).reshape(-1)
         if not self._started:
             raise RuntimeError("call reset() before reset_slots()")
-        if idx.size and (idx.min() < 0 or idx.max() >= self.num_slots):
-            raise ValueError(f"slots: expected indices in [0, {self.num_slots}), got {idx}")
-        if len(seeds) != idx.size or not all(isinstance(q, np.random.SeedSequence)
-                                             for q in seeds):  # fmt: skip
-            raise ValueError(f"seeds: expected {idx.size} SeedSequences, one per slot")
+        idx = check_slot_seeds(slots, seeds, self.num_slots)
         ints = copy_seeds(list(seeds), idx.size)
         if self._vector is not None:
             mask = np.zeros(self.num_slots, bool)

@@ -175,6 +175,17 @@ class BatchedEnv(Protocol):
         ...
 
 
+def check_slot_seeds(slots: np.ndarray, seeds: Any, num_slots: int) -> np.ndarray:
+    """``reset_slots``' arguments checked: the slot indices as int64, or ValueError naming a
+    slot out of range or seeds that are not one SeedSequence per slot."""
+    idx = np.asarray(slots, np.int64).reshape(-1)
+    if idx.size and (idx.min() < 0 or idx.max() >= num_slots):
+        raise ValueError(f"slots: expected indices in [0, {num_slots}), got {idx}")
+    if len(seeds) != idx.size or not all(isinstance(q, np.random.SeedSequence) for q in seeds):
+        raise ValueError(f"seeds: expected {idx.size} SeedSequences, one per slot")
+    return idx
+
+
 def check_simplex(weights: np.ndarray, num_subrewards: int, what: str = "weights") -> np.ndarray:
     """Validate reward weights of shape (..., K): finite, non-negative, summing to 1.
 
