@@ -42,7 +42,7 @@ import numpy as np
 
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
 from irl.amortised.features import Features
-from irl.amortised.surrogate import choose_smoother, support
+from irl.amortised.surrogate import feature_means, support
 from irl.match_play import MATCH_WORLD, build_match_models, build_match_response, coplayer_draws
 from irl.match_worlds import (
     TEAMMATES,
@@ -283,10 +283,8 @@ def teammate_spread(slices: list[ResponseModel], shares: np.ndarray, mix: np.nda
         features = Features.fit(mixed_model(slices, mix[i]), config.features, config.levels)
         key = (features.kind, features.thresholds)
         if key not in means:
-            means[key] = np.stack([choose_smoother(replace(
-                m, returns=features(m.returns).astype(np.float64),
-                subreward_names=features.names), config)[0].mean(w) for m in slices],
-                axis=1)  # (M, S, D)  # fmt: skip
+            means[key] = np.stack([feature_means(m, features, config, w) for m in slices],
+                                  axis=1)  # (M, S, D)
         dev = shares[i] - shares[i].mean(axis=0)
         cov = dev.T @ dev / len(dev)  # (S, S)
         m = means[key]

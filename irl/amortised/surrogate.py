@@ -259,6 +259,14 @@ def build_tables(models: Sequence[ResponseModel], features: Features, config: Am
     return tables, smoothed
 
 
+def feature_means(model: ResponseModel, features: Features, config: AmortisedConfig,
+                  w: np.ndarray) -> np.ndarray:
+    """(M, D) the model's smoothed mean ``features`` at the points ``w``."""
+    fm = replace(model, returns=features(model.returns).astype(np.float64),
+                 subreward_names=features.names)
+    return choose_smoother(fm, config)[0].mean(w)
+
+
 def policy_spread(model: ResponseModel, ensemble: list[ResponseModel], features: Features,
                    config: AmortisedConfig) -> np.ndarray:
     """(D, D) how far other, independently trained policies' feature expectations lie from
@@ -279,14 +287,8 @@ def policy_spread(model: ResponseModel, ensemble: list[ResponseModel], features:
         if other.policy_sha256 == model.policy_sha256:
             raise ValueError("an ensemble member is the policy itself: give other policies")
     w = support(model.design.shape[1], config)
-
-    def means(m: ResponseModel) -> np.ndarray:
-        fm = replace(m, returns=features(m.returns).astype(np.float64),
-                     subreward_names=features.names)
-        return choose_smoother(fm, config)[0].mean(w)
-
-    base = means(model)
-    d = np.stack([means(m) - base for m in ensemble])  # (J, M, D)
+    base = feature_means(model, features, config, w)
+    d = np.stack([feature_means(m, features, config, w) - base for m in ensemble])  # (J, M, D)
     return np.einsum("jma,jmb->ab", d, d) / (d.shape[0] * d.shape[1])
 
 
