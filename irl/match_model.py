@@ -16,7 +16,9 @@ interval.
 1. round 0: co-players from the uniform prior (the mean field of nobody in particular);
 2. a log that names every teammate (K = 2): one response model per teammates' w_0 in
    :data:`SLICES` (both teammates at it, the opponents drawn from round 0's posteriors);
-   every player is then compared with the mixture of slices that their own teammates'
+   a log of fixed teams has each team's three players read jointly from the slices
+   (:mod:`irl.match_teams`, ``MatchConfig.joint_teams``); in any other, every player is
+   compared with the mixture of slices that their own teammates'
    current estimates imply (:func:`teammate_mix`, over joint draws of the population from
    its posteriors and every episode's lineup), with the part of the teammates' uncertainty
    that all of a player's episodes share (a fixed team's) added to the player's model error
@@ -44,13 +46,18 @@ from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
 from irl.amortised.features import Features
 from irl.amortised.surrogate import feature_means, support
 from irl.match_play import MATCH_WORLD, build_match_models, build_match_response, coplayer_draws
+from irl.match_teams import (
+    closed_teams,
+    infer_teams,
+    mixed_model,
+    rows_of,
+    slice_share,
+    teammate_ids,
+)
 from irl.match_worlds import (
-    TEAMMATES,
-    UNITS,
     MixedWorlds,
     coplayer_tokens,
     infer_per_player,
-    largest_remainders,
     world_mixture,
 )
 from irl.processes import HelperPool, process_count
@@ -97,6 +104,10 @@ class MatchConfig:
     teammate_slices: bool = True
     """Read a log that names every teammate against its teammates' estimates (the five
     slices); False: mean-field rounds for every log."""
+    joint_teams: bool = True
+    """With the slices and a log of fixed teams (every player always with the same two
+    teammates): read each team's three players jointly (:mod:`irl.match_teams`) instead of
+    iterating their estimates."""
     teammate_spread: bool = True
     """With the slices, add the teammates' uncertainty that a player's episodes share
     (:func:`teammate_spread`) to the player's model error."""
@@ -138,18 +149,21 @@ def infer_matches(demos: Trajectories, policy: PolicyLike, env_factory: EnvFacto
                                   bot)) as pool:  # fmt: skip
         post, models, moves, how = _iterate(demos, policy, env_factory, config, progress,
                                             worlds, pool)  # fmt: skip
-    converged = bool(moves) and moves[-1] < config.tol
-    note = (f"co-players: the population itself ({how}; "
-            f"{'converged' if converged else 'not converged'}, last move "
-            f"{moves[-1] if moves else float('nan'):.4f})")
+    joint = moves is None
+    moves = moves or []
+    converged = joint or (bool(moves) and moves[-1] < config.tol)
+    note = f"co-players: the population itself ({how}" + (")" if joint else (
+        f"; {'converged' if converged else 'not converged'}, last move "
+        f"{moves[-1] if moves else float('nan'):.4f})"))
     post = replace(post, notes=(*post.notes, note))
     return MatchResult(post, tuple(models), tuple(moves), time.perf_counter() - t0, converged)
 
 
 def _iterate(demos: Trajectories, policy: PolicyLike, env_factory: EnvFactory,
              config: MatchConfig, progress: bool, worlds: MixedWorlds | None, pool: HelperPool
-             ) -> tuple[Posterior, list[ResponseModel], list[float], str]:
-    """:func:`infer_matches`' rounds: (posterior, models, moves, how it got there)."""
+             ) -> tuple[Posterior, list[ResponseModel], list[float] | None, str]:
+    """:func:`infer_matches`' rounds: (posterior, models, moves (None: no iteration, fixed
+    teams read jointly), how it got there)."""
 
     def infer(model: ResponseModel) -> Posterior:
         if worlds is None:
@@ -164,10 +178,15 @@ def _iterate(demos: Trajectories, policy: PolicyLike, env_factory: EnvFactory,
     post = infer(model)
     models, moves = [model], []
     if config.teammate_slices and worlds is None and len(demos.subreward_names) == 2 \
-            and demos.lineup.shape[1] == UNITS and _teammates_are_players(demos):  # fmt: skip
+            and teammate_ids(demos) is not None:  # fmt: skip
         slices = teammate_slices(policy, env_factory, config.design, post, config.seed,
                                  progress, pool=pool)  # fmt: skip
         models += slices
+        teams = closed_teams(demos) if config.joint_teams else None
+        if teams is not None:
+            post = infer_teams(demos, teams, lambda s: mixed_model(slices, s), SLICES,
+                               config.amortised)  # fmt: skip
+            return post, models, None, f"{len(teams)} fixed teams read jointly"
         post, moves = infer_with_teammates(demos, slices, post, config.amortised,
                                            tol=config.tol, seed=config.seed,
                                            damping=config.damping,
@@ -201,11 +220,6 @@ def check_match_log(demos: Trajectories) -> MixedWorlds | None:
         raise ValueError("no other unit of the log's matches is a player of the population: "
                          "this is no match log (the response models of bots fit it)")
     return MixedWorlds.of(demos)
-
-
-def _teammates_are_players(demos: Trajectories) -> bool:
-    mates = demos.lineup[np.arange(demos.num_episodes)[:, None], TEAMMATES[demos.units]]
-    return bool(np.all(np.char.startswith(mates, "player:")))
 
 
 def summary(result: MatchResult) -> dict[str, Any]:
@@ -242,24 +256,17 @@ def teammate_shares(demos: Trajectories, post: Posterior, slices: tuple[float, .
     ``post.players`` order."""
     seq = np.random.SeedSequence(seed, spawn_key=(SeedTag.COPLAYER_WEIGHTS, 1))
     rng = np.random.default_rng(seq)
-    mates = demos.lineup[np.arange(demos.num_episodes)[:, None], TEAMMATES[demos.units]]
-    mate_ids = np.char.replace(mates, "player:", "")
-    if not np.all(np.char.isdigit(np.char.lstrip(mate_ids, "-"))):
+    mate_ids = teammate_ids(demos)
+    if mate_ids is None:
         raise ValueError("teammates must all be players of the population (player:<id>)")
-    rows = _rows_of(post.players, mate_ids.astype(np.int64), "teammates")  # (E, 2)
+    rows = rows_of(post.players, mate_ids, "teammates")  # (E, 2)
     n = len(post) * draws
     z, u = rng.standard_normal((n, 2)), rng.random((n, 2))
     w0 = coplayer_draws(post, np.repeat(np.arange(len(post)), draws), z, u)[:, 0]
     t = w0.reshape(len(post), draws)[rows].mean(axis=1)  # (E, draws)
-    grid = np.asarray(slices)
-    j = np.clip(np.searchsorted(grid, t, side="right") - 1, 0, len(grid) - 2)
-    frac = np.clip((t - grid[j]) / (grid[j + 1] - grid[j]), 0.0, 1.0)
-    share = np.zeros((demos.num_episodes, draws, len(grid)))
-    e, d = np.meshgrid(np.arange(demos.num_episodes), np.arange(draws), indexing="ij")
-    np.add.at(share, (e, d, j), 1 - frac)
-    np.add.at(share, (e, d, j + 1), frac)
-    out = np.zeros((len(post), draws, len(grid)))
-    np.add.at(out, _rows_of(post.players, demos.users, "players"), share)
+    share = slice_share(t, slices)  # (E, draws, S)
+    out = np.zeros((len(post), draws, len(slices)))
+    np.add.at(out, rows_of(post.players, demos.users, "players"), share)
     return out / out.sum(axis=2, keepdims=True)
 
 
@@ -290,26 +297,6 @@ def teammate_spread(slices: list[ResponseModel], shares: np.ndarray, mix: np.nda
         m = means[key]
         out.append(np.einsum("msa,st,mtb->ab", m, cov, m) / len(m))
     return np.stack(out)
-
-
-def _rows_of(players: np.ndarray, ids: np.ndarray, what: str) -> np.ndarray:
-    """The row of every id in ``players``; ValueError if one is not there."""
-    order = np.argsort(players, kind="stable")
-    pos = np.clip(np.searchsorted(players[order], ids), 0, len(order) - 1)
-    if not np.all(players[order][pos] == ids):
-        raise ValueError(f"some {what} are not among the players inferred")
-    return order[pos]
-
-
-def mixed_model(slices: list[ResponseModel], share: np.ndarray) -> ResponseModel:
-    """The response of a player whose teammates fall in each slice with ``share`` (S,): at
-    every design point, each slice's first episodes in proportion (largest remainders), so
-    the mixture's spread includes the teammates' variation."""
-    count = largest_remainders(share, slices[0].episodes)
-    returns = np.concatenate([m.returns[:, :c] for m, c in zip(slices, count, strict=True)],
-                             axis=1)  # fmt: skip
-    return replace(slices[0], returns=returns,
-                   info={**slices[0].info, "teammate_share": share.round(6).tolist()})
 
 
 def infer_with_teammates(demos: Trajectories, slices: list[ResponseModel], post: Posterior,

@@ -31,6 +31,7 @@ from irl.match_model import (
     teammate_spread,
 )
 from irl.match_play import play_batch, play_queue
+from irl.match_teams import closed_teams, infer_teams
 from irl.match_worlds import OTHERS, MixedWorlds, world_mixture
 from irl.matches import BOT, deal, play_matches
 from irl.population import record_population
@@ -163,11 +164,22 @@ def test_infer_matches_end_to_end(game) -> None:
     share = teammate_mix(log, post)
     np.testing.assert_allclose(share.sum(axis=1), 1.0)
     assert np.all((post.lower <= post.mean) & (post.mean <= post.upper))
-    # Damping keeps part of the last mixture; none at all is the undamped iteration.
-    first = AmortisedEstimator(result.models[0], config.amortised).infer_demos(log)
+    # Fixed teams are read jointly, in one pass over the slices.
     slices = list(result.models[1:])
+    assert result.converged and result.moves == () and "4 fixed teams read jointly" in \
+        post.notes[-1]  # fmt: skip
+    np.testing.assert_array_equal(closed_teams(log), np.sort(np.unique(
+        [np.sort(row[:3]) for row in deal(ids, 6, "teams", seed=2)], axis=0), axis=1))
+    joint = infer_teams(log, closed_teams(log), lambda s: mixed_model(slices, s), SLICES,
+                        config.amortised)  # fmt: skip
+    np.testing.assert_array_equal(joint.mean, post.mean)
+    # Damping keeps part of the last mixture; none at all is the undamped iteration, which
+    # infer_matches runs when fixed teams are not read jointly.
+    first = AmortisedEstimator(result.models[0], config.amortised).infer_demos(log)
     plain, moves = infer_with_teammates(log, slices, first, config.amortised, seed=0)
-    np.testing.assert_array_equal(plain.mean, post.mean)
+    iterated = infer_matches(log, policy, factory, replace(config, joint_teams=False),
+                             progress=False).posterior  # fmt: skip
+    np.testing.assert_array_equal(plain.mean, iterated.mean)
     damped, _ = infer_with_teammates(log, slices, first, config.amortised, damping=0.5)
     assert damped.mean.shape == post.mean.shape
     with pytest.raises(ValueError, match="damping"):
@@ -185,7 +197,7 @@ def test_infer_matches_end_to_end(game) -> None:
     certain = teammate_spread(slices, teammate_shares(log, sure), share, config.amortised)
     assert np.abs(certain).max() < 1e-6 * spread.max()
     narrow, _ = infer_with_teammates(log, slices, first, config.amortised, spread=False)
-    assert np.mean(post.upper - post.lower) > np.mean(narrow.upper - narrow.lower)
+    assert np.mean(plain.upper - plain.lower) > np.mean(narrow.upper - narrow.lower)
     with pytest.raises(ValueError, match="extra_error"):
         AmortisedEstimator(slices[0], config.amortised, extra_error=np.eye(3))
     with pytest.raises(ValueError, match="extra_error"):

@@ -356,6 +356,31 @@ class AmortisedEstimator:
         return replace(post, levels=self.levels, subreward_names=self.model.subreward_names,
                        level_prior=None if level_prior is None else np.exp(tables.log_prior))
 
+    def log_density_parts(self, stats: PlayerStats) -> tuple[np.ndarray, np.ndarray]:
+        """(-q / 2, log det V), each (P, M): the two parts of every player's Gaussian log
+        density of their mean features at each support point ``tables.w``, unflattened by
+        the misfit. With the log-determinants they compare across models (one model, one
+        level), as a joint posterior over several models' worlds needs
+        (:mod:`irl.match_teams`)."""
+        self._check(stats)
+        if self.tables.levels != 1:
+            raise ValueError("log densities are for one response model (one level)")
+        raw, prec, logdet = _log_likelihood_of(self.tables, stats,
+                                               _sigma(self.tables, stats, self.config))
+        if logdet is None:
+            logdet = np.broadcast_to(-np.linalg.slogdet(prec)[1][:, None], raw.shape)
+        return raw, logdet
+
+    def summarise(self, post: np.ndarray, count: np.ndarray,
+                  fit_p: np.ndarray | None = None) -> Posterior:
+        """The Posterior of every player's weights ``post`` (P, M) over the support, as
+        :meth:`infer` reports one (one level)."""
+        mean, sd, lower, upper = _summary(None, post, self.tables, self.config)
+        wide = (upper - lower).max(axis=1) > self.config.wide_width
+        return Posterior(mean, sd, lower, upper, wide, np.asarray(count).copy(),
+                         np.ones((len(post), 1)), self.config.level, levels=self.levels,
+                         subreward_names=self.model.subreward_names, fit_p=fit_p)
+
     def demo_stats(self, demos: Trajectories, users: Sequence[int] | None = None
                    ) -> tuple[np.ndarray, PlayerStats]:
         """(user ids, their feature statistics) of a demonstrations file's episodes, one row

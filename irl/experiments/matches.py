@@ -81,6 +81,10 @@ class MatchesExperiment:
     no_teammate_spread: bool = False
     """Leave the teammates' shared uncertainty out of the slices' intervals (MatchConfig's
     teammate_spread=False: the model before it; compared on validation seed 100)."""
+    no_joint_teams: bool = False
+    """Fixed teams: iterate every player's estimate against the teammates' current ones
+    instead of reading a team's three players jointly (MatchConfig's joint_teams=False: the
+    model before it; compared on validation seed 100)."""
     no_progress: bool = False
     """Hide progress bars."""
 
@@ -117,7 +121,7 @@ def gradient_rows(policy: ContextualPolicy, factory: Any, demos: Any, w: np.ndar
 
 def run_one(policy: ContextualPolicy, population: str, lineup: str, seed: int,
             matches: int, progress: bool, bot_seats: int = 2, gradient: bool = False,
-            slices: bool = True, spread: bool = True) -> dict[str, Any]:
+            slices: bool = True, spread: bool = True, joint: bool = True) -> dict[str, Any]:
     # A plain object, not a closure: the match model's matches then run on every core.
     factory = env_factory_from_config({"env": "VectorArena",
                                        **policy_arena_config(policy).to_dict()})
@@ -131,7 +135,8 @@ def run_one(policy: ContextualPolicy, population: str, lineup: str, seed: int,
     t0 = time.perf_counter()
     default = infer_weights(demos, policy, ignore_coplayers=True, progress=False)
     t_default = time.perf_counter() - t0
-    config = MatchConfig(seed=seed, teammate_slices=slices, teammate_spread=spread)
+    config = MatchConfig(seed=seed, teammate_slices=slices, teammate_spread=spread,
+                         joint_teams=joint)
     result = infer_matches(demos, policy, factory, config, progress=progress)
     extra = gradient_rows(policy, factory, demos, w, seed, progress) if gradient else {}
     return {"population": population, "lineup": lineup, "seed": seed, **extra,
@@ -184,7 +189,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 rows.append(run_one(policy, pop, lineup, seed, args.matches,
                                     not args.no_progress, args.bot_seats, args.gradient,
                                     not args.mean_field_only,
-                                    not args.no_teammate_spread))  # fmt: skip
+                                    not args.no_teammate_spread,
+                                    not args.no_joint_teams))  # fmt: skip
                 r = rows[-1]["match_model"]
                 print(f"{pop} {lineup} seed {seed}: MAE {r['mae']:.3f} coverage "
                       f"{r['coverage']:.2f} ({r['seconds']:.0f} s)", flush=True)
