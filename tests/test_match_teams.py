@@ -115,3 +115,14 @@ def test_joint_teams_refuse_what_they_cannot_read() -> None:
                     RETURNS, points=1)  # fmt: skip
     np.testing.assert_allclose(slice_share(0.3, SLICES), [0.0, 0.8, 0.2, 0.0, 0.0])
     np.testing.assert_allclose(slice_share(1.0, SLICES), [0.0, 0.0, 0.0, 0.0, 1.0])
+
+
+def test_matches_experiment_refuses_players_it_cannot_use(tmp_path, capsys) -> None:
+    from irl.experiments.matches import main
+    from irl.shipped import PAPER_PAIR_POLICY
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--out", str(tmp_path / "a"), "--players", str(tmp_path / "missing.pt")])
+    assert exc.value.code == 2 and "no such file" in capsys.readouterr().err
+    with pytest.raises(SystemExit, match="arena differs"):
+        main(["--out", str(tmp_path / "b"), "--players", str(PAPER_PAIR_POLICY)])

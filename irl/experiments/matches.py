@@ -11,8 +11,10 @@ players with w_dmg uniform on [0, 1]), lineup (``random``: the units dealt anew 
 player plays ``--matches`` matches with the shipped policy on every unit at its player's w.
 Reported per row, mean +- sd over the seeds: Pearson rho, MAE, 90% coverage and width of
 w_dmg, and the wall time of the whole population's inference. The players are the very
-policy the IRL uses (the best case). ``results.json`` keeps every seed's figures and is
-rewritten after every run, so an interrupted experiment keeps what it finished.
+policy the IRL uses (the best case) unless ``--players`` names another checkpoint (e.g. an
+independently trained policy: players who are not the policy). ``results.json`` keeps every
+seed's figures and is rewritten after every run, so an interrupted experiment keeps what it
+finished.
 """
 
 from __future__ import annotations
@@ -65,6 +67,10 @@ class MatchesExperiment:
     --bot-seats seats of every match heuristic bots)."""
     bot_seats: int = 2
     """Seats of every match played by heuristic bots in the mixed lineup."""
+    players: str | None = None
+    """Checkpoint of the policy that plays every player's unit (default: the shipped policy
+    the IRL infers with, the best case). Another policy trained the same way (``crlirl-train
+    --seed 4``) measures players who are not the policy."""
     gradient: bool = False
     """Also gradient IRL (Algorithm 2 at :data:`GRADIENT`'s budget): against heuristic bots
     (the paper's set-up) and with the co-players at their current estimates
@@ -87,6 +93,11 @@ class MatchesExperiment:
     model before it; compared on validation seed 100)."""
     no_progress: bool = False
     """Hide progress bars."""
+
+    def __post_init__(self) -> None:
+        if self.players is not None and not Path(self.players).is_file():
+            raise ValueError(f"--players {self.players}: no such file; expected a policy "
+                             "checkpoint (.pt)")
 
 
 def scores(post: Posterior, truth: np.ndarray) -> dict[str, float]:
@@ -121,7 +132,10 @@ def gradient_rows(policy: ContextualPolicy, factory: Any, demos: Any, w: np.ndar
 
 def run_one(policy: ContextualPolicy, population: str, lineup: str, seed: int,
             matches: int, progress: bool, bot_seats: int = 2, gradient: bool = False,
-            slices: bool = True, spread: bool = True, joint: bool = True) -> dict[str, Any]:
+            slices: bool = True, spread: bool = True, joint: bool = True,
+            players: ContextualPolicy | None = None) -> dict[str, Any]:
+    """One population's log (played by ``players``, default ``policy``) inferred with
+    ``policy``'s default and match models."""
     # A plain object, not a closure: the match model's matches then run on every core.
     factory = env_factory_from_config({"env": "VectorArena",
                                        **policy_arena_config(policy).to_dict()})
@@ -130,8 +144,8 @@ def run_one(policy: ContextualPolicy, population: str, lineup: str, seed: int,
     ids = np.arange(len(w))
     bots = bot_seats if lineup == "mixed" else 0
     lineups = deal(ids, matches, "random" if bots else lineup, seed, bots=bots)
-    demos = play_matches(policy, factory, lineups, {int(u): w[u] for u in ids}, seed=seed,
-                         bot=HeuristicBot() if bots else None)  # fmt: skip
+    demos = play_matches(players or policy, factory, lineups, {int(u): w[u] for u in ids},
+                         seed=seed, bot=HeuristicBot() if bots else None)  # fmt: skip
     t0 = time.perf_counter()
     default = infer_weights(demos, policy, ignore_coplayers=True, progress=False)
     t_default = time.perf_counter() - t0
@@ -182,6 +196,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                                  f"players must fill the {6 - args.bot_seats} other seats of "
                                  "every match; expected 1-5 seats that divide it")
     policy = ContextualPolicy.load(DEFAULT_POLICY)
+    players = None if args.players is None else ContextualPolicy.load(args.players)
+    if players is not None and policy_arena_config(players) != policy_arena_config(policy):
+        raise SystemExit(f"--players {args.players}: its arena differs from the shipped "
+                         "policy's; expected a policy of the same game")
     rows: list[dict[str, Any]] = []
     for pop in args.populations:
         for lineup in args.lineups:
@@ -190,7 +208,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                     not args.no_progress, args.bot_seats, args.gradient,
                                     not args.mean_field_only,
                                     not args.no_teammate_spread,
-                                    not args.no_joint_teams))  # fmt: skip
+                                    not args.no_joint_teams, players))  # fmt: skip
+                rows[-1]["players"] = args.players or "the inferring policy"
                 r = rows[-1]["match_model"]
                 print(f"{pop} {lineup} seed {seed}: MAE {r['mae']:.3f} coverage "
                       f"{r['coverage']:.2f} ({r['seconds']:.0f} s)", flush=True)
