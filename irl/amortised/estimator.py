@@ -66,6 +66,7 @@ import numpy as np
 from irl.amortised.config import AmortisedConfig
 from irl.amortised.features import Features, PlayerStats, player_stats
 from irl.amortised.intervals import credible_interval
+from irl.amortised.likelihood import log_likelihood_of, normalise, player_sigma, rowdot
 from irl.amortised.posterior import Posterior
 from irl.amortised.refine import refine
 from irl.amortised.surrogate import (
@@ -75,7 +76,6 @@ from irl.amortised.surrogate import (
     level_name,
     misfit_dispersion,
     policy_spread,
-    sym_pairs,
 )
 from irl.response.model import ResponseModel
 
@@ -85,85 +85,13 @@ if TYPE_CHECKING:
 __all__ = ["AmortisedEstimator", "infer_returns"]
 
 
-def _floored(own: np.ndarray, floor: np.ndarray) -> np.ndarray:
-    """(P, D, D): ``own`` with every eigenvalue relative to ``floor`` raised to >= 1."""
-    low = np.linalg.cholesky(floor)
-    inv = np.linalg.inv(low)
-    white = inv @ own @ np.swapaxes(inv, -1, -2)
-    vals, vecs = np.linalg.eigh(0.5 * (white + np.swapaxes(white, -1, -2)))
-    core = (vecs * np.maximum(vals, 1.0)[:, None, :]) @ np.swapaxes(vecs, 1, 2)
-    return low @ core @ np.swapaxes(low, -1, -2)
-
-
-def _rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(P, M) a @ b.T by numpy's own loops, never BLAS: BLAS kernels sum a row's products in
-    an order that depends on where the row sits in the batch (measured: 1e-13 apart), which
-    would make shards differ."""
-    return np.einsum("pt,mt->pm", a, b, optimize=False)
-
-
-def _log_likelihood(t: SupportTables, mean: np.ndarray, prec: np.ndarray) -> np.ndarray:
-    """(P, M): -0.5 (rbar - m)' A (rbar - m) for every player and support point, expanded as
-    rbar'A rbar - 2 rbar'A m + m'A m so that it is one matrix product of a per-player row
-    with a fixed table (each output element is its own dot product over the same terms in
-    the same order, whichever players share the batch)."""
-    ia, ib, mult = sym_pairs(mean.shape[1])
-    am = np.einsum("pab,pb->pa", prec, mean)
-    rows = np.concatenate([prec[:, ia, ib] * mult, -2.0 * am,
-                           np.einsum("pa,pa->p", am, mean)[:, None]], axis=1)  # fmt: skip
-    q = _rowdot(rows, t.quad)
-    return -0.5 * np.maximum(q, 0.0)
-
-
-def _normalise(logp: np.ndarray) -> np.ndarray:
-    p = np.exp(logp - logp.max(axis=1, keepdims=True))
-    return p / p.sum(axis=1, keepdims=True)
-
-
-def _log_likelihood_of(t: SupportTables, stats: PlayerStats, sigma: np.ndarray
-                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """The unflattened log likelihood's quadratic part on the support, -q / 2 (P, M), the
-    players' precisions (with the model error averaged over the support) and, where the
-    model error is read at each point (``t.err_at``), the log-determinants (P, M)."""
-    n = stats.count.astype(np.float64)[:, None, None]
-    prec = np.linalg.inv(sigma / n + t.model_err[None])
-    if t.err_at is None:
-        return _log_likelihood(t, stats.mean, prec), prec, None
-    ll, logdet = np.empty((len(n), len(t.w))), np.empty((len(n), len(t.w)))
-    step = 8  # players at a time: memory 8 x M x D^2
-    for i in range(0, len(n), step):
-        v = (sigma[i:i + step] / n[i:i + step])[:, None] + t.err_at[None]
-        d = stats.mean[i:i + step, None, :] - t.m[None]
-        ll[i:i + step] = -0.5 * np.maximum(np.einsum("pma,pmab,pmb->pm", d, np.linalg.inv(v), d,
-                                                     optimize=False), 0.0)  # fmt: skip
-        logdet[i:i + step] = np.linalg.slogdet(v)[1]
-    return ll, prec, logdet
-
-
-def _sigma(t: SupportTables, stats: PlayerStats, config: AmortisedConfig) -> np.ndarray:
-    """(P, D, D) every player's per-episode covariance (``config.covariance``)."""
-    p_count, dim = stats.mean.shape
-    pooled = np.broadcast_to(t.pooled, (p_count, dim, dim))
-    if config.covariance == "pooled":
-        return pooled
-    n = stats.count.astype(np.float64)[:, None, None]
-    nu0 = config.prior_episodes
-    floor = pooled
-    if config.floor == "local":
-        # S(w) averaged over the posterior of a first pass on the pooled covariance.
-        first = _normalise(_log_likelihood_of(t, stats, pooled)[0])
-        floor = _rowdot(first, t.s.reshape(len(t.s), -1).T).reshape(p_count, dim, dim)
-    shrunk = (nu0 * floor + (n - 1.0) * stats.cov) / np.maximum(nu0 + n - 1.0, 1e-12)
-    return _floored(shrunk, floor)
-
-
 def _summary(w: np.ndarray | None, post: np.ndarray, t: SupportTables | None,
              config: AmortisedConfig) -> tuple[np.ndarray, ...]:
     """Mean, sd and interval ends of w under each player's weights ``post``: on the shared
     support ``t.w`` (``w`` None), or on every player's own points ``w`` (P, N, K)."""
     shared = w is None
     if shared:
-        mean, second = _rowdot(post, t.w.T), _rowdot(post, (t.w**2).T)
+        mean, second = rowdot(post, t.w.T), rowdot(post, (t.w**2).T)
     else:
         mean = np.einsum("pn,pnk->pk", post, w, optimize=False)
         second = np.einsum("pn,pnk->pk", post, w**2, optimize=False)
@@ -192,7 +120,7 @@ def _support_log_likelihood(t: SupportTables, stats: PlayerStats, config: Amorti
     """(P, R M) the log likelihood on the support, flattened by the misfit and with the
     log-determinants where the model error is local; also the raw -q / 2 and precisions."""
     k = t.w.shape[1]
-    raw, prec, logdet = _log_likelihood_of(t, stats, _sigma(t, stats, config))
+    raw, prec, logdet = log_likelihood_of(t, stats, player_sigma(t, stats, config))
     disp = misfit_dispersion(-2.0 * raw.max(axis=1), stats.mean.shape[1], k, config.misfit)
     ll = raw / disp[:, None]
     if logdet is not None:  # a dispersion scales V, so it leaves log det V's shape
@@ -208,7 +136,7 @@ def _chunk(t: SupportTables, stats: PlayerStats, config: AmortisedConfig) -> Pos
         w, wts, rationality = refine(t, stats.mean, prec, raw, config.misfit, config)
         mean, sd, lower, upper = _summary(w, wts, None, config)
     else:
-        post = _normalise(ll + np.repeat(t.log_prior, len(t.w) // t.levels)[None])
+        post = normalise(ll + np.repeat(t.log_prior, len(t.w) // t.levels)[None])
         mean, sd, lower, upper = _summary(None, post, t, config)
         rationality = post.reshape(p_count, t.levels, -1).sum(axis=2)
     wide = (upper - lower).max(axis=1) > config.wide_width
@@ -365,8 +293,8 @@ class AmortisedEstimator:
         self._check(stats)
         if self.tables.levels != 1:
             raise ValueError("log densities are for one response model (one level)")
-        raw, prec, logdet = _log_likelihood_of(self.tables, stats,
-                                               _sigma(self.tables, stats, self.config))
+        raw, prec, logdet = log_likelihood_of(self.tables, stats,
+                                               player_sigma(self.tables, stats, self.config))
         if logdet is None:
             logdet = np.broadcast_to(-np.linalg.slogdet(prec)[1][:, None], raw.shape)
         return raw, logdet
