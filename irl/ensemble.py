@@ -25,13 +25,14 @@ from typing import Any
 
 import numpy as np
 
-from irl.amortised import Posterior
-from irl.amortised.surrogate import group_prior, group_shares
+from irl.amortised import AmortisedConfig, Posterior
+from irl.amortised.features import Features
+from irl.amortised.surrogate import group_prior, group_shares, policy_spread
 from irl.response import ResponseModel, load_response
 from irl.shipped import DATA, DEFAULT_POLICY, response_files
 
 __all__ = ["MEMBERS", "default_own_models", "ensemble_models", "member_files", "policy_prior",
-           "policy_probability", "tag_policy"]
+           "policy_probability", "returns_spread", "tag_policy"]
 
 MEMBERS = ("seed1", "seed2")
 """The independent policies shipped beside the default one (v2's recipe, other seeds)."""
@@ -93,3 +94,19 @@ def policy_probability(post: Posterior) -> dict[str, np.ndarray]:
 def default_own_models() -> list[ResponseModel]:
     """The default policy's shipped models (sampling, greedy)."""
     return [load_response(p) for p in response_files(DEFAULT_POLICY)]
+
+
+def returns_spread(own: ResponseModel | None = None,
+                   others: Sequence[ResponseModel] | None = None) -> np.ndarray:
+    """(K, K) the other policies' spread of mean returns around this one's, ``mean_j mean_w
+    (m_j(w) - m(w))(m_j(w) - m(w))^T`` (:func:`irl.amortised.surrogate.policy_spread` in the
+    returns' own features): the part of a player's returns no w of this policy explains, as
+    a match model's ``MatchConfig.policy_spread``. Default: the shipped default policy's
+    sampling model and the shipped members'. Measured in the models' world (heuristic bots,
+    for the shipped ones), used in any."""
+    own = default_own_models()[0] if own is None else own
+    others = [load_response(p) for p in member_files().values()] if others is None else others
+    if not others:
+        raise ValueError("returns_spread needs at least one other policy's response model")
+    config = AmortisedConfig(features="returns")
+    return policy_spread(own, list(others), Features.fit(own, "returns", config.levels), config)

@@ -52,12 +52,13 @@ from irl.coplayers import (
     use_library,
 )
 from irl.demos import user_names
+from irl.ensemble import returns_spread
 from irl.gradient import IRLConfig, IRLResult, solve_population
 from irl.infer_options import INFER_OUTPUTS, InferOptions, check_design, check_unit
 from irl.lineup import check_coplayers, unit_layout, world_of
 from irl.match_gradient import solve_matches
 from irl.match_model import MatchConfig, check_match_log, infer_matches, summary
-from irl.players import coplayer_notes, load_inputs, models_world, response_models
+from irl.players import coplayer_notes, load_inputs, models_world, response_models, shipped_for
 from irl.plots import plot_convergence, plot_intervals, write_results
 from irl.report import REPORT, report_from_results
 from irl.response import DesignConfig, ResponseModel, load_response, simulate_points
@@ -361,6 +362,25 @@ def run_amortised(opts: InferOptions, policy: ContextualPolicy, demos: Trajector
     return f"{len(ids)} users in {seconds:.1f} s (amortised)"
 
 
+def match_policy_spread(opts: InferOptions, policy: ContextualPolicy, demos: Trajectories
+                        ) -> tuple[tuple[float, ...], ...] | None:
+    """``--match-model --ensemble``: the other policies' spread of mean returns around this
+    one's (:func:`irl.ensemble.returns_spread`), against ``--response`` or the policy's
+    shipped sampling model; None without ``--ensemble``."""
+    if not opts.ensemble:
+        return None
+    env = demos.metadata["env_config"]
+    others = [load_response(f, env_config=env) for f in opts.ensemble]
+    own_files = list(opts.response) or shipped_for(policy)[:1]
+    if not own_files:
+        raise ValueError("--match-model --ensemble: give --response, this policy's own "
+                         "response model, to measure the other policies' spread against "
+                         "(python -m irl.response writes one)")
+    own = load_response(own_files[0], policy=policy, env_config=env)
+    spread = returns_spread(own, others)
+    return tuple(tuple(float(v) for v in row) for row in spread)
+
+
 def run_matches(opts: InferOptions, policy: ContextualPolicy, demos: Trajectories,
                 bot: Any, ids: list[int], out: Path, notes: Sequence[str]) -> str:
     """``--match-model``: the population as the other units of every match, written to
@@ -368,7 +388,8 @@ def run_matches(opts: InferOptions, policy: ContextualPolicy, demos: Trajectorie
     amortised = opts.amortised_config()
     if not any(item.startswith("features=") for item in opts.amortised):
         amortised = replace(amortised, features=MatchConfig().amortised.features)
-    config = MatchConfig(seed=opts.seed, amortised=amortised)
+    config = MatchConfig(seed=opts.seed, amortised=amortised,
+                         policy_spread=match_policy_spread(opts, policy, demos))
     if opts.design_given():
         config = replace(config, mean_field=opts.design_config(), design=opts.design_config())
     result = infer_matches(demos, policy, env_factory_from_config(demos.metadata["env_config"]),
@@ -383,6 +404,8 @@ def run_matches(opts: InferOptions, policy: ContextualPolicy, demos: Trajectorie
     write_results(out, ids, post.mean, sub, tw if truth else None, extra=extra,
                   summary={"method": "match_model", "level": post.level, **summary(result),
                            "policy": opts.policy, "demos": opts.demos,
+                           "ensemble": list(opts.ensemble),
+                           "policy_spread": config.policy_spread,
                            "coplayers": {"assumed": {key: result.models[0].info[key] for key in
                                                      ("world", "world_classes", "bots")
                                                      if key in result.models[0].info},

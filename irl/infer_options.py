@@ -87,7 +87,8 @@ class InferOptions:
     ensemble: tuple[str, ...] = field(default=(), metadata=option(nargs="+", metavar="FILE"))
     """Amortised: response models of other policies trained the same way (other seeds); their
     spread around this policy widens every interval, for players who are not exactly this
-    policy."""
+    policy. With --match-model the spread is of the mean returns, against this policy's
+    shipped sampling model or the one --response names."""
     refine: int = 0
     """Amortised: then run this many gradient-IRL iterations (the --preset's other settings)
     from every player's posterior mean; w becomes the refined one, the intervals stay the
@@ -177,11 +178,12 @@ class InferOptions:
     """With --ray: shards (default: one per CPU of the Ray cluster)."""
 
     def __post_init__(self) -> None:
-        if self.match_model and (self.response or self.ensemble or self.refine or self.ray
-                                 or self.shard_size):
+        if self.match_model and ((self.response and not self.ensemble) or self.refine
+                                 or self.ray or self.shard_size or len(self.response) > 1):
             raise ValueError("--match-model simulates the population itself (amortised, or "
-                             "gradient IRL with --method gradient): it takes no --response, "
-                             "--ensemble, --refine, --ray or --shard-size")
+                             "gradient IRL with --method gradient): it takes no --refine, "
+                             "--ray or --shard-size, and --response only as the one model of "
+                             "this policy that --ensemble's spread is measured against")
         for name in ("threads", "smooth"):
             positive_int("InferOptions", name, getattr(self, name))
         for name in ("shard_size", "ray_shards", "response_episodes", "response_grid"):

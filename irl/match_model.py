@@ -108,6 +108,11 @@ class MatchConfig:
     """With the slices and a log of fixed teams (every player always with the same two
     teammates): read each team's three players jointly (:mod:`irl.match_teams`) instead of
     iterating their estimates."""
+    policy_spread: tuple[tuple[float, ...], ...] | None = None
+    """(K, K) how far independently trained policies' mean returns lie from this one's
+    (:func:`irl.ensemble.returns_spread`), added to every player's model error, as
+    ``irl.infer --ensemble`` adds it: players who may not be the policy. None: the players
+    are taken to be the policy. Needs ``amortised.features="returns"``."""
     teammate_spread: bool = True
     """With the slices, add the teammates' uncertainty that a player's episodes share
     (:func:`teammate_spread`) to the player's model error."""
@@ -116,6 +121,13 @@ class MatchConfig:
         if self.rounds < 1 or not self.tol > 0:
             raise ValueError(f"MatchConfig: rounds >= 1 and tol > 0 needed, got {self.rounds}, "
                              f"{self.tol}")
+        if self.policy_spread is not None and self.amortised.features != "returns":
+            raise ValueError("MatchConfig.policy_spread is a covariance of the mean returns: "
+                             "it needs amortised.features='returns'")
+
+    def extra_error(self) -> np.ndarray | None:
+        """:attr:`policy_spread` as an array (None without it)."""
+        return None if self.policy_spread is None else np.asarray(self.policy_spread, float)
 
 
 @dataclass(frozen=True)
@@ -164,14 +176,18 @@ def _iterate(demos: Trajectories, policy: PolicyLike, env_factory: EnvFactory,
              ) -> tuple[Posterior, list[ResponseModel], list[float] | None, str]:
     """:func:`infer_matches`' rounds: (posterior, models, moves (None: no iteration, fixed
     teams read jointly), how it got there)."""
+    extra = config.extra_error()  # another policy's spread, in every player's error
 
     def infer(model: ResponseModel) -> Posterior:
         if worlds is None:
-            return AmortisedEstimator(model, config.amortised).infer_demos(demos)
+            return AmortisedEstimator(model, config.amortised,
+                                      extra_error=extra).infer_demos(demos)  # fmt: skip
         players = demos.user_ids().astype(np.int64)
         return infer_per_player(demos, players, worlds.shares(demos, players),
                                 lambda share: world_mixture(model, worlds, share),
-                                config.amortised, model.episodes)  # fmt: skip
+                                config.amortised, model.episodes,
+                                None if extra is None else np.broadcast_to(
+                                    extra, (len(players), *extra.shape)))  # fmt: skip
 
     model = build_match_response(policy, env_factory, config.mean_field, None, config.seed,
                                  progress, label="round 0", worlds=worlds, pool=pool)  # fmt: skip
@@ -185,12 +201,13 @@ def _iterate(demos: Trajectories, policy: PolicyLike, env_factory: EnvFactory,
         teams = closed_teams(demos) if config.joint_teams else None
         if teams is not None:
             post = infer_teams(demos, teams, lambda s: mixed_model(slices, s), SLICES,
-                               config.amortised)  # fmt: skip
+                               config.amortised, extra_error=extra)  # fmt: skip
             return post, models, None, f"{len(teams)} fixed teams read jointly"
         post, moves = infer_with_teammates(demos, slices, post, config.amortised,
                                            tol=config.tol, seed=config.seed,
                                            damping=config.damping,
-                                           spread=config.teammate_spread)  # fmt: skip
+                                           spread=config.teammate_spread,
+                                           extra_error=extra)  # fmt: skip
         how = f"teammates' estimates, {len(moves)} iterations"
     else:
         for r in range(1, config.rounds):
@@ -301,15 +318,17 @@ def teammate_spread(slices: list[ResponseModel], shares: np.ndarray, mix: np.nda
 
 def infer_with_teammates(demos: Trajectories, slices: list[ResponseModel], post: Posterior,
                          config: AmortisedConfig, iterations: int = 10, tol: float = 1e-3,
-                         seed: int = 0, damping: float = 0.0, spread: bool = True
+                         seed: int = 0, damping: float = 0.0, spread: bool = True,
+                         extra_error: np.ndarray | None = None
                          ) -> tuple[Posterior, list[float]]:
     """Every player's posterior against the mixture of slices their teammates' current
     estimates imply, iterated (no new simulation) until the estimates move less than
     ``tol``. With ``spread``, the teammates' uncertainty that does not average out over a
     player's episodes (:func:`teammate_spread`) joins every player's model error. Players
-    sharing a mixture (and spread) share one estimator. ``damping`` keeps that share of the
-    last iteration's mixture (a fixed team's estimates can cycle: each player's estimate
-    moves their teammates', and theirs move it back)."""
+    sharing a mixture (and spread) share one estimator. ``extra_error`` (D, D) joins every
+    player's model error too (:attr:`MatchConfig.policy_spread`). ``damping`` keeps that
+    share of the last iteration's mixture (a fixed team's estimates can cycle: each
+    player's estimate moves their teammates', and theirs move it back)."""
     if not 0.0 <= damping < 1.0:
         raise ValueError(f"damping: expected a share in [0, 1), got {damping}")
     moves: list[float] = []
@@ -319,6 +338,9 @@ def infer_with_teammates(demos: Trajectories, slices: list[ResponseModel], post:
         target = shares.mean(axis=1)
         share = target if share is None else (1.0 - damping) * target + damping * share
         extra = teammate_spread(slices, shares, share, config) if spread else None
+        if extra_error is not None:  # (D, D), every player's
+            extra = extra_error[None] if extra is None else extra + extra_error[None]
+            extra = np.broadcast_to(extra, (len(share), *extra_error.shape))
         new = infer_per_player(demos, post.players, share,
                                lambda s: mixed_model(slices, s), config,
                                slices[0].episodes, extra)  # fmt: skip

@@ -113,11 +113,12 @@ def mixed_model(slices: list[ResponseModel], share: np.ndarray) -> ResponseModel
 
 def infer_teams(demos: Trajectories, teams: np.ndarray, make_model: Callable[[np.ndarray],
                 ResponseModel], at: Sequence[float], config: AmortisedConfig,
-                points: int = T_POINTS) -> Posterior:
+                points: int = T_POINTS, extra_error: np.ndarray | None = None) -> Posterior:
     """Every player's marginal posterior under their team's joint posterior (module
     docstring), in ``demos.user_ids()`` order. ``make_model(share)`` is the response of a
     player whose teammates fall in the slices ``at`` with ``share``; ``teams`` is
-    :func:`closed_teams`'."""
+    :func:`closed_teams`'; ``extra_error`` (D, D) joins every player's model error
+    (:class:`irl.amortised.AmortisedEstimator`)."""
     if len(demos.subreward_names) != 2:
         raise ValueError(f"joint teams need K = 2 sub-rewards, got {demos.subreward_names}")
     if points < 2:
@@ -127,7 +128,7 @@ def infer_teams(demos: Trajectories, teams: np.ndarray, make_model: Callable[[np
     ts = np.linspace(0.0, 1.0, points)
     raw, logdet, est, stats, names = [], [], None, None, None
     for t in ts:
-        est = AmortisedEstimator(make_model(slice_share(t, at)), config)
+        est = AmortisedEstimator(make_model(slice_share(t, at)), config, extra_error=extra_error)
         key = (est.features.kind, est.features.thresholds, est.features.names)
         if names is not None and key != names:
             raise ValueError("the slices' mixtures fit different features (quantile cut "

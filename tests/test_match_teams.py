@@ -126,3 +126,21 @@ def test_matches_experiment_refuses_players_it_cannot_use(tmp_path, capsys) -> N
     assert exc.value.code == 2 and "no such file" in capsys.readouterr().err
     with pytest.raises(SystemExit, match="arena differs"):
         main(["--out", str(tmp_path / "b"), "--players", str(PAPER_PAIR_POLICY)])
+
+
+def test_a_policy_spread_widens_every_interval_of_the_match_model() -> None:
+    from irl.ensemble import returns_spread
+    from irl.match_model import MatchConfig
+
+    spread = returns_spread()
+    assert spread.shape == (2, 2) and np.linalg.eigvalsh(spread).min() > 0
+    config = MatchConfig(policy_spread=tuple(map(tuple, spread)))
+    np.testing.assert_array_equal(config.extra_error(), spread)
+    with pytest.raises(ValueError, match="features='returns'"):
+        MatchConfig(policy_spread=((1.0, 0.0), (0.0, 1.0)), amortised=AmortisedConfig())
+    slices = _slices(episodes=64)
+    log = _log(np.arange(12).reshape(4, 3), np.linspace(0.05, 0.95, 12), rounds=16, seed=3)
+    args = (log, closed_teams(log), lambda s: mixed_model(slices, s), SLICES, RETURNS)
+    plain, wide = infer_teams(*args), infer_teams(*args, extra_error=0.05 * np.eye(2))
+    assert np.all(wide.upper - wide.lower >= plain.upper - plain.lower - 1e-12)
+    assert np.mean(wide.upper - wide.lower) > 1.2 * np.mean(plain.upper - plain.lower)

@@ -13,6 +13,7 @@ import irl
 from arena import VectorArena
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
 from irl.compat import env_factory_from_config
+from irl.ensemble import member_files, returns_spread
 from irl.infer import main as infer_main
 from irl.lineup import world
 from irl.match_model import (
@@ -35,7 +36,7 @@ from irl.match_teams import closed_teams, infer_teams
 from irl.match_worlds import OTHERS, MixedWorlds, world_mixture
 from irl.matches import BOT, deal, play_matches
 from irl.population import record_population
-from irl.response import DesignConfig
+from irl.response import DesignConfig, load_response
 from irl.shipped import DEFAULT_POLICY
 from selfplay.bots import HeuristicBot
 from selfplay.training import load_arena_policy, policy_arena_config
@@ -198,6 +199,10 @@ def test_infer_matches_end_to_end(game) -> None:
     assert np.abs(certain).max() < 1e-6 * spread.max()
     narrow, _ = infer_with_teammates(log, slices, first, config.amortised, spread=False)
     assert np.mean(plain.upper - plain.lower) > np.mean(narrow.upper - narrow.lower)
+    # Another policy's spread (MatchConfig.policy_spread) joins every player's error too.
+    wider, _ = infer_with_teammates(log, slices, first, config.amortised,
+                                    extra_error=1e3 * np.eye(2))  # fmt: skip
+    assert np.mean(wider.upper - wider.lower) > np.mean(plain.upper - plain.lower)
     with pytest.raises(ValueError, match="extra_error"):
         AmortisedEstimator(slices[0], config.amortised, extra_error=np.eye(3))
     with pytest.raises(ValueError, match="extra_error"):
@@ -232,6 +237,19 @@ def test_infer_cli_match_model(game, tmp_path) -> None:
     assert not (tmp_path / "b").exists()
     with pytest.raises(SystemExit):
         infer_main([*args, "--out", str(tmp_path / "c"), "--shard-size", "4"])
+    # Players who may not be the policy: another policy's spread joins every player's error
+    # (that it widens the intervals: tests/test_match_teams.py, on a world of known spread).
+    member = str(member_files()["seed1"])
+    assert infer_main([*args, "--out", str(tmp_path / "e"), "--users", "3", "5",
+                       "--ensemble", member]) == 0
+    wide = json.loads((tmp_path / "e" / "recovered_weights.json").read_text())
+    spread = np.asarray(wide["summary"]["policy_spread"])
+    np.testing.assert_allclose(spread, returns_spread(others=[load_response(member)]))
+    assert payload["summary"]["policy_spread"] is None
+    with pytest.raises(SystemExit):  # --response only as --ensemble's reference
+        infer_main([*args, "--out", str(tmp_path / "f"), "--response", member])
+    sd = [[r["sd_damage_to_units"] for r in p["users"]] for p in (payload, wide)]
+    assert not np.allclose(sd[0], sd[1])  # the spread reached the estimator
 
 
 # ---- mixed logs: some seats bots, the others players --------------------------------------

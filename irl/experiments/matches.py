@@ -32,6 +32,7 @@ import torch
 from arena.cli import dataclass_parser, option, parse_dataclass
 from irl.amortised import Posterior
 from irl.compat import env_factory_from_config
+from irl.ensemble import returns_spread
 from irl.experiments.tables import mean_sd_cells, save_rows, save_table
 from irl.gradient import IRLConfig, solve_population
 from irl.match_gradient import solve_matches
@@ -91,6 +92,10 @@ class MatchesExperiment:
     """Fixed teams: iterate every player's estimate against the teammates' current ones
     instead of reading a team's three players jointly (MatchConfig's joint_teams=False: the
     model before it; compared on validation seed 100)."""
+    ensemble: bool = False
+    """Add the shipped ensemble members' spread of mean returns around v2's to every player's
+    model error in the match model (:func:`irl.ensemble.returns_spread`; MatchConfig's
+    policy_spread): players who may not be the policy."""
     no_progress: bool = False
     """Hide progress bars."""
 
@@ -133,7 +138,8 @@ def gradient_rows(policy: ContextualPolicy, factory: Any, demos: Any, w: np.ndar
 def run_one(policy: ContextualPolicy, population: str, lineup: str, seed: int,
             matches: int, progress: bool, bot_seats: int = 2, gradient: bool = False,
             slices: bool = True, spread: bool = True, joint: bool = True,
-            players: ContextualPolicy | None = None) -> dict[str, Any]:
+            players: ContextualPolicy | None = None,
+            policy_spread: np.ndarray | None = None) -> dict[str, Any]:
     """One population's log (played by ``players``, default ``policy``) inferred with
     ``policy``'s default and match models."""
     # A plain object, not a closure: the match model's matches then run on every core.
@@ -150,7 +156,8 @@ def run_one(policy: ContextualPolicy, population: str, lineup: str, seed: int,
     default = infer_weights(demos, policy, ignore_coplayers=True, progress=False)
     t_default = time.perf_counter() - t0
     config = MatchConfig(seed=seed, teammate_slices=slices, teammate_spread=spread,
-                         joint_teams=joint)
+                         joint_teams=joint, policy_spread=None if policy_spread is None else
+                         tuple(map(tuple, policy_spread)))  # fmt: skip
     result = infer_matches(demos, policy, factory, config, progress=progress)
     extra = gradient_rows(policy, factory, demos, w, seed, progress) if gradient else {}
     return {"population": population, "lineup": lineup, "seed": seed, **extra,
@@ -200,6 +207,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if players is not None and policy_arena_config(players) != policy_arena_config(policy):
         raise SystemExit(f"--players {args.players}: its arena differs from the shipped "
                          "policy's; expected a policy of the same game")
+    spread = returns_spread() if args.ensemble else None
     rows: list[dict[str, Any]] = []
     for pop in args.populations:
         for lineup in args.lineups:
@@ -208,8 +216,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                                     not args.no_progress, args.bot_seats, args.gradient,
                                     not args.mean_field_only,
                                     not args.no_teammate_spread,
-                                    not args.no_joint_teams, players))  # fmt: skip
+                                    not args.no_joint_teams, players, spread))  # fmt: skip
                 rows[-1]["players"] = args.players or "the inferring policy"
+                rows[-1]["ensemble"] = args.ensemble
                 r = rows[-1]["match_model"]
                 print(f"{pop} {lineup} seed {seed}: MAE {r['mae']:.3f} coverage "
                       f"{r['coverage']:.2f} ({r['seconds']:.0f} s)", flush=True)
