@@ -150,9 +150,7 @@ def infer_teams(demos: Trajectories, teams: np.ndarray, make_model: Callable[[np
     ll = ll[:, :, order]  # columns: w_0 = m / divisions
     # t at every half step of the lattice: (w_b + w_c) / 2 = (m_b + m_c) / (2 divisions)
     fine = np.arange(2 * _DIVISIONS + 1) / (2 * _DIVISIONS)
-    j = np.clip(np.searchsorted(ts, fine, side="right") - 1, 0, points - 2)
-    frac = ((fine - ts[j]) / (ts[j + 1] - ts[j]))[:, None, None]
-    ll_fine = (1.0 - frac) * ll[j] + frac * ll[j + 1]  # (2 divisions + 1, P, M)
+    ll_fine = np.einsum("ft,tpm->fpm", slice_share(fine, ts), ll)  # (2 divisions + 1, P, M)
     row = {int(u): i for i, u in enumerate(players)}
     marg = np.zeros((len(players), _DIVISIONS + 1))
     m = np.arange(_DIVISIONS + 1)
