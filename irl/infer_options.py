@@ -184,6 +184,9 @@ class InferOptions:
                              "gradient IRL with --method gradient): it takes no --refine, "
                              "--ray or --shard-size, and --response only as the one model of "
                              "this policy that --ensemble's spread is measured against")
+        if self.match_model and self.ensemble and self.chosen_method() == "gradient":
+            raise ValueError("--match-model --ensemble widens the amortised intervals; gradient "
+                             "IRL (--method gradient) has none to widen: drop --ensemble")
         for name in ("threads", "smooth"):
             positive_int("InferOptions", name, getattr(self, name))
         for name in ("shard_size", "ray_shards", "response_episodes", "response_grid"):

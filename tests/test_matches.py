@@ -248,6 +248,9 @@ def test_infer_cli_match_model(game, tmp_path) -> None:
     assert payload["summary"]["policy_spread"] is None
     with pytest.raises(SystemExit):  # --response only as --ensemble's reference
         infer_main([*args, "--out", str(tmp_path / "f"), "--response", member])
+    with pytest.raises(SystemExit):  # gradient IRL has no intervals to widen
+        infer_main([*args, "--out", str(tmp_path / "g"), "--ensemble", member, "--method",
+                    "gradient"])
     sd = [[r["sd_damage_to_units"] for r in p["users"]] for p in (payload, wide)]
     assert not np.allclose(sd[0], sd[1])  # the spread reached the estimator
 
