@@ -363,7 +363,7 @@ def run_amortised(opts: InferOptions, policy: ContextualPolicy, demos: Trajector
 
 
 def match_policy_spread(opts: InferOptions, policy: ContextualPolicy, demos: Trajectories
-                        ) -> tuple[tuple[float, ...], ...] | None:
+                        ) -> np.ndarray | None:
     """``--match-model --ensemble``: the other policies' spread of mean returns around this
     one's (:func:`irl.ensemble.returns_spread`), against ``--response`` or the policy's
     shipped sampling model; None without ``--ensemble``."""
@@ -377,8 +377,7 @@ def match_policy_spread(opts: InferOptions, policy: ContextualPolicy, demos: Tra
                          "response model, to measure the other policies' spread against "
                          "(python -m irl.response writes one)")
     own = load_response(own_files[0], policy=policy, env_config=env)
-    spread = returns_spread(own, others)
-    return tuple(tuple(float(v) for v in row) for row in spread)
+    return returns_spread(own, others)
 
 
 def run_matches(opts: InferOptions, policy: ContextualPolicy, demos: Trajectories,

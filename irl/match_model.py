@@ -108,7 +108,7 @@ class MatchConfig:
     """With the slices and a log of fixed teams (every player always with the same two
     teammates): read each team's three players jointly (:mod:`irl.match_teams`) instead of
     iterating their estimates."""
-    policy_spread: tuple[tuple[float, ...], ...] | None = None
+    policy_spread: tuple[tuple[float, ...], ...] | np.ndarray | None = None
     """(K, K) how far independently trained policies' mean returns lie from this one's
     (:func:`irl.ensemble.returns_spread`), added to every player's model error, as
     ``irl.infer --ensemble`` adds it: players who may not be the policy. None: the players
@@ -121,9 +121,16 @@ class MatchConfig:
         if self.rounds < 1 or not self.tol > 0:
             raise ValueError(f"MatchConfig: rounds >= 1 and tol > 0 needed, got {self.rounds}, "
                              f"{self.tol}")
-        if self.policy_spread is not None and self.amortised.features != "returns":
-            raise ValueError("MatchConfig.policy_spread is a covariance of the mean returns: "
-                             "it needs amortised.features='returns'")
+        if self.policy_spread is not None:
+            if self.amortised.features != "returns":
+                raise ValueError("MatchConfig.policy_spread is a covariance of the mean "
+                                 "returns: it needs amortised.features='returns'")
+            spread = np.asarray(self.policy_spread, np.float64)
+            if spread.ndim != 2 or spread.shape[0] != spread.shape[1]:
+                raise ValueError(f"MatchConfig.policy_spread: expected a (K, K) covariance, "
+                                 f"got shape {spread.shape}")
+            # Stored as tuples, so the frozen config compares and hashes as a value.
+            object.__setattr__(self, "policy_spread", tuple(map(tuple, spread.tolist())))
 
     def extra_error(self) -> np.ndarray | None:
         """:attr:`policy_spread` as an array (None without it)."""

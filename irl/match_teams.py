@@ -75,16 +75,17 @@ def closed_teams(demos: Trajectories) -> np.ndarray | None:
     mate_ids = teammate_ids(demos)
     if mate_ids is None:
         return None
-    team_of: dict[int, tuple[int, ...]] = {}
-    for user in np.unique(demos.users):
-        own = set(mate_ids[demos.users == user].ravel().tolist())
-        if len(own) != 2 or int(user) in own:
-            return None
-        team_of[int(user)] = tuple(sorted(own | {int(user)}))
-    for team in set(team_of.values()):
-        if any(team_of.get(member) != team for member in team):
-            return None
-    return np.array(sorted(set(team_of.values())), dtype=np.int64)
+    pairs = np.unique(np.column_stack([np.repeat(demos.users, 2), mate_ids.ravel()]), axis=0)
+    users, first, count = np.unique(pairs[:, 0], return_index=True, return_counts=True)
+    if np.any(count != 2) or np.any(pairs[:, 0] == pairs[:, 1]):
+        return None
+    team = np.sort(np.column_stack([users, pairs[first, 1], pairs[first + 1, 1]]), axis=1)
+    rows = np.searchsorted(users, team)  # every member's own row
+    if np.any(rows >= len(users)) or np.any(users[np.minimum(rows, len(users) - 1)] != team):
+        return None  # a teammate with no episodes of their own
+    if np.any(team[rows] != team[:, None, :]):
+        return None  # a teammate whose own teammates differ
+    return np.unique(team, axis=0)
 
 
 def slice_share(t: float | np.ndarray, at: Sequence[float]) -> np.ndarray:

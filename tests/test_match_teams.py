@@ -6,11 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from irl.amortised import AmortisedConfig
-from irl.match_model import SLICES, mixed_model
+from irl.amortised import AmortisedConfig, AmortisedEstimator
+from irl.ensemble import returns_spread
+from irl.experiments.matches import main
+from irl.match_model import SLICES, MatchConfig, mixed_model
 from irl.match_teams import closed_teams, infer_teams, slice_share
 from irl.metrics import interval_scores
 from irl.response.model import ResponseModel
+from irl.shipped import PAPER_PAIR_POLICY
 from irl.trajectories import Trajectories
 
 NAMES = ("damage", "heal")
@@ -85,7 +88,6 @@ def test_joint_teams_read_the_teammates_out_of_a_players_returns() -> None:
     np.testing.assert_array_equal(post.players, np.arange(30))
     joint = interval_scores(w0, post.mean[:, 0], post.lower[:, 0], post.upper[:, 0])
     # Read against teammates at the population's middle, a player's own w absorbs theirs.
-    from irl.amortised import AmortisedEstimator
     middle = AmortisedEstimator(mixed_model(slices, slice_share(0.5, SLICES)), RETURNS)
     naive = middle.infer_demos(log)
     blind = interval_scores(w0, naive.mean[:, 0], naive.lower[:, 0], naive.upper[:, 0])
@@ -118,9 +120,6 @@ def test_joint_teams_refuse_what_they_cannot_read() -> None:
 
 
 def test_matches_experiment_refuses_players_it_cannot_use(tmp_path, capsys) -> None:
-    from irl.experiments.matches import main
-    from irl.shipped import PAPER_PAIR_POLICY
-
     with pytest.raises(SystemExit) as exc:
         main(["--out", str(tmp_path / "a"), "--players", str(tmp_path / "missing.pt")])
     assert exc.value.code == 2 and "no such file" in capsys.readouterr().err
@@ -129,13 +128,13 @@ def test_matches_experiment_refuses_players_it_cannot_use(tmp_path, capsys) -> N
 
 
 def test_a_policy_spread_widens_every_interval_of_the_match_model() -> None:
-    from irl.ensemble import returns_spread
-    from irl.match_model import MatchConfig
-
     spread = returns_spread()
     assert spread.shape == (2, 2) and np.linalg.eigvalsh(spread).min() > 0
     config = MatchConfig(policy_spread=tuple(map(tuple, spread)))
     np.testing.assert_array_equal(config.extra_error(), spread)
+    assert MatchConfig(policy_spread=spread) == config  # an array is stored as its values
+    with pytest.raises(ValueError, match=r"\(K, K\)"):
+        MatchConfig(policy_spread=np.ones(3))
     with pytest.raises(ValueError, match="features='returns'"):
         MatchConfig(policy_spread=((1.0, 0.0), (0.0, 1.0)), amortised=AmortisedConfig())
     slices = _slices(episodes=64)

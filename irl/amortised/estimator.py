@@ -301,12 +301,13 @@ class AmortisedEstimator:
 
     def summarise(self, post: np.ndarray, count: np.ndarray,
                   fit_p: np.ndarray | None = None) -> Posterior:
-        """The Posterior of every player's weights ``post`` (P, M) over the support, as
-        :meth:`infer` reports one (one level)."""
+        """The Posterior of every player's weights ``post`` (P, M) over the support (every
+        level's copy of the w grid, as :meth:`infer` reports one)."""
         mean, sd, lower, upper = _summary(None, post, self.tables, self.config)
         wide = (upper - lower).max(axis=1) > self.config.wide_width
-        return Posterior(mean, sd, lower, upper, wide, np.asarray(count).copy(),
-                         np.ones((len(post), 1)), self.config.level, levels=self.levels,
+        rationality = post.reshape(len(post), self.tables.levels, -1).sum(axis=2)
+        return Posterior(mean, sd, lower, upper, wide, np.asarray(count).copy(), rationality,
+                         self.config.level, levels=self.levels,
                          subreward_names=self.model.subreward_names, fit_p=fit_p)
 
     def demo_stats(self, demos: Trajectories, users: Sequence[int] | None = None

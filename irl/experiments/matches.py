@@ -156,8 +156,7 @@ def run_one(policy: ContextualPolicy, population: str, lineup: str, seed: int,
     default = infer_weights(demos, policy, ignore_coplayers=True, progress=False)
     t_default = time.perf_counter() - t0
     config = MatchConfig(seed=seed, teammate_slices=slices, teammate_spread=spread,
-                         joint_teams=joint, policy_spread=None if policy_spread is None else
-                         tuple(map(tuple, policy_spread)))  # fmt: skip
+                         joint_teams=joint, policy_spread=policy_spread)
     result = infer_matches(demos, policy, factory, config, progress=progress)
     extra = gradient_rows(policy, factory, demos, w, seed, progress) if gradient else {}
     return {"population": population, "lineup": lineup, "seed": seed, **extra,
