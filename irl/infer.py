@@ -42,7 +42,7 @@ import torch
 
 from arena.cli import dataclass_parser, fields_help, parse_dataclass
 from arena.outputs import ResultFolder, check_inputs_outside, check_output_folder
-from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
+from irl.amortised import AmortisedConfig, AmortisedEstimator
 from irl.compat import env_factory_from_config
 from irl.coplayers import (
     coplayer_library,
@@ -52,13 +52,14 @@ from irl.coplayers import (
     use_library,
 )
 from irl.demos import user_names
-from irl.ensemble import returns_spread
-from irl.gradient import IRLConfig, IRLResult, solve_population
+from irl.gradient import IRLConfig, solve_population
+from irl.infer_matches import run_matches
 from irl.infer_options import INFER_OUTPUTS, InferOptions, check_design, check_unit
+from irl.infer_output import print_intervals, print_notes, print_table, true_weights
 from irl.lineup import check_coplayers, unit_layout, world_of
 from irl.match_gradient import solve_matches
-from irl.match_model import MatchConfig, check_match_log, infer_matches, summary
-from irl.players import coplayer_notes, load_inputs, models_world, response_models, shipped_for
+from irl.match_model import check_match_log
+from irl.players import coplayer_notes, load_inputs, models_world, response_models
 from irl.plots import plot_convergence, plot_intervals, write_results
 from irl.report import REPORT, report_from_results
 from irl.response import DesignConfig, ResponseModel, load_response, simulate_points
@@ -66,36 +67,6 @@ from irl.shipped import response_files
 from irl.trajectories import Trajectories
 from selfplay.bots import BOTS
 from selfplay.checkpoint import ContextualPolicy
-
-
-def print_table(result: IRLResult, names: dict[int, str], true_w: dict[int, np.ndarray],
-                file: Any = None) -> None:
-    """One line per user: id, name, recovered (and true) weights, env steps."""
-    file = sys.stdout if file is None else file  # looked up now, so redirection works
-    sub = result.subreward_names
-    head = ["user", "name", *[f"w_{n}" for n in sub]]
-    if true_w:
-        head += [f"true_{n}" for n in sub]
-    head.append("env_steps")
-    print("  ".join(f"{h:>12}" for h in head), file=file)
-    for j, u in enumerate(result.user_ids):
-        cells = [str(int(u)), names.get(int(u), str(u))[:12]]
-        cells += [f"{x:.3f}" for x in result.weights[j]]
-        if true_w:
-            cells += [f"{x:.3f}" for x in true_w.get(int(u), np.full(len(sub), np.nan))]
-        cells.append(str(int(result.env_steps[j])))
-        print("  ".join(f"{c:>12}" for c in cells), file=file)
-
-
-def true_weights(demos: Trajectories) -> dict[int, np.ndarray]:
-    """Known true w per user (first episode's row), skipping users whose w is NaN."""
-    out = {}
-    for u in demos.user_ids():
-        w = demos.weights[demos.users == u][0]
-        if np.all(np.isfinite(w)):
-            out[int(u)] = w
-    return out
-
 
 PROG = ("irl.infer", "crlirl-infer")
 
@@ -255,28 +226,6 @@ def response_for(opts: InferOptions, policy: ContextualPolicy, demos: Trajectori
                            save_dir=out)  # fmt: skip
 
 
-def print_intervals(ids: Sequence[int], point: np.ndarray, post: Posterior,
-                    sub: Sequence[str], names: dict[int, str], truth: dict[int, np.ndarray]
-                    ) -> None:
-    head = ["user", "name", *[f"w_{n}" for n in sub], f"{post.level:.0%} interval"]
-    head += [f"true_{n}" for n in sub] if truth else []
-    print("  ".join(f"{h:>12}" for h in [*head, "episodes", "flags"]))
-    for j, u in enumerate(ids):
-        cells = [str(u), names.get(u, str(u))[:12], *[f"{x:.3f}" for x in point[j]],
-                 f"[{post.lower[j, 0]:.2f}, {post.upper[j, 0]:.2f}]"]  # fmt: skip
-        if truth:
-            cells += [f"{x:.3f}" for x in truth.get(u, np.full(len(sub), np.nan))]
-        flags = ["wide"] * bool(post.wide[j])
-        flags += ["misfit"] * bool(post.misfit is not None and post.misfit[j])
-        cells += [str(int(post.count[j])), ",".join(flags)]
-        print("  ".join(f"{c:>12}" for c in cells))
-
-
-def print_notes(notes: Sequence[str]) -> None:
-    for note in notes:
-        print(f"note: {note}", file=sys.stderr)
-
-
 def _world_dict(models: Sequence[ResponseModel]) -> dict | None:
     world = models_world(models)
     return None if world is None else world.to_dict()
@@ -360,60 +309,6 @@ def run_amortised(opts: InferOptions, policy: ContextualPolicy, demos: Trajector
                    tw[:, 0] if truth else None, name=f"w_{sub[0]}", level=post.level)
     print_intervals(ids, point, post, sub, names, truth)
     return f"{len(ids)} users in {seconds:.1f} s (amortised)"
-
-
-def match_policy_spread(opts: InferOptions, policy: ContextualPolicy, demos: Trajectories
-                        ) -> np.ndarray | None:
-    """``--match-model --ensemble``: the other policies' spread of mean returns around this
-    one's (:func:`irl.ensemble.returns_spread`), against ``--response`` or the policy's
-    shipped sampling model; None without ``--ensemble``."""
-    if not opts.ensemble:
-        return None
-    env = demos.metadata["env_config"]
-    others = [load_response(f, env_config=env) for f in opts.ensemble]
-    own_files = list(opts.response) or shipped_for(policy)[:1]
-    if not own_files:
-        raise ValueError("--match-model --ensemble: give --response, this policy's own "
-                         "response model, to measure the other policies' spread against "
-                         "(python -m irl.response writes one)")
-    own = load_response(own_files[0], policy=policy, env_config=env)
-    return returns_spread(own, others)
-
-
-def run_matches(opts: InferOptions, policy: ContextualPolicy, demos: Trajectories,
-                bot: Any, ids: list[int], out: Path, notes: Sequence[str]) -> str:
-    """``--match-model``: the population as the other units of every match, written to
-    ``out``. The fixed point infers every player; ``ids`` are the rows written."""
-    amortised = opts.amortised_config()
-    if not any(item.startswith("features=") for item in opts.amortised):
-        amortised = replace(amortised, features=MatchConfig().amortised.features)
-    config = MatchConfig(seed=opts.seed, amortised=amortised,
-                         policy_spread=match_policy_spread(opts, policy, demos))
-    if opts.design_given():
-        config = replace(config, mean_field=opts.design_config(), design=opts.design_config())
-    result = infer_matches(demos, policy, env_factory_from_config(demos.metadata["env_config"]),
-                           config, progress=not opts.no_progress)  # fmt: skip
-    row = {int(u): j for j, u in enumerate(result.posterior.players)}
-    post = result.posterior.select(np.array([row[u] for u in ids]))
-    names, truth, sub = user_names(demos), true_weights(demos), tuple(demos.subreward_names)
-    tw = np.stack([truth.get(u, np.full(len(sub), np.nan)) for u in ids])
-    extra = {"name": [names.get(u, str(u)) for u in ids],
-             **{k: v.tolist() for k, v in post.columns().items()
-                if k != "user_id" and not k.startswith("w_hat_")}}  # fmt: skip
-    write_results(out, ids, post.mean, sub, tw if truth else None, extra=extra,
-                  summary={"method": "match_model", "level": post.level, **summary(result),
-                           "policy": opts.policy, "demos": opts.demos,
-                           "ensemble": list(opts.ensemble),
-                           "policy_spread": config.policy_spread,
-                           "coplayers": {"assumed": {key: result.models[0].info[key] for key in
-                                                     ("world", "world_classes", "bots")
-                                                     if key in result.models[0].info},
-                                         "notes": [*notes, *post.notes]}})  # fmt: skip
-    plot_intervals(out / "intervals.png", post.mean[:, 0], post.lower[:, 0], post.upper[:, 0],
-                   tw[:, 0] if truth else None, name=f"w_{sub[0]}", level=post.level)
-    print_intervals(ids, post.mean, post, sub, names, truth)
-    print_notes(post.notes)
-    return f"{len(ids)} users in {result.seconds:.1f} s (match model)"
 
 
 if __name__ == "__main__":
