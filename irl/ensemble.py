@@ -28,14 +28,23 @@ import numpy as np
 from irl.amortised import AmortisedConfig, Posterior
 from irl.amortised.features import Features
 from irl.amortised.surrogate import group_prior, group_shares, policy_spread
-from irl.response import ResponseModel, load_response
+from irl.response import ResponseModel, load_response, policy_sha256
 from irl.shipped import DATA, DEFAULT_POLICY, response_files
+from selfplay.checkpoint import ContextualPolicy
 
-__all__ = ["MEMBERS", "default_own_models", "ensemble_models", "member_files", "policy_prior",
-           "policy_probability", "returns_spread", "tag_policy"]
+__all__ = ["MEMBERS", "default_own_models", "ensemble_models", "member_files", "members_for",
+           "policy_prior", "policy_probability", "returns_spread", "tag_policy", "UNLIKE_SCALE"]
 
 MEMBERS = ("seed1", "seed2")
 """The independent policies shipped beside the default one (v2's recipe, other seeds)."""
+UNLIKE_SCALE = 5.5
+"""How far a policy the ensemble has not seen may lie from this one, in units of the
+members' own spread around it: the factor by which the spread widens the intervals of players
+the action test flags (:func:`irl.policy_fit.widen_unlike`). Two members estimate a spread
+with two degrees of freedom, far too few to place a third policy: players of a further one
+(seed 3, never shipped) were covered 47-53% at the spread as measured. Chosen on validation
+seeds 100 and 101 with those players (90% coverage 0.91 and 0.91 at 5.5; 0.89 and 0.84 at
+5; 0.98 and 0.93 at 6): ``benchmarks/policy_evidence.py``'s populations."""
 OWN = "own"
 """The level suffix of the policy the IRL uses."""
 PathLike = str | os.PathLike
@@ -57,6 +66,14 @@ def member_files(members: Sequence[str] = MEMBERS) -> dict[str, Path]:
             raise FileNotFoundError(f"no response model of ensemble member {name} at {path}")
         out[name] = path
     return out
+
+
+def members_for(policy: ContextualPolicy) -> dict[str, Path]:
+    """The members shipped beside ``policy`` when it is the shipped default policy (by its
+    tensors' sha256), else none: the ensemble ``irl.infer`` and :func:`irl.infer_weights`
+    use by default."""
+    own = load_response(response_files(DEFAULT_POLICY)[0])
+    return member_files() if policy_sha256(policy) == own.policy_sha256 else {}
 
 
 def ensemble_models(own: Sequence[ResponseModel], members: dict[str, PathLike | ResponseModel],

@@ -26,7 +26,9 @@ from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
 from irl.compat import check_match, env_factory_from_config
 from irl.coplayers import infer_unknown_coplayers, use_library
 from irl.demos import check_expected, load_demos
+from irl.ensemble import UNLIKE_SCALE, members_for
 from irl.lineup import World, check_coplayers, stored_world
+from irl.policy_fit import test_posterior, unlike_note, widen_unlike
 from irl.response import DesignConfig, ResponseModel, load_response, policy_sha256
 from irl.response.simulate import build_response
 from irl.shipped import DEFAULT_POLICY, PAPER_PAIR_POLICY, response_files
@@ -34,7 +36,11 @@ from irl.trajectories import BotPolicy, Trajectories
 from selfplay.bots import BOTS
 from selfplay.checkpoint import ContextualPolicy
 
-__all__ = ["coplayer_notes", "infer_weights", "load_inputs", "models_world", "response_models"]
+WIDEN = ("unlike", "all", "none")
+"""Which players an ensemble's spread widens (:func:`infer_weights`' ``widen``)."""
+
+__all__ = ["WIDEN", "coplayer_notes", "infer_weights", "load_inputs", "models_world",
+           "response_models"]
 
 PathLike = str | os.PathLike
 
@@ -141,7 +147,9 @@ def infer_weights(demos: PathLike | Trajectories,
                   config: AmortisedConfig | None = None, users: Sequence[int] | None = None,
                   population_prior: bool = False, design: DesignConfig | None = None,
                   ignore_coplayers: bool = False, progress: bool = True,
-                  coplayers: str = "auto") -> Posterior:
+                  coplayers: str = "auto",
+                  ensemble: Sequence[PathLike | ResponseModel] | None = None,
+                  widen: str = "unlike") -> Posterior:
     """Every player's posterior over w from their demonstrations (amortised IRL).
 
     Args:
@@ -165,6 +173,14 @@ def infer_weights(demos: PathLike | Trajectories,
             (:mod:`irl.coplayers`: heuristic bots, random bots, the policy at population
             weights); ``"model"``: assume the response models' co-players; ``"library"``:
             always the library.
+        ensemble: response models of other policies trained the same way (other seeds), whose
+            spread around this policy's widens the intervals of players who are not this
+            policy; default: the members shipped beside the default policy
+            (:func:`irl.ensemble.members_for`; none for other policies), ``()``: none.
+        widen: which players the ensemble's spread widens: ``"unlike"`` those whose own
+            actions the policy would not take (the action test, :mod:`irl.policy_fit`;
+            its p-value is the Posterior's ``action_fit_p``), ``"all"`` every player,
+            ``"none"`` no one (the players are still tested).
 
     Returns:
         The :class:`irl.amortised.Posterior`, one row per user with ``players`` their ids;
@@ -184,5 +200,16 @@ def infer_weights(demos: PathLike | Trajectories,
     models = response_models(policy, demos.metadata["env_config"], response, policy_path,
                              design=design, progress=progress)
     notes = coplayer_notes(demos, models, ignore_coplayers)
-    estimator = AmortisedEstimator(models, config or AmortisedConfig())
-    return replace(estimator.infer_demos(demos, users, population_prior), notes=notes)
+    if widen not in WIDEN:
+        raise ValueError(f"widen must be one of {WIDEN}, got {widen!r}")
+    config = config or AmortisedConfig()
+    env = demos.metadata["env_config"]
+    members = [m if isinstance(m, ResponseModel) else load_response(m, env_config=env) for m in
+               (members_for(policy).values() if ensemble is None else ensemble)]  # fmt: skip
+    estimator = AmortisedEstimator(models, config, members if widen == "all" else ())
+    post = test_posterior(policy, demos, estimator.infer_demos(demos, users, population_prior))
+    if widen == "unlike" and members:
+        post = widen_unlike(post, AmortisedEstimator(models, config, members,
+                                                     spread_scale=UNLIKE_SCALE), demos)
+    note = unlike_note(post)
+    return replace(post, notes=(*notes, note) if note else tuple(notes))

@@ -169,12 +169,14 @@ class AmortisedEstimator:
     of a player's mean features that more episodes do not shrink, added to the model's own
     error, as the ensemble's ``policy_spread`` is (e.g. the uncertain w of a fixed team's
     teammates, who play every one of the player's episodes: :mod:`irl.match_model`).
+    ``spread_scale`` multiplies the ensemble's spread (how far a policy the ensemble has not
+    seen may lie: :data:`irl.ensemble.UNLIKE_SCALE` for players the action test flags).
     """
 
     def __init__(self, model: ResponseModel | Sequence[ResponseModel],
                  config: AmortisedConfig = AmortisedConfig(),
                  ensemble: Sequence[ResponseModel] = (),
-                 extra_error: np.ndarray | None = None) -> None:
+                 extra_error: np.ndarray | None = None, spread_scale: float = 1.0) -> None:
         models = [model] if isinstance(model, ResponseModel) else list(model)
         if not models:
             raise ValueError("no response model given")
@@ -200,7 +202,10 @@ class AmortisedEstimator:
         self.tables, smoothed = build_tables(models, self.features, config)
         self.levels = self.tables.names
         self.smoothed = smoothed[0]
-        self.policy_spread = policy_spread(models[0], list(ensemble), self.features, config)
+        if not (np.isfinite(spread_scale) and spread_scale >= 0):
+            raise ValueError(f"spread_scale must be a finite number >= 0, got {spread_scale!r}")
+        self.policy_spread = spread_scale * policy_spread(models[0], list(ensemble),
+                                                          self.features, config)
         added = self.policy_spread
         if extra_error is not None:
             dim = len(self.features.names)

@@ -60,7 +60,14 @@ class Posterior:
     level and w (:func:`irl.amortised.surrogate.fit_p_value`); below ``misfit_alpha`` the
     player is ``misfit`` (no level of the model fits them). None: not computed."""
 
+    action_fit_p: np.ndarray | None = None
+    """(P,) whether each player acts like the policy at all: the p-value of the action test
+    (:func:`irl.policy_fit.policy_fit`, on the player's own actions at their posterior mean);
+    below ``misfit_alpha`` the player is ``unlike_policy``. None: not tested (returns alone,
+    or continuous actions)."""
+
     ARRAYS = ("mean", "sd", "lower", "upper", "wide", "count", "rationality")
+    OPTIONAL = ("fit_p", "action_fit_p")
     misfit_alpha = 0.001
 
     def __len__(self) -> int:
@@ -71,11 +78,35 @@ class Posterior:
         """(P,) bool: no level and no w of the model reproduces the player's returns."""
         return None if self.fit_p is None else self.fit_p < self.misfit_alpha
 
+    @property
+    def unlike_policy(self) -> np.ndarray | None:
+        """(P,) bool: the player's actions are not the policy's at any level."""
+        return None if self.action_fit_p is None else self.action_fit_p < self.misfit_alpha
+
     def select(self, index: slice | np.ndarray) -> Posterior:
         ids = None if self.players is None else self.players[index]
-        fit = None if self.fit_p is None else self.fit_p[index]
-        return replace(self, players=ids, fit_p=fit,
+        optional = {f: None if getattr(self, f) is None else getattr(self, f)[index]
+                    for f in self.OPTIONAL}
+        return replace(self, players=ids, **optional,
                        **{f: getattr(self, f)[index] for f in self.ARRAYS})
+
+    def with_rows(self, rows: np.ndarray, other: Posterior) -> Posterior:
+        """This posterior with the players at ``rows`` (indices) replaced by ``other``'s
+        rows, in that order (the same levels and weights; an optional array either has)."""
+        rows = np.asarray(rows, np.int64)
+        if len(other) != len(rows) or other.levels != self.levels:
+            raise ValueError(f"with_rows: {len(rows)} rows of levels {self.levels} expected, "
+                             f"got {len(other)} of {other.levels}")
+        out = {}
+        for f in (*self.ARRAYS, *self.OPTIONAL):
+            mine, theirs = getattr(self, f), getattr(other, f)
+            if mine is None or theirs is None:
+                out[f] = mine
+                continue
+            mine = mine.copy()
+            mine[rows] = theirs
+            out[f] = mine
+        return replace(self, **out)
 
     def epsilon(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
         """Each player's rate of random actions on the rate axis (levels ``"sampled"`` and
@@ -98,9 +129,9 @@ class Posterior:
     def concat(parts: Sequence[Posterior]) -> Posterior:
         ids = None if any(p.players is None for p in parts) else np.concatenate(
             [p.players for p in parts])  # fmt: skip
-        fit = None if any(p.fit_p is None for p in parts) else np.concatenate(
-            [p.fit_p for p in parts])  # fmt: skip
-        return replace(parts[0], players=ids, fit_p=fit,
+        optional = {f: None if any(getattr(p, f) is None for p in parts) else
+                    np.concatenate([getattr(p, f) for p in parts]) for f in Posterior.OPTIONAL}
+        return replace(parts[0], players=ids, **optional,
                        **{f: np.concatenate([getattr(p, f) for p in parts])
                           for f in Posterior.ARRAYS})  # fmt: skip
 
@@ -126,9 +157,9 @@ class Posterior:
     def columns(self) -> dict[str, np.ndarray]:
         """One entry per table column, in order: ``user_id``, then per weight ``w_hat_<name>``
         (posterior mean), ``lower_<name>``, ``upper_<name>``, ``sd_<name>``; ``episodes``,
-        ``wide``, ``fit_p`` and ``misfit`` (when computed) and the rationality columns
-        (:meth:`rate_columns`). The names are those of ``python -m irl.infer``'s
-        ``recovered_weights.csv``."""
+        ``wide``, ``fit_p`` and ``misfit``, ``action_fit_p`` and ``unlike_policy`` (when
+        computed) and the rationality columns (:meth:`rate_columns`). The names are those of
+        ``python -m irl.infer``'s ``recovered_weights.csv``."""
         ids = np.arange(len(self)) if self.players is None else np.asarray(self.players)
         cols: dict[str, np.ndarray] = {"user_id": ids}
         for k, n in enumerate(self.names()):
@@ -137,6 +168,8 @@ class Posterior:
         cols |= {"episodes": self.count, "wide": self.wide}
         if self.fit_p is not None:
             cols |= {"fit_p": self.fit_p, "misfit": self.misfit}
+        if self.action_fit_p is not None:
+            cols |= {"action_fit_p": self.action_fit_p, "unlike_policy": self.unlike_policy}
         return cols | self.rate_columns()
 
     def to_dataframe(self) -> Any:
