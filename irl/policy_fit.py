@@ -41,8 +41,8 @@ from irl.trajectories import Trajectories
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.policy import ContextualActorCritic
 
-__all__ = ["ALPHA", "PolicyFit", "level_rate", "policy_fit", "scored_components", "test_posterior",
-           "testable", "unlike_note", "widen_unlike"]
+__all__ = ["ALPHA", "PolicyFit", "level_rate", "policy_fit", "scored_components", "testable",
+           "unlike_note", "widen_unlike", "with_action_test"]
 
 ALPHA = 1e-3
 """The test's level: a player the policy itself would act as with probability below it is
@@ -83,7 +83,7 @@ def testable(policy: Any, demos: Trajectories) -> bool:
     return isinstance(module, ContextualActorCritic) and demos.actions.dtype.kind != "f"
 
 
-def test_posterior(policy: Any, demos: Trajectories, post: Posterior) -> Posterior:
+def with_action_test(policy: Any, demos: Trajectories, post: Posterior) -> Posterior:
     """``post`` with every player's action test (``action_fit_p``) at their posterior mean
     and the posterior's levels; unchanged where the players cannot be tested."""
     if not testable(policy, demos) or post.players is None:
