@@ -114,6 +114,9 @@ def print_table(pop, weights: np.ndarray, summary: dict, first: str = "dmg") -> 
         print(f"90% intervals cover {summary['coverage_w_dmg']:.0%} of the true weights, "
               f"{summary['mean_width_w_dmg']:.2f} wide on average; IRL time per player "
               f"{summary['seconds_per_user'] * 1e3:.2f} ms (paper: ~11 min on a P100)")
+        if summary.get("unlike_policy") is not None:
+            print(f"players whose own actions the policy would not take (the action test): "
+                  f"{summary['unlike_policy']} of {len(pop.user_ids)}")
         return
     print(f"IRL time per player = {summary['seconds_per_user']:.1f} s on this CPU "
           f"({summary['env_steps_per_user']:,.0f} env steps each; paper: ~11 min on a P100)")

@@ -52,6 +52,7 @@ from irl.coplayers import (
     use_library,
 )
 from irl.demos import user_names
+from irl.ensemble import UNLIKE_SCALE, members_for
 from irl.gradient import IRLConfig, solve_population
 from irl.infer_matches import run_matches
 from irl.infer_options import INFER_OUTPUTS, InferOptions, check_design, check_unit
@@ -61,6 +62,7 @@ from irl.match_gradient import solve_matches
 from irl.match_model import check_match_log
 from irl.players import coplayer_notes, load_inputs, models_world, response_models
 from irl.plots import plot_convergence, plot_intervals, write_results
+from irl.policy_fit import unlike_note, widen_unlike, with_action_test
 from irl.report import REPORT, report_from_results
 from irl.response import DesignConfig, ResponseModel, load_response, simulate_points
 from irl.shipped import response_files
@@ -243,6 +245,14 @@ def response_sources(opts: InferOptions) -> list[str]:
     return [str(out / f"response_model{s}.npz") for s in ("", "_greedy")[:1 + opts.greedy_level]]
 
 
+def ensemble_files(opts: InferOptions, policy: ContextualPolicy) -> list[str]:
+    """The ensemble's response models: ``--ensemble``'s, else the members shipped beside the
+    policy (the default policy's; none for others); none with ``--widen none``."""
+    if opts.widen == "none":
+        return []
+    return list(opts.ensemble) or [str(p) for p in members_for(policy).values()]
+
+
 def run_amortised(opts: InferOptions, policy: ContextualPolicy, demos: Trajectories,
                   bot: Any, ids: list[int], out: Path, notes: Sequence[str]) -> str:
     """``--method amortised``: posteriors of every user from the response model, written to
@@ -250,17 +260,19 @@ def run_amortised(opts: InferOptions, policy: ContextualPolicy, demos: Trajector
     t0 = time.perf_counter()
     names, truth = user_names(demos), true_weights(demos)
     # The ensemble first: a bad file fails before a response model is simulated.
-    ensemble = [load_response(f, env_config=demos.metadata["env_config"])
-                for f in opts.ensemble]
+    files = ensemble_files(opts, policy)
+    ensemble = [load_response(f, env_config=demos.metadata["env_config"]) for f in files]
     library = use_library(opts.coplayers, demos, opts.policy,
                           bool(opts.response) or opts.design_given())
     if library:
         models = coplayer_library(policy, demos.metadata["env_config"], opts.policy)
         coplayers: tuple[str, ...] = ()
+        ensemble = []  # the members' spread is measured against heuristic bots alone
     else:
         models = response_for(opts, policy, demos, bot, out)
         coplayers = coplayer_notes(demos, models, opts.ignore_coplayers)
-    estimator = AmortisedEstimator(models, opts.amortised_config(), ensemble)
+    config = opts.amortised_config()
+    estimator = AmortisedEstimator(models, config, ensemble if opts.widen == "all" else ())
     players, stats = estimator.demo_stats(demos, ids)
     prior = (estimator.fit_level_prior(stats) if opts.population_prior
              else kind_prior(estimator.levels) if library else None)  # fmt: skip
@@ -271,9 +283,14 @@ def run_amortised(opts: InferOptions, policy: ContextualPolicy, demos: Trajector
                                 progress=not opts.no_progress, level_prior=prior)
     else:
         post = estimator.infer(stats, prior)
-    post = replace(post, players=players)
+    post = with_action_test(policy, demos, replace(post, players=players))
+    if opts.widen == "unlike" and ensemble:
+        post = widen_unlike(post, AmortisedEstimator(models, config, ensemble,
+                                                     spread_scale=UNLIKE_SCALE), demos)
+    unlike = unlike_note(post)
+    coplayers = (*coplayers, *([unlike] if unlike else []))
     if library:
-        coplayers = (library_note(post),)
+        coplayers = (library_note(post), *coplayers)
     print_notes(coplayers)
     sub = tuple(demos.subreward_names)
     point, extra = post.mean, {"name": [names.get(u, str(u)) for u in ids]}
@@ -295,7 +312,8 @@ def run_amortised(opts: InferOptions, policy: ContextualPolicy, demos: Trajector
         zip(post.levels, post.level_prior.tolist(), strict=True))  # fmt: skip
     write_results(out, ids, point, sub, tw if truth else None, extra=extra,
                   summary={"method": "amortised", "level": post.level, "seconds": seconds,
-                           "refine_iterations": opts.refine, "ensemble": list(opts.ensemble),
+                           "refine_iterations": opts.refine, "ensemble": [str(f) for f in files],
+                           "widen": opts.widen if files else None,
                            "response": [str(f) for fs in library_files(opts.policy).values()
                                         for f in fs] if library else response_sources(opts),
                            "levels": list(post.levels), "policy": opts.policy,

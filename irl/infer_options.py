@@ -86,9 +86,17 @@ class InferOptions:
     player."""
     ensemble: tuple[str, ...] = field(default=(), metadata=option(nargs="+", metavar="FILE"))
     """Amortised: response models of other policies trained the same way (other seeds); their
-    spread around this policy widens every interval, for players who are not exactly this
-    policy. With --match-model the spread is of the mean returns, against this policy's
-    shipped sampling model or the one --response names."""
+    spread around this policy widens the intervals of the players --widen names. Default:
+    the two shipped beside the default policy (irl/data/derk_policy_v2_seed1, _seed2), none
+    for other policies. With --match-model (no default there) the spread is of the mean
+    returns, against this policy's shipped sampling model or the one --response names, and
+    widens every player."""
+    widen: str = field(default="unlike", metadata=option(choices=("unlike", "all", "none")))
+    """Amortised: whom the ensemble's spread widens. unlike: the players whose own actions
+    this policy would not take (the action test of irl.policy_fit, column unlike_policy),
+    by the spread times irl.ensemble.UNLIKE_SCALE, as a policy the ensemble has not seen may
+    lie that far; the policy's own players keep their intervals. all: every player, by the
+    spread as measured. none: no one (the players are still tested)."""
     refine: int = 0
     """Amortised: then run this many gradient-IRL iterations (the --preset's other settings)
     from every player's posterior mean; w becomes the refined one, the intervals stay the
@@ -184,6 +192,9 @@ class InferOptions:
                              "gradient IRL with --method gradient): it takes no --refine, "
                              "--ray or --shard-size, and --response only as the one model of "
                              "this policy that --ensemble's spread is measured against")
+        if self.match_model and self.widen != "unlike":
+            raise ValueError("--widen is for amortised IRL against response models; with "
+                             "--match-model, --ensemble widens every player: drop --widen")
         if self.match_model and self.ensemble and self.chosen_method() == "gradient":
             raise ValueError("--match-model --ensemble widens the amortised intervals; gradient "
                              "IRL (--method gradient) has none to widen: drop --ensemble")

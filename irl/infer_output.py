@@ -58,6 +58,7 @@ def print_intervals(ids: Sequence[int], point: np.ndarray, post: Posterior,
             cells += [f"{x:.3f}" for x in truth.get(u, np.full(len(sub), np.nan))]
         flags = ["wide"] * bool(post.wide[j])
         flags += ["misfit"] * bool(post.misfit is not None and post.misfit[j])
+        flags += ["unlike"] * bool(post.unlike_policy is not None and post.unlike_policy[j])
         cells += [str(int(post.count[j])), ",".join(flags)]
         print("  ".join(f"{c:>12}" for c in cells))
 

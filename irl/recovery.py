@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import resource
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from arena.atomic import atomic_write_bytes
@@ -18,6 +19,7 @@ from arena.core import VectorArena
 from irl.amortised import AmortisedEstimator
 from irl.compat import env_factory_from_config
 from irl.demos import save_demos
+from irl.ensemble import UNLIKE_SCALE, members_for
 from irl.gradient import IRLConfig, solve_population
 from irl.metrics import interval_scores, mae, pearson, per_subreward
 from irl.plots import (
@@ -27,6 +29,7 @@ from irl.plots import (
     to_json,
     write_results,
 )
+from irl.policy_fit import widen_unlike, with_action_test
 from irl.population import simulate_population
 from irl.response import load_response
 from selfplay.bots import BOTS
@@ -92,8 +95,11 @@ def run_amortised(policy: ContextualPolicy, out: Path, arena_cfg, subpops, episo
     """The same experiment with amortised IRL (:mod:`irl.amortised`): the population is
     simulated as above, then every player's w is read off the policy's response models
     (``responses``: files of ``python -m irl.response`` for this policy, e.g. sampling and
-    greedy) with no further simulation. Writes the recovered weights with their 90%
-    intervals, Figure 3's histograms and cross-plot. Returns (summary, population, posterior).
+    greedy) with no further simulation. Every player's own actions are tested against the
+    policy (:mod:`irl.policy_fit`), and those it flags are widened by the ensemble shipped
+    beside the policy, as ``irl.infer`` does by default. Writes the recovered weights with
+    their 90% intervals, Figure 3's histograms and cross-plot. Returns (summary, population,
+    posterior).
     """
     out.mkdir(parents=True, exist_ok=True)
     names = tuple(arena_cfg.subrewards)
@@ -103,12 +109,20 @@ def run_amortised(policy: ContextualPolicy, out: Path, arena_cfg, subpops, episo
 
     t0 = time.perf_counter()
     pop = simulate_population(policy, factory, len(names), subpops, episodes=episodes,
-                              seed=seed, bot=BOTS[bot_name](), lean=True)
+                              seed=seed, bot=BOTS[bot_name]())
     t_pop = time.perf_counter() - t0
     t0 = time.perf_counter()
-    est = AmortisedEstimator([load_response(p, policy) for p in responses])
-    post = est(pop.returns, names)
+    models = [load_response(p, policy) for p in responses]
+    est = AmortisedEstimator(models)
+    post = replace(est(pop.returns, names), players=pop.user_ids)
+    post = with_action_test(policy, pop.trajectories, post)
+    members = [load_response(p) for p in members_for(policy).values()]
+    if members:
+        post = widen_unlike(post, AmortisedEstimator(models, ensemble=members,
+                                                     spread_scale=UNLIKE_SCALE),
+                            pop.trajectories)  # fmt: skip
     t_irl = time.perf_counter() - t0
+    unlike = None if post.unlike_policy is None else int(post.unlike_policy.sum())
     n_users = len(pop.user_ids)
     true_d, rec_d = pop.weights[:, 0], post.mean[:, 0]
     scores = interval_scores(true_d, rec_d, post.lower[:, 0], post.upper[:, 0])
@@ -121,6 +135,7 @@ def run_amortised(policy: ContextualPolicy, out: Path, arena_cfg, subpops, episo
         "irl_seconds": t_irl, "seconds_per_user": t_irl / n_users, "env_steps_per_user": 0.0,
         "population_seconds": t_pop, "responses": [str(p) for p in responses],
         "levels": list(post.levels), "policy": policy_path, "bot": bot_name, "seed": seed,
+        "unlike_policy": unlike, "ensemble": [str(p) for p in members_for(policy).values()],
     }  # fmt: skip
     extra = {"subpopulation": list(pop.labels),
              **{f"lower_{n}": post.lower[:, i].tolist() for i, n in enumerate(names)},

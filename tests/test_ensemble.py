@@ -51,3 +51,24 @@ def test_members_are_levels_with_one_prior_share_per_policy() -> None:
         tag_policy(own[0], "a#b")
     with pytest.raises(ValueError, match="unless each names its policy"):
         AmortisedEstimator([own[0], members["seed1"]])
+
+
+def test_the_experiment_compares_every_estimator_on_both_kinds_of_player(tmp_path) -> None:
+    import json
+
+    from irl.experiments.ensemble import ESTIMATORS, main
+    from irl.shipped import DATA
+
+    other = DATA / "derk_policy_v2_seed1.pt"
+    assert main(["--out", str(tmp_path), "--players", str(other), "--seeds", "0",
+                 "--episodes", "4"]) == 0
+    rows = json.loads((tmp_path / "results.json").read_text())["rows"]
+    assert {(r["players"], r["estimator"]) for r in rows} == {
+        (who, name) for who in ("own", "independent") for name in ESTIMATORS}
+    tested = {r["players"]: r for r in rows if r["estimator"] == "tested"}
+    assert tested["independent"]["unlike"] == 1.0 and tested["own"]["unlike"] < 0.1
+    plain = {r["players"]: r for r in rows if r["estimator"] == "policy"}
+    if tested["own"]["unlike"] == 0:  # no one widened: the policy's own intervals
+        assert tested["own"]["width"] == pytest.approx(plain["own"]["width"])
+    assert tested["independent"]["width"] > plain["independent"]["width"]
+    assert "| tested |" in (tmp_path / "results.md").read_text()

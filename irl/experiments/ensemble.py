@@ -8,29 +8,39 @@ trained policies, on players of the policy itself and of a policy that is never 
 For every seed, the main job's population (the paper's two clusters, 20 + 25 players, 128
 episodes each against heuristic bots) is played once by the default policy (``own``: the
 best case) and once by ``--players`` (an independently trained policy), and inferred by
-each estimator: ``policy`` (the default policy's sampling and greedy models, today's
-default), ``spread`` (the same, its model error widened by the ensemble members' spread,
-``irl.infer --ensemble``) and ``mixture`` (:mod:`irl.ensemble`: every member a level under
-one prior share per policy). Reported mean +- sd over seeds: rho, MAE, 90% coverage and
-width of w_dmg.
+each estimator: ``policy`` (the default policy's sampling and greedy models alone),
+``spread`` (the same, every player's model error widened by the ensemble members' spread,
+``irl.infer --widen all``), ``mixture`` (:mod:`irl.ensemble`: every member a level under
+one prior share per policy) and ``tested`` (the default of ``irl.infer``: the players whose
+own actions the policy would not take, by :mod:`irl.policy_fit`'s action test, widened by the
+spread times :data:`irl.ensemble.UNLIKE_SCALE`). Reported mean +- sd over seeds: rho, MAE,
+90% coverage and width of w_dmg, and the share of players the action test flags.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from arena.cli import dataclass_parser, option, parse_dataclass
 from arena.core import VectorArena
-from irl.amortised import AmortisedConfig, AmortisedEstimator
-from irl.ensemble import default_own_models, ensemble_models, member_files, policy_prior
+from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
+from irl.ensemble import (
+    UNLIKE_SCALE,
+    default_own_models,
+    ensemble_models,
+    member_files,
+    policy_prior,
+)
 from irl.experiments.tables import mean_sd_cells, save_rows, save_table
 from irl.metrics import interval_scores
-from irl.population import DERK_POPULATION, record_population, sample_weights
+from irl.policy_fit import widen_unlike, with_action_test
+from irl.population import DERK_POPULATION, Population, record_population, sample_weights
 from irl.response import load_response
 from irl.shipped import DEFAULT_POLICY
 from selfplay.bots import HeuristicBot
@@ -38,7 +48,8 @@ from selfplay.checkpoint import ContextualPolicy
 from selfplay.training import policy_arena_config
 
 PROG = ("irl.experiments.ensemble", "crlirl-ensemble")
-ESTIMATORS = ("policy", "spread", "mixture")
+ESTIMATORS = ("policy", "spread", "mixture", "tested")
+Estimator = Callable[[Population, ContextualPolicy], Posterior]
 
 
 @dataclass(frozen=True)
@@ -64,44 +75,63 @@ class EnsembleExperiment:
                              "crlirl-train --out DIR --seed N)")
 
 
-def estimators(names: Sequence[str]) -> dict[str, tuple[AmortisedEstimator, Any]]:
+def estimators(names: Sequence[str]) -> dict[str, Estimator]:
+    """Each estimator as ``(population, inferring policy) -> posterior``."""
     own = default_own_models()
-    members = {name: load_response(p) for name, p in member_files().items()}
-    out: dict[str, tuple[AmortisedEstimator, Any]] = {}
+    named = {n: load_response(p) for n, p in member_files().items()}
+    members = list(named.values())
+    out: dict[str, Estimator] = {}
+
+    def reading(est: AmortisedEstimator, prior: Any = None) -> Estimator:
+        return lambda pop, _: replace(est.infer(est.stats(list(pop.returns)), prior),
+                                      players=pop.user_ids)
+
     for name in names:
         if name == "policy":
-            out[name] = (AmortisedEstimator(own), None)
+            out[name] = reading(AmortisedEstimator(own))
         elif name == "spread":
-            out[name] = (AmortisedEstimator(own, AmortisedConfig(), list(members.values())), None)
+            out[name] = reading(AmortisedEstimator(own, AmortisedConfig(), members))
+        elif name == "mixture":
+            est = AmortisedEstimator(ensemble_models(own, named))
+            out[name] = reading(est, policy_prior(est.levels))
         else:
-            est = AmortisedEstimator(ensemble_models(own, members))
-            out[name] = (est, policy_prior(est.levels))
+            plain = reading(AmortisedEstimator(own))
+            wide = AmortisedEstimator(own, AmortisedConfig(), members,
+                                      spread_scale=UNLIKE_SCALE)
+            out[name] = lambda pop, policy, plain=plain, wide=wide: widen_unlike(
+                with_action_test(policy, pop.trajectories, plain(pop, policy)), wide,
+                pop.trajectories)
     return out
 
 
 def run_one(players: dict[str, ContextualPolicy], seed: int, episodes: int,
-            est: dict[str, tuple[AmortisedEstimator, Any]]) -> list[dict[str, Any]]:
+            est: dict[str, Estimator]) -> list[dict[str, Any]]:
     rows = []
     w, _ = sample_weights(DERK_POPULATION, 2, seed)
+    inferring = players["own"]
     for who, policy in players.items():
         config = policy_arena_config(policy)
         pop = record_population(policy, lambda n, c=config: VectorArena(n, c), w, episodes,
-                                seed=seed, bot=HeuristicBot(), lean=True)  # fmt: skip
-        for name, (estimator, prior) in est.items():
-            post = estimator.infer(estimator.stats(list(pop.returns)), prior)
+                                seed=seed, bot=HeuristicBot(), lean="tested" not in est)
+        for name, estimator in est.items():
+            post = estimator(pop, inferring)
+            flagged = post.unlike_policy
             rows.append({"players": who, "estimator": name, "seed": seed,
+                         "unlike": float("nan") if flagged is None else float(flagged.mean()),
                          **interval_scores(w[:, 0], post.mean[:, 0], post.lower[:, 0],
                                            post.upper[:, 0])})  # fmt: skip
     return rows
 
 
 def table(rows: list[dict[str, Any]]) -> str:
-    lines = ["| players | estimator | seeds | rho | MAE | 90% coverage | width |",
-             "|---|---|---:|---:|---:|---:|---:|"]
+    lines = ["| players | estimator | seeds | rho | MAE | 90% coverage | width | flagged |",
+             "|---|---|---:|---:|---:|---:|---:|---:|"]
     for who, name in dict.fromkeys((r["players"], r["estimator"]) for r in rows):
         sel = [r for r in rows if (r["players"], r["estimator"]) == (who, name)]
         cells = mean_sd_cells(sel, (("rho", ".3f"), ("mae", ".3f"), ("coverage", ".2f"),
                                     ("width", ".3f")))  # fmt: skip
+        flagged = [r["unlike"] for r in sel if r["unlike"] == r["unlike"]]
+        cells.append(f"{np.mean(flagged):.2f}" if flagged else "")
         lines.append(f"| {who} | {name} | {len(sel)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
