@@ -287,7 +287,7 @@ def run_amortised(opts: InferOptions, policy: ContextualPolicy, demos: Trajector
     if opts.widen == "unlike" and ensemble:
         post = widen_unlike(post, AmortisedEstimator(models, config, ensemble,
                                                      spread_scale=UNLIKE_SCALE), demos)
-    unlike = unlike_note(post)
+    unlike = unlike_note(post, bool(ensemble) and opts.widen != "none")
     coplayers = (*coplayers, *([unlike] if unlike else []))
     if library:
         coplayers = (library_note(post), *coplayers)

@@ -113,6 +113,10 @@ class MatchConfig:
     (:func:`irl.ensemble.returns_spread`), added to every player's model error, as
     ``irl.infer --ensemble`` adds it: players who may not be the policy. None: the players
     are taken to be the policy. Needs ``amortised.features="returns"``."""
+    spread_players: tuple[int, ...] | None = None
+    """With :attr:`policy_spread`: the players (user ids) whose model error it joins, e.g.
+    those whose own actions the policy would not take (:mod:`irl.policy_fit`, as ``irl.infer
+    --match-model`` does); None: every player."""
     teammate_spread: bool = True
     """With the slices, add the teammates' uncertainty that a player's episodes share
     (:func:`teammate_spread`) to the player's model error."""
@@ -131,10 +135,21 @@ class MatchConfig:
                                  f"got shape {spread.shape}")
             # Stored as tuples, so the frozen config compares and hashes as a value.
             object.__setattr__(self, "policy_spread", tuple(map(tuple, spread.tolist())))
+        if self.spread_players is not None:
+            object.__setattr__(self, "spread_players",
+                               tuple(int(u) for u in self.spread_players))
 
-    def extra_error(self) -> np.ndarray | None:
-        """:attr:`policy_spread` as an array (None without it)."""
-        return None if self.policy_spread is None else np.asarray(self.policy_spread, float)
+    def extra_error(self, players: np.ndarray | None = None) -> np.ndarray | None:
+        """:attr:`policy_spread` as an array, (D, D) for every player, or (P, D, D) for
+        ``players`` when it widens only :attr:`spread_players` (zeros for the others); None
+        without it."""
+        if self.policy_spread is None:
+            return None
+        spread = np.asarray(self.policy_spread, float)
+        if self.spread_players is None or players is None:
+            return spread
+        on = np.isin(np.asarray(players, np.int64), np.asarray(self.spread_players, np.int64))
+        return on[:, None, None] * spread[None]
 
 
 @dataclass(frozen=True)
@@ -183,18 +198,23 @@ def _iterate(demos: Trajectories, policy: PolicyLike, env_factory: EnvFactory,
              ) -> tuple[Posterior, list[ResponseModel], list[float] | None, str]:
     """:func:`infer_matches`' rounds: (posterior, models, moves (None: no iteration, fixed
     teams read jointly), how it got there)."""
-    extra = config.extra_error()  # another policy's spread, in every player's error
+    players = demos.user_ids().astype(np.int64)
+    # another policy's spread, in every player's error or in the listed players' (P, D, D)
+    extra = config.extra_error(players)
+    per_player = None if extra is None else np.broadcast_to(
+        extra, (len(players), *extra.shape[-2:]))  # fmt: skip
 
     def infer(model: ResponseModel) -> Posterior:
-        if worlds is None:
+        if worlds is None and (extra is None or extra.ndim == 2):
             return AmortisedEstimator(model, config.amortised,
                                       extra_error=extra).infer_demos(demos)  # fmt: skip
-        players = demos.user_ids().astype(np.int64)
+        if worlds is None:  # one model, two kinds of model error
+            return infer_per_player(demos, players, np.zeros((len(players), 1)),
+                                    lambda _: model, config.amortised, model.episodes,
+                                    per_player)  # fmt: skip
         return infer_per_player(demos, players, worlds.shares(demos, players),
                                 lambda share: world_mixture(model, worlds, share),
-                                config.amortised, model.episodes,
-                                None if extra is None else np.broadcast_to(
-                                    extra, (len(players), *extra.shape)))  # fmt: skip
+                                config.amortised, model.episodes, per_player)  # fmt: skip
 
     model = build_match_response(policy, env_factory, config.mean_field, None, config.seed,
                                  progress, label="round 0", worlds=worlds, pool=pool)  # fmt: skip
@@ -333,9 +353,9 @@ def infer_with_teammates(demos: Trajectories, slices: list[ResponseModel], post:
     ``tol``. With ``spread``, the teammates' uncertainty that does not average out over a
     player's episodes (:func:`teammate_spread`) joins every player's model error. Players
     sharing a mixture (and spread) share one estimator. ``extra_error`` (D, D) joins every
-    player's model error too (:attr:`MatchConfig.policy_spread`). ``damping`` keeps that
-    share of the last iteration's mixture (a fixed team's estimates can cycle: each
-    player's estimate moves their teammates', and theirs move it back)."""
+    player's model error too, (P, D, D) each player's (:attr:`MatchConfig.policy_spread`).
+    ``damping`` keeps that share of the last iteration's mixture (a fixed team's estimates
+    can cycle: each player's estimate moves their teammates', and theirs move it back)."""
     if not 0.0 <= damping < 1.0:
         raise ValueError(f"damping: expected a share in [0, 1), got {damping}")
     moves: list[float] = []
@@ -345,9 +365,9 @@ def infer_with_teammates(demos: Trajectories, slices: list[ResponseModel], post:
         target = shares.mean(axis=1)
         share = target if share is None else (1.0 - damping) * target + damping * share
         extra = teammate_spread(slices, shares, share, config) if spread else None
-        if extra_error is not None:  # (D, D), every player's
-            extra = extra_error[None] if extra is None else extra + extra_error[None]
-            extra = np.broadcast_to(extra, (len(share), *extra_error.shape))
+        if extra_error is not None:  # (D, D), every player's, or (P, D, D)
+            given = np.broadcast_to(extra_error, (len(share), *np.shape(extra_error)[-2:]))
+            extra = given if extra is None else extra + given
         new = infer_per_player(demos, post.players, share,
                                lambda s: mixed_model(slices, s), config,
                                slices[0].episodes, extra)  # fmt: skip

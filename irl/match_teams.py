@@ -34,8 +34,8 @@ from irl.match_worlds import TEAMMATES, largest_remainders
 from irl.response.model import ResponseModel
 from irl.trajectories import Trajectories
 
-__all__ = ["T_POINTS", "closed_teams", "infer_teams", "mixed_model", "rows_of", "slice_share",
-           "teammate_ids"]
+__all__ = ["T_POINTS", "closed_teams", "error_groups", "infer_teams", "mixed_model", "rows_of",
+           "slice_share", "teammate_ids"]
 
 T_POINTS = 41
 """Teammates' mean w_0 at which every player's likelihood is evaluated (a step of 0.025),
@@ -112,14 +112,31 @@ def mixed_model(slices: list[ResponseModel], share: np.ndarray) -> ResponseModel
                    info={**slices[0].info, "teammate_share": share.round(6).tolist()})
 
 
+def error_groups(extra_error: np.ndarray | None, players: int
+                 ) -> list[tuple[np.ndarray, np.ndarray | None]]:
+    """The players (row indices) that share one extra model error, and that error: one group
+    for None or a (D, D) error, one per distinct matrix of a (P, D, D) one."""
+    everyone = np.arange(players)
+    if extra_error is None or np.ndim(extra_error) == 2:
+        return [(everyone, extra_error)]
+    extra = np.asarray(extra_error, np.float64)
+    if extra.shape[0] != players:
+        raise ValueError(f"extra_error: expected ({players}, D, D), one per player, got "
+                         f"{extra.shape}")
+    _, first, inverse = np.unique(extra.reshape(players, -1), axis=0, return_index=True,
+                                  return_inverse=True)
+    inverse = inverse.reshape(-1)
+    return [(np.flatnonzero(inverse == g), extra[i]) for g, i in enumerate(first)]
+
+
 def infer_teams(demos: Trajectories, teams: np.ndarray, make_model: Callable[[np.ndarray],
                 ResponseModel], at: Sequence[float], config: AmortisedConfig,
                 points: int = T_POINTS, extra_error: np.ndarray | None = None) -> Posterior:
     """Every player's marginal posterior under their team's joint posterior (module
     docstring), in ``demos.user_ids()`` order. ``make_model(share)`` is the response of a
     player whose teammates fall in the slices ``at`` with ``share``; ``teams`` is
-    :func:`closed_teams`'; ``extra_error`` (D, D) joins every player's model error
-    (:class:`irl.amortised.AmortisedEstimator`)."""
+    :func:`closed_teams`'; ``extra_error`` (D, D) joins every player's model error, (P, D, D)
+    each player's (:class:`irl.amortised.AmortisedEstimator`)."""
     if len(demos.subreward_names) != 2:
         raise ValueError(f"joint teams need K = 2 sub-rewards, got {demos.subreward_names}")
     if points < 2:
@@ -127,18 +144,26 @@ def infer_teams(demos: Trajectories, teams: np.ndarray, make_model: Callable[[np
     config = replace(config, divisions=_DIVISIONS)
     players = demos.user_ids().astype(np.int64)
     ts = np.linspace(0.0, 1.0, points)
+    groups = error_groups(extra_error, len(players))
     raw, logdet, est, stats, names = [], [], None, None, None
     for t in ts:
-        est = AmortisedEstimator(make_model(slice_share(t, at)), config, extra_error=extra_error)
-        key = (est.features.kind, est.features.thresholds, est.features.names)
-        if names is not None and key != names:
-            raise ValueError("the slices' mixtures fit different features (quantile cut "
-                             "points): joint teams need features='returns'")
-        names = key
-        _, stats = est.demo_stats(demos, players)
-        r, d = est.log_density_parts(stats)
+        model = make_model(slice_share(t, at))
+        r = d = None
+        for rows, extra in groups:
+            est = AmortisedEstimator(model, config, extra_error=extra)
+            key = (est.features.kind, est.features.thresholds, est.features.names)
+            if names is not None and key != names:
+                raise ValueError("the slices' mixtures fit different features (quantile cut "
+                                 "points): joint teams need features='returns'")
+            names = key
+            _, part = est.demo_stats(demos, players[rows])
+            pr, pd = est.log_density_parts(part)
+            r = np.empty((len(players), pr.shape[1])) if r is None else r
+            d = np.empty_like(r) if d is None else d
+            r[rows], d[rows] = pr, pd
         raw.append(r)
         logdet.append(d)
+    _, stats = est.demo_stats(demos, players)
     raw_t, logdet_t = np.stack(raw), np.stack(logdet)  # (T, P, M)
     w0 = est.tables.w[:, 0]
     lattice = np.rint(w0 * _DIVISIONS).astype(np.int64)

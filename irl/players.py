@@ -211,5 +211,5 @@ def infer_weights(demos: PathLike | Trajectories,
     if widen == "unlike" and members:
         post = widen_unlike(post, AmortisedEstimator(models, config, members,
                                                      spread_scale=UNLIKE_SCALE), demos)
-    note = unlike_note(post)
+    note = unlike_note(post, widen != "none" and bool(members))
     return replace(post, notes=(*notes, note) if note else tuple(notes))

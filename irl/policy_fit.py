@@ -12,10 +12,12 @@ has mean 0 given the state, whatever the states were, so their sum is a martinga
     z = sum_t d_t / sqrt(sum_t Var_q[log q(a | s_t)])
 
 is standard normal for a player who is the policy (the martingale central limit theorem;
-no simulation). A player who is not the policy takes actions the policy finds less likely
-than its own: z is large and negative (on the paper's population, 16 episodes a player, the
-policy's own players give z of -0.3 +- 0.9, players of three independently trained
-policies -40 +- 5 to 7). A one-sided p-value below ``alpha`` flags the player.
+no simulation). The test is made at the w near the player's estimate under which their
+actions are most likely (:func:`nearby`), so an estimate off by as much as 0.2 does not flag
+the policy's own players. A player who is not the policy takes actions the policy finds
+less likely than its own: z is large and negative (on the paper's population, 16 episodes a
+player, the policy's own players give z of -0.3 +- 0.9, players of three independently
+trained policies -40 +- 5 to 7). A one-sided p-value below ``alpha`` flags the player.
 
 Only the action components that are never masked for an acting unit are scored (in the
 arena: move, rotate, chase focus), because demonstrations do not record the masks and a
@@ -41,8 +43,8 @@ from irl.trajectories import Trajectories
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.policy import ContextualActorCritic
 
-__all__ = ["ALPHA", "PolicyFit", "level_rate", "policy_fit", "scored_components", "testable",
-           "unlike_note", "widen_unlike", "with_action_test"]
+__all__ = ["ALPHA", "PROFILE_STEPS", "PolicyFit", "level_rate", "nearby", "policy_fit",
+           "scored_components", "testable", "unlike_note", "widen_unlike", "with_action_test"]
 
 ALPHA = 1e-3
 """The test's level: a player the policy itself would act as with probability below it is
@@ -65,9 +67,12 @@ class PolicyFit:
     itself, at the best-fitting level (greedy: 1 when every step is the most likely
     choice, else 0)."""
     greedy_share: np.ndarray
-    """(P,) the share of scored steps at the policy's most likely choice."""
+    """(P,) the share of scored steps at the policy's most likely choice (the best over the
+    w looked at)."""
     steps: np.ndarray
     """(P,) steps scored."""
+    weights: np.ndarray
+    """(P, K) the w each player was tested at."""
     alpha: float = ALPHA
 
     @property
@@ -84,8 +89,8 @@ def testable(policy: Any, demos: Trajectories) -> bool:
 
 
 def with_action_test(policy: Any, demos: Trajectories, post: Posterior) -> Posterior:
-    """``post`` with every player's action test (``action_fit_p``) at their posterior mean
-    and the posterior's levels; unchanged where the players cannot be tested."""
+    """``post`` with every player's action test (``action_fit_p``) near their posterior mean
+    (:func:`nearby`) at the posterior's levels; unchanged where they cannot be tested."""
     if not testable(policy, demos) or post.players is None:
         return post
     fit = policy_fit(policy, demos, post.players, post.mean, post.levels,
@@ -93,15 +98,16 @@ def with_action_test(policy: Any, demos: Trajectories, post: Posterior) -> Poste
     return replace(post, action_fit_p=fit.p_value)
 
 
-def unlike_note(post: Posterior) -> str | None:
+def unlike_note(post: Posterior, widened: bool) -> str | None:
     """One line for the user when some players do not act like the policy."""
     flags = post.unlike_policy
     if flags is None or not flags.any():
         return None
-    return (f"{int(flags.sum())} of {len(post)} players do not act like the policy (the action "
-            f"test, p < {post.misfit_alpha:g}): their w is read in this policy's terms, which "
-            "another policy's need not share, and their intervals are widened by the ensemble's "
-            "spread where there is one (irl.ensemble)")
+    how = ("their intervals are widened by the ensemble's spread" if widened else
+           "no ensemble widened their intervals (--ensemble, irl.ensemble)")
+    return (f"{int(flags.sum())} of {len(post)} players do not act like the policy at any w "
+            f"near their estimate (the action test, p < {post.misfit_alpha:g}): their w is "
+            f"read in this policy's terms, which another policy's need not share; {how}")
 
 
 def level_rate(name: str) -> float | None:
@@ -168,12 +174,38 @@ def _step_terms(lps: list[torch.Tensor], chosen: torch.Tensor, rate: float
     return lq.gather(-1, index[:, None]).squeeze(-1) + ent, (q * lq * lq).sum(-1) - ent * ent
 
 
+PROFILE_STEPS = (0.05, 0.1, 0.2)
+"""How far from the given w the test looks for the w that explains the actions best."""
+
+
+def nearby(weights: np.ndarray, steps: Sequence[float] = PROFILE_STEPS) -> np.ndarray:
+    """(C, P, K) each player's w and the points ``step`` of weight away from it towards every
+    other sub-reward (mass moved from one weight to another, clipped to the simplex)."""
+    w = np.asarray(weights, np.float64)
+    k = w.shape[1]
+    out = [w]
+    for j in range(k):
+        for i in range(k):
+            if i == j:
+                continue
+            for step in steps:
+                moved = np.minimum(w[:, j], step)  # what weight j can give
+                c = w.copy()
+                c[:, j] -= moved
+                c[:, i] += moved
+                out.append(c)
+    return np.stack(out)
+
+
 def policy_fit(policy: ContextualPolicy | ContextualActorCritic, demos: Trajectories,
                users: Sequence[int], weights: np.ndarray, levels: Sequence[str] = ("sampled",),
-               alpha: float = ALPHA, chunk: int = 32768) -> PolicyFit:
+               alpha: float = ALPHA, profile: bool = True, chunk: int = 32768) -> PolicyFit:
     """Test every one of ``users`` (their episodes in ``demos``) against the policy at their
     ``weights`` (P, K), e.g. the posterior means, at each of ``levels`` (the estimator's
-    rationality levels); a player fits at the level that fits best."""
+    rationality levels); a player fits at the level that fits best. With ``profile`` the
+    test is made at the w of :func:`nearby` under which the player's actions are most likely
+    (an estimate of w off by 0.1 would otherwise flag one in eight of the policy's own
+    players at 64 episodes each)."""
     module = _module(policy)
     users = np.asarray(users, np.int64)
     w = np.asarray(weights, np.float64)
@@ -185,31 +217,47 @@ def policy_fit(policy: ContextualPolicy | ContextualActorCritic, demos: Trajecto
     if demos.actions.dtype.kind == "f":
         raise ValueError("the action test needs discrete actions (continuous ones are clipped "
                          "to their box when played, so their density is not the policy's)")
-    comps = scored_components(demos.metadata.get("env_config"), len(module.action_nvec))
+    comps = list(scored_components(demos.metadata.get("env_config"), len(module.action_nvec)))
     rates = sorted({r for r in map(level_rate, levels) if r is not None})
     greedy = any(level_rate(name) is None for name in levels)
     if any(r > 0 for r in rates) and np.prod([module.action_nvec[c] for c in comps]) > _MAX_JOINT:
         raise ValueError("a random-action level of this many joint choices is not tested")
     row = {int(u): j for j, u in enumerate(users)}
-    sel = np.isin(demos.users, users)
-    ep, t = np.nonzero(demos.valid() & sel[:, None])
+    ep, t = np.nonzero(demos.valid() & np.isin(demos.users, users)[:, None])
     owner = np.array([row[int(u)] for u in demos.users[ep]], np.int64) if len(ep) else ep
-    d = np.zeros((len(users), len(rates)))
-    var = np.zeros_like(d)
-    at_mode = np.zeros(len(users))
+    parts = [(torch.as_tensor(demos.obs[ep[i:i + chunk], t[i:i + chunk]], dtype=torch.float32),
+              torch.as_tensor(demos.actions[ep[i:i + chunk], t[i:i + chunk]][:, comps],
+                              dtype=torch.long), owner[i:i + chunk])
+             for i in range(0, len(ep), chunk)]  # fmt: skip
+
+    def scored(obs: torch.Tensor, at: np.ndarray) -> list[torch.Tensor]:
+        lps = module.log_probs(obs, torch.as_tensor(at, dtype=torch.float32))
+        return [lps[c] for c in comps]
+
+    # Every candidate's log likelihood (sampled level) and steps at the most likely choice
+    # (greedy level): the test is made at the likeliest, greedy judged at the best share.
+    cands = nearby(w) if profile else w[None]
+    ll = np.zeros((len(cands), len(users)))
+    at_mode = np.zeros_like(ll)
     with torch.no_grad():
-        for start in range(0, len(ep), chunk):
-            e, s, o = ep[start:start + chunk], t[start:start + chunk], owner[start:start + chunk]
-            obs = torch.as_tensor(demos.obs[e, s], dtype=torch.float32)
-            lps_all = module.log_probs(obs, torch.as_tensor(w[o], dtype=torch.float32))
-            lps = [lps_all[c] for c in comps]
-            chosen = torch.as_tensor(demos.actions[e, s][:, list(comps)], dtype=torch.long)
+        for obs, chosen, o in parts:
+            for c, cand in enumerate(cands):
+                lps = scored(obs, cand[o])
+                step = sum(lp.gather(-1, chosen[:, i:i + 1]).squeeze(-1)
+                           for i, lp in enumerate(lps))
+                np.add.at(ll[c], o, step.double().numpy())
+                mode = torch.stack([lp.argmax(-1) for lp in lps], -1)
+                np.add.at(at_mode[c], o, (mode == chosen).all(-1).numpy().astype(np.float64))
+        w = cands[ll.argmax(axis=0), np.arange(len(users))]
+        d = np.zeros((len(users), len(rates)))
+        var = np.zeros_like(d)
+        for obs, chosen, o in parts:
+            lps = scored(obs, w[o])
             for j, rate in enumerate(rates):
                 dj, vj = _step_terms(lps, chosen, rate)
                 np.add.at(d[:, j], o, dj.numpy())
                 np.add.at(var[:, j], o, vj.numpy())
-            mode = torch.stack([lp.argmax(-1) for lp in lps], -1)
-            np.add.at(at_mode, o, (mode == chosen).all(-1).numpy().astype(np.float64))
+    at_mode = at_mode.max(axis=0)
     steps = np.bincount(owner, minlength=len(users)).astype(np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):
         z = np.where(var > 0, d / np.sqrt(var), 0.0)
@@ -222,7 +270,7 @@ def policy_fit(policy: ContextualPolicy | ContextualActorCritic, demos: Trajecto
     if greedy:
         p_best = np.where(share == 1.0, 1.0, p_best)
     p_best = np.where(steps > 0, p_best, 1.0)  # nothing scored: nothing against the player
-    return PolicyFit(users, z_best, p_best, share, steps, float(alpha))
+    return PolicyFit(users, z_best, p_best, share, steps, w, float(alpha))
 
 
 def widen_unlike(post: Posterior, wide: AmortisedEstimator, demos: Trajectories
