@@ -52,7 +52,7 @@ from irl.coplayers import (
     use_library,
 )
 from irl.demos import user_names
-from irl.ensemble import UNLIKE_SCALE, members_for
+from irl.ensemble import UNLIKE_SCALE
 from irl.gradient import IRLConfig, solve_population
 from irl.infer_matches import run_matches
 from irl.infer_options import INFER_OUTPUTS, InferOptions, check_design, check_unit
@@ -245,14 +245,6 @@ def response_sources(opts: InferOptions) -> list[str]:
     return [str(out / f"response_model{s}.npz") for s in ("", "_greedy")[:1 + opts.greedy_level]]
 
 
-def ensemble_files(opts: InferOptions, policy: ContextualPolicy) -> list[str]:
-    """The ensemble's response models: ``--ensemble``'s, else the members shipped beside the
-    policy (the default policy's; none for others); none with ``--widen none``."""
-    if opts.widen == "none":
-        return []
-    return list(opts.ensemble) or [str(p) for p in members_for(policy).values()]
-
-
 def run_amortised(opts: InferOptions, policy: ContextualPolicy, demos: Trajectories,
                   bot: Any, ids: list[int], out: Path, notes: Sequence[str]) -> str:
     """``--method amortised``: posteriors of every user from the response model, written to
@@ -260,7 +252,7 @@ def run_amortised(opts: InferOptions, policy: ContextualPolicy, demos: Trajector
     t0 = time.perf_counter()
     names, truth = user_names(demos), true_weights(demos)
     # The ensemble first: a bad file fails before a response model is simulated.
-    files = ensemble_files(opts, policy)
+    files = opts.ensemble_files(policy)
     ensemble = [load_response(f, env_config=demos.metadata["env_config"]) for f in files]
     library = use_library(opts.coplayers, demos, opts.policy,
                           bool(opts.response) or opts.design_given())

@@ -18,10 +18,12 @@ from typing import Any
 
 from arena.cli import option, parse_overrides, positive_int
 from irl.amortised import AmortisedConfig
+from irl.ensemble import members_for
 from irl.gradient import PRESETS, IRLConfig
 from irl.response import DesignConfig
 from irl.shipped import DEFAULT_POLICY
 from selfplay.bots import BOTS
+from selfplay.checkpoint import ContextualPolicy
 
 __all__ = ["INFER_OUTPUTS", "InferOptions", "check_design", "check_unit"]
 
@@ -88,9 +90,8 @@ class InferOptions:
     """Amortised: response models of other policies trained the same way (other seeds); their
     spread around this policy widens the intervals of the players --widen names. Default:
     the two shipped beside the default policy (irl/data/derk_policy_v2_seed1, _seed2), none
-    for other policies. With --match-model (no default there) the spread is of the mean
-    returns, against this policy's shipped sampling model or the one --response names, and
-    widens every player."""
+    for other policies. With --match-model the spread is of the mean returns, against this
+    policy's shipped sampling model or the one --response names."""
     widen: str = field(default="unlike", metadata=option(choices=("unlike", "all", "none")))
     """Amortised: whom the ensemble's spread widens. unlike: the players whose own actions
     this policy would not take (the action test of irl.policy_fit, column unlike_policy),
@@ -185,6 +186,13 @@ class InferOptions:
     ray_shards: int | None = None
     """With --ray: shards (default: one per CPU of the Ray cluster)."""
 
+    def ensemble_files(self, policy: ContextualPolicy) -> list[str]:
+        """The ensemble's response models: --ensemble's, else the members shipped beside
+        the policy (the default policy's; none for others); none with --widen none."""
+        if self.widen == "none":
+            return []
+        return list(self.ensemble) or [str(p) for p in members_for(policy).values()]
+
     def __post_init__(self) -> None:
         if self.match_model and ((self.response and not self.ensemble) or self.refine
                                  or self.ray or self.shard_size or len(self.response) > 1):
@@ -192,9 +200,6 @@ class InferOptions:
                              "gradient IRL with --method gradient): it takes no --refine, "
                              "--ray or --shard-size, and --response only as the one model of "
                              "this policy that --ensemble's spread is measured against")
-        if self.match_model and self.widen != "unlike":
-            raise ValueError("--widen is for amortised IRL against response models; with "
-                             "--match-model, --ensemble widens every player: drop --widen")
         if self.match_model and self.ensemble and self.chosen_method() == "gradient":
             raise ValueError("--match-model --ensemble widens the amortised intervals; gradient "
                              "IRL (--method gradient) has none to widen: drop --ensemble")

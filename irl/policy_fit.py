@@ -39,6 +39,7 @@ import numpy as np
 import torch
 
 from irl.amortised import AmortisedEstimator, Posterior
+from irl.response.design import simplex_lattice
 from irl.trajectories import Trajectories
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.policy import ContextualActorCritic
@@ -197,21 +198,40 @@ def nearby(weights: np.ndarray, steps: Sequence[float] = PROFILE_STEPS) -> np.nd
     return np.stack(out)
 
 
+def _scan(module: ContextualActorCritic, parts: list, comps: list[int], cands: np.ndarray,
+          players: int) -> tuple[np.ndarray, np.ndarray]:
+    """(C, P) each candidate w's log likelihood of every player's scored actions (the
+    sampled level), and the number of their steps at the policy's most likely choice."""
+    ll = np.zeros((len(cands), players))
+    at_mode = np.zeros_like(ll)
+    for obs, chosen, o in parts:
+        for c, cand in enumerate(cands):
+            lps = module.log_probs(obs, torch.as_tensor(cand[o], dtype=torch.float32))
+            lps = [lps[i] for i in comps]
+            step = sum(lp.gather(-1, chosen[:, i:i + 1]).squeeze(-1) for i, lp in enumerate(lps))
+            np.add.at(ll[c], o, step.double().numpy())
+            mode = torch.stack([lp.argmax(-1) for lp in lps], -1)
+            np.add.at(at_mode[c], o, (mode == chosen).all(-1).numpy().astype(np.float64))
+    return ll, at_mode
+
+
 def policy_fit(policy: ContextualPolicy | ContextualActorCritic, demos: Trajectories,
-               users: Sequence[int], weights: np.ndarray, levels: Sequence[str] = ("sampled",),
-               alpha: float = ALPHA, profile: bool = True, chunk: int = 32768) -> PolicyFit:
+               users: Sequence[int], weights: np.ndarray | None = None,
+               levels: Sequence[str] = ("sampled",), alpha: float = ALPHA,
+               profile: bool = True, chunk: int = 32768) -> PolicyFit:
     """Test every one of ``users`` (their episodes in ``demos``) against the policy at their
     ``weights`` (P, K), e.g. the posterior means, at each of ``levels`` (the estimator's
     rationality levels); a player fits at the level that fits best. With ``profile`` the
     test is made at the w of :func:`nearby` under which the player's actions are most likely
     (an estimate of w off by 0.1 would otherwise flag one in eight of the policy's own
-    players at 64 episodes each)."""
+    players at 64 episodes each). Without ``weights`` each player starts from the point of
+    a lattice of step 0.1 over the simplex under which their actions are most likely."""
     module = _module(policy)
     users = np.asarray(users, np.int64)
-    w = np.asarray(weights, np.float64)
-    if w.shape != (len(users), module.num_subrewards):
-        raise ValueError(f"weights: expected ({len(users)}, {module.num_subrewards}), one "
-                         f"row per user, got {w.shape}")
+    k = module.num_subrewards
+    if weights is not None and np.shape(weights) != (len(users), k):
+        raise ValueError(f"weights: expected ({len(users)}, {k}), one row per user, got "
+                         f"{np.shape(weights)}")
     if not 0.0 < alpha < 1.0:
         raise ValueError(f"alpha must lie in (0, 1), got {alpha}")
     if demos.actions.dtype.kind == "f":
@@ -229,44 +249,36 @@ def policy_fit(policy: ContextualPolicy | ContextualActorCritic, demos: Trajecto
               torch.as_tensor(demos.actions[ep[i:i + chunk], t[i:i + chunk]][:, comps],
                               dtype=torch.long), owner[i:i + chunk])
              for i in range(0, len(ep), chunk)]  # fmt: skip
-
-    def scored(obs: torch.Tensor, at: np.ndarray) -> list[torch.Tensor]:
-        lps = module.log_probs(obs, torch.as_tensor(at, dtype=torch.float32))
-        return [lps[c] for c in comps]
-
-    # Every candidate's log likelihood (sampled level) and steps at the most likely choice
-    # (greedy level): the test is made at the likeliest, greedy judged at the best share.
-    cands = nearby(w) if profile else w[None]
-    ll = np.zeros((len(cands), len(users)))
-    at_mode = np.zeros_like(ll)
+    everyone = np.arange(len(users))
     with torch.no_grad():
-        for obs, chosen, o in parts:
-            for c, cand in enumerate(cands):
-                lps = scored(obs, cand[o])
-                step = sum(lp.gather(-1, chosen[:, i:i + 1]).squeeze(-1)
-                           for i, lp in enumerate(lps))
-                np.add.at(ll[c], o, step.double().numpy())
-                mode = torch.stack([lp.argmax(-1) for lp in lps], -1)
-                np.add.at(at_mode[c], o, (mode == chosen).all(-1).numpy().astype(np.float64))
-        w = cands[ll.argmax(axis=0), np.arange(len(users))]
+        if weights is None:
+            lattice = simplex_lattice(k, 10)
+            ll, _ = _scan(module, parts, comps,
+                          np.repeat(lattice[:, None], len(users), axis=1), len(users))
+            weights = lattice[ll.argmax(axis=0)]
+        w = np.asarray(weights, np.float64)
+        # The test at the likeliest candidate; greedy judged at the best share of them.
+        cands = nearby(w) if profile else w[None]
+        ll, at_mode = _scan(module, parts, comps, cands, len(users))
+        w = cands[ll.argmax(axis=0), everyone]
         d = np.zeros((len(users), len(rates)))
         var = np.zeros_like(d)
         for obs, chosen, o in parts:
-            lps = scored(obs, w[o])
+            lps = module.log_probs(obs, torch.as_tensor(w[o], dtype=torch.float32))
+            lps = [lps[c] for c in comps]
             for j, rate in enumerate(rates):
                 dj, vj = _step_terms(lps, chosen, rate)
                 np.add.at(d[:, j], o, dj.numpy())
                 np.add.at(var[:, j], o, vj.numpy())
-    at_mode = at_mode.max(axis=0)
     steps = np.bincount(owner, minlength=len(users)).astype(np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):
         z = np.where(var > 0, d / np.sqrt(var), 0.0)
     p = 0.5 * np.vectorize(math.erfc, otypes=[float])(-z / math.sqrt(2.0)) if rates else \
         np.zeros((len(users), 0))  # fmt: skip
     best = p.argmax(axis=1) if rates else np.zeros(len(users), np.int64)
-    z_best = z[np.arange(len(users)), best] if rates else np.full(len(users), np.nan)
-    p_best = p[np.arange(len(users)), best] if rates else np.zeros(len(users))
-    share = np.where(steps > 0, at_mode / np.maximum(steps, 1), np.nan)
+    z_best = z[everyone, best] if rates else np.full(len(users), np.nan)
+    p_best = p[everyone, best] if rates else np.zeros(len(users))
+    share = np.where(steps > 0, at_mode.max(axis=0) / np.maximum(steps, 1), np.nan)
     if greedy:
         p_best = np.where(share == 1.0, 1.0, p_best)
     p_best = np.where(steps > 0, p_best, 1.0)  # nothing scored: nothing against the player

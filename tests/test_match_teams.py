@@ -10,7 +10,7 @@ from irl.amortised import AmortisedConfig, AmortisedEstimator
 from irl.ensemble import returns_spread
 from irl.experiments.matches import main
 from irl.match_model import SLICES, MatchConfig, mixed_model
-from irl.match_teams import closed_teams, infer_teams, slice_share
+from irl.match_teams import closed_teams, error_groups, infer_teams, slice_share
 from irl.metrics import interval_scores
 from irl.response.model import ResponseModel
 from irl.shipped import PAPER_PAIR_POLICY
@@ -143,3 +143,30 @@ def test_a_policy_spread_widens_every_interval_of_the_match_model() -> None:
     plain, wide = infer_teams(*args), infer_teams(*args, extra_error=0.05 * np.eye(2))
     assert np.all(wide.upper - wide.lower >= plain.upper - plain.lower - 1e-12)
     assert np.mean(wide.upper - wide.lower) > 1.2 * np.mean(plain.upper - plain.lower)
+
+
+def test_the_spread_widens_only_the_listed_players() -> None:
+    spread = returns_spread()
+    config = MatchConfig(policy_spread=spread, spread_players=(1, 4))
+    players = np.arange(6)
+    extra = config.extra_error(players)
+    assert extra.shape == (6, 2, 2) and config.spread_players == (1, 4)
+    np.testing.assert_array_equal(extra[[1, 4]], np.stack([spread, spread]))
+    assert not extra[[0, 2, 3, 5]].any()
+    np.testing.assert_array_equal(MatchConfig(policy_spread=spread).extra_error(players), spread)
+    groups = error_groups(extra, 6)
+    assert sorted(tuple(rows) for rows, _ in groups) == [(0, 2, 3, 5), (1, 4)]
+    with pytest.raises(ValueError, match="one per player"):
+        error_groups(extra[:3], 6)
+    slices = _slices(episodes=64)
+    log = _log(np.arange(12).reshape(4, 3), np.linspace(0.05, 0.95, 12), rounds=16, seed=3)
+    args = (log, closed_teams(log), lambda s: mixed_model(slices, s), SLICES, RETURNS)
+    listed = np.isin(log.user_ids(), [1, 4])
+    one = infer_teams(*args, extra_error=listed[:, None, None] * (0.05 * np.eye(2))[None])
+    plain = infer_teams(*args)
+    # The listed players are widened; teams without one are read as before.
+    width, plain_width = one.upper - one.lower, plain.upper - plain.lower
+    assert np.all(width[listed] > plain_width[listed])
+    untouched = log.user_ids() >= 6  # teams (6, 7, 8) and (9, 10, 11)
+    np.testing.assert_array_equal(one.mean[untouched], plain.mean[untouched])
+    np.testing.assert_array_equal(one.lower[untouched], plain.lower[untouched])

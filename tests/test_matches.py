@@ -237,22 +237,31 @@ def test_infer_cli_match_model(game, tmp_path) -> None:
     assert not (tmp_path / "b").exists()
     with pytest.raises(SystemExit):
         infer_main([*args, "--out", str(tmp_path / "c"), "--shard-size", "4"])
-    # Players who may not be the policy: another policy's spread joins every player's error
-    # (that it widens the intervals: tests/test_match_teams.py, on a world of known spread).
+    # Players who may not be the policy: the shipped ensemble's spread joins the error of the
+    # players the action test flags (here none: every unit is the policy), or with --widen
+    # all every player's (that it widens the intervals: tests/test_match_teams.py).
+    assert payload["summary"]["widen"] == "unlike"
+    assert payload["summary"]["ensemble"] == [str(p) for p in member_files().values()]
+    np.testing.assert_allclose(payload["summary"]["policy_spread"], returns_spread())
+    assert not any(r["unlike_policy"] for r in payload["users"])
     member = str(member_files()["seed1"])
     assert infer_main([*args, "--out", str(tmp_path / "e"), "--users", "3", "5",
-                       "--ensemble", member]) == 0
+                       "--ensemble", member, "--widen", "all"]) == 0
     wide = json.loads((tmp_path / "e" / "recovered_weights.json").read_text())
     spread = np.asarray(wide["summary"]["policy_spread"])
     np.testing.assert_allclose(spread, returns_spread(others=[load_response(member)]))
-    assert payload["summary"]["policy_spread"] is None
+    assert infer_main([*args, "--out", str(tmp_path / "n"), "--users", "3", "5",
+                       "--widen", "none"]) == 0
+    plain = json.loads((tmp_path / "n" / "recovered_weights.json").read_text())
+    assert plain["summary"]["policy_spread"] is None
     with pytest.raises(SystemExit):  # --response only as --ensemble's reference
         infer_main([*args, "--out", str(tmp_path / "f"), "--response", member])
     with pytest.raises(SystemExit):  # gradient IRL has no intervals to widen
         infer_main([*args, "--out", str(tmp_path / "g"), "--ensemble", member, "--method",
                     "gradient"])
-    sd = [[r["sd_damage_to_units"] for r in p["users"]] for p in (payload, wide)]
+    sd = [[r["sd_damage_to_units"] for r in p["users"]] for p in (payload, wide, plain)]
     assert not np.allclose(sd[0], sd[1])  # the spread reached the estimator
+    np.testing.assert_array_equal(sd[0], sd[2])  # no one flagged: no one widened
 
 
 # ---- mixed logs: some seats bots, the others players --------------------------------------

@@ -93,9 +93,12 @@ class MatchesExperiment:
     instead of reading a team's three players jointly (MatchConfig's joint_teams=False: the
     model before it; compared on validation seed 100)."""
     ensemble: bool = False
-    """Add the shipped ensemble members' spread of mean returns around v2's to every player's
-    model error in the match model (:func:`irl.ensemble.returns_spread`; MatchConfig's
-    policy_spread): players who may not be the policy."""
+    """Add the shipped ensemble members' spread of mean returns around v2's
+    (:func:`irl.ensemble.returns_spread`; MatchConfig's policy_spread) to the model error of
+    the players whose own actions v2 would not take (the action test, irl.policy_fit, as
+    irl.infer does; --widen all: every player's): players who may not be the policy."""
+    widen: str = field(default="unlike", metadata=option(choices=("unlike", "all")))
+    """With --ensemble: whom the spread widens, the players the action test flags or all."""
     no_progress: bool = False
     """Hide progress bars."""
 
@@ -139,7 +142,7 @@ def run_one(policy: ContextualPolicy, population: str, lineup: str, seed: int,
             matches: int, progress: bool, bot_seats: int = 2, gradient: bool = False,
             slices: bool = True, spread: bool = True, joint: bool = True,
             players: ContextualPolicy | None = None,
-            policy_spread: np.ndarray | None = None) -> dict[str, Any]:
+            policy_spread: np.ndarray | None = None, widen: str = "unlike") -> dict[str, Any]:
     """One population's log (played by ``players``, default ``policy``) inferred with
     ``policy``'s default and match models."""
     # A plain object, not a closure: the match model's matches then run on every core.
@@ -155,11 +158,16 @@ def run_one(policy: ContextualPolicy, population: str, lineup: str, seed: int,
     t0 = time.perf_counter()
     default = infer_weights(demos, policy, ignore_coplayers=True, progress=False)
     t_default = time.perf_counter() - t0
+    flagged = default.unlike_policy  # the action test, made by the default estimator
+    listed = None if flagged is None or widen == "all" else tuple(
+        int(u) for u in default.players[flagged])  # fmt: skip
     config = MatchConfig(seed=seed, teammate_slices=slices, teammate_spread=spread,
-                         joint_teams=joint, policy_spread=policy_spread)
+                         joint_teams=joint, policy_spread=policy_spread,
+                         spread_players=listed if policy_spread is not None else None)
     result = infer_matches(demos, policy, factory, config, progress=progress)
     extra = gradient_rows(policy, factory, demos, w, seed, progress) if gradient else {}
     return {"population": population, "lineup": lineup, "seed": seed, **extra,
+            "flagged": None if flagged is None else float(flagged.mean()),
             "default": {**scores(default, w), "seconds": t_default},
             "match_model": {**scores(result.posterior, w), "seconds": result.seconds,
                             "iterations": len(result.moves), "converged": result.converged,
@@ -215,12 +223,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                                     not args.no_progress, args.bot_seats, args.gradient,
                                     not args.mean_field_only,
                                     not args.no_teammate_spread,
-                                    not args.no_joint_teams, players, spread))  # fmt: skip
+                                    not args.no_joint_teams, players, spread,
+                                    args.widen))  # fmt: skip
                 rows[-1]["players"] = args.players or "the inferring policy"
                 rows[-1]["ensemble"] = args.ensemble
                 r = rows[-1]["match_model"]
                 print(f"{pop} {lineup} seed {seed}: MAE {r['mae']:.3f} coverage "
-                      f"{r['coverage']:.2f} ({r['seconds']:.0f} s)", flush=True)
+                      f"{r['coverage']:.2f} ({r['seconds']:.0f} s); flagged by the action "
+                      f"test: {rows[-1]['flagged']}", flush=True)
                 save_rows(out, args, rows)
     save_table(out, table(rows))
     return 0
