@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from arena.actions import CHASE, MOVE, ROTATE
 from irl.amortised import AmortisedEstimator, Posterior
 from irl.response.design import simplex_lattice
 from irl.trajectories import Trajectories
@@ -51,7 +52,7 @@ ALPHA = 1e-3
 """The test's level: a player the policy itself would act as with probability below it is
 flagged (about 1 in 1,000 of the policy's own players)."""
 
-_ARENA_FREE = (0, 1, 2)  # arena.actions MOVE, ROTATE, CHASE: never masked for a living unit
+_ARENA_FREE = (MOVE, ROTATE, CHASE)  # never masked for a living unit (arena.actions)
 _MAX_JOINT = 4096  # joint outcomes of the scored components a random-action level enumerates
 
 
