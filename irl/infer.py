@@ -62,7 +62,7 @@ from irl.match_gradient import solve_matches
 from irl.match_model import check_match_log
 from irl.players import coplayer_notes, load_inputs, models_world, response_models
 from irl.plots import plot_convergence, plot_intervals, write_results
-from irl.policy_fit import unlike_note, widen_unlike, with_action_test
+from irl.policy_fit import OTHER_WORLD, overridden, unlike_note, widen_unlike, with_action_test
 from irl.report import REPORT, report_from_results
 from irl.response import DesignConfig, ResponseModel, load_response, simulate_points
 from irl.shipped import response_files
@@ -259,10 +259,15 @@ def run_amortised(opts: InferOptions, policy: ContextualPolicy, demos: Trajector
     if library:
         models = coplayer_library(policy, demos.metadata["env_config"], opts.policy)
         coplayers: tuple[str, ...] = ()
-        ensemble = []  # the members' spread is measured against heuristic bots alone
     else:
         models = response_for(opts, policy, demos, bot, out)
         coplayers = coplayer_notes(demos, models, opts.ignore_coplayers)
+    why_not = None if not ensemble else (
+        "the co-players are unknown (the co-player library), and the ensemble's spread is "
+        "measured against the response models' own" if library else
+        OTHER_WORLD if overridden(coplayers) else None)  # fmt: skip
+    if why_not:
+        ensemble = []  # the members' spread is measured against heuristic bots alone
     config = opts.amortised_config()
     estimator = AmortisedEstimator(models, config, ensemble if opts.widen == "all" else ())
     players, stats = estimator.demo_stats(demos, ids)
@@ -279,7 +284,7 @@ def run_amortised(opts: InferOptions, policy: ContextualPolicy, demos: Trajector
     if opts.widen == "unlike" and ensemble:
         post = widen_unlike(post, AmortisedEstimator(models, config, ensemble,
                                                      spread_scale=UNLIKE_SCALE), demos)
-    unlike = unlike_note(post, bool(ensemble) and opts.widen != "none")
+    unlike = unlike_note(post, why_not or (bool(ensemble) and opts.widen != "none"))
     coplayers = (*coplayers, *([unlike] if unlike else []))
     if library:
         coplayers = (library_note(post), *coplayers)

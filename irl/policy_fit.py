@@ -46,7 +46,8 @@ from selfplay.checkpoint import ContextualPolicy
 from selfplay.policy import ContextualActorCritic
 
 __all__ = ["ALPHA", "PROFILE_STEPS", "PolicyFit", "level_rate", "nearby", "policy_fit",
-           "scored_components", "testable", "unlike_note", "widen_unlike", "with_action_test"]
+           "OTHER_WORLD", "overridden", "scored_components", "testable", "unlike_note",
+           "widen_unlike", "with_action_test"]
 
 ALPHA = 1e-3
 """The test's level: a player the policy itself would act as with probability below it is
@@ -100,16 +101,30 @@ def with_action_test(policy: Any, demos: Trajectories, post: Posterior) -> Poste
     return replace(post, action_fit_p=fit.p_value)
 
 
-def unlike_note(post: Posterior, widened: bool) -> str | None:
-    """One line for the user when some players do not act like the policy."""
+def unlike_note(post: Posterior, widened: bool | str) -> str | None:
+    """One line for the user when some players do not act like the policy; ``widened``
+    says whether their intervals were widened, or (a string) why not."""
     flags = post.unlike_policy
     if flags is None or not flags.any():
         return None
-    how = ("their intervals are widened by the ensemble's spread" if widened else
+    how = ("their intervals are widened by the ensemble's spread" if widened is True else
+           f"their intervals were not widened: {widened}" if widened else
            "no ensemble widened their intervals (--ensemble, irl.ensemble)")
     return (f"{int(flags.sum())} of {len(post)} players do not act like the policy at any w "
             f"near their estimate (the action test, p < {post.misfit_alpha:g}): their w is "
             f"read in this policy's terms, which another policy's need not share; {how}")
+
+
+OTHER_WORLD = ("the ensemble's spread is measured against the response models' co-players, "
+               "and the demonstrations' differ (for a match log: --match-model)")
+"""Why a flagged player is not widened when the co-player check was overridden."""
+
+
+def overridden(notes: Sequence[str]) -> bool:
+    """Whether the co-player check was overridden (``--ignore-coplayers`` on demonstrations
+    whose co-players differ from the models'): the ensemble's spread then describes another
+    world, and is not applied."""
+    return any(n.startswith("overridden:") for n in notes)
 
 
 def level_rate(name: str) -> float | None:

@@ -25,7 +25,7 @@ from irl.population import DERK_POPULATION, record_population, sample_weights
 from irl.response import load_response
 from irl.response.rationality import RandomActing
 from irl.shipped import DATA, DEFAULT_POLICY
-from selfplay.bots import HeuristicBot
+from selfplay.bots import BOTS, HeuristicBot
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.training import policy_arena_config
 
@@ -121,3 +121,19 @@ def test_only_the_flagged_players_are_widened(v2) -> None:
     assert "unlike_policy" in public.columns()
     with pytest.raises(ValueError, match="widen must be one of"):
         irl.infer_weights(demos, v2, widen="some")
+
+
+def test_players_in_another_world_are_flagged_but_not_widened(v2) -> None:
+    """The members' spread is measured against heuristic bots: against other co-players
+    (the check overridden) it describes nothing, so the flagged players keep their
+    intervals and the note says why."""
+    w, _ = sample_weights(DERK_POPULATION, 2, 5)
+    config = policy_arena_config(v2)
+    pop = record_population(ContextualPolicy.load(OTHER), lambda n: VectorArena(n, config),
+                            w[::9], 16, seed=5, bot=BOTS["random"]())
+    kept = irl.infer_weights(pop.trajectories, v2, ignore_coplayers=True, progress=False)
+    plain = irl.infer_weights(pop.trajectories, v2, ignore_coplayers=True, progress=False,
+                              widen="none")
+    assert kept.unlike_policy.all()
+    np.testing.assert_array_equal(kept.lower, plain.lower)
+    assert any("were not widened" in n for n in kept.notes)
