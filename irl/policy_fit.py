@@ -16,8 +16,9 @@ no simulation). The test is made at the w near the player's estimate under which
 actions are most likely (:func:`nearby`), so an estimate off by as much as 0.2 does not flag
 the policy's own players. A player who is not the policy takes actions the policy finds
 less likely than its own: z is large and negative (on the paper's population, 16 episodes a
-player, the policy's own players give z of -0.3 +- 0.9, players of three independently
-trained policies -40 +- 5 to 7). A one-sided p-value below ``alpha`` flags the player.
+player, the policy's own players give z of -0.3 +- 0.9, players of two independently
+trained policies -40 +- 5 and -41 +- 8: ``benchmarks/action_test.py``). A one-sided
+p-value below ``alpha`` flags the player.
 
 Only the action components that are never masked for an acting unit are scored (in the
 arena: move, rotate, chase focus), because demonstrations do not record the masks and a
@@ -82,6 +83,15 @@ class PolicyFit:
     def unlike(self) -> np.ndarray:
         """(P,) bool: the player does not act like the policy at any level."""
         return self.p_value < self.alpha
+
+    def with_rows(self, rows: np.ndarray, other: PolicyFit) -> PolicyFit:
+        """This test with the players at ``rows`` replaced by ``other``'s, in that order."""
+        out = {}
+        for name in ("z", "p_value", "greedy_share", "steps", "weights"):
+            values = getattr(self, name).copy()
+            values[rows] = getattr(other, name)
+            out[name] = values
+        return replace(self, **out)
 
 
 def testable(policy: Any, demos: Trajectories) -> bool:
@@ -237,11 +247,26 @@ def policy_fit(policy: ContextualPolicy | ContextualActorCritic, demos: Trajecto
                profile: bool = True, chunk: int = 32768) -> PolicyFit:
     """Test every one of ``users`` (their episodes in ``demos``) against the policy at their
     ``weights`` (P, K), e.g. the posterior means, at each of ``levels`` (the estimator's
-    rationality levels); a player fits at the level that fits best. With ``profile`` the
-    test is made at the w of :func:`nearby` under which the player's actions are most likely
-    (an estimate of w off by 0.1 would otherwise flag one in eight of the policy's own
-    players at 64 episodes each). Without ``weights`` each player starts from the point of
-    a lattice of step 0.1 over the simplex under which their actions are most likely."""
+    rationality levels); a player fits at the level that fits best. With ``profile`` a
+    player the test flags is tested again at the w of :func:`nearby` under which their
+    actions are most likely (an estimate of w off by 0.1 would otherwise flag one in eight
+    of the policy's own players at 64 episodes each); the others cost one pass. Without
+    ``weights`` each player starts from the point of a lattice of step 0.1 over the simplex
+    under which their actions are most likely."""
+    users = np.asarray(users, np.int64)
+    first = _fit(policy, demos, users, weights, levels, alpha, False, chunk)
+    flagged = np.flatnonzero(first.unlike)
+    if not profile or not len(flagged):
+        return first
+    again = _fit(policy, demos, users[flagged], first.weights[flagged], levels, alpha, True,
+                 chunk)
+    return first.with_rows(flagged, again)
+
+
+def _fit(policy: ContextualPolicy | ContextualActorCritic, demos: Trajectories,
+         users: np.ndarray, weights: np.ndarray | None, levels: Sequence[str], alpha: float,
+         search: bool, chunk: int) -> PolicyFit:
+    """:func:`policy_fit` at the given w (``search``: at the likeliest of :func:`nearby`)."""
     module = _module(policy)
     users = np.asarray(users, np.int64)
     k = module.num_subrewards
@@ -274,7 +299,7 @@ def policy_fit(policy: ContextualPolicy | ContextualActorCritic, demos: Trajecto
             weights = lattice[ll.argmax(axis=0)]
         w = np.asarray(weights, np.float64)
         # The test at the likeliest candidate; greedy judged at the best share of them.
-        cands = nearby(w) if profile else w[None]
+        cands = nearby(w) if search else w[None]
         ll, at_mode = _scan(module, parts, comps, cands, len(users))
         w = cands[ll.argmax(axis=0), everyone]
         d = np.zeros((len(users), len(rates)))
