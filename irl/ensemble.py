@@ -33,10 +33,14 @@ from irl.shipped import DATA, DEFAULT_POLICY, response_files
 from selfplay.checkpoint import ContextualPolicy
 
 __all__ = ["MEMBERS", "default_own_models", "ensemble_models", "member_files", "members_for",
-           "policy_prior", "policy_probability", "returns_spread", "tag_policy", "UNLIKE_SCALE"]
+           "policy_prior", "policy_probability", "returns_spread", "tag_policy", "UNLIKE_SCALE",
+           "WIDEN"]
 
 MEMBERS = ("seed1", "seed2")
 """The independent policies shipped beside the default one (v2's recipe, other seeds)."""
+WIDEN = ("unlike", "all", "none")
+"""Whom an ensemble's spread widens: the players the action test flags (:mod:`irl.policy_fit`),
+every player, or no one."""
 UNLIKE_SCALE = 5.5
 """How far a policy the ensemble has not seen may lie from this one, in units of the
 members' own spread around it: the factor by which the spread widens the intervals of players

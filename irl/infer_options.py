@@ -18,7 +18,7 @@ from typing import Any
 
 from arena.cli import option, parse_overrides, positive_int
 from irl.amortised import AmortisedConfig
-from irl.ensemble import members_for
+from irl.ensemble import WIDEN, members_for
 from irl.gradient import PRESETS, IRLConfig
 from irl.response import DesignConfig
 from irl.shipped import DEFAULT_POLICY
@@ -92,7 +92,7 @@ class InferOptions:
     the two shipped beside the default policy (irl/data/derk_policy_v2_seed1, _seed2), none
     for other policies. With --match-model the spread is of the mean returns, against this
     policy's shipped sampling model or the one --response names."""
-    widen: str = field(default="unlike", metadata=option(choices=("unlike", "all", "none")))
+    widen: str = field(default="unlike", metadata=option(choices=WIDEN))
     """Amortised: whom the ensemble's spread widens. unlike: the players whose own actions
     this policy would not take (the action test of irl.policy_fit, column unlike_policy),
     by the spread times irl.ensemble.UNLIKE_SCALE, as a policy the ensemble has not seen may

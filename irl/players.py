@@ -26,7 +26,7 @@ from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
 from irl.compat import check_match, env_factory_from_config
 from irl.coplayers import infer_unknown_coplayers, use_library
 from irl.demos import check_expected, load_demos
-from irl.ensemble import UNLIKE_SCALE, members_for
+from irl.ensemble import UNLIKE_SCALE, WIDEN, members_for
 from irl.lineup import World, check_coplayers, stored_world
 from irl.policy_fit import OTHER_WORLD, overridden, unlike_note, widen_unlike, with_action_test
 from irl.response import DesignConfig, ResponseModel, load_response, policy_sha256
@@ -36,11 +36,7 @@ from irl.trajectories import BotPolicy, Trajectories
 from selfplay.bots import BOTS
 from selfplay.checkpoint import ContextualPolicy
 
-WIDEN = ("unlike", "all", "none")
-"""Which players an ensemble's spread widens (:func:`infer_weights`' ``widen``)."""
-
-__all__ = ["WIDEN", "coplayer_notes", "infer_weights", "load_inputs", "models_world",
-           "response_models"]
+__all__ = ["coplayer_notes", "infer_weights", "load_inputs", "models_world", "response_models"]
 
 PathLike = str | os.PathLike
 
@@ -190,6 +186,8 @@ def infer_weights(demos: PathLike | Trajectories,
         ValueError: the policy, the demonstrations and the response models do not describe
             the same game, or the same co-players (naming both sides).
     """
+    if widen not in WIDEN:
+        raise ValueError(f"widen must be one of {WIDEN}, got {widen!r}")
     policy_path = None if isinstance(policy, ContextualPolicy) else policy
     policy, demos = load_inputs(policy, demos)
     library_beside = policy_path if policy_path is not None else (
@@ -200,8 +198,6 @@ def infer_weights(demos: PathLike | Trajectories,
     models = response_models(policy, demos.metadata["env_config"], response, policy_path,
                              design=design, progress=progress)
     notes = coplayer_notes(demos, models, ignore_coplayers)
-    if widen not in WIDEN:
-        raise ValueError(f"widen must be one of {WIDEN}, got {widen!r}")
     config = config or AmortisedConfig()
     env = demos.metadata["env_config"]
     members = [m if isinstance(m, ResponseModel) else load_response(m, env_config=env) for m in
