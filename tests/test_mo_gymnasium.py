@@ -205,3 +205,26 @@ def test_training_resumes_from_its_checkpoint(tmp_path):
     pol = ContextualPolicy.load(tmp_path / "policy.pt")
     assert pol.metadata["total_steps"] == 80
     assert len(load_trainer_state(tmp_path / "checkpoint.pt")["curve"]) == 4
+
+
+def test_the_action_test_scores_every_component_of_an_env_without_masks():
+    import torch
+
+    from irl.policy_fit import policy_fit, scored_components
+    from irl.rollouts import simulate
+    from selfplay.policy import ContextualActorCritic
+
+    env = MOGymnasiumBatch("mo-mountaincar-v0", num_envs=6, max_episode_steps=100)
+    policy = ContextualActorCritic(env.observation_size, 3, env.action_nvec, seed=0)
+    with torch.no_grad():  # a decided policy (a fresh head is almost uniform)
+        policy.actor[-1].weight.mul_(300.0)
+    other = ContextualActorCritic(env.observation_size, 3, env.action_nvec, seed=1)
+    w = np.random.default_rng(0).dirichlet(np.ones(3), size=6)
+    users = np.repeat(np.arange(6), 4)
+    own = simulate(env, policy, w, episodes=4, seed=0, users=np.arange(6))
+    assert scored_components(own.metadata["env_config"], 1) == (0,)
+    fit = policy_fit(policy, own, np.arange(6), w)
+    assert not fit.unlike.any() and np.all(fit.steps == 400)
+    np.testing.assert_array_equal(own.users, users)
+    stranger = simulate(env, other, w, episodes=4, seed=0, users=np.arange(6))
+    assert policy_fit(policy, stranger, np.arange(6), w).unlike.mean() > 0.5
