@@ -48,7 +48,9 @@ the action test flags (:func:`irl.policy_fit.widen_unlike`). Two members estimat
 with two degrees of freedom, far too few to place a third policy: players of a further one
 (seed 3, never shipped) were covered 47-53% at the spread as measured. Chosen on validation
 seeds 100 and 101 with those players (90% coverage 0.91 and 0.91 at 5.5; 0.89 and 0.84 at
-5; 0.98 and 0.93 at 6): ``benchmarks/policy_evidence.py``'s populations."""
+5; 0.98 and 0.93 at 6): ``benchmarks/policy_evidence.py``'s populations. A second one
+(seed 5) lies nearer and is covered fully at 5.5 (0.91 and 0.87 at 2); over both, 5.5 is
+nearest 90% on average, erring wide for the nearer policy."""
 OWN = "own"
 """The level suffix of the policy the IRL uses."""
 PathLike = str | os.PathLike
