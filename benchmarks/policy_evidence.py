@@ -26,7 +26,6 @@ from scipy.special import logsumexp
 
 from arena import VectorArena
 from irl.amortised import AmortisedConfig, AmortisedEstimator, PlayerStats
-from irl.amortised.likelihood import log_likelihood_of, player_sigma
 from irl.ensemble import default_own_models, member_files
 from irl.metrics import interval_scores
 from irl.population import DERK_POPULATION, record_population, sample_weights
@@ -42,9 +41,7 @@ def log_evidence(est: AmortisedEstimator, stats: PlayerStats) -> float:
     density of their mean features (its normaliser included, so models of different error
     compare), averaged over the support under the levels' prior, summed over players."""
     t = est.tables
-    raw, prec, logdet = log_likelihood_of(t, stats, player_sigma(t, stats, est.config))
-    if logdet is None:  # the model error is one matrix: log det V is a player's constant
-        logdet = -np.linalg.slogdet(prec)[1][:, None]
+    raw, logdet = est.log_density_parts(stats)
     per_level = len(t.w) // t.levels
     log_prior = np.repeat(t.log_prior, per_level) - np.log(per_level)
     return float(logsumexp(raw - 0.5 * logdet + log_prior[None], axis=1).sum())

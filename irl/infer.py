@@ -52,7 +52,6 @@ from irl.coplayers import (
     use_library,
 )
 from irl.demos import user_names
-from irl.ensemble import UNLIKE_SCALE
 from irl.gradient import IRLConfig, solve_population
 from irl.infer_matches import run_matches
 from irl.infer_options import INFER_OUTPUTS, InferOptions, check_design, check_unit
@@ -62,7 +61,7 @@ from irl.match_gradient import solve_matches
 from irl.match_model import check_match_log
 from irl.players import coplayer_notes, load_inputs, models_world, response_models
 from irl.plots import plot_convergence, plot_intervals, write_results
-from irl.policy_fit import OTHER_WORLD, overridden, unlike_note, widen_unlike, with_action_test
+from irl.policy_fit import OTHER_WORLD, overridden, read_ensemble
 from irl.report import REPORT, report_from_results
 from irl.response import DesignConfig, ResponseModel, load_response, simulate_points
 from irl.shipped import response_files
@@ -266,10 +265,9 @@ def run_amortised(opts: InferOptions, policy: ContextualPolicy, demos: Trajector
         "the co-players are unknown (the co-player library), and the ensemble's spread is "
         "measured against the response models' own" if library else
         OTHER_WORLD if overridden(coplayers) else None)  # fmt: skip
-    if why_not:
-        ensemble = []  # the members' spread is measured against heuristic bots alone
     config = opts.amortised_config()
-    estimator = AmortisedEstimator(models, config, ensemble if opts.widen == "all" else ())
+    estimator = AmortisedEstimator(models, config, ensemble if opts.widen == "all"
+                                   and not why_not else ())  # fmt: skip
     players, stats = estimator.demo_stats(demos, ids)
     prior = (estimator.fit_level_prior(stats) if opts.population_prior
              else kind_prior(estimator.levels) if library else None)  # fmt: skip
@@ -280,12 +278,9 @@ def run_amortised(opts: InferOptions, policy: ContextualPolicy, demos: Trajector
                                 progress=not opts.no_progress, level_prior=prior)
     else:
         post = estimator.infer(stats, prior)
-    post = with_action_test(policy, demos, replace(post, players=players))
-    if opts.widen == "unlike" and ensemble:
-        post = widen_unlike(post, AmortisedEstimator(models, config, ensemble,
-                                                     spread_scale=UNLIKE_SCALE), demos)
-    unlike = unlike_note(post, why_not or (bool(ensemble) and opts.widen != "none"))
-    coplayers = (*coplayers, *([unlike] if unlike else []))
+    post = read_ensemble(replace(post, players=players), policy, demos, models, config,
+                         ensemble, opts.widen, why_not)
+    coplayers = (*coplayers, *post.notes)
     if library:
         coplayers = (library_note(post), *coplayers)
     print_notes(coplayers)

@@ -26,9 +26,9 @@ from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
 from irl.compat import check_match, env_factory_from_config
 from irl.coplayers import infer_unknown_coplayers, use_library
 from irl.demos import check_expected, load_demos
-from irl.ensemble import UNLIKE_SCALE, WIDEN, members_for
+from irl.ensemble import WIDEN, members_for
 from irl.lineup import World, check_coplayers, stored_world
-from irl.policy_fit import OTHER_WORLD, overridden, unlike_note, widen_unlike, with_action_test
+from irl.policy_fit import OTHER_WORLD, overridden, read_ensemble
 from irl.response import DesignConfig, ResponseModel, load_response, policy_sha256
 from irl.response.simulate import build_response
 from irl.shipped import DEFAULT_POLICY, PAPER_PAIR_POLICY, response_files
@@ -202,13 +202,10 @@ def infer_weights(demos: PathLike | Trajectories,
     env = demos.metadata["env_config"]
     members = [m if isinstance(m, ResponseModel) else load_response(m, env_config=env) for m in
                (members_for(policy).values() if ensemble is None else ensemble)]  # fmt: skip
-    other_world = overridden(notes)  # the members' spread describes the models' world
-    apply = [] if other_world else members
-    estimator = AmortisedEstimator(models, config, apply if widen == "all" else ())
-    post = with_action_test(policy, demos, estimator.infer_demos(demos, users, population_prior))
-    if widen == "unlike" and apply:
-        post = widen_unlike(post, AmortisedEstimator(models, config, apply,
-                                                     spread_scale=UNLIKE_SCALE), demos)
-    note = unlike_note(post, OTHER_WORLD if other_world and members and widen != "none"
-                       else widen != "none" and bool(members))
-    return replace(post, notes=(*notes, note) if note else tuple(notes))
+    # The members' spread describes the models' world: not one the check was overridden for.
+    blocked = OTHER_WORLD if overridden(notes) else None
+    estimator = AmortisedEstimator(models, config,
+                                   members if widen == "all" and not blocked else ())
+    post = read_ensemble(estimator.infer_demos(demos, users, population_prior), policy, demos,
+                         models, config, members, widen, blocked)
+    return replace(post, notes=(*notes, *post.notes))

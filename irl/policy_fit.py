@@ -40,15 +40,17 @@ import numpy as np
 import torch
 
 from arena.actions import CHASE, MOVE, ROTATE
-from irl.amortised import AmortisedEstimator, Posterior
+from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
+from irl.ensemble import UNLIKE_SCALE
+from irl.response import ResponseModel
 from irl.response.design import simplex_lattice
 from irl.trajectories import Trajectories
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.policy import ContextualActorCritic
 
-__all__ = ["ALPHA", "PROFILE_STEPS", "PolicyFit", "level_rate", "nearby", "policy_fit",
-           "OTHER_WORLD", "overridden", "scored_components", "testable", "unlike_note",
-           "widen_unlike", "with_action_test"]
+__all__ = ["ALPHA", "OTHER_WORLD", "PROFILE_STEPS", "PolicyFit", "level_rate", "nearby",
+           "overridden", "policy_fit", "read_ensemble", "scored_components", "testable",
+           "unlike_note", "widen_unlike", "with_action_test"]
 
 ALPHA = 1e-3
 """The test's level: a player the policy itself would act as with probability below it is
@@ -343,3 +345,23 @@ def widen_unlike(post: Posterior, wide: AmortisedEstimator, demos: Trajectories
     again = wide.infer(stats, post.level_prior)
     again = replace(again, players=ids, action_fit_p=post.action_fit_p[rows])
     return post.with_rows(rows, again)
+
+
+def read_ensemble(post: Posterior, policy: Any, demos: Trajectories,
+                  models: Sequence[ResponseModel], config: AmortisedConfig,
+                  ensemble: Sequence[ResponseModel], widen: str = "unlike",
+                  blocked: str | None = None) -> Posterior:
+    """The last steps of every amortised reading with an ensemble: ``post`` (read by
+    ``models`` alone, or with the ensemble for every player when ``widen`` is ``"all"``),
+    tested (:func:`with_action_test`), its flagged players widened by the ensemble's spread
+    times :data:`irl.ensemble.UNLIKE_SCALE` when ``widen`` is ``"unlike"``, and the note
+    that says so appended. ``blocked``: why the spread does not apply here (the
+    demonstrations' co-players are not the models'); the flagged players are then only
+    reported."""
+    post = with_action_test(policy, demos, post)
+    applies = bool(ensemble) and widen != "none"
+    if applies and not blocked and widen == "unlike":
+        post = widen_unlike(post, AmortisedEstimator(models, config, ensemble,
+                                                     spread_scale=UNLIKE_SCALE), demos)
+    note = unlike_note(post, blocked if applies and blocked else applies)
+    return replace(post, notes=(*post.notes, note)) if note else post

@@ -19,7 +19,7 @@ from arena.core import VectorArena
 from irl.amortised import AmortisedEstimator
 from irl.compat import env_factory_from_config
 from irl.demos import save_demos
-from irl.ensemble import UNLIKE_SCALE, members_for
+from irl.ensemble import members_for
 from irl.gradient import IRLConfig, solve_population
 from irl.metrics import interval_scores, mae, pearson, per_subreward
 from irl.plots import (
@@ -29,7 +29,7 @@ from irl.plots import (
     to_json,
     write_results,
 )
-from irl.policy_fit import widen_unlike, with_action_test
+from irl.policy_fit import read_ensemble
 from irl.population import simulate_population
 from irl.response import load_response
 from selfplay.bots import BOTS
@@ -114,13 +114,10 @@ def run_amortised(policy: ContextualPolicy, out: Path, arena_cfg, subpops, episo
     t0 = time.perf_counter()
     models = [load_response(p, policy) for p in responses]
     est = AmortisedEstimator(models)
-    post = replace(est(pop.returns, names), players=pop.user_ids)
-    post = with_action_test(policy, pop.trajectories, post)
-    members = [load_response(p) for p in members_for(policy).values()]
-    if members:
-        post = widen_unlike(post, AmortisedEstimator(models, ensemble=members,
-                                                     spread_scale=UNLIKE_SCALE),
-                            pop.trajectories)  # fmt: skip
+    member_paths = [str(p) for p in members_for(policy).values()]
+    post = read_ensemble(replace(est(pop.returns, names), players=pop.user_ids), policy,
+                         pop.trajectories, models, est.config,
+                         [load_response(p) for p in member_paths])  # fmt: skip
     t_irl = time.perf_counter() - t0
     unlike = None if post.unlike_policy is None else int(post.unlike_policy.sum())
     n_users = len(pop.user_ids)
@@ -135,7 +132,7 @@ def run_amortised(policy: ContextualPolicy, out: Path, arena_cfg, subpops, episo
         "irl_seconds": t_irl, "seconds_per_user": t_irl / n_users, "env_steps_per_user": 0.0,
         "population_seconds": t_pop, "responses": [str(p) for p in responses],
         "levels": list(post.levels), "policy": policy_path, "bot": bot_name, "seed": seed,
-        "unlike_policy": unlike, "ensemble": [str(p) for p in members_for(policy).values()],
+        "unlike_policy": unlike, "ensemble": member_paths,
     }  # fmt: skip
     extra = {"subpopulation": list(pop.labels),
              **{f"lower_{n}": post.lower[:, i].tolist() for i, n in enumerate(names)},

@@ -290,14 +290,12 @@ class AmortisedEstimator:
                        level_prior=None if level_prior is None else np.exp(tables.log_prior))
 
     def log_density_parts(self, stats: PlayerStats) -> tuple[np.ndarray, np.ndarray]:
-        """(-q / 2, log det V), each (P, M): the two parts of every player's Gaussian log
-        density of their mean features at each support point ``tables.w``, unflattened by
-        the misfit. With the log-determinants they compare across models (one model, one
-        level), as a joint posterior over several models' worlds needs
-        (:mod:`irl.match_teams`)."""
+        """(-q / 2, log det V), each (P, R M): the two parts of every player's Gaussian log
+        density of their mean features at each support point ``tables.w`` (every level's),
+        unflattened by the misfit. With the log-determinants they compare across models, as
+        a joint posterior over several models' worlds (:mod:`irl.match_teams`) or a
+        population's evidence (``benchmarks/policy_evidence.py``) needs."""
         self._check(stats)
-        if self.tables.levels != 1:
-            raise ValueError("log densities are for one response model (one level)")
         raw, prec, logdet = log_likelihood_of(self.tables, stats,
                                                player_sigma(self.tables, stats, self.config))
         if logdet is None:

@@ -30,16 +30,10 @@ import torch
 from arena.cli import dataclass_parser, option, parse_dataclass
 from arena.core import VectorArena
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
-from irl.ensemble import (
-    UNLIKE_SCALE,
-    default_own_models,
-    ensemble_models,
-    member_files,
-    policy_prior,
-)
+from irl.ensemble import default_own_models, ensemble_models, member_files, policy_prior
 from irl.experiments.tables import mean_sd_cells, save_rows, save_table
 from irl.metrics import interval_scores
-from irl.policy_fit import widen_unlike, with_action_test
+from irl.policy_fit import read_ensemble
 from irl.population import DERK_POPULATION, Population, record_population, sample_weights
 from irl.response import load_response
 from irl.shipped import DEFAULT_POLICY
@@ -96,11 +90,8 @@ def estimators(names: Sequence[str]) -> dict[str, Estimator]:
             out[name] = reading(est, policy_prior(est.levels))
         else:
             plain = reading(AmortisedEstimator(own))
-            wide = AmortisedEstimator(own, AmortisedConfig(), members,
-                                      spread_scale=UNLIKE_SCALE)
-            out[name] = lambda pop, policy, plain=plain, wide=wide: widen_unlike(
-                with_action_test(policy, pop.trajectories, plain(pop, policy)), wide,
-                pop.trajectories)
+            out[name] = lambda pop, policy, plain=plain: read_ensemble(
+                plain(pop, policy), policy, pop.trajectories, own, AmortisedConfig(), members)
     return out
 
 
