@@ -47,6 +47,7 @@ from arena import ArenaConfig, VectorArena
 from arena.atomic import atomic_write_text
 from arena.cli import dataclass_parser, option, parse_dataclass
 from arena.outputs import ResultFolder, check_inputs_outside, check_output_folder
+from irl.action_read import with_action_read
 from irl.amortised import Posterior
 from irl.compat import check_match, env_factory_from_config
 from irl.gradient import IRLConfig
@@ -54,6 +55,7 @@ from irl.match_model import MatchConfig, infer_matches, summary
 from irl.matches import deal, play_matches
 from irl.metrics import interval_scores
 from irl.players import infer_weights
+from irl.policy_fit import with_action_test
 from irl.population import DERK_POPULATION, sample_weights
 from irl.recovery import run_amortised, run_experiment
 from irl.report import REPORT, report_from_results, write_report
@@ -117,6 +119,9 @@ def print_table(pop, weights: np.ndarray, summary: dict, first: str = "dmg") -> 
         if summary.get("unlike_policy") is not None:
             print(f"players whose own actions the policy would not take (the action test): "
                   f"{summary['unlike_policy']} of {len(pop.user_ids)}")
+        if summary.get("from_actions") is not None:
+            print(f"players read from their own actions (irl.action_read; the rest from "
+                  f"their returns): {summary['from_actions']} of {len(pop.user_ids)}")
         return
     print(f"IRL time per player = {summary['seconds_per_user']:.1f} s on this CPU "
           f"({summary['env_steps_per_user']:,.0f} env steps each; paper: ~11 min on a P100)")
@@ -169,6 +174,10 @@ class DemoOptions:
     --users-scale scales them further) dealt into --episodes whole matches each (random
     lineups, every unit a player), inferred with the population as the other units
     (irl.match_model) beside the default model of heuristic bots."""
+    returns_only: bool = False
+    """Read every player's w from their returns alone, as the paper does. By default the
+    players whose own actions the policy explains are read from their actions
+    (irl.action_read), which needs no model of the co-players."""
 
     def __post_init__(self) -> None:
         if self.full:
@@ -211,7 +220,8 @@ def infer_amortised(args: DemoOptions, policy: ContextualPolicy, policy_path: st
           f"each; IRL: amortised, response models {[str(r) for r in responses]}")
     summary, pop, post = run_amortised(policy, out, arena, subpops, args.episodes,
                                        [Path(r) for r in responses], seed=args.seed,
-                                       policy_path=policy_path)
+                                       policy_path=policy_path,
+                                       from_actions=not args.returns_only)
     return summary, pop, post
 
 
@@ -316,18 +326,25 @@ def run_matches(args: DemoOptions, policy: ContextualPolicy, arena: ArenaConfig,
           "unit a player)")
     demos = play_matches(policy, factory, deal(ids, rounds, "random", args.seed),
                          {int(u): w[u] for u in ids}, seed=args.seed)  # fmt: skip
-    default = infer_weights(demos, policy, ignore_coplayers=True, progress=False)
+    default = infer_weights(demos, policy, ignore_coplayers=True, progress=False,
+                            from_actions=False)
     result = infer_matches(demos, policy, factory, MatchConfig(seed=args.seed),
                            progress=not args.no_progress)  # fmt: skip
-    for name, post in (("default model (heuristic bots)", default),
-                       ("the population as co-players", result.posterior)):
+    post = with_action_test(policy, demos, result.posterior)
+    readings = [("default model (heuristic bots)", default),
+                ("the population as co-players", post)]
+    if not args.returns_only:
+        post = with_action_read(post, policy, demos)
+        readings.append(("and from actions where they fit", post))
+    for name, post in readings:
         sc = interval_scores(w[post.players, 0], post.mean[:, 0], post.lower[:, 0],
                              post.upper[:, 0])
         print(f"{name:>32}: rho {sc['rho']:.3f}, MAE {sc['mae']:.3f}, 90% intervals cover "
               f"{sc['coverage']:.0%}, {sc['width']:.2f} wide")
     print(f"match model: {result.seconds:.0f} s, {result.posterior.notes[-1]}")
-    result.posterior.to_csv(out / "recovered_weights.csv")
-    post = result.posterior
+    if not args.returns_only:
+        print(post.notes[-1])
+    post.to_csv(out / "recovered_weights.csv")
     write_report(out / REPORT, ids=post.players, weights=post.mean, lower=post.lower,
                  upper=post.upper, subreward_names=post.names(), truth=w[post.players],
                  columns=post.columns(), level=post.level, title="irl.demo --matches",

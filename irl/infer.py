@@ -42,6 +42,7 @@ import torch
 
 from arena.cli import dataclass_parser, fields_help, parse_dataclass
 from arena.outputs import ResultFolder, check_inputs_outside, check_output_folder
+from irl.action_read import read_ensemble
 from irl.amortised import AmortisedConfig, AmortisedEstimator
 from irl.compat import env_factory_from_config
 from irl.coplayers import (
@@ -61,7 +62,7 @@ from irl.match_gradient import solve_matches
 from irl.match_model import check_match_log
 from irl.players import coplayer_notes, load_inputs, models_world, response_models
 from irl.plots import plot_convergence, plot_intervals, write_results
-from irl.policy_fit import OTHER_WORLD, overridden, read_ensemble
+from irl.policy_fit import OTHER_WORLD, overridden
 from irl.report import REPORT, report_from_results
 from irl.response import DesignConfig, ResponseModel, load_response, simulate_points
 from irl.shipped import response_files
@@ -279,7 +280,7 @@ def run_amortised(opts: InferOptions, policy: ContextualPolicy, demos: Trajector
     else:
         post = estimator.infer(stats, prior)
     post = read_ensemble(replace(post, players=players), policy, demos, models, config,
-                         ensemble, opts.widen, why_not)
+                         ensemble, opts.widen, why_not, not opts.returns_only)
     coplayers = (*coplayers, *post.notes)
     if library:
         coplayers = (library_note(post), *coplayers)

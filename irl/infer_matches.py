@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from irl.action_read import with_action_read
 from irl.compat import env_factory_from_config
 from irl.demos import user_names
 from irl.ensemble import returns_spread
@@ -69,6 +70,8 @@ def run_matches(opts: InferOptions, policy: ContextualPolicy, demos: Trajectorie
     if fit is not None:
         tested = {int(u): p for u, p in zip(fit.players, fit.p_value, strict=True)}
         post = replace(post, action_fit_p=np.array([tested[int(u)] for u in post.players]))
+        if not opts.returns_only:
+            post = with_action_read(post, policy, demos, amortised.wide_width)
     row = {int(u): j for j, u in enumerate(post.players)}
     post = post.select(np.array([row[u] for u in ids]))
     unlike = unlike_note(post, spread is not None)

@@ -98,6 +98,11 @@ class InferOptions:
     by the spread times irl.ensemble.UNLIKE_SCALE, as a policy the ensemble has not seen may
     lie that far; the policy's own players keep their intervals. all: every player, by the
     spread as measured. none: no one (the players are still tested)."""
+    returns_only: bool = False
+    """Amortised: read every player's w from their returns alone, as the paper does. By
+    default the players whose own actions the policy explains (the action test, two-sided,
+    at their estimate) are read from their actions (irl.action_read, column from_actions),
+    which needs no model of the co-players and pins w several times closer."""
     refine: int = 0
     """Amortised: then run this many gradient-IRL iterations (the --preset's other settings)
     from every player's posterior mean; w becomes the refined one, the intervals stay the

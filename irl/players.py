@@ -22,13 +22,14 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from irl.action_read import read_ensemble
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
 from irl.compat import check_match, env_factory_from_config
 from irl.coplayers import infer_unknown_coplayers, use_library
 from irl.demos import check_expected, load_demos
 from irl.ensemble import WIDEN, members_for
 from irl.lineup import World, check_coplayers, stored_world
-from irl.policy_fit import OTHER_WORLD, overridden, read_ensemble
+from irl.policy_fit import OTHER_WORLD, overridden
 from irl.response import DesignConfig, ResponseModel, load_response, policy_sha256
 from irl.response.simulate import build_response
 from irl.shipped import DEFAULT_POLICY, PAPER_PAIR_POLICY, response_files
@@ -145,7 +146,7 @@ def infer_weights(demos: PathLike | Trajectories,
                   ignore_coplayers: bool = False, progress: bool = True,
                   coplayers: str = "auto",
                   ensemble: Sequence[PathLike | ResponseModel] | None = None,
-                  widen: str = "unlike") -> Posterior:
+                  widen: str = "unlike", from_actions: bool = True) -> Posterior:
     """Every player's posterior over w from their demonstrations (amortised IRL).
 
     Args:
@@ -177,6 +178,10 @@ def infer_weights(demos: PathLike | Trajectories,
             actions the policy would not take (the action test, :mod:`irl.policy_fit`;
             its p-value is the Posterior's ``action_fit_p``), ``"all"`` every player,
             ``"none"`` no one (the players are still tested).
+        from_actions: read the players who act like the policy from their own actions
+            (:mod:`irl.action_read`: the likelihood of their actions under the policy, which
+            needs no model of the co-players; column ``from_actions``); False: every player
+            from their returns, as the paper does.
 
     Returns:
         The :class:`irl.amortised.Posterior`, one row per user with ``players`` their ids;
@@ -207,5 +212,5 @@ def infer_weights(demos: PathLike | Trajectories,
     estimator = AmortisedEstimator(models, config,
                                    members if widen == "all" and not blocked else ())
     post = read_ensemble(estimator.infer_demos(demos, users, population_prior), policy, demos,
-                         models, config, members, widen, blocked)
+                         models, config, members, widen, blocked, from_actions)
     return replace(post, notes=(*notes, *post.notes))

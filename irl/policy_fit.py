@@ -40,17 +40,16 @@ import numpy as np
 import torch
 
 from arena.actions import CHASE, MOVE, ROTATE
-from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
-from irl.ensemble import UNLIKE_SCALE
-from irl.response import ResponseModel
+from irl.amortised import AmortisedEstimator, Posterior
 from irl.response.design import simplex_lattice
 from irl.trajectories import Trajectories
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.policy import ContextualActorCritic
 
-__all__ = ["ALPHA", "OTHER_WORLD", "PROFILE_STEPS", "PolicyFit", "level_rate", "nearby",
-           "overridden", "policy_fit", "read_ensemble", "scored_components", "testable",
-           "unlike_note", "widen_unlike", "with_action_test"]
+__all__ = ["ALPHA", "OTHER_WORLD", "PROFILE_STEPS", "PolicyFit", "categorical_module",
+           "level_rate", "nearby", "overridden", "policy_fit",
+           "scored_components", "step_terms", "testable", "unlike_note", "widen_unlike",
+           "with_action_test"]
 
 ALPHA = 1e-3
 """The test's level: a player the policy itself would act as with probability below it is
@@ -160,7 +159,9 @@ def scored_components(env_config: dict | None, num_components: int) -> tuple[int
     return tuple(range(num_components))
 
 
-def _module(policy: ContextualPolicy | ContextualActorCritic) -> ContextualActorCritic:
+def categorical_module(policy: ContextualPolicy | ContextualActorCritic
+                       ) -> ContextualActorCritic:
+    """The categorical contextual network of a policy, or a clear error."""
     module = policy.module if isinstance(policy, ContextualPolicy) else policy
     if not isinstance(module, ContextualActorCritic):
         raise TypeError("the action test needs a categorical contextual policy "
@@ -181,8 +182,8 @@ def _joint_log_q(lps: list[torch.Tensor], rate: float) -> torch.Tensor:
                                                                        math.log(rate)))
 
 
-def _step_terms(lps: list[torch.Tensor], chosen: torch.Tensor, rate: float
-                ) -> tuple[torch.Tensor, torch.Tensor]:
+def step_terms(lps: list[torch.Tensor], chosen: torch.Tensor, rate: float
+               ) -> tuple[torch.Tensor, torch.Tensor]:
     """(N,) each step's d_t and Var_q[log q] at one random-action rate."""
     if rate == 0.0:  # the components are independent: sums over components
         d = torch.zeros(len(chosen), dtype=torch.float64)
@@ -269,7 +270,7 @@ def _fit(policy: ContextualPolicy | ContextualActorCritic, demos: Trajectories,
          users: np.ndarray, weights: np.ndarray | None, levels: Sequence[str], alpha: float,
          search: bool, chunk: int) -> PolicyFit:
     """:func:`policy_fit` at the given w (``search``: at the likeliest of :func:`nearby`)."""
-    module = _module(policy)
+    module = categorical_module(policy)
     users = np.asarray(users, np.int64)
     k = module.num_subrewards
     if weights is not None and np.shape(weights) != (len(users), k):
@@ -310,7 +311,7 @@ def _fit(policy: ContextualPolicy | ContextualActorCritic, demos: Trajectories,
             lps = module.log_probs(obs, torch.as_tensor(w[o], dtype=torch.float32))
             lps = [lps[c] for c in comps]
             for j, rate in enumerate(rates):
-                dj, vj = _step_terms(lps, chosen, rate)
+                dj, vj = step_terms(lps, chosen, rate)
                 np.add.at(d[:, j], o, dj.numpy())
                 np.add.at(var[:, j], o, vj.numpy())
     steps = np.bincount(owner, minlength=len(users)).astype(np.float64)
@@ -345,23 +346,3 @@ def widen_unlike(post: Posterior, wide: AmortisedEstimator, demos: Trajectories
     again = wide.infer(stats, post.level_prior)
     again = replace(again, players=ids, action_fit_p=post.action_fit_p[rows])
     return post.with_rows(rows, again)
-
-
-def read_ensemble(post: Posterior, policy: Any, demos: Trajectories,
-                  models: Sequence[ResponseModel], config: AmortisedConfig,
-                  ensemble: Sequence[ResponseModel], widen: str = "unlike",
-                  blocked: str | None = None) -> Posterior:
-    """The last steps of every amortised reading with an ensemble: ``post`` (read by
-    ``models`` alone, or with the ensemble for every player when ``widen`` is ``"all"``),
-    tested (:func:`with_action_test`), its flagged players widened by the ensemble's spread
-    times :data:`irl.ensemble.UNLIKE_SCALE` when ``widen`` is ``"unlike"``, and the note
-    that says so appended. ``blocked``: why the spread does not apply here (the
-    demonstrations' co-players are not the models'); the flagged players are then only
-    reported."""
-    post = with_action_test(policy, demos, post)
-    applies = bool(ensemble) and widen != "none"
-    if applies and not blocked and widen == "unlike":
-        post = widen_unlike(post, AmortisedEstimator(models, config, ensemble,
-                                                     spread_scale=UNLIKE_SCALE), demos)
-    note = unlike_note(post, blocked if applies and blocked else applies)
-    return replace(post, notes=(*post.notes, note)) if note else post

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from arena.atomic import atomic_write_bytes
 from arena.core import VectorArena
+from irl.action_read import read_ensemble
 from irl.amortised import AmortisedEstimator
 from irl.compat import env_factory_from_config
 from irl.demos import save_demos
@@ -29,7 +30,6 @@ from irl.plots import (
     to_json,
     write_results,
 )
-from irl.policy_fit import read_ensemble
 from irl.population import simulate_population
 from irl.response import load_response
 from selfplay.bots import BOTS
@@ -91,15 +91,17 @@ def run_experiment(policy: ContextualPolicy, out: Path, arena_cfg, subpops, epis
 
 def run_amortised(policy: ContextualPolicy, out: Path, arena_cfg, subpops, episodes: int,
                   responses: list[Path], seed: int = 0, bot_name: str = "heuristic",
-                  policy_path: str | None = None) -> tuple[dict, object, object]:
+                  policy_path: str | None = None, from_actions: bool = True
+                  ) -> tuple[dict, object, object]:
     """The same experiment with amortised IRL (:mod:`irl.amortised`): the population is
     simulated as above, then every player's w is read off the policy's response models
     (``responses``: files of ``python -m irl.response`` for this policy, e.g. sampling and
     greedy) with no further simulation. Every player's own actions are tested against the
-    policy (:mod:`irl.policy_fit`), and those it flags are widened by the ensemble shipped
-    beside the policy, as ``irl.infer`` does by default. Writes the recovered weights with
-    their 90% intervals, Figure 3's histograms and cross-plot. Returns (summary, population,
-    posterior).
+    policy (:mod:`irl.policy_fit`): those it flags are widened by the ensemble shipped
+    beside the policy, and (``from_actions``) those who act like it are read from their
+    actions (:mod:`irl.action_read`), as ``irl.infer`` does by default. Writes the
+    recovered weights with their 90% intervals, Figure 3's histograms and cross-plot.
+    Returns (summary, population, posterior).
     """
     out.mkdir(parents=True, exist_ok=True)
     names = tuple(arena_cfg.subrewards)
@@ -117,7 +119,8 @@ def run_amortised(policy: ContextualPolicy, out: Path, arena_cfg, subpops, episo
     member_paths = [str(p) for p in members_for(policy).values()]
     post = read_ensemble(replace(est(pop.returns, names), players=pop.user_ids), policy,
                          pop.trajectories, models, est.config,
-                         [load_response(p) for p in member_paths])  # fmt: skip
+                         [load_response(p) for p in member_paths],
+                         from_actions=from_actions)  # fmt: skip
     t_irl = time.perf_counter() - t0
     unlike = None if post.unlike_policy is None else int(post.unlike_policy.sum())
     n_users = len(pop.user_ids)
@@ -133,6 +136,7 @@ def run_amortised(policy: ContextualPolicy, out: Path, arena_cfg, subpops, episo
         "population_seconds": t_pop, "responses": [str(p) for p in responses],
         "levels": list(post.levels), "policy": policy_path, "bot": bot_name, "seed": seed,
         "unlike_policy": unlike, "ensemble": member_paths,
+        "from_actions": None if post.from_actions is None else int(post.from_actions.sum()),
     }  # fmt: skip
     extra = {"subpopulation": list(pop.labels),
              **{f"lower_{n}": post.lower[:, i].tolist() for i, n in enumerate(names)},

@@ -160,6 +160,27 @@ class ContextualActorCritic(nn.Module):
             logits = logits.masked_fill(~mask.to(torch.bool), MASKED_LOGIT)
         return [torch.log_softmax(part, dim=-1) for part in logits.split(self.action_nvec, -1)]
 
+    def log_probs_over_w(self, obs: torch.Tensor
+                         ) -> Callable[[torch.Tensor, Any], list[torch.Tensor]]:
+        """:meth:`log_probs` (unmasked) at fixed observations, as a function of w (and of
+        which rows: an index array, or None for all): the observations' share of the first
+        layer is computed once, for a likelihood of the same steps at many w
+        (:mod:`irl.action_read`)."""
+        if obs.shape[-1] != self.obs_size:
+            raise ValueError(f"expected obs (..., {self.obs_size}), got {tuple(obs.shape)}")
+        first, rest = self.actor[0], self.actor[1:]
+        from_obs = obs @ first.weight[:, :self.obs_size].T + first.bias
+        w_part = first.weight[:, self.obs_size:].T
+
+        def at(w: torch.Tensor, rows: Any = None) -> list[torch.Tensor]:
+            base = from_obs if rows is None else from_obs[torch.as_tensor(rows)]
+            if rows is not None:
+                w = w[torch.as_tensor(rows)]
+            logits = rest(base + w.to(obs.dtype) @ w_part)
+            return [torch.log_softmax(part, dim=-1) for part in logits.split(self.action_nvec, -1)]
+
+        return at
+
     def get_action_and_value(
         self,
         obs: torch.Tensor,

@@ -66,8 +66,12 @@ class Posterior:
     below ``misfit_alpha`` the player is ``unlike_policy``. None: not tested (returns alone,
     or continuous actions)."""
 
+    from_actions: np.ndarray | None = None
+    """(P,) bool: the player's w was read from their own actions (they act like the policy:
+    :func:`irl.action_read.with_action_read`), not from their returns. None: not tried."""
+
     ARRAYS = ("mean", "sd", "lower", "upper", "wide", "count", "rationality")
-    OPTIONAL = ("fit_p", "action_fit_p")
+    OPTIONAL = ("fit_p", "action_fit_p", "from_actions")
     misfit_alpha = 0.001
 
     def __len__(self) -> int:
@@ -157,9 +161,9 @@ class Posterior:
     def columns(self) -> dict[str, np.ndarray]:
         """One entry per table column, in order: ``user_id``, then per weight ``w_hat_<name>``
         (posterior mean), ``lower_<name>``, ``upper_<name>``, ``sd_<name>``; ``episodes``,
-        ``wide``, ``fit_p`` and ``misfit``, ``action_fit_p`` and ``unlike_policy`` (when
-        computed) and the rationality columns (:meth:`rate_columns`). The names are those of
-        ``python -m irl.infer``'s ``recovered_weights.csv``."""
+        ``wide``, ``fit_p`` and ``misfit``, ``action_fit_p`` and ``unlike_policy``,
+        ``from_actions`` (when computed) and the rationality columns (:meth:`rate_columns`).
+        The names are those of ``python -m irl.infer``'s ``recovered_weights.csv``."""
         ids = np.arange(len(self)) if self.players is None else np.asarray(self.players)
         cols: dict[str, np.ndarray] = {"user_id": ids}
         for k, n in enumerate(self.names()):
@@ -170,6 +174,8 @@ class Posterior:
             cols |= {"fit_p": self.fit_p, "misfit": self.misfit}
         if self.action_fit_p is not None:
             cols |= {"action_fit_p": self.action_fit_p, "unlike_policy": self.unlike_policy}
+        if self.from_actions is not None:
+            cols |= {"from_actions": self.from_actions}
         return cols | self.rate_columns()
 
     def to_dataframe(self) -> Any:

@@ -29,11 +29,11 @@ import torch
 
 from arena.cli import dataclass_parser, option, parse_dataclass
 from arena.core import VectorArena
+from irl.action_read import read_ensemble
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
 from irl.ensemble import default_own_models, ensemble_models, member_files, policy_prior
 from irl.experiments.tables import mean_sd_cells, save_rows, save_table
 from irl.metrics import interval_scores
-from irl.policy_fit import read_ensemble
 from irl.population import DERK_POPULATION, Population, record_population, sample_weights
 from irl.response import load_response
 from irl.shipped import DEFAULT_POLICY

@@ -1,0 +1,327 @@
+"""Reading w from a player's own actions, for the players who act like the policy.
+
+The response models read a player's w off their returns, and those returns depend on
+everyone in the player's matches: a model of the co-players that is wrong biases the
+estimate, and one that is uncertain widens it (``docs/matches.md``). For a player who *is*
+the policy at some w and rationality level, the probability of each of their actions given
+what they saw is known exactly, whoever the co-players were:
+
+    log L(w) = sum_t log q(a_t | s_t, w),   q = pi(. | s_t, w) at the player's level,
+
+and the likelihood of thousands of steps pins w far closer than a few dozen returns can (on
+the paper's population: MAE 0.007 against 0.025; ``benchmarks/action_read.py``). It is only
+the right likelihood for such a player, so it is used only where the actions say so: the
+player passes the action test (:mod:`irl.policy_fit`, one-sided: not unlike the policy), and
+at the estimate their actions are neither less nor more likely than the policy's own would
+be (two-sided: a greedy player's are far more likely, and stays with the returns' reading).
+
+The estimate maximises log L by Newton steps on a quadratic fitted through a small stencil of
+w around the current point, every player at once (each stencil point is one pass of the
+policy over the steps); the interval is the Gaussian one of the fitted curvature at the
+maximum (Bernstein-von Mises: the likelihood of thousands of steps is near-Gaussian in w),
+clipped to [0, 1]. Only the action components never masked are scored, as in the test.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from itertools import combinations
+from statistics import NormalDist
+from typing import Any
+
+import numpy as np
+import torch
+
+from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
+from irl.ensemble import UNLIKE_SCALE
+from irl.policy_fit import (
+    ALPHA,
+    categorical_module,
+    level_rate,
+    scored_components,
+    step_terms,
+    testable,
+    unlike_note,
+    widen_unlike,
+    with_action_test,
+)
+from irl.response import ResponseModel
+from irl.trajectories import Trajectories
+
+__all__ = ["STENCIL_STEP", "ActionRead", "read_actions", "read_ensemble", "with_action_read"]
+
+STENCIL_STEP = 0.02
+"""Distance in w between the stencil's points: a few posterior sd at 64 episodes a player,
+far above the float32 noise of the summed log-probabilities."""
+
+
+@dataclass(frozen=True)
+class ActionRead:
+    """Every player's w read from their actions (one row per player)."""
+
+    players: np.ndarray
+    """(P,) user ids."""
+    mean: np.ndarray
+    """(P, K) the maximum-likelihood w."""
+    sd: np.ndarray
+    """(P, K) its standard deviation (the fitted curvature's)."""
+    lower: np.ndarray
+    """(P, K) lower end of each weight's ``level`` interval."""
+    upper: np.ndarray
+    """(P, K) upper end."""
+    rate: np.ndarray
+    """(P,) the rate of random actions the player was read at (0: the policy itself)."""
+    z: np.ndarray
+    """(P,) the action test's statistic at the estimate and rate (N(0, 1) for the policy)."""
+    converged: np.ndarray
+    """(P,) bool: the last Newton step moved w by less than ``tol`` and the likelihood is
+    curved downwards there."""
+    level: float = 0.9
+    alpha: float = ALPHA
+
+    @property
+    def fits(self) -> np.ndarray:
+        """(P,) bool: the actions are as likely as the policy's own at the estimate (a
+        two-sided test at ``alpha``) and the estimate converged."""
+        bound = NormalDist().inv_cdf(1.0 - self.alpha / 2.0)
+        return self.converged & (np.abs(self.z) < bound)
+
+
+class _Steps:
+    """A set of players' scored steps, the observations' share of the policy's first layer
+    computed once per chunk."""
+
+    def __init__(self, module: Any, demos: Trajectories, users: np.ndarray, chunk: int):
+        comps = list(scored_components(demos.metadata.get("env_config"),
+                                       len(module.action_nvec)))
+        row = {int(u): j for j, u in enumerate(users)}
+        ep, t = np.nonzero(demos.valid() & np.isin(demos.users, users)[:, None])
+        owner = np.array([row[int(u)] for u in demos.users[ep]], np.int64)
+        self.parts = []
+        with torch.no_grad():
+            for i in range(0, len(ep), chunk):
+                e, s = ep[i:i + chunk], t[i:i + chunk]
+                obs = torch.as_tensor(demos.obs[e, s], dtype=torch.float32)
+                chosen = torch.as_tensor(demos.actions[e, s][:, comps], dtype=torch.long)
+                self.parts.append((module.log_probs_over_w(obs), chosen, owner[i:i + chunk]))
+        self.comps, self.players = comps, len(users)
+        self.steps = np.bincount(owner, minlength=len(users)).astype(np.float64)
+
+    def log_lik(self, w: np.ndarray, rates: np.ndarray, only: np.ndarray | None = None
+                ) -> np.ndarray:
+        """(P,) each player's log likelihood of their scored actions at their own row of
+        ``w`` (P, K) and random-action rate (``only``: of these players, 0 for the rest)."""
+        out = np.zeros(self.players)
+        with torch.no_grad():
+            for at, chosen, o in self.parts:
+                rows = None if only is None or only[o].all() else np.flatnonzero(only[o])
+                if rows is not None and not len(rows):
+                    continue
+                lps = at(torch.as_tensor(w[o], dtype=torch.float32), rows)
+                if rows is not None:
+                    chosen, o = chosen[torch.as_tensor(rows)], o[rows]
+                lps = [lps[c] for c in self.comps]
+                step = sum(lp.gather(-1, chosen[:, i:i + 1]).squeeze(-1)
+                           for i, lp in enumerate(lps)).double()
+                rate = torch.as_tensor(rates[o], dtype=torch.float64)
+                if (rate > 0).any():  # a uniformly random action replaces all components
+                    joint = math.log(math.prod(lp.shape[1] for lp in lps))
+                    mixed = torch.logaddexp(step + torch.log1p(-rate),
+                                            torch.log(rate) - joint)
+                    step = torch.where(rate > 0, mixed, step)
+                np.add.at(out, o, step.numpy())
+        return out
+
+    def z(self, w: np.ndarray, rates: np.ndarray) -> np.ndarray:
+        """(P,) the action test's statistic at each player's w and rate."""
+        d = np.zeros(self.players)
+        var = np.zeros_like(d)
+        with torch.no_grad():
+            for at, chosen, o in self.parts:
+                lps = at(torch.as_tensor(w[o], dtype=torch.float32), None)
+                lps = [lps[c] for c in self.comps]
+                for rate in np.unique(rates[o]):
+                    sel = torch.as_tensor(np.flatnonzero(rates[o] == rate))
+                    dj, vj = step_terms([lp[sel] for lp in lps], chosen[sel], float(rate))
+                    np.add.at(d, o[sel.numpy()], dj.numpy())
+                    np.add.at(var, o[sel.numpy()], vj.numpy())
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(var > 0, d / np.sqrt(var), 0.0)
+
+
+def _stencil(free: int) -> np.ndarray:
+    """(S, D) the points of an exactly determined quadratic fit in D free coordinates: the
+    centre, +- each axis, and each pair of axes together."""
+    eye = np.eye(free)
+    pairs = [eye[i] + eye[j] for i, j in combinations(range(free), 2)]
+    return np.concatenate([np.zeros((1, free)), eye, -eye, np.array(pairs).reshape(-1, free)])
+
+
+def _quadratic(f: np.ndarray, free: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gradient (P, D) and Hessian (P, D, D), in stencil units, of the quadratic through
+    the values ``f`` (S, P) at :func:`_stencil`'s points."""
+    f0, plus, minus = f[0], f[1:1 + free], f[1 + free:1 + 2 * free]
+    grad = ((plus - minus) / 2.0).T
+    hess = np.zeros((f.shape[1], free, free))
+    diag = (plus + minus - 2.0 * f0).T
+    hess[:, np.arange(free), np.arange(free)] = diag
+    for n, (i, j) in enumerate(combinations(range(free), 2)):
+        cross = f[1 + 2 * free + n] - f0 - grad[:, i] - grad[:, j] - (diag[:, i] + diag[:, j]) / 2
+        hess[:, i, j] = hess[:, j, i] = cross
+    return grad, hess
+
+
+def _inside(w: np.ndarray, margin: float) -> np.ndarray:
+    """``w`` moved towards the simplex's centre until every weight is at least ``margin``."""
+    k = w.shape[1]
+    low = w.min(axis=1)
+    lam = np.where(low < margin, (margin - low) / np.maximum(1.0 / k - low, 1e-12), 0.0)
+    return (1.0 - lam[:, None]) * w + lam[:, None] / k
+
+
+def _project(w: np.ndarray) -> np.ndarray:
+    """Every row of ``w`` projected onto the probability simplex (Euclidean)."""
+    srt = -np.sort(-w, axis=1)
+    cum = np.cumsum(srt, axis=1) - 1.0
+    idx = np.arange(1, w.shape[1] + 1)
+    rho = ((srt - cum / idx) > 0).sum(axis=1)
+    theta = cum[np.arange(len(w)), rho - 1] / rho
+    return np.maximum(w - theta[:, None], 0.0)
+
+
+def read_actions(policy: Any, demos: Trajectories, users: Sequence[int], start: np.ndarray,
+                 rates: Sequence[float] = (0.0,), level: float = 0.9, alpha: float = ALPHA,
+                 step: float = STENCIL_STEP, iterations: int = 8, tol: float = 1e-3,
+                 chunk: int = 32768) -> ActionRead:
+    """Read every one of ``users`` (their episodes in ``demos``) from their actions: the
+    maximum-likelihood w under the policy, from ``start`` (P, K), e.g. the returns'
+    posterior means, at the likeliest there of ``rates`` (random-action rates of the
+    levels looked at; 0 is the policy itself), with ``level`` intervals and the two-sided
+    action test at the estimate (:attr:`ActionRead.fits`)."""
+    module = categorical_module(policy)
+    users = np.asarray(users, np.int64)
+    k = module.num_subrewards
+    w = np.asarray(start, np.float64)
+    if w.shape != (len(users), k):
+        raise ValueError(f"start: expected ({len(users)}, {k}), one w per user, got {w.shape}")
+    if demos.actions.dtype.kind == "f":
+        raise ValueError("reading w from actions needs discrete actions (continuous ones are "
+                         "clipped to their box when played, so their density is not the "
+                         "policy's)")
+    rates = np.asarray(sorted({float(r) for r in rates}), np.float64)
+    if not len(rates) or rates.min() < 0.0 or rates.max() >= 1.0:
+        raise ValueError(f"rates must be random-action rates in [0, 1), got {rates.tolist()}")
+    if not 0.0 < level < 1.0 or not 0.0 < step < 0.5 / k:
+        raise ValueError(f"level must lie in (0, 1) and step in (0, {0.5 / k:g}), got {level} "
+                         f"and {step}")
+    if k == 1:  # nothing to read: w is 1
+        return _result(users, w, np.zeros_like(w), rates[np.zeros(len(users), int)],
+                       np.zeros(len(users)), np.ones(len(users), bool), level, alpha)
+    steps = _Steps(module, demos, users, chunk)
+    w = _project(w)
+    rate = np.full(len(users), rates[0])
+    if len(rates) > 1:  # the likeliest rate at the start; w moves little against it
+        ll = np.stack([steps.log_lik(w, np.full(len(users), r)) for r in rates])
+        rate = rates[ll.argmax(axis=0)]
+    free = k - 1
+    stencil = _stencil(free)
+    to_w = np.concatenate([np.eye(free), -np.ones((1, free))])  # free coordinates -> w
+    active = np.ones(len(users), bool)
+    grad = np.zeros((len(users), free))
+    hess = np.zeros((len(users), free, free))
+    centre = w.copy()
+    for _ in range(iterations + 1):
+        centre = _inside(w, 2.0 * step)
+        f = np.stack([steps.log_lik(centre + step * (u @ to_w.T), rate, active)
+                      for u in stencil])
+        g, h = _quadratic(f, free)
+        grad[active], hess[active] = g[active], h[active]
+        if not active.any() or _ == iterations:
+            break
+        move = _newton(g, h) * step
+        new = _project(centre + move @ to_w.T)
+        moved = np.abs(new - w).max(axis=1)
+        w = np.where(active[:, None], new, w)
+        active &= moved >= tol
+    curved = np.all(np.linalg.eigvalsh(hess) < 0, axis=1)
+    cov = np.zeros((len(users), free, free))
+    cov[curved] = np.linalg.inv(-hess[curved]) * step * step
+    full = to_w @ cov @ to_w.T  # (P, K, K) in w
+    sd = np.sqrt(np.maximum(np.diagonal(full, axis1=1, axis2=2), 0.0))
+    converged = curved & ~active
+    return _result(users, w, sd, rate, steps.z(w, rate), converged, level, alpha)
+
+
+def _newton(grad: np.ndarray, hess: np.ndarray, radius: float = 5.0) -> np.ndarray:
+    """(P, D) a Newton step in stencil units, at most ``radius`` long; uphill along the
+    gradient where the fit is not curved downwards."""
+    curved = np.all(np.linalg.eigvalsh(hess) < 0, axis=1)
+    move = grad.copy()
+    if curved.any():
+        move[curved] = np.linalg.solve(-hess[curved], grad[curved][..., None])[..., 0]
+    length = np.linalg.norm(move, axis=1)
+    scale = np.where(curved, np.minimum(1.0, radius / np.maximum(length, 1e-12)),
+                     radius / np.maximum(length, 1e-12))
+    return move * scale[:, None]
+
+
+def _result(users: np.ndarray, w: np.ndarray, sd: np.ndarray, rate: np.ndarray, z: np.ndarray,
+            converged: np.ndarray, level: float, alpha: float) -> ActionRead:
+    half = NormalDist().inv_cdf(0.5 + level / 2.0) * sd
+    return ActionRead(users, w, sd, np.clip(w - half, 0.0, 1.0), np.clip(w + half, 0.0, 1.0),
+                      rate, z, converged, float(level), float(alpha))
+
+
+def with_action_read(post: Posterior, policy: Any, demos: Trajectories,
+                     wide_width: float = 0.5) -> Posterior:
+    """``post`` (tested: ``action_fit_p``) with every player who acts like the policy read
+    from their actions (:func:`read_actions` from the posterior's means, at the rates of
+    its levels; ``from_actions``), the rest as they were; a note says how many. Unchanged
+    where the players cannot be tested, or no level has a rate (greedy alone). The
+    rationality columns stay the returns' reading."""
+    rates = [r for r in map(level_rate, post.levels) if r is not None]
+    if post.action_fit_p is None or post.players is None or not rates \
+            or not testable(policy, demos):
+        return post
+    rows = np.flatnonzero(~post.unlike_policy)
+    fits = np.zeros(len(post), bool)
+    out = post
+    if len(rows):
+        read = read_actions(policy, demos, post.players[rows], post.mean[rows], rates,
+                            level=post.level, alpha=post.misfit_alpha)
+        ok = read.fits
+        fits[rows[ok]] = True
+        width = (read.upper - read.lower)[ok]
+        again = replace(post.select(rows[ok]), mean=read.mean[ok], sd=read.sd[ok],
+                        lower=read.lower[ok], upper=read.upper[ok],
+                        wide=(width > wide_width).any(axis=1))
+        out = post.with_rows(rows[ok], again)
+    note = (f"{int(fits.sum())} of {len(post)} players act like the policy (their actions "
+            f"are as likely as its own at their estimate): their w is read from their "
+            f"actions, which needs no model of the co-players; the others' from their returns")
+    return replace(out, from_actions=fits, notes=(*out.notes, note))
+
+
+def read_ensemble(post: Posterior, policy: Any, demos: Trajectories,
+                  models: Sequence[ResponseModel], config: AmortisedConfig,
+                  ensemble: Sequence[ResponseModel], widen: str = "unlike",
+                  blocked: str | None = None, from_actions: bool = True) -> Posterior:
+    """The last steps of every amortised reading with an ensemble: ``post`` (read by
+    ``models`` alone, or with the ensemble for every player when ``widen`` is ``"all"``),
+    tested (:func:`with_action_test`), its flagged players widened by the ensemble's spread
+    times :data:`irl.ensemble.UNLIKE_SCALE` when ``widen`` is ``"unlike"``, and the note
+    that says so appended. ``blocked``: why the spread does not apply here (the
+    demonstrations' co-players are not the models'); the flagged players are then only
+    reported. With ``from_actions`` the players who act like the policy are then read from
+    their actions (:func:`with_action_read`)."""
+    post = with_action_test(policy, demos, post)
+    if from_actions:
+        post = with_action_read(post, policy, demos, config.wide_width)
+    applies = bool(ensemble) and widen != "none"
+    if applies and not blocked and widen == "unlike":
+        post = widen_unlike(post, AmortisedEstimator(models, config, ensemble,
+                                                     spread_scale=UNLIKE_SCALE), demos)
+    note = unlike_note(post, blocked if applies and blocked else applies)
+    return replace(post, notes=(*post.notes, note)) if note else post
