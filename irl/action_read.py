@@ -225,45 +225,60 @@ def read_actions(policy: Any, demos: Trajectories, users: Sequence[int], start: 
     if len(rates) > 1:  # the likeliest rate at the start; w moves little against it
         ll = np.stack([steps.log_lik(w, np.full(len(users), r)) for r in rates])
         rate = rates[ll.argmax(axis=0)]
+    w, sd, converged = _maximise(steps, w, rate, step, iterations, tol)
+    return _result(users, w, sd, rate, steps.z(w, rate), converged, level, alpha)
+
+
+def _maximise(steps: _Steps, w: np.ndarray, rate: np.ndarray, step: float, iterations: int,
+              tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every player's likeliest w from ``w``, by trust-region Newton steps on the quadratic
+    through the stencil (a step that lowers the likelihood is taken back and the region
+    shrunk): (w, sd from the curvature there, converged)."""
+    n, k = w.shape
     free = k - 1
     stencil = _stencil(free)
     to_w = np.concatenate([np.eye(free), -np.ones((1, free))])  # free coordinates -> w
-    active = np.ones(len(users), bool)
-    grad = np.zeros((len(users), free))
-    hess = np.zeros((len(users), free, free))
-    centre = w.copy()
-    for _ in range(iterations + 1):
+    active = np.ones(n, bool)
+    radius = np.full(n, 5.0)  # stencil units
+    best = np.full(n, -np.inf)  # the likelihood at the accepted point's stencil centre
+    kept = w.copy()
+    grad, hess = np.zeros((n, free)), np.zeros((n, free, free))
+    for it in range(iterations + 1):
         centre = _inside(w, 2.0 * step)
         f = np.stack([steps.log_lik(centre + step * (u @ to_w.T), rate, active)
                       for u in stencil])
         g, h = _quadratic(f, free)
-        grad[active], hess[active] = g[active], h[active]
-        if not active.any() or _ == iterations:
+        better = active & (f[0] >= best - 1e-9)
+        worse = active & ~better
+        kept[better], best[better] = w[better], f[0][better]
+        grad[better], hess[better] = g[better], h[better]
+        radius[worse] /= 4.0  # back to the last accepted point, a shorter step
+        if it == iterations:
             break
-        move = _newton(g, h) * step
-        new = _project(centre + move @ to_w.T)
-        moved = np.abs(new - w).max(axis=1)
-        w = np.where(active[:, None], new, w)
-        active &= moved >= tol
+        move = _newton(grad, hess, radius) * step
+        new = _project(_inside(kept, 2.0 * step) + move @ to_w.T)
+        moved = np.abs(new - kept).max(axis=1)
+        active &= (moved >= tol) & (radius * step >= tol)
+        w = np.where(active[:, None], new, kept)
+        if not active.any():
+            break
     curved = np.all(np.linalg.eigvalsh(hess) < 0, axis=1)
-    cov = np.zeros((len(users), free, free))
+    cov = np.zeros((n, free, free))
     cov[curved] = np.linalg.inv(-hess[curved]) * step * step
     full = to_w @ cov @ to_w.T  # (P, K, K) in w
     sd = np.sqrt(np.maximum(np.diagonal(full, axis1=1, axis2=2), 0.0))
-    converged = curved & ~active
-    return _result(users, w, sd, rate, steps.z(w, rate), converged, level, alpha)
+    return kept, sd, curved & ~active
 
 
-def _newton(grad: np.ndarray, hess: np.ndarray, radius: float = 5.0) -> np.ndarray:
+def _newton(grad: np.ndarray, hess: np.ndarray, radius: np.ndarray) -> np.ndarray:
     """(P, D) a Newton step in stencil units, at most ``radius`` long; uphill along the
     gradient where the fit is not curved downwards."""
     curved = np.all(np.linalg.eigvalsh(hess) < 0, axis=1)
     move = grad.copy()
     if curved.any():
         move[curved] = np.linalg.solve(-hess[curved], grad[curved][..., None])[..., 0]
-    length = np.linalg.norm(move, axis=1)
-    scale = np.where(curved, np.minimum(1.0, radius / np.maximum(length, 1e-12)),
-                     radius / np.maximum(length, 1e-12))
+    length = np.maximum(np.linalg.norm(move, axis=1), 1e-12)
+    scale = np.where(curved, np.minimum(1.0, radius / length), radius / length)
     return move * scale[:, None]
 
 

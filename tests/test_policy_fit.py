@@ -15,9 +15,9 @@ from irl.amortised import AmortisedEstimator
 from irl.ensemble import UNLIKE_SCALE, default_own_models, member_files, members_for
 from irl.policy_fit import (
     _joint_log_q,
-    _step_terms,
     level_rate,
     policy_fit,
+    step_terms,
     widen_unlike,
     with_action_test,
 )
@@ -75,8 +75,8 @@ def test_joint_outcomes_at_rate_zero_equal_the_sum_over_components() -> None:
     gen = torch.Generator().manual_seed(0)
     lps = [torch.log_softmax(torch.randn(50, n, generator=gen), -1) for n in (5, 3, 4)]
     chosen = torch.stack([torch.randint(0, lp.shape[1], (50,), generator=gen) for lp in lps], -1)
-    d0, v0 = _step_terms(lps, chosen, 0.0)
-    tiny = _step_terms(lps, chosen, 1e-12)  # the joint path, at a rate that changes nothing
+    d0, v0 = step_terms(lps, chosen, 0.0)
+    tiny = step_terms(lps, chosen, 1e-12)  # the joint path, at a rate that changes nothing
     np.testing.assert_allclose(d0.numpy(), tiny[0].numpy(), atol=1e-6)
     np.testing.assert_allclose(v0.numpy(), tiny[1].numpy(), atol=1e-6)
     lq = _joint_log_q([lp.double() for lp in lps], 0.3)
@@ -115,7 +115,8 @@ def test_only_the_flagged_players_are_widened(v2) -> None:
     # The public call does the same by default, with the shipped members.
     assert list(members_for(v2)) == ["seed1", "seed2"]
     assert members_for(ContextualPolicy.load(OTHER)) == {}
-    public = irl.infer_weights(demos, v2, progress=False, ignore_coplayers=True)
+    public = irl.infer_weights(demos, v2, progress=False, ignore_coplayers=True,
+                               from_actions=False)
     np.testing.assert_allclose(public.lower, wide.lower)
     assert any("do not act like the policy" in n for n in public.notes)
     assert "unlike_policy" in public.columns()

@@ -1,0 +1,175 @@
+"""Reading w from a player's own actions (irl/action_read.py): exact for the policy's own
+players, refused for those the likelihood does not describe (another policy, greedy)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+import irl
+from arena import VectorArena
+from irl.action_read import _project, _quadratic, _stencil, _Steps, read_actions
+from irl.amortised import AmortisedEstimator
+from irl.ensemble import default_own_models
+from irl.population import DERK_POPULATION, record_population, sample_weights
+from irl.response.rationality import RandomActing
+from irl.shipped import DATA, DEFAULT_POLICY
+from selfplay.bots import HeuristicBot
+from selfplay.checkpoint import ContextualPolicy
+from selfplay.training import policy_arena_config
+
+OTHER = DATA / "derk_policy_v2_seed1.pt"  # a member: v2's recipe, another seed
+
+
+@pytest.fixture(scope="module")
+def v2() -> ContextualPolicy:
+    return ContextualPolicy.load(DEFAULT_POLICY)
+
+
+def players(policy, episodes: int = 16, deterministic: bool = False, seed: int = 7):
+    w, _ = sample_weights(DERK_POPULATION, 2, seed)
+    config = policy_arena_config(ContextualPolicy.load(DEFAULT_POLICY))
+    return record_population(policy, lambda n: VectorArena(n, config), w[::5], episodes,
+                             seed=seed, bot=HeuristicBot(), deterministic=deterministic)
+
+
+def off(w: np.ndarray, by: float) -> np.ndarray:
+    """Each row moved ``by`` along the first weight, away from the nearer end."""
+    x = np.where(w[:, 0] < 0.5, w[:, 0] + by, w[:, 0] - by)
+    return np.stack([x, 1.0 - x], axis=1)
+
+
+def test_the_policys_own_players_are_read_closer_than_their_start(v2) -> None:
+    own = players(v2)
+    start = off(own.weights, 0.15)
+    read = read_actions(v2, own.trajectories, own.user_ids, start)
+    assert read.fits.all() and read.converged.all()
+    error = np.abs(read.mean[:, 0] - own.weights[:, 0])
+    assert error.mean() < 0.03 and error.max() < 0.08  # started 0.15 away
+    np.testing.assert_allclose(read.mean.sum(axis=1), 1.0)
+    inside = (read.lower[:, 0] <= own.weights[:, 0]) & (own.weights[:, 0] <= read.upper[:, 0])
+    assert inside.sum() >= 6  # 90% intervals, 9 players
+    assert np.all(read.sd[:, 0] > 0) and np.allclose(read.sd[:, 0], read.sd[:, 1])
+    # From another start the same maximum.
+    again = read_actions(v2, own.trajectories, own.user_ids, off(own.weights, 0.05))
+    np.testing.assert_allclose(again.mean, read.mean, atol=2e-3)
+
+
+def test_players_the_likelihood_does_not_describe_do_not_fit(v2) -> None:
+    other = players(ContextualPolicy.load(OTHER))
+    assert not read_actions(v2, other.trajectories, other.user_ids, other.weights).fits.any()
+    greedy = players(v2, deterministic=True)  # far likelier actions than the policy's own
+    read = read_actions(v2, greedy.trajectories, greedy.user_ids, greedy.weights)
+    assert not read.fits.any() and np.all(read.z > 4)
+
+
+def test_a_random_action_rate_is_read_at_that_rate(v2) -> None:
+    noisy = players(RandomActing(v2, 0.25))
+    alone = read_actions(v2, noisy.trajectories, noisy.user_ids, noisy.weights, (0.0,))
+    assert not alone.fits.any()
+    both = read_actions(v2, noisy.trajectories, noisy.user_ids, noisy.weights, (0.0, 0.25))
+    np.testing.assert_array_equal(both.rate, 0.25)
+    assert both.fits.all()
+    assert np.abs(both.mean[:, 0] - noisy.weights[:, 0]).mean() < 0.05
+
+
+def test_only_players_who_fit_are_read_from_actions(v2) -> None:
+    own, other = players(v2), players(ContextualPolicy.load(OTHER), seed=8)
+    greedy = players(v2, deterministic=True, seed=9)
+    demos = irl.Trajectories.concat([own.trajectories, *(
+        replace(p.trajectories, users=p.trajectories.users + 100 * (i + 1))
+        for i, p in enumerate((other, greedy)))])  # fmt: skip
+    post = irl.infer_weights(demos, v2, progress=False, ignore_coplayers=True)
+    returns = irl.infer_weights(demos, v2, progress=False, ignore_coplayers=True,
+                                from_actions=False)
+    assert post.from_actions.tolist() == [True] * 9 + [False] * 18
+    assert returns.from_actions is None and "from_actions" in post.columns()
+    for name in ("mean", "lower", "upper", "rationality"):
+        np.testing.assert_array_equal(getattr(post, name)[9:], getattr(returns, name)[9:])
+    truth = own.weights[:, 0]
+    assert np.abs(post.mean[:9, 0] - truth).mean() < np.abs(returns.mean[:9, 0] - truth).mean()
+    assert np.all((post.upper - post.lower)[:9, 0] < (returns.upper - returns.lower)[:9, 0])
+    assert any("read from their actions" in n for n in post.notes)
+    # Returns alone without the test: nothing is read from actions.
+    plain = AmortisedEstimator(default_own_models()).infer_demos(demos)
+    assert plain.from_actions is None
+
+
+def synthetic(policy, w: np.ndarray, episodes: int, steps: int, seed: int = 0
+              ) -> irl.Trajectories:
+    """Demonstrations drawn from the policy itself at each row of ``w`` on random
+    observations: the likelihood the reading assumes, exactly."""
+    gen = torch.Generator().manual_seed(seed)
+    e = len(w) * episodes
+    obs = torch.randn(e, steps, policy.obs_size, generator=gen)
+    ew = torch.as_tensor(np.repeat(w, episodes, axis=0), dtype=torch.float32)
+    with torch.no_grad():
+        lps = policy.log_probs(obs.reshape(e * steps, -1), ew.repeat_interleave(steps, 0))
+    actions = torch.stack([torch.multinomial(lp.exp(), 1, generator=gen)[:, 0] for lp in lps],
+                          -1).reshape(e, steps, -1)
+    k = w.shape[1]
+    return irl.Trajectories(obs.numpy(), actions.numpy(), np.zeros((e, steps, k)),
+                            np.full(e, steps), ew.double().numpy(),
+                            np.repeat(np.arange(len(w)), episodes),
+                            tuple(f"r{i}" for i in range(k)),
+                            tuple(f"o{i}" for i in range(policy.obs_size)),
+                            metadata={"env_config": {"env": "synthetic"}})
+
+
+def test_three_weights_on_an_env_without_masks() -> None:
+    from selfplay.policy import ContextualActorCritic
+
+    policy = ContextualActorCritic(6, 3, [5, 3], seed=0)
+    with torch.no_grad():  # a policy that leans on w (a fresh network barely does)
+        policy.actor[0].weight[:, -3:].mul_(10.0)
+        policy.actor[-1].weight.mul_(50.0)
+    w = np.array([[0.6, 0.3, 0.1], [0.2, 0.2, 0.6], [0.3, 0.5, 0.2], [0.05, 0.9, 0.05]])
+    demos = synthetic(policy, w, episodes=8, steps=200)
+    start = _project(w + np.array([0.1, -0.05, -0.05]))
+    read = read_actions(policy, demos, np.arange(4), start)
+    assert read.fits.all() and np.all(read.sd > 0)
+    assert np.all(np.abs(read.mean - w) < 4.0 * read.sd)
+    np.testing.assert_allclose(read.mean.sum(axis=1), 1.0)
+    # The maximum: likelier than the truth, the start and every point 0.01 around it (to
+    # within 0.05, a tenth of what one sd away costs; near an edge the stencil sits inside).
+    steps = _Steps(policy, demos, np.arange(4), 4096)
+    rate = np.zeros(4)
+    top = steps.log_lik(read.mean, rate)
+    assert np.all(top >= steps.log_lik(w, rate)) and np.all(top > steps.log_lik(start, rate))
+    for i, j in ((0, 1), (1, 2), (2, 0), (1, 0), (2, 1), (0, 2)):
+        moved = read.mean.copy()
+        moved[:, i] += 0.01
+        moved[:, j] -= 0.01
+        inside = moved.min(axis=1) >= 0
+        assert np.all(top[inside] >= steps.log_lik(moved, rate)[inside] - 0.05)
+
+
+def test_the_quadratic_through_the_stencil_is_exact() -> None:
+    rng = np.random.default_rng(0)
+    for free in (1, 2, 3):
+        a = rng.normal(size=(free, free))
+        hess, grad = -(a @ a.T + np.eye(free)), rng.normal(size=free)
+        f = np.array([[5.0 + grad @ u + 0.5 * u @ hess @ u] for u in _stencil(free)])
+        g, h = _quadratic(f, free)
+        np.testing.assert_allclose(g[0], grad, atol=1e-12)
+        np.testing.assert_allclose(h[0], hess, atol=1e-12)
+
+
+def test_projection_onto_the_simplex() -> None:
+    w = np.array([[0.2, 0.8], [1.3, -0.1], [-0.5, 0.2], [0.4, 0.4]])
+    p = _project(w)
+    np.testing.assert_allclose(p, [[0.2, 0.8], [1.0, 0.0], [0.15, 0.85], [0.5, 0.5]])
+
+
+def test_bad_input(v2) -> None:
+    own = players(v2, episodes=2)
+    with pytest.raises(ValueError, match="one w per user"):
+        read_actions(v2, own.trajectories, own.user_ids, own.weights[:3])
+    with pytest.raises(ValueError, match="random-action rates"):
+        read_actions(v2, own.trajectories, own.user_ids, own.weights, (1.0,))
+    floats = replace(own.trajectories, actions=own.trajectories.actions.astype(np.float32))
+    with pytest.raises(ValueError, match="discrete actions"):
+        read_actions(v2, floats, own.user_ids, own.weights)
