@@ -70,10 +70,10 @@ def run_matches(opts: InferOptions, policy: ContextualPolicy, demos: Trajectorie
     if fit is not None:
         tested = {int(u): p for u, p in zip(fit.players, fit.p_value, strict=True)}
         post = replace(post, action_fit_p=np.array([tested[int(u)] for u in post.players]))
-        if not opts.returns_only:
-            post = with_action_read(post, policy, demos, amortised.wide_width)
     row = {int(u): j for j, u in enumerate(post.players)}
     post = post.select(np.array([row[u] for u in ids]))
+    if fit is not None and not opts.returns_only:
+        post = with_action_read(post, policy, demos, amortised.wide_width)
     unlike = unlike_note(post, spread is not None)
     names, truth, sub = user_names(demos), true_weights(demos), tuple(demos.subreward_names)
     tw = np.stack([truth.get(u, np.full(len(sub), np.nan)) for u in ids])

@@ -226,7 +226,8 @@ def test_infer_cli_match_model(game, tmp_path) -> None:
     payload = json.loads((tmp_path / "m" / "recovered_weights.json").read_text())
     assert [r["user_id"] for r in payload["users"]] == [3, 5]
     assert payload["summary"]["method"] == "match_model" and payload["summary"]["rounds"] == 6
-    assert "co-players: the population itself" in payload["summary"]["coplayers"]["notes"][-1]
+    notes = payload["summary"]["coplayers"]["notes"]
+    assert any("co-players: the population itself" in n for n in notes)
     report = (tmp_path / "m" / "report.html").read_text()  # irl.report's page of the rows
     assert report.count("<tr><td data-v=") == 2 and "method: match_model" in report
     # A log of players against bots is no match log: refused before any simulation.
@@ -244,6 +245,14 @@ def test_infer_cli_match_model(game, tmp_path) -> None:
     assert payload["summary"]["ensemble"] == [str(p) for p in member_files().values()]
     np.testing.assert_allclose(payload["summary"]["policy_spread"], returns_spread())
     assert not any(r["unlike_policy"] for r in payload["users"])
+    # Every unit is the policy: every player is read from their own actions, unless told.
+    assert all(r["from_actions"] for r in payload["users"])
+    assert infer_main([*args, "--out", str(tmp_path / "r"), "--users", "3", "5",
+                       "--returns-only"]) == 0
+    returns = json.loads((tmp_path / "r" / "recovered_weights.json").read_text())
+    assert "from_actions" not in returns["users"][0]
+    assert returns["users"][0]["lower_damage_to_units"] != payload["users"][0][
+        "lower_damage_to_units"]
     member = str(member_files()["seed1"])
     assert infer_main([*args, "--out", str(tmp_path / "e"), "--users", "3", "5",
                        "--ensemble", member, "--widen", "all"]) == 0

@@ -13,12 +13,16 @@ each estimator: ``policy`` (the default policy's sampling and greedy models alon
 ``irl.infer --widen all``), ``mixture`` (:mod:`irl.ensemble`: every member a level under
 one prior share per policy) and ``tested`` (the default of ``irl.infer``: the players whose
 own actions the policy would not take, by :mod:`irl.policy_fit`'s action test, widened by the
-spread times :data:`irl.ensemble.UNLIKE_SCALE`). Reported mean +- sd over seeds: rho, MAE,
-90% coverage and width of w_dmg, and the share of players the action test flags.
+spread times :data:`irl.ensemble.UNLIKE_SCALE`, every player read from their returns) and
+``actions`` (the default of ``irl.infer``: ``tested``, with the players who act like the
+policy read from their actions, :mod:`irl.action_read`). Reported mean +- sd over seeds:
+rho, MAE, 90% coverage and width of w_dmg, the share of players the action test flags and
+the share read from their actions, and the seconds of each estimator.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -42,7 +46,7 @@ from selfplay.checkpoint import ContextualPolicy
 from selfplay.training import policy_arena_config
 
 PROG = ("irl.experiments.ensemble", "crlirl-ensemble")
-ESTIMATORS = ("policy", "spread", "mixture", "tested")
+ESTIMATORS = ("policy", "spread", "mixture", "tested", "actions")
 Estimator = Callable[[Population, ContextualPolicy], Posterior]
 
 
@@ -90,8 +94,9 @@ def estimators(names: Sequence[str]) -> dict[str, Estimator]:
             out[name] = reading(est, policy_prior(est.levels))
         else:
             plain = reading(AmortisedEstimator(own))
-            out[name] = lambda pop, policy, plain=plain: read_ensemble(
-                plain(pop, policy), policy, pop.trajectories, own, AmortisedConfig(), members)
+            out[name] = lambda pop, policy, plain=plain, act=name == "actions": read_ensemble(
+                plain(pop, policy), policy, pop.trajectories, own, AmortisedConfig(), members,
+                from_actions=act)
     return out
 
 
@@ -103,26 +108,32 @@ def run_one(players: dict[str, ContextualPolicy], seed: int, episodes: int,
     for who, policy in players.items():
         config = policy_arena_config(policy)
         pop = record_population(policy, lambda n, c=config: VectorArena(n, c), w, episodes,
-                                seed=seed, bot=HeuristicBot(), lean="tested" not in est)
+                                seed=seed, bot=HeuristicBot(),
+                                lean=not {"tested", "actions"} & set(est))  # fmt: skip
         for name, estimator in est.items():
+            t0 = time.perf_counter()
             post = estimator(pop, inferring)
-            flagged = post.unlike_policy
-            rows.append({"players": who, "estimator": name, "seed": seed,
+            seconds = time.perf_counter() - t0
+            flagged, read = post.unlike_policy, post.from_actions
+            rows.append({"players": who, "estimator": name, "seed": seed, "seconds": seconds,
                          "unlike": float("nan") if flagged is None else float(flagged.mean()),
+                         "from_actions": float("nan") if read is None else float(read.mean()),
                          **interval_scores(w[:, 0], post.mean[:, 0], post.lower[:, 0],
                                            post.upper[:, 0])})  # fmt: skip
     return rows
 
 
 def table(rows: list[dict[str, Any]]) -> str:
-    lines = ["| players | estimator | seeds | rho | MAE | 90% coverage | width | flagged |",
-             "|---|---|---:|---:|---:|---:|---:|---:|"]
+    lines = ["| players | estimator | seeds | rho | MAE | 90% coverage | width | flagged | "
+             "from actions | s |", "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for who, name in dict.fromkeys((r["players"], r["estimator"]) for r in rows):
         sel = [r for r in rows if (r["players"], r["estimator"]) == (who, name)]
         cells = mean_sd_cells(sel, (("rho", ".3f"), ("mae", ".3f"), ("coverage", ".2f"),
                                     ("width", ".3f")))  # fmt: skip
-        flagged = [r["unlike"] for r in sel if r["unlike"] == r["unlike"]]
-        cells.append(f"{np.mean(flagged):.2f}" if flagged else "")
+        for key in ("unlike", "from_actions"):
+            shares = [r[key] for r in sel if r.get(key, np.nan) == r.get(key, np.nan)]
+            cells.append(f"{np.mean(shares):.2f}" if shares else "")
+        cells.append(f"{np.mean([r.get('seconds', np.nan) for r in sel]):.1f}")
         lines.append(f"| {who} | {name} | {len(sel)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -10,11 +10,14 @@ players with w_dmg uniform on [0, 1]), lineup (``random``: the units dealt anew 
 ``--bot-seats`` seats of every match played by heuristic bots, a mixed log) and seed, each
 player plays ``--matches`` matches with the shipped policy on every unit at its player's w.
 Reported per row, mean +- sd over the seeds: Pearson rho, MAE, 90% coverage and width of
-w_dmg, and the wall time of the whole population's inference. The players are the very
-policy the IRL uses (the best case) unless ``--players`` names another checkpoint (e.g. an
-independently trained policy: players who are not the policy). ``results.json`` keeps every
-seed's figures and is rewritten after every run, so an interrupted experiment keeps what it
-finished.
+w_dmg, and the wall time of the whole population's inference. The rows: ``default`` (the
+shipped models of heuristic bots, returns alone), ``match model`` (returns alone) and
+``actions`` (the default of ``irl.infer --match-model``: the match model, with the players
+whose own actions the policy explains read from them, :mod:`irl.action_read`). The
+players are the very policy the IRL uses (the best case) unless ``--players`` names another
+checkpoint (e.g. an independently trained policy: players who are not the policy).
+``results.json`` keeps every seed's figures and is rewritten after every run, so an
+interrupted experiment keeps what it finished.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from __future__ import annotations
 import argparse
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +33,7 @@ import numpy as np
 import torch
 
 from arena.cli import dataclass_parser, option, parse_dataclass
+from irl.action_read import with_action_read
 from irl.amortised import Posterior
 from irl.compat import env_factory_from_config
 from irl.ensemble import returns_spread
@@ -156,7 +160,8 @@ def run_one(policy: ContextualPolicy, population: str, lineup: str, seed: int,
     demos = play_matches(players or policy, factory, lineups, {int(u): w[u] for u in ids},
                          seed=seed, bot=HeuristicBot() if bots else None)  # fmt: skip
     t0 = time.perf_counter()
-    default = infer_weights(demos, policy, ignore_coplayers=True, progress=False)
+    default = infer_weights(demos, policy, ignore_coplayers=True, progress=False,
+                            from_actions=False)
     t_default = time.perf_counter() - t0
     flagged = default.unlike_policy  # the action test, made by the default estimator
     listed = None if flagged is None or widen == "all" else tuple(
@@ -166,6 +171,14 @@ def run_one(policy: ContextualPolicy, population: str, lineup: str, seed: int,
                          spread_players=listed if policy_spread is not None else None)
     result = infer_matches(demos, policy, factory, config, progress=progress)
     extra = gradient_rows(policy, factory, demos, w, seed, progress) if gradient else {}
+    if flagged is not None:  # the default of irl.infer --match-model: and from actions
+        t0 = time.perf_counter()
+        row = {int(u): j for j, u in enumerate(default.players)}
+        tested = replace(result.posterior, action_fit_p=default.action_fit_p[
+            [row[int(u)] for u in result.posterior.players]])  # fmt: skip
+        read = with_action_read(tested, policy, demos)
+        extra["actions"] = {**scores(read, w), "from_actions": float(read.from_actions.mean()),
+                            "seconds": result.seconds + time.perf_counter() - t0}
     return {"population": population, "lineup": lineup, "seed": seed, **extra,
             "flagged": None if flagged is None else float(flagged.mean()),
             "default": {**scores(default, w), "seconds": t_default},
@@ -182,8 +195,8 @@ def table(rows: list[dict[str, Any]]) -> str:
     groups = dict.fromkeys((r["population"], r["lineup"]) for r in rows)
     for pop, lineup in groups:
         sel = [r for r in rows if (r["population"], r["lineup"]) == (pop, lineup)]
-        models = [m for m in ("default", "match_model", "gradient_bots", "gradient_matches")
-                  if m in sel[0]]
+        models = [m for m in ("default", "match_model", "actions", "gradient_bots",
+                              "gradient_matches") if m in sel[0]]
         for model in models:
             cells = mean_sd_cells([r[model] for r in sel], (
                 ("rho", ".3f"), ("mae", ".3f"), ("coverage", ".2f"), ("width", ".3f"),
