@@ -95,6 +95,7 @@ def test_train_deal_and_infer_every_agent_with_the_population_as_coplayers(tmp_p
 
     rows = json.loads((tmp_path / "x" / "results.json").read_text())["rows"]
     assert [r["model"] for r in rows if r["seed"] == 0] == [
-        "mean field, round 0", "match model", "gradient, co-players at their estimates"]
+        "mean field, round 0", "match model", "match model, and from actions where they fit",
+        "gradient, co-players at their estimates"]
     assert all(0.0 <= r["mae"] <= 1.0 for r in rows)
     assert all(0.0 <= r["coverage"] <= 1.0 for r in rows if "coverage" in r)

@@ -8,11 +8,13 @@ Given a contextual policy trained on the env (its checkpoint names the env), thi
 populations of users with known weights spread over the simplex (w ~ Dirichlet(1), played by
 the policy itself: the best case, where the model is exactly right), infers every user's w
 with amortised IRL (one response model of the policy, then no simulation per user) and with
-gradient IRL (the paper's Algorithm 2, Table 2's Derk settings) on the same episodes, and
-reports Pearson rho and MAE (mean over the K weights), the amortised 90% intervals' coverage
-and the identifiability floor of :mod:`irl.diagnose` (the smallest sd of w that any unbiased
-estimator from the user's mean returns can reach). Population seed 100 is a validation seed,
-printed apart; the reported figures are mean +- sd over ``--seeds``.
+gradient IRL (the paper's Algorithm 2, Table 2's Derk settings) on the same episodes (and,
+with discrete actions, the players who act like the policy read from their own actions:
+:mod:`irl.action_read`, the default of ``irl.infer``), and reports Pearson rho and MAE
+(mean over the K weights), the amortised 90% intervals' coverage and the identifiability
+floor of :mod:`irl.diagnose` (the smallest sd of w that any unbiased estimator from the
+user's mean returns can reach). Population seed 100 is a validation seed, printed apart; the
+reported figures are mean +- sd over ``--seeds``.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import argparse
 import json
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -30,15 +32,18 @@ import torch
 
 from arena.atomic import atomic_write_text
 from arena.cli import dataclass_parser, option, parse_dataclass
+from irl.action_read import with_action_read
 from irl.amortised import AmortisedEstimator
 from irl.compat import check_match, env_factory_from_config, policy_env_config
 from irl.diagnose import diagnose_returns
 from irl.gradient import IRLConfig, solve_population
 from irl.metrics import mean_scores
+from irl.policy_fit import with_action_test
 from irl.population import SubPopulation, simulate_population
 from irl.response import DesignConfig, ResponseModel
 from irl.response.cache import cached_response
 from selfplay.checkpoint import ContextualPolicy
+from selfplay.policy import ContextualActorCritic
 
 VALIDATION_SEED = 100
 
@@ -48,14 +53,22 @@ def run_seed(policy: ContextualPolicy, factory, model: ResponseModel, users: int
              ) -> dict[str, Any]:
     k = model.design.shape[1]
     names = tuple(model.subreward_names)
+    actions = isinstance(policy.module, ContextualActorCritic)  # discrete: testable
     pop = simulate_population(policy, factory, k, (SubPopulation("spread", users, "dirichlet",
                               (1.0,) * k),), episodes=episodes, seed=seed,
-                              lean=True)  # fmt: skip
+                              lean=not actions)  # fmt: skip
     t0 = time.perf_counter()
     post = AmortisedEstimator(model)(pop.returns, names)
     row: dict[str, Any] = {"seed": seed, "users": users, "episodes": episodes,
                            "amortised": mean_scores(pop.weights, post.mean, post.lower, post.upper)}
     row["amortised"]["seconds"] = time.perf_counter() - t0
+    if actions:  # the policy's own players, read from their actions (irl.action_read)
+        t0 = time.perf_counter()
+        tested = with_action_test(policy, pop.trajectories, replace(post, players=pop.user_ids))
+        read = with_action_read(tested, policy, pop.trajectories)
+        row["actions"] = {**mean_scores(pop.weights, read.mean, read.lower, read.upper),
+                          "from_actions": float(read.from_actions.mean()),
+                          "seconds": row["amortised"]["seconds"] + time.perf_counter() - t0}
     if gradient is not None:
         res = solve_population(pop.expert_returns(), policy, factory, gradient,
                                seed=seed, progress=progress)  # fmt: skip
@@ -159,7 +172,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "training_seconds": policy.metadata.get("seconds"),
         "training_steps": policy.metadata.get("total_steps"),
         "response_model_seconds": model_seconds, "floor": diag,
-        "amortised": summarise(rows, "amortised"), "gradient": summarise(rows, "gradient"),
+        "amortised": summarise(rows, "amortised"), "actions": summarise(rows, "actions"),
+        "gradient": summarise(rows, "gradient"),
         "validation": validation, "rows": rows,
     }  # fmt: skip
     atomic_write_text(out / "results.json", json.dumps(result, indent=1))
@@ -174,6 +188,11 @@ def main(argv: Sequence[str] | None = None) -> int:
              if diag["degenerate_points"] else ""))
     print(f"  amortised: rho {fmt(a, 'rho')}, MAE {fmt(a, 'mae')}, 90% coverage "
           f"{fmt(a, 'coverage', 2)}, width {fmt(a, 'width', 2)}")
+    if result["actions"]:
+        r = result["actions"]
+        print(f"  and from actions where they fit (irl.action_read; read "
+              f"{fmt(r, 'from_actions', 2)}): rho {fmt(r, 'rho')}, MAE {fmt(r, 'mae')}, "
+              f"90% coverage {fmt(r, 'coverage', 2)}, width {fmt(r, 'width', 2)}")
     if g:
         print(f"  gradient ({g['seeds']} seeds): rho {fmt(g, 'rho')}, MAE {fmt(g, 'mae')}, "
               f"{fmt(g, 'seconds', 0)} s per population")

@@ -14,6 +14,9 @@ is inferred from the log by
   drawn uniformly from the simplex (the first model of :func:`irl.match_model.infer_matches`);
 * ``match model``: the fixed point, further rounds with the co-players drawn from the last
   round's posteriors (``irl.infer --match-model``);
+* ``match model, and from actions where they fit``: the default of ``irl.infer
+  --match-model`` (discrete actions): the players whose own actions the policy explains
+  read from them (:mod:`irl.action_read`), the others as the match model reads them;
 * ``gradient``: the paper's Algorithm 2 with the co-players of every logged episode at
   their current estimates (:func:`irl.match_gradient.solve_matches`, ``--gradient-seeds``).
 
@@ -36,6 +39,7 @@ import numpy as np
 import torch
 
 from arena.cli import dataclass_parser, option, parse_dataclass
+from irl.action_read import with_action_read
 from irl.amortised import AmortisedEstimator
 from irl.compat import check_match, env_factory_from_config, policy_env_config
 from irl.diagnose import diagnose_returns
@@ -45,6 +49,7 @@ from irl.match_gradient import solve_matches
 from irl.match_model import MatchConfig, infer_matches
 from irl.matches import deal, play_matches
 from irl.metrics import mean_scores
+from irl.policy_fit import testable, with_action_test
 from irl.population import SubPopulation, sample_weights
 from irl.response import DesignConfig
 from selfplay.checkpoint import ContextualPolicy
@@ -108,12 +113,19 @@ def run_seed(args: MOMAlandExperiment, policy: ContextualPolicy, factory: Any, s
     floor = diagnose_returns(m0.design, m0.returns[..., :k], m0.subreward_names,
                              experts=args.rounds).summary()  # fmt: skip
     first = AmortisedEstimator(m0, config.amortised).infer_demos(log)
-    for name, post, seconds, rounds in (
-            ("mean field, round 0", first, result.models[0].info["seconds"], 1),
-            ("match model", result.posterior, result.seconds, len(result.models))):
+    readings = [("mean field, round 0", first, result.models[0].info["seconds"], 1),
+                ("match model", result.posterior, result.seconds, len(result.models))]
+    if testable(policy, log):  # the default of irl.infer --match-model
+        t0 = time.perf_counter()
+        read = with_action_read(with_action_test(policy, log, result.posterior), policy, log)
+        readings.append(("match model, and from actions where they fit", read,
+                         result.seconds + time.perf_counter() - t0, len(result.models)))
+    for name, post, seconds, rounds in readings:
         truth = w[post.players]
         rows.append({"seed": seed, "model": name, "rounds": rounds, "seconds": seconds,
                      "median_floor": floor["median_floor"],
+                     "from_actions": (np.nan if post.from_actions is None
+                                      else float(post.from_actions.mean())),
                      **mean_scores(truth, post.mean, post.lower, post.upper)})  # fmt: skip
     if gradient is not None:
         res = solve_matches(log, policy, factory, gradient, seed=seed,
