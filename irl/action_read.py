@@ -9,7 +9,7 @@ what they saw is known exactly, whoever the co-players were:
     log L(w) = sum_t log q(a_t | s_t, w),   q = pi(. | s_t, w) at the player's level,
 
 and the likelihood of thousands of steps pins w far closer than a few dozen returns can (on
-the paper's population: MAE 0.007 against 0.025; ``benchmarks/action_read.py``). It is only
+the paper's population: MAE 0.005 against 0.024; ``irl.experiments.ensemble``). It is only
 the right likelihood for such a player, so it is used only where the actions say so: the
 player passes the action test (:mod:`irl.policy_fit`, one-sided: not unlike the policy), and
 at the estimate their actions are neither less nor more likely than the policy's own would
@@ -19,12 +19,13 @@ The estimate maximises log L by Newton steps on a quadratic fitted through a sma
 w around the current point, every player at once (each stencil point is one pass of the
 policy over the steps); the interval is the Gaussian one of the fitted curvature at the
 maximum (Bernstein-von Mises: the likelihood of thousands of steps is near-Gaussian in w),
-clipped to [0, 1]. Only the action components never masked are scored, as in the test.
+clipped to [0, 1]. The likelihood is :mod:`irl.action_likelihood`'s: a categorical
+policy's never-masked components, as in the test, or a Gaussian policy's actions, censored
+at the box's edges where the recording was clipped.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from itertools import combinations
@@ -32,16 +33,14 @@ from statistics import NormalDist
 from typing import Any
 
 import numpy as np
-import torch
 
+from irl.action_likelihood import action_steps
 from irl.amortised import AmortisedConfig, AmortisedEstimator, Posterior
 from irl.ensemble import UNLIKE_SCALE
 from irl.policy_fit import (
     ALPHA,
     categorical_module,
     level_rate,
-    scored_components,
-    step_terms,
     testable,
     unlike_note,
     widen_unlike,
@@ -49,6 +48,8 @@ from irl.policy_fit import (
 )
 from irl.response import ResponseModel
 from irl.trajectories import Trajectories
+from selfplay.checkpoint import ContextualPolicy
+from selfplay.gaussian_policy import GaussianActorCritic
 
 __all__ = ["STENCIL_STEP", "ActionRead", "read_actions", "read_ensemble", "with_action_read"]
 
@@ -87,68 +88,6 @@ class ActionRead:
         two-sided test at ``alpha``) and the estimate converged."""
         bound = NormalDist().inv_cdf(1.0 - self.alpha / 2.0)
         return self.converged & (np.abs(self.z) < bound)
-
-
-class _Steps:
-    """A set of players' scored steps, the observations' share of the policy's first layer
-    computed once per chunk."""
-
-    def __init__(self, module: Any, demos: Trajectories, users: np.ndarray, chunk: int):
-        comps = list(scored_components(demos.metadata.get("env_config"),
-                                       len(module.action_nvec)))
-        row = {int(u): j for j, u in enumerate(users)}
-        ep, t = np.nonzero(demos.valid() & np.isin(demos.users, users)[:, None])
-        owner = np.array([row[int(u)] for u in demos.users[ep]], np.int64)
-        self.parts = []
-        with torch.no_grad():
-            for i in range(0, len(ep), chunk):
-                e, s = ep[i:i + chunk], t[i:i + chunk]
-                obs = torch.as_tensor(demos.obs[e, s], dtype=torch.float32)
-                chosen = torch.as_tensor(demos.actions[e, s][:, comps], dtype=torch.long)
-                self.parts.append((module.log_probs_over_w(obs), chosen, owner[i:i + chunk]))
-        self.comps, self.players = comps, len(users)
-        self.steps = np.bincount(owner, minlength=len(users)).astype(np.float64)
-
-    def log_lik(self, w: np.ndarray, rates: np.ndarray, only: np.ndarray | None = None
-                ) -> np.ndarray:
-        """(P,) each player's log likelihood of their scored actions at their own row of
-        ``w`` (P, K) and random-action rate (``only``: of these players, 0 for the rest)."""
-        out = np.zeros(self.players)
-        with torch.no_grad():
-            for at, chosen, o in self.parts:
-                rows = None if only is None or only[o].all() else np.flatnonzero(only[o])
-                if rows is not None and not len(rows):
-                    continue
-                lps = at(torch.as_tensor(w[o], dtype=torch.float32), rows)
-                if rows is not None:
-                    chosen, o = chosen[torch.as_tensor(rows)], o[rows]
-                lps = [lps[c] for c in self.comps]
-                step = sum(lp.gather(-1, chosen[:, i:i + 1]).squeeze(-1)
-                           for i, lp in enumerate(lps)).double()
-                rate = torch.as_tensor(rates[o], dtype=torch.float64)
-                if (rate > 0).any():  # a uniformly random action replaces all components
-                    joint = math.log(math.prod(lp.shape[1] for lp in lps))
-                    mixed = torch.logaddexp(step + torch.log1p(-rate),
-                                            torch.log(rate) - joint)
-                    step = torch.where(rate > 0, mixed, step)
-                np.add.at(out, o, step.numpy())
-        return out
-
-    def z(self, w: np.ndarray, rates: np.ndarray) -> np.ndarray:
-        """(P,) the action test's statistic at each player's w and rate."""
-        d = np.zeros(self.players)
-        var = np.zeros_like(d)
-        with torch.no_grad():
-            for at, chosen, o in self.parts:
-                lps = at(torch.as_tensor(w[o], dtype=torch.float32), None)
-                lps = [lps[c] for c in self.comps]
-                for rate in np.unique(rates[o]):
-                    sel = torch.as_tensor(np.flatnonzero(rates[o] == rate))
-                    dj, vj = step_terms([lp[sel] for lp in lps], chosen[sel], float(rate))
-                    np.add.at(d, o[sel.numpy()], dj.numpy())
-                    np.add.at(var, o[sel.numpy()], vj.numpy())
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return np.where(var > 0, d / np.sqrt(var), 0.0)
 
 
 def _stencil(free: int) -> np.ndarray:
@@ -200,26 +139,30 @@ def read_actions(policy: Any, demos: Trajectories, users: Sequence[int], start: 
     posterior means, at the likeliest there of ``rates`` (random-action rates of the
     levels looked at; 0 is the policy itself), with ``level`` intervals and the two-sided
     action test at the estimate (:attr:`ActionRead.fits`)."""
-    module = categorical_module(policy)
+    module = _network(policy)
     users = np.asarray(users, np.int64)
     k = module.num_subrewards
     w = np.asarray(start, np.float64)
     if w.shape != (len(users), k):
         raise ValueError(f"start: expected ({len(users)}, {k}), one w per user, got {w.shape}")
-    if demos.actions.dtype.kind == "f":
-        raise ValueError("reading w from actions needs discrete actions (continuous ones are "
-                         "clipped to their box when played, so their density is not the "
-                         "policy's)")
+    continuous = isinstance(module, GaussianActorCritic)
+    if (demos.actions.dtype.kind == "f") != continuous:
+        raise ValueError(f"the demonstrations' actions are {demos.actions.dtype} and the "
+                         f"policy is {type(module).__name__}: expected discrete actions for a "
+                         "categorical policy, continuous ones for a Gaussian policy")
     rates = np.asarray(sorted({float(r) for r in rates}), np.float64)
     if not len(rates) or rates.min() < 0.0 or rates.max() >= 1.0:
         raise ValueError(f"rates must be random-action rates in [0, 1), got {rates.tolist()}")
+    if continuous and rates.tolist() != [0.0]:
+        raise ValueError("a Gaussian policy's players are read at rate 0 alone (the policy "
+                         f"itself), got rates {rates.tolist()}")
     if not 0.0 < level < 1.0 or not 0.0 < step < 0.5 / k:
         raise ValueError(f"level must lie in (0, 1) and step in (0, {0.5 / k:g}), got {level} "
                          f"and {step}")
     if k == 1:  # nothing to read: w is 1
         return _result(users, w, np.zeros_like(w), rates[np.zeros(len(users), int)],
                        np.zeros(len(users)), np.ones(len(users), bool), level, alpha)
-    steps = _Steps(module, demos, users, chunk)
+    steps = action_steps(module, demos, users, chunk)
     w = _project(w)
     rate = np.full(len(users), rates[0])
     if len(rates) > 1:  # the likeliest rate at the start; w moves little against it
@@ -229,7 +172,16 @@ def read_actions(policy: Any, demos: Trajectories, users: Sequence[int], start: 
     return _result(users, w, sd, rate, steps.z(w, rate), converged, level, alpha)
 
 
-def _maximise(steps: _Steps, w: np.ndarray, rate: np.ndarray, step: float, iterations: int,
+def _network(policy: Any) -> Any:
+    """The policy's network, if its actions have a likelihood here: categorical or
+    Gaussian."""
+    module = policy.module if isinstance(policy, ContextualPolicy) else policy
+    if isinstance(module, GaussianActorCritic):
+        return module
+    return categorical_module(module)
+
+
+def _maximise(steps: Any, w: np.ndarray, rate: np.ndarray, step: float, iterations: int,
               tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every player's likeliest w from ``w``, by trust-region Newton steps on the quadratic
     through the stencil (a step that lowers the likelihood is taken back and the region
@@ -293,26 +245,34 @@ def with_action_read(post: Posterior, policy: Any, demos: Trajectories,
                      wide_width: float = 0.5) -> Posterior:
     """``post`` (tested: ``action_fit_p``) with every player who acts like the policy read
     from their actions (:func:`read_actions` from the posterior's means, at the rates of
-    its levels; ``from_actions``), the rest as they were; a note says how many. Unchanged
-    where the players cannot be tested, or no level has a rate (greedy alone). The
-    rationality columns stay the returns' reading."""
+    its levels; ``from_actions``), the rest as they were; a note says how many. A Gaussian
+    policy's players, whom :mod:`irl.policy_fit` does not test, are all read at rate 0 and
+    tested at their estimate (``action_fit_p``: the one-sided p-value there). Unchanged where
+    the players cannot be read, or no level has a rate (greedy alone). The rationality
+    columns stay the returns' reading."""
     rates = [r for r in map(level_rate, post.levels) if r is not None]
-    if post.action_fit_p is None or post.players is None or not rates \
-            or not testable(policy, demos):
+    gaussian = isinstance(getattr(policy, "module", policy), GaussianActorCritic)
+    if gaussian:
+        rates = [r for r in rates if r == 0.0]
+    if post.players is None or not rates or not (
+            gaussian or (post.action_fit_p is not None and testable(policy, demos))):
         return post
-    rows = np.flatnonzero(~post.unlike_policy)
+    rows = np.arange(len(post)) if gaussian else np.flatnonzero(~post.unlike_policy)
     fits = np.zeros(len(post), bool)
     out = post
     if len(rows):
         read = read_actions(policy, demos, post.players[rows], post.mean[rows], rates,
                             level=post.level, alpha=post.misfit_alpha)
         ok = read.fits
+        if gaussian:  # the test policy_fit cannot make: at the estimate, one-sided
+            p = np.array([NormalDist().cdf(float(z)) for z in read.z])
+            out = replace(out, action_fit_p=p)
         fits[rows[ok]] = True
         width = (read.upper - read.lower)[ok]
         again = replace(post.select(rows[ok]), mean=read.mean[ok], sd=read.sd[ok],
                         lower=read.lower[ok], upper=read.upper[ok],
                         wide=(width > wide_width).any(axis=1))
-        out = post.with_rows(rows[ok], again)
+        out = out.with_rows(rows[ok], again)
     note = (f"{int(fits.sum())} of {len(post)} players act like the policy (their actions "
             f"are as likely as its own at their estimate): their w is read from their "
             f"actions, which needs no model of the co-players; the others' from their returns")

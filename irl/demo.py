@@ -121,7 +121,8 @@ def print_table(pop, weights: np.ndarray, summary: dict, first: str = "dmg") -> 
                   f"{summary['unlike_policy']} of {len(pop.user_ids)}")
         if summary.get("from_actions") is not None:
             print(f"players read from their own actions (irl.action_read; the rest from "
-                  f"their returns): {summary['from_actions']} of {len(pop.user_ids)}")
+                  f"their returns): {summary['from_actions']} of {len(pop.user_ids)}; "
+                  "--returns-only reads every player from their returns, as the paper does")
         return
     print(f"IRL time per player = {summary['seconds_per_user']:.1f} s on this CPU "
           f"({summary['env_steps_per_user']:,.0f} env steps each; paper: ~11 min on a P100)")

@@ -11,7 +11,8 @@ import torch
 
 import irl
 from arena import VectorArena
-from irl.action_read import _project, _quadratic, _stencil, _Steps, read_actions
+from irl.action_likelihood import CategoricalSteps
+from irl.action_read import _project, _quadratic, _stencil, read_actions
 from irl.amortised import AmortisedEstimator
 from irl.ensemble import default_own_models
 from irl.population import DERK_POPULATION, record_population, sample_weights
@@ -135,7 +136,7 @@ def test_three_weights_on_an_env_without_masks() -> None:
     np.testing.assert_allclose(read.mean.sum(axis=1), 1.0)
     # The maximum: likelier than the truth, the start and every point 0.01 around it (to
     # within 0.05, a tenth of what one sd away costs; near an edge the stencil sits inside).
-    steps = _Steps(policy, demos, np.arange(4), 4096)
+    steps = CategoricalSteps(policy, demos, np.arange(4), 4096)
     rate = np.zeros(4)
     top = steps.log_lik(read.mean, rate)
     assert np.all(top >= steps.log_lik(w, rate)) and np.all(top > steps.log_lik(start, rate))
@@ -173,3 +174,67 @@ def test_bad_input(v2) -> None:
     floats = replace(own.trajectories, actions=own.trajectories.actions.astype(np.float32))
     with pytest.raises(ValueError, match="discrete actions"):
         read_actions(v2, floats, own.user_ids, own.weights)
+
+
+def gaussian_demos(policy, w: np.ndarray, episodes: int, steps: int, clip: bool, seed: int = 0
+                   ) -> irl.Trajectories:
+    """Samples of a Gaussian policy on random observations, as drawn or clipped to the box."""
+    gen = torch.Generator().manual_seed(seed)
+    e = len(w) * episodes
+    obs = torch.randn(e * steps, policy.obs_size, generator=gen)
+    ew = torch.as_tensor(np.repeat(w, episodes, axis=0), dtype=torch.float32)
+    with torch.no_grad():
+        loc, scale = policy.distribution(obs, ew.repeat_interleave(steps, 0))
+    act = (loc + scale * torch.randn(loc.shape, generator=gen)).numpy()
+    if clip:
+        act = np.clip(act, policy.action_box.low, policy.action_box.high)
+    k = w.shape[1]
+    return irl.Trajectories(obs.numpy().reshape(e, steps, -1), act.reshape(e, steps, -1),
+                            np.zeros((e, steps, k)), np.full(e, steps), ew.double().numpy(),
+                            np.repeat(np.arange(len(w)), episodes),
+                            tuple(f"r{i}" for i in range(k)),
+                            tuple(f"o{i}" for i in range(policy.obs_size)),
+                            metadata={"env_config": {"env": "synthetic"}})
+
+
+@pytest.fixture(scope="module")
+def gaussian():
+    from selfplay.gaussian_policy import GaussianActorCritic
+
+    policy = GaussianActorCritic(5, 2, [-1.0, -1.0], [1.0, 1.0], std_from_w=True, seed=0)
+    with torch.no_grad():  # a mean and a spread that follow w
+        policy.actor[0].weight[:, -2:].mul_(10.0)
+        policy.actor[-1].weight.mul_(60.0)
+        policy.log_std_w.copy_(torch.tensor([[-1.0, 0.0], [0.0, -1.0]]))
+    return policy
+
+
+@pytest.mark.parametrize("clip", [False, True])
+def test_a_gaussian_policys_players_are_read_as_drawn_or_clipped(gaussian, clip) -> None:
+    w = np.array([[0.8, 0.2], [0.5, 0.5], [0.3, 0.7], [0.1, 0.9]])
+    demos = gaussian_demos(gaussian, w, episodes=4, steps=150, clip=clip)
+    a = demos.actions
+    assert np.any(np.abs(a) >= 1.0)  # some samples beyond the box
+    read = read_actions(gaussian, demos, np.arange(4), off(w, 0.15))
+    assert read.fits.all() and read.converged.all()
+    assert np.all(np.abs(read.mean - w) < 4.0 * read.sd) and read.sd.max() < 0.05
+    with pytest.raises(ValueError, match="rate 0 alone"):
+        read_actions(gaussian, demos, np.arange(4), w, (0.0, 0.25))
+    with pytest.raises(ValueError, match="categorical policy"):
+        read_actions(gaussian, replace(demos, actions=np.zeros(a.shape, np.int64)),
+                     np.arange(4), w)
+
+
+def test_the_censored_test_statistic_has_mean_zero_and_its_variance(gaussian) -> None:
+    """At the true w every step's term has mean 0 and the stated variance, clipped or not."""
+    from irl.action_likelihood import GaussianSteps
+
+    w = np.array([[0.9, 0.1]])
+    for clip in (False, True):
+        demos = gaussian_demos(gaussian, w, episodes=40, steps=500, clip=clip, seed=1)
+        steps = GaussianSteps(gaussian, demos, np.arange(1), 1 << 20)
+        assert steps.censored == clip
+        d, var = steps._terms(steps.parts[0], w, 0.0, np.arange(int(steps.steps[0])))
+        n = len(d)
+        assert abs(d.mean().item()) < 4.0 * d.std().item() / np.sqrt(n)
+        assert d.var().item() == pytest.approx(var.mean().item(), rel=0.05)

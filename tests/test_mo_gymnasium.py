@@ -143,8 +143,8 @@ def test_train_then_infer_end_to_end(tmp_path, capsys, env_id: str, k: int):
     res = json.loads((tmp_path / "irl" / "results.json").read_text())
     assert res["env_id"] == env_id and res["gradient"]["seeds"] == 1
     assert 0.0 <= res["amortised"]["coverage"][0] <= 1.0
-    # Discrete actions: the players who act like the policy are read from them too.
-    assert (res["actions"] != {}) == (env_id != "mo-mountaincarcontinuous-v0")
+    # The players who act like the policy are read from their actions too.
+    assert 0.0 <= res["actions"]["from_actions"][0] <= 1.0
     assert np.isfinite(res["floor"]["median_floor"])
     # irl.infer on demonstrations recorded in the same env, and refused for another one.
     env = MOGymnasiumBatch(env_id, 1, max_episode_steps=25)

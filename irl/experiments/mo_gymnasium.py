@@ -8,9 +8,9 @@ Given a contextual policy trained on the env (its checkpoint names the env), thi
 populations of users with known weights spread over the simplex (w ~ Dirichlet(1), played by
 the policy itself: the best case, where the model is exactly right), infers every user's w
 with amortised IRL (one response model of the policy, then no simulation per user) and with
-gradient IRL (the paper's Algorithm 2, Table 2's Derk settings) on the same episodes (and,
-with discrete actions, the players who act like the policy read from their own actions:
-:mod:`irl.action_read`, the default of ``irl.infer``), and reports Pearson rho and MAE
+gradient IRL (the paper's Algorithm 2, Table 2's Derk settings) on the same episodes (and
+the players who act like the policy read from their own actions, :mod:`irl.action_read`,
+the default of ``irl.infer``), and reports Pearson rho and MAE
 (mean over the K weights), the amortised 90% intervals' coverage and the identifiability
 floor of :mod:`irl.diagnose` (the smallest sd of w that any unbiased estimator from the
 user's mean returns can reach). Population seed 100 is a validation seed, printed apart; the
@@ -43,6 +43,7 @@ from irl.population import SubPopulation, simulate_population
 from irl.response import DesignConfig, ResponseModel
 from irl.response.cache import cached_response
 from selfplay.checkpoint import ContextualPolicy
+from selfplay.gaussian_policy import GaussianActorCritic
 from selfplay.policy import ContextualActorCritic
 
 VALIDATION_SEED = 100
@@ -53,7 +54,7 @@ def run_seed(policy: ContextualPolicy, factory, model: ResponseModel, users: int
              ) -> dict[str, Any]:
     k = model.design.shape[1]
     names = tuple(model.subreward_names)
-    actions = isinstance(policy.module, ContextualActorCritic)  # discrete: testable
+    actions = isinstance(policy.module, ContextualActorCritic | GaussianActorCritic)
     pop = simulate_population(policy, factory, k, (SubPopulation("spread", users, "dirichlet",
                               (1.0,) * k),), episodes=episodes, seed=seed,
                               lean=not actions)  # fmt: skip
