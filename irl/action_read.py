@@ -133,12 +133,13 @@ def _project(w: np.ndarray) -> np.ndarray:
 def read_actions(policy: Any, demos: Trajectories, users: Sequence[int], start: np.ndarray,
                  rates: Sequence[float] = (0.0,), level: float = 0.9, alpha: float = ALPHA,
                  step: float = STENCIL_STEP, iterations: int = 8, tol: float = 1e-3,
-                 chunk: int = 32768) -> ActionRead:
+                 chunk: int = 32768, max_rows: int = 2_000_000) -> ActionRead:
     """Read every one of ``users`` (their episodes in ``demos``) from their actions: the
     maximum-likelihood w under the policy, from ``start`` (P, K), e.g. the returns'
     posterior means, at the likeliest there of ``rates`` (random-action rates of the
     levels looked at; 0 is the policy itself), with ``level`` intervals and the two-sided
-    action test at the estimate (:attr:`ActionRead.fits`)."""
+    action test at the estimate (:attr:`ActionRead.fits`). Players are read in groups of
+    at most ``max_rows`` steps, which bounds the memory."""
     module = _network(policy)
     users = np.asarray(users, np.int64)
     k = module.num_subrewards
@@ -162,6 +163,13 @@ def read_actions(policy: Any, demos: Trajectories, users: Sequence[int], start: 
     if k == 1:  # nothing to read: w is 1
         return _result(users, w, np.zeros_like(w), rates[np.zeros(len(users), int)],
                        np.zeros(len(users)), np.ones(len(users), bool), level, alpha)
+    groups = _groups(demos, users, max_rows)
+    if len(groups) > 1:  # a group of players at a time: the steps' first layers fit memory
+        parts = [read_actions(module, demos, users[g], w[g], rates, level, alpha, step,
+                              iterations, tol, chunk, max_rows) for g in groups]
+        return ActionRead(*(np.concatenate([getattr(r, f) for r in parts]) for f in (
+            "players", "mean", "sd", "lower", "upper", "rate", "z", "converged")),
+            level=float(level), alpha=float(alpha))  # fmt: skip
     steps = action_steps(module, demos, users, chunk)
     w = _project(w)
     rate = np.full(len(users), rates[0])
@@ -170,6 +178,23 @@ def read_actions(policy: Any, demos: Trajectories, users: Sequence[int], start: 
         rate = rates[ll.argmax(axis=0)]
     w, sd, converged = _maximise(steps, w, rate, step, iterations, tol)
     return _result(users, w, sd, rate, steps.z(w, rate), converged, level, alpha)
+
+
+def _groups(demos: Trajectories, users: np.ndarray, max_rows: int) -> list[np.ndarray]:
+    """Consecutive groups of ``users`` (indices) of at most ``max_rows`` steps each (one
+    player alone may have more)."""
+    length = np.where(np.isin(demos.users, users), demos.lengths, 0)
+    per_user = np.bincount(np.searchsorted(np.sort(users), demos.users[length > 0]),
+                           weights=length[length > 0], minlength=len(users))
+    per_user = per_user[np.argsort(np.argsort(users))]  # back to the users' order
+    groups, start, rows = [], 0, 0.0
+    for j, n in enumerate(per_user):
+        if rows + n > max_rows and j > start:
+            groups.append(np.arange(start, j))
+            start, rows = j, 0.0
+        rows += n
+    groups.append(np.arange(start, len(users)))
+    return groups
 
 
 def _network(policy: Any) -> Any:

@@ -62,7 +62,7 @@ from irl.match_gradient import solve_matches
 from irl.match_model import check_match_log
 from irl.players import coplayer_notes, load_inputs, models_world, response_models
 from irl.plots import plot_convergence, plot_intervals, write_results
-from irl.policy_fit import OTHER_WORLD, overridden
+from irl.policy_fit import OTHER_WORLD, UNKNOWN_WORLD, overridden
 from irl.report import REPORT, report_from_results
 from irl.response import DesignConfig, ResponseModel, load_response, simulate_points
 from irl.shipped import response_files
@@ -263,9 +263,7 @@ def run_amortised(opts: InferOptions, policy: ContextualPolicy, demos: Trajector
         models = response_for(opts, policy, demos, bot, out)
         coplayers = coplayer_notes(demos, models, opts.ignore_coplayers)
     why_not = None if not ensemble else (
-        "the co-players are unknown (the co-player library), and the ensemble's spread is "
-        "measured against the response models' own" if library else
-        OTHER_WORLD if overridden(coplayers) else None)  # fmt: skip
+        UNKNOWN_WORLD if library else OTHER_WORLD if overridden(coplayers) else None)
     config = opts.amortised_config()
     estimator = AmortisedEstimator(models, config, ensemble if opts.widen == "all"
                                    and not why_not else ())  # fmt: skip

@@ -29,7 +29,7 @@ from irl.coplayers import infer_unknown_coplayers, use_library
 from irl.demos import check_expected, load_demos
 from irl.ensemble import WIDEN, members_for
 from irl.lineup import World, check_coplayers, stored_world
-from irl.policy_fit import OTHER_WORLD, overridden
+from irl.policy_fit import OTHER_WORLD, UNKNOWN_WORLD, overridden
 from irl.response import DesignConfig, ResponseModel, load_response, policy_sha256
 from irl.response.simulate import build_response
 from irl.shipped import DEFAULT_POLICY, PAPER_PAIR_POLICY, response_files
@@ -197,16 +197,18 @@ def infer_weights(demos: PathLike | Trajectories,
     policy, demos = load_inputs(policy, demos)
     library_beside = policy_path if policy_path is not None else (
         DEFAULT_POLICY if shipped_for(policy) == response_files(DEFAULT_POLICY) else None)
-    if use_library(coplayers, demos, library_beside, bool(response) or design is not None):
-        return infer_unknown_coplayers(demos, policy, library_beside, config, users,
-                                       population_prior)
-    models = response_models(policy, demos.metadata["env_config"], response, policy_path,
-                             design=design, progress=progress)
-    notes = coplayer_notes(demos, models, ignore_coplayers)
     config = config or AmortisedConfig()
     env = demos.metadata["env_config"]
     members = [m if isinstance(m, ResponseModel) else load_response(m, env_config=env) for m in
                (members_for(policy).values() if ensemble is None else ensemble)]  # fmt: skip
+    if use_library(coplayers, demos, library_beside, bool(response) or design is not None):
+        post = infer_unknown_coplayers(demos, policy, library_beside, config, users,
+                                       population_prior)
+        return read_ensemble(post, policy, demos, (), config, members, widen,
+                             UNKNOWN_WORLD if members else None, from_actions)
+    models = response_models(policy, demos.metadata["env_config"], response, policy_path,
+                             design=design, progress=progress)
+    notes = coplayer_notes(demos, models, ignore_coplayers)
     # The members' spread describes the models' world: not one the check was overridden for.
     blocked = OTHER_WORLD if overridden(notes) else None
     estimator = AmortisedEstimator(models, config,

@@ -46,8 +46,8 @@ from irl.trajectories import Trajectories
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.policy import ContextualActorCritic
 
-__all__ = ["ALPHA", "OTHER_WORLD", "PROFILE_STEPS", "PolicyFit", "categorical_module",
-           "level_rate", "nearby", "overridden", "policy_fit",
+__all__ = ["ALPHA", "OTHER_WORLD", "PROFILE_STEPS", "UNKNOWN_WORLD", "PolicyFit",
+           "categorical_module", "level_rate", "nearby", "overridden", "policy_fit",
            "scored_components", "step_terms", "testable", "unlike_note", "widen_unlike",
            "with_action_test"]
 
@@ -125,6 +125,10 @@ def unlike_note(post: Posterior, widened: bool | str) -> str | None:
             f"near their estimate (the action test, p < {post.misfit_alpha:g}): their w is "
             f"read in this policy's terms, which another policy's need not share; {how}")
 
+
+UNKNOWN_WORLD = ("the co-players are unknown (the co-player library), and the ensemble's "
+                 "spread is measured against the response models' own")
+"""Why a flagged player is not widened when the co-players' kind was inferred."""
 
 OTHER_WORLD = ("the ensemble's spread is measured against the response models' co-players, "
                "and the demonstrations' differ (for a match log: --match-model)")

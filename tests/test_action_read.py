@@ -57,6 +57,12 @@ def test_the_policys_own_players_are_read_closer_than_their_start(v2) -> None:
     # From another start the same maximum.
     again = read_actions(v2, own.trajectories, own.user_ids, off(own.weights, 0.05))
     np.testing.assert_allclose(again.mean, read.mean, atol=2e-3)
+    # A few players at a time (bounded memory), in any order: the same reading.
+    order = np.arange(len(own.user_ids))[::-1]
+    grouped = read_actions(v2, own.trajectories, own.user_ids[order], start[order],
+                           max_rows=1500)
+    np.testing.assert_array_equal(grouped.players, own.user_ids[order])
+    np.testing.assert_allclose(grouped.mean, read.mean[order], atol=1e-5)
 
 
 def test_players_the_likelihood_does_not_describe_do_not_fit(v2) -> None:

@@ -98,8 +98,10 @@ def test_auto_uses_the_library_only_where_the_log_does_not_say(library: Path,
     with pytest.raises(ValueError, match="one of"):
         use_library("bots", traj, library, response_given=False)
     post = irl.infer_weights(_v1(traj), policy=library)
-    assert "co-players unknown" in post.notes[-1]
-    assert irl.infer_weights(traj, policy=library).notes == ()
+    assert any("co-players unknown" in n for n in post.notes)
+    assert post.from_actions is not None  # the players are tested and read as elsewhere
+    notes = irl.infer_weights(traj, policy=library).notes
+    assert [n for n in notes if "read from their actions" not in n] == []
     # Asked to assume the models' world, a version-1 file gets the old note instead.
     model = irl.infer_weights(_v1(traj), policy=library, coplayers="model")
     assert "schema version 1" in model.notes[0]
