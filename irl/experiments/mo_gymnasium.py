@@ -197,7 +197,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if g:
         print(f"  gradient ({g['seeds']} seeds): rho {fmt(g, 'rho')}, MAE {fmt(g, 'mae')}, "
               f"{fmt(g, 'seconds', 0)} s per population")
-    print(f"  validation seed {VALIDATION_SEED}: {json.dumps(validation['amortised'])}")
+    print(f"  validation seed {VALIDATION_SEED}: {json.dumps(validation['amortised'])}"
+          + (f"; from actions: {json.dumps(validation['actions'])}" if "actions" in validation
+             else ""))
     print(f"wrote {out / 'results.json'}")
     return 0
 
