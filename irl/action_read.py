@@ -51,7 +51,8 @@ from irl.trajectories import Trajectories
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.gaussian_policy import GaussianActorCritic
 
-__all__ = ["STENCIL_STEP", "ActionRead", "read_actions", "read_ensemble", "with_action_read"]
+__all__ = ["STENCIL_STEP", "ActionRead", "read_actions", "read_ensemble", "readable",
+           "with_action_read"]
 
 STENCIL_STEP = 0.02
 """Distance in w between the stencil's points: a few posterior sd at 64 episodes a player,
@@ -195,6 +196,15 @@ def _groups(demos: Trajectories, users: np.ndarray, max_rows: int) -> list[np.nd
         rows += n
     groups.append(np.arange(start, len(users)))
     return groups
+
+
+def readable(policy: Any, demos: Trajectories) -> bool:
+    """Whether these players can be read from their actions: a categorical policy and
+    discrete actions, or a Gaussian one and continuous actions."""
+    module = policy.module if isinstance(policy, ContextualPolicy) else policy
+    if isinstance(module, GaussianActorCritic):
+        return demos.actions.dtype.kind == "f"
+    return testable(module, demos)
 
 
 def _network(policy: Any) -> Any:

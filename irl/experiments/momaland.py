@@ -39,7 +39,7 @@ import numpy as np
 import torch
 
 from arena.cli import dataclass_parser, option, parse_dataclass
-from irl.action_read import with_action_read
+from irl.action_read import readable, with_action_read
 from irl.amortised import AmortisedEstimator
 from irl.compat import check_match, env_factory_from_config, policy_env_config
 from irl.diagnose import diagnose_returns
@@ -49,7 +49,7 @@ from irl.match_gradient import solve_matches
 from irl.match_model import MatchConfig, infer_matches
 from irl.matches import deal, play_matches
 from irl.metrics import mean_scores
-from irl.policy_fit import testable, with_action_test
+from irl.policy_fit import with_action_test
 from irl.population import SubPopulation, sample_weights
 from irl.response import DesignConfig
 from selfplay.checkpoint import ContextualPolicy
@@ -115,7 +115,7 @@ def run_seed(args: MOMAlandExperiment, policy: ContextualPolicy, factory: Any, s
     first = AmortisedEstimator(m0, config.amortised).infer_demos(log)
     readings = [("mean field, round 0", first, result.models[0].info["seconds"], 1),
                 ("match model", result.posterior, result.seconds, len(result.models))]
-    if testable(policy, log):  # the default of irl.infer --match-model
+    if readable(policy, log):  # the default of irl.infer --match-model
         t0 = time.perf_counter()
         read = with_action_read(with_action_test(policy, log, result.posterior), policy, log)
         readings.append(("match model, and from actions where they fit", read,
