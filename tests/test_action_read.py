@@ -244,3 +244,24 @@ def test_the_censored_test_statistic_has_mean_zero_and_its_variance(gaussian) ->
         n = len(d)
         assert abs(d.mean().item()) < 4.0 * d.std().item() / np.sqrt(n)
         assert d.var().item() == pytest.approx(var.mean().item(), rel=0.05)
+
+
+def test_a_gaussian_policys_posterior_is_tested_and_read(gaussian) -> None:
+    """The action test of irl.policy_fit is categorical: a Gaussian policy's players are
+    tested at their action estimate instead, and read where they fit."""
+    from irl.action_read import readable, with_action_read
+    from irl.amortised import Posterior
+
+    w = np.array([[0.8, 0.2], [0.4, 0.6]])
+    demos = gaussian_demos(gaussian, w, episodes=4, steps=150, clip=True)
+    assert readable(gaussian, demos) and not readable(gaussian, replace(
+        demos, actions=np.zeros(demos.actions.shape, np.int64)))  # fmt: skip
+    start = off(w, 0.1)
+    post = Posterior(mean=start, sd=np.full((2, 2), 0.1), lower=start - 0.2,
+                     upper=start + 0.2, wide=np.zeros(2, bool), count=np.full(2, 4),
+                     rationality=np.ones((2, 1)), level=0.9, players=np.arange(2))
+    read = with_action_read(post, gaussian, demos)
+    assert read.from_actions.all() and np.all(read.action_fit_p > 1e-3)
+    assert np.all(np.abs(read.mean - w) < np.abs(start - w))
+    assert np.all(read.upper - read.lower < 0.4)
+    assert "read from their actions" in read.notes[-1]
