@@ -102,7 +102,7 @@ class CategoricalSteps(_Steps):
         def make(e: np.ndarray, s: np.ndarray, o: np.ndarray) -> tuple:
             obs = torch.as_tensor(demos.obs[e, s], dtype=torch.float32)
             chosen = torch.as_tensor(demos.actions[e, s][:, self.comps], dtype=torch.long)
-            return module.log_probs_over_w(obs), chosen, o
+            return module.log_probs_over_w(obs, self.comps), chosen, o
 
         self._setup(demos, users, chunk, make)
 
@@ -112,7 +112,6 @@ class CategoricalSteps(_Steps):
         lps = at(torch.as_tensor(w[o], dtype=torch.float32), rows)
         if rows is not None:
             chosen, o = chosen[torch.as_tensor(rows)], o[rows]
-        lps = [lps[c] for c in self.comps]
         step = sum(lp.gather(-1, chosen[:, i:i + 1]).squeeze(-1)
                    for i, lp in enumerate(lps)).double()
         rate = torch.as_tensor(rates[o], dtype=torch.float64)
@@ -126,7 +125,6 @@ class CategoricalSteps(_Steps):
                ) -> tuple[torch.Tensor, torch.Tensor]:
         at, chosen, o = part
         lps = at(torch.as_tensor(w[o], dtype=torch.float32), sel)
-        lps = [lps[c] for c in self.comps]
         return step_terms(lps, chosen[torch.as_tensor(sel)], rate)
 
 

@@ -160,24 +160,31 @@ class ContextualActorCritic(nn.Module):
             logits = logits.masked_fill(~mask.to(torch.bool), MASKED_LOGIT)
         return [torch.log_softmax(part, dim=-1) for part in logits.split(self.action_nvec, -1)]
 
-    def log_probs_over_w(self, obs: torch.Tensor
+    def log_probs_over_w(self, obs: torch.Tensor, components: Sequence[int] | None = None
                          ) -> Callable[[torch.Tensor, Any], list[torch.Tensor]]:
         """:meth:`log_probs` (unmasked) at fixed observations, as a function of w (and of
-        which rows: an index array, or None for all): the observations' share of the first
-        layer is computed once, for a likelihood of the same steps at many w
+        which rows: an index array, or None for all), of ``components`` alone in that order
+        (None: all): the observations' share of the first layer is computed once and the
+        head only for those components, for a likelihood of the same steps at many w
         (:mod:`irl.action_read`)."""
         if obs.shape[-1] != self.obs_size:
             raise ValueError(f"expected obs (..., {self.obs_size}), got {tuple(obs.shape)}")
-        first, rest = self.actor[0], self.actor[1:]
+        comps = list(range(len(self.action_nvec))) if components is None else list(components)
+        first, hidden, head = self.actor[0], self.actor[1:-1], self.actor[-1]
         from_obs = obs @ first.weight[:, :self.obs_size].T + first.bias
         w_part = first.weight[:, self.obs_size:].T
+        offsets = np.cumsum([0, *self.action_nvec])
+        keep = torch.as_tensor(np.concatenate([np.arange(offsets[c], offsets[c + 1])
+                                               for c in comps]))
+        head_w, head_b = head.weight[keep].T, head.bias[keep]
+        sizes = [self.action_nvec[c] for c in comps]
 
         def at(w: torch.Tensor, rows: Any = None) -> list[torch.Tensor]:
             base = from_obs if rows is None else from_obs[torch.as_tensor(rows)]
             if rows is not None:
                 w = w[torch.as_tensor(rows)]
-            logits = rest(base + w.to(obs.dtype) @ w_part)
-            return [torch.log_softmax(part, dim=-1) for part in logits.split(self.action_nvec, -1)]
+            logits = hidden(base + w.to(obs.dtype) @ w_part) @ head_w + head_b
+            return [torch.log_softmax(part, dim=-1) for part in logits.split(sizes, -1)]
 
         return at
 

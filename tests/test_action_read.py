@@ -265,3 +265,16 @@ def test_a_gaussian_policys_posterior_is_tested_and_read(gaussian) -> None:
     assert np.all(np.abs(read.mean - w) < np.abs(start - w))
     assert np.all(read.upper - read.lower < 0.4)
     assert "read from their actions" in read.notes[-1]
+
+
+def test_log_probs_over_w_are_the_policys_log_probs(v2) -> None:
+    gen = torch.Generator().manual_seed(0)
+    obs = torch.randn(50, v2.module.obs_size, generator=gen)
+    w = torch.rand(50, 2, generator=gen)
+    w = w / w.sum(-1, keepdim=True)
+    full = v2.module.log_probs(obs, w)
+    at = v2.module.log_probs_over_w(obs, [4, 0])
+    for got, want in zip(at(w, None), (full[4], full[0]), strict=True):
+        torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-5)
+    rows = np.array([3, 7, 11])
+    torch.testing.assert_close(at(w, rows)[1], full[0][rows], atol=1e-5, rtol=1e-5)
