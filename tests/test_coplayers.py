@@ -50,7 +50,7 @@ def test_the_shipped_models_assume_heuristic_bots_on_the_other_five_units() -> N
 
 
 def test_matching_co_players_pass_without_a_note(demos: dict[str, Path]) -> None:
-    post = irl.infer_weights(demos["heuristic"])
+    post = irl.infer_weights(demos["heuristic"], from_actions=False)  # no note of that either
     assert post.notes == () and len(post) == 2
 
 
@@ -65,14 +65,15 @@ def test_other_co_players_are_refused_naming_both_sides(demos: dict[str, Path], 
     text = str(err.value)
     assert said in text and "teammates 2 x bot:heuristic; opponents 3 x bot:heuristic" in text
     assert "--ignore-coplayers" in text
-    post = irl.infer_weights(demos[kind], ignore_coplayers=True)
+    post = irl.infer_weights(demos[kind], ignore_coplayers=True, from_actions=False)
     assert len(post.notes) == 1 and post.notes[0].startswith("overridden:")
 
 
 def test_a_version_1_file_gets_a_note_naming_the_assumption(demos: dict[str, Path]) -> None:
     d = irl.load_demos(demos["heuristic"])
     v1 = replace(d, **dict.fromkeys(irl.Trajectories.LINEUP))
-    post = irl.infer_weights(v1, coplayers="model")  # auto: the co-player library
+    post = irl.infer_weights(v1, coplayers="model",  # auto: the co-player library
+                             from_actions=False)
     assert len(post.notes) == 1 and "schema version 1" in post.notes[0]
     assert "opponents 3 x bot:heuristic" in post.notes[0]
 
