@@ -47,12 +47,18 @@ from irl.policy_fit import (
     with_action_test,
 )
 from irl.response import ResponseModel
+from irl.response.design import simplex_lattice
 from irl.trajectories import Trajectories
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.gaussian_policy import GaussianActorCritic
 
-__all__ = ["STENCIL_STEP", "ActionRead", "read_actions", "read_ensemble", "readable",
-           "with_action_read"]
+__all__ = ["RESTART_DIVISIONS", "STENCIL_STEP", "ActionRead", "read_actions", "read_ensemble",
+           "readable", "with_action_read"]
+
+RESTART_DIVISIONS = 5
+"""A player who does not fit from the given start is started again from the likeliest point
+of the simplex lattice of step 1/5 (6 points for K = 2, 56 for K = 4): the returns'
+estimate can lie far from the likelihood's maximum where the returns say little."""
 
 STENCIL_STEP = 0.02
 """Distance in w between the stencil's points: a few posterior sd at 64 episodes a player,
@@ -133,14 +139,16 @@ def _project(w: np.ndarray) -> np.ndarray:
 
 def read_actions(policy: Any, demos: Trajectories, users: Sequence[int], start: np.ndarray,
                  rates: Sequence[float] = (0.0,), level: float = 0.9, alpha: float = ALPHA,
-                 step: float = STENCIL_STEP, iterations: int = 8, tol: float = 1e-3,
+                 step: float = STENCIL_STEP, iterations: int = 30, tol: float = 1e-3,
                  chunk: int = 32768, max_rows: int = 2_000_000) -> ActionRead:
     """Read every one of ``users`` (their episodes in ``demos``) from their actions: the
     maximum-likelihood w under the policy, from ``start`` (P, K), e.g. the returns'
     posterior means, at the likeliest there of ``rates`` (random-action rates of the
     levels looked at; 0 is the policy itself), with ``level`` intervals and the two-sided
-    action test at the estimate (:attr:`ActionRead.fits`). Players are read in groups of
-    at most ``max_rows`` steps, which bounds the memory."""
+    action test at the estimate (:attr:`ActionRead.fits`); a player who does not fit is
+    started again from a coarse lattice (:data:`RESTART_DIVISIONS`) and keeps the likelier
+    maximum. Players are read in groups of at most ``max_rows`` steps, which bounds the
+    memory."""
     module = _network(policy)
     users = np.asarray(users, np.int64)
     k = module.num_subrewards
@@ -178,7 +186,20 @@ def read_actions(policy: Any, demos: Trajectories, users: Sequence[int], start: 
         ll = np.stack([steps.log_lik(w, np.full(len(users), r)) for r in rates])
         rate = rates[ll.argmax(axis=0)]
     w, sd, converged = _maximise(steps, w, rate, step, iterations, tol)
-    return _result(users, w, sd, rate, steps.z(w, rate), converged, level, alpha)
+    z = steps.z(w, rate)
+    bound = NormalDist().inv_cdf(1.0 - alpha / 2.0)
+    again = ~(converged & (np.abs(z) < bound))
+    if again.any():  # a second start for those: the likeliest point of a coarse lattice
+        lattice = simplex_lattice(k, RESTART_DIVISIONS)
+        ll = np.stack([steps.log_lik(np.broadcast_to(p, w.shape), rate, again)
+                       for p in lattice])  # fmt: skip
+        w2, sd2, conv2 = _maximise(steps, lattice[ll.argmax(axis=0)], rate, step,
+                                   iterations, tol, again)
+        better = again & (steps.log_lik(w2, rate, again) > steps.log_lik(w, rate, again))
+        w, sd, converged = (np.where(better[:, None], w2, w), np.where(better[:, None], sd2, sd),
+                            np.where(better, conv2, converged))
+        z = np.where(better, steps.z(w, rate), z) if better.any() else z
+    return _result(users, w, sd, rate, z, converged, level, alpha)
 
 
 def _groups(demos: Trajectories, users: np.ndarray, max_rows: int) -> list[np.ndarray]:
@@ -217,15 +238,16 @@ def _network(policy: Any) -> Any:
 
 
 def _maximise(steps: Any, w: np.ndarray, rate: np.ndarray, step: float, iterations: int,
-              tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Every player's likeliest w from ``w``, by trust-region Newton steps on the quadratic
-    through the stencil (a step that lowers the likelihood is taken back and the region
-    shrunk): (w, sd from the curvature there, converged)."""
+              tol: float, only: np.ndarray | None = None
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every player's (``only``: these players') likeliest w from ``w``, by trust-region
+    Newton steps on the quadratic through the stencil (a step that lowers the likelihood is
+    taken back and the region shrunk): (w, sd from the curvature there, converged)."""
     n, k = w.shape
     free = k - 1
     stencil = _stencil(free)
     to_w = np.concatenate([np.eye(free), -np.ones((1, free))])  # free coordinates -> w
-    active = np.ones(n, bool)
+    active = np.ones(n, bool) if only is None else only.copy()
     radius = np.full(n, 5.0)  # stencil units
     best = np.full(n, -np.inf)  # the likelihood at the accepted point's stencil centre
     kept = w.copy()
@@ -254,7 +276,7 @@ def _maximise(steps: Any, w: np.ndarray, rate: np.ndarray, step: float, iteratio
     cov[curved] = np.linalg.inv(-hess[curved]) * step * step
     full = to_w @ cov @ to_w.T  # (P, K, K) in w
     sd = np.sqrt(np.maximum(np.diagonal(full, axis1=1, axis2=2), 0.0))
-    return kept, sd, curved & ~active
+    return kept, sd, curved & ~active & (True if only is None else only)
 
 
 def _newton(grad: np.ndarray, hess: np.ndarray, radius: np.ndarray) -> np.ndarray:
