@@ -128,10 +128,6 @@ class CategoricalSteps(_Steps):
         return step_terms(lps, chosen[torch.as_tensor(sel)], rate)
 
 
-def _log_ndtr(x: torch.Tensor) -> torch.Tensor:
-    return torch.special.log_ndtr(x)
-
-
 class GaussianSteps(_Steps):
     """A diagonal Gaussian policy's steps (every component), censored at the box's edges
     where the recording was clipped (see the module)."""
@@ -163,12 +159,19 @@ class GaussianSteps(_Steps):
         return (act - loc) / scale, (self.low - loc) / scale, (self.high - loc) / scale, \
             -scale.log() - _HALF_LOG_2PI, o
 
+    @staticmethod
+    def _censored(z: torch.Tensor, a: torch.Tensor, b: torch.Tensor, c: torch.Tensor
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Each component's log q of a clipped recording (an action on an edge: the mass
+        beyond it), and the log masses below the low edge and above the high one."""
+        log_lo, log_hi = torch.special.log_ndtr(a), torch.special.log_ndtr(-b)
+        dens = torch.where(z <= a, log_lo, torch.where(z >= b, log_hi, c - 0.5 * z * z))
+        return dens, log_lo, log_hi
+
     def _log_q(self, part: tuple, w: np.ndarray, rates: np.ndarray, rows: np.ndarray | None
                ) -> tuple[torch.Tensor, np.ndarray]:
         z, a, b, c, o = self._standard(part, w, rows)
-        dens = c - 0.5 * z * z
-        if self.censored:
-            dens = torch.where(z <= a, _log_ndtr(a), torch.where(z >= b, _log_ndtr(-b), dens))
+        dens = self._censored(z, a, b, c)[0] if self.censored else c - 0.5 * z * z
         return dens.sum(-1), o
 
     def _terms(self, part: tuple, w: np.ndarray, rate: float, sel: np.ndarray
@@ -177,7 +180,7 @@ class GaussianSteps(_Steps):
         if not self.censored:  # log q = c - z^2 / 2, z ~ N(0, 1): mean c - 1/2, variance 1/2
             return (-0.5 * (z * z - 1.0)).sum(-1), torch.full((len(z),), 0.5 * z.shape[1],
                                                                dtype=torch.float64)
-        log_lo, log_hi = _log_ndtr(a), _log_ndtr(-b)
+        dens, log_lo, log_hi = self._censored(z, a, b, c)
         p_lo, p_hi = log_lo.exp(), log_hi.exp()
         pdf_a, pdf_b = (-0.5 * a * a - _HALF_LOG_2PI).exp(), (-0.5 * b * b - _HALF_LOG_2PI).exp()
         m0 = (1.0 - p_lo - p_hi).clamp_min(0.0)  # the interior's mass, and z^2's and z^4's
@@ -185,7 +188,6 @@ class GaussianSteps(_Steps):
         m4 = 3.0 * m2 - (b ** 3 * pdf_b - a ** 3 * pdf_a)
         mean = p_lo * log_lo + p_hi * log_hi + c * m0 - 0.5 * m2
         second = p_lo * log_lo ** 2 + p_hi * log_hi ** 2 + c * c * m0 - c * m2 + 0.25 * m4
-        dens = torch.where(z <= a, log_lo, torch.where(z >= b, log_hi, c - 0.5 * z * z))
         return (dens - mean).sum(-1), (second - mean * mean).clamp_min(0.0).sum(-1)
 
 

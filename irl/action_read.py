@@ -205,10 +205,10 @@ def read_actions(policy: Any, demos: Trajectories, users: Sequence[int], start: 
 def _groups(demos: Trajectories, users: np.ndarray, max_rows: int) -> list[np.ndarray]:
     """Consecutive groups of ``users`` (indices) of at most ``max_rows`` steps each (one
     player alone may have more)."""
-    length = np.where(np.isin(demos.users, users), demos.lengths, 0)
-    per_user = np.bincount(np.searchsorted(np.sort(users), demos.users[length > 0]),
-                           weights=length[length > 0], minlength=len(users))
-    per_user = per_user[np.argsort(np.argsort(users))]  # back to the users' order
+    row = {int(u): j for j, u in enumerate(users)}
+    theirs = np.isin(demos.users, users)
+    per_user = np.bincount([row[int(u)] for u in demos.users[theirs]],
+                           weights=demos.lengths[theirs], minlength=len(users))
     groups, start, rows = [], 0, 0.0
     for j, n in enumerate(per_user):
         if rows + n > max_rows and j > start:
@@ -219,22 +219,23 @@ def _groups(demos: Trajectories, users: np.ndarray, max_rows: int) -> list[np.nd
     return groups
 
 
+def _gaussian(policy: Any) -> bool:
+    module = policy.module if isinstance(policy, ContextualPolicy) else policy
+    return isinstance(module, GaussianActorCritic)
+
+
 def readable(policy: Any, demos: Trajectories) -> bool:
     """Whether these players can be read from their actions: a categorical policy and
     discrete actions, or a Gaussian one and continuous actions."""
-    module = policy.module if isinstance(policy, ContextualPolicy) else policy
-    if isinstance(module, GaussianActorCritic):
-        return demos.actions.dtype.kind == "f"
-    return testable(module, demos)
+    return demos.actions.dtype.kind == "f" if _gaussian(policy) else testable(policy, demos)
 
 
 def _network(policy: Any) -> Any:
     """The policy's network, if its actions have a likelihood here: categorical or
     Gaussian."""
-    module = policy.module if isinstance(policy, ContextualPolicy) else policy
-    if isinstance(module, GaussianActorCritic):
-        return module
-    return categorical_module(module)
+    if _gaussian(policy):
+        return policy.module if isinstance(policy, ContextualPolicy) else policy
+    return categorical_module(policy)
 
 
 def _maximise(steps: Any, w: np.ndarray, rate: np.ndarray, step: float, iterations: int,
@@ -308,11 +309,11 @@ def with_action_read(post: Posterior, policy: Any, demos: Trajectories,
     the players cannot be read, or no level has a rate (greedy alone). The rationality
     columns stay the returns' reading."""
     rates = [r for r in map(level_rate, post.levels) if r is not None]
-    gaussian = isinstance(getattr(policy, "module", policy), GaussianActorCritic)
+    gaussian = _gaussian(policy)
     if gaussian:
         rates = [r for r in rates if r == 0.0]
-    if post.players is None or not rates or not (
-            gaussian or (post.action_fit_p is not None and testable(policy, demos))):
+    if post.players is None or not rates or not readable(policy, demos) \
+            or (post.action_fit_p is None and not gaussian):
         return post
     rows = np.arange(len(post)) if gaussian else np.flatnonzero(~post.unlike_policy)
     fits = np.zeros(len(post), bool)

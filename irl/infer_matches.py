@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from irl.action_read import readable, with_action_read
+from irl.action_read import with_action_read
 from irl.compat import env_factory_from_config
 from irl.demos import user_names
 from irl.ensemble import returns_spread
@@ -72,7 +72,7 @@ def run_matches(opts: InferOptions, policy: ContextualPolicy, demos: Trajectorie
         post = replace(post, action_fit_p=np.array([tested[int(u)] for u in post.players]))
     row = {int(u): j for j, u in enumerate(post.players)}
     post = post.select(np.array([row[u] for u in ids]))
-    if readable(policy, demos) and not opts.returns_only:
+    if not opts.returns_only:
         post = with_action_read(post, policy, demos, amortised.wide_width)
     unlike = unlike_note(post, spread is not None)
     names, truth, sub = user_names(demos), true_weights(demos), tuple(demos.subreward_names)
