@@ -17,18 +17,18 @@ be (two-sided: a greedy player's are far more likely, and stays with the returns
 
 The estimate maximises log L by Newton steps on a quadratic fitted through a small stencil of
 w around the current point, every player at once (each stencil point is one pass of the
-policy over the steps); the interval is the Gaussian one of the fitted curvature at the
-maximum (Bernstein-von Mises: the likelihood of thousands of steps is near-Gaussian in w),
-clipped to [0, 1]. The likelihood is :mod:`irl.action_likelihood`'s: a categorical
-policy's never-masked components, as in the test, or a Gaussian policy's actions, censored
-at the box's edges where the recording was clipped.
+policy over the steps; :mod:`irl.stencil_newton`); the interval is the Gaussian one of the
+curvature at the maximum, refitted on a stencil of its own sd (Bernstein-von Mises: the
+likelihood of thousands of steps is near-Gaussian in w), clipped to [0, 1]. The likelihood
+is :mod:`irl.action_likelihood`'s: a categorical policy's never-masked components, as in
+the test, or a Gaussian policy's actions, censored at the box's edges where the recording
+was clipped.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from itertools import combinations
 from statistics import NormalDist
 from typing import Any
 
@@ -48,6 +48,7 @@ from irl.policy_fit import (
 )
 from irl.response import ResponseModel
 from irl.response.design import simplex_lattice
+from irl.stencil_newton import maximise, project, refit_local, weight_sd
 from irl.trajectories import Trajectories
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.gaussian_policy import GaussianActorCritic
@@ -56,9 +57,12 @@ __all__ = ["RESTART_DIVISIONS", "STENCIL_STEP", "ActionRead", "read_actions", "r
            "readable", "with_action_read"]
 
 RESTART_DIVISIONS = 5
-"""A player who does not fit from the given start is started again from the likeliest point
-of the simplex lattice of step 1/5 (6 points for K = 2, 56 for K = 4): the returns'
-estimate can lie far from the likelihood's maximum where the returns say little."""
+"""A player is started a second time from the likeliest point of the simplex lattice of step
+1/5 (6 points for K = 2, 56 for K = 4) when they do not fit from the given start, or when
+that point is likelier than the start: the returns' estimate can lie far from the
+likelihood's maximum where the returns say little, and a maximum found from there can be a
+local one that passes the test (lunar lander: 6 of 29 such players on validation seed 100,
+the truth 5-70 nats likelier). The likelier of the two maxima is kept."""
 
 STENCIL_STEP = 0.02
 """Distance in w between the stencil's points: a few posterior sd at 64 episodes a player,
@@ -97,46 +101,6 @@ class ActionRead:
         return self.converged & (np.abs(self.z) < bound)
 
 
-def _stencil(free: int) -> np.ndarray:
-    """(S, D) the points of an exactly determined quadratic fit in D free coordinates: the
-    centre, +- each axis, and each pair of axes together."""
-    eye = np.eye(free)
-    pairs = [eye[i] + eye[j] for i, j in combinations(range(free), 2)]
-    return np.concatenate([np.zeros((1, free)), eye, -eye, np.array(pairs).reshape(-1, free)])
-
-
-def _quadratic(f: np.ndarray, free: int) -> tuple[np.ndarray, np.ndarray]:
-    """Gradient (P, D) and Hessian (P, D, D), in stencil units, of the quadratic through
-    the values ``f`` (S, P) at :func:`_stencil`'s points."""
-    f0, plus, minus = f[0], f[1:1 + free], f[1 + free:1 + 2 * free]
-    grad = ((plus - minus) / 2.0).T
-    hess = np.zeros((f.shape[1], free, free))
-    diag = (plus + minus - 2.0 * f0).T
-    hess[:, np.arange(free), np.arange(free)] = diag
-    for n, (i, j) in enumerate(combinations(range(free), 2)):
-        cross = f[1 + 2 * free + n] - f0 - grad[:, i] - grad[:, j] - (diag[:, i] + diag[:, j]) / 2
-        hess[:, i, j] = hess[:, j, i] = cross
-    return grad, hess
-
-
-def _inside(w: np.ndarray, margin: float) -> np.ndarray:
-    """``w`` moved towards the simplex's centre until every weight is at least ``margin``."""
-    k = w.shape[1]
-    low = w.min(axis=1)
-    lam = np.where(low < margin, (margin - low) / np.maximum(1.0 / k - low, 1e-12), 0.0)
-    return (1.0 - lam[:, None]) * w + lam[:, None] / k
-
-
-def _project(w: np.ndarray) -> np.ndarray:
-    """Every row of ``w`` projected onto the probability simplex (Euclidean)."""
-    srt = -np.sort(-w, axis=1)
-    cum = np.cumsum(srt, axis=1) - 1.0
-    idx = np.arange(1, w.shape[1] + 1)
-    rho = ((srt - cum / idx) > 0).sum(axis=1)
-    theta = cum[np.arange(len(w)), rho - 1] / rho
-    return np.maximum(w - theta[:, None], 0.0)
-
-
 def read_actions(policy: Any, demos: Trajectories, users: Sequence[int], start: np.ndarray,
                  rates: Sequence[float] = (0.0,), level: float = 0.9, alpha: float = ALPHA,
                  step: float = STENCIL_STEP, iterations: int = 30, tol: float = 1e-3,
@@ -145,10 +109,10 @@ def read_actions(policy: Any, demos: Trajectories, users: Sequence[int], start: 
     maximum-likelihood w under the policy, from ``start`` (P, K), e.g. the returns'
     posterior means, at the likeliest there of ``rates`` (random-action rates of the
     levels looked at; 0 is the policy itself), with ``level`` intervals and the two-sided
-    action test at the estimate (:attr:`ActionRead.fits`); a player who does not fit is
-    started again from a coarse lattice (:data:`RESTART_DIVISIONS`) and keeps the likelier
-    maximum. Players are read in groups of at most ``max_rows`` steps, which bounds the
-    memory."""
+    action test at the estimate (:attr:`ActionRead.fits`); a player who does not fit, or
+    whose start is less likely than a coarse lattice's best point, is started again from
+    that point (:data:`RESTART_DIVISIONS`) and keeps the likelier maximum. Players are read
+    in groups of at most ``max_rows`` steps, which bounds the memory."""
     module = _network(policy)
     users = np.asarray(users, np.int64)
     k = module.num_subrewards
@@ -180,26 +144,29 @@ def read_actions(policy: Any, demos: Trajectories, users: Sequence[int], start: 
             "players", "mean", "sd", "lower", "upper", "rate", "z", "converged")),
             level=float(level), alpha=float(alpha))  # fmt: skip
     steps = action_steps(module, demos, users, chunk)
-    w = _project(w)
+    w = project(w)
     rate = np.full(len(users), rates[0])
     if len(rates) > 1:  # the likeliest rate at the start; w moves little against it
         ll = np.stack([steps.log_lik(w, np.full(len(users), r)) for r in rates])
         rate = rates[ll.argmax(axis=0)]
-    w, sd, converged = _maximise(steps, w, rate, step, iterations, tol)
+    lattice = simplex_lattice(k, RESTART_DIVISIONS)
+    ll = np.stack([steps.log_lik(np.broadcast_to(p, w.shape), rate) for p in lattice])
+    doubt = ll.max(axis=0) > steps.log_lik(w, rate)  # the start lies in no likely basin
+    w, cov, converged = maximise(steps, w, rate, step, iterations, tol)
+    w, cov = refit_local(steps, w, cov, rate, converged, step)
     z = steps.z(w, rate)
     bound = NormalDist().inv_cdf(1.0 - alpha / 2.0)
-    again = ~(converged & (np.abs(z) < bound))
-    if again.any():  # a second start for those: the likeliest point of a coarse lattice
-        lattice = simplex_lattice(k, RESTART_DIVISIONS)
-        ll = np.stack([steps.log_lik(np.broadcast_to(p, w.shape), rate, again)
-                       for p in lattice])  # fmt: skip
-        w2, sd2, conv2 = _maximise(steps, lattice[ll.argmax(axis=0)], rate, step,
-                                   iterations, tol, again)
+    again = doubt | ~(converged & (np.abs(z) < bound))
+    if again.any():  # a second start for those: the likeliest point of the lattice
+        w2, cov2, conv2 = maximise(steps, lattice[ll.argmax(axis=0)], rate, step,
+                                    iterations, tol, again)
+        w2, cov2 = refit_local(steps, w2, cov2, rate, conv2, step)
         better = again & (steps.log_lik(w2, rate, again) > steps.log_lik(w, rate, again))
-        w, sd, converged = (np.where(better[:, None], w2, w), np.where(better[:, None], sd2, sd),
-                            np.where(better, conv2, converged))
+        w, cov, converged = (np.where(better[:, None], w2, w),
+                             np.where(better[:, None, None], cov2, cov),
+                             np.where(better, conv2, converged))  # fmt: skip
         z = np.where(better, steps.z(w, rate), z) if better.any() else z
-    return _result(users, w, sd, rate, z, converged, level, alpha)
+    return _result(users, w, weight_sd(cov), rate, z, converged, level, alpha)
 
 
 def _groups(demos: Trajectories, users: np.ndarray, max_rows: int) -> list[np.ndarray]:
@@ -236,60 +203,6 @@ def _network(policy: Any) -> Any:
     if _gaussian(policy):
         return policy.module if isinstance(policy, ContextualPolicy) else policy
     return categorical_module(policy)
-
-
-def _maximise(steps: Any, w: np.ndarray, rate: np.ndarray, step: float, iterations: int,
-              tol: float, only: np.ndarray | None = None
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Every player's (``only``: these players') likeliest w from ``w``, by trust-region
-    Newton steps on the quadratic through the stencil (a step that lowers the likelihood is
-    taken back and the region shrunk): (w, sd from the curvature there, converged)."""
-    n, k = w.shape
-    free = k - 1
-    stencil = _stencil(free)
-    to_w = np.concatenate([np.eye(free), -np.ones((1, free))])  # free coordinates -> w
-    active = np.ones(n, bool) if only is None else only.copy()
-    radius = np.full(n, 5.0)  # stencil units
-    best = np.full(n, -np.inf)  # the likelihood at the accepted point's stencil centre
-    kept = w.copy()
-    grad, hess = np.zeros((n, free)), np.zeros((n, free, free))
-    for it in range(iterations + 1):
-        centre = _inside(w, 2.0 * step)
-        f = np.stack([steps.log_lik(centre + step * (u @ to_w.T), rate, active)
-                      for u in stencil])
-        g, h = _quadratic(f, free)
-        better = active & (f[0] >= best - 1e-9)
-        worse = active & ~better
-        kept[better], best[better] = w[better], f[0][better]
-        grad[better], hess[better] = g[better], h[better]
-        radius[worse] /= 4.0  # back to the last accepted point, a shorter step
-        if it == iterations:
-            break
-        move = _newton(grad, hess, radius) * step
-        new = _project(_inside(kept, 2.0 * step) + move @ to_w.T)
-        moved = np.abs(new - kept).max(axis=1)
-        active &= (moved >= tol) & (radius * step >= tol)
-        w = np.where(active[:, None], new, kept)
-        if not active.any():
-            break
-    curved = np.all(np.linalg.eigvalsh(hess) < 0, axis=1)
-    cov = np.zeros((n, free, free))
-    cov[curved] = np.linalg.inv(-hess[curved]) * step * step
-    full = to_w @ cov @ to_w.T  # (P, K, K) in w
-    sd = np.sqrt(np.maximum(np.diagonal(full, axis1=1, axis2=2), 0.0))
-    return kept, sd, curved & ~active & (True if only is None else only)
-
-
-def _newton(grad: np.ndarray, hess: np.ndarray, radius: np.ndarray) -> np.ndarray:
-    """(P, D) a Newton step in stencil units, at most ``radius`` long; uphill along the
-    gradient where the fit is not curved downwards."""
-    curved = np.all(np.linalg.eigvalsh(hess) < 0, axis=1)
-    move = grad.copy()
-    if curved.any():
-        move[curved] = np.linalg.solve(-hess[curved], grad[curved][..., None])[..., 0]
-    length = np.maximum(np.linalg.norm(move, axis=1), 1e-12)
-    scale = np.where(curved, np.minimum(1.0, radius / length), radius / length)
-    return move * scale[:, None]
 
 
 def _result(users: np.ndarray, w: np.ndarray, sd: np.ndarray, rate: np.ndarray, z: np.ndarray,

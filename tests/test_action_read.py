@@ -12,12 +12,13 @@ import torch
 import irl
 from arena import VectorArena
 from irl.action_likelihood import CategoricalSteps
-from irl.action_read import _project, _quadratic, _stencil, read_actions
+from irl.action_read import read_actions
 from irl.amortised import AmortisedEstimator
 from irl.ensemble import default_own_models
 from irl.population import DERK_POPULATION, record_population, sample_weights
 from irl.response.rationality import RandomActing
 from irl.shipped import DATA, DEFAULT_POLICY
+from irl.stencil_newton import maximise, project, quadratic, refit_local, stencil, weight_sd
 from selfplay.bots import HeuristicBot
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.training import policy_arena_config
@@ -135,7 +136,7 @@ def test_three_weights_on_an_env_without_masks() -> None:
         policy.actor[-1].weight.mul_(50.0)
     w = np.array([[0.6, 0.3, 0.1], [0.2, 0.2, 0.6], [0.3, 0.5, 0.2], [0.05, 0.9, 0.05]])
     demos = synthetic(policy, w, episodes=8, steps=200)
-    start = _project(w + np.array([0.1, -0.05, -0.05]))
+    start = project(w + np.array([0.1, -0.05, -0.05]))
     read = read_actions(policy, demos, np.arange(4), start)
     assert read.fits.all() and np.all(read.sd > 0)
     assert np.all(np.abs(read.mean - w) < 4.0 * read.sd)
@@ -159,15 +160,47 @@ def test_the_quadratic_through_the_stencil_is_exact() -> None:
     for free in (1, 2, 3):
         a = rng.normal(size=(free, free))
         hess, grad = -(a @ a.T + np.eye(free)), rng.normal(size=free)
-        f = np.array([[5.0 + grad @ u + 0.5 * u @ hess @ u] for u in _stencil(free)])
-        g, h = _quadratic(f, free)
+        f = np.array([[5.0 + grad @ u + 0.5 * u @ hess @ u] for u in stencil(free)])
+        g, h = quadratic(f, free)
         np.testing.assert_allclose(g[0], grad, atol=1e-12)
         np.testing.assert_allclose(h[0], hess, atol=1e-12)
 
 
+class PeakedSteps:
+    """A log likelihood steeper away from its peak than at it: -c |x|^2 / 2 - d |x|^4 in the
+    free coordinates x = (w - peak)[:-1], whose curvature at the peak is c alone."""
+
+    def __init__(self, peak: np.ndarray, c: float, d: float) -> None:
+        self.peak, self.c, self.d = peak, c, d
+
+    def log_lik(self, w, rates, only=None):
+        x = (np.asarray(w) - self.peak)[:, :-1]
+        r2 = (x * x).sum(axis=1)
+        out = -0.5 * self.c * r2 - self.d * r2 * r2
+        return out if only is None else np.where(only, out, 0.0)
+
+
+def test_the_interval_is_the_curvature_at_the_maximum_not_over_the_stencil() -> None:
+    peak = np.array([[0.3, 0.3, 0.4], [0.5, 0.2, 0.3]])
+    sd = 0.002  # w pinned ten times closer than the stencil's step of 0.02
+    steps = PeakedSteps(peak, 1.0 / sd**2, 1e9)  # the quartic term dominates at 0.02
+    start = np.array([[0.32, 0.29, 0.39], [0.47, 0.22, 0.31]])
+    rate = np.zeros(2)
+    w, cov, converged = maximise(steps, start, rate, 0.02, 30, 1e-3)
+    assert converged.all()
+    coarse = weight_sd(cov)[:, :2]
+    assert np.all(coarse < 0.8 * sd)  # the stencil's curvature: the interval far too narrow
+    w, cov = refit_local(steps, w, cov, rate, converged, 0.02)
+    np.testing.assert_allclose(w, peak, atol=2e-4)
+    np.testing.assert_allclose(weight_sd(cov)[:, :2], sd, rtol=0.05)
+    # A player left out is left as it was.
+    w2, cov2 = refit_local(steps, w, cov * 0.5, rate, np.array([True, False]), 0.02)
+    np.testing.assert_allclose(cov2[1], cov[1] * 0.5)
+
+
 def test_projection_onto_the_simplex() -> None:
     w = np.array([[0.2, 0.8], [1.3, -0.1], [-0.5, 0.2], [0.4, 0.4]])
-    p = _project(w)
+    p = project(w)
     np.testing.assert_allclose(p, [[0.2, 0.8], [1.0, 0.0], [0.15, 0.85], [0.5, 0.5]])
 
 

@@ -1,0 +1,184 @@
+"""Maximising every player's log likelihood over the simplex at once, from values alone.
+
+Each player's log likelihood over w is one pass of the policy over their steps, with no
+gradient. A quadratic through a small stencil of w (the centre, +- each free axis, each pair
+of axes together: exactly determined) gives its gradient and curvature; trust-region Newton
+steps on it (:func:`maximise`) find a maximum, and a refit on a stencil of the maximum's own
+sd (:func:`refit_local`) reads the curvature there, the interval's. ``steps`` is anything
+with ``log_lik(w (P, K), rates (P,), only (P,) bool | None) -> (P,)``
+(:mod:`irl.action_likelihood`). Coordinates: the first K - 1 weights are free, the last one
+is 1 minus their sum.
+"""
+
+from __future__ import annotations
+
+from itertools import combinations
+from typing import Any
+
+import numpy as np
+
+__all__ = ["LOCAL_ROUNDS", "maximise", "project", "quadratic", "refit_local", "stencil",
+           "weight_sd"]
+
+LOCAL_ROUNDS = 2
+"""Rounds of :func:`refit_local`'s refit of each maximum on a stencil of its own sd."""
+
+
+def stencil(free: int) -> np.ndarray:
+    """(S, D) the points of an exactly determined quadratic fit in D free coordinates: the
+    centre, +- each axis, and each pair of axes together."""
+    eye = np.eye(free)
+    pairs = [eye[i] + eye[j] for i, j in combinations(range(free), 2)]
+    return np.concatenate([np.zeros((1, free)), eye, -eye, np.array(pairs).reshape(-1, free)])
+
+
+def quadratic(f: np.ndarray, free: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gradient (P, D) and Hessian (P, D, D), in stencil units, of the quadratic through
+    the values ``f`` (S, P) at :func:`stencil`'s points."""
+    f0, plus, minus = f[0], f[1:1 + free], f[1 + free:1 + 2 * free]
+    grad = ((plus - minus) / 2.0).T
+    hess = np.zeros((f.shape[1], free, free))
+    diag = (plus + minus - 2.0 * f0).T
+    hess[:, np.arange(free), np.arange(free)] = diag
+    for n, (i, j) in enumerate(combinations(range(free), 2)):
+        cross = f[1 + 2 * free + n] - f0 - grad[:, i] - grad[:, j] - (diag[:, i] + diag[:, j]) / 2
+        hess[:, i, j] = hess[:, j, i] = cross
+    return grad, hess
+
+
+def inside(w: np.ndarray, margin: float) -> np.ndarray:
+    """``w`` moved towards the simplex's centre until every weight is at least ``margin``."""
+    k = w.shape[1]
+    low = w.min(axis=1)
+    lam = np.where(low < margin, (margin - low) / np.maximum(1.0 / k - low, 1e-12), 0.0)
+    return (1.0 - lam[:, None]) * w + lam[:, None] / k
+
+
+def project(w: np.ndarray) -> np.ndarray:
+    """Every row of ``w`` projected onto the probability simplex (Euclidean)."""
+    srt = -np.sort(-w, axis=1)
+    cum = np.cumsum(srt, axis=1) - 1.0
+    idx = np.arange(1, w.shape[1] + 1)
+    rho = ((srt - cum / idx) > 0).sum(axis=1)
+    theta = cum[np.arange(len(w)), rho - 1] / rho
+    return np.maximum(w - theta[:, None], 0.0)
+
+
+def maximise(steps: Any, w: np.ndarray, rate: np.ndarray, step: float, iterations: int,
+             tol: float, only: np.ndarray | None = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every player's (``only``: these players') likeliest w from ``w``, by trust-region
+    Newton steps on the quadratic through the stencil (a step that lowers the likelihood is
+    taken back and the region shrunk): (w, the covariance of the free coordinates from the
+    curvature there, converged)."""
+    n, k = w.shape
+    free = k - 1
+    points = stencil(free)
+    to_w = to_w_map(free)
+    active = np.ones(n, bool) if only is None else only.copy()
+    radius = np.full(n, 5.0)  # stencil units
+    best = np.full(n, -np.inf)  # the likelihood at the accepted point's stencil centre
+    kept = w.copy()
+    grad, hess = np.zeros((n, free)), np.zeros((n, free, free))
+    for it in range(iterations + 1):
+        centre = inside(w, 2.0 * step)
+        f = np.stack([steps.log_lik(centre + step * (u @ to_w.T), rate, active)
+                      for u in points])
+        g, h = quadratic(f, free)
+        better = active & (f[0] >= best - 1e-9)
+        worse = active & ~better
+        kept[better], best[better] = w[better], f[0][better]
+        grad[better], hess[better] = g[better], h[better]
+        radius[worse] /= 4.0  # back to the last accepted point, a shorter step
+        if it == iterations:
+            break
+        move = newton_step(grad, hess, radius) * step
+        new = project(inside(kept, 2.0 * step) + move @ to_w.T)
+        moved = np.abs(new - kept).max(axis=1)
+        active &= (moved >= tol) & (radius * step >= tol)
+        w = np.where(active[:, None], new, kept)
+        if not active.any():
+            break
+    curved = np.all(np.linalg.eigvalsh(hess) < 0, axis=1)
+    cov = np.zeros((n, free, free))
+    cov[curved] = np.linalg.inv(-hess[curved]) * step * step
+    return kept, cov, curved & ~active & (True if only is None else only)
+
+
+def to_w_map(free: int) -> np.ndarray:
+    """(K, K - 1) the map from the free coordinates (the first K - 1 weights) to w."""
+    return np.concatenate([np.eye(free), -np.ones((1, free))])
+
+
+def weight_sd(cov: np.ndarray) -> np.ndarray:
+    """(P, K) every weight's sd from the free coordinates' covariance (P, K - 1, K - 1)."""
+    to_w = to_w_map(cov.shape[1])
+    full = to_w @ cov @ to_w.T
+    return np.sqrt(np.maximum(np.diagonal(full, axis1=1, axis2=2), 0.0))
+
+
+def refit_local(steps: Any, w: np.ndarray, cov: np.ndarray, rate: np.ndarray,
+                only: np.ndarray, step: float, rounds: int = LOCAL_ROUNDS
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """``only``'s maxima and covariances (free coordinates) refitted on a stencil of about
+    one sd along the covariance's own axes, ``rounds`` times, each round's Newton step (at
+    most one sd) kept where it raised the likelihood. The stencil of step ``step`` measures
+    the likelihood's curvature over a few hundredths of w; where a player's w is pinned far
+    closer than that (lunar lander: sd 0.001 along a fuel weight), a likelihood that is
+    steeper away from its peak than at it reads as too curved there, and the interval too
+    narrow (the truth 2-4 sd away at a likelihood ratio of 1-3). The stencil is centred on
+    the maximum itself, and may reach a sd outside the simplex there: the network reads
+    any w, and the likelihood is smooth across the simplex's edge."""
+    n, k = w.shape
+    free = k - 1
+    points, to_w = stencil(free), to_w_map(free)
+    rows = np.flatnonzero(only)
+    w, cov = w.copy(), cov.copy()
+    kept_f = np.full(n, -np.inf)
+    move = np.zeros((n, k))
+    for it in range(rounds + 1):
+        if not len(rows):
+            break
+        axes = to_w @ np.linalg.cholesky(cov[rows])  # (R, K, free): one sd along each axis
+        reach = np.abs(np.einsum("rkf,sf->rsk", axes, points)).max(axis=(1, 2))
+        axes *= np.minimum(1.0, 2.0 * step / np.maximum(reach, 1e-12))[:, None, None]
+        centre = project(w[rows] + move[rows])
+        pts = centre[None] + np.einsum("rkf,sf->srk", axes, points)
+        f = np.stack([rows_log_lik(steps, p, rate, rows, n) for p in pts])
+        g, h = quadratic(f, free)
+        up = f[0] >= kept_f[rows] - 1e-9  # the last move raised the likelihood: keep it
+        curved = np.all(np.linalg.eigvalsh(h) < 0, axis=1)
+        ok = up & curved
+        sel = rows[ok]
+        w[sel], kept_f[sel] = centre[ok], f[0][ok]
+        scaled = axes[ok][:, :free]  # the free coordinates' part of the axes
+        cov[sel] = scaled @ np.linalg.inv(-h[ok]) @ scaled.transpose(0, 2, 1)
+        move[:] = 0.0
+        if it < rounds:
+            m = np.linalg.solve(-h[ok], g[ok][..., None])[..., 0]
+            m /= np.maximum(1.0, np.linalg.norm(m, axis=1))[:, None]
+            move[sel] = np.einsum("rkf,rf->rk", axes[ok], m)
+        rows = sel
+    return project(w), cov
+
+
+def rows_log_lik(steps: Any, w_rows: np.ndarray, rate: np.ndarray, rows: np.ndarray,
+                  n: int) -> np.ndarray:
+    """(R,) the log likelihoods of players ``rows`` (of ``n``) at ``w_rows`` (R, K)."""
+    full = np.full((n, w_rows.shape[1]), 1.0 / w_rows.shape[1])
+    full[rows] = w_rows
+    only = np.zeros(n, bool)
+    only[rows] = True
+    return steps.log_lik(full, rate, only)[rows]
+
+
+def newton_step(grad: np.ndarray, hess: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """(P, D) a Newton step in stencil units, at most ``radius`` long; uphill along the
+    gradient where the fit is not curved downwards."""
+    curved = np.all(np.linalg.eigvalsh(hess) < 0, axis=1)
+    move = grad.copy()
+    if curved.any():
+        move[curved] = np.linalg.solve(-hess[curved], grad[curved][..., None])[..., 0]
+    length = np.maximum(np.linalg.norm(move, axis=1), 1e-12)
+    scale = np.where(curved, np.minimum(1.0, radius / length), radius / length)
+    return move * scale[:, None]
