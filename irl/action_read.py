@@ -153,19 +153,17 @@ def read_actions(policy: Any, demos: Trajectories, users: Sequence[int], start: 
     ll = np.stack([steps.log_lik(np.broadcast_to(p, w.shape), rate) for p in lattice])
     doubt = ll.max(axis=0) > steps.log_lik(w, rate)  # the start lies in no likely basin
     w, cov, converged = maximise(steps, w, rate, step, iterations, tol)
-    w, cov = refit_local(steps, w, cov, rate, converged, step)
-    z = steps.z(w, rate)
     bound = NormalDist().inv_cdf(1.0 - alpha / 2.0)
-    again = doubt | ~(converged & (np.abs(z) < bound))
+    again = doubt | ~(converged & (np.abs(steps.z(w, rate)) < bound))
     if again.any():  # a second start for those: the likeliest point of the lattice
-        w2, cov2, conv2 = maximise(steps, lattice[ll.argmax(axis=0)], rate, step,
-                                    iterations, tol, again)
-        w2, cov2 = refit_local(steps, w2, cov2, rate, conv2, step)
+        w2, cov2, conv2 = maximise(steps, lattice[ll.argmax(axis=0)], rate, step, iterations,
+                                   tol, again)
         better = again & (steps.log_lik(w2, rate, again) > steps.log_lik(w, rate, again))
         w, cov, converged = (np.where(better[:, None], w2, w),
                              np.where(better[:, None, None], cov2, cov),
                              np.where(better, conv2, converged))  # fmt: skip
-        z = np.where(better, steps.z(w, rate), z) if better.any() else z
+    w, cov = refit_local(steps, w, cov, rate, converged, step)
+    z = steps.z(w, rate)
     return _result(users, w, weight_sd(cov), rate, z, converged, level, alpha)
 
 
