@@ -48,7 +48,7 @@ from irl.policy_fit import (
 )
 from irl.response import ResponseModel
 from irl.response.design import simplex_lattice
-from irl.stencil_newton import maximise, project, refit_local, weight_sd
+from irl.stencil_newton import maximise_from_two_starts, project, refit_local, weight_sd
 from irl.trajectories import Trajectories
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.gaussian_policy import GaussianActorCritic
@@ -149,19 +149,10 @@ def read_actions(policy: Any, demos: Trajectories, users: Sequence[int], start: 
     if len(rates) > 1:  # the likeliest rate at the start; w moves little against it
         ll = np.stack([steps.log_lik(w, np.full(len(users), r)) for r in rates])
         rate = rates[ll.argmax(axis=0)]
-    lattice = simplex_lattice(k, RESTART_DIVISIONS)
-    ll = np.stack([steps.log_lik(np.broadcast_to(p, w.shape), rate) for p in lattice])
-    doubt = ll.max(axis=0) > steps.log_lik(w, rate)  # the start lies in no likely basin
-    w, cov, converged = maximise(steps, w, rate, step, iterations, tol)
     bound = NormalDist().inv_cdf(1.0 - alpha / 2.0)
-    again = doubt | ~(converged & (np.abs(steps.z(w, rate)) < bound))
-    if again.any():  # a second start for those: the likeliest point of the lattice
-        w2, cov2, conv2 = maximise(steps, lattice[ll.argmax(axis=0)], rate, step, iterations,
-                                   tol, again)
-        better = again & (steps.log_lik(w2, rate, again) > steps.log_lik(w, rate, again))
-        w, cov, converged = (np.where(better[:, None], w2, w),
-                             np.where(better[:, None, None], cov2, cov),
-                             np.where(better, conv2, converged))  # fmt: skip
+    w, cov, converged = maximise_from_two_starts(
+        steps, w, simplex_lattice(k, RESTART_DIVISIONS), rate, step, iterations, tol,
+        unfit=lambda at, ok: ~(ok & (np.abs(steps.z(at, rate)) < bound)))
     w, cov = refit_local(steps, w, cov, rate, converged, step)
     z = steps.z(w, rate)
     return _result(users, w, weight_sd(cov), rate, z, converged, level, alpha)

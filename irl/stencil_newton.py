@@ -12,13 +12,14 @@ is 1 minus their sum.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from itertools import combinations
 from typing import Any
 
 import numpy as np
 
-__all__ = ["LOCAL_ROUNDS", "maximise", "project", "quadratic", "refit_local", "stencil",
-           "weight_sd"]
+__all__ = ["LOCAL_ROUNDS", "maximise", "maximise_from_two_starts", "project", "quadratic",
+           "refit_local", "stencil", "weight_sd"]
 
 LOCAL_ROUNDS = 2
 """Rounds of :func:`refit_local`'s refit of each maximum on a stencil of its own sd."""
@@ -105,6 +106,27 @@ def maximise(steps: Any, w: np.ndarray, rate: np.ndarray, step: float, iteration
     return kept, cov, curved & ~active & (True if only is None else only)
 
 
+def maximise_from_two_starts(steps: Any, start: np.ndarray, lattice: np.ndarray,
+                             rate: np.ndarray, step: float, iterations: int, tol: float,
+                             unfit: Callable[[np.ndarray, np.ndarray], np.ndarray]
+                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`maximise` from ``start``, and a second time from the likeliest of ``lattice``'s
+    points (L, K) for every player whose start is less likely than that point (the start
+    lies in no likely basin: a maximum found from there may be a local one) or whose first
+    maximum is ``unfit(w, converged)``; each keeps the likelier of their two maxima."""
+    ll = np.stack([steps.log_lik(np.broadcast_to(p, start.shape), rate) for p in lattice])
+    doubt = ll.max(axis=0) > steps.log_lik(start, rate)
+    w, cov, converged = maximise(steps, start, rate, step, iterations, tol)
+    again = doubt | unfit(w, converged)
+    if not again.any():
+        return w, cov, converged
+    w2, cov2, conv2 = maximise(steps, lattice[ll.argmax(axis=0)], rate, step, iterations,
+                               tol, again)
+    better = again & (steps.log_lik(w2, rate, again) > steps.log_lik(w, rate, again))
+    return (np.where(better[:, None], w2, w), np.where(better[:, None, None], cov2, cov),
+            np.where(better, conv2, converged))
+
+
 def to_w_map(free: int) -> np.ndarray:
     """(K, K - 1) the map from the free coordinates (the first K - 1 weights) to w."""
     return np.concatenate([np.eye(free), -np.ones((1, free))])
@@ -120,8 +142,9 @@ def weight_sd(cov: np.ndarray) -> np.ndarray:
 def refit_local(steps: Any, w: np.ndarray, cov: np.ndarray, rate: np.ndarray,
                 only: np.ndarray, step: float, rounds: int = LOCAL_ROUNDS
                 ) -> tuple[np.ndarray, np.ndarray]:
-    """``only``'s maxima and covariances (free coordinates) refitted on a stencil of about
-    one sd along the covariance's own axes, ``rounds`` times, each round's Newton step (at
+    """``only``'s maxima and covariances (free coordinates) refitted on a stencil of one sd
+    (the unit stencil in the coordinates the covariance's Cholesky factor whitens, at most
+    two ``step`` wide), ``rounds`` times, each round's Newton step (at
     most one sd) kept where it raised the likelihood. The stencil of step ``step`` measures
     the likelihood's curvature over a few hundredths of w; where a player's w is pinned far
     closer than that (lunar lander: sd 0.001 along a fuel weight), a likelihood that is
@@ -132,14 +155,14 @@ def refit_local(steps: Any, w: np.ndarray, cov: np.ndarray, rate: np.ndarray,
     n, k = w.shape
     free = k - 1
     points, to_w = stencil(free), to_w_map(free)
-    rows = np.flatnonzero(only)
+    rows = np.flatnonzero(only & np.all(np.linalg.eigvalsh(cov) > 0.0, axis=1))
     w, cov = w.copy(), cov.copy()
     kept_f = np.full(n, -np.inf)
     move = np.zeros((n, k))
     for it in range(rounds + 1):
         if not len(rows):
             break
-        axes = to_w @ np.linalg.cholesky(cov[rows])  # (R, K, free): one sd along each axis
+        axes = to_w @ np.linalg.cholesky(cov[rows])  # (R, K, free): a whitened unit, in w
         reach = np.abs(np.einsum("rkf,sf->rsk", axes, points)).max(axis=(1, 2))
         axes *= np.minimum(1.0, 2.0 * step / np.maximum(reach, 1e-12))[:, None, None]
         centre = project(w[rows] + move[rows])

@@ -16,9 +16,18 @@ from irl.action_read import read_actions
 from irl.amortised import AmortisedEstimator
 from irl.ensemble import default_own_models
 from irl.population import DERK_POPULATION, record_population, sample_weights
+from irl.response.design import simplex_lattice
 from irl.response.rationality import RandomActing
 from irl.shipped import DATA, DEFAULT_POLICY
-from irl.stencil_newton import maximise, project, quadratic, refit_local, stencil, weight_sd
+from irl.stencil_newton import (
+    maximise,
+    maximise_from_two_starts,
+    project,
+    quadratic,
+    refit_local,
+    stencil,
+    weight_sd,
+)
 from selfplay.bots import HeuristicBot
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.training import policy_arena_config
@@ -196,6 +205,36 @@ def test_the_interval_is_the_curvature_at_the_maximum_not_over_the_stencil() -> 
     # A player left out is left as it was.
     w2, cov2 = refit_local(steps, w, cov * 0.5, rate, np.array([True, False]), 0.02)
     np.testing.assert_allclose(cov2[1], cov[1] * 0.5)
+
+
+class TwoPeaks:
+    """Two Gaussian bumps in w: a low one at ``low``, the global one at ``high``."""
+
+    def __init__(self, low: np.ndarray, high: np.ndarray) -> None:
+        self.low, self.high = low, high
+
+    def log_lik(self, w, rates, only=None):
+        w = np.asarray(w)
+        bump = lambda c, h: h * np.exp(-((w - c) ** 2).sum(axis=1) / (2 * 0.04**2))  # noqa: E731
+        out = 100.0 * np.log(1e-3 + bump(self.low, 0.5) + bump(self.high, 1.0))
+        return out if only is None else np.where(only, out, 0.0)
+
+
+def test_a_start_in_a_local_basin_is_tried_again_from_the_lattice() -> None:
+    low = np.array([[0.1, 0.1, 0.8], [0.15, 0.7, 0.15]])
+    high = np.array([[0.6, 0.2, 0.2], [0.2, 0.2, 0.6]])
+    steps, rate = TwoPeaks(low, high), np.zeros(2)
+    lattice = simplex_lattice(3, 5)
+    never = lambda w, ok: np.zeros(len(w), bool)  # noqa: E731
+    w, _, converged = maximise(steps, low + 0.01, rate, 0.02, 30, 1e-3)
+    np.testing.assert_allclose(w, low, atol=0.01)  # a local maximum
+    w, cov, converged = maximise_from_two_starts(steps, low + 0.01, lattice, rate, 0.02, 30,
+                                                 1e-3, never)
+    assert converged.all()
+    np.testing.assert_allclose(w, high, atol=0.01)
+    # A start in the global basin, likelier than every lattice point: one start is enough.
+    again = maximise_from_two_starts(steps, high + 0.005, lattice, rate, 0.02, 30, 1e-3, never)
+    np.testing.assert_allclose(again[0], high, atol=0.01)
 
 
 def test_projection_onto_the_simplex() -> None:
