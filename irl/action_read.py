@@ -161,10 +161,10 @@ def read_actions(policy: Any, demos: Trajectories, users: Sequence[int], start: 
 def _groups(demos: Trajectories, users: np.ndarray, max_rows: int) -> list[np.ndarray]:
     """Consecutive groups of ``users`` (indices) of at most ``max_rows`` steps each (one
     player alone may have more)."""
-    row = {int(u): j for j, u in enumerate(users)}
+    order = np.argsort(users)
     theirs = np.isin(demos.users, users)
-    per_user = np.bincount([row[int(u)] for u in demos.users[theirs]],
-                           weights=demos.lengths[theirs], minlength=len(users))
+    row = order[np.searchsorted(users[order], demos.users[theirs])]  # each episode's player
+    per_user = np.bincount(row, weights=demos.lengths[theirs], minlength=len(users))
     groups, start, rows = [], 0, 0.0
     for j, n in enumerate(per_user):
         if rows + n > max_rows and j > start:

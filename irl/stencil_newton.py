@@ -144,8 +144,8 @@ def refit_local(steps: Any, w: np.ndarray, cov: np.ndarray, rate: np.ndarray,
                 ) -> tuple[np.ndarray, np.ndarray]:
     """``only``'s maxima and covariances (free coordinates) refitted on a stencil of one sd
     (the unit stencil in the coordinates the covariance's Cholesky factor whitens, at most
-    two ``step`` wide), ``rounds`` times, each round's Newton step (at
-    most one sd) kept where it raised the likelihood. The stencil of step ``step`` measures
+    two ``step`` wide), ``rounds`` times, each round's Newton step (at most one sd) kept
+    where it raised the likelihood. The stencil of step ``step`` measures
     the likelihood's curvature over a few hundredths of w; where a player's w is pinned far
     closer than that (lunar lander: sd 0.001 along a fuel weight), a likelihood that is
     steeper away from its peak than at it reads as too curved there, and the interval too
