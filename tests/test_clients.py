@@ -8,6 +8,13 @@ import arena
 sb3 = pytest.importorskip("stable_baselines3")
 
 
+@pytest.fixture(autouse=True)
+def _sb3_logs_in_tmp_path(tmp_path, monkeypatch):
+    """SB3's learn() makes a log folder in the system's temporary directory unless told
+    where (``SB3_LOGDIR``): keep it in the test's own."""
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path / "sb3"))
+
+
 def test_sb3_ppo_runs_on_the_single_agent_view():
     """SB3's PPO learns from and acts in the view (an integration check, not a learning
     one: 2,048 steps are far too few to improve on the arena's returns)."""

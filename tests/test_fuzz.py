@@ -59,20 +59,21 @@ def _valid_archive(kind: str) -> bytes:
     from irl.response import ResponseModel
     from selfplay.policy import ContextualActorCritic
 
-    folder = Path(tempfile.mkdtemp())
-    if kind == "demos":
-        def factory(n: int) -> VectorNavigation:
-            return VectorNavigation(n, NavConfig(dims=2, num_goals=2, max_steps=8))
+    with tempfile.TemporaryDirectory() as tmp:  # nothing left behind in the system's /tmp
+        folder = Path(tmp)
+        if kind == "demos":
+            def factory(n: int) -> VectorNavigation:
+                return VectorNavigation(n, NavConfig(dims=2, num_goals=2, max_steps=8))
 
-        env = factory(1)
-        pol = ContextualActorCritic(env.observation_size, 2, env.action_nvec, seed=0)
-        pop = record_population(pol, factory, np.array([[0.3, 0.7]]), episodes=2, seed=0)
-        return save_demos(folder / "d.npz", pop.trajectories).read_bytes()
-    w = np.linspace(0, 1, 5)
-    model = ResponseModel(np.column_stack([w, 1 - w]),
-                          np.random.default_rng(0).normal(size=(5, 4, 2)), ("a", "b"),
-                          "0" * 64, {"env": "X"}, degree=2)
-    return model.save(folder / "r.npz").read_bytes()
+            env = factory(1)
+            pol = ContextualActorCritic(env.observation_size, 2, env.action_nvec, seed=0)
+            pop = record_population(pol, factory, np.array([[0.3, 0.7]]), episodes=2, seed=0)
+            return save_demos(folder / "d.npz", pop.trajectories).read_bytes()
+        w = np.linspace(0, 1, 5)
+        model = ResponseModel(np.column_stack([w, 1 - w]),
+                              np.random.default_rng(0).normal(size=(5, 4, 2)), ("a", "b"),
+                              "0" * 64, {"env": "X"}, degree=2)
+        return model.save(folder / "r.npz").read_bytes()
 
 
 def _load(kind: str, data: bytes, tmp: str) -> None:
