@@ -15,10 +15,10 @@ player passes the action test (:mod:`irl.policy_fit`, one-sided: not unlike the 
 at the estimate their actions are neither less nor more likely than the policy's own would
 be (two-sided: a greedy player's are far more likely, and stays with the returns' reading).
 
-The estimate maximises log L by Newton steps on a quadratic fitted through a small stencil of
-w around the current point, every player at once (each stencil point is one pass of the
-policy over the steps; :mod:`irl.stencil_newton`); the interval is the Gaussian one of the
-curvature at the maximum, refitted on a stencil of its own sd (Bernstein-von Mises: the
+The estimate maximises log L by trust-region Newton steps on a quadratic fitted through a
+small stencil of w around the current point, the stencil shrinking with the region, every
+player at once (each stencil point is one pass of the policy over the steps;
+:mod:`irl.stencil_newton`); the interval is the Gaussian one of the curvature at the maximum, refitted on a stencil of its own sd (Bernstein-von Mises: the
 likelihood of thousands of steps is near-Gaussian in w), clipped to [0, 1]. The likelihood
 is :mod:`irl.action_likelihood`'s: a categorical policy's never-masked components, as in
 the test, or a Gaussian policy's actions, censored at the box's edges where the recording
@@ -103,7 +103,7 @@ class ActionRead:
 
 def read_actions(policy: Any, demos: Trajectories, users: Sequence[int], start: np.ndarray,
                  rates: Sequence[float] = (0.0,), level: float = 0.9, alpha: float = ALPHA,
-                 step: float = STENCIL_STEP, iterations: int = 30, tol: float = 1e-3,
+                 step: float = STENCIL_STEP, iterations: int = 60, tol: float = 1e-3,
                  chunk: int = 32768, max_rows: int = 2_000_000) -> ActionRead:
     """Read every one of ``users`` (their episodes in ``demos``) from their actions: the
     maximum-likelihood w under the policy, from ``start`` (P, K), e.g. the returns'
@@ -111,7 +111,10 @@ def read_actions(policy: Any, demos: Trajectories, users: Sequence[int], start: 
     levels looked at; 0 is the policy itself), with ``level`` intervals and the two-sided
     action test at the estimate (:attr:`ActionRead.fits`); a player who does not fit, or
     whose start is less likely than a coarse lattice's best point, is started again from
-    that point (:data:`RESTART_DIVISIONS`) and keeps the likelier maximum. Players are read
+    that point (:data:`RESTART_DIVISIONS`) and keeps the likelier maximum. Each start takes
+    at most ``iterations`` trust-region steps (:func:`irl.stencil_newton.maximise`): its
+    stencil shrinks with the region, and a narrow peak takes more of them to reach (lunar
+    lander, validation seed 101: 30 read 62% of the players, 60 read 80%). Players are read
     in groups of at most ``max_rows`` steps, which bounds the memory."""
     module = _network(policy)
     users = np.asarray(users, np.int64)

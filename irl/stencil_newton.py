@@ -18,11 +18,20 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["LOCAL_ROUNDS", "maximise", "maximise_from_two_starts", "project", "quadratic",
-           "refit_local", "stencil", "weight_sd"]
+__all__ = ["LOCAL_ROUNDS", "STENCIL_SHRINK", "TRUST_STEPS", "maximise",
+           "maximise_from_two_starts", "project", "quadratic", "refit_local", "stencil",
+           "weight_sd"]
 
 LOCAL_ROUNDS = 2
 """Rounds of :func:`refit_local`'s refit of each maximum on a stencil of its own sd."""
+
+TRUST_STEPS = 5.0
+""":func:`maximise`'s trust region starts (and grows back to) this many stencil steps."""
+
+STENCIL_SHRINK = 16.0
+""":func:`maximise`'s stencil shrinks with its region down to a sixteenth of the step: at
+0.02, 0.00125 in w, a few times below the narrowest peak met (sd 0.001-0.002) and far above
+the float32 noise of a few thousand summed log-probabilities."""
 
 
 def stencil(free: int) -> np.ndarray:
@@ -47,10 +56,12 @@ def quadratic(f: np.ndarray, free: int) -> tuple[np.ndarray, np.ndarray]:
     return grad, hess
 
 
-def inside(w: np.ndarray, margin: float) -> np.ndarray:
-    """``w`` moved towards the simplex's centre until every weight is at least ``margin``."""
+def inside(w: np.ndarray, margin: float | np.ndarray) -> np.ndarray:
+    """``w`` moved towards the simplex's centre until every weight is at least ``margin``
+    (one for all rows, or one per row)."""
     k = w.shape[1]
     low = w.min(axis=1)
+    margin = np.broadcast_to(np.asarray(margin, np.float64), low.shape)
     lam = np.where(low < margin, (margin - low) / np.maximum(1.0 / k - low, 1e-12), 0.0)
     return (1.0 - lam[:, None]) * w + lam[:, None] / k
 
@@ -69,41 +80,59 @@ def maximise(steps: Any, w: np.ndarray, rate: np.ndarray, step: float, iteration
              tol: float, only: np.ndarray | None = None
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every player's (``only``: these players') likeliest w from ``w``, by trust-region
-    Newton steps on the quadratic through the stencil (a step that lowers the likelihood is
-    taken back and the region shrunk): (w, the covariance of the free coordinates from the
-    curvature there, converged)."""
+    Newton steps on the quadratic through the stencil: (w, the covariance of the free
+    coordinates from the curvature there, converged).
+
+    The stencil's spacing follows the region (a fifth of its radius, between ``step`` and
+    ``step`` / :data:`STENCIL_SHRINK`), as in derivative-free trust-region methods: a step
+    that lowers the likelihood is taken back, the region shrunk four times and the quadratic
+    fitted again at the kept point on the smaller stencil; an accepted step doubles the
+    region again, up to its start. Where the likelihood's peak is far narrower than
+    ``step`` (lunar lander: sd 0.001-0.002 in a fuel weight against a stencil of 0.02) the
+    wide quadratic misleads every step, and a region that only shrank, around a fixed
+    stencil, came to rest short of the peak and was taken for converged (6 of 29 such
+    players on validation seed 100). Converged: the last accepted step moved w by less than
+    ``tol``, with the fit curved downwards there; a region that shrank below ``tol`` is not."""
     n, k = w.shape
     free = k - 1
     points = stencil(free)
     to_w = to_w_map(free)
     active = np.ones(n, bool) if only is None else only.copy()
-    radius = np.full(n, 5.0)  # stencil units
+    top = TRUST_STEPS * step
+    radius = np.full(n, top)  # in w
     best = np.full(n, -np.inf)  # the likelihood at the accepted point's stencil centre
     kept = w.copy()
     grad, hess = np.zeros((n, free)), np.zeros((n, free, free))
+    spacing = np.full(n, step)  # the stencil's spacing of the kept point's fit
+    settled = np.zeros(n, bool)
+    refit = np.zeros(n, bool)
     for it in range(iterations + 1):
-        centre = inside(w, 2.0 * step)
-        f = np.stack([steps.log_lik(centre + step * (u @ to_w.T), rate, active)
+        h = np.clip(radius / TRUST_STEPS, step / STENCIL_SHRINK, step)
+        centre = inside(w, 2.0 * h)
+        f = np.stack([steps.log_lik(centre + h[:, None] * (u @ to_w.T), rate, active)
                       for u in points])
-        g, h = quadratic(f, free)
-        better = active & (f[0] >= best - 1e-9)
+        g, hh = quadratic(f, free)
+        better = active & ((f[0] >= best - 1e-9) | refit)  # a refit is at the kept point
         worse = active & ~better
         kept[better], best[better] = w[better], f[0][better]
-        grad[better], hess[better] = g[better], h[better]
-        radius[worse] /= 4.0  # back to the last accepted point, a shorter step
+        grad[better], hess[better], spacing[better] = g[better], hh[better], h[better]
+        radius[worse] /= 4.0
+        grow = better & ~refit & (it > 0)
+        radius[grow] = np.minimum(2.0 * radius[grow], top)
         if it == iterations:
             break
-        move = newton_step(grad, hess, radius) * step
-        new = project(inside(kept, 2.0 * step) + move @ to_w.T)
-        moved = np.abs(new - kept).max(axis=1)
-        active &= (moved >= tol) & (radius * step >= tol)
-        w = np.where(active[:, None], new, kept)
+        move = newton_step(grad, hess, radius / spacing) * spacing[:, None]
+        new = project(inside(kept, 2.0 * spacing) + move @ to_w.T)
+        settled |= better & (np.abs(new - kept).max(axis=1) < tol)
+        active &= ~settled & (radius >= tol)
+        refit = active & worse
+        w = np.where((active & better)[:, None], new, kept)
         if not active.any():
             break
     curved = np.all(np.linalg.eigvalsh(hess) < 0, axis=1)
     cov = np.zeros((n, free, free))
-    cov[curved] = np.linalg.inv(-hess[curved]) * step * step
-    return kept, cov, curved & ~active & (True if only is None else only)
+    cov[curved] = np.linalg.inv(-hess[curved]) * (spacing[curved] ** 2)[:, None, None]
+    return kept, cov, curved & settled
 
 
 def maximise_from_two_starts(steps: Any, start: np.ndarray, lattice: np.ndarray,

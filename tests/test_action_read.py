@@ -198,13 +198,32 @@ def test_the_interval_is_the_curvature_at_the_maximum_not_over_the_stencil() -> 
     w, cov, converged = maximise(steps, start, rate, 0.02, 30, 1e-3)
     assert converged.all()
     coarse = weight_sd(cov)[:, :2]
-    assert np.all(coarse < 0.8 * sd)  # the stencil's curvature: the interval far too narrow
+    assert np.all(coarse < sd)  # the curvature over the stencil: the interval too narrow
     w, cov = refit_local(steps, w, cov, rate, converged, 0.02)
     np.testing.assert_allclose(w, peak, atol=2e-4)
     np.testing.assert_allclose(weight_sd(cov)[:, :2], sd, rtol=0.05)
     # A player left out is left as it was.
     w2, cov2 = refit_local(steps, w, cov * 0.5, rate, np.array([True, False]), 0.02)
     np.testing.assert_allclose(cov2[1], cov[1] * 0.5)
+
+
+def test_a_peak_far_narrower_than_the_stencil_is_reached_and_its_curvature_read() -> None:
+    """A quadratic through points 0.02 apart misleads every step towards a peak of sd
+    0.001 with steep quartic walls (lunar lander's fuel weights); the stencil shrinks with
+    the trust region, so every player ends within half a sd of the peak, with the curvature
+    read nearer the peak than over the wide stencil (there: 1.2 sd off, sd 0.53 of the
+    truth)."""
+    peak = np.array([[0.3, 0.3, 0.4], [0.6, 0.1, 0.3], [0.2, 0.5, 0.3]])
+    sd = 0.001
+    steps = PeakedSteps(peak, 1.0 / sd**2, 1e10)
+    start = peak + np.array([[0.03, -0.01, -0.02], [-0.04, 0.03, 0.01], [0.02, 0.02, -0.04]])
+    rate = np.zeros(3)
+    w, cov, converged = maximise(steps, start, rate, 0.02, 30, 1e-3)
+    assert converged.all()
+    np.testing.assert_allclose(w, peak, atol=0.5 * sd)
+    assert np.all(weight_sd(cov)[:, :2] > 0.75 * sd)
+    # Too few steps to get there: not converged.
+    assert not maximise(steps, start, rate, 0.02, 3, 1e-3)[2].any()
 
 
 class TwoPeaks:
