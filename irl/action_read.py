@@ -18,9 +18,10 @@ be (two-sided: a greedy player's are far more likely, and stays with the returns
 The estimate maximises log L by trust-region Newton steps on a quadratic fitted through a
 small stencil of w around the current point, the stencil shrinking with the region, every
 player at once (each stencil point is one pass of the policy over the steps;
-:mod:`irl.stencil_newton`); the interval is the Gaussian one of the curvature at the maximum, refitted on a stencil of its own sd (Bernstein-von Mises: the
-likelihood of thousands of steps is near-Gaussian in w), clipped to [0, 1]. The likelihood
-is :mod:`irl.action_likelihood`'s: a categorical policy's never-masked components, as in
+:mod:`irl.stencil_newton`); the interval is the Gaussian one of the curvature at the maximum,
+refitted on a stencil of its own sd (Bernstein-von Mises: the likelihood of thousands of
+steps is near-Gaussian in w), clipped to [0, 1]. The likelihood is
+:mod:`irl.action_likelihood`'s: a categorical policy's never-masked components, as in
 the test, or a Gaussian policy's actions, censored at the box's edges where the recording
 was clipped.
 """
