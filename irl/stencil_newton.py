@@ -30,8 +30,8 @@ TRUST_STEPS = 5.0
 
 STENCIL_SHRINK = 16.0
 """:func:`maximise`'s stencil shrinks with its region down to a sixteenth of the step: at
-0.02, 0.00125 in w, a few times below the narrowest peak met (sd 0.001-0.002) and far above
-the float32 noise of a few thousand summed log-probabilities."""
+0.02, 0.00125 in w, near the narrowest peak met (sd 0.001-0.002) and far above the float32
+noise of a player's summed log-probabilities (22,500 steps on lunar lander)."""
 
 
 def stencil(free: int) -> np.ndarray:
@@ -90,9 +90,10 @@ def maximise(steps: Any, w: np.ndarray, rate: np.ndarray, step: float, iteration
     region again, up to its start. Where the likelihood's peak is far narrower than
     ``step`` (lunar lander: sd 0.001-0.002 in a fuel weight against a stencil of 0.02) the
     wide quadratic misleads every step, and a region that only shrank, around a fixed
-    stencil, came to rest short of the peak and was taken for converged (6 of 29 such
-    players on validation seed 100). Converged: the last accepted step moved w by less than
-    ``tol``, with the fit curved downwards there; a region that shrank below ``tol`` is not."""
+    stencil, came to rest short of the peak and was taken for converged (on validation
+    seeds 100 and 101, players left on a point of the restart lattice). Converged: the
+    last accepted step moved w by less than ``tol``, with the fit curved downwards there; a
+    region that shrank below ``tol`` is not."""
     n, k = w.shape
     free = k - 1
     points = stencil(free)
