@@ -91,9 +91,22 @@ def box_scale(space: spaces.Box, scale: bool) -> tuple[np.ndarray, np.ndarray]:
     return mid, half
 
 
+MAX_OBSERVATION_FEATURES = 4096
+"""The longest flat observation the adapters take. The policies are MLPs over the flat
+vector, and a rollout keeps every step's: an image (``minecart-rgb-v0``: 480 x 640 x 3, 921,600
+features) would ask for a buffer of 100+ GB before the first update."""
+
+
 def observation_transform(space: spaces.Space, scale: bool) -> tuple[Any, int]:
     """A function obs -> flat float32 vector, and its length (shared by the adapters and
-    recorders of MO-Gymnasium and MOMAland envs, so recorded features are the adapter's)."""
+    recorders of MO-Gymnasium and MOMAland envs, so recorded features are the adapter's).
+    Raises ValueError for a space of more than :data:`MAX_OBSERVATION_FEATURES` features."""
+    if isinstance(space, spaces.Box | spaces.Discrete | spaces.MultiDiscrete | spaces.Tuple
+                  | spaces.Dict) and spaces.flatdim(space) > MAX_OBSERVATION_FEATURES:
+        raise ValueError(f"observation space {space}: {spaces.flatdim(space):,} features once "
+                         f"flattened, more than the {MAX_OBSERVATION_FEATURES:,} an MLP policy "
+                         "here takes (an image needs features of its own: wrap the env in a "
+                         "gymnasium.ObservationWrapper that returns a short 1-D Box)")
     if isinstance(space, spaces.Box):
         mid, half = box_scale(space, scale)
         return (lambda o: ((np.asarray(o, np.float64).reshape(-1) - mid) / half)

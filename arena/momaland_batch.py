@@ -56,7 +56,13 @@ def momaland_module(env_id: str) -> Any:
     if env_id not in registry:
         raise ValueError(f"unknown MOMAland env {env_id!r}: expected one of "
                          f"{sorted(registry)}")
-    return registry[env_id]
+    module = registry[env_id]
+    if not hasattr(module, "parallel_env"):  # connect4, breakthrough, ingenious
+        raise ValueError(f"MOMAland env {env_id!r} is turn-based (it has only an AEC env, "
+                         "no parallel_env); the batch steps every agent at once, so it takes "
+                         "MOMAland's parallel envs: "
+                         f"{sorted(n for n, m in registry.items() if hasattr(m, 'parallel_env'))}")
+    return module
 
 
 class MOMAlandBatch(EnvCopies):

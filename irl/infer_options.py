@@ -21,6 +21,7 @@ from irl.amortised import AmortisedConfig
 from irl.ensemble import WIDEN, members_for
 from irl.gradient import PRESETS, IRLConfig
 from irl.response import DesignConfig
+from irl.response.design import MAX_DESIGN_POINTS, design_size, finest_grid
 from irl.shipped import DEFAULT_POLICY
 from selfplay.bots import BOTS
 from selfplay.checkpoint import ContextualPolicy
@@ -33,10 +34,17 @@ INFER_OUTPUTS = ("recovered_weights.csv", "recovered_weights.json", "intervals.p
 
 
 def check_design(design: DesignConfig, k: int, option: str = "--design") -> None:
-    """Raise ValueError unless ``design`` can be fitted for K = ``k`` sub-rewards: its
-    polynomial of total degree ``degree`` has at most as many terms as there are design
-    points (checked before anything is simulated)."""
-    points = math.comb(design.grid - 1 + k - 1, k - 1)  # the simplex lattice's size
+    """Raise ValueError unless ``design`` can be simulated and fitted for K = ``k``
+    sub-rewards: at most :data:`irl.response.design.MAX_DESIGN_POINTS` points, and no more
+    terms in its polynomial of total degree ``degree`` than points (checked before anything
+    is simulated)."""
+    points = design_size(k, design.grid)
+    if points > MAX_DESIGN_POINTS:
+        fit = finest_grid(k)
+        raise ValueError(f"{option}: grid {design.grid} gives {points:,} design points for K = "
+                         f"{k} sub-rewards ({points * design.episodes:,} episodes); expected at "
+                         f"most {MAX_DESIGN_POINTS:,} points: grid <= {fit} "
+                         f"({design_size(k, fit):,} points)")
     terms = math.comb(design.degree + k - 1, k - 1)  # monomials of degree <= d in K-1 vars
     if terms > points:
         least = next(g for g in range(design.grid, design.grid + 10 * terms)

@@ -128,7 +128,11 @@ def mo_main(argv: list[str]) -> int:
     try:
         probe = mo_training.make_env(config, 1)  # an unknown id fails here, before training
     except Exception as exc:  # gymnasium raises several types for a bad id or kwargs
-        p.error(f"--env {args.env}: {exc}")
+        # Our own refusals say what was wrong; anything else is the env's failure, named
+        # with its type (a bare KeyError prints as "'edges'").
+        said = str(exc) if isinstance(exc, ValueError | ImportError) else (
+            f"building the env raised {type(exc).__name__}: {exc}")
+        p.error(f"--env {args.env}: {said}")
     try:
         mo_training.check_training(config, probe)  # --ppo and the network, before the folder
     except ValueError as exc:

@@ -178,6 +178,20 @@ def test_an_unknown_env_id_is_refused_before_training(tmp_path, capsys):
     assert "expected derk, mo-gymnasium:ENV_ID or momaland:NAME" in capsys.readouterr().err
 
 
+def test_an_image_observation_is_refused_before_any_buffer_is_sized(tmp_path, capsys):
+    """minecart-rgb-v0's frames (480 x 480 x 3) once asked the trainer for a 133 GB rollout
+    buffer; now the env is refused by name, with the count, before a folder is made."""
+    from selfplay.train import main as train_main
+
+    with pytest.raises(ValueError, match="691,200 features"):
+        MOGymnasiumBatch("minecart-rgb-v0", num_envs=1)
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as stop:
+        train_main(["--env", "mo-gymnasium:minecart-rgb-v0", "--out", str(out)])
+    assert stop.value.code == 2 and "ObservationWrapper" in capsys.readouterr().err
+    assert not out.exists()
+
+
 def test_bad_ppo_settings_are_refused_before_any_folder_is_made(tmp_path, capsys):
     from selfplay.train import main as train_main
 

@@ -41,11 +41,15 @@ def test_a_slot_plays_what_its_own_seed_gives_and_episodes_restart():
     assert starts == 2 * 2 * 2
 
 
-def test_agents_with_other_spaces_and_unknown_names_are_refused():
+def test_agents_with_other_spaces_turns_images_and_unknown_names_are_refused():
     with pytest.raises(ValueError, match="other spaces"):
         MOMAlandBatch("mogem_mining_v0", 1)
     with pytest.raises(ValueError, match="unknown MOMAland env 'nope'"):
         MOMAlandBatch("nope", 1)
+    with pytest.raises(ValueError, match="turn-based.*'catch_v0'"):  # an AEC env alone
+        MOMAlandBatch("moconnect4_v0", 1)
+    with pytest.raises(ValueError, match="164,520 features"):  # pistonball's frames
+        MOMAlandBatch("mopistonball_v0", 1)
     with pytest.raises(ValueError, match="integers of shape"):
         env = MOMAlandBatch("moitem_gathering_v0", 1)
         env.reset(seed=0)

@@ -190,9 +190,27 @@ def test_response_cli_checks_its_output_and_design_first(inputs, tmp_path, capsy
     _refused(capsys, lambda: response_main([*base, "--out", str(tmp_path)]), "is a folder")
     _refused(capsys, lambda: response_main([*base, "--out", str(tmp_path / "r.npz"), "--grid",
                                             "3"]), "degree 3 needs at least 4")
+    _refused(capsys, lambda: response_main([*base, "--out", str(tmp_path / "r.npz"), "--grid",
+                                            "2500"]), "expected at most 2,000 points: grid <= 2000")
     _refused(capsys, lambda: response_main([*base, "--out", str(tmp_path / "r.npz"),
                                             "--learner-unit", "9"]), "--learner-unit 9")
     assert not (tmp_path / "r.npz").exists()
+
+
+def test_a_design_too_large_for_its_k_is_refused_with_the_grid_that_fits():
+    """The lattice grows as grid^(K-1): the default 41 per axis is 12,341 points for K = 4
+    and 1.2 million for K = 6 (fruit-tree), which would simulate for days."""
+    from irl.infer_options import check_design
+    from irl.response import DesignConfig
+    from irl.response.design import design_size, finest_grid
+
+    check_design(DesignConfig(grid=21), 4)  # 1,771 points
+    with pytest.raises(ValueError, match=r"1,221,759 design points for K = 6.*grid <= 9 "
+                                         r"\(1,287 points\)"):
+        check_design(DesignConfig(), 6)
+    for k in (2, 3, 4, 6):
+        grid = finest_grid(k)
+        assert design_size(k, grid) <= 2000 < design_size(k, grid + 1)
 
 
 def test_diagnose_and_demo_check_first_and_replace_whole(inputs, tmp_path, capsys):

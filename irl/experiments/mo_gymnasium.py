@@ -37,11 +37,13 @@ from irl.amortised import AmortisedEstimator
 from irl.compat import check_match, env_factory_from_config, policy_env_config
 from irl.diagnose import diagnose_returns
 from irl.gradient import IRLConfig, solve_population
+from irl.infer_options import check_design
 from irl.metrics import mean_scores
 from irl.policy_fit import with_action_test
 from irl.population import SubPopulation, simulate_population
 from irl.response import DesignConfig, ResponseModel
 from irl.response.cache import cached_response
+from irl.response.design import finest_grid
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.gaussian_policy import GaussianActorCritic
 from selfplay.policy import ContextualActorCritic
@@ -117,7 +119,8 @@ class MOExperiment:
     gradient_iterations: int = IRLConfig.derk().iterations
     """Gradient IRL's iterations I (Table 2: 40)."""
     grid: int | None = None
-    """Response-model design points per axis (default 101 for K = 2, 21 for K > 2: a
+    """Response-model design points per axis (default 101 for K = 2, 21 for K > 2 up to
+    the grid of at most 2,000 points: 9 for K = 6, fruit-tree's; a
     near-deterministic policy's returns change in steps, and a coarser design smears the
     steps, which left the 90% intervals covering 0.68 of the validation population on
     deep-sea-treasure at 21 points, 0.83 at 101)."""
@@ -151,7 +154,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     k = len(policy.subreward_names or ())
-    grid = args.grid or (101 if k == 2 else 21)
+    grid = args.grid or (101 if k == 2 else min(21, finest_grid(k)))
+    try:
+        check_design(DesignConfig(grid=grid, episodes=args.response_episodes), k, "--grid")
+    except ValueError as exc:
+        p.error(str(exc))
     progress = not args.no_progress
     t0 = time.perf_counter()
     model = cached_response(policy, factory, out / "response.npz",

@@ -45,6 +45,7 @@ from irl.compat import check_match, env_factory_from_config, policy_env_config
 from irl.diagnose import diagnose_returns
 from irl.experiments.tables import mean_sd_cells, save_rows, save_table
 from irl.gradient import IRLConfig
+from irl.infer_options import check_design
 from irl.match_gradient import solve_matches
 from irl.match_model import MatchConfig, infer_matches
 from irl.matches import deal, play_matches
@@ -163,6 +164,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     units = factory(1).agents_per_slot
     if args.players % units:
         p.error(f"--players {args.players}: expected a multiple of the env's {units} agents")
+    try:
+        check_design(DesignConfig(grid=args.grid, episodes=args.response_episodes),
+                     len(policy.subreward_names or ()), "--grid")
+    except ValueError as exc:
+        p.error(str(exc))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     gradient = IRLConfig.derk(iterations=args.gradient_iterations)

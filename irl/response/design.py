@@ -4,12 +4,14 @@ on it)."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from itertools import combinations_with_replacement
 
 import numpy as np
 
-__all__ = ["QUICK_DESIGN", "DesignConfig", "design_points", "poly_features", "simplex_lattice"]
+__all__ = ["MAX_DESIGN_POINTS", "QUICK_DESIGN", "DesignConfig", "design_points", "design_size",
+           "finest_grid", "poly_features", "simplex_lattice"]
 
 
 @dataclass(frozen=True)
@@ -69,6 +71,26 @@ def simplex_lattice(k: int, divisions: int) -> np.ndarray:
 def design_points(k: int, grid: int) -> np.ndarray:
     """The design of :class:`DesignConfig`: ``grid`` points for K = 2, the lattice beyond."""
     return simplex_lattice(k, grid - 1)
+
+
+MAX_DESIGN_POINTS = 2000
+"""The most design points the checks accept (:func:`irl.infer_options.check_design`). The
+lattice grows as grid^(K-1): 41 per axis is 41 points for K = 2 but 12,341 for K = 4 and
+1.2 million for K = 6 (fruit-tree), days of simulation for a model a degree-3 polynomial
+fits from a few dozen points."""
+
+
+def design_size(k: int, grid: int) -> int:
+    """The number of points of :func:`design_points` (k, grid), without building them."""
+    return math.comb(grid - 1 + k - 1, k - 1)
+
+
+def finest_grid(k: int, max_points: int = MAX_DESIGN_POINTS) -> int:
+    """The largest grid whose design for K = ``k`` has at most ``max_points`` points."""
+    grid = 2
+    while design_size(k, grid + 1) <= max_points:
+        grid += 1
+    return grid
 
 
 def poly_features(w: np.ndarray, degree: int) -> np.ndarray:
