@@ -65,6 +65,7 @@ from irl.plots import plot_convergence, plot_intervals, write_results
 from irl.policy_fit import OTHER_WORLD, UNKNOWN_WORLD, overridden
 from irl.report import REPORT, report_from_results
 from irl.response import DesignConfig, ResponseModel, load_response, simulate_points
+from irl.response.design import design_size
 from irl.shipped import response_files
 from irl.trajectories import Trajectories
 from selfplay.bots import BOTS
@@ -215,6 +216,15 @@ def response_for(opts: InferOptions, policy: ContextualPolicy, demos: Trajectori
                  bot: Any, out: Path) -> list[ResponseModel]:
     """The response models given, those shipped beside the policy, or fresh ones saved to
     ``out`` (the staging folder of OUT; each checked against the policy and the demos' env)."""
+    if not opts.response and (opts.design_given() or not response_files(opts.policy)):
+        # Minutes of simulation before the first result: say so, and how to skip it next time.
+        d = opts.design_config()
+        n = design_size(len(demos.subreward_names), d.grid)
+        print(f"no response model given or shipped beside {opts.policy}: simulating one "
+              f"({n:,} design points x {d.episodes} episodes = {n * d.episodes:,} episodes"
+              f"{', then the greedy one' if opts.greedy_level else ''}; --design grid=G "
+              f"episodes=E for a smaller one), saved as {Path(opts.out) / 'response_model.npz'} "
+              "to pass as --response next time", flush=True)
     simulate = None
     if opts.ray:
         from irl.distributed import RaySimulator

@@ -216,8 +216,11 @@ def test_response_and_infer_cli_amortised(tmp_path: Path, capsys) -> None:
         env.observation_size, 2, env.action_nvec, seed=3), meta)  # fmt: skip
     assert infer_main([*args[:1], str(other), *args[2:], "--response", str(resp)]) == 2
     assert "policy sha256" in capsys.readouterr().err
+    capsys.readouterr()
     assert infer_main([*args, "--response-episodes", "4", "--response-grid", "4",
                        "--greedy-level"]) == 0  # fmt: skip
+    said = capsys.readouterr().out  # the simulation ahead is announced, with its size
+    assert "simulating one (4 design points x 4 episodes = 16 episodes, then the greedy" in said
     assert load_response(out / "response_model.npz", pol).episodes == 4
     assert load_response(out / "response_model_greedy.npz", pol).info["deterministic"]
     rows = json.loads((out / "recovered_weights.json").read_text())["users"]
@@ -250,7 +253,9 @@ def test_response_and_infer_cli_amortised(tmp_path: Path, capsys) -> None:
     beside = tmp_path / "pol.response.npz"
     beside.write_bytes(resp.read_bytes())
     assert not (out / "response_model.npz").exists()  # the last run replaced the whole set
+    capsys.readouterr()
     assert infer_main(args) == 0
+    assert "simulating" not in capsys.readouterr().out
     summary = json.loads((out / "recovered_weights.json").read_text())["summary"]
     assert summary["response"] == [str(beside)] and not (out / "response_model.npz").exists()
 
