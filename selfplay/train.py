@@ -132,6 +132,9 @@ def mo_main(argv: list[str]) -> int:
         # with its type (a bare KeyError prints as "'edges'").
         said = str(exc) if isinstance(exc, ValueError | ImportError) else (
             f"building the env raised {type(exc).__name__}: {exc}")
+        if isinstance(exc, ModuleNotFoundError) and exc.name:  # highway-env, super mario
+            said += (f" (this env needs a package its library does not install: pip install "
+                     f"{exc.name.split('.')[0].replace('_', '-')}, or the name its docs give)")
         p.error(f"--env {args.env}: {said}")
     try:
         mo_training.check_training(config, probe)  # --ppo and the network, before the folder

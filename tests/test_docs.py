@@ -43,6 +43,7 @@ def test_the_pages_have_python_blocks() -> None:
 def test_block_runs_as_written(where: str, code: str, tmp_path: Path,
                                monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path / "sb3"))  # SB3 logs to /tmp by default
     threads = torch.get_num_threads()
     try:
         exec(compile(code, where, "exec"), {"__name__": "__main__"})

@@ -176,6 +176,12 @@ def test_an_unknown_env_id_is_refused_before_training(tmp_path, capsys):
     with pytest.raises(SystemExit):
         train_main(["--env", "atari", "--out", str(tmp_path)])
     assert "expected derk, mo-gymnasium:ENV_ID or momaland:NAME" in capsys.readouterr().err
+    try:  # an env whose own package is not installed: named, with what to install
+        import highway_env  # noqa: F401
+    except ImportError:
+        with pytest.raises(SystemExit):
+            train_main(["--env", "mo-gymnasium:mo-highway-v0", "--out", str(tmp_path)])
+        assert "pip install highway-env" in capsys.readouterr().err
 
 
 def test_an_image_observation_is_refused_before_any_buffer_is_sized(tmp_path, capsys):
