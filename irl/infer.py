@@ -131,13 +131,14 @@ def validate(opts: InferOptions, policy: ContextualPolicy, demos: Trajectories,
         except ValueError as err:
             raise ValueError(f"--match-model: {opts.demos}: {err}") from None
         if opts.design_given():
-            check_design(opts.design_config(), len(demos.subreward_names), "--design")
+            k = len(demos.subreward_names)
+            check_design(opts.design_config(k), k, "--design")
     elif amortised and opts.coplayers == "library":
         coplayer_library(policy, demos.metadata["env_config"], opts.policy)  # files there?
     elif amortised and not opts.response and (opts.design_given()
                                               or not response_files(opts.policy)):
         k = len(demos.subreward_names)
-        check_design(opts.design_config(), k,
+        check_design(opts.design_config(k), k,
                      "--design (the response model simulated here)")
         check_coplayers(demos, world_of(teams, opts.learner_unit, bot), opts.ignore_coplayers,
                         where="the response model simulated here")
@@ -218,8 +219,9 @@ def response_for(opts: InferOptions, policy: ContextualPolicy, demos: Trajectori
     ``out`` (the staging folder of OUT; each checked against the policy and the demos' env)."""
     if not opts.response and (opts.design_given() or not response_files(opts.policy)):
         # Minutes of simulation before the first result: say so, and how to skip it next time.
-        d = opts.design_config()
-        n = design_size(len(demos.subreward_names), d.grid)
+        k = len(demos.subreward_names)
+        d = opts.design_config(k)
+        n = design_size(k, d.grid)
         print(f"no response model given or shipped beside {opts.policy}: simulating one "
               f"({n:,} design points x {d.episodes} episodes = {n * d.episodes:,} episodes"
               f"{', then the greedy one' if opts.greedy_level else ''}; --design grid=G "
@@ -232,7 +234,8 @@ def response_for(opts: InferOptions, policy: ContextualPolicy, demos: Trajectori
         simulate = RaySimulator(simulate_points, opts.ray, opts.ray_shards)
     beside = None if opts.design_given() else opts.policy  # a design of one's own: simulate
     return response_models(policy, demos.metadata["env_config"], opts.response or None,
-                           policy_path=beside, design=opts.design_config(),
+                           policy_path=beside,
+                           design=opts.design_config(len(demos.subreward_names)),
                            greedy_level=opts.greedy_level, bot=bot,
                            progress=not opts.no_progress, simulate=simulate,
                            save_dir=out)  # fmt: skip

@@ -63,7 +63,8 @@ def run_matches(opts: InferOptions, policy: ContextualPolicy, demos: Trajectorie
     config = MatchConfig(seed=opts.seed, amortised=amortised, policy_spread=spread,
                          spread_players=None if spread is None else listed)
     if opts.design_given():
-        config = replace(config, mean_field=opts.design_config(), design=opts.design_config())
+        design = opts.design_config(len(demos.subreward_names))
+        config = replace(config, mean_field=design, design=design)
     result = infer_matches(demos, policy, env_factory_from_config(demos.metadata["env_config"]),
                            config, progress=not opts.no_progress)  # fmt: skip
     post = result.posterior

@@ -26,7 +26,7 @@ from irl.shipped import DEFAULT_POLICY
 from selfplay.bots import BOTS
 from selfplay.checkpoint import ContextualPolicy
 
-__all__ = ["INFER_OUTPUTS", "InferOptions", "check_design", "check_unit"]
+__all__ = ["INFER_OUTPUTS", "InferOptions", "check_design", "check_unit", "lattice_grid"]
 
 INFER_OUTPUTS = ("recovered_weights.csv", "recovered_weights.json", "intervals.png",
                  "convergence_user_*.png", "response_model*.npz", "report.html")
@@ -52,6 +52,13 @@ def check_design(design: DesignConfig, k: int, option: str = "--design") -> None
         raise ValueError(f"{option}: grid {design.grid} gives {points} design points for "
                          f"K = {k} sub-rewards, but degree {design.degree} needs at least "
                          f"{terms}; expected grid >= {least} or a lower degree")
+
+
+def lattice_grid(k: int) -> int:
+    """The default grid of a simulated response model for K > 2 sub-rewards: 21 per axis
+    (231 points for K = 3, as the MO experiments validated), or the finest within
+    :data:`irl.response.design.MAX_DESIGN_POINTS` (K >= 5: 9 per axis for K = 6)."""
+    return min(21, finest_grid(k))
 
 
 def check_unit(unit: int, units: tuple[str, ...], option: str = "--learner-unit") -> None:
@@ -124,8 +131,10 @@ class InferOptions:
     level=X."""
     design: tuple[str, ...] = field(default=(), metadata=option(nargs="*", metavar="KEY=VALUE"))
     """DesignConfig fields of a response model simulated here, e.g. --design episodes=256
-    grid=21 (default: DesignConfig's 512 episodes x 41 points; seed and learner unit are
-    --seed's and --learner-unit's)."""
+    grid=21 (default: DesignConfig's 256 episodes x 41 points for K = 2 sub-rewards; for
+    K > 2 the simplex lattice of 21 per axis, 231 points for K = 3, or the finest of at most
+    2,000 points, the MO experiments' design; seed and learner unit are --seed's and
+    --learner-unit's)."""
     response_episodes: int | None = None
     """Amortised: episodes per design point of a response model simulated here; shorthand
     for --design episodes=N."""
@@ -260,10 +269,15 @@ class InferOptions:
         changes |= parse_overrides(AmortisedConfig, self.amortised, option="--amortised")
         return _built(AmortisedConfig, changes, "--amortised")
 
-    def design_config(self) -> DesignConfig:
+    def design_config(self, k: int = 2) -> DesignConfig:
+        """The design of a response model simulated here for K = ``k`` sub-rewards: where
+        no grid is given, 41 points for K = 2 and :func:`lattice_grid` beyond."""
         changes: dict[str, Any] = {"seed": self.seed, "learner_unit": self.learner_unit}
-        changes |= {k: v for k, v in (("episodes", self.response_episodes),
-                                      ("grid", self.response_grid)) if v is not None}
+        if k > 2:
+            changes["grid"] = lattice_grid(k)
+        changes |= {name: value for name, value in (("episodes", self.response_episodes),
+                                                    ("grid", self.response_grid))
+                    if value is not None}
         changes |= parse_overrides(DesignConfig, self.design, option="--design")
         return _built(DesignConfig, changes, "--design")
 

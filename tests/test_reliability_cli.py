@@ -213,6 +213,24 @@ def test_a_design_too_large_for_its_k_is_refused_with_the_grid_that_fits():
         assert design_size(k, grid) <= 2000 < design_size(k, grid + 1)
 
 
+
+def test_a_simulated_design_takes_the_lattice_for_its_k_unless_a_grid_is_given():
+    """irl.infer's model of its own: 41 points for K = 2, 21 per axis for K = 3 (231 points,
+    not the 861 of 41 per axis: four-room-v0's first run simulated for 10 minutes), and
+    within the size limit beyond; a grid given wins."""
+    from irl.infer import parse_options
+    from irl.infer_options import check_design
+
+    opts = parse_options(["--demos", "d.npz", "--out", "o"])
+    assert [opts.design_config(k).grid for k in (2, 3, 4, 6)] == [41, 21, 21, 9]
+    for k in (2, 3, 4, 6):
+        check_design(opts.design_config(k), k)
+    given = parse_options(["--demos", "d.npz", "--out", "o", "--response-grid", "5"])
+    assert given.design_config(3).grid == 5
+    given = parse_options(["--demos", "d.npz", "--out", "o", "--design", "grid=7"])
+    assert given.design_config(6).grid == 7
+
+
 def test_diagnose_and_demo_check_first_and_replace_whole(inputs, tmp_path, capsys):
     from irl.demo import main as demo_main
     from irl.diagnose import main as diagnose_main

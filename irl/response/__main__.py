@@ -21,7 +21,7 @@ from typing import Any
 from arena.cli import add_dataclass_arguments, from_namespace, option, prog_name
 from arena.outputs import check_output_file
 from irl.compat import check_match, env_factory_from_config
-from irl.infer_options import check_design, check_unit
+from irl.infer_options import check_design, check_unit, lattice_grid
 from irl.lineup import unit_layout
 from irl.response.design import DesignConfig
 from irl.response.simulate import build_response, default_env_config, simulate_points
@@ -62,6 +62,9 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     add_dataclass_arguments(p, ResponseOptions)
     add_dataclass_arguments(p.add_argument_group("the design (DesignConfig)"), DesignConfig)
+    # No --grid: 41 points for K = 2, the lattice of irl.infer_options.lattice_grid beyond
+    # (41 per axis would be 861 points for K = 3 and 1.2 million for K = 6).
+    p.set_defaults(grid=None)
     return p
 
 
@@ -81,7 +84,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         opts = from_namespace(ResponseOptions, args)
-        config = from_namespace(DesignConfig, args)
+        from_namespace(DesignConfig, args, grid=args.grid or DesignConfig.grid)  # checked now
     except ValueError as exc:
         p.error(str(exc))
     torch.set_num_threads(1)  # small batches: one thread is faster on a shared CPU
@@ -90,6 +93,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         env_cfg = json.loads(opts.env_config) if opts.env_config else default_env_config(policy)
         factory = env_factory_from_config(env_cfg)
         check_match(policy, factory)
+        k = len(factory(1).subreward_names)
+        config = from_namespace(DesignConfig, args, grid=args.grid or (
+            DesignConfig.grid if k == 2 else lattice_grid(k)))
         validate(opts, config, factory)
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)

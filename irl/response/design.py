@@ -23,7 +23,8 @@ class DesignConfig:
     """Episodes simulated at every design point."""
     grid: int = 41
     """Design points per axis: ``grid`` evenly spaced w_0 for K = 2, the simplex lattice
-    with ``grid - 1`` divisions for K > 2."""
+    with ``grid - 1`` divisions for K > 2 (where no grid is given, the command lines take
+    21 for K = 3 and 4 and fewer beyond: :func:`irl.infer_options.lattice_grid`)."""
     degree: int = 3
     """Total degree of the polynomial regression of m(w) and S(w) on the design."""
     seed: int = 0
