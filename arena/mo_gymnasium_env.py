@@ -93,8 +93,8 @@ def box_scale(space: spaces.Box, scale: bool) -> tuple[np.ndarray, np.ndarray]:
 
 MAX_OBSERVATION_FEATURES = 4096
 """The longest flat observation the adapters take. The policies are MLPs over the flat
-vector, and a rollout keeps every step's: an image (``minecart-rgb-v0``: 480 x 640 x 3, 921,600
-features) would ask for a buffer of 100+ GB before the first update."""
+vector, and a rollout keeps every step's: an image (``minecart-rgb-v0``: 480 x 480 x 3, 691,200
+features) would ask for a buffer of 133 GB before the first update."""
 
 
 def observation_transform(space: spaces.Space, scale: bool) -> tuple[Any, int]:

@@ -57,7 +57,7 @@ def momaland_module(env_id: str) -> Any:
         raise ValueError(f"unknown MOMAland env {env_id!r}: expected one of "
                          f"{sorted(registry)}")
     module = registry[env_id]
-    if not hasattr(module, "parallel_env"):  # connect4, breakthrough, ingenious
+    if not hasattr(module, "parallel_env"):  # connect4, breakthrough, ingenious, same_game
         raise ValueError(f"MOMAland env {env_id!r} is turn-based (it has only an AEC env, "
                          "no parallel_env); the batch steps every agent at once, so it takes "
                          "MOMAland's parallel envs: "

@@ -84,7 +84,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         opts = from_namespace(ResponseOptions, args)
-        from_namespace(DesignConfig, args, grid=args.grid or DesignConfig.grid)  # checked now
+        given = args.grid
+        from_namespace(DesignConfig, args, grid=DesignConfig.grid if given is None else given)
     except ValueError as exc:
         p.error(str(exc))
     torch.set_num_threads(1)  # small batches: one thread is faster on a shared CPU
@@ -94,8 +95,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         factory = env_factory_from_config(env_cfg)
         check_match(policy, factory)
         k = len(factory(1).subreward_names)
-        config = from_namespace(DesignConfig, args, grid=args.grid or (
-            DesignConfig.grid if k == 2 else lattice_grid(k)))
+        default = DesignConfig.grid if k == 2 else lattice_grid(k)
+        config = from_namespace(DesignConfig, args, grid=default if given is None else given)
         validate(opts, config, factory)
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
