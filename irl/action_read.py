@@ -49,21 +49,27 @@ from irl.policy_fit import (
 )
 from irl.response import ResponseModel
 from irl.response.design import simplex_lattice
-from irl.stencil_newton import maximise_from_two_starts, project, refit_local, weight_sd
+from irl.stencil_newton import maximise_from_starts, project, refit_local, weight_sd
 from irl.trajectories import Trajectories
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.gaussian_policy import GaussianActorCritic
 
-__all__ = ["RESTART_DIVISIONS", "STENCIL_STEP", "ActionRead", "read_actions", "read_ensemble",
-           "readable", "with_action_read"]
+__all__ = ["RESTARTS", "RESTART_DIVISIONS", "STENCIL_STEP", "ActionRead", "read_actions",
+           "read_ensemble", "readable", "with_action_read"]
 
 RESTART_DIVISIONS = 5
-"""A player is started a second time from the likeliest point of the simplex lattice of step
-1/5 (6 points for K = 2, 56 for K = 4) when they do not fit from the given start, or when
-that point is likelier than the start: the returns' estimate can lie far from the
+"""A player is started again from the likeliest peaks of the simplex lattice of step 1/5 (6
+points for K = 2, 56 for K = 4) when they do not fit from the given start, or when the
+lattice's best point is likelier than the start: the returns' estimate can lie far from the
 likelihood's maximum where the returns say little, and a maximum found from there can be a
 local one that passes the test (lunar lander: 6 of 29 such players on validation seed 100,
-the truth 5-70 nats likelier). The likelier of the two maxima is kept."""
+the truth 5-70 nats likelier). The likeliest of the maxima is kept."""
+
+RESTARTS = 3
+"""How many of the lattice's peaks (points at least as likely as their lattice neighbours,
+the likeliest first) a player is started again from. Chosen on lunar lander's validation
+seeds: 3 against 1 read 90% of seed 100's players instead of 82.5% (rho 0.860 -> 0.904, MAE
+0.046 -> 0.035, coverage 0.90 -> 0.91) and changed nothing on seed 101 (80%)."""
 
 STENCIL_STEP = 0.02
 """Distance in w between the stencil's points: a few posterior sd at 64 episodes a player,
@@ -112,7 +118,8 @@ def read_actions(policy: Any, demos: Trajectories, users: Sequence[int], start: 
     levels looked at; 0 is the policy itself), with ``level`` intervals and the two-sided
     action test at the estimate (:attr:`ActionRead.fits`); a player who does not fit, or
     whose start is less likely than a coarse lattice's best point, is started again from
-    that point (:data:`RESTART_DIVISIONS`) and keeps the likelier maximum. Each start takes
+    the lattice's likeliest peaks (:data:`RESTART_DIVISIONS`, :data:`RESTARTS`) and keeps
+    the likeliest maximum. Each start takes
     at most ``iterations`` trust-region steps (:func:`irl.stencil_newton.maximise`): its
     stencil shrinks with the region, and a narrow peak takes more of them to reach (lunar
     lander, validation seed 101: 30 read 62% of the players, 60 read 80%). Players are read
@@ -154,9 +161,9 @@ def read_actions(policy: Any, demos: Trajectories, users: Sequence[int], start: 
         ll = np.stack([steps.log_lik(w, np.full(len(users), r)) for r in rates])
         rate = rates[ll.argmax(axis=0)]
     bound = NormalDist().inv_cdf(1.0 - alpha / 2.0)
-    w, cov, converged = maximise_from_two_starts(
+    w, cov, converged = maximise_from_starts(
         steps, w, simplex_lattice(k, RESTART_DIVISIONS), rate, step, iterations, tol,
-        unfit=lambda at, ok: ~(ok & (np.abs(steps.z(at, rate)) < bound)))
+        unfit=lambda at, ok: ~(ok & (np.abs(steps.z(at, rate)) < bound)), restarts=RESTARTS)
     w, cov = refit_local(steps, w, cov, rate, converged, step)
     z = steps.z(w, rate)
     return _result(users, w, weight_sd(cov), rate, z, converged, level, alpha)

@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["LOCAL_ROUNDS", "STENCIL_SHRINK", "TRUST_STEPS", "maximise",
-           "maximise_from_two_starts", "project", "quadratic", "refit_local", "stencil",
+__all__ = ["LOCAL_ROUNDS", "STENCIL_SHRINK", "TRUST_STEPS", "lattice_peaks", "maximise",
+           "maximise_from_starts", "project", "quadratic", "refit_local", "stencil",
            "weight_sd"]
 
 LOCAL_ROUNDS = 2
@@ -136,25 +136,46 @@ def maximise(steps: Any, w: np.ndarray, rate: np.ndarray, step: float, iteration
     return kept, cov, curved & settled
 
 
-def maximise_from_two_starts(steps: Any, start: np.ndarray, lattice: np.ndarray,
-                             rate: np.ndarray, step: float, iterations: int, tol: float,
-                             unfit: Callable[[np.ndarray, np.ndarray], np.ndarray]
-                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`maximise` from ``start``, and a second time from the likeliest of ``lattice``'s
-    points (L, K) for every player whose start is less likely than that point (the start
+def lattice_peaks(ll: np.ndarray, lattice: np.ndarray) -> np.ndarray:
+    """(L, P) bool: the lattice points (L, K) at least as likely, by ``ll`` (L, P), as every
+    neighbour on the lattice (the points nearest them), for each of P players."""
+    dist = np.abs(lattice[:, None] - lattice[None]).sum(-1)
+    near = np.isclose(dist, dist[dist > 0].min()) if len(lattice) > 1 else dist > 0
+    return np.stack([np.all(ll[i] >= np.where(near[i][:, None], ll, -np.inf), axis=0)
+                     for i in range(len(lattice))])
+
+
+def maximise_from_starts(steps: Any, start: np.ndarray, lattice: np.ndarray,
+                         rate: np.ndarray, step: float, iterations: int, tol: float,
+                         unfit: Callable[[np.ndarray, np.ndarray], np.ndarray],
+                         restarts: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`maximise` from ``start``, and again from each of the ``restarts`` likeliest
+    peaks of ``lattice`` (L, K) (:func:`lattice_peaks`; the first is its likeliest point)
+    for every player whose start is less likely than the lattice's best point (the start
     lies in no likely basin: a maximum found from there may be a local one) or whose first
-    maximum is ``unfit(w, converged)``; each keeps the likelier of their two maxima."""
+    maximum is ``unfit(w, converged)``; each keeps the likeliest of their maxima."""
     ll = np.stack([steps.log_lik(np.broadcast_to(p, start.shape), rate) for p in lattice])
     doubt = ll.max(axis=0) > steps.log_lik(start, rate)
     w, cov, converged = maximise(steps, start, rate, step, iterations, tol)
     again = doubt | unfit(w, converged)
     if not again.any():
         return w, cov, converged
-    w2, cov2, conv2 = maximise(steps, lattice[ll.argmax(axis=0)], rate, step, iterations,
-                               tol, again)
-    better = again & (steps.log_lik(w2, rate, again) > steps.log_lik(w, rate, again))
-    return (np.where(better[:, None], w2, w), np.where(better[:, None, None], cov2, cov),
-            np.where(better, conv2, converged))
+    best = steps.log_lik(w, rate, again)
+    score = np.where(lattice_peaks(ll, lattice), ll, -np.inf)
+    order = np.argsort(-score, axis=0, kind="stable")
+    players = np.arange(len(start))
+    for j, pick in enumerate(order[:restarts]):
+        # The likeliest point first, for all; then only those with that many peaks.
+        tried = again if j == 0 else again & np.isfinite(score[pick, players])
+        if not tried.any():
+            break
+        w2, cov2, conv2 = maximise(steps, lattice[pick], rate, step, iterations, tol, tried)
+        found = steps.log_lik(w2, rate, tried)
+        better = tried & (found > best)
+        w, best = np.where(better[:, None], w2, w), np.where(better, found, best)
+        cov = np.where(better[:, None, None], cov2, cov)
+        converged = np.where(better, conv2, converged)
+    return w, cov, converged
 
 
 def to_w_map(free: int) -> np.ndarray:

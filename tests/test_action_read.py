@@ -20,8 +20,9 @@ from irl.response.design import simplex_lattice
 from irl.response.rationality import RandomActing
 from irl.shipped import DATA, DEFAULT_POLICY
 from irl.stencil_newton import (
+    lattice_peaks,
     maximise,
-    maximise_from_two_starts,
+    maximise_from_starts,
     project,
     quadratic,
     refit_local,
@@ -247,13 +248,49 @@ def test_a_start_in_a_local_basin_is_tried_again_from_the_lattice() -> None:
     never = lambda w, ok: np.zeros(len(w), bool)  # noqa: E731
     w, _, converged = maximise(steps, low + 0.01, rate, 0.02, 30, 1e-3)
     np.testing.assert_allclose(w, low, atol=0.01)  # a local maximum
-    w, cov, converged = maximise_from_two_starts(steps, low + 0.01, lattice, rate, 0.02, 30,
-                                                 1e-3, never)
+    w, cov, converged = maximise_from_starts(steps, low + 0.01, lattice, rate, 0.02, 30, 1e-3,
+                                             never)
     assert converged.all()
     np.testing.assert_allclose(w, high, atol=0.01)
     # A start in the global basin, likelier than every lattice point: one start is enough.
-    again = maximise_from_two_starts(steps, high + 0.005, lattice, rate, 0.02, 30, 1e-3, never)
+    again = maximise_from_starts(steps, high + 0.005, lattice, rate, 0.02, 30, 1e-3, never)
     np.testing.assert_allclose(again[0], high, atol=0.01)
+
+
+class Bumps:
+    """Gaussian bumps in w (centre (P, K), height, width), the same for every rate."""
+
+    def __init__(self, *bumps: tuple[np.ndarray, float, float]) -> None:
+        self.bumps = bumps
+
+    def log_lik(self, w, rates, only=None):
+        w = np.asarray(w)
+        out = 100.0 * np.log(1e-3 + sum(h * np.exp(-((w - c) ** 2).sum(axis=1) / (2 * s**2))
+                                        for c, h, s in self.bumps))
+        return out if only is None else np.where(only, out, 0.0)
+
+
+def test_more_restarts_reach_a_narrow_peak_the_lattice_ranks_below_a_broad_one() -> None:
+    """The lattice's likeliest point (the centre of a broad, lower bump) leads to a local
+    maximum; the next peak of the lattice, beside a narrow global bump between its points,
+    leads to the global one. One restart stops at the broad bump, three reach the narrow."""
+    n = 2
+    low = np.tile([0.1, 0.7, 0.2], (n, 1))  # the start's basin: narrow, off the lattice
+    broad = np.tile([0.2, 0.2, 0.6], (n, 1))  # on a lattice point
+    narrow = np.tile([0.7, 0.1, 0.2], (n, 1))  # halfway between lattice points
+    steps = Bumps((low, 0.3, 0.04), (broad, 0.5, 0.1), (narrow, 1.0, 0.06))
+    lattice, rate = simplex_lattice(3, 5), np.zeros(n)
+    never = lambda w, ok: np.zeros(len(w), bool)  # noqa: E731
+    ll = np.stack([steps.log_lik(np.broadcast_to(p, low.shape), rate) for p in lattice])
+    peaks = lattice_peaks(ll, lattice)
+    top = lattice[np.argmax(np.where(peaks, ll, -np.inf), axis=0)]
+    np.testing.assert_allclose(top, broad)  # the likeliest lattice point is the broad bump's
+    assert peaks.sum(axis=0).min() >= 2
+    one = maximise_from_starts(steps, low + 0.01, lattice, rate, 0.02, 60, 1e-3, never, 1)[0]
+    np.testing.assert_allclose(one, broad, atol=0.01)
+    three = maximise_from_starts(steps, low + 0.01, lattice, rate, 0.02, 60, 1e-3, never, 3)
+    assert three[2].all()
+    np.testing.assert_allclose(three[0], narrow, atol=0.01)
 
 
 def test_projection_onto_the_simplex() -> None:
