@@ -46,6 +46,7 @@ from arena.cli import add_dataclass_arguments, from_namespace, prog_name
 from arena.outputs import ResultFolder, check_output_folder
 from irl.compat import check_match, env_factory_from_config, policy_env_config
 from irl.response import QUICK_DESIGN, DesignConfig, build_response, poly_features
+from irl.response.design import lattice_grid
 from selfplay.bots import HeuristicBot
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.training import policy_arena_config
@@ -261,6 +262,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_dataclass_arguments(design, DesignConfig, defaults=QUICK_DESIGN,
                             skip=[f.name for f in fields(DesignConfig)
                                   if f.name not in DESIGN_FIELDS])  # fmt: skip
+    p.set_defaults(grid=None)  # no --grid: 21, or for K >= 5 the finest lattice that fits
     return p
 
 
@@ -286,12 +288,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         opts = from_namespace(DiagnoseOptions, args)
-        design = replace(QUICK_DESIGN, **{k: getattr(args, k) for k in DESIGN_FIELDS})
+        given = {k: getattr(args, k) for k in DESIGN_FIELDS if getattr(args, k) is not None}
+        replace(QUICK_DESIGN, **given)  # a bad design is refused before the policy loads
     except ValueError as exc:
         p.error(str(exc))
     torch.set_num_threads(1)  # small batches: one thread is faster on a shared CPU
     try:
         policy = ContextualPolicy.load(opts.policy)
+        k = len(policy.subreward_names or policy_arena_config(policy).subrewards)
+        design = replace(QUICK_DESIGN, **{"grid": min(QUICK_DESIGN.grid, lattice_grid(k))}
+                         | given)
         validate(opts, design, policy)
         # --out is locked and staged before the simulation: a second run to it fails now.
         with (ResultFolder(opts.out, overwrite=opts.overwrite, known=OUTPUTS,

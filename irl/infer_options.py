@@ -21,12 +21,12 @@ from irl.amortised import AmortisedConfig
 from irl.ensemble import WIDEN, members_for
 from irl.gradient import PRESETS, IRLConfig
 from irl.response import DesignConfig
-from irl.response.design import MAX_DESIGN_POINTS, design_size, finest_grid
+from irl.response.design import MAX_DESIGN_POINTS, design_size, finest_grid, lattice_grid
 from irl.shipped import DEFAULT_POLICY
 from selfplay.bots import BOTS
 from selfplay.checkpoint import ContextualPolicy
 
-__all__ = ["INFER_OUTPUTS", "InferOptions", "check_design", "check_unit", "lattice_grid"]
+__all__ = ["INFER_OUTPUTS", "InferOptions", "check_design", "check_unit"]
 
 INFER_OUTPUTS = ("recovered_weights.csv", "recovered_weights.json", "intervals.png",
                  "convergence_user_*.png", "response_model*.npz", "report.html")
@@ -52,13 +52,6 @@ def check_design(design: DesignConfig, k: int, option: str = "--design") -> None
         raise ValueError(f"{option}: grid {design.grid} gives {points} design points for "
                          f"K = {k} sub-rewards, but degree {design.degree} needs at least "
                          f"{terms}; expected grid >= {least} or a lower degree")
-
-
-def lattice_grid(k: int) -> int:
-    """The default grid of a simulated response model for K > 2 sub-rewards: 21 per axis
-    (231 points for K = 3, as the MO experiments validated), or the finest within
-    :data:`irl.response.design.MAX_DESIGN_POINTS` (K >= 5: 9 per axis for K = 6)."""
-    return min(21, finest_grid(k))
 
 
 def check_unit(unit: int, units: tuple[str, ...], option: str = "--learner-unit") -> None:

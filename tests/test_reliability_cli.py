@@ -202,7 +202,7 @@ def test_a_design_too_large_for_its_k_is_refused_with_the_grid_that_fits():
     and 1.2 million for K = 6 (fruit-tree), which would simulate for days."""
     from irl.infer_options import check_design
     from irl.response import DesignConfig
-    from irl.response.design import design_size, finest_grid
+    from irl.response.design import design_size, finest_grid, lattice_grid
 
     check_design(DesignConfig(grid=21), 4)  # 1,771 points
     with pytest.raises(ValueError, match=r"1,221,759 design points for K = 6.*grid <= 9 "
@@ -211,6 +211,7 @@ def test_a_design_too_large_for_its_k_is_refused_with_the_grid_that_fits():
     for k in (2, 3, 4, 6):
         grid = finest_grid(k)
         assert design_size(k, grid) <= 2000 < design_size(k, grid + 1)
+    assert [lattice_grid(k) for k in (3, 4, 5, 6)] == [21, 21, 13, 9]  # the CLIs' default
 
 
 

@@ -43,7 +43,7 @@ from irl.policy_fit import with_action_test
 from irl.population import SubPopulation, simulate_population
 from irl.response import DesignConfig, ResponseModel
 from irl.response.cache import cached_response
-from irl.response.design import finest_grid
+from irl.response.design import lattice_grid
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.gaussian_policy import GaussianActorCritic
 from selfplay.policy import ContextualActorCritic
@@ -154,7 +154,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     k = len(policy.subreward_names or ())
-    grid = args.grid or (101 if k == 2 else min(21, finest_grid(k)))
+    grid = args.grid or (101 if k == 2 else lattice_grid(k))
     try:
         check_design(DesignConfig(grid=grid, episodes=args.response_episodes), k, "--grid")
     except ValueError as exc:

@@ -21,9 +21,9 @@ from typing import Any
 from arena.cli import add_dataclass_arguments, from_namespace, option, prog_name
 from arena.outputs import check_output_file
 from irl.compat import check_match, env_factory_from_config
-from irl.infer_options import check_design, check_unit, lattice_grid
+from irl.infer_options import check_design, check_unit
 from irl.lineup import unit_layout
-from irl.response.design import DesignConfig
+from irl.response.design import DesignConfig, lattice_grid
 from irl.response.simulate import build_response, default_env_config, simulate_points
 from selfplay.bots import BOTS
 from selfplay.checkpoint import ContextualPolicy
@@ -62,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     add_dataclass_arguments(p, ResponseOptions)
     add_dataclass_arguments(p.add_argument_group("the design (DesignConfig)"), DesignConfig)
-    # No --grid: 41 points for K = 2, the lattice of irl.infer_options.lattice_grid beyond
+    # No --grid: 41 points for K = 2, the lattice of irl.response.design.lattice_grid beyond
     # (41 per axis would be 861 points for K = 3 and 1.2 million for K = 6).
     p.set_defaults(grid=None)
     return p

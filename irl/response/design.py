@@ -11,7 +11,7 @@ from itertools import combinations_with_replacement
 import numpy as np
 
 __all__ = ["MAX_DESIGN_POINTS", "QUICK_DESIGN", "DesignConfig", "design_points", "design_size",
-           "finest_grid", "poly_features", "simplex_lattice"]
+           "finest_grid", "lattice_grid", "poly_features", "simplex_lattice"]
 
 
 @dataclass(frozen=True)
@@ -24,7 +24,7 @@ class DesignConfig:
     grid: int = 41
     """Design points per axis: ``grid`` evenly spaced w_0 for K = 2, the simplex lattice
     with ``grid - 1`` divisions for K > 2 (where no grid is given, the command lines take
-    21 for K = 3 and 4 and fewer beyond: :func:`irl.infer_options.lattice_grid`)."""
+    21 for K = 3 and 4 and fewer beyond: :func:`lattice_grid`)."""
     degree: int = 3
     """Total degree of the polynomial regression of m(w) and S(w) on the design."""
     seed: int = 0
@@ -92,6 +92,13 @@ def finest_grid(k: int, max_points: int = MAX_DESIGN_POINTS) -> int:
     while design_size(k, grid + 1) <= max_points:
         grid += 1
     return grid
+
+
+def lattice_grid(k: int) -> int:
+    """The default grid of a simulated response model for K > 2 sub-rewards: 21 per axis
+    (231 points for K = 3, as the MO experiments validated), or the finest within
+    :data:`MAX_DESIGN_POINTS` (K >= 5: 9 per axis for K = 6)."""
+    return min(21, finest_grid(k))
 
 
 def poly_features(w: np.ndarray, degree: int) -> np.ndarray:
