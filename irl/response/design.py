@@ -87,7 +87,10 @@ def design_size(k: int, grid: int) -> int:
 
 
 def finest_grid(k: int, max_points: int = MAX_DESIGN_POINTS) -> int:
-    """The largest grid whose design for K = ``k`` has at most ``max_points`` points."""
+    """The largest grid whose design for K = ``k`` >= 2 has at most ``max_points`` points."""
+    if k < 2 or max_points < 2:  # one sub-reward: every grid is one point
+        raise ValueError(f"finest_grid: expected K >= 2 and max_points >= 2, got {k} and "
+                         f"{max_points}")
     grid = 2
     while design_size(k, grid + 1) <= max_points:
         grid += 1
