@@ -47,9 +47,10 @@ def run(argv: list[str], log: Path, timeout: float) -> tuple[int, float, str]:
                               timeout=timeout)
         code, text = done.returncode, done.stdout + done.stderr
         said = done.stdout if code == 0 else done.stderr  # warnings go to stderr
-    except subprocess.TimeoutExpired as exc:
+    except subprocess.TimeoutExpired as exc:  # its output is bytes, whatever text= said
         code = -1
-        text = said = f"{exc.stdout or ''}{exc.stderr or ''}\ntimed out after {timeout:.0f} s"
+        out = b"".join(x for x in (exc.stdout, exc.stderr) if x).decode(errors="replace")
+        text = said = f"{out}\ntimed out after {timeout:.0f} s"
     log.write_text(text)
     lines = [line.strip() for line in said.splitlines() if line.strip()]
     last = lines[-1] if lines else ""
