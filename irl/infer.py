@@ -222,7 +222,9 @@ def response_for(opts: InferOptions, policy: ContextualPolicy, demos: Trajectori
         k = len(demos.subreward_names)
         d = opts.design_config(k)
         n = design_size(k, d.grid)
-        print(f"no response model given or shipped beside {opts.policy}: simulating one "
+        why = ("a design of your own given" if opts.design_given()
+               else f"no response model given or shipped beside {opts.policy}")
+        print(f"{why}: simulating one "
               f"({n:,} design points x {d.episodes} episodes = {n * d.episodes:,} episodes"
               f"{', then the greedy one' if opts.greedy_level else ''}; --design grid=G "
               f"episodes=E for a smaller one), saved as {Path(opts.out) / 'response_model.npz'} "
@@ -232,13 +234,12 @@ def response_for(opts: InferOptions, policy: ContextualPolicy, demos: Trajectori
         from irl.distributed import RaySimulator
 
         simulate = RaySimulator(simulate_points, opts.ray, opts.ray_shards)
-    beside = None if opts.design_given() else opts.policy  # a design of one's own: simulate
     return response_models(policy, demos.metadata["env_config"], opts.response or None,
-                           policy_path=beside,
+                           policy_path=opts.policy,
                            design=opts.design_config(len(demos.subreward_names)),
                            greedy_level=opts.greedy_level, bot=bot,
-                           progress=not opts.no_progress, simulate=simulate,
-                           save_dir=out)  # fmt: skip
+                           progress=not opts.no_progress, simulate=simulate, save_dir=out,
+                           shipped=not opts.design_given())  # a design of one's own: simulate
 
 
 def _world_dict(models: Sequence[ResponseModel]) -> dict | None:

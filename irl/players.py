@@ -75,18 +75,21 @@ def response_models(policy: ContextualPolicy, env_config: dict[str, Any],
                     policy_path: PathLike | None = None, design: DesignConfig | None = None,
                     greedy_level: bool = False, bot: BotPolicy | None = None,
                     progress: bool = True, simulate: Any = None,
-                    save_dir: PathLike | None = None) -> list[ResponseModel]:
+                    save_dir: PathLike | None = None, shipped: bool = True
+                    ) -> list[ResponseModel]:
     """The response models to infer with, each checked against ``policy`` and ``env_config``:
     ``response`` (files or models) if given; else those shipped beside ``policy_path`` (or,
     without a path, beside the package's policy that ``policy`` is: :func:`shipped_for`); else
     simulated here with ``design`` (the sampling policy, and with ``greedy_level`` the greedy
-    one too), saved to ``save_dir`` when given."""
+    one too), saved to ``save_dir`` when given. ``shipped=False`` skips the shipped ones: a
+    design asked for is simulated even for a policy that has models beside it."""
     if response:
         return [load_response(r, policy, env_config) if not isinstance(r, ResponseModel)
                 else _checked(r, policy, env_config) for r in response]  # fmt: skip
-    shipped = response_files(policy_path) if policy_path is not None else shipped_for(policy)
-    if shipped:
-        return [load_response(path, policy, env_config) for path in shipped]
+    beside = [] if not shipped else (response_files(policy_path) if policy_path is not None
+                                     else shipped_for(policy))
+    if beside:
+        return [load_response(path, policy, env_config) for path in beside]
     factory = env_factory_from_config(env_config)
     bot = default_bot(env_config) if bot is None else bot
     models = []

@@ -147,6 +147,30 @@ def test_response_models_simulated_by_infer_are_part_of_the_set(inputs, tmp_path
     assert summary["response"] == [str(out / "response_model.npz")]
 
 
+def test_a_design_given_is_simulated_even_for_a_policy_with_shipped_models(tmp_path, capsys):
+    """--response-grid on the shipped policy simulates that design; the shipped 41 x 256
+    models were once used instead while the summary named a file never written."""
+    from arena import VectorArena
+    from irl.shipped import DEFAULT_POLICY
+    from selfplay.bots import HeuristicBot
+    from selfplay.checkpoint import ContextualPolicy
+    from selfplay.training import policy_arena_config
+
+    policy = ContextualPolicy.load(DEFAULT_POLICY)
+    config = policy_arena_config(policy)
+    pop = record_population(policy, lambda n: VectorArena(n, config), np.array([[0.8, 0.2]]),
+                            episodes=2, seed=0, bot=HeuristicBot())
+    demos = save_demos(tmp_path / "demos.npz", pop.trajectories)
+    out = tmp_path / "out"
+    assert infer_main(["--demos", str(demos), "--out", str(out), "--response-grid", "5",
+                       "--response-episodes", "2", "--returns-only", "--no-progress"]) == 0
+    assert "a design of your own given: simulating one (5 design points" in capsys.readouterr().out
+    summary = json.loads((out / "recovered_weights.json").read_text())["summary"]
+    assert summary["response"] == [str(out / "response_model.npz")]
+    assert [(i["grid"], i["episodes"]) for i in summary["response_info"]] == [(5, 2)]
+    assert (out / "response_model.npz").exists()
+
+
 def test_a_second_run_to_a_locked_folder_fails_at_once(inputs, tmp_path):
     """A real second process: while this one holds --out, it exits 2 naming the lock."""
     out = tmp_path / "out"
