@@ -135,8 +135,7 @@ def validate(opts: InferOptions, policy: ContextualPolicy, demos: Trajectories,
             check_design(opts.design_config(k), k, "--design")
     elif amortised and opts.coplayers == "library":
         coplayer_library(policy, demos.metadata["env_config"], opts.policy)  # files there?
-    elif amortised and not opts.response and (opts.design_given()
-                                              or not response_files(opts.policy)):
+    elif amortised and opts.simulates_response():
         k = len(demos.subreward_names)
         check_design(opts.design_config(k), k,
                      "--design (the response model simulated here)")
@@ -217,7 +216,7 @@ def response_for(opts: InferOptions, policy: ContextualPolicy, demos: Trajectori
                  bot: Any, out: Path) -> list[ResponseModel]:
     """The response models given, those shipped beside the policy, or fresh ones saved to
     ``out`` (the staging folder of OUT; each checked against the policy and the demos' env)."""
-    if not opts.response and (opts.design_given() or not response_files(opts.policy)):
+    if opts.simulates_response():
         # Minutes of simulation before the first result: say so, and how to skip it next time.
         k = len(demos.subreward_names)
         d = opts.design_config(k)

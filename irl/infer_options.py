@@ -21,8 +21,8 @@ from irl.amortised import AmortisedConfig
 from irl.ensemble import WIDEN, members_for
 from irl.gradient import PRESETS, IRLConfig
 from irl.response import DesignConfig
-from irl.response.design import MAX_DESIGN_POINTS, design_size, finest_grid, lattice_grid
-from irl.shipped import DEFAULT_POLICY
+from irl.response.design import MAX_DESIGN_POINTS, default_grid, design_size, finest_grid
+from irl.shipped import DEFAULT_POLICY, response_files
 from selfplay.bots import BOTS
 from selfplay.checkpoint import ContextualPolicy
 
@@ -250,6 +250,11 @@ class InferOptions:
                                            or self.response_grid is not None
                                            or self.greedy_level)  # fmt: skip
 
+    def simulates_response(self) -> bool:
+        """Whether the response models are simulated here: none given, and a design of one's
+        own asked for or none shipped beside the policy."""
+        return not self.response and (self.design_given() or not response_files(self.policy))
+
     def chosen_method(self) -> str:
         """--method, else gradient when a gradient-IRL option was given, else amortised."""
         if self.method:
@@ -264,10 +269,9 @@ class InferOptions:
 
     def design_config(self, k: int = 2) -> DesignConfig:
         """The design of a response model simulated here for K = ``k`` sub-rewards: where
-        no grid is given, 41 points for K = 2 and :func:`lattice_grid` beyond."""
-        changes: dict[str, Any] = {"seed": self.seed, "learner_unit": self.learner_unit}
-        if k > 2:
-            changes["grid"] = lattice_grid(k)
+        no grid is given, :func:`irl.response.design.default_grid`."""
+        changes: dict[str, Any] = {"seed": self.seed, "learner_unit": self.learner_unit,
+                                   "grid": default_grid(k)}
         changes |= {name: value for name, value in (("episodes", self.response_episodes),
                                                     ("grid", self.response_grid))
                     if value is not None}

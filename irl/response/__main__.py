@@ -23,7 +23,7 @@ from arena.outputs import check_output_file
 from irl.compat import check_match, env_factory_from_config
 from irl.infer_options import check_design, check_unit
 from irl.lineup import unit_layout
-from irl.response.design import DesignConfig, lattice_grid
+from irl.response.design import DesignConfig, default_grid
 from irl.response.simulate import build_response, default_env_config, simulate_points
 from selfplay.bots import BOTS
 from selfplay.checkpoint import ContextualPolicy
@@ -62,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     add_dataclass_arguments(p, ResponseOptions)
     add_dataclass_arguments(p.add_argument_group("the design (DesignConfig)"), DesignConfig)
-    # No --grid: 41 points for K = 2, the lattice of irl.response.design.lattice_grid beyond
+    # No --grid: irl.response.design.default_grid, 41 points for K = 2, a lattice beyond
     # (41 per axis would be 861 points for K = 3 and 1.2 million for K = 6).
     p.set_defaults(grid=None)
     return p
@@ -84,7 +84,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         opts = from_namespace(ResponseOptions, args)
-        given = args.grid
+        given = args.grid  # the design is checked now, and built once K is known
         from_namespace(DesignConfig, args, grid=DesignConfig.grid if given is None else given)
     except ValueError as exc:
         p.error(str(exc))
@@ -95,8 +95,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         factory = env_factory_from_config(env_cfg)
         check_match(policy, factory)
         k = len(factory(1).subreward_names)
-        default = DesignConfig.grid if k == 2 else lattice_grid(k)
-        config = from_namespace(DesignConfig, args, grid=default if given is None else given)
+        config = from_namespace(DesignConfig, args,
+                                grid=default_grid(k) if given is None else given)
         validate(opts, config, factory)
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -10,7 +10,8 @@ from itertools import combinations_with_replacement
 
 import numpy as np
 
-__all__ = ["MAX_DESIGN_POINTS", "QUICK_DESIGN", "DesignConfig", "design_points", "design_size",
+__all__ = ["MAX_DESIGN_POINTS", "QUICK_DESIGN", "DesignConfig", "default_grid", "design_points",
+           "design_size",
            "finest_grid", "lattice_grid", "poly_features", "simplex_lattice"]
 
 
@@ -102,6 +103,12 @@ def lattice_grid(k: int) -> int:
     (231 points for K = 3, as the MO experiments validated), or the finest within
     :data:`MAX_DESIGN_POINTS` (K >= 5: 9 per axis for K = 6)."""
     return min(21, finest_grid(k))
+
+
+def default_grid(k: int) -> int:
+    """The grid of a response model simulated without one given: :class:`DesignConfig`'s 41
+    points for K = 2, :func:`lattice_grid` beyond."""
+    return DesignConfig.grid if k <= 2 else lattice_grid(k)
 
 
 def poly_features(w: np.ndarray, degree: int) -> np.ndarray:
