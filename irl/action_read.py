@@ -49,7 +49,13 @@ from irl.policy_fit import (
 )
 from irl.response import ResponseModel
 from irl.response.design import simplex_lattice
-from irl.stencil_newton import maximise_from_starts, project, refit_local, weight_sd
+from irl.stencil_newton import (
+    maximise_from_others,
+    maximise_from_starts,
+    project,
+    refit_local,
+    weight_sd,
+)
 from irl.trajectories import Trajectories
 from selfplay.checkpoint import ContextualPolicy
 from selfplay.gaussian_policy import GaussianActorCritic
@@ -69,7 +75,12 @@ RESTARTS = 3
 """How many of the lattice's peaks (points at least as likely as their lattice neighbours,
 the likeliest first) a player is started again from. Chosen on lunar lander's validation
 seeds: 3 against 1 read 90% of seed 100's players instead of 82.5% (rho 0.860 -> 0.904, MAE
-0.046 -> 0.035, coverage 0.90 -> 0.91) and changed nothing on seed 101 (80%)."""
+0.046 -> 0.035, coverage 0.90 -> 0.91) and changed nothing on seed 101 (80%); 5 changed
+nothing on seed 100. A player who still does not fit is started again from as many of the
+other players' maxima (:func:`irl.stencil_newton.maximise_from_others`): on the same seeds 90%
+-> 95% and 80% -> 82.5% read (rho 0.904 -> 0.919 and 0.891 -> 0.907, MAE 0.035 -> 0.031 and
+0.049 -> 0.044, coverage 0.91 -> 0.90 and 0.82 -> 0.83), where a lattice of step 1/8 instead
+of 1/5 read 92.5% of seed 100's, at 17% more time."""
 
 STENCIL_STEP = 0.02
 """Distance in w between the stencil's points: a few posterior sd at 64 episodes a player,
@@ -118,8 +129,10 @@ def read_actions(policy: Any, demos: Trajectories, users: Sequence[int], start: 
     levels looked at; 0 is the policy itself), with ``level`` intervals and the two-sided
     action test at the estimate (:attr:`ActionRead.fits`); a player who does not fit, or
     whose start is less likely than a coarse lattice's best point, is started again from
-    the lattice's likeliest peaks (:data:`RESTART_DIVISIONS`, :data:`RESTARTS`) and keeps
-    the likeliest maximum. Each start takes
+    the lattice's likeliest peaks (:data:`RESTART_DIVISIONS`, :data:`RESTARTS`), and one
+    who still does not fit from the likeliest of the other players' maxima
+    (:func:`irl.stencil_newton.maximise_from_others`, within a group); each keeps the
+    likeliest maximum. Each start takes
     at most ``iterations`` trust-region steps (:func:`irl.stencil_newton.maximise`): its
     stencil shrinks with the region, and a narrow peak takes more of them to reach (lunar
     lander, validation seed 101: 30 read 62% of the players, 60 read 80%). Players are read
@@ -161,9 +174,15 @@ def read_actions(policy: Any, demos: Trajectories, users: Sequence[int], start: 
         ll = np.stack([steps.log_lik(w, np.full(len(users), r)) for r in rates])
         rate = rates[ll.argmax(axis=0)]
     bound = NormalDist().inv_cdf(1.0 - alpha / 2.0)
+
+    def unfit(at: np.ndarray, ok: np.ndarray) -> np.ndarray:
+        return ~(ok & (np.abs(steps.z(at, rate)) < bound))
+
     w, cov, converged = maximise_from_starts(
-        steps, w, simplex_lattice(k, RESTART_DIVISIONS), rate, step, iterations, tol,
-        unfit=lambda at, ok: ~(ok & (np.abs(steps.z(at, rate)) < bound)), restarts=RESTARTS)
+        steps, w, simplex_lattice(k, RESTART_DIVISIONS), rate, step, iterations, tol, unfit,
+        RESTARTS)
+    w, cov, converged = maximise_from_others(steps, w, cov, converged, rate, step, iterations,
+                                             tol, unfit, RESTARTS)
     w, cov = refit_local(steps, w, cov, rate, converged, step)
     z = steps.z(w, rate)
     return _result(users, w, weight_sd(cov), rate, z, converged, level, alpha)

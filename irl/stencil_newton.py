@@ -18,9 +18,9 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["LOCAL_ROUNDS", "STENCIL_SHRINK", "TRUST_STEPS", "lattice_peaks", "maximise",
-           "maximise_from_starts", "project", "quadratic", "refit_local", "stencil",
-           "weight_sd"]
+__all__ = ["LOCAL_ROUNDS", "MAX_OTHER_STARTS", "STENCIL_SHRINK", "TRUST_STEPS", "lattice_peaks",
+           "maximise", "maximise_from_others", "maximise_from_starts", "project", "quadratic",
+           "refit_local", "stencil", "weight_sd"]
 
 LOCAL_ROUNDS = 2
 """Rounds of :func:`refit_local`'s refit of each maximum on a stencil of its own sd."""
@@ -172,6 +172,41 @@ def maximise_from_starts(steps: Any, start: np.ndarray, lattice: np.ndarray,
         w2, cov2, conv2 = maximise(steps, lattice[pick], rate, step, iterations, tol, tried)
         found = steps.log_lik(w2, rate, tried)
         better = tried & (found > best)
+        w, best = np.where(better[:, None], w2, w), np.where(better, found, best)
+        cov = np.where(better[:, None, None], cov2, cov)
+        converged = np.where(better, conv2, converged)
+    return w, cov, converged
+
+
+MAX_OTHER_STARTS = 64
+""":func:`maximise_from_others` scores at most this many of the other players' maxima (those
+that differ at two decimals, evenly spaced in their order), so a population of thousands
+costs what one of 64 does."""
+
+
+def maximise_from_others(steps: Any, w: np.ndarray, cov: np.ndarray, converged: np.ndarray,
+                         rate: np.ndarray, step: float, iterations: int, tol: float,
+                         unfit: Callable[[np.ndarray, np.ndarray], np.ndarray],
+                         restarts: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every player whose maximum ``w`` is ``unfit(w, converged)`` started again from the
+    ``restarts`` maxima of the players who fit under which that player's own actions are
+    likeliest (at most :data:`MAX_OTHER_STARTS` of them scored); each keeps the likeliest
+    of their maxima. The players of one population share their basins, which a coarse
+    lattice can miss: a peak of sd 0.002 lies between its points."""
+    again = unfit(w, converged)
+    fitted = np.flatnonzero(~again)
+    if not again.any() or not len(fitted):
+        return w, cov, converged
+    _, first = np.unique(np.round(w[fitted], 2), axis=0, return_index=True)
+    others = w[fitted[np.sort(first)]]
+    if len(others) > MAX_OTHER_STARTS:
+        others = others[np.linspace(0, len(others) - 1, MAX_OTHER_STARTS).round().astype(int)]
+    ll = np.stack([steps.log_lik(np.broadcast_to(o, w.shape), rate, again) for o in others])
+    best = steps.log_lik(w, rate, again)
+    for pick in np.argsort(-ll, axis=0, kind="stable")[:restarts]:
+        w2, cov2, conv2 = maximise(steps, others[pick], rate, step, iterations, tol, again)
+        found = steps.log_lik(w2, rate, again)
+        better = again & (found > best)
         w, best = np.where(better[:, None], w2, w), np.where(better, found, best)
         cov = np.where(better[:, None, None], cov2, cov)
         converged = np.where(better, conv2, converged)

@@ -22,6 +22,7 @@ from irl.shipped import DATA, DEFAULT_POLICY
 from irl.stencil_newton import (
     lattice_peaks,
     maximise,
+    maximise_from_others,
     maximise_from_starts,
     project,
     quadratic,
@@ -291,6 +292,29 @@ def test_more_restarts_reach_a_narrow_peak_the_lattice_ranks_below_a_broad_one()
     three = maximise_from_starts(steps, low + 0.01, lattice, rate, 0.02, 60, 1e-3, never, 3)
     assert three[2].all()
     np.testing.assert_allclose(three[0], narrow, atol=0.01)
+
+
+def test_a_player_left_in_a_local_basin_is_started_again_from_the_others_maxima() -> None:
+    """Two players of one population share a narrow global peak; one starts beside it and
+    fits, the other stops at a local maximum and does not. Started again from the first
+    one's maximum, the second reaches the peak; the first is left as it was, and with no
+    player fitting there is nothing to start from."""
+    low = np.tile([0.1, 0.7, 0.2], (2, 1))
+    narrow = np.tile([0.7, 0.1, 0.2], (2, 1))
+    steps, rate = Bumps((low, 0.3, 0.04), (narrow, 1.0, 0.02)), np.zeros(2)
+    start = np.array([[0.71, 0.09, 0.2], [0.11, 0.69, 0.2]])
+    w, cov, converged = maximise(steps, start, rate, 0.02, 60, 1e-3)
+    near = lambda at, ok: ok & (np.abs(at - narrow).max(axis=1) < 0.01)  # noqa: E731
+    unfit = lambda at, ok: ~near(at, ok)  # noqa: E731
+    assert unfit(w, converged).tolist() == [False, True]
+    w2, cov2, conv2 = maximise_from_others(steps, w, cov, converged, rate, 0.02, 60, 1e-3,
+                                           unfit)
+    assert near(w2, conv2).all()
+    np.testing.assert_array_equal(w2[0], w[0])
+    np.testing.assert_array_equal(cov2[0], cov[0])
+    never_fit = lambda at, ok: np.ones(len(at), bool)  # noqa: E731
+    same = maximise_from_others(steps, w, cov, converged, rate, 0.02, 60, 1e-3, never_fit)
+    np.testing.assert_array_equal(same[0], w)
 
 
 def test_projection_onto_the_simplex() -> None:
