@@ -169,13 +169,23 @@ def maximise_from_starts(steps: Any, start: np.ndarray, lattice: np.ndarray,
         tried = again if j == 0 else again & np.isfinite(score[pick, players])
         if not tried.any():
             break
-        w2, cov2, conv2 = maximise(steps, lattice[pick], rate, step, iterations, tol, tried)
-        found = steps.log_lik(w2, rate, tried)
-        better = tried & (found > best)
-        w, best = np.where(better[:, None], w2, w), np.where(better, found, best)
-        cov = np.where(better[:, None, None], cov2, cov)
-        converged = np.where(better, conv2, converged)
+        w, cov, converged, best = _keep_likelier(steps, lattice[pick], tried, rate, step,
+                                                 iterations, tol, (w, cov, converged, best))
     return w, cov, converged
+
+
+def _keep_likelier(steps: Any, starts: np.ndarray, tried: np.ndarray, rate: np.ndarray,
+                   step: float, iterations: int, tol: float,
+                   kept: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`maximise` of the ``tried`` players from ``starts`` (P, K); ``kept`` (w, cov,
+    converged, log likelihood) replaced where the new maximum is likelier."""
+    w, cov, converged, best = kept
+    w2, cov2, conv2 = maximise(steps, starts, rate, step, iterations, tol, tried)
+    found = steps.log_lik(w2, rate, tried)
+    better = tried & (found > best)
+    return (np.where(better[:, None], w2, w), np.where(better[:, None, None], cov2, cov),
+            np.where(better, conv2, converged), np.where(better, found, best))
 
 
 MAX_OTHER_STARTS = 64
@@ -204,12 +214,8 @@ def maximise_from_others(steps: Any, w: np.ndarray, cov: np.ndarray, converged: 
     ll = np.stack([steps.log_lik(np.broadcast_to(o, w.shape), rate, again) for o in others])
     best = steps.log_lik(w, rate, again)
     for pick in np.argsort(-ll, axis=0, kind="stable")[:restarts]:
-        w2, cov2, conv2 = maximise(steps, others[pick], rate, step, iterations, tol, again)
-        found = steps.log_lik(w2, rate, again)
-        better = again & (found > best)
-        w, best = np.where(better[:, None], w2, w), np.where(better, found, best)
-        cov = np.where(better[:, None, None], cov2, cov)
-        converged = np.where(better, conv2, converged)
+        w, cov, converged, best = _keep_likelier(steps, others[pick], again, rate, step,
+                                                 iterations, tol, (w, cov, converged, best))
     return w, cov, converged
 
 
