@@ -11,8 +11,7 @@ from itertools import combinations_with_replacement
 import numpy as np
 
 __all__ = ["MAX_DESIGN_POINTS", "QUICK_DESIGN", "DesignConfig", "default_grid", "design_points",
-           "design_size",
-           "finest_grid", "lattice_grid", "poly_features", "simplex_lattice"]
+           "design_size", "finest_grid", "lattice_grid", "poly_features", "simplex_lattice"]
 
 
 @dataclass(frozen=True)
